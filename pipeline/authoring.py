@@ -1,0 +1,193 @@
+"""Authoring Sylva data in USD: tree assets, forests, shots, render settings.
+
+Used by sample_stages/build.py and by tests that build stages in code. Stages
+are Z-up, one world unit a metre. Every layer is written by USD's own save,
+which writes to a temporary file and renames.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdVol, Vt
+
+from . import fields, trees
+
+RENDER_SETTINGS = "/Render/Settings"
+
+
+def _new_layer_stage(path: Path, default_prim: str | None = None) -> Usd.Stage:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        path.unlink()
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    if default_prim:
+        stage.SetDefaultPrim(stage.DefinePrim(f"/{default_prim}", "Xform"))
+    return stage
+
+
+def define_volume_tree(stage: Usd.Stage, path: str, field_file: str, bounds,
+                       gamma: float = 4.0, fmt: str = "auto") -> UsdVol.Volume:
+    """A Volume with SylvaVolumeTreeAPI, whose density and colour fields are
+    SylvaTextureAsset prims reading arrays 'density' and 'color' of field_file."""
+    vol = UsdVol.Volume.Define(stage, path)
+    prim = vol.GetPrim()
+    prim.ApplyAPI("SylvaVolumeTreeAPI")
+    prim.GetAttribute("sylva:gamma").Set(float(gamma))
+    lo, hi = bounds
+    vol.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    for name, role in (("density", "none"), ("color", "Color")):
+        asset = stage.DefinePrim(f"{path}/{name}", "SylvaTextureAsset")
+        asset.GetAttribute("filePath").Set(Sdf.AssetPath(field_file))
+        asset.GetAttribute("fieldName").Set(name)
+        asset.GetAttribute("format").Set(fmt)
+        asset.GetAttribute("fieldDataType").Set("float" if name == "density" else "float3")
+        if role != "none":
+            asset.GetAttribute("vectorDataRoleHint").Set(role)
+        vol.CreateFieldRelationship(name, asset.GetPath())
+    return vol
+
+
+def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float = 4.0) -> Path:
+    """assets/trees/<name>/: <name>.usda (component, payload), <name>.payload.usda, <name>.vti."""
+    folder = Path(root) / name
+    grids = trees.generate(spec)
+    fields.write_fields(folder / f"{name}.vti", grids, spec.origin, (spec.spacing,) * 3)
+    lo = np.asarray(spec.origin)
+    hi = lo + (np.asarray(spec.dims) - 1) * spec.spacing
+
+    payload = _new_layer_stage(folder / f"{name}.payload.usda", name)
+    define_volume_tree(payload, f"/{name}/volume", f"./{name}.vti", (lo, hi), gamma)
+    payload.WriteFallbackPrimTypes()
+    payload.GetRootLayer().Save()
+
+    asset = _new_layer_stage(folder / f"{name}.usda", name)
+    prim = asset.GetDefaultPrim()
+    Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
+    Usd.ModelAPI(prim).SetAssetInfo({
+        "identifier": Sdf.AssetPath(f"./{name}.usda"), "name": name, "version": "1",
+        "sylva:species": spec.species, "sylva:seed": spec.seed})
+    prim.GetPayloads().AddPayload(f"./{name}.payload.usda")
+    UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*lo), Gf.Vec3f(*hi)]))
+    asset.GetRootLayer().Save()
+    return folder / f"{name}.usda"
+
+
+def write_forest_layout(path: Path, prototypes: dict[str, str], positions, orientations_deg,
+                        scales, proto_indices, **forest) -> Path:
+    """A PointInstancer with SylvaForestAPI whose prototypes reference tree assets.
+
+    prototypes maps a name to the asset file path relative to `path`.
+    orientations_deg are rotations about +z, in degrees.
+    """
+    stage = _new_layer_stage(Path(path))
+    inst = UsdGeom.PointInstancer.Define(stage, "/Forest")
+    stage.SetDefaultPrim(inst.GetPrim())
+    Usd.ModelAPI(inst.GetPrim()).SetKind(Kind.Tokens.assembly)
+    prim = inst.GetPrim()
+    prim.ApplyAPI("SylvaForestAPI")
+    for key, value in forest.items():
+        prim.GetAttribute(f"sylva:forest:{key}").Set(value)
+    protos = UsdGeom.Scope.Define(stage, "/Forest/Prototypes")
+    targets = []
+    for name, asset in prototypes.items():
+        p = stage.DefinePrim(protos.GetPath().AppendChild(name), "Xform")
+        p.GetReferences().AddReference(asset)
+        targets.append(p.GetPath())
+    inst.CreatePrototypesRel().SetTargets(targets)
+    inst.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, p)) for p in positions]))
+    quats = []
+    for deg in orientations_deg:
+        h = math.radians(float(deg)) / 2
+        quats.append(Gf.Quath(math.cos(h), 0.0, 0.0, math.sin(h)))
+    inst.CreateOrientationsAttr(Vt.QuathArray(quats))
+    inst.CreateScalesAttr(Vt.Vec3fArray([Gf.Vec3f(float(s), float(s), float(s)) for s in scales]))
+    inst.CreateProtoIndicesAttr(Vt.IntArray([int(i) for i in proto_indices]))
+    stage.GetRootLayer().Save()
+    return Path(path)
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> Gf.Matrix4d:
+    """Camera-to-world matrix of a camera at eye looking at target (camera -Z forward, +Y up)."""
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    back = eye - target
+    back /= np.linalg.norm(back)
+    if abs(back @ up) > 0.999:
+        up = np.array([0.0, 1.0, 0.0])
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    cam_up = np.cross(back, right)
+    m = Gf.Matrix4d(1.0)
+    for row, vec in enumerate((right, cam_up, back, eye)):
+        m.SetRow(row, Gf.Vec4d(*vec, 1.0 if row == 3 else 0.0))
+    return m
+
+
+def define_camera(stage: Usd.Stage, path: str, keys: dict[float, Gf.Matrix4d], focal_length=35.0,
+                  horizontal_aperture=36.0, vertical_aperture=20.25, clipping=(0.1, 10000.0)):
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.CreateFocalLengthAttr(float(focal_length))
+    cam.CreateHorizontalApertureAttr(float(horizontal_aperture))
+    cam.CreateVerticalApertureAttr(float(vertical_aperture))
+    cam.CreateClippingRangeAttr(Gf.Vec2f(*clipping))
+    op = cam.AddTransformOp()
+    for t, m in keys.items():
+        op.Set(m, Usd.TimeCode(t))
+    return cam
+
+
+def sun_rotation(azimuth_deg: float, elevation_deg: float) -> Gf.Matrix4d:
+    """Rotation whose -Z (the DistantLight's emission) points away from the sun."""
+    a, e = math.radians(azimuth_deg), math.radians(elevation_deg)
+    to_sun = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+    return look_at((0, 0, 0), -to_sun).SetTranslateOnly(Gf.Vec3d(0, 0, 0))
+
+
+def define_environment(stage: Usd.Stage, sun_azimuth=220.0, sun_elevation=35.0, sun_intensity=2.5,
+                       sky_color=(0.55, 0.68, 0.88), ground_size=400.0,
+                       ground_color=(0.28, 0.30, 0.16)):
+    """Ground mesh (z = 0), the fixed sun (DistantLight) and the sky (DomeLight colour)."""
+    UsdGeom.Xform.Define(stage, "/World")
+    ground = UsdGeom.Mesh.Define(stage, "/World/Ground")
+    h = ground_size / 2
+    ground.CreatePointsAttr([(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0)])
+    ground.CreateFaceVertexCountsAttr([4])
+    ground.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    ground.CreateNormalsAttr([(0, 0, 1)] * 4)
+    ground.CreateExtentAttr([(-h, -h, 0), (h, h, 0)])
+    ground.CreateDisplayColorAttr([Gf.Vec3f(*ground_color)])
+    UsdGeom.Xform.Define(stage, "/Lights")
+    sun = UsdLux.DistantLight.Define(stage, "/Lights/Sun")
+    sun.CreateIntensityAttr(float(sun_intensity))
+    sun.CreateColorAttr(Gf.Vec3f(1.0, 0.96, 0.88))
+    sun.CreateAngleAttr(0.53)
+    sun.AddTransformOp().Set(sun_rotation(sun_azimuth, sun_elevation))
+    sky = UsdLux.DomeLight.Define(stage, "/Lights/Sky")
+    sky.CreateColorAttr(Gf.Vec3f(*sky_color))
+    sky.CreateIntensityAttr(1.0)
+
+
+def define_render_settings(stage: Usd.Stage, camera: str, resolution, product_name: str):
+    """UsdRenderSettings with one EXR product of colour, alpha and depth vars."""
+    UsdGeom.Scope.Define(stage, "/Render")
+    settings = UsdRender.Settings.Define(stage, RENDER_SETTINGS)
+    settings.CreateResolutionAttr(Gf.Vec2i(*resolution))
+    settings.CreateCameraRel().SetTargets([camera])
+    product = UsdRender.Product.Define(stage, "/Render/Products/beauty")
+    product.CreateProductNameAttr(product_name)
+    product.CreateProductTypeAttr("raster")
+    vars_ = []
+    for name, dtype, source in (("color", "color3f", "color"), ("alpha", "float", "alpha"),
+                                ("depth", "float", "depth")):
+        var = UsdRender.Var.Define(stage, f"/Render/Vars/{name}")
+        var.CreateDataTypeAttr(dtype)
+        var.CreateSourceNameAttr(source)
+        var.CreateSourceTypeAttr("raw")
+        vars_.append(var.GetPath())
+    product.CreateOrderedVarsRel().SetTargets(vars_)
+    settings.CreateProductsRel().SetTargets([product.GetPath()])
+    stage.SetMetadata("renderSettingsPrimPath", RENDER_SETTINGS)
+    return settings

@@ -1,0 +1,150 @@
+"""Reading and writing dense 3D texture fields (.vti through pyvista, .npz).
+
+Arrays are indexed [i, j, k] along the grid's x, y, z axes (scalars have shape
+(nx, ny, nz), colours (nx, ny, nz, 3)). Values sit on the grid points, so the
+field spans origin .. origin + (dims - 1) * spacing in the prim's local space,
+in world units.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+FORMATS = ("vti", "npz")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a 3D texture: values on a regular grid of points."""
+
+    data: np.ndarray
+    origin: tuple[float, float, float]
+    spacing: tuple[float, float, float]
+
+    @property
+    def dims(self) -> tuple[int, int, int]:
+        return tuple(int(n) for n in self.data.shape[:3])
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.asarray(self.origin, dtype=np.float64)
+        hi = lo + (np.asarray(self.dims) - 1) * np.asarray(self.spacing, dtype=np.float64)
+        return lo, hi
+
+
+def detect_format(path: str | os.PathLike, fmt: str = "auto") -> str:
+    if fmt != "auto":
+        if fmt not in FORMATS:
+            raise InputError(f"{path}: unknown field format {fmt!r}; known: {', '.join(FORMATS)}")
+        return fmt
+    ext = Path(path).suffix.lower().lstrip(".")
+    if ext not in FORMATS:
+        raise InputError(f"{path}: cannot tell the field format from the extension; use .vti or .npz")
+    return ext
+
+
+def _grid_from_vtk(grid, path, name) -> Field:
+    if name not in grid.point_data:
+        known = ", ".join(grid.point_data.keys()) or "none"
+        raise InputError(f"{path}: no point-data array {name!r} (arrays: {known})")
+    dims = tuple(int(n) for n in grid.dimensions)
+    values = np.asarray(grid.point_data[name])
+    if values.ndim == 1:
+        data = values.reshape(dims, order="F")
+    else:
+        data = values.reshape(dims + (values.shape[1],), order="F")
+    return Field(np.ascontiguousarray(data, dtype=np.float32),
+                 tuple(float(v) for v in grid.origin), tuple(float(v) for v in grid.spacing))
+
+
+def read_field(path: str | os.PathLike, name: str, fmt: str = "auto") -> Field:
+    """Read array `name` from a .vti or .npz file; raises InputError naming the file."""
+    path = Path(path)
+    fmt = detect_format(path, fmt)
+    if not path.is_file():
+        raise InputError(f"{path}: field file does not exist")
+    try:
+        if fmt == "vti":
+            import pyvista as pv
+
+            grid = pv.read(str(path))
+            return _grid_from_vtk(grid, path, name)
+        with np.load(path, allow_pickle=False) as npz:
+            if name not in npz:
+                raise InputError(f"{path}: no array {name!r} (arrays: {', '.join(npz.files)})")
+            data = np.ascontiguousarray(npz[name], dtype=np.float32)
+            origin = tuple(float(v) for v in npz["origin"]) if "origin" in npz else (0.0, 0.0, 0.0)
+            spacing = tuple(float(v) for v in npz["spacing"]) if "spacing" in npz else (1.0, 1.0, 1.0)
+            return Field(data, origin, spacing)
+    except InputError:
+        raise
+    except Exception as exc:  # a truncated or foreign file: say which one
+        raise InputError(f"{path}: cannot read field {name!r}: {exc}") from exc
+
+
+def check_values(field: Field, where: str, *, components: int) -> None:
+    """Raise InputError unless the field is finite, non-negative and shaped right."""
+    data = field.data
+    want = 3 if components == 1 else 4
+    if data.ndim != want or (components > 1 and data.shape[3] != components):
+        raise InputError(f"{where}: expected {components}-component values on a 3D grid, got shape {data.shape}")
+    if min(field.dims) < 2:
+        raise InputError(f"{where}: grid {field.dims} needs at least 2 points on every axis")
+    if not np.all(np.isfinite(data)):
+        bad = np.argwhere(~np.isfinite(data))[0][:3]
+        raise InputError(f"{where}: non-finite value (NaN or inf) at voxel {tuple(int(v) for v in bad)}")
+    if np.any(data < 0):
+        bad = np.argwhere(data < 0)[0][:3]
+        raise InputError(f"{where}: negative value at voxel {tuple(int(v) for v in bad)}")
+    if any(s <= 0 or not np.isfinite(s) for s in field.spacing):
+        raise InputError(f"{where}: spacing {field.spacing} must be positive")
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _atomic_target(path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
+def write_fields(path: str | os.PathLike, arrays: dict[str, np.ndarray],
+                 origin, spacing, fmt: str = "auto") -> Path:
+    """Write named arrays on one grid to .vti or .npz, under a temporary name then renamed."""
+    path = Path(path)
+    fmt = detect_format(path, fmt)
+    dims = next(iter(arrays.values())).shape[:3]
+    tmp = _atomic_target(path)
+    try:
+        if fmt == "vti":
+            import pyvista as pv
+
+            grid = pv.ImageData(dimensions=dims, spacing=tuple(spacing), origin=tuple(origin))
+            for name, arr in arrays.items():
+                if arr.shape[:3] != dims:
+                    raise ValueError(f"array {name!r} has shape {arr.shape}, grid is {dims}")
+                flat = arr.reshape(int(np.prod(dims)), -1, order="F") if arr.ndim == 4 else arr.ravel(order="F")
+                grid.point_data[name] = np.ascontiguousarray(flat, dtype=np.float32)
+            grid.save(str(tmp), binary=True, compression="zlib")
+        else:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, origin=np.asarray(origin, np.float64),
+                                    spacing=np.asarray(spacing, np.float64),
+                                    **{k: np.asarray(v, np.float32) for k, v in arrays.items()})
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

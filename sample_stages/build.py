@@ -1,0 +1,132 @@
+"""Rebuild every file under sample_stages/ from the procedural generator.
+
+    python sample_stages/build.py [OUT_DIR]
+
+Writes, under OUT_DIR (default: this folder):
+  assets/trees/<name>/   one component asset per tree (payload, .vti fields)
+  layout/forest_layout.usda   the paper's forest: 8 prototypes, 128 trees on 8 x 16
+  forest.usda            the shot: ground, sun, sky, fly-over camera 1-120 @ 24 fps,
+                         RenderSettings (1280x720 EXR: colour, alpha, depth)
+  single_tree.usda       one tree, camera orbit at 15 degrees elevation (paper 6.1)
+The output is deterministic; tests rebuild it and compare with the committed files.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import sylva  # noqa: F401  (registers the schemas before any stage is made)
+from pxr import Gf, Usd, UsdGeom
+from sylva import authoring, trees
+
+SEED = 1999
+GRID = (8, 16)
+SPACING = 12.0
+TREE_HEIGHT = 10.0
+
+# fly-over keys: (frame, eye, target) in metres. Starts looking far across the
+# forest, rises to look down on it, skims low between trees, climbs out.
+CAMERA_KEYS = [
+    (1, (-20.0, -125.0, 7.0), (0.0, 30.0, 4.0)),
+    (30, (-60.0, -55.0, 28.0), (0.0, -15.0, 3.0)),
+    (55, (-30.0, 5.0, 48.0), (10.0, 10.0, 0.0)),
+    (80, (24.0, 12.0, 7.5), (32.0, 45.0, 6.0)),
+    (100, (62.0, 58.0, 18.0), (5.0, 30.0, 4.0)),
+    (120, (70.0, 130.0, 34.0), (0.0, 0.0, 2.0)),
+]
+
+
+def catmull_rom(keys, t):
+    """Centripetal-free (uniform) Catmull-Rom through keyed 3-vectors at time t."""
+    times = [k[0] for k in keys]
+    i = max(0, min(len(keys) - 2, int(np.searchsorted(times, t, side="right")) - 1))
+    p = [np.asarray(keys[max(0, min(len(keys) - 1, j))][1], float) for j in range(i - 1, i + 3)]
+    u = (t - times[i]) / (times[i + 1] - times[i])
+    return 0.5 * ((2 * p[1]) + (-p[0] + p[2]) * u + (2 * p[0] - 5 * p[1] + 4 * p[2] - p[3]) * u * u
+                  + (-p[0] + 3 * p[1] - 3 * p[2] + p[3]) * u ** 3)
+
+
+def forest_instances():
+    rng = np.random.default_rng(SEED)
+    nx, ny = GRID
+    positions, rotations, scales, protos = [], [], [], []
+    for j in range(ny):
+        for i in range(nx):
+            x = (i - (nx - 1) / 2) * SPACING + rng.uniform(-1.5, 1.5)
+            y = (j - (ny - 1) / 2) * SPACING + rng.uniform(-1.5, 1.5)
+            positions.append((round(x, 3), round(y, 3), 0.0))
+            rotations.append(round(float(rng.uniform(0, 360)), 2))
+            scales.append(round(float(rng.uniform(0.85, 1.15)), 3))
+            protos.append(int(rng.integers(0, len(trees.SAMPLE_NAMES))))
+    return positions, rotations, scales, protos
+
+
+def build(out: Path) -> None:
+    out = Path(out)
+    asset_root = out / "assets" / "trees"
+    for k, name in enumerate(trees.SAMPLE_NAMES):
+        authoring.write_tree_asset(asset_root, name, trees.spec_for(name, seed=SEED + k,
+                                                                     height=TREE_HEIGHT))
+    positions, rotations, scales, protos = forest_instances()
+    authoring.write_forest_layout(
+        out / "layout" / "forest_layout.usda",
+        {n: f"../assets/trees/{n}/{n}.usda" for n in trees.SAMPLE_NAMES},
+        positions, rotations, scales, protos,
+        method="impostor", lodTarget=1.0, errorBudget=0.05, azimuthStep=30.0, elevationStep=30.0)
+    _write_shot(out / "forest.usda")
+    _write_single_tree(out / "single_tree.usda")
+
+
+def _shot_stage(path: Path, start: float, end: float) -> Usd.Stage:
+    if path.exists():
+        path.unlink()
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetStartTimeCode(start)
+    stage.SetEndTimeCode(end)
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetFramesPerSecond(24)
+    authoring.define_environment(stage)
+    stage.SetDefaultPrim(stage.GetPrimAtPath("/World"))
+    return stage
+
+
+def _write_shot(path: Path) -> None:
+    stage = _shot_stage(path, 1, 120)
+    forest = stage.DefinePrim("/World/Forest")
+    forest.GetReferences().AddReference("./layout/forest_layout.usda")
+    keys = {}
+    for f in range(1, 121):
+        eye = catmull_rom([(k[0], k[1]) for k in CAMERA_KEYS], f)
+        target = catmull_rom([(k[0], k[2]) for k in CAMERA_KEYS], f)
+        keys[float(f)] = authoring.look_at(np.round(eye, 4), np.round(target, 4))
+    UsdGeom.Scope.Define(stage, "/Cameras")
+    authoring.define_camera(stage, "/Cameras/main", keys)
+    authoring.define_render_settings(stage, "/Cameras/main", (1280, 720), "render/forest.####.exr")
+    stage.GetRootLayer().Save()
+
+
+def _write_single_tree(path: Path) -> None:
+    stage = _shot_stage(path, 1, 48)
+    tree = stage.DefinePrim("/World/Tree")
+    tree.GetReferences().AddReference(f"./assets/trees/oak/oak.usda")
+    keys = {}
+    radius, elev, target = 32.0, math.radians(15.0), (0.0, 0.0, 5.0)
+    for f in range(1, 49):
+        az = 2 * math.pi * (f - 1) / 48
+        eye = (radius * math.cos(elev) * math.cos(az), radius * math.cos(elev) * math.sin(az),
+               target[2] + radius * math.sin(elev))
+        keys[float(f)] = authoring.look_at(np.round(eye, 4), target)
+    UsdGeom.Scope.Define(stage, "/Cameras")
+    authoring.define_camera(stage, "/Cameras/orbit", keys, horizontal_aperture=24.0,
+                            vertical_aperture=24.0)
+    authoring.define_render_settings(stage, "/Cameras/orbit", (512, 512), "render/single_tree.####.exr")
+    stage.GetRootLayer().Save()
+
+
+if __name__ == "__main__":
+    build(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent)
