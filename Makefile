@@ -1,0 +1,37 @@
+# The two commands of the README do all set-up on a fresh machine:
+#   make render   renders the sample forest (frame 1) and prints where the frames are
+#   make test     runs the whole test suite (what .ci/run runs)
+PY ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.sylva-installed
+
+.PHONY: render test test-fast sample schemas bench clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[test]"
+	@touch $(STAMP)
+
+render: $(STAMP)
+	$(BIN)/sylva render sample_stages/forest.usda --frames 1
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+# Rebuild the committed sample stage and the generated schema files.
+sample: $(STAMP)
+	$(BIN)/python sample_stages/build.py
+
+schemas: $(STAMP)
+	cd schemas && ../$(BIN)/python -m pxr.Usd.usdGenSchema schema.usda .
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/reference.py
+
+clean:
+	rm -rf render .pytest_cache

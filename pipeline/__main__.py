@@ -1,0 +1,5 @@
+import sys
+
+from sylva.cli import main
+
+sys.exit(main())

@@ -1,0 +1,135 @@
+"""The `sylva` command line.
+
+    sylva validate STAGE
+    sylva trees OUT_DIR [--species oak pine ...] [--seed N] [--size N] [--format vti|npz] [--asset]
+    sylva plugins
+    sylva render STAGE [--frames SPEC] [--method volume] [--camera PRIM] [--res W H] [-o PATTERN]
+
+Exit codes: 0 ok, 2 bad input or usage (message, no traceback), 1 internal error.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from pathlib import Path
+
+from .errors import InputError, SylvaError
+
+
+def _frame_options() -> argparse.ArgumentParser:
+    """Options shared by every command that renders or processes frames."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("stage", help="the USD stage file")
+    p.add_argument("--frames", "-f", metavar="SPEC",
+                   help="frames in usdrecord's grammar: 1:120, 101:148x2,150 (default: the "
+                        "stage's start frame)")
+    p.add_argument("--camera", metavar="PRIM", help="camera prim path (default: render settings' camera)")
+    p.add_argument("--res", nargs=2, type=int, metavar=("W", "H"), help="override the resolution")
+    p.add_argument("-o", "--output", metavar="PATTERN",
+                   help="output file pattern with #### or $F4 for the frame (default: the "
+                        "render product's name)")
+    p.add_argument("--settings", metavar="PRIM", help="UsdRenderSettings prim (default: the "
+                   "stage's renderSettingsPrimPath)")
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sylva", description=__doc__.split("\n")[0] + " Sylva: "
+                                     "volumetric forests in USD pipelines.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"sylva {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    v = sub.add_parser("validate", help="check a stage: USD's validators plus Sylva's")
+    v.add_argument("stage")
+    v.set_defaults(func=cmd_validate)
+
+    t = sub.add_parser("trees", help="generate procedural tree volumes")
+    from .trees import SPECIES
+
+    t.add_argument("out", type=Path, help="output folder")
+    t.add_argument("--species", nargs="+", default=["all"], choices=[*SPECIES, "all"])
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--size", type=int, default=64, help="grid points per axis (default 64)")
+    t.add_argument("--height", type=float, default=10.0, help="tree height in world units")
+    t.add_argument("--format", choices=["vti", "npz"], default="vti")
+    t.add_argument("--asset", action="store_true",
+                   help="also write a USD component asset per tree (<name>/<name>.usda)")
+    t.set_defaults(func=cmd_trees)
+
+    pl = sub.add_parser("plugins", help="print the plugin registry")
+    pl.set_defaults(func=cmd_plugins)
+
+    r = sub.add_parser("render", parents=[_frame_options()], help="render frames of a stage to EXR")
+    r.add_argument("--method", default=None,
+                   help="render delegate: volume (reference), or any delegate plugin")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    r.set_defaults(func=cmd_render)
+    return parser
+
+
+def cmd_validate(args) -> int:
+    from . import scene_index, validation
+
+    stage = scene_index.open_stage(args.stage)
+    problems = validation.validate(stage)
+    for p in problems:
+        print(p)
+    errors = [p for p in problems if p.severity == "error"]
+    print(f"{args.stage}: {len(errors)} error(s), {len(problems) - len(errors)} warning(s)")
+    return 2 if errors else 0
+
+
+def cmd_trees(args) -> int:
+    from . import authoring, fields, trees
+
+    names = list(trees.SPECIES) if "all" in args.species else args.species
+    if args.size < 8:
+        raise InputError(f"--size {args.size}: at least 8 grid points per axis")
+    if args.height <= 0:
+        raise InputError(f"--height {args.height}: must be positive")
+    for k, name in enumerate(names):
+        spec = trees.spec_for(name, seed=args.seed + k, size=args.size, height=args.height)
+        if args.asset:
+            path = authoring.write_tree_asset(args.out, name, spec)
+        else:
+            path = fields.write_fields(args.out / f"{name}.{args.format}", trees.generate(spec),
+                                       spec.origin, (spec.spacing,) * 3)
+        print(path)
+    return 0
+
+
+def cmd_plugins(args) -> int:
+    from . import registry
+
+    print(registry.describe())
+    return 0
+
+
+def cmd_render(args) -> int:
+    from . import render
+
+    return render.run(args)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except SylvaError as exc:
+        print(f"sylva {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("sylva: interrupted", file=sys.stderr)
+        return 130
+    except Exception:  # an internal error: keep the traceback for the bug report
+        traceback.print_exc()
+        print(f"sylva {args.command}: internal error (exit 1)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

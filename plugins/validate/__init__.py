@@ -1,0 +1,132 @@
+"""Sylva's stage checks, run by `sylva validate` after USD's own validators.
+
+=====================  =========================================================
+check                  passes when
+=====================  =========================================================
+fields                 every Sylva tree's density (and colour) field file exists
+                       and loads, values finite and non-negative, grids agree
+forest                 every SylvaForestAPI instancer's protoIndices index its
+                       prototypes, array lengths agree, prototypes hold a tree
+camera and sun         the stage has a UsdGeomCamera and a UsdLuxDistantLight
+render settings        the settings prim exists, its camera and products and
+                       their orderedVars are real prims of the right types
+=====================  =========================================================
+
+Example::
+
+    from sylva.plugins import validate
+    for problem in validate.validate(Usd.Stage.Open("forest.usda")):
+        print(problem)
+"""
+from __future__ import annotations
+
+from sylva import scene_index
+from sylva.errors import InputError
+from sylva.validation import Problem
+
+NAME = "sylva-stage"
+
+
+def _problem(path, message, severity="error"):
+    return Problem(str(path), message, NAME, severity)
+
+
+def check_fields(stage) -> list[Problem]:
+    out = []
+    for prim in scene_index.find_volume_trees(stage.GetPseudoRoot()):
+        try:
+            scene_index.read_tree_grids(prim)
+        except InputError as exc:
+            out.append(_problem(prim.GetPath(), str(exc)))
+    return out
+
+
+def check_forests(stage) -> list[Problem]:
+    from pxr import Usd, UsdGeom
+
+    out = []
+    for prim in Usd.PrimRange(stage.GetPseudoRoot()):
+        if not prim.HasAPI("SylvaForestAPI"):
+            continue
+        inst = UsdGeom.PointInstancer(prim)
+        if not inst:
+            out.append(_problem(prim.GetPath(), "SylvaForestAPI is applied to a "
+                                f"{prim.GetTypeName() or 'typeless prim'}, not a PointInstancer"))
+            continue
+        protos = inst.GetPrototypesRel().GetTargets()
+        indices = inst.GetProtoIndicesAttr().Get() or []
+        positions = inst.GetPositionsAttr().Get() or []
+        bad = [i for i, v in enumerate(indices) if not 0 <= v < len(protos)]
+        if bad:
+            out.append(_problem(inst.GetProtoIndicesAttr().GetPath(),
+                                f"{len(bad)} indices out of range 0..{len(protos) - 1} "
+                                f"(first: instance {bad[0]} -> {indices[bad[0]]})"))
+        if len(positions) != len(indices):
+            out.append(_problem(inst.GetPositionsAttr().GetPath(),
+                                f"{len(positions)} positions for {len(indices)} protoIndices"))
+        for attr in (inst.GetOrientationsAttr(), inst.GetScalesAttr()):
+            value = attr.Get()
+            if value is not None and len(value) not in (0, len(indices)):
+                out.append(_problem(attr.GetPath(), f"{len(value)} values for {len(indices)} instances"))
+        for target in protos:
+            proto = stage.GetPrimAtPath(target)
+            if not proto:
+                out.append(_problem(inst.GetPrototypesRel().GetPath(), f"prototype {target} does not exist"))
+            elif not scene_index.find_volume_trees(proto):
+                out.append(_problem(target, "prototype holds no Volume with SylvaVolumeTreeAPI"))
+    return out
+
+
+def check_camera_and_sun(stage) -> list[Problem]:
+    from pxr import Usd, UsdGeom, UsdLux
+
+    prims = list(Usd.PrimRange(stage.GetPseudoRoot()))
+    out = []
+    if not any(p.IsA(UsdGeom.Camera) for p in prims):
+        out.append(_problem("/", "no UsdGeomCamera on the stage: nothing to render from"))
+    if not any(p.IsA(UsdLux.DistantLight) for p in prims):
+        out.append(_problem("/", "no UsdLuxDistantLight on the stage: the method needs a fixed sun"))
+    return out
+
+
+def check_render_settings(stage) -> list[Problem]:
+    from pxr import Usd, UsdGeom, UsdRender
+
+    out = []
+    path = stage.GetMetadata("renderSettingsPrimPath")
+    settings_prims = [p for p in Usd.PrimRange(stage.GetPseudoRoot()) if p.IsA(UsdRender.Settings)]
+    if path:
+        prim = stage.GetPrimAtPath(path)
+        if not prim or not prim.IsA(UsdRender.Settings):
+            out.append(_problem("/", f"renderSettingsPrimPath {path} is not a RenderSettings prim"))
+    for prim in settings_prims:
+        settings = UsdRender.Settings(prim)
+        for target in settings.GetCameraRel().GetForwardedTargets():
+            cam = stage.GetPrimAtPath(target)
+            if not cam or not cam.IsA(UsdGeom.Camera):
+                out.append(_problem(settings.GetCameraRel().GetPath(), f"camera {target} is not a Camera prim"))
+        for target in settings.GetProductsRel().GetForwardedTargets():
+            product = stage.GetPrimAtPath(target)
+            if not product or not product.IsA(UsdRender.Product):
+                out.append(_problem(settings.GetProductsRel().GetPath(), f"product {target} is not a RenderProduct"))
+                continue
+            rel = UsdRender.Product(product).GetOrderedVarsRel()
+            for var in rel.GetForwardedTargets():
+                vprim = stage.GetPrimAtPath(var)
+                if not vprim or not vprim.IsA(UsdRender.Var):
+                    out.append(_problem(rel.GetPath(), f"render var {var} is not a RenderVar"))
+        res = settings.GetResolutionAttr().Get()
+        if res is not None and (res[0] <= 0 or res[1] <= 0):
+            out.append(_problem(settings.GetResolutionAttr().GetPath(), f"resolution {tuple(res)} must be positive"))
+    return out
+
+
+CHECKS = (check_fields, check_forests, check_camera_and_sun, check_render_settings)
+
+
+def validate(stage) -> list[Problem]:
+    """Every Sylva check on a composed stage."""
+    problems = []
+    for check in CHECKS:
+        problems.extend(check(stage))
+    return problems
