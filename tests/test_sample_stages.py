@@ -1,0 +1,70 @@
+"""The committed sample stages are exactly what sample_stages/build.py makes,
+and they are built like a show: component assets behind payloads, a layout
+layer, a shot with camera, sun, ground and render settings."""
+import filecmp
+import subprocess
+import sys
+
+from pxr import Kind, Usd, UsdGeom, UsdLux, UsdRender
+
+from conftest import SAMPLES
+
+
+def test_committed_files_equal_the_builder_output(tmp_path):
+    subprocess.run([sys.executable, str(SAMPLES / "build.py"), str(tmp_path)], check=True)
+    built = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    committed = sorted(p.relative_to(SAMPLES) for p in SAMPLES.rglob("*")
+                       if p.is_file() and p.suffix in (".usda", ".vti")
+                       and "render" not in p.parts and ".bake." not in p.name)
+    assert built == committed
+    for rel in built:
+        assert filecmp.cmp(tmp_path / rel, SAMPLES / rel, shallow=False), f"{rel} differs: run `make sample`"
+
+
+def test_tree_assets_are_components_with_payloads():
+    for folder in sorted((SAMPLES / "assets" / "trees").iterdir()):
+        stage = Usd.Stage.Open(str(folder / f"{folder.name}.usda"), Usd.Stage.LoadNone)
+        root = stage.GetDefaultPrim()
+        assert Usd.ModelAPI(root).GetKind() == Kind.Tokens.component
+        assert Usd.ModelAPI(root).GetAssetName() == folder.name
+        assert root.HasAuthoredPayloads() and not root.GetChildren()   # heavy data unloaded
+        stage.Load()
+        vol = stage.GetPrimAtPath(f"/{folder.name}/volume")
+        assert vol.GetTypeName() == "Volume" and vol.HasAPI("SylvaVolumeTreeAPI")
+
+
+def test_forest_shot_matches_the_paper_forest():
+    stage = Usd.Stage.Open(str(SAMPLES / "forest.usda"))
+    inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Forest"))
+    assert inst and inst.GetPrim().HasAPI("SylvaForestAPI")
+    assert len(inst.GetPrototypesRel().GetTargets()) == 8
+    indices = inst.GetProtoIndicesAttr().Get()
+    assert len(indices) == 128 and set(indices) == set(range(8))
+    assert stage.GetStartTimeCode() == 1 and stage.GetEndTimeCode() == 120
+    assert stage.GetTimeCodesPerSecond() == 24
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/Cameras/main"))
+    xf = cam.GetPrim().GetAttribute("xformOp:transform")
+    assert xf.GetNumTimeSamples() == 120
+    elevations = []
+    for f in (1, 55, 120):
+        m = cam.ComputeLocalToWorldTransform(f)
+        forward = -m.ExtractRotationMatrix().GetRow(2)
+        elevations.append(forward[2])
+    assert elevations[1] < elevations[0] - 0.3      # looks down on the forest mid-shot
+    sun = [p for p in stage.Traverse() if p.IsA(UsdLux.DistantLight)]
+    assert len(sun) == 1 and not sun[0].GetAttribute("xformOp:transform").ValueMightBeTimeVarying()
+    settings = UsdRender.Settings(stage.GetPrimAtPath(stage.GetMetadata("renderSettingsPrimPath")))
+    assert tuple(settings.GetResolutionAttr().Get()) == (1280, 720)
+    product = UsdRender.Product(stage.GetPrimAtPath(settings.GetProductsRel().GetTargets()[0]))
+    assert product.GetProductNameAttr().Get().endswith(".exr")
+    assert [t.name for t in product.GetOrderedVarsRel().GetTargets()] == ["color", "alpha", "depth"]
+
+
+def test_single_tree_orbits_at_fifteen_degrees():
+    stage = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/Cameras/orbit"))
+    for f in (1, 13, 30):
+        eye = cam.ComputeLocalToWorldTransform(f).ExtractTranslation()
+        horizontal = (eye[0] ** 2 + eye[1] ** 2) ** 0.5
+        import math
+        assert math.degrees(math.atan2(eye[2] - 5.0, horizontal)) == __import__("pytest").approx(15, abs=0.01)
