@@ -6,28 +6,14 @@ Nothing downstream of this module imports pxr. Field files are loaded once per
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from . import fields
 from .errors import InputError
-
-
-@dataclass(frozen=True)
-class TreeGrids:
-    """A volume-tree prototype: density and colour on one grid, plus shading."""
-
-    prim: str
-    density: np.ndarray          # (nx, ny, nz) float32, dimensionless
-    color: np.ndarray            # (nx, ny, nz, 3) float32 albedo in [0, 1]
-    origin: tuple[float, float, float]   # local space, world units
-    spacing: tuple[float, float, float]
-    gamma: float                 # extinction per unit density per world unit
-    shading: str
-    anisotropy: float
-    source: tuple[str, ...]      # the field files read
+from . import records
+from .records import TreeGrids
 
 
 @lru_cache(maxsize=64)
@@ -135,3 +121,223 @@ def open_stage(path: str | os.PathLike, load_payloads: bool = True):
     if stage is None:
         raise InputError(f"{path}: cannot open stage")
     return stage
+
+
+def _matrix(m) -> np.ndarray:
+    """Gf.Matrix4d (row-vector convention) to a column-convention numpy 4x4."""
+    return np.array(m, dtype=np.float64).T
+
+
+def render_settings_prim(stage, path: str | None = None):
+    """The UsdRenderSettings prim: `path`, the stage's renderSettingsPrimPath, or None."""
+    from pxr import UsdRender
+
+    path = path or stage.GetMetadata("renderSettingsPrimPath") or None
+    if path:
+        prim = stage.GetPrimAtPath(path)
+        if not prim or not prim.IsA(UsdRender.Settings):
+            raise InputError(f"{path}: not a UsdRenderSettings prim")
+        return prim
+    return None
+
+
+def _camera(stage, time, camera_path, settings_prim, resolution):
+    from pxr import Gf, UsdGeom, UsdRender
+
+    width, height = 1280, 720
+    if settings_prim is not None:
+        res = UsdRender.Settings(settings_prim).GetResolutionAttr().Get(time)
+        if res is not None:
+            width, height = int(res[0]), int(res[1])
+        if camera_path is None:
+            targets = UsdRender.Settings(settings_prim).GetCameraRel().GetForwardedTargets()
+            camera_path = str(targets[0]) if targets else None
+    if resolution is not None:
+        width, height = int(resolution[0]), int(resolution[1])
+    if width <= 0 or height <= 0:
+        raise InputError(f"resolution {width}x{height} must be positive")
+    if camera_path is None:
+        cams = [p for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+        if not cams:
+            raise InputError(f"{stage.GetRootLayer().identifier}: no camera on the stage "
+                             "(add a UsdGeomCamera or pass --camera)")
+        camera_path = str(cams[0].GetPath())
+    prim = stage.GetPrimAtPath(camera_path)
+    if not prim or not prim.IsA(UsdGeom.Camera):
+        raise InputError(f"{camera_path}: camera prim not found (or not a UsdGeomCamera)")
+    gf = UsdGeom.Camera(prim).GetCamera(time)
+    if gf.projection != Gf.Camera.Perspective:
+        raise InputError(f"{camera_path}.projection: only perspective cameras are supported")
+    h_ap, v_ap = float(gf.horizontalAperture), float(gf.verticalAperture)
+    if gf.focalLength <= 0 or h_ap <= 0 or v_ap <= 0:
+        raise InputError(f"{camera_path}: focalLength and apertures must be positive")
+    # aspectRatioConformPolicy "expandAperture", UsdRender's default
+    if h_ap / v_ap > width / height:
+        v_ap = h_ap * height / width
+    else:
+        h_ap = v_ap * width / height
+    clip = gf.clippingRange
+    return records.Camera(
+        path=camera_path, to_world=_matrix(gf.transform), focal_length=float(gf.focalLength),
+        h_aperture=h_ap, v_aperture=v_ap, h_offset=float(gf.horizontalApertureOffset),
+        v_offset=float(gf.verticalApertureOffset), near=float(clip.min), far=float(clip.max),
+        width=width, height=height)
+
+
+def _light_radiance(light, time) -> np.ndarray:
+    color = np.asarray(light.GetColorAttr().Get(time) or (1, 1, 1), dtype=np.float64)
+    intensity = light.GetIntensityAttr().Get(time)
+    exposure = light.GetExposureAttr().Get(time) or 0.0
+    return color * (1.0 if intensity is None else float(intensity)) * 2.0 ** float(exposure)
+
+
+def _lights(stage, time, xf_cache):
+    from pxr import UsdGeom, UsdLux
+
+    suns = [p for p in stage.Traverse() if p.IsA(UsdLux.DistantLight)
+            and UsdGeom.Imageable(p).ComputeVisibility(time) != UsdGeom.Tokens.invisible]
+    if not suns:
+        raise InputError(f"{stage.GetRootLayer().identifier}: no UsdLuxDistantLight (the sun) on the stage")
+    m = _matrix(xf_cache.GetLocalToWorldTransform(suns[0]))
+    to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])   # the light shines along its -Z
+    sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun), radiance=_light_radiance(UsdLux.DistantLight(suns[0]), time))
+    domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight)]
+    sky = _light_radiance(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)
+    return sun, sky
+
+
+def _mesh_record(prim, time, xf_cache):
+    from pxr import UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    points = mesh.GetPointsAttr().Get(time)
+    counts = mesh.GetFaceVertexCountsAttr().Get(time)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
+    if not points or not counts or not indices:
+        return None
+    pts = np.asarray(points, dtype=np.float64)
+    idx = np.asarray(indices)
+    if idx.max() >= len(pts) or np.sum(counts) != len(idx):
+        raise InputError(f"{prim.GetPath()}.faceVertexIndices: indices do not match points/counts")
+    m = _matrix(xf_cache.GetLocalToWorldTransform(prim))
+    world = pts @ m[:3, :3].T + m[:3, 3]
+    tris, start = [], 0
+    for c in counts:
+        face = idx[start:start + c]
+        for k in range(1, c - 1):
+            tris.append((world[face[0]], world[face[k]], world[face[k + 1]]))
+        start += c
+    color = mesh.GetDisplayColorAttr().Get(time)
+    rgb = np.asarray(color[0] if color else (0.5, 0.5, 0.5), dtype=np.float64)
+    return records.Mesh(str(prim.GetPath()), np.asarray(tris, dtype=np.float64).reshape(-1, 3, 3), rgb)
+
+
+def read_scene(stage, time: float, *, camera: str | None = None, resolution=None,
+               settings: str | None = None) -> records.Scene:
+    """The stage at `time` as records: camera, sun, sky, meshes, tree instances."""
+    from pxr import Usd, UsdGeom
+
+    tc = Usd.TimeCode(time)
+    settings_prim = render_settings_prim(stage, settings)
+    cam = _camera(stage, tc, camera, settings_prim, resolution)
+    xf_cache = UsdGeom.XformCache(tc)
+    sun, sky = _lights(stage, tc, xf_cache)
+    meshes, protos, proto_index = [], [], {}
+    inst_proto, inst_xf, inst_paths = [], [], []
+
+    def prototype(vol_prim):
+        key = str(vol_prim.GetPath())
+        if key not in proto_index:
+            proto_index[key] = len(protos)
+            protos.append(read_tree_grids(vol_prim, tc))
+        return proto_index[key]
+
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+    for prim in it:
+        img = UsdGeom.Imageable(prim)
+        if img and img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible:
+            it.PruneChildren()
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()
+            _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
+        elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
+            inst_proto.append(prototype(prim))
+            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)))
+            inst_paths.append(str(prim.GetPath()))
+        elif prim.IsA(UsdGeom.Mesh):
+            purpose = img.ComputePurpose()
+            if purpose in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+                continue
+            rec = _mesh_record(prim, tc, xf_cache)
+            if rec is not None:
+                meshes.append(rec)
+    instances = records.Instances(
+        prototype=np.asarray(inst_proto, dtype=np.int32),
+        to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4), paths=tuple(inst_paths))
+    return records.Scene(time=float(time), camera=cam, sun=sun, sky=sky, meshes=tuple(meshes),
+                         prototypes=tuple(protos), instances=instances,
+                         products=_products(stage, settings_prim),
+                         settings_path=str(settings_prim.GetPath()) if settings_prim else "",
+                         method=_forest_method(stage))
+
+
+def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
+    from pxr import Usd, UsdGeom
+
+    inst = UsdGeom.PointInstancer(prim)
+    targets = inst.GetPrototypesRel().GetForwardedTargets()
+    stage = prim.GetStage()
+    per_proto = []   # (prototype index, volume relative to prototype root) per prototype
+    for target in targets:
+        root = stage.GetPrimAtPath(target)
+        vols = find_volume_trees(root) if root else []
+        if not vols:
+            per_proto.append([])
+            continue
+        root_inv = np.linalg.inv(_matrix(xf_cache.GetLocalToWorldTransform(root)))
+        per_proto.append([(prototype(v), root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(v)))
+                          for v in vols])
+    indices = inst.GetProtoIndicesAttr().Get(tc) or []
+    bad = [i for i in indices if not 0 <= i < len(targets)]
+    if bad:
+        raise InputError(f"{prim.GetPath()}.protoIndices: index {bad[0]} out of range "
+                         f"0..{len(targets) - 1}")
+    xforms = inst.ComputeInstanceTransformsAtTime(tc, tc)
+    if len(xforms) != len(indices):
+        raise InputError(f"{prim.GetPath()}: positions/orientations/scales do not match protoIndices")
+    parent = _matrix(xf_cache.GetLocalToWorldTransform(prim))
+    for i, (pi, xf) in enumerate(zip(indices, xforms)):
+        inst_m = parent @ _matrix(xf)
+        for proto, rel in per_proto[pi]:
+            inst_proto.append(proto)
+            inst_xf.append(inst_m @ rel)
+            inst_paths.append(f"{prim.GetPath()}[{i}]")
+
+
+def _products(stage, settings_prim):
+    from pxr import UsdRender
+
+    if settings_prim is None:
+        return ()
+    out = []
+    for target in UsdRender.Settings(settings_prim).GetProductsRel().GetForwardedTargets():
+        product = UsdRender.Product(stage.GetPrimAtPath(target))
+        if not product:
+            raise InputError(f"{settings_prim.GetPath()}.products: {target} is not a RenderProduct")
+        vars_ = []
+        for var in product.GetOrderedVarsRel().GetForwardedTargets():
+            rv = UsdRender.Var(stage.GetPrimAtPath(var))
+            if not rv:
+                raise InputError(f"{target}.orderedVars: {var} is not a RenderVar")
+            vars_.append(str(rv.GetSourceNameAttr().Get() or var.name))
+        out.append(records.RenderProduct(str(product.GetProductNameAttr().Get() or target.name),
+                                         tuple(vars_)))
+    return tuple(out)
+
+
+def _forest_method(stage) -> str:
+    for prim in stage.Traverse():
+        if prim.HasAPI("SylvaForestAPI"):
+            return str(prim.GetAttribute("sylva:forest:method").Get() or "impostor")
+    return "impostor"

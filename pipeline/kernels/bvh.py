@@ -1,0 +1,98 @@
+"""A bounding-volume hierarchy over axis-aligned boxes (world units), built in
+numpy and traversed in numba. Used for tree instances: the cost of a ray grows
+with the boxes it can hit, not with every tree in the forest."""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from . import NJIT
+
+LEAF_SIZE = 2
+STACK = 64
+
+
+def build(lo: np.ndarray, hi: np.ndarray):
+    """Boxes (n, 3) lo/hi -> (node_lo, node_hi, left, right, start, count, items).
+
+    Inner nodes have count 0 and children left/right; leaves list
+    items[start:start + count]. Median split on the widest axis of centres.
+    """
+    n = len(lo)
+    items = np.arange(n, dtype=np.int32)
+    node_lo, node_hi, left, right, start, count = [], [], [], [], [], []
+
+    def node(first, last):
+        idx = len(node_lo)
+        sel = items[first:last]
+        node_lo.append(lo[sel].min(axis=0) if len(sel) else np.zeros(3))
+        node_hi.append(hi[sel].max(axis=0) if len(sel) else np.zeros(3))
+        left.append(-1), right.append(-1), start.append(first), count.append(last - first)
+        if last - first > LEAF_SIZE:
+            centres = 0.5 * (lo[sel] + hi[sel])
+            axis = int(np.argmax(centres.max(axis=0) - centres.min(axis=0)))
+            order = np.argsort(centres[:, axis], kind="stable")
+            items[first:last] = sel[order]
+            mid = (first + last) // 2
+            count[idx] = 0
+            left[idx] = node(first, mid)
+            right[idx] = node(mid, last)
+        return idx
+
+    node(0, n)
+    return (np.asarray(node_lo, np.float64).reshape(-1, 3), np.asarray(node_hi, np.float64).reshape(-1, 3),
+            np.asarray(left, np.int32), np.asarray(right, np.int32), np.asarray(start, np.int32),
+            np.asarray(count, np.int32), items)
+
+
+@numba.njit(**NJIT)
+def ray_box(ox, oy, oz, dx, dy, dz, lo, hi, tmin, tmax):
+    """Slab test of the ray o + t d against box [lo, hi]; returns (t0, t1), t0 > t1 if missed."""
+    t0, t1 = tmin, tmax
+    o = (ox, oy, oz)
+    d = (dx, dy, dz)
+    for a in range(3):
+        if abs(d[a]) < 1e-30:
+            if o[a] < lo[a] or o[a] > hi[a]:
+                return 1.0, 0.0
+            continue
+        inv = 1.0 / d[a]
+        ta = (lo[a] - o[a]) * inv
+        tb = (hi[a] - o[a]) * inv
+        if ta > tb:
+            ta, tb = tb, ta
+        if ta > t0:
+            t0 = ta
+        if tb < t1:
+            t1 = tb
+        if t0 > t1:
+            return 1.0, 0.0
+    return t0, t1
+
+
+@numba.njit(**NJIT)
+def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right, start, count,
+               items, out):
+    """Write into `out` the items whose box the ray meets in [tmin, tmax]; return how many."""
+    stack = np.empty(STACK, np.int32)
+    sp = 0
+    stack[0] = 0
+    sp = 1
+    found = 0
+    while sp > 0:
+        sp -= 1
+        nd = stack[sp]
+        t0, t1 = ray_box(ox, oy, oz, dx, dy, dz, node_lo[nd], node_hi[nd], tmin, tmax)
+        if t0 > t1:
+            continue
+        if count[nd] > 0:
+            for q in range(start[nd], start[nd] + count[nd]):
+                if found < out.shape[0]:
+                    out[found] = items[q]
+                    found += 1
+        elif left[nd] >= 0:
+            if sp + 2 <= STACK:
+                stack[sp] = left[nd]
+                stack[sp + 1] = right[nd]
+                sp += 2
+    return found

@@ -1,0 +1,424 @@
+"""Ray-marching kernels of the reference renderer (PAPER.md section 2).
+
+Model: emission-absorption with single scattering of a fixed sun plus sky
+light, integrated per segment exactly for piecewise-constant extinction:
+
+    L = sum_k T_k (1 - exp(-sigma_k dt)) * S_k / sigma_k  +  T_end * L_background
+    S_k = sum_j sigma_j c_j (phi_j I_sun Ts_j + I_sky Vs_j)   (j: trees at the sample)
+
+sigma_j = gamma_j * rho_j * |d_local| (extinction per world unit along the ray),
+Ts and Vs the transmittance towards the sun and towards the zenith, precomputed
+per voxel point (the paper's I_s / I). A sample's own segment is counted once,
+so the sum converges to the continuous model as dt -> 0 (see PAPER.md notes).
+
+Layout: every prototype's points are flat float32 arrays in C order of
+(nx, ny, nz) starting at proto_off[p]; grid coordinates g = (p_local - origin)
+* inv_spacing. Occupancy blocks of BLOCK cells hold the largest density a
+trilinear sample inside the block can see. Distances are world units, angles
+radians, instance matrices world-to-local affine 3x4.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from . import NJIT, NJIT_PARALLEL
+from .bvh import candidates, ray_box
+
+BLOCK = 4
+MAX_HITS = 64
+
+
+@numba.njit(inline="always", **NJIT)
+def trilinear(flat, off, nx, ny, nz, x, y, z):
+    """Trilinear value at grid coordinates (x, y, z); 0 outside the grid."""
+    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
+        return 0.0
+    i = min(int(x), nx - 2)
+    j = min(int(y), ny - 2)
+    k = min(int(z), nz - 2)
+    fx, fy, fz = x - i, y - j, z - k
+    b = off + (i * ny + j) * nz + k
+    sy, sx = nz, ny * nz
+    c00 = flat[b] * (1 - fz) + flat[b + 1] * fz
+    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + 1] * fz
+    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + 1] * fz
+    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + 1] * fz
+    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+
+
+@numba.njit(inline="always", **NJIT)
+def block_empty(occ, occ_off, bx, by, bz, x, y, z):
+    """True when the occupancy block holding grid point (x, y, z) has no density."""
+    i = min(int(x) // BLOCK, bx - 1)
+    j = min(int(y) // BLOCK, by - 1)
+    k = min(int(z) // BLOCK, bz - 1)
+    if i < 0 or j < 0 or k < 0:
+        return True
+    return occ[occ_off + (i * by + j) * bz + k] <= 0.0
+
+
+@numba.njit(inline="always", **NJIT)
+def block_exit(x, y, z, gx, gy, gz):
+    """Ray parameter (in units of the step of g) at which (x,y,z) + s g leaves its block."""
+    s = 1e30
+    p = (x, y, z)
+    g = (gx, gy, gz)
+    for a in range(3):
+        lo = (int(p[a]) // BLOCK) * BLOCK
+        if g[a] > 1e-12:
+            s = min(s, (lo + BLOCK - p[a]) / g[a])
+        elif g[a] < -1e-12:
+            s = min(s, (lo - p[a]) / g[a])
+    return max(s, 0.0)
+
+
+@numba.njit(**NJIT)
+def local_ray(w2l, inst, ox, oy, oz, dx, dy, dz):
+    """The world ray o + t d in an instance's local space (same t)."""
+    m = w2l[inst]
+    lox = m[0, 0] * ox + m[0, 1] * oy + m[0, 2] * oz + m[0, 3]
+    loy = m[1, 0] * ox + m[1, 1] * oy + m[1, 2] * oz + m[1, 3]
+    loz = m[2, 0] * ox + m[2, 1] * oy + m[2, 2] * oz + m[2, 3]
+    ldx = m[0, 0] * dx + m[0, 1] * dy + m[0, 2] * dz
+    ldy = m[1, 0] * dx + m[1, 1] * dy + m[1, 2] * dz
+    ldz = m[2, 0] * dx + m[2, 1] * dy + m[2, 2] * dz
+    return lox, loy, loz, ldx, ldy, ldz
+
+
+@numba.njit(**NJIT)
+def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
+                  density, proto_off, proto_dims, origin, inv_spacing, gamma,
+                  occ, occ_off, occ_dims, inst_proto, w2l,
+                  node_lo, node_hi, left, right, start, count, items, hits):
+    """Optical depth along o + t d, t in [0, tmax], through every tree instance.
+
+    Each instance's interval is cut into equal segments of at most dt (world
+    units) and sampled at their midpoints. Returns (tau, samples taken).
+    """
+    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, tmax, node_lo, node_hi, left, right, start,
+                   count, items, hits)
+    tau = 0.0
+    samples = 0
+    for h in range(n):
+        inst = hits[h]
+        p = inst_proto[inst]
+        lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
+        nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
+        isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
+        # local box in grid coordinates: [0, n-1]
+        gx0, gy0, gz0 = (lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz
+        gdx, gdy, gdz = ldx * isx, ldy * isy, ldz * isz
+        lo = np.zeros(3)
+        hi = np.array([nx - 1.0, ny - 1.0, nz - 1.0])
+        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, lo, hi, 0.0, tmax)
+        if t0 >= t1:
+            continue
+        dlen = math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz)
+        nseg = max(1, int(math.ceil((t1 - t0) / dt)))
+        h_dt = (t1 - t0) / nseg
+        g = gamma[p] * dlen * h_dt
+        bx, by, bz = occ_dims[p, 0], occ_dims[p, 1], occ_dims[p, 2]
+        s = 0
+        acc = 0.0
+        while s < nseg:
+            t = t0 + (s + 0.5) * h_dt
+            x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
+            if skip and block_empty(occ, occ_off[p], bx, by, bz, x, y, z):
+                # jump to the first midpoint beyond this empty block
+                e = block_exit(x, y, z, gdx, gdy, gdz)
+                s = max(s + 1, int(math.ceil((t + e - t0) / h_dt - 0.5)))
+                continue
+            acc += trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
+            samples += 1
+            s += 1
+        tau += g * acc
+    return tau, samples
+
+
+@numba.njit(**NJIT_PARALLEL)
+def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, light_dt, skip,
+                density, proto_off, proto_dims, origin, spacing, inv_spacing, gamma,
+                occ, occ_off, occ_dims, inst_proto, w2l, l2w,
+                node_lo, node_hi, left, right, start, count, items, light_off, out):
+    """Per instance, per needed voxel point: transmittance to the sun (channel 0)
+    and to the zenith (channel 1) through the whole forest. out is flat float32,
+    planar: channel c of instance i at light_off[i] + c * proto_npts[p] + point.
+    Returns the number of trilinear samples taken."""
+    n_inst = inst_proto.shape[0]
+    total = np.zeros(n_inst, np.int64)
+    up = (0.0, 0.0, 1.0)
+    for i in prange(n_inst):
+        p = inst_proto[i]
+        ny, nz = proto_dims[p, 1], proto_dims[p, 2]
+        hits = np.empty(MAX_HITS, np.int32)
+        m = l2w[i]
+        for q in range(needed_count[p]):
+            flat = points_needed[needed_off[p] + q]
+            ii = flat // (ny * nz)
+            jj = (flat // nz) % ny
+            kk = flat % nz
+            lx = origin[p, 0] + ii * spacing[p, 0]
+            ly = origin[p, 1] + jj * spacing[p, 1]
+            lz = origin[p, 2] + kk * spacing[p, 2]
+            wx = m[0, 0] * lx + m[0, 1] * ly + m[0, 2] * lz + m[0, 3]
+            wy = m[1, 0] * lx + m[1, 1] * ly + m[1, 2] * lz + m[1, 3]
+            wz = m[2, 0] * lx + m[2, 1] * ly + m[2, 2] * lz + m[2, 3]
+            for c in range(2):
+                if c == 0:
+                    dx, dy, dz = to_sun[0], to_sun[1], to_sun[2]
+                else:
+                    dx, dy, dz = up[0], up[1], up[2]
+                tau, ns = optical_depth(wx, wy, wz, dx, dy, dz, 1e30, light_dt, skip, density,
+                                        proto_off, proto_dims, origin, inv_spacing, gamma, occ,
+                                        occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi,
+                                        left, right, start, count, items, hits)
+                out[light_off[i] + c * proto_npts[p] + flat] = math.exp(-tau)
+                total[i] += ns
+    return total.sum()
+
+
+@numba.njit(inline="always", **NJIT)
+def phase(shading, g, cos_theta):
+    """Shading function phi, normalised so the isotropic one is 1 (mean 1 over the sphere)."""
+    if shading == 1:
+        d = 1.0 + g * g - 2.0 * g * cos_theta
+        return (1.0 - g * g) / (d * math.sqrt(d))
+    return 1.0
+
+
+@numba.njit(**NJIT)
+def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
+    """Nearest triangle hit in (tmin, tmax): (t, triangle index) or (tmax, -1)."""
+    best, hit = tmax, -1
+    for n in range(tris.shape[0]):
+        ax, ay, az = tris[n, 0, 0], tris[n, 0, 1], tris[n, 0, 2]
+        e1x, e1y, e1z = tris[n, 1, 0] - ax, tris[n, 1, 1] - ay, tris[n, 1, 2] - az
+        e2x, e2y, e2z = tris[n, 2, 0] - ax, tris[n, 2, 1] - ay, tris[n, 2, 2] - az
+        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+        det = e1x * px + e1y * py + e1z * pz
+        if abs(det) < 1e-14:
+            continue
+        inv = 1.0 / det
+        sx, sy, sz = ox - ax, oy - ay, oz - az
+        u = (sx * px + sy * py + sz * pz) * inv
+        if u < 0.0 or u > 1.0:
+            continue
+        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+        v = (dx * qx + dy * qy + dz * qz) * inv
+        if v < 0.0 or u + v > 1.0:
+            continue
+        t = (e2x * qx + e2y * qy + e2z * qz) * inv
+        if tmin < t < best:
+            best, hit = t, n
+    return best, hit
+
+
+@numba.njit(**NJIT)
+def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, light_dt, skip,
+                  density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
+                  occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
+                  hits, tris, out):
+    """Lambert surface lit by the sun (shadowed by trees and meshes) and the sky
+    (seen through the trees straight up). Writes rgb into out; returns samples."""
+    eps = 1e-4
+    ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
+    ndl = nx_ * sun_dir[0] + ny_ * sun_dir[1] + nz_ * sun_dir[2]
+    samples = 0
+    t_sun = 0.0
+    if ndl > 0.0:
+        th, hit = intersect_meshes(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], eps, 1e30, tris)
+        if hit < 0:
+            tau, ns = optical_depth(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt,
+                                    skip, density, proto_off, proto_dims, origin, inv_spacing, gamma,
+                                    occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left,
+                                    right, start, count, items, hits)
+            samples += ns
+            t_sun = math.exp(-tau)
+    th, hit = intersect_meshes(ox, oy, oz, 0.0, 0.0, 1.0, eps, 1e30, tris)
+    v_sky = 0.0
+    if hit < 0:
+        tau, ns = optical_depth(ox, oy, oz, 0.0, 0.0, 1.0, 1e30, light_dt, skip, density, proto_off,
+                                proto_dims, origin, inv_spacing, gamma, occ, occ_off, occ_dims,
+                                inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
+                                hits)
+        samples += ns
+        v_sky = math.exp(-tau)
+    for c in range(3):
+        out[c] = albedo[c] * (sun_rad[c] * max(ndl, 0.0) * t_sun + sky_rad[c] * v_sky)
+    return samples
+
+
+@numba.njit(**NJIT_PARALLEL)
+def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, width, height, row0, ss,
+                  dt, light_dt, skip, min_transmittance,
+                  density, color, light, proto_off, proto_npts, proto_dims, origin, inv_spacing,
+                  gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off,
+                  node_lo, node_hi, left, right, start, count, items,
+                  tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
+                  rgb, alpha, depth, row_samples):
+    """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into rgb
+    (rows, W, 3), alpha and camera depth (rows, W).
+
+    Camera rays through ss x ss sub-pixel centres; every tree along a ray is
+    marched together at world step dt so overlapping instances composite
+    correctly. Empty occupancy blocks are skipped (skip=True) and a ray stops
+    once its transmittance falls below min_transmittance. Depth is the
+    opacity-weighted mean camera depth (+inf where nothing is hit).
+    """
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    for r in prange(rgb.shape[0]):
+        row = row0 + r
+        hits = np.empty(MAX_HITS, np.int32)
+        hinst = np.empty(MAX_HITS, np.int32)
+        ht0 = np.empty(MAX_HITS)
+        ht1 = np.empty(MAX_HITS)
+        hg = np.empty((MAX_HITS, 7))
+        surf = np.empty(3)
+        samples = 0
+        for colx in range(width):
+            acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            for sy in range(ss):
+                for sx in range(ss):
+                    u = (colx + (sx + 0.5) / ss) / width
+                    v = (row + (sy + 0.5) / ss) / height
+                    fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
+                    fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
+                    cx, cy, cz = fx, fy, -focal
+                    dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
+                    dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
+                    dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
+                    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+                    dx, dy, dz = dx * inv, dy * inv, dz * inv
+                    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
+                    cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+                    # clipping planes are camera depths; t is distance along the ray
+                    t_near, t_far = near / cos_f, far / cos_f
+                    t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+                    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, node_lo, node_hi, left,
+                                   right, start, count, items, hits)
+                    nh = 0
+                    tstart, tstop = 1e30, -1e30
+                    for h in range(n):
+                        inst = hits[h]
+                        p = inst_proto[inst]
+                        lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
+                        g0x = (lox - origin[p, 0]) * inv_spacing[p, 0]
+                        g0y = (loy - origin[p, 1]) * inv_spacing[p, 1]
+                        g0z = (loz - origin[p, 2]) * inv_spacing[p, 2]
+                        gdx, gdy, gdz = ldx * inv_spacing[p, 0], ldy * inv_spacing[p, 1], ldz * inv_spacing[p, 2]
+                        lo = np.zeros(3)
+                        hi = np.array([proto_dims[p, 0] - 1.0, proto_dims[p, 1] - 1.0, proto_dims[p, 2] - 1.0])
+                        t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, lo, hi, t_near, t_surf)
+                        if t0 >= t1:
+                            continue
+                        hinst[nh] = inst
+                        ht0[nh], ht1[nh] = t0, t1
+                        hg[nh, 0], hg[nh, 1], hg[nh, 2] = g0x, g0y, g0z
+                        hg[nh, 3], hg[nh, 4], hg[nh, 5] = gdx, gdy, gdz
+                        hg[nh, 6] = math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz)
+                        tstart = min(tstart, t0)
+                        tstop = max(tstop, t1)
+                        nh += 1
+                    T = 1.0
+                    lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+                    k = 0
+                    while nh > 0:
+                        t = tstart + (k + 0.5) * dt
+                        if t >= tstop or T < min_transmittance:
+                            break
+                        sig, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
+                        all_empty = True
+                        next_t = tstop
+                        for h in range(nh):
+                            if t < ht0[h]:
+                                next_t = min(next_t, ht0[h])
+                                continue
+                            if t >= ht1[h]:
+                                continue
+                            inst = hinst[h]
+                            p = inst_proto[inst]
+                            x = hg[h, 0] + t * hg[h, 3]
+                            y = hg[h, 1] + t * hg[h, 4]
+                            z = hg[h, 2] + t * hg[h, 5]
+                            nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
+                            if skip and block_empty(occ, occ_off[p], occ_dims[p, 0], occ_dims[p, 1],
+                                                    occ_dims[p, 2], x, y, z):
+                                next_t = min(next_t, t + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5]))
+                                continue
+                            all_empty = False
+                            rho = trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
+                            samples += 1
+                            if rho <= 0.0:
+                                continue
+                            sj = gamma[p] * rho * hg[h, 6]
+                            npts = proto_npts[p]
+                            co = proto_off[p] * 3
+                            cr = trilinear(color, co, nx, ny, nz, x, y, z)
+                            cg = trilinear(color, co + npts, nx, ny, nz, x, y, z)
+                            cb = trilinear(color, co + 2 * npts, nx, ny, nz, x, y, z)
+                            ts = trilinear(light, light_off[inst], nx, ny, nz, x, y, z)
+                            vs = trilinear(light, light_off[inst] + npts, nx, ny, nz, x, y, z)
+                            ph = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
+                            s_r += sj * cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs)
+                            s_g += sj * cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs)
+                            s_b += sj * cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs)
+                            sig += sj
+                        if all_empty:
+                            if skip:
+                                k = max(k + 1, int(math.ceil((next_t - tstart) / dt - 0.5)))
+                            else:
+                                k += 1
+                            continue
+                        if sig > 0.0:
+                            a = 1.0 - math.exp(-sig * dt)
+                            w = T * a / sig
+                            lr += w * s_r
+                            lg += w * s_g
+                            lb += w * s_b
+                            za += T * a * t * cos_f
+                            zw += T * a
+                            T *= 1.0 - a
+                        k += 1
+                    if tri >= 0:
+                        ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
+                        e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
+                        e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
+                        nnx, nny, nnz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+                        nl = math.sqrt(nnx * nnx + nny * nny + nnz * nnz)
+                        nnx, nny, nnz = nnx / nl, nny / nl, nnz / nl
+                        if nnx * dx + nny * dy + nnz * dz > 0.0:
+                            nnx, nny, nnz = -nnx, -nny, -nnz
+                        samples += shade_surface(
+                            ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz,
+                            mesh_color[tri_mesh[tri]], sun_dir, sun_rad, sky_rad, light_dt, skip,
+                            density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
+                            occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count,
+                            items, hits, tris, surf)
+                        lr += T * surf[0]
+                        lg += T * surf[1]
+                        lb += T * surf[2]
+                        za += T * t_surf * cos_f
+                        zw += T
+                        acc_a += 1.0
+                    else:
+                        lr += T * sky_rad[0]
+                        lg += T * sky_rad[1]
+                        lb += T * sky_rad[2]
+                        acc_a += 1.0 - T
+                    acc_r += lr
+                    acc_g += lg
+                    acc_b += lb
+                    if zw > 0.0:
+                        acc_z += za
+                        acc_zw += zw
+            inv_n = 1.0 / (ss * ss)
+            rgb[r, colx, 0] = acc_r * inv_n
+            rgb[r, colx, 1] = acc_g * inv_n
+            rgb[r, colx, 2] = acc_b * inv_n
+            alpha[r, colx] = acc_a * inv_n
+            depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
+        row_samples[r] = samples

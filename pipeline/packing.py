@@ -1,0 +1,146 @@
+"""Scene records -> the flat arrays the kernels take (and the per-voxel light).
+
+The light (transmittance to the sun and to the zenith per voxel point of every
+instance) depends only on the trees and the fixed sun, not on the camera, so it
+is computed once and reused for every frame that has the same forest.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kernels import bvh
+from .kernels.volume import BLOCK, light_grids
+from .records import Scene
+
+
+@dataclass
+class Forest:
+    density: np.ndarray
+    color: np.ndarray
+    proto_off: np.ndarray
+    proto_npts: np.ndarray
+    proto_dims: np.ndarray
+    origin: np.ndarray
+    spacing: np.ndarray
+    inv_spacing: np.ndarray
+    gamma: np.ndarray
+    shading: np.ndarray
+    aniso: np.ndarray
+    occ: np.ndarray
+    occ_off: np.ndarray
+    occ_dims: np.ndarray
+    inst_proto: np.ndarray
+    w2l: np.ndarray
+    l2w: np.ndarray
+    bvh: tuple
+    min_spacing: float           # smallest voxel edge in world units over instances
+    light: np.ndarray | None = None
+    light_off: np.ndarray | None = None
+    light_seconds: float = 0.0
+    light_samples: int = 0
+
+
+def occupancy(density: np.ndarray) -> np.ndarray:
+    """Largest density each BLOCK^3 cell block can interpolate from (its points, inclusive)."""
+    nx, ny, nz = density.shape
+    bx, by, bz = (max(1, -(-(n - 1) // BLOCK)) for n in density.shape)
+    occ = np.zeros((bx, by, bz), np.float32)
+    for i in range(bx):
+        xs = slice(i * BLOCK, min((i + 1) * BLOCK, nx - 1) + 1)
+        for j in range(by):
+            ys = slice(j * BLOCK, min((j + 1) * BLOCK, ny - 1) + 1)
+            col = density[xs, ys, :]
+            for k in range(bz):
+                occ[i, j, k] = col[:, :, k * BLOCK:min((k + 1) * BLOCK, nz - 1) + 1].max()
+    return occ
+
+
+def needed_points(occ: np.ndarray, dims) -> np.ndarray:
+    """Flat indices of the grid points that lie in a non-empty block."""
+    need = np.zeros(dims, bool)
+    for i, j, k in np.argwhere(occ > 0):
+        need[i * BLOCK:(i + 1) * BLOCK + 1, j * BLOCK:(j + 1) * BLOCK + 1, k * BLOCK:(k + 1) * BLOCK + 1] = True
+    return np.flatnonzero(need).astype(np.int64)
+
+
+def _world_boxes(scene: Scene):
+    lo, hi = [], []
+    for p, m in zip(scene.instances.prototype, scene.instances.to_world):
+        g = scene.prototypes[p]
+        a = np.asarray(g.origin)
+        b = a + (np.asarray(g.density.shape) - 1) * np.asarray(g.spacing)
+        corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+        w = corners @ m[:3, :3].T + m[:3, 3]
+        lo.append(w.min(0)), hi.append(w.max(0))
+    return np.asarray(lo).reshape(-1, 3), np.asarray(hi).reshape(-1, 3)
+
+
+def pack(scene: Scene) -> Forest:
+    protos = scene.prototypes
+    npts = np.array([g.density.size for g in protos], np.int64)
+    off = np.concatenate([[0], np.cumsum(npts)[:-1]]).astype(np.int64) if len(protos) else np.zeros(0, np.int64)
+    density = np.concatenate([g.density.ravel() for g in protos]) if protos else np.zeros(8, np.float32)
+    # colour planar per prototype: channel c at 3*off + c*npts
+    color = (np.concatenate([np.moveaxis(g.color, -1, 0).ravel() for g in protos])
+             if protos else np.zeros(24, np.float32))
+    occs = [occupancy(g.density) for g in protos]
+    occ_n = np.array([o.size for o in occs], np.int64)
+    occ_off = np.concatenate([[0], np.cumsum(occ_n)[:-1]]).astype(np.int64) if protos else np.zeros(0, np.int64)
+    inst_l2w = scene.instances.to_world
+    w2l = np.linalg.inv(inst_l2w)[:, :3, :] if len(inst_l2w) else np.zeros((0, 3, 4))
+    lo, hi = _world_boxes(scene)
+    tree = bvh.build(lo, hi) if len(lo) else bvh.build(np.zeros((1, 3)) + 1e30, np.zeros((1, 3)) + 1e30)
+    scales = [np.linalg.norm(m[:3, :3], axis=0).min() * min(protos[p].spacing)
+              for p, m in zip(scene.instances.prototype, inst_l2w)]
+    return Forest(
+        density=np.ascontiguousarray(density, np.float32), color=np.ascontiguousarray(color, np.float32),
+        proto_off=off, proto_npts=npts,
+        proto_dims=np.array([g.density.shape for g in protos], np.int64).reshape(-1, 3),
+        origin=np.array([g.origin for g in protos], np.float64).reshape(-1, 3),
+        spacing=np.array([g.spacing for g in protos], np.float64).reshape(-1, 3),
+        inv_spacing=1.0 / np.array([g.spacing for g in protos], np.float64).reshape(-1, 3),
+        gamma=np.array([g.gamma for g in protos], np.float64),
+        shading=np.array([1 if g.shading == "henyeyGreenstein" else 0 for g in protos], np.int64),
+        aniso=np.array([g.anisotropy for g in protos], np.float64),
+        occ=np.concatenate([o.ravel() for o in occs]) if occs else np.zeros(1, np.float32),
+        occ_off=occ_off, occ_dims=np.array([o.shape for o in occs], np.int64).reshape(-1, 3),
+        inst_proto=scene.instances.prototype.astype(np.int64), w2l=np.ascontiguousarray(w2l),
+        l2w=np.ascontiguousarray(inst_l2w), bvh=tree,
+        min_spacing=float(min(scales)) if scales else 1.0)
+
+
+def light_key(scene: Scene, light_step: float, skip: bool) -> str:
+    """Hash of everything the per-voxel light depends on."""
+    h = hashlib.sha256()
+    for g in scene.prototypes:
+        h.update(g.density.tobytes()), h.update(np.asarray(g.origin + g.spacing).tobytes())
+        h.update(np.float64(g.gamma).tobytes())
+    h.update(scene.instances.prototype.tobytes()), h.update(scene.instances.to_world.tobytes())
+    h.update(np.asarray(scene.sun.direction, np.float64).tobytes())
+    h.update(np.float64(light_step).tobytes()), h.update(bytes([skip]))
+    return h.hexdigest()
+
+
+def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True) -> None:
+    """Fill forest.light: per instance, transmittance to the sun and zenith per voxel point."""
+    needed = [needed_points(forest.occ[o:o + int(np.prod(d))].reshape(tuple(d)), tuple(dims))
+              for o, d, dims in zip(forest.occ_off, forest.occ_dims, forest.proto_dims)]
+    n_off = np.concatenate([[0], np.cumsum([len(n) for n in needed])[:-1]]).astype(np.int64) if needed else np.zeros(0, np.int64)
+    n_cnt = np.array([len(n) for n in needed], np.int64)
+    pts = np.concatenate(needed) if needed else np.zeros(1, np.int64)
+    per_inst = 2 * forest.proto_npts[forest.inst_proto] if len(forest.inst_proto) else np.zeros(0, np.int64)
+    light_off = np.concatenate([[0], np.cumsum(per_inst)[:-1]]).astype(np.int64) if len(per_inst) else np.zeros(0, np.int64)
+    out = np.ones(max(1, int(per_inst.sum())), np.float32)
+    t0 = time.perf_counter()
+    samples = light_grids(pts, n_off, n_cnt, forest.proto_npts, np.asarray(to_sun, np.float64), light_dt,
+                          skip, forest.density, forest.proto_off, forest.proto_dims, forest.origin,
+                          forest.spacing, forest.inv_spacing, forest.gamma, forest.occ, forest.occ_off,
+                          forest.occ_dims, forest.inst_proto, forest.w2l, forest.l2w, *forest.bvh,
+                          light_off, out) if len(forest.inst_proto) else 0
+    forest.light, forest.light_off = out, light_off
+    forest.light_seconds = time.perf_counter() - t0
+    forest.light_samples = int(samples)

@@ -1,0 +1,97 @@
+"""Inert records that the scene index produces and renderers consume.
+
+Plain numpy arrays and numbers only; no pxr past this point. World space is
+Z-up, world units (metres in the sample). Matrices are 4x4 float64 in the
+column-vector convention: p_world = M @ [p_local, 1].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+
+@dataclass(frozen=True)
+class TreeGrids:
+    """A volume-tree prototype: density and colour on one grid, plus shading."""
+
+    prim: str
+    density: np.ndarray          # (nx, ny, nz) float32, dimensionless
+    color: np.ndarray            # (nx, ny, nz, 3) float32 albedo in [0, 1]
+    origin: tuple[float, float, float]   # local space, world units
+    spacing: tuple[float, float, float]
+    gamma: float                 # extinction per unit density per world unit
+    shading: str
+    anisotropy: float
+    source: tuple[str, ...]      # the field files read
+
+
+@dataclass(frozen=True)
+class Camera:
+    path: str
+    to_world: np.ndarray          # 4x4 camera-to-world (camera looks down -Z, +Y up)
+    focal_length: float           # same unit as the apertures (mm by convention)
+    h_aperture: float             # after conforming to the image aspect
+    v_aperture: float
+    h_offset: float
+    v_offset: float
+    near: float
+    far: float
+    width: int
+    height: int
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.to_world[:3, 3].copy()
+
+    @property
+    def forward(self) -> np.ndarray:
+        f = -self.to_world[:3, 2]
+        return f / np.linalg.norm(f)
+
+
+@dataclass(frozen=True)
+class Sun:
+    direction: np.ndarray         # unit vector towards the sun, world space
+    radiance: np.ndarray          # rgb: colour * intensity
+
+
+@dataclass(frozen=True)
+class Mesh:
+    path: str
+    triangles: np.ndarray         # (n, 3, 3) world-space vertices
+    color: np.ndarray             # rgb albedo (display colour)
+
+
+@dataclass(frozen=True)
+class Instances:
+    """Every volume-tree instance: which prototype, and where."""
+
+    prototype: np.ndarray         # (n,) int32 index into Scene.prototypes
+    to_world: np.ndarray          # (n, 4, 4) prototype-local to world
+    paths: tuple[str, ...]        # an id per instance, e.g. /World/Forest[17]
+
+    def __len__(self) -> int:
+        return len(self.prototype)
+
+
+@dataclass(frozen=True)
+class RenderProduct:
+    name: str                     # output pattern (may hold #### or $F4)
+    vars: tuple[str, ...]         # source names: color, alpha, depth
+
+
+@dataclass(frozen=True)
+class Scene:
+    time: float
+    camera: Camera
+    sun: Sun
+    sky: np.ndarray               # rgb radiance of the sky dome (background, ambient)
+    meshes: tuple[Mesh, ...]
+    prototypes: tuple             # TreeGrids, shared between instances
+    instances: Instances
+    products: tuple[RenderProduct, ...] = ()
+    settings_path: str = ""
+    method: str = "impostor"
+    unused: tuple[str, ...] = field(default=())   # authored settings Sylva ignored

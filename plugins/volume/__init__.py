@@ -1,0 +1,114 @@
+"""The reference render delegate (`--method volume`): the ground truth.
+
+Ray-marches every volume-tree instance in world space along perspective
+camera rays, all trees on a ray marched together so overlapping instances
+composite correctly, over the stage's meshes and sky. The sun's light per
+voxel (the paper's I_s) comes from exact shadow rays through the whole forest,
+so trees shadow each other and the ground; it is computed once per forest and
+sun and reused for every frame.
+
+==================  =======  ====================================================
+setting             default  meaning
+==================  =======  ====================================================
+step                0.5      camera-ray step, in voxels of the finest instance
+light_step          1.0      shadow-ray step, in voxels
+subsamples          1        sub-pixel rays per axis (2 gives 4 rays a pixel)
+skip_empty          True     skip empty 4^3 occupancy blocks (changes no pixel)
+min_transmittance   1e-5     stop a ray once this little light gets through
+==================  =======  ====================================================
+
+Example::
+
+    from sylva import registry, scene_index
+    scene = scene_index.read_scene(scene_index.open_stage("forest.usda"), 1)
+    aovs = registry.load("volume", "delegate").render(scene, {"step": 0.5})
+    aovs["color"].shape    # (720, 1280, 3) linear radiance
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from sylva import packing
+from sylva.errors import InputError
+from sylva.kernels.volume import render_volume
+
+DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
+            "min_transmittance": 1e-5}
+ROWS_PER_CHUNK = 16
+_light_cache: dict[str, tuple] = {}
+
+
+def _settings(given: dict | None) -> dict:
+    s = dict(DEFAULTS)
+    for key, value in (given or {}).items():
+        if key not in DEFAULTS:
+            continue
+        s[key] = value
+    if not (s["step"] > 0 and s["light_step"] > 0):
+        raise InputError(f"volume delegate: step {s['step']} and light_step {s['light_step']} must be positive")
+    if int(s["subsamples"]) < 1:
+        raise InputError(f"volume delegate: subsamples {s['subsamples']} must be at least 1")
+    if not 0 <= s["min_transmittance"] < 1:
+        raise InputError(f"volume delegate: min_transmittance {s['min_transmittance']} must be in [0, 1)")
+    return s
+
+
+def prepare(scene, settings: dict | None = None) -> packing.Forest:
+    """Pack the scene and attach the per-voxel light (cached per forest and sun)."""
+    s = _settings(settings)
+    forest = packing.pack(scene)
+    key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]))
+    if key not in _light_cache:
+        packing.compute_light(forest, scene.sun.direction, s["light_step"] * forest.min_spacing,
+                              bool(s["skip_empty"]))
+        _light_cache.clear()   # one forest at a time: the light of 128 trees is large
+        _light_cache[key] = (forest.light, forest.light_off, forest.light_seconds, forest.light_samples)
+    else:
+        forest.light, forest.light_off = _light_cache[key][:2]
+    return forest
+
+
+def render(scene, settings: dict | None = None, progress=None) -> dict:
+    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W) camera depth."""
+    s = _settings(settings)
+    t_start = time.perf_counter()
+    forest = prepare(scene, s)
+    t_light = time.perf_counter() - t_start
+    cam = scene.camera
+    W, H = cam.width, cam.height
+    rgb = np.zeros((H, W, 3), np.float32)
+    alpha = np.zeros((H, W), np.float32)
+    depth = np.zeros((H, W), np.float32)
+    samples = np.zeros(H, np.int64)
+    tris, tri_mesh, mesh_color = _meshes(scene)
+    t0 = time.perf_counter()
+    for r0 in range(0, H, ROWS_PER_CHUNK):
+        r1 = min(H, r0 + ROWS_PER_CHUNK)
+        render_volume(
+            cam.to_world, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset, cam.v_offset,
+            cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
+            s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), float(s["min_transmittance"]),
+            forest.density, forest.color, forest.light, forest.proto_off, forest.proto_npts,
+            forest.proto_dims, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
+            forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
+            forest.light_off, *forest.bvh, tris, tri_mesh, mesh_color,
+            np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
+            np.asarray(scene.sky, np.float64), rgb[r0:r1], alpha[r0:r1], depth[r0:r1], samples[r0:r1])
+        if progress is not None:
+            progress(r1 / H)
+    t_render = time.perf_counter() - t0
+    return {"color": rgb, "alpha": alpha, "depth": depth,
+            "stats": {"light_seconds": t_light, "render_seconds": t_render,
+                      "samples": int(samples.sum()), "light_samples": _light_cache and next(iter(_light_cache.values()))[3] or 0,
+                      "step": s["step"] * forest.min_spacing}}
+
+
+def _meshes(scene):
+    if not scene.meshes:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
+    tris = np.concatenate([m.triangles for m in scene.meshes])
+    owner = np.concatenate([np.full(len(m.triangles), i, np.int64) for i, m in enumerate(scene.meshes)])
+    colors = np.array([m.color for m in scene.meshes], np.float64)
+    return np.ascontiguousarray(tris), owner, colors
