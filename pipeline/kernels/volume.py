@@ -3,8 +3,11 @@
 Model: emission-absorption with single scattering of a fixed sun plus sky
 light, integrated per segment exactly for piecewise-constant extinction:
 
-    L = sum_k T_k (1 - exp(-sigma_k dt)) * S_k / sigma_k  +  T_end * L_background
-    S_k = sum_j sigma_j c_j (phi_j I_sun Ts_j + I_sky Vs_j)   (j: trees at the sample)
+    L = sum_k T_k (1 - exp(-tau_k)) * S_k / tau_k  +  T_end * L_background
+    tau_k = sum_j sigma_j len_j,   S_k = sum_j sigma_j len_j c_j (phi_j I_sun Ts_j + I_sky Vs_j)
+
+(k: segments of length dt along the ray; j: trees overlapping segment k, each
+sampled at the midpoint of its own overlap len_j, so box edges are exact)
 
 sigma_j = gamma_j * rho_j * |d_local| (extinction per world unit along the ray),
 Ts and Vs the transmittance towards the sun and towards the zenith, precomputed
@@ -326,35 +329,40 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                     T = 1.0
                     lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
                     k = 0
+                    half = 0.5 * dt
                     while nh > 0:
                         t = tstart + (k + 0.5) * dt
-                        if t >= tstop or T < min_transmittance:
+                        if t - half >= tstop or T < min_transmittance:
                             break
-                        sig, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
+                        # each tree's share of the segment [t - dt/2, t + dt/2] is
+                        # integrated exactly by the midpoint rule on its own overlap
+                        tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
                         all_empty = True
                         next_t = tstop
                         for h in range(nh):
-                            if t < ht0[h]:
-                                next_t = min(next_t, ht0[h])
+                            a0 = max(t - half, ht0[h])
+                            a1 = min(t + half, ht1[h])
+                            if a1 <= a0:
+                                if ht0[h] > t:
+                                    next_t = min(next_t, ht0[h])
                                 continue
-                            if t >= ht1[h]:
-                                continue
+                            tm = 0.5 * (a0 + a1)
                             inst = hinst[h]
                             p = inst_proto[inst]
-                            x = hg[h, 0] + t * hg[h, 3]
-                            y = hg[h, 1] + t * hg[h, 4]
-                            z = hg[h, 2] + t * hg[h, 5]
+                            x = hg[h, 0] + tm * hg[h, 3]
+                            y = hg[h, 1] + tm * hg[h, 4]
+                            z = hg[h, 2] + tm * hg[h, 5]
                             nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
                             if skip and block_empty(occ, occ_off[p], occ_dims[p, 0], occ_dims[p, 1],
                                                     occ_dims[p, 2], x, y, z):
-                                next_t = min(next_t, t + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5]))
+                                next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5]))
                                 continue
                             all_empty = False
                             rho = trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
                             samples += 1
                             if rho <= 0.0:
                                 continue
-                            sj = gamma[p] * rho * hg[h, 6]
+                            tj = gamma[p] * rho * hg[h, 6] * (a1 - a0)
                             npts = proto_npts[p]
                             co = proto_off[p] * 3
                             cr = trilinear(color, co, nx, ny, nz, x, y, z)
@@ -363,19 +371,19 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                             ts = trilinear(light, light_off[inst], nx, ny, nz, x, y, z)
                             vs = trilinear(light, light_off[inst] + npts, nx, ny, nz, x, y, z)
                             ph = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
-                            s_r += sj * cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs)
-                            s_g += sj * cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs)
-                            s_b += sj * cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs)
-                            sig += sj
+                            s_r += tj * cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs)
+                            s_g += tj * cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs)
+                            s_b += tj * cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs)
+                            tau += tj
                         if all_empty:
                             if skip:
-                                k = max(k + 1, int(math.ceil((next_t - tstart) / dt - 0.5)))
+                                k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
                             else:
                                 k += 1
                             continue
-                        if sig > 0.0:
-                            a = 1.0 - math.exp(-sig * dt)
-                            w = T * a / sig
+                        if tau > 0.0:
+                            a = 1.0 - math.exp(-tau)
+                            w = T * a / tau
                             lr += w * s_r
                             lg += w * s_g
                             lb += w * s_b

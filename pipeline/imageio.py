@@ -1,0 +1,110 @@
+"""Frame output: EXR through OpenImageIO (named channels, metadata in the
+header) and a PNG preview, each written under a temporary name and renamed."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
+
+
+def _tmp_beside(path: Path) -> Path:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write output: {exc.strerror}") from exc
+    os.close(fd)
+    return Path(tmp)
+
+
+def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None) -> Path:
+    """Write the AOVs named in vars_ as one half/float EXR with channels R G B A Z."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    planes, names = [], []
+    for var in vars_:
+        if var not in CHANNELS:
+            raise InputError(f"render var {var!r} is not one Sylva makes; known: {', '.join(CHANNELS)}")
+        data = np.asarray(aovs[var], np.float32)
+        planes.append(data.reshape(data.shape[0], data.shape[1], -1))
+        names.extend(CHANNELS[var])
+    pixels = np.ascontiguousarray(np.concatenate(planes, axis=2))
+    h, w, n = pixels.shape
+    spec = oiio.ImageSpec(w, h, n, oiio.FLOAT)
+    spec.channelnames = tuple(names)
+    if "A" in names:
+        spec.alpha_channel = names.index("A")
+    if "Z" in names:
+        spec.z_channel = names.index("Z")
+    spec.attribute("compression", "zips")
+    for key, value in (metadata or {}).items():
+        spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
+    tmp = _tmp_beside(path)
+    try:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
+        ok = out.write_image(pixels)
+        out.close()
+        if not ok:
+            raise InputError(f"{path}: writing failed: {oiio.geterror()}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_exr(path) -> tuple[dict, dict]:
+    """(channels by name as (H, W) float32, header attributes) of an EXR."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: cannot read image: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(oiio.FLOAT)
+    finally:
+        inp.close()
+    if pixels is None:
+        raise InputError(f"{path}: truncated or corrupt image")
+    chans = {name: pixels[:, :, i] for i, name in enumerate(spec.channelnames)}
+    attrs = {a.name: a.value for a in spec.extra_attribs}
+    return chans, attrs
+
+
+def to_display(rgb: np.ndarray) -> np.ndarray:
+    """Linear radiance -> 8-bit sRGB (clipped), for previews."""
+    x = np.clip(np.nan_to_num(rgb, nan=0.0), 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return (srgb * 255 + 0.5).astype(np.uint8)
+
+
+def write_png(path, rgb: np.ndarray) -> Path:
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    pixels = np.ascontiguousarray(to_display(rgb))
+    tmp = _tmp_beside(path)
+    try:
+        out = oiio.ImageOutput.create(str(tmp))
+        spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, oiio.UINT8)
+        if out is None or not out.open(str(tmp), spec) or not out.write_image(pixels):
+            raise InputError(f"{path}: cannot write preview: {oiio.geterror()}")
+        out.close()
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

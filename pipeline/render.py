@@ -1,0 +1,95 @@
+"""`sylva render`: frames of a stage through a render delegate into EXR products.
+
+husk/usdrecord-style: the UsdRenderSettings (resolution, camera, products and
+their vars) drive the render; --res, --camera and -o override them. Each
+product is written as EXR (R G B A Z, with method, settings and timings in the
+header) plus a PNG preview beside it. Progress is a bar on a terminal and
+`ALF_PROGRESS n%` lines otherwise (farm managers parse those).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from . import framespec, imageio, registry, scene_index
+from .errors import InputError
+
+METHODS = {"volume": "volume"}
+
+
+class Progress:
+    def __init__(self, total: int, label: str, quiet: bool = False):
+        self.total, self.label, self.quiet = total, label, quiet
+        self.last_pct = -1
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=100, desc=label, unit="%", leave=True, file=sys.stderr)
+
+    def __call__(self, done_units: float) -> None:
+        pct = int(100 * done_units / max(self.total, 1))
+        if pct <= self.last_pct:
+            return
+        if self.bar is not None:
+            self.bar.update(pct - max(self.last_pct, 0))
+        elif not self.quiet:
+            print(f"ALF_PROGRESS {pct}%", file=sys.stderr, flush=True)
+        self.last_pct = pct
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _output_pattern(args, scene) -> tuple[str, tuple[str, ...]]:
+    vars_ = ("color", "alpha", "depth")
+    if scene.products:
+        vars_ = tuple(v for v in scene.products[0].vars if v in imageio.CHANNELS) or vars_
+    pattern = args.output or (scene.products[0].name if scene.products else "render/frame.####.exr")
+    return pattern, vars_
+
+
+def run(args) -> int:
+    method = args.method or "volume"
+    if method == "auto":
+        raise InputError("--method auto is not available yet: it needs the impostor path and its "
+                         "error model; use --method volume")
+    delegate = registry.load(method, "delegate")
+    stage = scene_index.open_stage(args.stage)
+    if args.frames:
+        frames = framespec.parse_frames(args.frames)
+    else:
+        frames = [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
+    if args.res is not None and (args.res[0] <= 0 or args.res[1] <= 0):
+        raise InputError(f"--res {args.res[0]} {args.res[1]}: must be positive")
+    if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
+        raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
+    progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
+    written = []
+    try:
+        for n, frame in enumerate(frames):
+            t0 = time.perf_counter()
+            scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
+                                           settings=args.settings)
+            t_scene = time.perf_counter() - t0
+            aovs = delegate.render(scene, {}, lambda f, n=n: progress(n + f))
+            pattern, vars_ = _output_pattern(args, scene)
+            path = Path(framespec.expand(pattern, frame))
+            stats = aovs.get("stats", {})
+            meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
+                    "camera": scene.camera.path, "settings": scene.settings_path,
+                    "resolution": f"{scene.camera.width}x{scene.camera.height}",
+                    "timings": {"scene_seconds": round(t_scene, 4),
+                                **{k: round(v, 4) for k, v in stats.items() if k.endswith("seconds")}},
+                    "samples": int(stats.get("samples", 0))}
+            imageio.write_exr(path, aovs, vars_, meta)
+            imageio.write_png(path.with_suffix(".png"), aovs["color"])
+            written.append(path)
+    finally:
+        progress.close()
+    for path in written:
+        print(path)
+    return 0
