@@ -146,3 +146,14 @@ def test_shadow_falls_where_the_sun_says_and_shadowed_tree_is_darker(tmp_path):
     lit_cube = forest.light[forest.light_off[0]:forest.light_off[0] + n0].reshape(dims)
     shaded_cube = forest.light[forest.light_off[1]:forest.light_off[1] + n0].reshape(dims)
     assert shaded_cube[2:7, 2:7, 6].mean() < 0.2 * lit_cube[2:7, 2:7, 6].mean()
+
+
+@pytest.mark.slow
+def test_sample_forest_frame_is_converged_in_the_step():
+    from conftest import SAMPLES
+
+    scene = scene_index.read_scene(scene_index.open_stage(SAMPLES / "forest.usda"), 55, resolution=(320, 180))
+    a = volume.render(scene, {"step": 0.5})["color"]
+    b = volume.render(scene, {"step": 0.25})["color"]
+    rel_rmse = np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2))
+    assert rel_rmse < 0.005, rel_rmse

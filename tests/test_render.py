@@ -1,0 +1,85 @@
+"""`sylva render` as a user runs it: EXR products with metadata, previews,
+overrides, and clear failures that leave no partial output."""
+import os
+
+import numpy as np
+import pytest
+
+from sylva import imageio
+from conftest import SAMPLES, run_sylva
+
+
+def test_render_writes_exr_with_channels_metadata_and_preview(tmp_path):
+    out = tmp_path / "frames" / "t.####.exr"
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "--method", "volume", "--frames", "1,13",
+                     "--res", "64", "48", "-o", out, check=0)
+    assert "ALF_PROGRESS 100%" in proc.stderr   # not a terminal: farm progress lines
+    for f in (1, 13):
+        exr = tmp_path / "frames" / f"t.{f:04d}.exr"
+        assert str(exr) in proc.stdout and exr.with_suffix(".png").is_file()
+        chans, attrs = imageio.read_exr(exr)
+        assert list(chans) == ["R", "G", "B", "A", "Z"] and chans["R"].shape == (48, 64)
+        assert attrs["sylva:method"] == "volume" and attrs["sylva:frame"] == float(f)
+        assert attrs["sylva:camera"] == "/Cameras/orbit" and "render_seconds" in attrs["sylva:timings"]
+        a = chans["A"]
+        assert 0.0 <= a.min() and a.max() <= 1.0 and np.isfinite(chans["R"]).all()
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == [
+        "t.0001.exr", "t.0001.png", "t.0013.exr", "t.0013.png"]
+
+
+def test_frames_differ_as_the_camera_moves(tmp_path):
+    run_sylva("render", SAMPLES / "single_tree.usda", "--frames", "1,13", "--res", "48", "48",
+              "-o", tmp_path / "f.$F4.exr", "-q", check=0)
+    a = imageio.read_exr(tmp_path / "f.0001.exr")[0]["G"]
+    b = imageio.read_exr(tmp_path / "f.0013.exr")[0]["G"]
+    assert np.abs(a - b).mean() > 1e-3
+
+
+def test_default_output_follows_the_render_product(tmp_path):
+    run_sylva("render", SAMPLES / "single_tree.usda", "--res", "32", "32", "-q", cwd=tmp_path, check=0)
+    assert (tmp_path / "render" / "single_tree.0001.exr").is_file()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--frames", "1:x"], "bad frame spec"),
+    (["--camera", "/Nope"], "/Nope: camera prim not found"),
+    (["--method", "auto"], "--method auto is not available yet"),
+    (["--method", "raytrace"], "unknown delegate plugin 'raytrace'; known: volume"),
+    (["--res", "0", "10"], "must be positive"),
+    (["--frames", "1,2", "-o", "single.exr"], "need #### or $F4"),
+])
+def test_bad_input_exits_2_with_a_message_and_no_output(tmp_path, args, message):
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "-q", *args, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not any(tmp_path.rglob("*.exr"))
+
+
+def test_unwritable_output_exits_2_and_leaves_nothing(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    os.chmod(locked, 0o500)
+    try:
+        if os.access(locked, os.W_OK):
+            pytest.skip("running as a user who can write anywhere; use a path under a file instead")
+        target = locked / "f.####.exr"
+    finally:
+        pass
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "--res", "16", "16", "-q", "-o", target)
+    os.chmod(locked, 0o700)
+    assert proc.returncode == 2 and "cannot write output" in proc.stderr
+    assert list(locked.iterdir()) == []
+
+
+def test_output_under_a_file_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "blocker"
+    blocker.write_text("not a folder")
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "--res", "16", "16", "-q",
+                     "-o", blocker / "f.####.exr")
+    assert proc.returncode == 2 and "cannot write output" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_stage_without_camera_is_an_input_error(tmp_path):
+    (tmp_path / "empty.usda").write_text("#usda 1.0\n")
+    proc = run_sylva("render", tmp_path / "empty.usda", "-q")
+    assert proc.returncode == 2 and "no camera on the stage" in proc.stderr
