@@ -35,8 +35,8 @@ def _frame_options() -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sylva", description=__doc__.split("\n")[0] + " Sylva: "
-                                     "volumetric forests in USD pipelines.")
+    parser = argparse.ArgumentParser(prog="sylva", description="Sylva: volumetric forests in USD "
+                                     "pipelines, rendered by multi-projection 3D textures.")
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"sylva {__version__}")
