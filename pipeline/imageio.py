@@ -24,6 +24,27 @@ def _tmp_beside(path: Path) -> Path:
     return Path(tmp)
 
 
+def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
+    """Write pixels with spec under a temporary name beside path, then rename."""
+    import OpenImageIO as oiio
+
+    tmp = _tmp_beside(path)
+    try:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
+        ok = out.write_image(pixels)
+        out.close()
+        if not ok:
+            raise InputError(f"{path}: writing failed: {oiio.geterror()}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
 def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None) -> Path:
     """Write the AOVs named in vars_ as one half/float EXR with channels R G B A Z."""
     import OpenImageIO as oiio
@@ -47,21 +68,7 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
     spec.attribute("compression", "zips")
     for key, value in (metadata or {}).items():
         spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
-    tmp = _tmp_beside(path)
-    try:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
-        ok = out.write_image(pixels)
-        out.close()
-        if not ok:
-            raise InputError(f"{path}: writing failed: {oiio.geterror()}")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return _write_image(path, spec, pixels)
 
 
 def read_exr(path) -> tuple[dict, dict]:
@@ -95,16 +102,5 @@ def write_png(path, rgb: np.ndarray) -> Path:
 
     path = Path(path)
     pixels = np.ascontiguousarray(to_display(rgb))
-    tmp = _tmp_beside(path)
-    try:
-        out = oiio.ImageOutput.create(str(tmp))
-        spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, oiio.UINT8)
-        if out is None or not out.open(str(tmp), spec) or not out.write_image(pixels):
-            raise InputError(f"{path}: cannot write preview: {oiio.geterror()}")
-        out.close()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, oiio.UINT8)
+    return _write_image(path, spec, pixels)
