@@ -45,44 +45,45 @@ def build(lo: np.ndarray, hi: np.ndarray):
             np.asarray(count, np.int32), items)
 
 
-@numba.njit(**NJIT)
-def ray_box(ox, oy, oz, dx, dy, dz, lo, hi, tmin, tmax):
-    """Slab test of the ray o + t d against box [lo, hi]; returns (t0, t1), t0 > t1 if missed."""
-    t0, t1 = tmin, tmax
-    o = (ox, oy, oz)
-    d = (dx, dy, dz)
-    for a in range(3):
-        if abs(d[a]) < 1e-30:
-            if o[a] < lo[a] or o[a] > hi[a]:
-                return 1.0, 0.0
-            continue
-        inv = 1.0 / d[a]
-        ta = (lo[a] - o[a]) * inv
-        tb = (hi[a] - o[a]) * inv
-        if ta > tb:
-            ta, tb = tb, ta
-        if ta > t0:
-            t0 = ta
-        if tb < t1:
-            t1 = tb
-        if t0 > t1:
+@numba.njit(inline="always", **NJIT)
+def _slab(o, d, lo, hi, t0, t1):
+    if abs(d) < 1e-30:
+        if o < lo or o > hi:
             return 1.0, 0.0
-    return t0, t1
+        return t0, t1
+    inv = 1.0 / d
+    ta = (lo - o) * inv
+    tb = (hi - o) * inv
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@numba.njit(inline="always", **NJIT)
+def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
+    """Slab test of the ray o + t d against box [lo, hi]; returns (t0, t1), t0 > t1 if missed."""
+    t0, t1 = _slab(ox, dx, lox, hix, tmin, tmax)
+    if t0 > t1:
+        return t0, t1
+    t0, t1 = _slab(oy, dy, loy, hiy, t0, t1)
+    if t0 > t1:
+        return t0, t1
+    return _slab(oz, dz, loz, hiz, t0, t1)
 
 
 @numba.njit(**NJIT)
 def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right, start, count,
-               items, out):
-    """Write into `out` the items whose box the ray meets in [tmin, tmax]; return how many."""
-    stack = np.empty(STACK, np.int32)
-    sp = 0
+               items, out, stack):
+    """Write into `out` the items whose box the ray meets in [tmin, tmax]; return how many.
+    `stack` is scratch space of STACK int32 (allocated once per thread by the caller)."""
     stack[0] = 0
     sp = 1
     found = 0
     while sp > 0:
         sp -= 1
         nd = stack[sp]
-        t0, t1 = ray_box(ox, oy, oz, dx, dy, dz, node_lo[nd], node_hi[nd], tmin, tmax)
+        t0, t1 = ray_box(ox, oy, oz, dx, dy, dz, node_lo[nd, 0], node_lo[nd, 1], node_lo[nd, 2],
+                         node_hi[nd, 0], node_hi[nd, 1], node_hi[nd, 2], tmin, tmax)
         if t0 > t1:
             continue
         if count[nd] > 0:

@@ -29,7 +29,7 @@ import numpy as np
 from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
-from .bvh import candidates, ray_box
+from .bvh import STACK, candidates, ray_box
 
 BLOCK = 4
 MAX_HITS = 64
@@ -96,14 +96,14 @@ def local_ray(w2l, inst, ox, oy, oz, dx, dy, dz):
 def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
                   density, proto_off, proto_dims, origin, inv_spacing, gamma,
                   occ, occ_off, occ_dims, inst_proto, w2l,
-                  node_lo, node_hi, left, right, start, count, items, hits):
+                  node_lo, node_hi, left, right, start, count, items, hits, stack):
     """Optical depth along o + t d, t in [0, tmax], through every tree instance.
 
     Each instance's interval is cut into equal segments of at most dt (world
     units) and sampled at their midpoints. Returns (tau, samples taken).
     """
     n = candidates(ox, oy, oz, dx, dy, dz, 0.0, tmax, node_lo, node_hi, left, right, start,
-                   count, items, hits)
+                   count, items, hits, stack)
     tau = 0.0
     samples = 0
     for h in range(n):
@@ -115,9 +115,8 @@ def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
         # local box in grid coordinates: [0, n-1]
         gx0, gy0, gz0 = (lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz
         gdx, gdy, gdz = ldx * isx, ldy * isy, ldz * isz
-        lo = np.zeros(3)
-        hi = np.array([nx - 1.0, ny - 1.0, nz - 1.0])
-        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, lo, hi, 0.0, tmax)
+        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, 0.0, 0.0, 0.0, nx - 1.0, ny - 1.0, nz - 1.0,
+                         0.0, tmax)
         if t0 >= t1:
             continue
         dlen = math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz)
@@ -158,6 +157,7 @@ def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, lig
         p = inst_proto[i]
         ny, nz = proto_dims[p, 1], proto_dims[p, 2]
         hits = np.empty(MAX_HITS, np.int32)
+        stack = np.empty(STACK, np.int32)
         m = l2w[i]
         for q in range(needed_count[p]):
             flat = points_needed[needed_off[p] + q]
@@ -178,7 +178,7 @@ def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, lig
                 tau, ns = optical_depth(wx, wy, wz, dx, dy, dz, 1e30, light_dt, skip, density,
                                         proto_off, proto_dims, origin, inv_spacing, gamma, occ,
                                         occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi,
-                                        left, right, start, count, items, hits)
+                                        left, right, start, count, items, hits, stack)
                 out[light_off[i] + c * proto_npts[p] + flat] = math.exp(-tau)
                 total[i] += ns
     return total.sum()
@@ -224,7 +224,7 @@ def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
 def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, light_dt, skip,
                   density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
                   occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                  hits, tris, out):
+                  hits, stack, tris, out):
     """Lambert surface lit by the sun (shadowed by trees and meshes) and the sky
     (seen through the trees straight up). Writes rgb into out; returns samples."""
     eps = 1e-4
@@ -238,7 +238,7 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
             tau, ns = optical_depth(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt,
                                     skip, density, proto_off, proto_dims, origin, inv_spacing, gamma,
                                     occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left,
-                                    right, start, count, items, hits)
+                                    right, start, count, items, hits, stack)
             samples += ns
             t_sun = math.exp(-tau)
     th, hit = intersect_meshes(ox, oy, oz, 0.0, 0.0, 1.0, eps, 1e30, tris)
@@ -247,7 +247,7 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
         tau, ns = optical_depth(ox, oy, oz, 0.0, 0.0, 1.0, 1e30, light_dt, skip, density, proto_off,
                                 proto_dims, origin, inv_spacing, gamma, occ, occ_off, occ_dims,
                                 inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                                hits)
+                                hits, stack)
         samples += ns
         v_sky = math.exp(-tau)
     for c in range(3):
@@ -276,6 +276,7 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
     for r in prange(rgb.shape[0]):
         row = row0 + r
         hits = np.empty(MAX_HITS, np.int32)
+        stack = np.empty(STACK, np.int32)
         hinst = np.empty(MAX_HITS, np.int32)
         ht0 = np.empty(MAX_HITS)
         ht1 = np.empty(MAX_HITS)
@@ -302,7 +303,7 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                     t_near, t_far = near / cos_f, far / cos_f
                     t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
                     n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, node_lo, node_hi, left,
-                                   right, start, count, items, hits)
+                                   right, start, count, items, hits, stack)
                     nh = 0
                     tstart, tstop = 1e30, -1e30
                     for h in range(n):
@@ -313,9 +314,8 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                         g0y = (loy - origin[p, 1]) * inv_spacing[p, 1]
                         g0z = (loz - origin[p, 2]) * inv_spacing[p, 2]
                         gdx, gdy, gdz = ldx * inv_spacing[p, 0], ldy * inv_spacing[p, 1], ldz * inv_spacing[p, 2]
-                        lo = np.zeros(3)
-                        hi = np.array([proto_dims[p, 0] - 1.0, proto_dims[p, 1] - 1.0, proto_dims[p, 2] - 1.0])
-                        t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, lo, hi, t_near, t_surf)
+                        t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, 0.0, 0.0, 0.0, proto_dims[p, 0] - 1.0,
+                                         proto_dims[p, 1] - 1.0, proto_dims[p, 2] - 1.0, t_near, t_surf)
                         if t0 >= t1:
                             continue
                         hinst[nh] = inst
@@ -405,7 +405,7 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                             mesh_color[tri_mesh[tri]], sun_dir, sun_rad, sky_rad, light_dt, skip,
                             density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
                             occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count,
-                            items, hits, tris, surf)
+                            items, hits, stack, tris, surf)
                         lr += T * surf[0]
                         lg += T * surf[1]
                         lb += T * surf[2]
