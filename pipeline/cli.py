@@ -59,6 +59,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write a USD component asset per tree (<name>/<name>.usda)")
     t.set_defaults(func=cmd_trees)
 
+    b = sub.add_parser("bake", parents=[_frame_options()],
+                       help="bake fixed-direction and shadow textures for what the camera path needs")
+    b.add_argument("--explain", action="store_true", help="print the demand per prototype; bake nothing")
+    b.add_argument("--force", action="store_true", help="re-bake even when the cache is current")
+    b.add_argument("--asset", nargs="+", metavar="NAME", help="bake only these tree assets (farm tasks)")
+    b.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the stage)")
+    b.add_argument("--azimuth-step", type=float, help="override the forest's azimuth step (degrees)")
+    b.add_argument("--elevation-step", type=float, help="override the forest's elevation step (degrees)")
+    b.add_argument("--max-resolution", type=int, default=256, help="largest tile size (default 256)")
+    b.set_defaults(func=cmd_bake)
+
     pl = sub.add_parser("plugins", help="print the plugin registry")
     pl.set_defaults(func=cmd_plugins)
 
@@ -98,6 +109,17 @@ def cmd_trees(args) -> int:
             path = fields.write_fields(args.out / f"{name}.{args.format}", trees.generate(spec),
                                        spec.origin, (spec.spacing,) * 3)
         print(path)
+    return 0
+
+
+def cmd_bake(args) -> int:
+    from . import bake
+
+    if args.output:
+        raise InputError("bake writes under --bake-dir, not -o")
+    bake.bake(args.stage, args.frames, assets=args.asset, bake_dir=args.bake_dir, force=args.force,
+              explain=args.explain, camera=args.camera, resolution=args.res, settings=args.settings,
+              az_step=args.azimuth_step, el_step=args.elevation_step, max_resolution=args.max_resolution)
     return 0
 
 

@@ -45,8 +45,9 @@ def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
     return path
 
 
-def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None) -> Path:
-    """Write the AOVs named in vars_ as one half/float EXR with channels R G B A Z."""
+def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None,
+              half: bool = False) -> Path:
+    """Write the AOVs named in vars_ as one EXR with channels R G B A Z (float, or half)."""
     import OpenImageIO as oiio
 
     path = Path(path)
@@ -59,7 +60,7 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
         names.extend(CHANNELS[var])
     pixels = np.ascontiguousarray(np.concatenate(planes, axis=2))
     h, w, n = pixels.shape
-    spec = oiio.ImageSpec(w, h, n, oiio.FLOAT)
+    spec = oiio.ImageSpec(w, h, n, oiio.HALF if half else oiio.FLOAT)
     spec.channelnames = tuple(names)
     if "A" in names:
         spec.alpha_channel = names.index("A")

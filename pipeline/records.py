@@ -25,6 +25,18 @@ class TreeGrids:
     shading: str
     anisotropy: float
     source: tuple[str, ...]      # the field files read
+    root: str = ""               # prototype root prim (the asset's prim), "" for loose volumes
+    asset: str = ""              # asset name (assetInfo), names its bake files
+
+    @property
+    def local_box(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.asarray(self.origin, np.float64)
+        return lo, lo + (np.asarray(self.density.shape) - 1) * np.asarray(self.spacing, np.float64)
+
+    @property
+    def bounding_sphere(self) -> tuple[np.ndarray, float]:
+        lo, hi = self.local_box
+        return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
 
 
 @dataclass(frozen=True)
@@ -94,4 +106,5 @@ class Scene:
     products: tuple[RenderProduct, ...] = ()
     settings_path: str = ""
     method: str = "impostor"
+    forest: dict = field(default_factory=dict)    # SylvaForestAPI settings, by short name
     unused: tuple[str, ...] = field(default=())   # authored settings Sylva ignored

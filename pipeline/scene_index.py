@@ -6,6 +6,7 @@ Nothing downstream of this module imports pxr. Field files are loaded once per
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -245,11 +246,14 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     meshes, protos, proto_index = [], [], {}
     inst_proto, inst_xf, inst_paths = [], [], []
 
-    def prototype(vol_prim):
+    def prototype(vol_prim, root=None):
         key = str(vol_prim.GetPath())
         if key not in proto_index:
             proto_index[key] = len(protos)
-            protos.append(read_tree_grids(vol_prim, tc))
+            grids = read_tree_grids(vol_prim, tc)
+            model = root if root is not None else _enclosing_model(vol_prim)
+            name = (Usd.ModelAPI(model).GetAssetName() or model.GetName()) if model else vol_prim.GetName()
+            protos.append(replace(grids, root=str(model.GetPath()) if model else key, asset=str(name)))
         return proto_index[key]
 
     it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
@@ -279,7 +283,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",
-                         method=_forest_method(stage))
+                         method=_forest_method(stage), forest=_forest_settings(stage))
 
 
 def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
@@ -296,7 +300,7 @@ def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
             per_proto.append([])
             continue
         root_inv = np.linalg.inv(_matrix(xf_cache.GetLocalToWorldTransform(root)))
-        per_proto.append([(prototype(v), root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(v)))
+        per_proto.append([(prototype(v, root), root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(v)))
                           for v in vols])
     indices = inst.GetProtoIndicesAttr().Get(tc) or []
     bad = [i for i in indices if not 0 <= i < len(targets)]
@@ -313,6 +317,17 @@ def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
             inst_proto.append(proto)
             inst_xf.append(inst_m @ rel)
             inst_paths.append(f"{prim.GetPath()}[{i}]")
+
+
+def _enclosing_model(prim):
+    """The nearest ancestor-or-self with a kind (the tree's asset root), else None."""
+    from pxr import Usd
+
+    while prim and not prim.IsPseudoRoot():
+        if Usd.ModelAPI(prim).GetKind():
+            return prim
+        prim = prim.GetParent()
+    return None
 
 
 def _products(stage, settings_prim):
@@ -336,8 +351,47 @@ def _products(stage, settings_prim):
     return tuple(out)
 
 
+def _forest_settings(stage) -> dict:
+    """SylvaForestAPI values of the first forest (short names), with the schema's fallbacks."""
+    for prim in stage.Traverse():
+        if prim.HasAPI("SylvaForestAPI"):
+            return {name.split(":")[-1]: prim.GetAttribute(name).Get()
+                    for name in prim.GetPropertyNames() if name.startswith("sylva:forest:")}
+    return {}
+
+
 def _forest_method(stage) -> str:
     for prim in stage.Traverse():
         if prim.HasAPI("SylvaForestAPI"):
             return str(prim.GetAttribute("sylva:forest:method").Get() or "impostor")
     return "impostor"
+
+
+def read_cameras(stage, frames, *, camera: str | None = None, resolution=None, settings: str | None = None):
+    """Only the camera record at each frame (for demand analysis over a frame range)."""
+    from pxr import Usd
+
+    settings_prim = render_settings_prim(stage, settings)
+    return [_camera(stage, Usd.TimeCode(f), camera, settings_prim, resolution) for f in frames]
+
+
+def camera_sample_times(stage, frames, camera_path: str | None = None, settings: str | None = None):
+    """The frames plus every authored transform sample of the camera between them."""
+    from pxr import UsdGeom
+
+    lo, hi = min(frames), max(frames)
+    settings_prim = render_settings_prim(stage, settings)
+    cam = _camera(stage, _tc(lo), camera_path, settings_prim, None)
+    times = set(float(f) for f in frames)
+    prim = stage.GetPrimAtPath(cam.path)
+    while prim and not prim.IsPseudoRoot():
+        for op in UsdGeom.Xformable(prim).GetOrderedXformOps() if UsdGeom.Xformable(prim) else []:
+            times.update(t for t in op.GetTimeSamples() if lo <= t <= hi)
+        prim = prim.GetParent()
+    return sorted(times)
+
+
+def _tc(t):
+    from pxr import Usd
+
+    return Usd.TimeCode(t)

@@ -58,7 +58,7 @@ def forest_instances():
             x = (i - (nx - 1) / 2) * SPACING + rng.uniform(-1.5, 1.5)
             y = (j - (ny - 1) / 2) * SPACING + rng.uniform(-1.5, 1.5)
             positions.append((round(x, 3), round(y, 3), 0.0))
-            rotations.append(round(float(rng.uniform(0, 360)), 2))
+            rotations.append(round(float(rng.uniform(-12, 12)), 2))   # small jitter: one sun per bake
             scales.append(round(float(rng.uniform(0.85, 1.15)), 3))
             protos.append(int(rng.integers(0, len(trees.SAMPLE_NAMES))))
     return positions, rotations, scales, protos

@@ -33,6 +33,7 @@ from .bvh import STACK, candidates, ray_box
 
 BLOCK = 4
 MAX_HITS = 64
+MAX_STEPS = 16384
 
 
 @numba.njit(inline="always", **NJIT)
@@ -256,12 +257,12 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
 
 
 @numba.njit(**NJIT_PARALLEL)
-def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, width, height, row0, ss,
-                  dt, light_dt, skip, min_transmittance,
+def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
+                  row0, ss, dt, light_dt, skip, min_transmittance, depth_mode, depth_origin,
                   density, color, light, proto_off, proto_npts, proto_dims, origin, inv_spacing,
                   gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off,
                   node_lo, node_hi, left, right, start, count, items,
-                  tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
+                  tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                   rgb, alpha, depth, row_samples):
     """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into rgb
     (rows, W, 3), alpha and camera depth (rows, W).
@@ -269,8 +270,16 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
     Camera rays through ss x ss sub-pixel centres; every tree along a ray is
     marched together at world step dt so overlapping instances composite
     correctly. Empty occupancy blocks are skipped (skip=True) and a ray stops
-    once its transmittance falls below min_transmittance. Depth is the
-    opacity-weighted mean camera depth (+inf where nothing is hit).
+    once its transmittance falls below min_transmittance.
+
+    ortho=False: a perspective camera (focal length and apertures in one unit).
+    ortho=True: parallel rays along the camera's -Z from a window h_ap x v_ap
+    world units wide (the bake's fixed-direction views).
+    depth_mode 0: the opacity-weighted mean camera depth (+inf where nothing is
+    hit). depth_mode 1 (PAPER.md 3.1): the distance along the ray at which the
+    opacity reaches half of the pixel's final opacity, minus depth_origin
+    (0 where the pixel stays empty); volumes only, meshes ignored.
+    Escaping rays see bg_rad; sky_rad lights the volumes and surfaces.
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for r in prange(rgb.shape[0]):
@@ -282,6 +291,9 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
         ht1 = np.empty(MAX_HITS)
         hg = np.empty((MAX_HITS, 7))
         surf = np.empty(3)
+        seg_t = np.empty(MAX_STEPS)
+        seg_T = np.empty(MAX_STEPS)
+        seg_tau = np.empty(MAX_STEPS)
         samples = 0
         for colx in range(width):
             acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -291,13 +303,19 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                     v = (row + (sy + 0.5) / ss) / height
                     fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
                     fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
-                    cx, cy, cz = fx, fy, -focal
+                    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
+                    if ortho:
+                        ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
+                        oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
+                        oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
+                        cx, cy, cz = 0.0, 0.0, -1.0
+                    else:
+                        cx, cy, cz = fx, fy, -focal
                     dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
                     dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
                     dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
                     inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
                     dx, dy, dz = dx * inv, dy * inv, dz * inv
-                    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
                     cos_f = dx * fwdx + dy * fwdy + dz * fwdz
                     # clipping planes are camera depths; t is distance along the ray
                     t_near, t_far = near / cos_f, far / cos_f
@@ -329,6 +347,7 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                     T = 1.0
                     lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
                     k = 0
+                    nseg = 0
                     half = 0.5 * dt
                     while nh > 0:
                         t = tstart + (k + 0.5) * dt
@@ -389,8 +408,27 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                             lb += w * s_b
                             za += T * a * t * cos_f
                             zw += T * a
+                            if nseg < MAX_STEPS:
+                                seg_t[nseg] = t - half
+                                seg_T[nseg] = T
+                                seg_tau[nseg] = tau
+                                nseg += 1
                             T *= 1.0 - a
                         k += 1
+                    if depth_mode == 1:
+                        # opacity reaches half its final value inside the first segment
+                        # whose end transmittance is at or below T*; exponential in it
+                        target = 1.0 - 0.5 * (1.0 - T)
+                        zhalf = 0.0
+                        if T < 1.0:
+                            for q in range(nseg):
+                                t_after = seg_T[q] * math.exp(-seg_tau[q])
+                                if t_after <= target:
+                                    x = dt * math.log(seg_T[q] / target) / seg_tau[q]
+                                    zhalf = seg_t[q] + min(max(x, 0.0), dt) - depth_origin
+                                    break
+                        za, zw = zhalf, 1.0
+                        tri = -1
                     if tri >= 0:
                         ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
                         e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
@@ -413,9 +451,9 @@ def render_volume(cam_to_world, focal, h_ap, v_ap, h_off, v_off, near, far, widt
                         zw += T
                         acc_a += 1.0
                     else:
-                        lr += T * sky_rad[0]
-                        lg += T * sky_rad[1]
-                        lb += T * sky_rad[2]
+                        lr += T * bg_rad[0]
+                        lg += T * bg_rad[1]
+                        lb += T * bg_rad[2]
                         acc_a += 1.0 - T
                     acc_r += lr
                     acc_g += lg

@@ -87,15 +87,17 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     for r0 in range(0, H, ROWS_PER_CHUNK):
         r1 = min(H, r0 + ROWS_PER_CHUNK)
         render_volume(
-            cam.to_world, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset, cam.v_offset,
-            cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
+            cam.to_world, False, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
+            cam.v_offset, cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
             s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), float(s["min_transmittance"]),
+            0, 0.0,
             forest.density, forest.color, forest.light, forest.proto_off, forest.proto_npts,
             forest.proto_dims, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
             forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
             forest.light_off, *forest.bvh, tris, tri_mesh, mesh_color,
             np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
-            np.asarray(scene.sky, np.float64), rgb[r0:r1], alpha[r0:r1], depth[r0:r1], samples[r0:r1])
+            np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64),
+            rgb[r0:r1], alpha[r0:r1], depth[r0:r1], samples[r0:r1])
         if progress is not None:
             progress(r1 / H)
     t_render = time.perf_counter() - t0
@@ -103,6 +105,36 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
             "stats": {"light_seconds": t_light, "render_seconds": t_render,
                       "samples": int(samples.sum()), "light_samples": _light_cache and next(iter(_light_cache.values()))[3] or 0,
                       "step": s["step"] * forest.min_spacing}}
+
+
+def render_orthographic(scene, forest, to_world: np.ndarray, window: float, resolution: int,
+                        settings: dict | None = None, background=(0.0, 0.0, 0.0),
+                        depth_origin: float = 0.0) -> dict:
+    """Parallel-ray view of the scene's trees (no meshes) through a square window.
+
+    to_world: 4x4 whose columns are the window's right, up and back axes and its
+    centre; rays travel along -back. Depth is PAPER.md 3.1's: the distance
+    along the ray where the opacity reaches half of its final value, measured
+    from the window plane less depth_origin (0 where a pixel stays empty). Used by the bake, so a fixed-direction texture and
+    the reference share every kernel and the light.
+    """
+    s = _settings(settings)
+    rgb = np.zeros((resolution, resolution, 3), np.float32)
+    alpha = np.zeros((resolution, resolution), np.float32)
+    depth = np.zeros((resolution, resolution), np.float32)
+    samples = np.zeros(resolution, np.int64)
+    tris, tri_mesh, mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
+    render_volume(
+        np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
+        0.0, 1e30, resolution, resolution, 0, 1, s["step"] * forest.min_spacing,
+        s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), float(s["min_transmittance"]), 1, float(depth_origin),
+        forest.density, forest.color, forest.light, forest.proto_off, forest.proto_npts,
+        forest.proto_dims, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
+        forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
+        forest.light_off, *forest.bvh, tris, tri_mesh, mesh_color,
+        np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
+        np.asarray(scene.sky, np.float64), np.asarray(background, np.float64), rgb, alpha, depth, samples)
+    return {"color": rgb, "alpha": alpha, "depth": depth, "samples": int(samples.sum())}
 
 
 def _meshes(scene):

@@ -1,0 +1,106 @@
+"""`sylva bake`: bake every tree prototype a shot's camera path can see.
+
+    sylva bake STAGE [--frames SPEC] [--explain] [--force] [--asset NAME ...]
+                     [--bake-dir DIR] [--azimuth-step DEG] [--elevation-step DEG]
+
+Outputs go under the bake folder (default: bake/ beside the stage):
+<asset>/<asset>.atlas.exr, <asset>.shadow.exr, <asset>.bake.usda, and
+<stage>.bake.usda, a layer that references each bake layer at its prototype
+(sublayer it in the shot, or let `sylva render` do it). Idempotent: a bake
+whose content hash matches is left alone. Safe as concurrent farm tasks, one
+per asset (--asset): a lock per asset serialises bakes of the same asset.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+from contextlib import contextmanager
+from pathlib import Path
+
+from . import demand as demand_mod
+from . import framespec, registry, scene_index
+from .errors import InputError
+
+
+@contextmanager
+def _asset_lock(folder: Path, asset: str):
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / f".{asset}.lock", os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def frames_of(stage, spec: str | None) -> list[float]:
+    if spec:
+        return framespec.parse_frames(spec)
+    if stage.HasAuthoredTimeCodeRange():
+        return framespec.parse_frames(f"{stage.GetStartTimeCode():g}:{stage.GetEndTimeCode():g}")
+    return [1.0]
+
+
+def default_bake_dir(stage_path) -> Path:
+    return Path(stage_path).resolve().parent / "bake"
+
+
+def overlay_path(stage_path, bake_dir: Path) -> Path:
+    return Path(bake_dir) / f"{Path(stage_path).stem}.bake.usda"
+
+
+def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_step=None, el_step=None):
+    """(first-frame scene, grid, demands) for a frame range."""
+    scene = scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution, settings=settings)
+    grid = demand_mod.Grid(float(az_step or scene.forest.get("azimuthStep") or 30.0),
+                           float(el_step or scene.forest.get("elevationStep") or 30.0))
+    for step, name in ((grid.az_step, "azimuth"), (grid.el_step, "elevation")):
+        if not 0 < step <= 90 or abs(360.0 / grid.az_step - round(360.0 / grid.az_step)) > 1e-9 \
+                or abs(180.0 / grid.el_step - round(180.0 / grid.el_step)) > 1e-9:
+            raise InputError(f"{name} step {step}: must divide 360 (azimuth) and 180 (elevation), at most 90")
+    times = scene_index.camera_sample_times(stage, frames, camera, settings)
+    cameras = scene_index.read_cameras(stage, times, camera=camera, resolution=resolution, settings=settings)
+    lod = float(scene.forest.get("lodTarget") or 1.0)
+    demands = demand_mod.analyse(scene, cameras, grid, lod_target=lod)
+    return scene, grid, demands
+
+
+def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,
+         camera=None, resolution=None, settings=None, az_step=None, el_step=None, max_resolution=256,
+         out=print):
+    """Bake (or explain) the stage's prototypes; returns the bake results."""
+    stage = scene_index.open_stage(stage_path)
+    frames = frames_of(stage, frames_spec)
+    scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution,
+                                          settings=settings, az_step=az_step, el_step=el_step)
+    known = [d.asset for d in demands]
+    if assets:
+        missing = sorted(set(assets) - set(known))
+        if missing:
+            raise InputError(f"--asset {', '.join(missing)}: not a tree of this stage; known: {', '.join(known)}")
+        demands = [d for d in demands if d.asset in assets]
+    plugin = registry.load("bake", "stage")
+    bake_dir = Path(bake_dir) if bake_dir else default_bake_dir(stage_path)
+    context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=bake_dir, force=force,
+                                 max_resolution=int(max_resolution))
+    if explain:
+        out(f"{stage_path}: frames {frames[0]:g}-{frames[-1]:g}, grid {grid.az_step:g} x {grid.el_step:g} degrees, "
+            f"bake folder {bake_dir}")
+        out(demand_mod.describe(demands, grid, lambda d: plugin.resolution_for(context, d)))
+        return []
+    results = []
+    for d in demands:
+        with _asset_lock(bake_dir / d.asset, d.asset):
+            result = plugin.run(context, d)
+        results.append(result)
+        verb = f"baked ({result.reason})" if result.baked else "up to date"
+        out(f"{d.asset}: {verb}: {result.tiles} tiles of {result.resolution}^2, "
+            f"{result.atlas_bytes / 1e6:.2f} MB, {result.seconds:.2f} s -> {result.paths.atlas}")
+    from . import bakecache
+
+    # every prototype of the stage, whichever assets this task baked: concurrent
+    # per-asset tasks all write the same overlay
+    entries = [(g.root, f"./{g.asset}/{g.asset}.bake.usda") for g in scene.prototypes]
+    bakecache.write_overlay(overlay_path(stage_path, bake_dir), entries)
+    return results

@@ -1,0 +1,168 @@
+"""The bake cache: content hashes, bake layers, and the checks that decide
+whether a bake on disk can be trusted.
+
+A bake is trusted only when its bake layer records the content hash of the
+current inputs, the format version matches, and the atlas and shadow files hash
+to what the layer recorded. Files are written atlas, shadow, then layer, each
+under a temporary name and renamed, so a bake killed at any point leaves
+either the old trusted bake or one that the next run rejects.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FORMAT_VERSION = 1
+
+
+def sha256_bytes(*parts) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else np.ascontiguousarray(part).tobytes())
+    return h.hexdigest()
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, resolution, settings) -> dict[str, str]:
+    """A hash per input of one prototype's bake, by name."""
+    f64 = lambda *v: np.asarray(v, np.float64)  # noqa: E731
+    return {
+        "density": sha256_bytes(grids.density, f64(*grids.origin, *grids.spacing)),
+        "color": sha256_bytes(grids.color),
+        "gamma": sha256_bytes(f64(grids.gamma)),
+        "shading": sha256_bytes(grids.shading.encode(), f64(grids.anisotropy)),
+        "sun": sha256_bytes(np.round(f64(*sun_local), 9), f64(*sun_radiance), f64(*sky_radiance)),
+        "grid": sha256_bytes(f64(grid.az_step, grid.el_step)),
+        "cells": sha256_bytes(np.asarray(sorted(nodes), np.int64).reshape(-1, 2)),
+        "resolution": sha256_bytes(np.int64(resolution)),
+        "march": sha256_bytes(f64(settings["step"], settings["light_step"])),
+        "formatVersion": sha256_bytes(np.int64(FORMAT_VERSION)),
+    }
+
+
+def content_hash(hashes: dict[str, str]) -> str:
+    return sha256_bytes("".join(f"{k}={v};" for k, v in sorted(hashes.items())).encode())
+
+
+@dataclass(frozen=True)
+class BakePaths:
+    folder: Path
+    asset: str
+
+    @property
+    def atlas(self) -> Path:
+        return self.folder / f"{self.asset}.atlas.exr"
+
+    @property
+    def shadow(self) -> Path:
+        return self.folder / f"{self.asset}.shadow.exr"
+
+    @property
+    def layer(self) -> Path:
+        return self.folder / f"{self.asset}.bake.usda"
+
+
+def read_layer(paths: BakePaths) -> dict | None:
+    """What a bake layer records, or None if it is missing or unreadable."""
+    from pxr import Sdf
+
+    if not paths.layer.is_file():
+        return None
+    layer = Sdf.Layer.FindOrOpen(str(paths.layer))
+    if layer is None:
+        return None
+    layer.Reload()
+    prim = layer.GetPrimAtPath(f"/{paths.asset}")
+    if prim is None:
+        return None
+    attrs = {name: prim.attributes[name].default for name in prim.attributes.keys()}
+    return {"attrs": attrs, "data": dict(layer.customLayerData)}
+
+
+def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
+    """(True, '') if the bake on disk is current and intact, else (False, why)."""
+    record = read_layer(paths)
+    if record is None:
+        return False, "no bake layer"
+    attrs, data = record["attrs"], record["data"]
+    if attrs.get("sylva:bake:formatVersion") != FORMAT_VERSION:
+        return False, "format version differs"
+    if attrs.get("sylva:bake:contentHash") != expected_hash:
+        return False, "inputs changed"
+    for key, path in (("atlasSha256", paths.atlas), ("shadowSha256", paths.shadow)):
+        if not path.is_file():
+            return False, f"{path.name} missing"
+        if sha256_file(path) != data.get(key):
+            return False, f"{path.name} altered or truncated"
+    return True, ""
+
+
+def write_layer(paths: BakePaths, values: dict, data: dict) -> Path:
+    """The bake layer: `over "<asset>"` with SylvaBakeCacheAPI and its values."""
+    from pxr import Sdf, Usd
+
+    stage = Usd.Stage.CreateInMemory()
+    prim = stage.OverridePrim(f"/{paths.asset}")
+    prim.ApplyAPI("SylvaBakeCacheAPI")
+    for name, value in values.items():
+        attr = prim.GetAttribute(name)
+        if not attr:
+            raise KeyError(f"SylvaBakeCacheAPI has no attribute {name}")
+        attr.Set(value)
+    layer = stage.GetRootLayer()
+    layer.defaultPrim = paths.asset
+    layer.customLayerData = data
+    fd, tmp = tempfile.mkstemp(prefix=f".{paths.layer.stem}.", suffix=".usda", dir=paths.folder)
+    os.close(fd)
+    try:
+        if not layer.Export(tmp):
+            raise OSError(f"cannot write {paths.layer}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, paths.layer)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return paths.layer
+
+
+def write_overlay(path: Path, entries: list[tuple[str, str]]) -> Path:
+    """A shot-level layer that references each prototype's bake layer.
+
+    entries: (prototype root prim path, bake layer path relative to `path`).
+    Its content depends only on the stage, so concurrent bakes write the same file.
+    """
+    from pxr import Sdf
+
+    layer = Sdf.Layer.CreateAnonymous(".usda")   # authored as specs: nothing to resolve here
+    for prim_path, layer_rel in sorted(entries):
+        spec = Sdf.CreatePrimInLayer(layer, prim_path)
+        for parent in Sdf.Path(prim_path).GetPrefixes():
+            layer.GetPrimAtPath(parent).specifier = Sdf.SpecifierOver
+        spec.referenceList.Prepend(Sdf.Reference(layer_rel))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".usda", dir=path.parent)
+    os.close(fd)
+    try:
+        layer.Export(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def header_json(value) -> str:
+    return json.dumps(value, separators=(",", ":"))

@@ -1,0 +1,173 @@
+"""Demand analysis: which fixed directions and which texel size any frame of a
+camera path can ask of each tree prototype ("model no more than the scene needs").
+
+Fixed directions sit on a grid of azimuth step AZ and elevation step EL in a
+prototype's own frame: node (i, j) looks from azimuth i * AZ and elevation
+-90 + j * EL (degrees). A view direction inside cell (i0, j0) blends nodes
+i0..i0+1 x j0..j0+1 (PAPER.md 3.2); one cell of margin each way covers the
+camera's motion between the sampled times. The finest texel any frame needs is
+P_s = D_t / D_s (PAPER.md 4) with D_s the camera's focal length in pixels,
+divided by the forest's LOD target and the instance's scale.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .records import Scene  # noqa: F401
+
+
+@dataclass(frozen=True)
+class Grid:
+    az_step: float = 30.0
+    el_step: float = 30.0
+
+    @property
+    def n_az(self) -> int:
+        return max(1, int(round(360.0 / self.az_step)))
+
+    @property
+    def n_el(self) -> int:
+        return int(round(180.0 / self.el_step)) + 1
+
+    def node_direction(self, i: int, j: int) -> tuple[float, float]:
+        """(azimuth, elevation) in degrees of node (i, j)."""
+        return (i % self.n_az) * self.az_step, -90.0 + j * self.el_step
+
+    def cell_of(self, az: float, el: float) -> tuple[int, int, float, float]:
+        """Cell (i0, j0) holding a direction, and the offsets da, de in degrees."""
+        a = az % 360.0
+        i0 = min(int(a // self.az_step), self.n_az - 1)
+        j0 = min(max(int((el + 90.0) // self.el_step), 0), self.n_el - 2)
+        return i0, j0, a - i0 * self.az_step, el - (-90.0 + j0 * self.el_step)
+
+
+def direction_angles(v: np.ndarray) -> tuple[float, float]:
+    """Azimuth in [0, 360) and elevation in [-90, 90] (degrees) of a vector."""
+    n = float(np.linalg.norm(v))
+    if n == 0.0:
+        return 0.0, 90.0
+    x, y, z = v / n
+    el = math.degrees(math.asin(max(-1.0, min(1.0, z))))
+    az = math.degrees(math.atan2(y, x)) % 360.0 if abs(z) < 1.0 - 1e-12 else 0.0
+    return az, el
+
+
+@dataclass
+class PrototypeDemand:
+    prototype: int
+    asset: str
+    nodes: set = field(default_factory=set)      # (i, j) fixed directions to bake
+    finest_texel: float = math.inf               # local units
+    nearest_distance: float = math.inf           # world units, over visible instances
+    visible_instances: set = field(default_factory=set)
+    instances: int = 0
+    sun_local: np.ndarray | None = None          # mean direction to the sun, own frame
+    sun_spread_deg: float = 0.0                  # largest deviation of any instance's sun
+    camera_inside: int = 0                       # instance-frames with the camera inside the tree
+    too_close: int = 0                           # instance-frames nearer than NEAR_RADII radii
+
+    def resolution(self, radius: float, supersample: float = 2.0, lo: int = 16, hi: int = 256) -> int:
+        """Tile texels across (the tile spans the bounding sphere's diameter)."""
+        if not math.isfinite(self.finest_texel):
+            return lo
+        n = math.ceil(2.0 * radius / self.finest_texel * supersample)
+        return int(min(hi, max(lo, 8 * math.ceil(n / 8))))
+
+
+def _frustum_visible(cam, centre: np.ndarray, radius: float) -> bool:
+    """Bounding sphere against the perspective frustum (conservative)."""
+    w2c = np.linalg.inv(cam.to_world)
+    p = w2c[:3, :3] @ centre + w2c[:3, 3]
+    depth = -p[2]
+    if depth + radius < cam.near or depth - radius > cam.far:
+        return False
+    for half, off, coord in ((0.5 * cam.h_aperture, cam.h_offset, p[0]),
+                             (0.5 * cam.v_aperture, cam.v_offset, p[1])):
+        for sign in (1.0, -1.0):
+            # plane through the eye and the window edge (sign * half + off, -focal)
+            ex, ez = sign * half + off, -cam.focal_length
+            n = np.array([-ez * sign, ex * sign])          # outward normal in (coord, z)
+            n /= np.linalg.norm(n)
+            if n[0] * coord + n[1] * p[2] > radius:
+                return False
+    return True
+
+
+NEAR_RADII = 2.0   # closer than this many bounding radii, a tree is too close for an impostor
+
+
+def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: int = 1) -> list[PrototypeDemand]:
+    """Demand per prototype of the scene's trees seen by each camera record.
+
+    Trees nearer than NEAR_RADII bounding radii (the paper's blur case, left to
+    volume rendering) add directions but do not drive the texel size."""
+    out = [PrototypeDemand(p, g.asset or g.prim) for p, g in enumerate(first.prototypes)]
+    sun_sum = [np.zeros(3) for _ in out]
+    sun_dirs: list[list[np.ndarray]] = [[] for _ in out]
+    for p, m in zip(first.instances.prototype, first.instances.to_world):
+        local = np.linalg.inv(m)[:3, :3] @ first.sun.direction
+        local /= np.linalg.norm(local)
+        sun_dirs[p].append(local)
+        sun_sum[p] += local
+        out[p].instances += 1
+    for d, s, dirs in zip(out, sun_sum, sun_dirs):
+        if dirs:
+            d.sun_local = s / np.linalg.norm(s)
+            d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
+    scene = first
+    for cam in cameras:
+        focal_px = cam.focal_length / cam.h_aperture * cam.width
+        eye = cam.position
+        for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
+            grids = scene.prototypes[p]
+            c_local, r_local = grids.bounding_sphere
+            scale = float(np.linalg.norm(m[:3, :3], axis=0).min())
+            centre = m[:3, :3] @ c_local + m[:3, 3]
+            radius = r_local * float(np.linalg.norm(m[:3, :3], axis=0).max())
+            if not _frustum_visible(cam, centre, radius):
+                continue
+            d = out[p]
+            d.visible_instances.add(n)
+            dist = float(np.linalg.norm(eye - centre))
+            if dist < radius:
+                d.camera_inside += 1
+            d.nearest_distance = min(d.nearest_distance, dist)
+            if dist >= NEAR_RADII * radius:
+                texel_world = dist / focal_px / max(lod_target, 1e-6)
+                d.finest_texel = min(d.finest_texel, texel_world / scale)
+            else:
+                d.too_close += 1
+            w2l = np.linalg.inv(m)
+            local_eye = w2l[:3, :3] @ eye + w2l[:3, 3]
+            az, el = direction_angles(local_eye - c_local)
+            i0, j0, _, _ = grid.cell_of(az, el)
+            for i in range(i0 - margin, i0 + 2 + margin):
+                for j in range(max(0, j0 - margin), min(grid.n_el - 1, j0 + 1 + margin) + 1):
+                    d.nodes.add((i % grid.n_az, j))
+    return out
+
+
+def describe(demands: list[PrototypeDemand], grid: Grid, resolution_of) -> str:
+    """What --explain prints; resolution_of(demand) gives the tile size to bake."""
+    lines = []
+    for d in demands:
+        res = resolution_of(d)
+        lines.append(f"{d.asset}: {d.instances} instances, {len(d.visible_instances)} visible in some frame; "
+                     f"{len(d.nodes)} of {grid.n_az * grid.n_el} directions; tile {res}x{res} "
+                     f"(finest texel {d.finest_texel:.4g} local units, nearest tree {d.nearest_distance:.3g})")
+        els = sorted({j for _, j in d.nodes})
+        for j in els:
+            azs = sorted(i for i, jj in d.nodes if jj == j)
+            lines.append(f"    elevation {grid.node_direction(0, j)[1]:+6.1f}: azimuth "
+                         + ", ".join(f"{grid.node_direction(i, j)[0]:g}" for i in azs))
+        if d.sun_spread_deg > 15.0:
+            lines.append(f"    warning: instances' sun directions spread {d.sun_spread_deg:.1f} degrees in the "
+                         "tree's frame; one bake lights them all as the mean")
+        if d.too_close:
+            lines.append(f"    note: {d.too_close} instance-frames are nearer than {NEAR_RADII:g} bounding radii "
+                         f"({d.camera_inside} with the camera inside): too close for an impostor, "
+                         "they do not set the texel size")
+    return "\n".join(lines)
