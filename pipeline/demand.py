@@ -78,12 +78,15 @@ class PrototypeDemand:
 
 
 def _frustum_visible(cam, centre: np.ndarray, radius: float) -> bool:
-    """Bounding sphere against the perspective frustum (conservative)."""
+    """Bounding sphere against the view frustum (conservative)."""
     w2c = np.linalg.inv(cam.to_world)
     p = w2c[:3, :3] @ centre + w2c[:3, 3]
     depth = -p[2]
     if depth + radius < cam.near or depth - radius > cam.far:
         return False
+    if cam.orthographic:
+        return (abs(p[0] - cam.h_offset) <= 0.5 * cam.h_aperture + radius
+                and abs(p[1] - cam.v_offset) <= 0.5 * cam.v_aperture + radius)
     for half, off, coord in ((0.5 * cam.h_aperture, cam.h_offset, p[0]),
                              (0.5 * cam.v_aperture, cam.v_offset, p[1])):
         for sign in (1.0, -1.0):
@@ -119,6 +122,8 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
             d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
     scene = first
     for cam in cameras:
+        # D_s of PAPER.md 4: the distance to the screen in pixels (orthographic:
+        # a texel per pixel of the window, at any distance)
         focal_px = cam.focal_length / cam.h_aperture * cam.width
         eye = cam.position
         for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
@@ -135,8 +140,9 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
             if dist < radius:
                 d.camera_inside += 1
             d.nearest_distance = min(d.nearest_distance, dist)
-            if dist >= NEAR_RADII * radius:
-                texel_world = dist / focal_px / max(lod_target, 1e-6)
+            if cam.orthographic or dist >= NEAR_RADII * radius:
+                pixel = cam.h_aperture / cam.width if cam.orthographic else dist / focal_px
+                texel_world = pixel / max(lod_target, 1e-6)
                 d.finest_texel = min(d.finest_texel, texel_world / scale)
             else:
                 d.too_close += 1

@@ -52,6 +52,7 @@ class Camera:
     far: float
     width: int
     height: int
+    orthographic: bool = False    # then apertures are the window size in world units
 
     @property
     def position(self) -> np.ndarray:

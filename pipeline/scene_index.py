@@ -167,9 +167,10 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
     if not prim or not prim.IsA(UsdGeom.Camera):
         raise InputError(f"{camera_path}: camera prim not found (or not a UsdGeomCamera)")
     gf = UsdGeom.Camera(prim).GetCamera(time)
-    if gf.projection != Gf.Camera.Perspective:
-        raise InputError(f"{camera_path}.projection: only perspective cameras are supported")
+    ortho = gf.projection == Gf.Camera.Orthographic
     h_ap, v_ap = float(gf.horizontalAperture), float(gf.verticalAperture)
+    if ortho:   # orthographic apertures are in tenths of a world unit
+        h_ap, v_ap = h_ap * Gf.Camera.APERTURE_UNIT, v_ap * Gf.Camera.APERTURE_UNIT
     if gf.focalLength <= 0 or h_ap <= 0 or v_ap <= 0:
         raise InputError(f"{camera_path}: focalLength and apertures must be positive")
     # aspectRatioConformPolicy "expandAperture", UsdRender's default
@@ -180,9 +181,10 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
     clip = gf.clippingRange
     return records.Camera(
         path=camera_path, to_world=_matrix(gf.transform), focal_length=float(gf.focalLength),
-        h_aperture=h_ap, v_aperture=v_ap, h_offset=float(gf.horizontalApertureOffset),
-        v_offset=float(gf.verticalApertureOffset), near=float(clip.min), far=float(clip.max),
-        width=width, height=height)
+        h_aperture=h_ap, v_aperture=v_ap,
+        h_offset=float(gf.horizontalApertureOffset) * (Gf.Camera.APERTURE_UNIT if ortho else 1.0),
+        v_offset=float(gf.verticalApertureOffset) * (Gf.Camera.APERTURE_UNIT if ortho else 1.0),
+        near=float(clip.min), far=float(clip.max), width=width, height=height, orthographic=ortho)
 
 
 def _light_radiance(light, time) -> np.ndarray:

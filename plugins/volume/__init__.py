@@ -87,7 +87,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     for r0 in range(0, H, ROWS_PER_CHUNK):
         r1 = min(H, r0 + ROWS_PER_CHUNK)
         render_volume(
-            cam.to_world, False, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
+            cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
             cam.v_offset, cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
             s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), float(s["min_transmittance"]),
             0, 0.0,

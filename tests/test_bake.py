@@ -1,0 +1,214 @@
+"""The bake stage: tiles equal the reference, depth at half opacity, demand,
+and a cache that is never trusted when it should not be."""
+import dataclasses
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from pxr import Gf, Usd, UsdGeom
+
+from sylva import authoring, bakecache, demand, imageio, registry, scene_index
+from sylva.plugins import bake as bake_plugin
+from helpers_stages import box_asset, stage_with_volumes
+from conftest import SAMPLES, run_sylva
+
+volume = registry.load("volume", "delegate")
+
+
+def _atlas_tile(path, k, res):
+    chans, attrs = imageio.read_exr(path)
+    cols = int(attrs["sylva:columns"])
+    r, c = divmod(k, cols)
+    sl = (slice(r * res, (r + 1) * res), slice(c * res, (c + 1) * res))
+    return {n: v[sl] for n, v in chans.items()}, attrs
+
+
+def _context(scene, tmp_path, **kw):
+    return bake_plugin.BakeContext(scene=scene, grid=demand.Grid(30, 30), bake_dir=tmp_path / "bake", **kw)
+
+
+def _demand(scene, nodes, texel):
+    d = demand.PrototypeDemand(0, scene.prototypes[0].asset or "tree", nodes=set(nodes), finest_texel=texel)
+    d.sun_local = scene.sun.direction
+    return d
+
+
+def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path):
+    from sylva import fields, trees
+
+    g = trees.generate(trees.TreeSpec("maple", 4, (20, 20, 20), 5.0))
+    path = fields.write_fields(tmp_path / "maple.npz", g, (0, 0, 0), (0.25,) * 3)
+    stage = stage_with_volumes(tmp_path, [(path, (20, 20, 20), None)], eye=(30, 0, 2), target=(0, 0, 2),
+                               sun=(0.3, 0.5, 0.8), sky=(0.2, 0.3, 0.4))
+    scene = scene_index.read_scene(stage, 0)
+    node = (2, 4)                                    # azimuth 60, elevation +30
+    d = _demand(scene, [node], texel=0.1)
+    result = bake_plugin.run(_context(scene, tmp_path), d)
+    res = result.resolution
+    tile, attrs = _atlas_tile(result.paths.atlas, 0, res)
+    # the reference: the same tree on a stage with an orthographic camera on that direction
+    centre, radius = scene.prototypes[0].bounding_sphere
+    basis = bake_plugin.tile_basis(60.0, 30.0)
+    cam = UsdGeom.Camera.Define(stage, "/Ortho")
+    cam.CreateProjectionAttr("orthographic")
+    cam.CreateHorizontalApertureAttr(2 * radius * 10)
+    cam.CreateVerticalApertureAttr(2 * radius * 10)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.0, 1e6))
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = basis, centre + basis[:, 2] * (radius + 10.0)
+    cam.AddTransformOp().Set(Gf.Matrix4d(m.T.tolist()))
+    stage.RemovePrim("/Sky")                            # background black, as in the bake
+    ref_scene = scene_index.read_scene(stage, 0, camera="/Ortho", resolution=(res, res))
+    ref = volume.render(dataclasses.replace(ref_scene, sky=scene.sky, meshes=()), {})
+    # the sky lights both the same way but the reference shows it behind: take it off
+    bg = (1 - ref["alpha"])[..., None] * scene.sky
+    np.testing.assert_allclose(tile["A"], ref["alpha"], atol=1e-4)
+    np.testing.assert_allclose(np.stack([tile["R"], tile["G"], tile["B"]], -1), ref["color"] - bg, atol=1e-4)
+    assert tile["A"].max() > 0.5
+
+
+def test_depth_of_a_uniform_slab_is_where_opacity_reaches_half_its_final_value(tmp_path):
+    path, dims = box_asset(tmp_path)                     # density 1 over [0, 2]^3
+    gamma = 0.6
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(30, 1, 1), target=(1, 1, 1), gamma=gamma)
+    scene = scene_index.read_scene(stage, 0)
+    result = bake_plugin.run(_context(scene, tmp_path), _demand(scene, [(0, 3)], texel=0.05))  # from +x
+    res = result.resolution
+    tile, _ = _atlas_tile(result.paths.atlas, 0, res)
+    c = res // 2
+    sigma, L = gamma, 2.0
+    final = 1 - math.exp(-sigma * L)
+    s_half = -math.log(1 - final / 2) / sigma          # from the entry face at x = 2
+    assert tile["A"][c, c] == pytest.approx(final, abs=1e-4)
+    assert tile["Z"][c, c] == pytest.approx(s_half - 1.0, abs=1e-4)   # from the centre plane x = 1
+    assert tile["Z"][0, 0] == 0.0 and tile["A"][0, 0] == 0.0          # empty corner
+
+
+def test_low_camera_bakes_nothing_above_its_cell_plus_margin():
+    stage = scene_index.open_stage(SAMPLES / "single_tree.usda")      # orbit at 15 degrees
+    from sylva import bake
+
+    scene, grid, demands = bake.analyse(stage, [float(f) for f in range(1, 49)])
+    nodes = demands[0].nodes
+    elevations = {grid.node_direction(i, j)[1] for i, j in nodes}
+    assert max(elevations) == 60.0 and min(elevations) == -30.0      # cell 0..30, one cell of margin
+    assert len({i for i, _ in nodes}) == 12                          # the orbit sweeps every azimuth
+
+
+def test_far_only_camera_bakes_at_low_resolution(tmp_path):
+    path, dims = box_asset(tmp_path, n=33, spacing=1 / 16)
+    near = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(12, 1, 1), target=(1, 1, 1),
+                              res=(640, 480), aperture=36.0, focal=35.0)
+    far = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(400, 1, 1), target=(1, 1, 1),
+                             res=(640, 480), aperture=36.0, focal=35.0)
+    def res_of(stage):
+        scene = scene_index.read_scene(stage, 0)
+        d = demand.analyse(scene, [scene.camera], demand.Grid())[0]
+        return bake_plugin.resolution_for(_context(scene, tmp_path), d)
+    assert res_of(far) == 16 and res_of(near) > 4 * res_of(far)
+
+
+def _bake_cli(stage, bake_dir, *extra):
+    return run_sylva("bake", stage, "--frames", "1:48x12", "--bake-dir", bake_dir, "--max-resolution", "32",
+                     *extra, check=0)
+
+
+def _snapshot(folder):
+    return {p.name: (p.stat().st_mtime_ns, p.stat().st_ino) for p in folder.rglob("*") if p.is_file()}
+
+
+def test_cache_second_run_is_a_no_op_and_corruption_or_sun_change_rebakes(sample_copy, tmp_path):
+    stage, bake_dir = sample_copy / "single_tree.usda", tmp_path / "bake"
+    first = _bake_cli(stage, bake_dir)
+    assert "oak: baked" in first.stdout
+    before = _snapshot(bake_dir / "oak")
+    second = _bake_cli(stage, bake_dir)
+    assert "oak: up to date" in second.stdout and _snapshot(bake_dir / "oak") == before
+    atlas = bake_dir / "oak" / "oak.atlas.exr"
+    data = atlas.read_bytes()
+    atlas.write_bytes(data[:len(data) // 2])                  # truncated by a bad copy
+    third = _bake_cli(stage, bake_dir)
+    assert "oak: baked (oak.atlas.exr altered or truncated)" in third.stdout
+    shot = Usd.Stage.Open(str(stage))
+    sun = shot.GetPrimAtPath("/Lights/Sun")
+    sun.GetAttribute("xformOp:transform").Set(authoring.sun_rotation(100.0, 50.0))
+    shot.Save()
+    fourth = _bake_cli(stage, bake_dir)
+    assert "oak: baked (inputs changed)" in fourth.stdout
+    assert "oak: baked (forced)" in _bake_cli(stage, bake_dir, "--force").stdout
+
+
+def test_changed_volume_rebakes_only_its_tree(sample_copy, tmp_path):
+    stage, bake_dir = sample_copy / "forest.usda", tmp_path / "bake"
+    run_sylva("bake", stage, "--frames", "55", "--bake-dir", bake_dir, "--max-resolution", "16",
+              "--azimuth-step", "90", "--elevation-step", "90", check=0)
+    from sylva import fields
+    f = sample_copy / "assets/trees/pine/pine.vti"
+    d, c = fields.read_field(f, "density"), fields.read_field(f, "color")
+    fields.write_fields(f, {"density": d.data * 1.1, "color": c.data}, d.origin, d.spacing)
+    out = run_sylva("bake", stage, "--frames", "55", "--bake-dir", bake_dir, "--max-resolution", "16",
+                    "--azimuth-step", "90", "--elevation-step", "90", check=0).stdout
+    lines = dict(l.split(":", 1) for l in out.splitlines())
+    assert lines["pine"].startswith(" baked (inputs changed)")
+    assert all(v.startswith(" up to date") for k, v in lines.items() if k != "pine")
+
+
+def test_bake_killed_part_way_leaves_nothing_trusted(sample_copy, tmp_path):
+    stage = sample_copy / "single_tree.usda"
+    for attempt in range(3):
+        bake_dir = tmp_path / f"bake{attempt}"
+        proc = subprocess.Popen([sys.executable, "-m", "sylva", "bake", str(stage), "--frames", "1:48",
+                                 "--bake-dir", str(bake_dir), "--max-resolution", "128"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        atlas = bake_dir / "oak" / "oak.atlas.exr"
+        deadline = time.time() + 300
+        while not atlas.exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        paths = bakecache.BakePaths(bake_dir / "oak", "oak")
+        if not paths.layer.exists():
+            break
+    assert atlas.exists() and not paths.layer.exists()
+    # whatever was left, a new run does not trust it and bakes again
+    rerun = run_sylva("bake", stage, "--frames", "1:48", "--bake-dir", bake_dir, "--max-resolution", "128", check=0)
+    assert "oak: baked (no bake layer)" in rerun.stdout
+    assert bakecache.trusted(paths, bakecache.read_layer(paths)["attrs"]["sylva:bake:contentHash"])[0]
+
+
+def test_concurrent_farm_tasks_per_asset(sample_copy, tmp_path):
+    stage, bake_dir = sample_copy / "forest.usda", tmp_path / "bake"
+    args = ["--frames", "55", "--bake-dir", str(bake_dir), "--max-resolution", "16", "--azimuth-step", "90",
+            "--elevation-step", "90"]
+    procs = [subprocess.Popen([sys.executable, "-m", "sylva", "bake", str(stage), "--asset", name, *args],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for name in ("oak", "pine", "oak")]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    check = run_sylva("bake", stage, *args, check=0).stdout
+    assert check.count("up to date") == 2 and check.count("baked") == 6     # the other six trees
+    overlay = Usd.Stage.Open(str(stage))
+    overlay.GetRootLayer().subLayerPaths.append(str(bake_dir / "forest.bake.usda"))
+    for name in ("oak", "pine"):
+        prim = overlay.GetPrimAtPath(f"/World/Forest/Prototypes/{name}")
+        assert prim.HasAPI("SylvaBakeCacheAPI")
+        assert prim.GetAttribute("sylva:bake:atlas").Get().resolvedPath.endswith(f"{name}.atlas.exr")
+
+
+def test_explain_prints_the_demand_and_bakes_nothing(tmp_path):
+    out = run_sylva("bake", SAMPLES / "forest.usda", "--frames", "1:120", "--explain", "--bake-dir",
+                    tmp_path / "bake", check=0).stdout
+    assert "oak:" in out and "directions" in out and "elevation" in out and "tile " in out
+    assert not (tmp_path / "bake").exists()
+
+
+def test_bad_bake_input(tmp_path):
+    bad = run_sylva("bake", SAMPLES / "forest.usda", "--asset", "baobab", "--bake-dir", tmp_path)
+    assert bad.returncode == 2 and "baobab" in bad.stderr and "known: oak" in bad.stderr
+    bad = run_sylva("bake", SAMPLES / "forest.usda", "--azimuth-step", "7", "--bake-dir", tmp_path)
+    assert bad.returncode == 2 and "azimuth step 7" in bad.stderr
