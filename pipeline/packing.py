@@ -19,8 +19,8 @@ from .records import Scene
 
 @dataclass
 class Forest:
-    density: np.ndarray
-    color: np.ndarray
+    density: np.ndarray          # density alone, for shadow rays
+    rgba: np.ndarray             # density and colour interleaved, 4 floats a point
     proto_off: np.ndarray
     proto_npts: np.ndarray
     proto_dims: np.ndarray
@@ -84,9 +84,8 @@ def pack(scene: Scene) -> Forest:
     npts = np.array([g.density.size for g in protos], np.int64)
     off = np.concatenate([[0], np.cumsum(npts)[:-1]]).astype(np.int64) if len(protos) else np.zeros(0, np.int64)
     density = np.concatenate([g.density.ravel() for g in protos]) if protos else np.zeros(8, np.float32)
-    # colour planar per prototype: channel c at 3*off + c*npts
-    color = (np.concatenate([np.moveaxis(g.color, -1, 0).ravel() for g in protos])
-             if protos else np.zeros(24, np.float32))
+    rgba = (np.concatenate([np.concatenate([g.density[..., None], g.color], axis=-1).ravel() for g in protos])
+            if protos else np.zeros(32, np.float32))
     occs = [occupancy(g.density) for g in protos]
     occ_n = np.array([o.size for o in occs], np.int64)
     occ_off = np.concatenate([[0], np.cumsum(occ_n)[:-1]]).astype(np.int64) if protos else np.zeros(0, np.int64)
@@ -97,7 +96,7 @@ def pack(scene: Scene) -> Forest:
     scales = [np.linalg.norm(m[:3, :3], axis=0).min() * min(protos[p].spacing)
               for p, m in zip(scene.instances.prototype, inst_l2w)]
     return Forest(
-        density=np.ascontiguousarray(density, np.float32), color=np.ascontiguousarray(color, np.float32),
+        density=np.ascontiguousarray(density, np.float32), rgba=np.ascontiguousarray(rgba, np.float32),
         proto_off=off, proto_npts=npts,
         proto_dims=np.array([g.density.shape for g in protos], np.int64).reshape(-1, 3),
         origin=np.array([g.origin for g in protos], np.float64).reshape(-1, 3),

@@ -143,8 +143,8 @@ def test_shadow_falls_where_the_sun_says_and_shadowed_tree_is_darker(tmp_path):
     s2 = scene_index.read_scene(stage2, 0)
     forest = volume.prepare(s2)
     n0 = forest.proto_npts[0]
-    lit_cube = forest.light[forest.light_off[0]:forest.light_off[0] + n0].reshape(dims)
-    shaded_cube = forest.light[forest.light_off[1]:forest.light_off[1] + n0].reshape(dims)
+    lit_cube = forest.light[forest.light_off[0]:forest.light_off[0] + 2 * n0:2].reshape(dims)
+    shaded_cube = forest.light[forest.light_off[1]:forest.light_off[1] + 2 * n0:2].reshape(dims)
     assert shaded_cube[2:7, 2:7, 6].mean() < 0.2 * lit_cube[2:7, 2:7, 6].mean()
 
 

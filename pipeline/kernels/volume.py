@@ -15,7 +15,9 @@ per voxel point (the paper's I_s / I). A sample's own segment is counted once,
 so the sum converges to the continuous model as dt -> 0 (see PAPER.md notes).
 
 Layout: every prototype's points are flat float32 arrays in C order of
-(nx, ny, nz) starting at proto_off[p]; grid coordinates g = (p_local - origin)
+(nx, ny, nz) starting at point proto_off[p]: `density` alone (shadow rays) and
+`rgba` interleaving density and colour, 4 values a point (camera rays, one
+corner computation for all four); grid coordinates g = (p_local - origin)
 * inv_spacing. Occupancy blocks of BLOCK cells hold the largest density a
 trilinear sample inside the block can see. Distances are world units, angles
 radians, instance matrices world-to-local affine 3x4.
@@ -51,6 +53,30 @@ def trilinear(flat, off, nx, ny, nz, x, y, z):
     c01 = flat[b + sy] * (1 - fz) + flat[b + sy + 1] * fz
     c10 = flat[b + sx] * (1 - fz) + flat[b + sx + 1] * fz
     c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + 1] * fz
+    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+
+
+@numba.njit(inline="always", **NJIT)
+def corner(nx, ny, nz, x, y, z):
+    """(flat index of the lower corner point, fx, fy, fz), or index -1 outside the grid."""
+    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
+        return -1, 0.0, 0.0, 0.0
+    i = min(int(x), nx - 2)
+    j = min(int(y), ny - 2)
+    k = min(int(z), nz - 2)
+    return (i * ny + j) * nz + k, x - i, y - j, z - k
+
+
+@numba.njit(inline="always", **NJIT)
+def gather(flat, base, channels, c, sy, sx, fx, fy, fz):
+    """Trilinear value of channel c of an interleaved array (base: corner's first value)."""
+    b = base + c
+    sy *= channels
+    sx *= channels
+    c00 = flat[b] * (1 - fz) + flat[b + channels] * fz
+    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + channels] * fz
+    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + channels] * fz
+    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + channels] * fz
     return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
 
 
@@ -149,7 +175,7 @@ def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, lig
                 node_lo, node_hi, left, right, start, count, items, light_off, out):
     """Per instance, per needed voxel point: transmittance to the sun (channel 0)
     and to the zenith (channel 1) through the whole forest. out is flat float32,
-    planar: channel c of instance i at light_off[i] + c * proto_npts[p] + point.
+    interleaved: channel c of a point of instance i at light_off[i] + 2 * point + c.
     Returns the number of trilinear samples taken."""
     n_inst = inst_proto.shape[0]
     total = np.zeros(n_inst, np.int64)
@@ -180,7 +206,7 @@ def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, lig
                                         proto_off, proto_dims, origin, inv_spacing, gamma, occ,
                                         occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi,
                                         left, right, start, count, items, hits, stack)
-                out[light_off[i] + c * proto_npts[p] + flat] = math.exp(-tau)
+                out[light_off[i] + 2 * flat + c] = math.exp(-tau)
                 total[i] += ns
     return total.sum()
 
@@ -259,7 +285,7 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
 @numba.njit(**NJIT_PARALLEL)
 def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                   row0, ss, dt, light_dt, skip, min_transmittance, depth_mode, depth_origin,
-                  density, color, light, proto_off, proto_npts, proto_dims, origin, inv_spacing,
+                  density, rgba, light, proto_off, proto_npts, proto_dims, origin, inv_spacing,
                   gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off,
                   node_lo, node_hi, left, right, start, count, items,
                   tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
@@ -377,18 +403,21 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                 next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5]))
                                 continue
                             all_empty = False
-                            rho = trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
+                            q, fx, fy, fz = corner(nx, ny, nz, x, y, z)
                             samples += 1
+                            if q < 0:
+                                continue
+                            b4 = 4 * (proto_off[p] + q)
+                            rho = gather(rgba, b4, 4, 0, nz, ny * nz, fx, fy, fz)
                             if rho <= 0.0:
                                 continue
                             tj = gamma[p] * rho * hg[h, 6] * (a1 - a0)
-                            npts = proto_npts[p]
-                            co = proto_off[p] * 3
-                            cr = trilinear(color, co, nx, ny, nz, x, y, z)
-                            cg = trilinear(color, co + npts, nx, ny, nz, x, y, z)
-                            cb = trilinear(color, co + 2 * npts, nx, ny, nz, x, y, z)
-                            ts = trilinear(light, light_off[inst], nx, ny, nz, x, y, z)
-                            vs = trilinear(light, light_off[inst] + npts, nx, ny, nz, x, y, z)
+                            cr = gather(rgba, b4, 4, 1, nz, ny * nz, fx, fy, fz)
+                            cg = gather(rgba, b4, 4, 2, nz, ny * nz, fx, fy, fz)
+                            cb = gather(rgba, b4, 4, 3, nz, ny * nz, fx, fy, fz)
+                            b2 = light_off[inst] + 2 * q
+                            ts = gather(light, b2, 2, 0, nz, ny * nz, fx, fy, fz)
+                            vs = gather(light, b2, 2, 1, nz, ny * nz, fx, fy, fz)
                             ph = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
                             s_r += tj * cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs)
                             s_g += tj * cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs)
