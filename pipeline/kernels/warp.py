@@ -1,0 +1,121 @@
+"""View-direction texture synthesis kernels (PAPER.md 3.2).
+
+A fixed-direction tile is a 3D point set: texel (row, col) of a tile W world
+units wide, with depth Z (signed distance from the plane through the tree's
+centre, positive away from the viewer), sits at view coordinates
+
+    X = -Z (towards the viewer), Y = (col + 0.5) / res * W - W / 2 (right),
+    Z_up = W / 2 - (row + 0.5) / res * W (up)
+
+(the paper's frame: x the view direction, y right, z up). A 3x3 matrix t (the
+paper's t00..t11) takes it into the target view's coordinates, where it is
+splatted over the target texels its footprint covers; texels that several
+points reach average them. Every texel is splatted, empty ones too, so a
+target texel that no point reached is *missing* (count 0), which an empty
+texel is not: hole filling touches only the missing ones.
+Channels: 0-2 premultiplied colour, 3 opacity, 4 depth.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from . import NJIT
+
+
+@numba.njit(**NJIT)
+def splat(src, t, width, acc, count):
+    """Accumulate tile src (res, res, 5) warped by t (3x3) into acc (n, n, 5)
+    (colour, opacity, opacity * depth, summed) and count (n, n)."""
+    res = src.shape[0]
+    n = acc.shape[0]
+    h = max(0.5, 0.5 * n / res)
+    inv_w = 1.0 / width
+    for r in range(res):
+        yu = width * (0.5 - (r + 0.5) / res)
+        for c in range(res):
+            xr = width * ((c + 0.5) / res - 0.5)
+            xb = -src[r, c, 4]
+            X = t[0, 0] * xb + t[0, 1] * xr + t[0, 2] * yu
+            Y = t[1, 0] * xb + t[1, 1] * xr + t[1, 2] * yu
+            Z = t[2, 0] * xb + t[2, 1] * xr + t[2, 2] * yu
+            u = (Y * inv_w + 0.5) * n - 0.5
+            v = (0.5 - Z * inv_w) * n - 0.5
+            c0 = max(0, int(math.ceil(u - h)))
+            c1 = min(n - 1, int(math.ceil(u + h)) - 1)
+            r0 = max(0, int(math.ceil(v - h)))
+            r1 = min(n - 1, int(math.ceil(v + h)) - 1)
+            a = src[r, c, 3]
+            for rr in range(r0, r1 + 1):
+                for cc in range(c0, c1 + 1):
+                    acc[rr, cc, 0] += src[r, c, 0]
+                    acc[rr, cc, 1] += src[r, c, 1]
+                    acc[rr, cc, 2] += src[r, c, 2]
+                    acc[rr, cc, 3] += a
+                    acc[rr, cc, 4] += a * (-X)
+                    count[rr, cc] += 1
+
+
+@numba.njit(**NJIT)
+def resolve(acc, count, out):
+    """Averages of the splats, then missing texels (count 0) from their 8
+    neighbours that were reached; a texel with no reached neighbour stays empty.
+    out: (n, n, 5) colour, opacity, depth. Returns the number of texels filled."""
+    n = acc.shape[0]
+    for r in range(n):
+        for c in range(n):
+            k = count[r, c]
+            if k > 0:
+                for ch in range(4):
+                    out[r, c, ch] = acc[r, c, ch] / k
+                out[r, c, 4] = acc[r, c, 4] / acc[r, c, 3] if acc[r, c, 3] > 0 else 0.0
+    filled = 0
+    for r in range(n):
+        for c in range(n):
+            if count[r, c] > 0:
+                continue
+            m = 0
+            s = np.zeros(5)
+            wz = 0.0
+            for dr in range(-1, 2):
+                for dc in range(-1, 2):
+                    rr, cc = r + dr, c + dc
+                    if (dr or dc) and 0 <= rr < n and 0 <= cc < n and count[rr, cc] > 0:
+                        m += 1
+                        for ch in range(4):
+                            s[ch] += out[rr, cc, ch]
+                        s[4] += out[rr, cc, 3] * out[rr, cc, 4]
+                        wz += out[rr, cc, 3]
+            if m > 0:
+                for ch in range(4):
+                    out[r, c, ch] = s[ch] / m
+                out[r, c, 4] = s[4] / wz if wz > 0 else 0.0
+                filled += 1
+    return filled
+
+
+@numba.njit(**NJIT)
+def reduce_blend(warped, weights, ss, out):
+    """Blend the warped views (k, n*ss, n*ss, 5) by weights and box-reduce by ss
+    into out (n, n, 5); depth is opacity-weighted."""
+    n = out.shape[0]
+    inv = 1.0 / (ss * ss)
+    for r in range(n):
+        for c in range(n):
+            acc = np.zeros(4)
+            za = 0.0
+            for k in range(warped.shape[0]):
+                w = weights[k]
+                if w == 0.0:
+                    continue
+                for i in range(ss):
+                    for j in range(ss):
+                        px = warped[k, r * ss + i, c * ss + j]
+                        for ch in range(4):
+                            acc[ch] += w * px[ch]
+                        za += w * px[3] * px[4]
+            for ch in range(4):
+                out[r, c, ch] = acc[ch] * inv
+            out[r, c, 4] = za / acc[3] if acc[3] > 0 else 0.0

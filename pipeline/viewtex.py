@@ -1,0 +1,165 @@
+"""View-direction textures from baked fixed-direction tiles (PAPER.md 3.2, 4).
+
+`BakedTree` holds one prototype's bake in memory (tiles with a mip chain, the
+shadow texture, and the layout from the atlas header). `synthesize` makes the
+texture for one view direction: the four surrounding fixed views are warped by
+the paper's t00..t11 into the view, splatted at `supersample` times the LOD
+resolution, hole-filled, blended with the corrected bilinear weights and
+reduced. Angles are degrees; lengths are the prototype's local units.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import imageio
+from .errors import InputError
+from .kernels.warp import reduce_blend, resolve, splat
+
+
+def rot_y(deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def paper_t(a: float, e: float, a_n: float, e_n: float) -> np.ndarray:
+    """t = rot_y(e) rot_z(a_n - a) rot_y(-e_n): the fixed view (a_n, e_n) in view (a, e) coordinates."""
+    return rot_y(e) @ rot_z(a_n - a) @ rot_y(-e_n)
+
+
+def view_frame(a: float, e: float) -> np.ndarray:
+    """Columns back, right, up of view (a, e) in the tree's frame: rot_z(a) rot_y(-e)."""
+    return rot_z(a) @ rot_y(-e)
+
+
+def blend_weights(da: float, de: float, az: float, el: float) -> np.ndarray:
+    """The corrected bilinear weights a00, a01, a10, a11 (PAPER.md 3.2 erratum)."""
+    da = min(max(da, 0.0), az)
+    de = min(max(de, 0.0), el)
+    n = az * el
+    return np.array([(az - da) * (el - de), (az - da) * de, da * (el - de), da * de]) / n
+
+
+@dataclass
+class BakedTree:
+    asset: str
+    az_step: float
+    el_step: float
+    resolution: int
+    window: float
+    centre: np.ndarray
+    tiles: dict                              # (i, j) -> list of mips, each (r, r, 5) float32
+    shadow: np.ndarray                       # (r, r) opacity seen from the sun
+    sun_basis: np.ndarray                    # rows right, up, back (back: towards the sun)
+    content_hash: str
+    atlas_path: Path
+    shadow_path: Path
+    warned: set = field(default_factory=set)
+
+    def mip(self, node, texels: int) -> np.ndarray:
+        """The smallest level of a tile still at least `texels` across."""
+        levels = self.tiles[node]
+        for level in reversed(levels):
+            if level.shape[0] >= texels:
+                return level
+        return levels[0]
+
+
+def _mips(tile: np.ndarray) -> list[np.ndarray]:
+    levels = [tile]
+    while levels[-1].shape[0] >= 16 and levels[-1].shape[0] % 2 == 0:
+        t = levels[-1]
+        r = t.shape[0] // 2
+        q = t.reshape(r, 2, r, 2, 5)
+        colour = q[..., :4].mean(axis=(1, 3))
+        a = q[..., 3]
+        za = (q[..., 4] * a).sum(axis=(1, 3))
+        asum = a.sum(axis=(1, 3))
+        depth = np.where(asum > 0, za / np.maximum(asum, 1e-12), 0.0)
+        levels.append(np.concatenate([colour, depth[..., None]], axis=-1).astype(np.float32))
+    return levels
+
+
+def load_bake(atlas: Path, shadow: Path) -> BakedTree:
+    """Read an atlas and shadow EXR written by the bake stage."""
+    chans, attrs = imageio.read_exr(atlas)
+    try:
+        cells = [tuple(c) for c in json.loads(attrs["sylva:cells"])]
+        res, cols = int(attrs["sylva:resolution"]), int(attrs["sylva:columns"])
+        az, el = (float(v) for v in json.loads(attrs["sylva:grid"]))
+        window = float(attrs["sylva:window"])
+        centre = np.asarray(json.loads(attrs["sylva:centre"]), np.float64)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise InputError(f"{atlas}: not a Sylva bake atlas (header: {exc})") from exc
+    stack = np.stack([chans[c] for c in ("R", "G", "B", "A", "Z")], axis=-1).astype(np.float32)
+    tiles = {}
+    for k, node in enumerate(cells):
+        r, c = divmod(k, cols)
+        tiles[node] = _mips(np.ascontiguousarray(stack[r * res:(r + 1) * res, c * res:(c + 1) * res]))
+    sch, sattrs = imageio.read_exr(shadow)
+    basis = np.asarray(json.loads(sattrs["sylva:basis"]), np.float64)
+    return BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
+                     np.ascontiguousarray(sch["A"]), basis, str(attrs["sylva:contentHash"]),
+                     Path(atlas), Path(shadow))
+
+
+def choose_views(bake: BakedTree, az: float, el: float):
+    """The (node, weight) pairs for a view; clamps to the baked cells.
+
+    Returns (pairs, clamped): clamped is True when the view lay outside what was
+    baked and the nearest baked directions were used instead."""
+    n_az = int(round(360.0 / bake.az_step))
+    n_el = int(round(180.0 / bake.el_step)) + 1
+    a = az % 360.0
+    i0 = min(int(a // bake.az_step), n_az - 1)
+    j0 = min(max(int((el + 90.0) // bake.el_step), 0), n_el - 2)
+    da, de = a - i0 * bake.az_step, el - (-90.0 + j0 * bake.el_step)
+    nodes = [(i0, j0), (i0, j0 + 1), ((i0 + 1) % n_az, j0), ((i0 + 1) % n_az, j0 + 1)]
+    w = blend_weights(da, de, bake.az_step, bake.el_step)
+    if all(node in bake.tiles for node, wk in zip(nodes, w) if wk > 0):
+        return [(node, float(wk)) for node, wk in zip(nodes, w) if wk > 0], False
+    rows = sorted({j for _, j in bake.tiles})
+    if rows:   # clamp the elevation into the baked rows, then retry
+        lo = -90.0 + rows[0] * bake.el_step
+        hi = -90.0 + rows[-1] * bake.el_step
+        e2 = min(max(el, lo), hi)
+        if e2 != el:
+            pairs, _ = choose_views(bake, az, e2)
+            if pairs and all(n in bake.tiles for n, _ in pairs):
+                return pairs, True
+    # the nearest baked direction alone
+    v = view_frame(a, el)[:, 0]
+    best = max(bake.tiles, key=lambda n: float(view_frame(*_node_dir(bake, n))[:, 0] @ v))
+    return [(best, 1.0)], True
+
+
+def _node_dir(bake: BakedTree, node) -> tuple[float, float]:
+    return node[0] * bake.az_step, -90.0 + node[1] * bake.el_step
+
+
+def synthesize(bake: BakedTree, az: float, el: float, resolution: int, supersample: int = 2):
+    """(texture (n, n, 5): premultiplied rgb, opacity, depth; the views used; clamped)."""
+    pairs, clamped = choose_views(bake, az, el)
+    n = int(resolution) * int(supersample)
+    warped = np.zeros((len(pairs), n, n, 5), np.float32)
+    weights = np.zeros(len(pairs))
+    for k, (node, w) in enumerate(pairs):
+        a_n, e_n = _node_dir(bake, node)
+        t = paper_t(az, el, a_n, e_n)
+        acc = np.zeros((n, n, 5))
+        count = np.zeros((n, n), np.int32)
+        splat(bake.mip(node, n), t, bake.window, acc, count)
+        resolve(acc, count, warped[k])
+        weights[k] = w
+    out = np.zeros((int(resolution), int(resolution), 5), np.float32)
+    reduce_blend(warped, weights, int(supersample), out)
+    return out, pairs, clamped
