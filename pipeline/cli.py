@@ -70,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max-resolution", type=int, default=256, help="largest tile size (default 256)")
     b.set_defaults(func=cmd_bake)
 
+    e = sub.add_parser("emit", parents=[_frame_options()],
+                       help="per-frame view textures and billboard / shadow-card layers")
+    e.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the stage)")
+    e.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the stage)")
+    e.set_defaults(func=cmd_emit)
+
     pl = sub.add_parser("plugins", help="print the plugin registry")
     pl.set_defaults(func=cmd_plugins)
 
@@ -120,6 +126,16 @@ def cmd_bake(args) -> int:
     bake.bake(args.stage, args.frames, assets=args.asset, bake_dir=args.bake_dir, force=args.force,
               explain=args.explain, camera=args.camera, resolution=args.res, settings=args.settings,
               az_step=args.azimuth_step, el_step=args.elevation_step, max_resolution=args.max_resolution)
+    return 0
+
+
+def cmd_emit(args) -> int:
+    from . import emit
+
+    if args.output:
+        raise InputError("emit writes under --emit-dir, not -o")
+    emit.emit(args.stage, args.frames, bake_dir=args.bake_dir, emit_dir=args.emit_dir, camera=args.camera,
+              resolution=args.res, settings=args.settings)
     return 0
 
 

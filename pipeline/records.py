@@ -27,6 +27,7 @@ class TreeGrids:
     source: tuple[str, ...]      # the field files read
     root: str = ""               # prototype root prim (the asset's prim), "" for loose volumes
     asset: str = ""              # asset name (assetInfo), names its bake files
+    bake: dict | None = None     # SylvaBakeCacheAPI on the prototype root: atlas, shadow, contentHash
 
     @property
     def local_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +91,24 @@ class Instances:
 
 
 @dataclass(frozen=True)
+class Quad:
+    """An emitted billboard or shadow card: a textured parallelogram in world space.
+
+    Points are centre + s * right + t * up for s, t in [-1, 1]; texture (u, v)
+    runs from uv_rect[0:2] at (-1, +1) (top left) to uv_rect[2:4] at (+1, -1).
+    """
+
+    instance: int
+    centre: np.ndarray            # world
+    right: np.ndarray             # half-extent vector, world units
+    up: np.ndarray
+    normal: np.ndarray            # unit: towards the camera (billboard) or the sun (card)
+    uv_rect: np.ndarray           # (u0, v0, u1, v1) in the texture
+    texture: str                  # EXR file
+    depth_scale: float = 1.0      # world units per texture depth unit
+
+
+@dataclass(frozen=True)
 class RenderProduct:
     name: str                     # output pattern (may hold #### or $F4)
     vars: tuple[str, ...]         # source names: color, alpha, depth
@@ -108,4 +127,7 @@ class Scene:
     settings_path: str = ""
     method: str = "impostor"
     forest: dict = field(default_factory=dict)    # SylvaForestAPI settings, by short name
+    meters_per_unit: float = 1.0
+    billboards: tuple = ()        # Quad per visible instance, from the emitted frame layer
+    shadow_cards: tuple = ()      # Quad per instance
     unused: tuple[str, ...] = field(default=())   # authored settings Sylva ignored

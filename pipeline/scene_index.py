@@ -245,7 +245,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     cam = _camera(stage, tc, camera, settings_prim, resolution)
     xf_cache = UsdGeom.XformCache(tc)
     sun, sky = _lights(stage, tc, xf_cache)
-    meshes, protos, proto_index = [], [], {}
+    meshes, protos, proto_index, billboards, cards = [], [], {}, [], []
     inst_proto, inst_xf, inst_paths = [], [], []
 
     def prototype(vol_prim, root=None):
@@ -255,7 +255,8 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
             grids = read_tree_grids(vol_prim, tc)
             model = root if root is not None else _enclosing_model(vol_prim)
             name = (Usd.ModelAPI(model).GetAssetName() or model.GetName()) if model else vol_prim.GetName()
-            protos.append(replace(grids, root=str(model.GetPath()) if model else key, asset=str(name)))
+            protos.append(replace(grids, root=str(model.GetPath()) if model else key, asset=str(name),
+                                  bake=_bake_record(model, tc) if model else None))
         return proto_index[key]
 
     it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
@@ -271,6 +272,10 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
             inst_proto.append(prototype(prim))
             inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)))
             inst_paths.append(str(prim.GetPath()))
+        elif prim.IsA(UsdGeom.Mesh) and prim.HasAPI("SylvaBillboardAPI"):
+            billboards.append(_quad(prim, tc, xf_cache, "billboard", "atlas"))
+        elif prim.IsA(UsdGeom.Mesh) and prim.HasAPI("SylvaShadowCardAPI"):
+            cards.append(_quad(prim, tc, xf_cache, "shadowCard", "texture"))
         elif prim.IsA(UsdGeom.Mesh):
             purpose = img.ComputePurpose()
             if purpose in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
@@ -285,7 +290,9 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",
-                         method=_forest_method(stage), forest=_forest_settings(stage))
+                         method=_forest_method(stage), forest=_forest_settings(stage),
+                         billboards=tuple(billboards), shadow_cards=tuple(cards),
+                         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)))
 
 
 def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
@@ -319,6 +326,38 @@ def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
             inst_proto.append(proto)
             inst_xf.append(inst_m @ rel)
             inst_paths.append(f"{prim.GetPath()}[{i}]")
+
+
+def _bake_record(prim, tc):
+    """The SylvaBakeCacheAPI values on a prototype root, or None when not baked."""
+    if not prim.HasAPI("SylvaBakeCacheAPI"):
+        return None
+    get = lambda n: prim.GetAttribute(f"sylva:bake:{n}").Get(tc)  # noqa: E731
+    atlas, shadow = get("atlas"), get("shadow")
+    return {"atlas": atlas.resolvedPath if atlas else "", "shadow": shadow.resolvedPath if shadow else "",
+            "contentHash": get("contentHash") or "", "resolution": get("resolution")}
+
+
+def _quad(prim, tc, xf_cache, api, tex_attr) -> records.Quad:
+    """A billboard or shadow card mesh (4 points, corners (-1,-1) (1,-1) (1,1) (-1,1))."""
+    from pxr import UsdGeom
+
+    pts = np.asarray(UsdGeom.Mesh(prim).GetPointsAttr().Get(tc), np.float64)
+    if pts.shape != (4, 3):
+        raise InputError(f"{prim.GetPath()}.points: a Sylva {api} is a quad of 4 points, got {len(pts)}")
+    m = _matrix(xf_cache.GetLocalToWorldTransform(prim))
+    w = pts @ m[:3, :3].T + m[:3, 3]
+    right, up = (w[1] - w[0]) / 2, (w[3] - w[0]) / 2
+    get = lambda n: prim.GetAttribute(f"sylva:{api}:{n}").Get(tc)  # noqa: E731
+    tex = get(tex_attr)
+    if tex is None or not tex.resolvedPath:
+        raise InputError(f"{prim.GetPath()}.sylva:{api}:{tex_attr}: texture "
+                         f"{tex.path if tex else '(none)'!r} not found")
+    normal = np.cross(right, up)
+    normal /= np.linalg.norm(normal)
+    return records.Quad(instance=int(get("instance")), centre=w.mean(axis=0), right=right, up=up,
+                        normal=normal, uv_rect=np.asarray(get("uvRect"), np.float64),
+                        texture=tex.resolvedPath, depth_scale=float(np.linalg.norm(right)))
 
 
 def _enclosing_model(prim):

@@ -1,0 +1,220 @@
+"""The emit stage (PAPER.md 3.2, 4): one frame's billboards and shadow cards.
+
+Per instance the camera can see: the view direction in the instance's own
+frame picks four baked views, warped and blended into a view texture at the
+LOD resolution P' = P / P_s (P_s = D_t / D_s, times the forest's lodTarget),
+clamped to the baked resolution. Instances of one prototype whose view
+direction agrees to SHARE_DEGREES in azimuth and elevation and whose resolution
+agrees after rounding up to a multiple of 8 share one texture.
+
+Outputs, per frame F under the emit folder:
+  <stem>.views.F.exr   the frame's view textures (R G B premultiplied, A, Z in
+                       units of the billboard's half-width, + away from the camera)
+  <stem>.emit.F.usda   /World/SylvaEmit: a Mesh quad per instance with
+                       SylvaBillboardAPI (invisible when culled), a shadow card
+                       per instance with SylvaShadowCardAPI (purpose guide, so
+                       camera rays and viewers skip it), UsdPreviewSurface
+                       materials reading the textures; values as time samples at F
+                       so the layers stitch into value clips.
+
+Awkward cases: azimuth wraps at 360; at the poles azimuth is 0 by convention;
+a view outside the baked elevations is clamped to the nearest baked cell (one
+warning per prototype); instances behind the camera or outside the frustum are
+culled; an instance the camera is inside of is culled with a note (an impostor
+cannot stand for it; the volume method can).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sylva import imageio, records, viewtex
+from sylva.demand import _frustum_visible, direction_angles
+
+SHARE_DEGREES = 1.0
+FORMAT_VERSION = 1
+
+
+@dataclass
+class EmitContext:
+    scene: records.Scene          # the frame's scene, prototypes carrying their bake records
+    bakes: dict                   # asset -> viewtex.BakedTree
+    emit_dir: Path
+    stem: str
+    supersample: int = 2
+    warnings: list = field(default_factory=list)
+
+
+@dataclass
+class FrameResult:
+    frame: float
+    layer: Path
+    atlas: Path
+    emitted: bool
+    visible: int = 0
+    textures: int = 0
+    culled: int = 0
+    inside: int = 0
+    clamped: int = 0
+    texels: int = 0
+    seconds: float = 0.0
+    atlas_bytes: int = 0
+
+
+def frame_paths(context: EmitContext, frame: float) -> tuple[Path, Path]:
+    from sylva.framespec import expand
+
+    d = Path(context.emit_dir)
+    return d / expand(f"{context.stem}.emit.####.usda", frame), d / expand(f"{context.stem}.views.####.exr", frame)
+
+
+def _lod_resolution(bake: viewtex.BakedTree, window_world: float, dist: float, cam, lod: float) -> int:
+    if cam.orthographic:
+        pixel = cam.h_aperture / cam.width
+    else:
+        pixel = dist / (cam.focal_length / cam.h_aperture * cam.width)
+    n = math.ceil(window_world / pixel * lod)
+    return int(min(bake.resolution, max(8, 8 * math.ceil(n / 8))))
+
+
+def plan(context: EmitContext):
+    """Per instance: what the frame needs. Returns (entries, textures, stats)."""
+    scene = context.scene
+    cam = scene.camera
+    lod = float(scene.forest.get("lodTarget") or 1.0)
+    entries, textures, stats = [], {}, {"culled": 0, "inside": 0, "clamped": 0}
+    for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
+        grids = scene.prototypes[p]
+        bake = context.bakes[grids.asset]
+        c_local = bake.centre
+        half = bake.window / 2
+        lin = m[:3, :3]
+        centre = lin @ c_local + m[:3, 3]
+        radius_world = half * float(np.linalg.norm(lin, axis=0).max())
+        if not _frustum_visible(cam, centre, radius_world):
+            stats["culled"] += 1
+            entries.append(None)
+            continue
+        eye = cam.position if not cam.orthographic else centre - cam.forward * 1e6
+        dist = float(np.linalg.norm(eye - centre))
+        w2l = np.linalg.inv(m)
+        local_eye = w2l[:3, :3] @ eye + w2l[:3, 3]
+        lo, hi = grids.local_box
+        if np.all(local_eye >= lo) and np.all(local_eye <= hi):
+            stats["inside"] += 1          # an impostor cannot stand for a tree around the camera
+            entries.append(None)
+            continue
+        az, el = direction_angles(local_eye - c_local)
+        res = _lod_resolution(bake, bake.window * float(np.linalg.norm(lin, axis=0).max()), dist, cam, lod)
+        key = (p, round(az / SHARE_DEGREES) % round(360 / SHARE_DEGREES), round(el / SHARE_DEGREES), res)
+        if key not in textures:
+            textures[key] = (grids.asset, az, el, res)
+        entries.append((n, key, az, el))
+    return entries, textures, stats
+
+
+def pack_atlas(sizes: dict) -> tuple[int, int, dict]:
+    """Shelf packing of square tiles: (width, height, key -> (x, y))."""
+    order = sorted(sizes, key=lambda k: -sizes[k])
+    area = sum(s * s for s in sizes.values())
+    width = max([sizes[k] for k in order] + [int(math.ceil(math.sqrt(area) / 8) * 8)]) if order else 8
+    x = y = shelf = 0
+    places = {}
+    for k in order:
+        s = sizes[k]
+        if x + s > width:
+            x, y, shelf = 0, y + shelf, 0
+        places[k] = (x, y)
+        x += s
+        shelf = max(shelf, s)
+    return width, max(8, y + shelf), places
+
+
+def emit_hash(context: EmitContext, frame: float) -> str:
+    h = hashlib.sha256()
+    scene = context.scene
+    for g in scene.prototypes:
+        h.update(context.bakes[g.asset].content_hash.encode())
+    for arr in (scene.camera.to_world, scene.instances.to_world, scene.instances.prototype,
+                np.asarray([scene.camera.focal_length, scene.camera.h_aperture, scene.camera.v_aperture,
+                            scene.camera.width, scene.camera.height, float(scene.camera.orthographic), frame,
+                            float(scene.forest.get("lodTarget") or 1.0), context.supersample, FORMAT_VERSION],
+                           np.float64)):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()
+
+
+def is_current(layer_path: Path, atlas_path: Path, digest: str) -> bool:
+    from pxr import Sdf
+
+    from sylva.bakecache import sha256_file
+
+    if not (layer_path.is_file() and atlas_path.is_file()):
+        return False
+    layer = Sdf.Layer.FindOrOpen(str(layer_path))
+    if layer is None:
+        return False
+    layer.Reload()
+    data = dict(layer.customLayerData)
+    return data.get("sylva:emitHash") == digest and data.get("sylva:atlasSha256") == sha256_file(atlas_path)
+
+
+def run(context: EmitContext, task: float) -> FrameResult:
+    """Emit frame `task` (a time code) unless its outputs are current."""
+    frame = float(task)
+    layer_path, atlas_path = frame_paths(context, frame)
+    digest = emit_hash(context, frame)
+    if is_current(layer_path, atlas_path, digest):
+        return FrameResult(frame, layer_path, atlas_path, False, atlas_bytes=atlas_path.stat().st_size)
+    t0 = time.perf_counter()
+    entries, textures, stats = plan(context)
+    made, clamped_protos = {}, set()
+    for key, (asset, az, el, res) in textures.items():
+        tex, pairs, clamped = viewtex.synthesize(context.bakes[asset], az, el, res, context.supersample)
+        made[key] = tex
+        if clamped:
+            stats["clamped"] += 1
+            bake = context.bakes[asset]
+            if asset not in bake.warned:
+                bake.warned.add(asset)
+                context.warnings.append(f"{asset}: view (azimuth {az:.1f}, elevation {el:.1f}) lies outside "
+                                        "the baked directions; clamped to the nearest baked cell")
+            clamped_protos.add(asset)
+    width, height, places = pack_atlas({k: v.shape[0] for k, v in made.items()})
+    atlas = np.zeros((height, width, 5), np.float32)
+    for key, tex in made.items():
+        x, y = places[key]
+        s = tex.shape[0]
+        atlas[y:y + s, x:x + s] = tex
+        # depth in units of the billboard's half-width
+        atlas[y:y + s, x:x + s, 4] /= context.bakes[textures[key][0]].window / 2
+    Path(context.emit_dir).mkdir(parents=True, exist_ok=True)
+    imageio.write_exr(atlas_path, {"color": atlas[..., :3], "alpha": atlas[..., 3], "depth": atlas[..., 4]},
+                      ("color", "alpha", "depth"), {"frame": frame, "textures": len(made)})
+    from . import layer as frame_layer
+
+    frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest)
+    return FrameResult(frame, layer_path, atlas_path, True, visible=sum(e is not None for e in entries),
+                       textures=len(made), culled=stats["culled"], inside=stats["inside"],
+                       clamped=stats["clamped"], texels=int(sum(v.shape[0] ** 2 for v in made.values())),
+                       seconds=time.perf_counter() - t0, atlas_bytes=atlas_path.stat().st_size)
+
+
+def atomic_export(layer, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".usda", dir=path.parent)
+    os.close(fd)
+    try:
+        if not layer.Export(tmp):
+            raise OSError(f"cannot write {path}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
