@@ -63,6 +63,11 @@ def stitch(emit_dir: Path, stem: str, layers: list[Path], frames: list[float]) -
     layer.Clear()
     all_layers = sorted({*layers, *emit_dir.glob(f"{stem}.emit.[0-9]*.usda")}, key=str)
     UsdUtils.StitchClips(layer, [str(p) for p in all_layers], "/World/SylvaEmit")
+    first = Sdf.Layer.FindOrOpen(str(all_layers[0]))
+    for key in ("upAxis", "metersPerUnit"):
+        if first.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, first.pseudoRoot.GetInfo(key))
+    layer.defaultPrim = "World"
     layer.Save()
     return result
 
