@@ -1,0 +1,229 @@
+"""Ray-tracing kernels of the impostor renderer (PAPER.md 3.3).
+
+Billboards and shadow cards are parallelograms centre + s * right + t * up,
+s, t in [-1, 1]; textures are flat float32 arrays, interleaved, `channels` a
+texel, row 0 at the top (image convention). Billboard texels carry
+premultiplied colour, opacity and depth Z in units of the billboard's
+half-width (positive away from the camera): a texel's point lies Z * half-width
+behind the quad along its normal, so trees that interpenetrate composite by
+depth without a joint bake. Distances are world units.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from . import NJIT, NJIT_PARALLEL
+from .bvh import STACK, candidates
+from .volume import intersect_meshes
+
+MAX_LAYERS = 64
+
+
+@numba.njit(inline="always", **NJIT)
+def quad_hit(ox, oy, oz, dx, dy, dz, q, centre, right, up, normal):
+    """(t, s, u) of the ray against quad q; t < 0 when missed."""
+    dn = dx * normal[q, 0] + dy * normal[q, 1] + dz * normal[q, 2]
+    if abs(dn) < 1e-12:
+        return -1.0, 0.0, 0.0
+    t = ((centre[q, 0] - ox) * normal[q, 0] + (centre[q, 1] - oy) * normal[q, 1]
+         + (centre[q, 2] - oz) * normal[q, 2]) / dn
+    if t <= 0.0:
+        return -1.0, 0.0, 0.0
+    px, py, pz = ox + t * dx - centre[q, 0], oy + t * dy - centre[q, 1], oz + t * dz - centre[q, 2]
+    rr = right[q, 0] ** 2 + right[q, 1] ** 2 + right[q, 2] ** 2
+    uu = up[q, 0] ** 2 + up[q, 1] ** 2 + up[q, 2] ** 2
+    if rr <= 0.0 or uu <= 0.0:
+        return -1.0, 0.0, 0.0
+    s = (px * right[q, 0] + py * right[q, 1] + pz * right[q, 2]) / rr
+    u = (px * up[q, 0] + py * up[q, 1] + pz * up[q, 2]) / uu
+    if s < -1.0 or s > 1.0 or u < -1.0 or u > 1.0:
+        return -1.0, 0.0, 0.0
+    return t, s, u
+
+
+@numba.njit(inline="always", **NJIT)
+def sample(tex, off, w, h, ch, rect, s, u, c):
+    """Bilinear channel c at quad coordinates (s, u), clamped inside the tile rect."""
+    x = (rect[0] + 0.5 * (s + 1.0) * (rect[2] - rect[0])) * w - 0.5
+    y = (rect[1] + 0.5 * (1.0 - u) * (rect[3] - rect[1])) * h - 0.5
+    x0, x1 = rect[0] * w, rect[2] * w - 1.0
+    y0, y1 = rect[1] * h, rect[3] * h - 1.0
+    x = min(max(x, x0), x1)
+    y = min(max(y, y0), y1)
+    i = min(int(x), w - 2) if w > 1 else 0
+    j = min(int(y), h - 2) if h > 1 else 0
+    fx, fy = x - i, y - j
+    b = off + (j * w + i) * ch + c
+    sx = ch if w > 1 else 0
+    sy = w * ch if h > 1 else 0
+    return ((tex[b] * (1 - fx) + tex[b + sx] * fx) * (1 - fy)
+            + (tex[b + sy] * (1 - fx) + tex[b + sy + sx] * fx) * fy)
+
+
+@numba.njit(**NJIT)
+def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, centre, right, up, normal, rect, tex_id,
+                       instance, tex, tex_off, tex_w, tex_h, tex_ch, node_lo, node_hi, left, right_c,
+                       start, count, items, hits, stack):
+    """Product of (1 - card opacity) over the shadow cards the ray crosses."""
+    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, 1e30, node_lo, node_hi, left, right_c, start, count,
+                   items, hits, stack)
+    T = 1.0
+    for h in range(n):
+        q = hits[h]
+        if instance[q] == skip_instance:
+            continue
+        t, s, u = quad_hit(ox, oy, oz, dx, dy, dz, q, centre, right, up, normal)
+        if t <= 0.0:
+            continue
+        k = tex_id[q]
+        a = sample(tex, tex_off[k], tex_w[k], tex_h[k], tex_ch[k], rect[q], s, u, tex_ch[k] - 1)
+        T *= 1.0 - min(max(a, 0.0), 1.0)
+    return T
+
+
+@numba.njit(**NJIT_PARALLEL)
+def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
+                     depth_sort,
+                     bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance, bb_dscale,
+                     bb_lo, bb_hi, bb_left, bb_rightc, bb_start, bb_count, bb_items,
+                     sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex, sc_instance,
+                     sc_lo, sc_hi, sc_left, sc_rightc, sc_start, sc_count, sc_items,
+                     tex, tex_off, tex_w, tex_h, tex_ch,
+                     tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
+                     rgb, alpha, depth):
+    """Render billboards over meshes and sky into rgb (H, W, 3), alpha, depth.
+
+    depth_sort=True composites every texel at its own depth (depth-aware);
+    False sorts whole billboards by the distance of their quads (the plain
+    back-to-front ordering, kept for comparison).
+    """
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    for row in prange(height):
+        hits = np.empty(MAX_LAYERS, np.int32)
+        shits = np.empty(MAX_LAYERS, np.int32)
+        linst = np.empty(MAX_LAYERS, np.int64)
+        stack = np.empty(STACK, np.int32)
+        lt = np.empty(MAX_LAYERS)
+        lkey = np.empty(MAX_LAYERS)
+        lc = np.empty((MAX_LAYERS, 4))
+        order = np.empty(MAX_LAYERS, np.int64)
+        for col in range(width):
+            u = (col + 0.5) / width
+            v = (row + 0.5) / height
+            fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
+            fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
+            ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
+            if ortho:
+                ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
+                oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
+                oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
+                cx, cy, cz = 0.0, 0.0, -1.0
+            else:
+                cx, cy, cz = fx, fy, -focal
+            dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
+            dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
+            dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
+            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = dx * inv, dy * inv, dz * inv
+            cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+            t_near, t_far = near / cos_f, far / cos_f
+            t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+            n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bb_lo, bb_hi, bb_left, bb_rightc,
+                           bb_start, bb_count, bb_items, hits, stack)
+            nl = 0
+            for h in range(n):
+                q = hits[h]
+                t, s, uu = quad_hit(ox, oy, oz, dx, dy, dz, q, bb_centre, bb_right, bb_up, bb_normal)
+                if t <= 0.0:
+                    continue
+                k = bb_tex[q]
+                a = sample(tex, tex_off[k], tex_w[k], tex_h[k], 5, bb_rect[q], s, uu, 3)
+                if a <= 1e-6:
+                    continue
+                z = sample(tex, tex_off[k], tex_w[k], tex_h[k], 5, bb_rect[q], s, uu, 4)
+                dn = -(dx * bb_normal[q, 0] + dy * bb_normal[q, 1] + dz * bb_normal[q, 2])
+                tt = t + z * bb_dscale[q] / max(dn, 1e-3)
+                if tt >= t_surf or tt < t_near:
+                    continue
+                lt[nl] = tt
+                lkey[nl] = tt if depth_sort else t
+                for c in range(3):
+                    lc[nl, c] = sample(tex, tex_off[k], tex_w[k], tex_h[k], 5, bb_rect[q], s, uu, c)
+                lc[nl, 3] = min(a, 1.0)
+                linst[nl] = bb_instance[q]
+                nl += 1
+            # insertion sort by key (few layers)
+            for i in range(nl):
+                order[i] = i
+            for i in range(1, nl):
+                j = i
+                while j > 0 and lkey[order[j - 1]] > lkey[order[j]]:
+                    order[j - 1], order[j] = order[j], order[j - 1]
+                    j -= 1
+            T = 1.0
+            cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+            for i in range(nl):
+                L = order[i]
+                if T < 1e-5:
+                    break
+                px, py, pz = ox + lt[L] * dx, oy + lt[L] * dy, oz + lt[L] * dz
+                # other trees' shadows on this texel; its own is baked in
+                ts = card_transmittance(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], linst[L],
+                                        sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex, sc_instance,
+                                        tex, tex_off, tex_w, tex_h, tex_ch, sc_lo, sc_hi, sc_left, sc_rightc,
+                                        sc_start, sc_count, sc_items, shits, stack)
+                w = T * ts
+                cr += w * lc[L, 0]
+                cg += w * lc[L, 1]
+                cb += w * lc[L, 2]
+                za += T * lc[L, 3] * lt[L] * cos_f
+                zw += T * lc[L, 3]
+                T *= 1.0 - lc[L, 3]
+            a_out = 1.0 - T
+            if tri >= 0:
+                ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
+                e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
+                e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
+                nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+                nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+                nx, ny, nz = nx / nn, ny / nn, nz / nn
+                if nx * dx + ny * dy + nz * dz > 0.0:
+                    nx, ny, nz = -nx, -ny, -nz
+                px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
+                ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
+                t_sun = 0.0
+                if ndl > 0.0:
+                    th, hit = intersect_meshes(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], 1e-4, 1e30, tris)
+                    if hit < 0:
+                        t_sun = card_transmittance(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], -1,
+                                                   sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex,
+                                                   sc_instance, tex, tex_off, tex_w, tex_h, tex_ch, sc_lo,
+                                                   sc_hi, sc_left, sc_rightc, sc_start, sc_count, sc_items,
+                                                   shits, stack)
+                th, hit = intersect_meshes(px, py, pz, 0.0, 0.0, 1.0, 1e-4, 1e30, tris)
+                v_sky = 0.0
+                if hit < 0:
+                    v_sky = card_transmittance(px, py, pz, 0.0, 0.0, 1.0, -1, sc_centre, sc_right, sc_up,
+                                               sc_normal, sc_rect, sc_tex, sc_instance, tex, tex_off, tex_w,
+                                               tex_h, tex_ch, sc_lo, sc_hi, sc_left, sc_rightc, sc_start,
+                                               sc_count, sc_items, shits, stack)
+                alb = mesh_color[tri_mesh[tri]]
+                cr += T * alb[0] * (sun_rad[0] * max(ndl, 0.0) * t_sun + sky_rad[0] * v_sky)
+                cg += T * alb[1] * (sun_rad[1] * max(ndl, 0.0) * t_sun + sky_rad[1] * v_sky)
+                cb += T * alb[2] * (sun_rad[2] * max(ndl, 0.0) * t_sun + sky_rad[2] * v_sky)
+                za += T * t_surf * cos_f
+                zw += T
+                a_out = 1.0
+            else:
+                cr += T * bg_rad[0]
+                cg += T * bg_rad[1]
+                cb += T * bg_rad[2]
+            rgb[row, col, 0] = cr
+            rgb[row, col, 1] = cg
+            rgb[row, col, 2] = cb
+            alpha[row, col] = a_out
+            depth[row, col] = za / zw if zw > 0.0 else np.inf

@@ -1,0 +1,107 @@
+"""The impostor render delegate (`--method impostor`, the default), PAPER.md 3.3.
+
+Camera rays meet the frame's billboards (a BVH over their boxes: the cost grows
+with the pixels and the trees a ray can meet, not with the forest) and the
+stage's meshes. Every billboard texel a ray crosses is placed at its own depth
+and all of them are composited front to back, so interpenetrating trees need
+no joint bake. Shadow rays to the sun cross the shadow cards (each attenuates
+by its opacity) and meshes, for the ground and for billboard texels (a tree's
+own card is skipped: its self-shadow is baked). The sky is seen through the
+cards straight up. Same camera, sun, ground and colour pipeline as the volume
+delegate, so the two images compare pixel for pixel.
+
+==========  =======  ============================================================
+setting     default  meaning
+==========  =======  ============================================================
+depth_sort  True     composite texels by their own depth; False sorts whole
+                     billboards by quad distance (plain billboard sorting)
+==========  =======  ============================================================
+
+Example::
+
+    scene = scene_index.read_scene(stage_with_emit_layers, 1)
+    aovs = registry.load("impostor", "delegate").render(scene)
+"""
+from __future__ import annotations
+
+import os
+import time
+from functools import lru_cache
+
+import numpy as np
+
+from sylva import imageio
+from sylva.errors import InputError
+from sylva.kernels import bvh
+from sylva.kernels.impostor import render_impostors
+
+
+@lru_cache(maxsize=32)
+def _texture(path: str, mtime_ns: int):
+    chans, _ = imageio.read_exr(path)
+    if set("RGBAZ") <= set(chans):
+        data = np.stack([chans[c] for c in "RGBAZ"], axis=-1)
+    elif "A" in chans:
+        data = chans["A"][..., None]
+    else:
+        raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
+    return np.ascontiguousarray(data, np.float32)
+
+
+def _pack_quads(quads, tex_index):
+    n = len(quads)
+    f = lambda attr: np.array([getattr(q, attr) for q in quads], np.float64).reshape(n, -1)  # noqa: E731
+    lo = np.minimum.reduce([f("centre") + sx * f("right") + sy * f("up") for sx in (-1, 1) for sy in (-1, 1)]) \
+        if n else np.zeros((0, 3))
+    hi = np.maximum.reduce([f("centre") + sx * f("right") + sy * f("up") for sx in (-1, 1) for sy in (-1, 1)]) \
+        if n else np.zeros((0, 3))
+    pad = 1e-4
+    tree = bvh.build(lo - pad, hi + pad) if n else bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
+    arrays = (f("centre"), f("right"), f("up"), f("normal"), f("uv_rect"),
+              np.array([tex_index[q.texture] for q in quads], np.int64),
+              np.array([q.instance for q in quads], np.int64))
+    if not n:
+        arrays = (np.zeros((0, 3)),) * 4 + (np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.int64))
+    return arrays, np.array([q.depth_scale for q in quads], np.float64), tree
+
+
+def render(scene, settings: dict | None = None, progress=None) -> dict:
+    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W)."""
+    s = {"depth_sort": True, **(settings or {})}
+    t0 = time.perf_counter()
+    if len(scene.instances) and not scene.billboards:
+        raise InputError("impostor delegate: the scene has trees but no emitted billboards "
+                         "(run `sylva emit`, or `sylva render`, which runs it)")
+    paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
+    textures = [_texture(p, os.stat(p).st_mtime_ns) for p in paths]
+    tex_index = {p: i for i, p in enumerate(paths)}
+    sizes = [t.size for t in textures]
+    tex = np.concatenate([t.ravel() for t in textures]) if textures else np.zeros(1, np.float32)
+    tex_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if textures else np.zeros(1, np.int64)
+    tex_w = np.array([t.shape[1] for t in textures] or [1], np.int64)
+    tex_h = np.array([t.shape[0] for t in textures] or [1], np.int64)
+    tex_ch = np.array([t.shape[2] for t in textures] or [1], np.int64)
+    bb, bb_dscale, bb_tree = _pack_quads(scene.billboards, tex_index)
+    sc, _, sc_tree = _pack_quads(scene.shadow_cards, tex_index)
+    from sylva.plugins.volume import _meshes
+
+    tris, tri_mesh, mesh_color = _meshes(scene)
+    cam = scene.camera
+    W, H = cam.width, cam.height
+    rgb = np.zeros((H, W, 3), np.float32)
+    alpha = np.zeros((H, W), np.float32)
+    depth = np.zeros((H, W), np.float32)
+    t_prep = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    render_impostors(cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
+                     cam.h_offset, cam.v_offset, cam.near, cam.far, W, H, bool(s["depth_sort"]),
+                     *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
+                     *sc, *sc_tree[:2], *sc_tree[2:],
+                     tex, tex_off, tex_w, tex_h, tex_ch, tris, tri_mesh, mesh_color,
+                     np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
+                     np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64), rgb, alpha, depth)
+    if progress is not None:
+        progress(1.0)
+    return {"color": rgb, "alpha": alpha, "depth": depth,
+            "stats": {"prepare_seconds": t_prep, "render_seconds": time.perf_counter() - t1,
+                      "billboards": len(scene.billboards)}}
