@@ -81,7 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("render", parents=[_frame_options()], help="render frames of a stage to EXR")
     r.add_argument("--method", default=None,
-                   help="render delegate: volume (reference), or any delegate plugin")
+                   help="render delegate: impostor (fast, the default unless the forest says "
+                        "otherwise), volume (the reference), or any delegate plugin")
+    r.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the output)")
+    r.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the output)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_render)
     return parser

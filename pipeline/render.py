@@ -16,9 +16,6 @@ from pathlib import Path
 from . import framespec, imageio, registry, scene_index
 from .errors import InputError
 
-METHODS = {"volume": "volume"}
-
-
 class Progress:
     def __init__(self, total: int, label: str, quiet: bool = False):
         self.total, self.label, self.quiet = total, label, quiet
@@ -52,21 +49,58 @@ def _output_pattern(args, scene) -> tuple[str, tuple[str, ...]]:
     return pattern, vars_
 
 
+def _say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def prepare_impostors(args, frames, out_dir: Path, say=_say) -> tuple[object, dict]:
+    """Bake (over the stage's whole camera path) and emit (these frames) when stale.
+
+    Returns the stage with the bake overlay and the emitted clips in its session
+    layer, and the seconds each phase took."""
+    from . import bake as bake_mod
+    from . import emit as emit_mod
+
+    bake_dir = Path(args.bake_dir) if getattr(args, "bake_dir", None) else out_dir / "bake"
+    emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
+    stage = scene_index.open_stage(args.stage)
+    path_frames = bake_mod.frames_of(stage, None)
+    demand_spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
+    t0 = time.perf_counter()
+    bake_mod.bake(args.stage, demand_spec, bake_dir=bake_dir, camera=args.camera, resolution=args.res,
+                  settings=args.settings, out=lambda m: say(f"bake: {m}"))
+    t1 = time.perf_counter()
+    _, clips = emit_mod.emit(args.stage, ",".join(f"{f:g}" for f in frames), bake_dir=bake_dir,
+                             emit_dir=emit_dir, camera=args.camera, resolution=args.res,
+                             settings=args.settings, out=lambda m: say(f"emit: {m}"))
+    t2 = time.perf_counter()
+    stage = emit_mod.open_with_bake(args.stage, bake_dir)
+    stage.GetSessionLayer().subLayerPaths.insert(0, str(clips))
+    return stage, {"bake_seconds": t1 - t0, "emit_seconds": t2 - t1}
+
+
 def run(args) -> int:
-    method = args.method or "volume"
-    if method == "auto":
-        raise InputError("--method auto is not available yet: it needs the impostor path and its "
-                         "error model; use --method volume")
-    delegate = registry.load(method, "delegate")
     stage = scene_index.open_stage(args.stage)
     if args.frames:
         frames = framespec.parse_frames(args.frames)
     else:
         frames = [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
+    method = args.method or scene_index.forest_method(stage)
+    if method == "auto":
+        raise InputError("--method auto is not available yet: it needs the impostor error model; "
+                         "use --method impostor or --method volume")
+    delegate = registry.load(method, "delegate")
     if args.res is not None and (args.res[0] <= 0 or args.res[1] <= 0):
         raise InputError(f"--res {args.res[0]} {args.res[1]}: must be positive")
     if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
+    first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
+                                   settings=args.settings)
+    pattern, _ = _output_pattern(args, first)
+    out_dir = Path(framespec.expand(pattern, frames[0])).resolve().parent
+    phases = {}
+    if method == "impostor":
+        stage, phases = prepare_impostors(args, frames, out_dir)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written = []
     try:
@@ -79,11 +113,13 @@ def run(args) -> int:
             pattern, vars_ = _output_pattern(args, scene)
             path = Path(framespec.expand(pattern, frame))
             stats = aovs.get("stats", {})
+            timings = {"scene_seconds": t_scene, **{k: v for k, v in stats.items() if k.endswith("seconds")}}
+            if phases:   # bake and emit ran once for all frames: their share per frame
+                timings.update({k: v / len(frames) for k, v in phases.items()})
             meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
                     "camera": scene.camera.path, "settings": scene.settings_path,
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
-                    "timings": {"scene_seconds": round(t_scene, 4),
-                                **{k: round(v, 4) for k, v in stats.items() if k.endswith("seconds")}},
+                    "timings": {k: round(v, 4) for k, v in timings.items()},
                     "samples": int(stats.get("samples", 0))}
             imageio.write_exr(path, aovs, vars_, meta)
             imageio.write_png(path.with_suffix(".png"), aovs["color"])

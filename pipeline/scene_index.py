@@ -290,7 +290,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",
-                         method=_forest_method(stage), forest=_forest_settings(stage),
+                         method=forest_method(stage), forest=_forest_settings(stage),
                          billboards=tuple(billboards), shadow_cards=tuple(cards),
                          meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)))
 
@@ -401,7 +401,8 @@ def _forest_settings(stage) -> dict:
     return {}
 
 
-def _forest_method(stage) -> str:
+def forest_method(stage) -> str:
+    """sylva:forest:method of the first forest; impostor when the stage has none."""
     for prim in stage.Traverse():
         if prim.HasAPI("SylvaForestAPI"):
             return str(prim.GetAttribute("sylva:forest:method").Get() or "impostor")

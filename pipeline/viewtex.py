@@ -57,17 +57,20 @@ class BakedTree:
     resolution: int
     window: float
     centre: np.ndarray
-    tiles: dict                              # (i, j) -> list of mips, each (r, r, 5) float32
+    tiles: dict                              # (i, j) -> full-resolution tile (r, r, 5) float32
     shadow: np.ndarray                       # (r, r) opacity seen from the sun
     sun_basis: np.ndarray                    # rows right, up, back (back: towards the sun)
     content_hash: str
     atlas_path: Path
     shadow_path: Path
     warned: set = field(default_factory=set)
+    mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
 
     def mip(self, node, texels: int) -> np.ndarray:
         """The smallest level of a tile still at least `texels` across."""
-        levels = self.tiles[node]
+        if node not in self.mips:
+            self.mips[node] = _mips(self.tiles[node])
+        levels = self.mips[node]
         for level in reversed(levels):
             if level.shape[0] >= texels:
                 return level
@@ -104,7 +107,7 @@ def load_bake(atlas: Path, shadow: Path) -> BakedTree:
     tiles = {}
     for k, node in enumerate(cells):
         r, c = divmod(k, cols)
-        tiles[node] = _mips(np.ascontiguousarray(stack[r * res:(r + 1) * res, c * res:(c + 1) * res]))
+        tiles[node] = np.ascontiguousarray(stack[r * res:(r + 1) * res, c * res:(c + 1) * res])
     sch, sattrs = imageio.read_exr(shadow)
     basis = np.asarray(json.loads(sattrs["sylva:basis"]), np.float64)
     return BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
@@ -147,8 +150,11 @@ def _node_dir(bake: BakedTree, node) -> tuple[float, float]:
 
 
 def synthesize(bake: BakedTree, az: float, el: float, resolution: int, supersample: int = 2):
-    """(texture (n, n, 5): premultiplied rgb, opacity, depth; the views used; clamped)."""
+    """(texture (n, n, 5): premultiplied rgb, opacity, depth; the views used; clamped).
+
+    Supersampling past the baked resolution adds nothing, so it drops to 1 there."""
     pairs, clamped = choose_views(bake, az, el)
+    supersample = max(1, min(int(supersample), bake.resolution // max(int(resolution), 1)))
     n = int(resolution) * int(supersample)
     warped = np.zeros((len(pairs), n, n, 5), np.float32)
     weights = np.zeros(len(pairs))
