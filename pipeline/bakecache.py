@@ -2,8 +2,8 @@
 whether a bake on disk can be trusted.
 
 A bake is trusted only when its bake layer records the content hash of the
-current inputs, the format version matches, and the atlas and shadow files hash
-to what the layer recorded. Files are written atlas, shadow, then layer, each
+current inputs, the format version matches, and the atlas, shadow and sky files
+hash to what the layer recorded. Files are written atlas, shadows, then layer, each
 under a temporary name and renamed, so a bake killed at any point leaves
 either the old trusted bake or one that the next run rejects.
 """
@@ -71,6 +71,10 @@ class BakePaths:
         return self.folder / f"{self.asset}.shadow.exr"
 
     @property
+    def sky(self) -> Path:
+        return self.folder / f"{self.asset}.sky.exr"
+
+    @property
     def layer(self) -> Path:
         return self.folder / f"{self.asset}.bake.usda"
 
@@ -102,7 +106,7 @@ def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
         return False, "format version differs"
     if attrs.get("sylva:bake:contentHash") != expected_hash:
         return False, "inputs changed"
-    for key, path in (("atlasSha256", paths.atlas), ("shadowSha256", paths.shadow)):
+    for key, path in (("atlasSha256", paths.atlas), ("shadowSha256", paths.shadow), ("skySha256", paths.sky)):
         if not path.is_file():
             return False, f"{path.name} missing"
         if sha256_file(path) != data.get(key):

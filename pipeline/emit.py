@@ -50,7 +50,7 @@ def load_bakes(scene, cache: dict) -> dict:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
         key = (g.asset, g.bake["contentHash"])
         if key not in cache:
-            cache[key] = viewtex.load_bake(paths.atlas, paths.shadow)
+            cache[key] = viewtex.load_bake(paths.atlas, paths.shadow, paths.sky)
         out[g.asset] = cache[key]
     return out
 
@@ -64,11 +64,16 @@ def stitch(emit_dir: Path, stem: str, layers: list[Path], frames: list[float]) -
     all_layers = sorted({*layers, *emit_dir.glob(f"{stem}.emit.[0-9]*.usda")}, key=str)
     UsdUtils.StitchClips(layer, [str(p) for p in all_layers], "/World/SylvaEmit")
     first = Sdf.Layer.FindOrOpen(str(all_layers[0]))
-    for key in ("upAxis", "metersPerUnit"):
-        if first.pseudoRoot.HasInfo(key):
-            layer.pseudoRoot.SetInfo(key, first.pseudoRoot.GetInfo(key))
-    layer.defaultPrim = "World"
-    layer.Save()
+    # the clip set's own layers carry the shot's stage metadata too
+    for path in (result, emit_dir / f"{stem}.emit.topology.usda", emit_dir / f"{stem}.emit.manifest.usda"):
+        target = layer if path == result else Sdf.Layer.FindOrOpen(str(path))
+        if target is None:
+            continue
+        for key in ("upAxis", "metersPerUnit"):
+            if first.pseudoRoot.HasInfo(key):
+                target.pseudoRoot.SetInfo(key, first.pseudoRoot.GetInfo(key))
+        target.defaultPrim = "World"
+        target.Save()
     return result
 
 

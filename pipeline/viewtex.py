@@ -60,9 +60,12 @@ class BakedTree:
     tiles: dict                              # (i, j) -> full-resolution tile (r, r, 5) float32
     shadow: np.ndarray                       # (r, r) opacity seen from the sun
     sun_basis: np.ndarray                    # rows right, up, back (back: towards the sun)
+    sky_shadow: np.ndarray                   # (r, r) opacity seen from straight above
+    sky_basis: np.ndarray                    # rows right, up, back (back: +z)
     content_hash: str
     atlas_path: Path
     shadow_path: Path
+    sky_path: Path
     warned: set = field(default_factory=set)
     mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
 
@@ -92,8 +95,9 @@ def _mips(tile: np.ndarray) -> list[np.ndarray]:
     return levels
 
 
-def load_bake(atlas: Path, shadow: Path) -> BakedTree:
-    """Read an atlas and shadow EXR written by the bake stage."""
+def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
+    """Read the atlas, shadow and sky-shadow EXRs written by the bake stage."""
+    sky = Path(sky) if sky else Path(atlas).with_name(Path(atlas).name.replace(".atlas.exr", ".sky.exr"))
     chans, attrs = imageio.read_exr(atlas)
     try:
         cells = [tuple(c) for c in json.loads(attrs["sylva:cells"])]
@@ -110,9 +114,11 @@ def load_bake(atlas: Path, shadow: Path) -> BakedTree:
         tiles[node] = np.ascontiguousarray(stack[r * res:(r + 1) * res, c * res:(c + 1) * res])
     sch, sattrs = imageio.read_exr(shadow)
     basis = np.asarray(json.loads(sattrs["sylva:basis"]), np.float64)
+    kch, kattrs = imageio.read_exr(sky)
+    sky_basis = np.asarray(json.loads(kattrs["sylva:basis"]), np.float64)
     return BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
-                     np.ascontiguousarray(sch["A"]), basis, str(attrs["sylva:contentHash"]),
-                     Path(atlas), Path(shadow))
+                     np.ascontiguousarray(sch["A"]), basis, np.ascontiguousarray(kch["A"]), sky_basis,
+                     str(attrs["sylva:contentHash"]), Path(atlas), Path(shadow), Path(sky))
 
 
 def choose_views(bake: BakedTree, az: float, el: float):

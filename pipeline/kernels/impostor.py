@@ -80,7 +80,7 @@ def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, centre, right, up,
         if t <= 0.0:
             continue
         k = tex_id[q]
-        a = sample(tex, tex_off[k], tex_w[k], tex_h[k], tex_ch[k], rect[q], s, u, tex_ch[k] - 1)
+        a = sample(tex, tex_off[k], tex_w[k], tex_h[k], tex_ch[k], rect[q], s, u, 3 if tex_ch[k] == 5 else 0)
         T *= 1.0 - min(max(a, 0.0), 1.0)
     return T
 
@@ -92,10 +92,15 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                      bb_lo, bb_hi, bb_left, bb_rightc, bb_start, bb_count, bb_items,
                      sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex, sc_instance,
                      sc_lo, sc_hi, sc_left, sc_rightc, sc_start, sc_count, sc_items,
+                     kc_centre, kc_right, kc_up, kc_normal, kc_rect, kc_tex, kc_instance,
+                     kc_lo, kc_hi, kc_left, kc_rightc, kc_start, kc_count, kc_items,
                      tex, tex_off, tex_w, tex_h, tex_ch,
                      tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                      rgb, alpha, depth):
     """Render billboards over meshes and sky into rgb (H, W, 3), alpha, depth.
+
+    sc_*: shadow cards (facing the sun) for sun rays; kc_*: sky cards (facing
+    up) for the sky seen straight up from a surface.
 
     depth_sort=True composites every texel at its own depth (depth-aware);
     False sorts whole billboards by the distance of their quads (the plain
@@ -206,11 +211,11 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                                                    shits, stack)
                 th, hit = intersect_meshes(px, py, pz, 0.0, 0.0, 1.0, 1e-4, 1e30, tris)
                 v_sky = 0.0
-                if hit < 0:
-                    v_sky = card_transmittance(px, py, pz, 0.0, 0.0, 1.0, -1, sc_centre, sc_right, sc_up,
-                                               sc_normal, sc_rect, sc_tex, sc_instance, tex, tex_off, tex_w,
-                                               tex_h, tex_ch, sc_lo, sc_hi, sc_left, sc_rightc, sc_start,
-                                               sc_count, sc_items, shits, stack)
+                if hit < 0:   # the sky straight up, through the trees' sky cards
+                    v_sky = card_transmittance(px, py, pz, 0.0, 0.0, 1.0, -1, kc_centre, kc_right, kc_up,
+                                               kc_normal, kc_rect, kc_tex, kc_instance, tex, tex_off, tex_w,
+                                               tex_h, tex_ch, kc_lo, kc_hi, kc_left, kc_rightc, kc_start,
+                                               kc_count, kc_items, shits, stack)
                 alb = mesh_color[tri_mesh[tri]]
                 cr += T * alb[0] * (sun_rad[0] * max(ndl, 0.0) * t_sun + sky_rad[0] * v_sky)
                 cg += T * alb[1] * (sun_rad[1] * max(ndl, 0.0) * t_sun + sky_rad[1] * v_sky)

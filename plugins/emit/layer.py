@@ -1,7 +1,8 @@
 """The per-frame USD layer of the emit stage: billboard and shadow-card quads.
 
-Every instance gets both prims in every frame (culled billboards are made
-invisible), so all frame layers share one prim hierarchy and stitch into value
+Every instance gets its prims in every frame: a billboard (invisible when
+culled), a shadow card facing the sun and a sky card facing up (the tree's
+opacity seen from above, for the sky light of what lies below), so all frame layers share one prim hierarchy and stitch into value
 clips; every value is a time sample at the frame.
 """
 from __future__ import annotations
@@ -81,16 +82,17 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
     t = Usd.TimeCode(frame)
     stage.SetDefaultPrim(stage.OverridePrim("/World"))
     UsdGeom.Xform.Define(stage, ROOT)
-    for scope in ("Materials", "Billboards", "ShadowCards"):
+    for scope in ("Materials", "Billboards", "ShadowCards", "SkyCards"):
         UsdGeom.Scope.Define(stage, f"{ROOT}/{scope}")
     atlas_rel = f"./{atlas_path.name}"
     views = _material(stage, f"{ROOT}/Materials/Views", atlas_rel, t)
-    shadow_mats = {}
+    shadow_mats, sky_mats = {}, {}
     for g in scene.prototypes:
         if g.asset not in shadow_mats:
             rel = _relpath(context.bakes[g.asset].shadow_path, layer_path.parent)
             shadow_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Shadow_{g.asset}", rel, t), rel)
-    sun_dir = scene.sun.direction
+            rel = _relpath(context.bakes[g.asset].sky_path, layer_path.parent)
+            sky_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Sky_{g.asset}", rel, t), rel)
     for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
         g = scene.prototypes[p]
         bake = context.bakes[g.asset]
@@ -121,20 +123,21 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
             "sylva:billboard:resolution": int(res),
             "sylva:billboard:depthRange": Gf.Vec2f(-float(np.linalg.norm(right)), float(np.linalg.norm(right))),
         }, visible=entry is not None)
-        sb = bake.sun_basis                                  # rows right, up, back in own frame
-        s_right, s_up = lin @ sb[0] * half, lin @ sb[1] * half
-        card = [centre - s_right - s_up, centre + s_right - s_up, centre + s_right + s_up, centre - s_right + s_up]
-        mat, rel = shadow_mats[g.asset]
-        _quad(stage, f"{ROOT}/ShadowCards/sc_{n:04d}", card, _st((0.0, 0.0, 1.0, 1.0)), t, mat,
-              "SylvaShadowCardAPI", {
-                  "sylva:shadowCard:texture": Sdf.AssetPath(rel),
-                  "sylva:shadowCard:uvRect": Gf.Vec4f(0.0, 0.0, 1.0, 1.0),
-                  "sylva:shadowCard:instance": n,
-                  "sylva:shadowCard:center": Gf.Vec3f(*map(float, centre)),
-                  "sylva:shadowCard:normal": Gf.Vec3f(*map(float, _unit(np.cross(s_right, s_up)))),
-                  "sylva:shadowCard:size": Gf.Vec2f(float(2 * np.linalg.norm(s_right)),
-                                                    float(2 * np.linalg.norm(s_up))),
-              }, guide=True)
+        for scope, prefix, basis, (mat, rel) in (("ShadowCards", "sc", bake.sun_basis, shadow_mats[g.asset]),
+                                                 ("SkyCards", "kc", bake.sky_basis, sky_mats[g.asset])):
+            c_right, c_up = lin @ basis[0] * half, lin @ basis[1] * half   # rows right, up, back (own frame)
+            card = [centre - c_right - c_up, centre + c_right - c_up, centre + c_right + c_up,
+                    centre - c_right + c_up]
+            _quad(stage, f"{ROOT}/{scope}/{prefix}_{n:04d}", card, _st((0.0, 0.0, 1.0, 1.0)), t, mat,
+                  "SylvaShadowCardAPI", {
+                      "sylva:shadowCard:texture": Sdf.AssetPath(rel),
+                      "sylva:shadowCard:uvRect": Gf.Vec4f(0.0, 0.0, 1.0, 1.0),
+                      "sylva:shadowCard:instance": n,
+                      "sylva:shadowCard:center": Gf.Vec3f(*map(float, centre)),
+                      "sylva:shadowCard:normal": Gf.Vec3f(*map(float, _unit(np.cross(c_right, c_up)))),
+                      "sylva:shadowCard:size": Gf.Vec2f(float(2 * np.linalg.norm(c_right)),
+                                                        float(2 * np.linalg.norm(c_up))),
+                  }, guide=True)
     layer = stage.GetRootLayer()
     layer.startTimeCode = frame
     layer.endTimeCode = frame

@@ -6,8 +6,8 @@ stage's meshes. Every billboard texel a ray crosses is placed at its own depth
 and all of them are composited front to back, so interpenetrating trees need
 no joint bake. Shadow rays to the sun cross the shadow cards (each attenuates
 by its opacity) and meshes, for the ground and for billboard texels (a tree's
-own card is skipped: its self-shadow is baked). The sky is seen through the
-cards straight up. Same camera, sun, ground and colour pipeline as the volume
+own card is skipped: its self-shadow is baked). Surfaces see the sky straight
+up through the trees' sky cards (horizontal, the tree's opacity from above). Same camera, sun, ground and colour pipeline as the volume
 delegate, so the two images compare pixel for pixel.
 
 ==========  =======  ============================================================
@@ -49,19 +49,19 @@ def _texture(path: str, mtime_ns: int):
 
 
 def _pack_quads(quads, tex_index):
+    """Arrays of the quads and a BVH over their boxes (an empty set packs to empty arrays)."""
     n = len(quads)
+    if not n:
+        empty = (np.zeros((0, 3)),) * 4 + (np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        return empty, np.zeros(0), bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
     f = lambda attr: np.array([getattr(q, attr) for q in quads], np.float64).reshape(n, -1)  # noqa: E731
-    lo = np.minimum.reduce([f("centre") + sx * f("right") + sy * f("up") for sx in (-1, 1) for sy in (-1, 1)]) \
-        if n else np.zeros((0, 3))
-    hi = np.maximum.reduce([f("centre") + sx * f("right") + sy * f("up") for sx in (-1, 1) for sy in (-1, 1)]) \
-        if n else np.zeros((0, 3))
+    centre, right, up = f("centre"), f("right"), f("up")
+    corners = [centre + sx * right + sy * up for sx in (-1, 1) for sy in (-1, 1)]
     pad = 1e-4
-    tree = bvh.build(lo - pad, hi + pad) if n else bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
-    arrays = (f("centre"), f("right"), f("up"), f("normal"), f("uv_rect"),
+    tree = bvh.build(np.minimum.reduce(corners) - pad, np.maximum.reduce(corners) + pad)
+    arrays = (centre, right, up, f("normal"), f("uv_rect"),
               np.array([tex_index[q.texture] for q in quads], np.int64),
               np.array([q.instance for q in quads], np.int64))
-    if not n:
-        arrays = (np.zeros((0, 3)),) * 4 + (np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.int64))
     return arrays, np.array([q.depth_scale for q in quads], np.float64), tree
 
 
@@ -82,7 +82,13 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     tex_h = np.array([t.shape[0] for t in textures] or [1], np.int64)
     tex_ch = np.array([t.shape[2] for t in textures] or [1], np.int64)
     bb, bb_dscale, bb_tree = _pack_quads(scene.billboards, tex_index)
-    sc, _, sc_tree = _pack_quads(scene.shadow_cards, tex_index)
+    # cards facing the sun shadow sun rays; cards facing up (sky cards) the sky
+    up = np.array([0.0, 0.0, 1.0])
+    sun = np.asarray(scene.sun.direction, np.float64)
+    sky_cards = [q for q in scene.shadow_cards if q.normal @ up > q.normal @ sun + 1e-9]
+    sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
+    sc, _, sc_tree = _pack_quads(sun_cards, tex_index)
+    kc, _, kc_tree = _pack_quads(sky_cards, tex_index)
     from sylva.plugins.volume import _meshes
 
     tris, tri_mesh, mesh_color = _meshes(scene)
@@ -96,7 +102,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     render_impostors(cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
                      cam.h_offset, cam.v_offset, cam.near, cam.far, W, H, bool(s["depth_sort"]),
                      *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
-                     *sc, *sc_tree[:2], *sc_tree[2:],
+                     *sc, *sc_tree[:2], *sc_tree[2:], *kc, *kc_tree[:2], *kc_tree[2:],
                      tex, tex_off, tex_w, tex_h, tex_ch, tris, tri_mesh, mesh_color,
                      np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
                      np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64), rgb, alpha, depth)

@@ -1,0 +1,183 @@
+"""The emit stage: view textures from baked tiles (PAPER.md 3.2), LOD, the
+awkward view directions, and per-frame layers stitched as value clips."""
+import math
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+from sylva import bake as bake_mod, emit as emit_mod, scene_index, validation, viewtex
+from sylva.kernels.warp import resolve
+from sylva.plugins import emit as emit_plugin
+from conftest import SAMPLES, run_sylva
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    """The sample oak baked on the full sphere at 64 texels."""
+    tmp = tmp_path_factory.mktemp("bake")
+    scene, grid, demands = bake_mod.analyse(scene_index.open_stage(SAMPLES / "single_tree.usda"), [1.0])
+    from sylva.plugins import bake as bake_plugin
+    d = demands[0]
+    d.nodes = {(i, j) for i in range(grid.n_az) for j in range(grid.n_el)}
+    d.finest_texel = 0.3
+    ctx = bake_plugin.BakeContext(scene=scene, grid=grid, bake_dir=tmp, max_resolution=64)
+    result = bake_plugin.run(ctx, d)
+    return viewtex.load_bake(result.paths.atlas, result.paths.shadow, result.paths.sky)
+
+
+def test_at_a_fixed_direction_the_view_texture_is_the_baked_tile(baked):
+    for node in [(0, 3), (4, 4), (7, 2)]:
+        a, e = node[0] * 30.0, -90.0 + node[1] * 30.0
+        tex, pairs, clamped = viewtex.synthesize(baked, a, e, baked.resolution)
+        assert pairs == [(node, 1.0)] and not clamped
+        np.testing.assert_allclose(tex, baked.tiles[node], atol=1e-6)
+        half, _, _ = viewtex.synthesize(baked, a, e, baked.resolution // 2)
+        reduced = baked.mip(node, baked.resolution // 2)
+        np.testing.assert_allclose(half[..., :4], reduced[..., :4], atol=1e-5)
+
+
+def test_weights_sum_to_one_and_are_continuous_across_cell_borders(baked):
+    for da in np.linspace(0, 30, 13):
+        for de in np.linspace(0, 30, 13):
+            w = viewtex.blend_weights(da, de, 30.0, 30.0)
+            assert w.sum() == pytest.approx(1.0) and (w >= 0).all()
+    eps = 1e-3
+    left, _, _ = viewtex.synthesize(baked, 60.0 - eps, 10.0, 48)
+    right, _, _ = viewtex.synthesize(baked, 60.0 + eps, 10.0, 48)
+    step, _, _ = viewtex.synthesize(baked, 61.0, 10.0, 48)
+    jump = np.abs(left - right)[..., :4].mean()
+    degree = np.abs(right - step)[..., :4].mean()
+    assert jump < 0.05 * degree + 1e-6      # no pop at the border: far below one degree's change
+    up, _, _ = viewtex.synthesize(baked, 45.0, 30.0 - eps, 48)
+    down, _, _ = viewtex.synthesize(baked, 45.0, 30.0 + eps, 48)
+    assert np.abs(up - down)[..., :4].mean() < 0.05 * degree + 1e-6
+
+
+def test_paper_rotations_match_the_analytic_change_of_frame():
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(3, 50))
+    for a, e, a_n, e_n in [(10, 15, 0, 0), (10, 15, 0, 30), (10, 15, 30, 0), (10, 15, 30, 30),
+                           (359, -80, 330, -90), (200, 89, 210, 90)]:
+        t = viewtex.paper_t(a, e, a_n, e_n)
+        analytic = viewtex.view_frame(a, e).T @ viewtex.view_frame(a_n, e_n)
+        np.testing.assert_allclose(t @ pts, analytic @ pts, atol=1e-12)
+        np.testing.assert_allclose(t @ t.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(t) == pytest.approx(1.0)
+    # a point on the view axis of (a_n, e_n) maps onto the world direction it came from
+    v = viewtex.view_frame(40, 20)[:, 0]
+    p_src = np.array([1.0, 0.0, 0.0])            # the source view's own axis
+    p_view = viewtex.paper_t(40, 20, 40, 20) @ p_src
+    np.testing.assert_allclose(viewtex.view_frame(40, 20) @ p_view, v, atol=1e-12)
+
+
+def test_hole_filling_fills_isolated_misses_and_leaves_background_empty():
+    n = 9
+    acc = np.zeros((n, n, 5))
+    count = np.ones((n, n), np.int32)            # every texel reached ...
+    acc[2:7, 2:7, :4] = [0.2, 0.4, 0.1, 0.8]     # ... an opaque-ish square on empty background
+    acc[2:7, 2:7, 4] = 0.8 * 0.5
+    count[4, 4] = 0                              # one texel inside it missed by the splat
+    acc[4, 4] = 0
+    count[0, 0] = 0                              # a miss in the background
+    out = np.zeros((n, n, 5), np.float32)
+    filled = resolve(acc, count, out)
+    np.testing.assert_allclose(out[4, 4, :4], [0.2, 0.4, 0.1, 0.8], atol=1e-6)
+    assert out[4, 4, 4] == pytest.approx(0.5)
+    assert (out[0, 0] == 0).all() and (out[8, 8] == 0).all() and filled == 2
+    lonely = np.zeros((n, n, 5))
+    none = np.zeros((n, n), np.int32)
+    out2 = np.zeros((n, n, 5), np.float32)
+    assert resolve(lonely, none, out2) == 0 and (out2 == 0).all()
+
+
+def test_awkward_directions_give_finite_textures(baked):
+    a, _, _ = viewtex.synthesize(baked, 359.999, 20.0, 32)
+    b, _, _ = viewtex.synthesize(baked, 0.001, 20.0, 32)
+    assert np.isfinite(a).all() and np.abs(a - b)[..., :4].mean() < 2e-3       # wraps at 360
+    for el in (90.0, -90.0, 89.9999, -89.9999):
+        tex, pairs, clamped = viewtex.synthesize(baked, 123.0, el, 32)
+        assert np.isfinite(tex).all() and not clamped and tex[..., 3].max() > 0.1   # the poles
+
+
+def test_view_outside_the_baked_elevations_is_clamped(baked):
+    partial = viewtex.BakedTree(**{**baked.__dict__, "tiles": {k: v for k, v in baked.tiles.items() if k[1] <= 4},
+                                   "mips": {}, "warned": set()})
+    tex, pairs, clamped = viewtex.synthesize(partial, 45.0, 75.0, 32)
+    assert clamped and all(node[1] <= 4 for node, _ in pairs) and np.isfinite(tex).all()
+
+
+def _emit(tmp_path, stage_path, frames, *extra):
+    bake_dir, emit_dir = tmp_path / "bake", tmp_path / "emit"
+    run_sylva("bake", stage_path, "--frames", frames, "--bake-dir", bake_dir, "--max-resolution", "32",
+              *extra, check=0)
+    return run_sylva("emit", stage_path, "--frames", frames, "--bake-dir", bake_dir, "--emit-dir",
+                     emit_dir, check=0), bake_dir, emit_dir
+
+
+def test_frames_stitch_into_clips_that_step_with_time(tmp_path):
+    proc, bake_dir, emit_dir = _emit(tmp_path, SAMPLES / "single_tree.usda", "1:4")
+    assert proc.stdout.count("billboards from") == 4
+    stage = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    stage.GetSessionLayer().subLayerPaths.append(str(bake_dir / "single_tree.bake.usda"))
+    stage.GetSessionLayer().subLayerPaths.append(str(emit_dir / "single_tree.emit.usda"))
+    bb = stage.GetPrimAtPath("/World/SylvaEmit/Billboards/bb_0000")
+    assert bb.HasAPI("SylvaBillboardAPI") and bb.IsA(UsdGeom.Mesh)
+    pts = [np.asarray(UsdGeom.Mesh(bb).GetPointsAttr().Get(f)) for f in (1, 2, 3)]
+    assert np.abs(pts[0] - pts[1]).max() > 0.1 and np.abs(pts[1] - pts[2]).max() > 0.1
+    for f in (1, 3):
+        atlas = bb.GetAttribute("sylva:billboard:atlas").Get(f)
+        assert atlas.resolvedPath.endswith(f"single_tree.views.{f:04d}.exr")
+    card = stage.GetPrimAtPath("/World/SylvaEmit/ShadowCards/sc_0000")
+    assert UsdGeom.Imageable(card).ComputePurpose() == UsdGeom.Tokens.guide
+    problems = validation.usd_builtin(stage)
+    assert not [p for p in problems if p.severity == "error"], problems
+    for layer in sorted(emit_dir.glob("*.usda")):
+        assert not validation.usd_builtin(Usd.Stage.Open(str(layer))), layer
+    again, _, _ = _emit(tmp_path, SAMPLES / "single_tree.usda", "1:4")
+    assert again.stdout.count("up to date") >= 4
+
+
+def test_culling_inside_and_sharing(tmp_path, sample_copy):
+    stage_path = sample_copy / "forest.usda"
+    proc, bake_dir, emit_dir = _emit(tmp_path, stage_path, "55,80", "--azimuth-step", "90",
+                                     "--elevation-step", "90")
+    stage = emit_mod.open_with_bake(stage_path, bake_dir)
+    scene = scene_index.read_scene(stage, 55)
+    ctx = emit_plugin.EmitContext(scene=scene, bakes=emit_mod.load_bakes(scene, {}), emit_dir=emit_dir, stem="x")
+    entries, textures, stats = emit_plugin.plan(ctx)
+    assert stats["culled"] > 50                              # frame 55 looks down on part of the forest
+    cam = scene.camera
+    for entry, m in zip(entries, scene.instances.to_world):
+        behind = (np.linalg.inv(cam.to_world) @ np.append(m[:3, 3], 1.0))[2] > 20.0
+        if behind:
+            assert entry is None
+    # far trees that look alike share a texture: a camera very far away sees them all the same way
+    far = scene.camera.__class__(**{**scene.camera.__dict__,
+                                    "to_world": _look(np.array([0.0, -4000.0, 1500.0]), np.zeros(3))})
+    import dataclasses
+    far_scene = dataclasses.replace(scene, camera=far)
+    e2, t2, s2 = emit_plugin.plan(dataclasses.replace(ctx, scene=far_scene))
+    assert len(t2) < sum(e is not None for e in e2)
+    # a camera inside a tree: that instance is culled with a note, the rest still emit
+    m0 = scene.instances.to_world[0]
+    inside = scene.camera.__class__(**{**scene.camera.__dict__, "to_world": _look(m0[:3, 3] + [0, 0, 5.0],
+                                                                                  m0[:3, 3] + [0, 30, 5.0])})
+    e3, t3, s3 = emit_plugin.plan(dataclasses.replace(ctx, scene=dataclasses.replace(scene, camera=inside)))
+    assert s3["inside"] >= 1 and e3[0] is None
+
+
+def _look(eye, target):
+    back = (eye - target) / np.linalg.norm(eye - target)
+    right = np.cross([0, 0, 1.0], back)
+    right /= np.linalg.norm(right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, np.cross(back, right), back, eye
+    return m
+
+
+def test_emit_without_a_bake_is_a_clear_error(tmp_path):
+    proc = run_sylva("emit", SAMPLES / "single_tree.usda", "--bake-dir", tmp_path / "none",
+                     "--emit-dir", tmp_path / "emit")
+    assert proc.returncode == 2 and "no bake" in proc.stderr and "sylva bake" in proc.stderr
+    assert not (tmp_path / "emit").exists()

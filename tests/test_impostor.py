@@ -1,0 +1,152 @@
+"""The impostor delegate: closed forms on hand-made quads, then against the
+reference on real trees."""
+import numpy as np
+import pytest
+from pxr import Gf, Usd
+
+from sylva import imageio, metrics, records, registry
+from helpers_stages import stage_with_volumes
+from conftest import SAMPLES, run_sylva
+
+impostor = registry.load("impostor", "delegate")
+
+
+def _camera(eye, target, w=64, h=48, focal=35.0, aperture=36.0):
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    back = (eye - target) / np.linalg.norm(eye - target)
+    ref = np.array([0, 0, 1.0]) if abs(back[2]) < 0.99 else np.array([0, 1.0, 0])
+    right = np.cross(ref, back)
+    right /= np.linalg.norm(right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, np.cross(back, right), back, eye
+    return records.Camera("/Cam", m, focal, aperture, aperture * h / w, 0.0, 0.0, 0.1, 1e4, w, h)
+
+
+def _scene(camera, billboards=(), cards=(), meshes=(), sun=(0, 0, 1.0), sky=(0, 0, 0)):
+    return records.Scene(time=0.0, camera=camera, sun=records.Sun(np.asarray(sun) / np.linalg.norm(sun),
+                                                                  np.ones(3)),
+                         sky=np.asarray(sky, float), meshes=tuple(meshes), prototypes=(),
+                         instances=records.Instances(np.zeros(0, np.int32), np.zeros((0, 4, 4)), ()),
+                         billboards=tuple(billboards), shadow_cards=tuple(cards))
+
+
+def _texture(path, rgb, a, z=None):
+    h, w = a.shape
+    imageio.write_exr(path, {"color": np.broadcast_to(rgb, (h, w, 3)).astype(np.float32), "alpha": a,
+                             "depth": np.zeros((h, w), np.float32) if z is None else z})
+    return str(path)
+
+
+def test_opaque_uniform_billboard_renders_its_colour_and_nothing_else(tmp_path):
+    tex = _texture(tmp_path / "t.exr", np.array([0.3, 0.6, 0.2], np.float32), np.ones((8, 8), np.float32))
+    quad = records.Quad(0, np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0]),
+                        np.array([0, 0, 1.0, 1.0]), tex, 1.0)
+    out = impostor.render(_scene(_camera((0, -10, 0), (0, 0, 0)), [quad]))
+    # the quad spans |x|, |z| <= 1 at distance 10: pixels whose centre ray lands inside
+    cam = out["color"].shape
+    half_w = 10 * 18 / 35                          # half the view width at the quad
+    cols = ((np.arange(cam[1]) + 0.5) / cam[1] * 2 - 1) * half_w
+    half_h = half_w * cam[0] / cam[1]
+    rows = (1 - (np.arange(cam[0]) + 0.5) / cam[0] * 2) * half_h
+    inside = (np.abs(rows)[:, None] < 1) & (np.abs(cols)[None, :] < 1)
+    assert inside.sum() > 20
+    np.testing.assert_allclose(out["color"][inside], np.tile([0.3, 0.6, 0.2], (inside.sum(), 1)), atol=1e-6)
+    assert (out["alpha"][inside] == 1).all() and (out["alpha"][~inside] == 0).all()
+    assert (out["color"][~inside] == 0).all()
+
+
+def _bilinear(a, x, y):
+    h, w = a.shape
+    x = np.clip(x, 0, w - 1)
+    y = np.clip(y, 0, h - 1)
+    i = np.minimum(x.astype(int), w - 2)
+    j = np.minimum(y.astype(int), h - 2)
+    fx, fy = x - i, y - j
+    return ((a[j, i] * (1 - fx) + a[j, i + 1] * fx) * (1 - fy) + (a[j + 1, i] * (1 - fx) + a[j + 1, i + 1] * fx) * fy)
+
+
+def test_shadow_card_shadow_is_its_texture_projected_along_the_sun(tmp_path):
+    yy, xx = np.mgrid[0:16, 0:16]
+    alpha = (0.5 + 0.5 * np.sin(xx / 3.0) * np.cos(yy / 4.0)).astype(np.float32)
+    tex = _texture(tmp_path / "shadow.exr", np.zeros(3, np.float32), alpha)
+    sun = np.array([0.6, 0.0, 0.8])
+    right = np.array([0.0, 1.0, 0.0]) * 2.0
+    up = np.cross(sun, right / 2.0) * 2.0            # card perpendicular to the sun
+    centre = np.array([0.0, 0.0, 3.0])
+    card = records.Quad(0, centre, right, up, sun, np.array([0, 0, 1.0, 1.0]), tex, 1.0)
+    g = records.Mesh("/G", np.array([[[-20, -20, 0], [20, -20, 0], [20, 20, 0]],
+                                     [[-20, -20, 0], [20, 20, 0], [-20, 20, 0]]], float), np.ones(3))
+    cam = records.Camera("/Cam", np.array([[1, 0, 0, -2.25], [0, 1, 0, 0], [0, 0, 1, 30], [0, 0, 0, 1.0]]),
+                         50.0, 10.0, 10.0, 0.0, 0.0, 0.1, 1e4, 60, 60)   # straight down over the shadow
+    out = impostor.render(_scene(cam, [], [card], [g], sun=sun))
+    # expected: each ground point's sun ray meets the card at (s, u); lit = ndl * (1 - alpha)
+    n = 60
+    half = 30 * 5 / 50
+    xs = -2.25 + ((np.arange(n) + 0.5) / n * 2 - 1) * half
+    ys = (1 - (np.arange(n) + 0.5) / n * 2) * half
+    X, Y = np.meshgrid(xs, ys)
+    P = np.stack([X, Y, np.zeros_like(X)], -1)
+    t = ((centre - P) @ sun) / (sun @ sun)
+    Q = P + t[..., None] * sun - centre
+    s = Q @ right / (right @ right)
+    u = Q @ up / (up @ up)
+    inside = (np.abs(s) < 0.97) & (np.abs(u) < 0.97)
+    a = _bilinear(alpha, (s + 1) / 2 * 16 - 0.5, (1 - u) / 2 * 16 - 0.5)
+    expected = np.where(inside, 0.8 * (1 - a), 0.8)
+    border = ~inside & ((np.abs(s) < 1.03) & (np.abs(u) < 1.03))
+    assert inside.sum() > 500
+    np.testing.assert_allclose(out["color"][..., 0][~border], expected[~border], atol=1e-4)
+
+
+def _tree_stage(tmp_path, name, placements, eye, target, res=(96, 96)):
+    """A stage of sample trees (by asset) placed by 4x4 matrices, saved to disk."""
+    from sylva import authoring
+
+    stage = stage_with_volumes(tmp_path, [], eye=eye, target=target, sun=(-0.6, -0.5, 0.6),
+                               sky=(0.55, 0.68, 0.88), ground=True, res=res, aperture=24.0, focal=35.0)
+    for i, (asset, xf) in enumerate(placements):
+        p = stage.DefinePrim(f"/World/T{i}")
+        p.GetReferences().AddReference(str(SAMPLES / "assets/trees" / asset / f"{asset}.usda"))
+        from pxr import UsdGeom
+        UsdGeom.Xformable(p).AddTransformOp().Set(Gf.Matrix4d(np.asarray(xf).T.tolist()))
+    stage.GetRootLayer().Export(str(tmp_path / f"{name}.usda"))
+    return tmp_path / f"{name}.usda"
+
+
+def _render_both(tmp_path, stage_path, *extra):
+    for method in ("impostor", "volume"):
+        run_sylva("render", stage_path, "--method", method, "-q", "-o", tmp_path / method / "f.####.exr",
+                  *extra, check=0)
+    read = lambda m: np.stack([imageio.read_exr(tmp_path / m / "f.0000.exr")[0][c] for c in "RGB"], -1)  # noqa
+    return read("impostor"), read("volume")
+
+
+def test_one_tree_at_a_baked_direction_matches_the_reference(tmp_path):
+    # camera on the fixed direction azimuth 0, elevation 30 of the tree's centre (0, 0, 5)
+    d = 40.0
+    eye = (d * np.cos(np.radians(30)), 0.0, 5.0 + d * np.sin(np.radians(30)))
+    stage = _tree_stage(tmp_path, "one", [("oak", np.eye(4))], eye, (0, 0, 5.0))
+    imp, ref = _render_both(tmp_path, stage, "--frames", "0")
+    m = metrics.compare(imp, ref)
+    # measured (2026-12-14): mean_abs 0.0043, FLIP 0.017, SSIM 0.993; thresholds at about twice that
+    print("one tree at a baked direction", m)
+    assert m["mean_abs"] < 0.008 and m["flip"] < 0.035, m
+
+
+def test_depth_compositing_beats_billboard_sorting_for_interpenetrating_trees(tmp_path):
+    shift = np.eye(4)
+    shift[:3, 3] = (2.5, 1.5, 0.0)
+    stage = _tree_stage(tmp_path, "two", [("oak", np.eye(4)), ("maple", shift)], (22.0, -26.0, 9.0),
+                        (1.2, 0.7, 4.5))
+    imp, ref = _render_both(tmp_path, stage, "--frames", "0")
+    # the same emitted frame, composited by whole billboards instead of texel depth
+    from sylva import emit as emit_mod, scene_index
+    st = emit_mod.open_with_bake(stage, tmp_path / "impostor" / "bake")
+    st.GetSessionLayer().subLayerPaths.insert(0, str(tmp_path / "impostor" / "emit" / "two.emit.usda"))
+    scene = scene_index.read_scene(st, 0)
+    plain = impostor.render(scene, {"depth_sort": False})["color"]
+    depth_err, plain_err = metrics.compare(imp, ref), metrics.compare(plain, ref)
+    # measured (2026-12-14): mean_abs 0.0106 vs 0.0111, FLIP 0.045 vs 0.048
+    print("depth-composited", depth_err, "billboard-sorted", plain_err)
+    assert depth_err["mean_abs"] < plain_err["mean_abs"], (depth_err, plain_err)
+    assert depth_err["flip"] < plain_err["flip"], (depth_err, plain_err)
