@@ -98,6 +98,12 @@ def run(args) -> int:
                                    settings=args.settings)
     pattern, _ = _output_pattern(args, first)
     out_dir = Path(framespec.expand(pattern, frames[0])).resolve().parent
+    try:   # fail before any work when the output cannot be written
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out_dir}: cannot write output: {exc.strerror}") from exc
+    if not os.access(out_dir, os.W_OK):
+        raise InputError(f"{out_dir}: cannot write output: permission denied")
     phases = {}
     if method == "impostor":
         stage, phases = prepare_impostors(args, frames, out_dir)
