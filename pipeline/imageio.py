@@ -105,3 +105,36 @@ def write_png(path, rgb: np.ndarray) -> Path:
     pixels = np.ascontiguousarray(to_display(rgb))
     spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, oiio.UINT8)
     return _write_image(path, spec, pixels)
+
+
+# Textures handed from the stage that wrote them to the renderer in the same
+# process, keyed by file and modification time so a rewritten file is re-read.
+_TEXTURES: dict = {}
+_TEXTURE_LIMIT = 48
+
+
+def _texture_key(path) -> tuple:
+    st = os.stat(path)
+    return (os.path.abspath(path), st.st_mtime_ns, st.st_size)
+
+
+def remember_texture(path, data: np.ndarray) -> None:
+    """Keep what was just written to `path` (as the file holds it) for texture()."""
+    if len(_TEXTURES) >= _TEXTURE_LIMIT:
+        _TEXTURES.pop(next(iter(_TEXTURES)))
+    _TEXTURES[_texture_key(path)] = np.ascontiguousarray(data, np.float32)
+
+
+def texture(path) -> np.ndarray:
+    """A Sylva texture as (H, W, C) float32: C = 5 (R G B A Z) or 1 (A)."""
+    key = _texture_key(path)
+    if key not in _TEXTURES:
+        chans, _ = read_exr(path)
+        if set("RGBAZ") <= set(chans):
+            data = np.stack([chans[c] for c in "RGBAZ"], axis=-1)
+        elif "A" in chans:
+            data = chans["A"][..., None]
+        else:
+            raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
+        remember_texture(path, data)
+    return _TEXTURES[key]

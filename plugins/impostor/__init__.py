@@ -24,9 +24,7 @@ Example::
 """
 from __future__ import annotations
 
-import os
 import time
-from functools import lru_cache
 
 import numpy as np
 
@@ -34,18 +32,6 @@ from sylva import imageio
 from sylva.errors import InputError
 from sylva.kernels import bvh
 from sylva.kernels.impostor import render_impostors
-
-
-@lru_cache(maxsize=32)
-def _texture(path: str, mtime_ns: int):
-    chans, _ = imageio.read_exr(path)
-    if set("RGBAZ") <= set(chans):
-        data = np.stack([chans[c] for c in "RGBAZ"], axis=-1)
-    elif "A" in chans:
-        data = chans["A"][..., None]
-    else:
-        raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
-    return np.ascontiguousarray(data, np.float32)
 
 
 def _pack_quads(quads, tex_index):
@@ -73,7 +59,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
         raise InputError("impostor delegate: the scene has trees but no emitted billboards "
                          "(run `sylva emit`, or `sylva render`, which runs it)")
     paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
-    textures = [_texture(p, os.stat(p).st_mtime_ns) for p in paths]
+    textures = [imageio.texture(p) for p in paths]
     tex_index = {p: i for i, p in enumerate(paths)}
     sizes = [t.size for t in textures]
     tex = np.concatenate([t.ravel() for t in textures]) if textures else np.zeros(1, np.float32)
