@@ -30,8 +30,12 @@ sample: $(STAMP)
 schemas: $(STAMP)
 	cd schemas && ../$(BIN)/python -m pxr.Usd.usdGenSchema schema.usda .
 
+# Each prints ratios measured side by side and writes benchmarks/results/*.json.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/reference.py
+	$(BIN)/python benchmarks/bake.py
+	$(BIN)/python benchmarks/emit.py
+	$(BIN)/python benchmarks/forest.py
 
 clean:
 	rm -rf render .pytest_cache

@@ -3,9 +3,10 @@
 Per instance the camera can see: the view direction in the instance's own
 frame picks four baked views, warped and blended into a view texture at the
 LOD resolution P' = P / P_s (P_s = D_t / D_s, times the forest's lodTarget),
-clamped to the baked resolution. Instances of one prototype whose view
-direction agrees to SHARE_DEGREES in azimuth and elevation and whose resolution
-agrees after rounding up to a multiple of 8 share one texture.
+clamped to the baked resolution. Instances of one prototype share one texture
+when their resolutions agree after rounding up to a multiple of 8 and their
+view directions fall in the same bin of max(SHARE_DEGREES, one texel's angle
+1/P' radians) in azimuth and elevation.
 
 Outputs, per frame F under the emit folder:
   <stem>.views.F.exr   the frame's view textures (R G B premultiplied, A, Z in
@@ -30,6 +31,7 @@ import math
 import os
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -113,7 +115,9 @@ def plan(context: EmitContext):
             continue
         az, el = direction_angles(local_eye - c_local)
         res = _lod_resolution(bake, bake.window * float(np.linalg.norm(lin, axis=0).max()), dist, cam, lod)
-        key = (p, round(az / SHARE_DEGREES) % round(360 / SHARE_DEGREES), round(el / SHARE_DEGREES), res)
+        # a view change under one texel's angle is invisible at this resolution
+        step = max(SHARE_DEGREES, math.degrees(1.0 / res))
+        key = (p, res, round(az / step) % max(1, round(360 / step)), round(el / step))
         if key not in textures:
             textures[key] = (grids.asset, az, el, res)
         entries.append((n, key, az, el))
@@ -176,8 +180,15 @@ def run(context: EmitContext, task: float) -> FrameResult:
     t0 = time.perf_counter()
     entries, textures, stats = plan(context)
     made, clamped_protos = {}, set()
+    for key, (asset, az, el, res) in textures.items():   # mips first: the threads below only read
+        for node, _ in viewtex.choose_views(context.bakes[asset], az, el)[0]:
+            context.bakes[asset].mip(node, res)
+    # the warp kernels release the GIL: synthesise textures on every core
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, context.supersample)
+                for key, (asset, az, el, res) in textures.items()}
     for key, (asset, az, el, res) in textures.items():
-        tex, pairs, clamped = viewtex.synthesize(context.bakes[asset], az, el, res, context.supersample)
+        tex, pairs, clamped = jobs[key].result()
         made[key] = tex
         if clamped:
             stats["clamped"] += 1
