@@ -1,0 +1,186 @@
+"""The bake stage (PAPER.md 3.1): fixed-direction textures and a shadow texture.
+
+For one tree prototype and the directions its demand asks for, render
+orthographic views of the isolated tree in its own frame with the reference
+renderer's kernels and light: colour (premultiplied radiance), opacity O_p and
+depth at half of the final opacity, one square tile per direction, into one EXR
+atlas; and the tree's opacity seen from the sun into a shadow EXR; then the
+bake layer with SylvaBakeCacheAPI. A bake whose content hash matches does
+nothing.
+
+========  ===========================================================
+task      one prototype's demand (sylva.demand.PrototypeDemand)
+context   BakeContext: the scene, grid, folders, settings, force
+returns   BakeResult: paths, whether it baked, why, seconds, tiles
+========  ===========================================================
+
+Tile basis for the node at azimuth a, elevation e (own frame): back
+v = (cos e cos a, cos e sin a, sin e), right (-sin a, cos a, 0), up v x right;
+the tile spans the bounding sphere's diameter, centred on it; Z is the signed
+distance from the plane through the sphere's centre (positive away from the viewer).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sylva import bakecache, imageio, records
+from sylva.demand import Grid, PrototypeDemand
+from sylva.plugins import volume
+
+
+@dataclass
+class BakeContext:
+    scene: records.Scene
+    grid: Grid
+    bake_dir: Path
+    settings: dict = field(default_factory=lambda: {"step": 0.5, "light_step": 1.0})
+    supersample: float = 2.0
+    max_resolution: int = 256
+    force: bool = False
+
+
+@dataclass
+class BakeResult:
+    asset: str
+    paths: bakecache.BakePaths
+    baked: bool
+    reason: str
+    seconds: float = 0.0
+    tiles: int = 0
+    resolution: int = 0
+    atlas_bytes: int = 0
+
+
+def tile_basis(az_deg: float, el_deg: float) -> np.ndarray:
+    """3x3 columns right, up, back of the fixed direction (a, e)."""
+    a, e = math.radians(az_deg), math.radians(el_deg)
+    back = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+    right = np.array([-math.sin(a), math.cos(a), 0.0])
+    up = np.cross(back, right)
+    return np.stack([right, up, back], axis=1)
+
+
+def sun_basis(to_sun: np.ndarray) -> np.ndarray:
+    back = np.asarray(to_sun, np.float64) / np.linalg.norm(to_sun)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(back[2]) < 0.99 else np.array([1.0, 0.0, 0.0])
+    right = np.cross(ref, back)
+    right /= np.linalg.norm(right)
+    return np.stack([right, np.cross(back, right), back], axis=1)
+
+
+def _frame(basis: np.ndarray, centre: np.ndarray, distance: float) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = basis
+    m[:3, 3] = centre + basis[:, 2] * distance
+    return m
+
+
+def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> records.Scene:
+    """The prototype alone at the origin of its own frame, lit by the sun in that frame."""
+    return records.Scene(
+        time=scene.time, camera=scene.camera, sun=records.Sun(np.asarray(sun_local, np.float64), scene.sun.radiance),
+        sky=scene.sky, meshes=(), prototypes=(scene.prototypes[p],),
+        instances=records.Instances(np.zeros(1, np.int32), np.eye(4)[None], (scene.prototypes[p].prim,)))
+
+
+def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
+    grids = context.scene.prototypes[demand.prototype]
+    _, radius = grids.bounding_sphere
+    voxel = min(grids.spacing)
+    capped = PrototypeDemand(demand.prototype, demand.asset, finest_texel=max(demand.finest_texel, voxel))
+    return capped.resolution(radius, context.supersample, hi=context.max_resolution)
+
+
+def plan(context: BakeContext, demand: PrototypeDemand):
+    """(paths, per-input hashes, content hash, resolution, sun in own frame)."""
+    grids = context.scene.prototypes[demand.prototype]
+    res = resolution_for(context, demand)
+    sun_local = demand.sun_local if demand.sun_local is not None else context.scene.sun.direction
+    hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.radiance, context.scene.sky,
+                                    context.grid, demand.nodes, res, context.settings)
+    paths = bakecache.BakePaths(Path(context.bake_dir) / demand.asset, demand.asset)
+    return paths, hashes, bakecache.content_hash(hashes), res, sun_local
+
+
+def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
+    """Bake one prototype unless a trusted bake of the same inputs exists."""
+    paths, hashes, digest, res, sun_local = plan(context, task)
+    ok, why = bakecache.trusted(paths, digest)
+    if ok and not context.force:
+        return BakeResult(task.asset, paths, False, "up to date", resolution=res, tiles=len(task.nodes),
+                          atlas_bytes=paths.atlas.stat().st_size)
+    reason = "forced" if ok else why
+    t0 = time.perf_counter()
+    paths.folder.mkdir(parents=True, exist_ok=True)
+    grids = context.scene.prototypes[task.prototype]
+    scene = isolated_scene(context.scene, task.prototype, sun_local)
+    forest = volume.prepare(scene, context.settings)
+    centre, radius = grids.bounding_sphere
+    distance = radius + 2.0 * max(grids.spacing)
+    window = 2.0 * radius
+    nodes = sorted(task.nodes, key=lambda ij: (ij[1], ij[0]))
+    cols = max(1, math.ceil(math.sqrt(len(nodes))))
+    rows = max(1, math.ceil(len(nodes) / cols))
+    atlas = {"color": np.zeros((rows * res, cols * res, 3), np.float32),
+             "alpha": np.zeros((rows * res, cols * res), np.float32),
+             "depth": np.zeros((rows * res, cols * res), np.float32)}
+    for k, (i, j) in enumerate(nodes):
+        az, el = context.grid.node_direction(i, j)
+        tile = volume.render_orthographic(scene, forest, _frame(tile_basis(az, el), centre, distance),
+                                          window, res, context.settings, depth_origin=distance)
+        r, c = divmod(k, cols)
+        for key in atlas:
+            atlas[key][r * res:(r + 1) * res, c * res:(c + 1) * res] = tile[key]
+    meta = {"formatVersion": bakecache.FORMAT_VERSION, "contentHash": digest, "asset": task.asset,
+            "grid": [context.grid.az_step, context.grid.el_step],
+            "cells": bakecache.header_json([list(n) for n in nodes]), "columns": cols,
+            "resolution": res, "window": window, "centre": bakecache.header_json(centre.tolist()),
+            "texelSize": window / res, "sunDirection": bakecache.header_json(np.asarray(sun_local).tolist())}
+    imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth"), meta)
+    shadow = volume.render_orthographic(scene, forest, _frame(sun_basis(sun_local), centre, distance),
+                                        window, res, context.settings, depth_origin=distance)
+    imageio.write_exr(paths.shadow, shadow, ("alpha",), {**meta, "cells": "[]", "basis": bakecache.header_json(
+        sun_basis(sun_local).T.tolist())}, half=True)
+    zenith = np.array([0.0, 0.0, 1.0])
+    sky = volume.render_orthographic(scene, forest, _frame(sun_basis(zenith), centre, distance),
+                                     window, res, context.settings, depth_origin=distance)
+    imageio.write_exr(paths.sky, sky, ("alpha",), {**meta, "cells": "[]", "basis": bakecache.header_json(
+        sun_basis(zenith).T.tolist())}, half=True)
+    from pxr import Gf, Sdf, Vt
+
+    values = {
+        "sylva:bake:atlas": Sdf.AssetPath(f"./{paths.atlas.name}"),
+        "sylva:bake:shadow": Sdf.AssetPath(f"./{paths.shadow.name}"),
+        "sylva:bake:skyShadow": Sdf.AssetPath(f"./{paths.sky.name}"),
+        "sylva:bake:azimuthStep": float(context.grid.az_step),
+        "sylva:bake:elevationStep": float(context.grid.el_step),
+        "sylva:bake:azimuthRange": Gf.Vec2f(0.0, 360.0),
+        "sylva:bake:elevationRange": Gf.Vec2f(*_el_range(context.grid, nodes)),
+        "sylva:bake:cells": Vt.Vec2iArray([Gf.Vec2i(int(i), int(j)) for i, j in nodes]),
+        "sylva:bake:resolution": int(res),
+        "sylva:bake:texelSize": float(window / res),
+        "sylva:bake:sunDirection": Gf.Vec3f(*map(float, sun_local)),
+        "sylva:bake:gamma": float(grids.gamma),
+        "sylva:bake:formatVersion": bakecache.FORMAT_VERSION,
+        "sylva:bake:contentHash": digest,
+        "sylva:bake:inputNames": Vt.StringArray(sorted(hashes)),
+        "sylva:bake:inputHashes": Vt.StringArray([hashes[k] for k in sorted(hashes)]),
+    }
+    data = {"atlasSha256": bakecache.sha256_file(paths.atlas), "shadowSha256": bakecache.sha256_file(paths.shadow),
+            "skySha256": bakecache.sha256_file(paths.sky),
+            "sylva:source": ", ".join(grids.source)}
+    bakecache.write_layer(paths, values, data)
+    return BakeResult(task.asset, paths, True, reason, time.perf_counter() - t0, len(nodes), res,
+                      paths.atlas.stat().st_size)
+
+
+def _el_range(grid: Grid, nodes) -> tuple[float, float]:
+    if not nodes:
+        return (0.0, 0.0)
+    els = [grid.node_direction(0, j)[1] for _, j in nodes]
+    return (min(els), max(els))
