@@ -59,11 +59,21 @@ def occupancy(density: np.ndarray) -> np.ndarray:
     return occ
 
 
-def needed_points(occ: np.ndarray, dims) -> np.ndarray:
-    """Flat indices of the grid points that lie in a non-empty block."""
-    need = np.zeros(dims, bool)
-    for i, j, k in np.argwhere(occ > 0):
-        need[i * BLOCK:(i + 1) * BLOCK + 1, j * BLOCK:(j + 1) * BLOCK + 1, k * BLOCK:(k + 1) * BLOCK + 1] = True
+def needed_points(density: np.ndarray) -> np.ndarray:
+    """Flat indices of the grid points whose light a camera sample can read.
+
+    A sample with density > 0 lies in a cell with a non-zero corner, and that
+    cell's corners all lie within one point of it: the 3x3x3 dilation of the
+    non-zero points covers every light value trilinear interpolation needs."""
+    nz = density > 0
+    need = nz.copy()
+    n0, n1, n2 = nz.shape
+    for a in (-1, 0, 1):
+        for b in (-1, 0, 1):
+            for c in (-1, 0, 1):
+                if a or b or c:
+                    src = nz[max(a, 0):n0 + min(a, 0), max(b, 0):n1 + min(b, 0), max(c, 0):n2 + min(c, 0)]
+                    need[max(-a, 0):n0 + min(-a, 0), max(-b, 0):n1 + min(-b, 0), max(-c, 0):n2 + min(-c, 0)] |= src
     return np.flatnonzero(need).astype(np.int64)
 
 
@@ -112,6 +122,33 @@ def pack(scene: Scene) -> Forest:
         min_spacing=float(min(scales)) if scales else 1.0)
 
 
+def casters(forest: Forest, to_sun: np.ndarray):
+    """Per instance and light direction (sun, zenith), the instances whose
+    bounding sphere meets the instance's sphere swept towards the light."""
+    n = len(forest.inst_proto)
+    centres, radii = np.zeros((n, 3)), np.zeros(n)
+    for i, p in enumerate(forest.inst_proto):
+        a = forest.origin[p]
+        b = a + (forest.proto_dims[p] - 1) * forest.spacing[p]
+        corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+        w = corners @ forest.l2w[i][:3, :3].T + forest.l2w[i][:3, 3]
+        centres[i] = w.mean(axis=0)
+        radii[i] = np.linalg.norm(w - centres[i], axis=1).max()
+    items, off, count = [], np.zeros((n, 2), np.int64), np.zeros((n, 2), np.int64)
+    for c, d in enumerate((to_sun / np.linalg.norm(to_sun), np.array([0.0, 0.0, 1.0]))):
+        rel = centres[None, :, :] - centres[:, None, :]          # [i, j] = c_j - c_i
+        along = rel @ d
+        perp = np.linalg.norm(rel - along[..., None] * d, axis=-1)
+        reach = radii[:, None] + radii[None, :]
+        hit = (along > -reach) & (perp < reach)
+        for i in range(n):
+            js = np.flatnonzero(hit[i])
+            off[i, c] = len(items)
+            count[i, c] = len(js)
+            items.extend(js.tolist())
+    return np.asarray(items or [0], np.int32), off, count
+
+
 def light_key(scene: Scene, light_step: float, skip: bool) -> str:
     """Hash of everything the per-voxel light depends on."""
     h = hashlib.sha256()
@@ -126,8 +163,8 @@ def light_key(scene: Scene, light_step: float, skip: bool) -> str:
 
 def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True) -> None:
     """Fill forest.light: per instance, transmittance to the sun and zenith per voxel point."""
-    needed = [needed_points(forest.occ[o:o + int(np.prod(d))].reshape(tuple(d)), tuple(dims))
-              for o, d, dims in zip(forest.occ_off, forest.occ_dims, forest.proto_dims)]
+    needed = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
+              for o, dims in zip(forest.proto_off, forest.proto_dims)]
     n_off = np.concatenate([[0], np.cumsum([len(n) for n in needed])[:-1]]).astype(np.int64) if needed else np.zeros(0, np.int64)
     n_cnt = np.array([len(n) for n in needed], np.int64)
     pts = np.concatenate(needed) if needed else np.zeros(1, np.int64)
@@ -135,11 +172,12 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
     light_off = np.concatenate([[0], np.cumsum(per_inst)[:-1]]).astype(np.int64) if len(per_inst) else np.zeros(0, np.int64)
     out = np.ones(max(1, int(per_inst.sum())), np.float32)
     t0 = time.perf_counter()
+    cast_items, cast_off, cast_count = casters(forest, np.asarray(to_sun, np.float64))
     samples = light_grids(pts, n_off, n_cnt, forest.proto_npts, np.asarray(to_sun, np.float64), light_dt,
                           skip, forest.density, forest.proto_off, forest.proto_dims, forest.origin,
                           forest.spacing, forest.inv_spacing, forest.gamma, forest.occ, forest.occ_off,
-                          forest.occ_dims, forest.inst_proto, forest.w2l, forest.l2w, *forest.bvh,
-                          light_off, out) if len(forest.inst_proto) else 0
+                          forest.occ_dims, forest.inst_proto, forest.w2l, forest.l2w,
+                          cast_items, cast_off, cast_count, light_off, out) if len(forest.inst_proto) else 0
     forest.light, forest.light_off = out, light_off
     forest.light_seconds = time.perf_counter() - t0
     forest.light_samples = int(samples)

@@ -131,10 +131,18 @@ def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
     """
     n = candidates(ox, oy, oz, dx, dy, dz, 0.0, tmax, node_lo, node_hi, left, right, start,
                    count, items, hits, stack)
+    return depth_through(hits, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
+                         origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l)
+
+
+@numba.njit(**NJIT)
+def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
+                  origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l):
+    """Optical depth along o + t d through the first n of the given instances."""
     tau = 0.0
     samples = 0
     for h in range(n):
-        inst = hits[h]
+        inst = instances[h]
         p = inst_proto[inst]
         lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
         nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
@@ -168,23 +176,66 @@ def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
     return tau, samples
 
 
+@numba.njit(**NJIT)
+def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channel, density, proto_off,
+                          proto_dims, origin, inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l,
+                          light, light_off):
+    """Transmittance towards a light seen from o along d: the per-voxel light
+    (channel 0 sun, 1 zenith) at the first sample with density along the ray,
+    which already holds everything between there and the light. 1 if the ray
+    meets no density. Returns (transmittance, samples taken)."""
+    best_t, best = 1e30, 1.0
+    samples = 0
+    for h in range(n):
+        inst = instances[h]
+        p = inst_proto[inst]
+        lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
+        nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
+        isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
+        gx0, gy0, gz0 = (lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz
+        gdx, gdy, gdz = ldx * isx, ldy * isy, ldz * isz
+        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, 0.0, 0.0, 0.0, nx - 1.0, ny - 1.0, nz - 1.0,
+                         0.0, best_t)
+        if t0 >= t1:
+            continue
+        nseg = max(1, int(math.ceil((t1 - t0) / dt)))
+        h_dt = (t1 - t0) / nseg
+        bx, by, bz = occ_dims[p, 0], occ_dims[p, 1], occ_dims[p, 2]
+        s = 0
+        while s < nseg:
+            t = t0 + (s + 0.5) * h_dt
+            x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
+            if skip and block_empty(occ, occ_off[p], bx, by, bz, x, y, z):
+                e = block_exit(x, y, z, gdx, gdy, gdz)
+                s = max(s + 1, int(math.ceil((t + e - t0) / h_dt - 0.5)))
+                continue
+            q, fx, fy, fz = corner(nx, ny, nz, x, y, z)
+            samples += 1
+            if q >= 0 and gather(density, proto_off[p] + q, 1, 0, nz, ny * nz, fx, fy, fz) > 0.0:
+                best_t = t
+                best = gather(light, light_off[inst] + 2 * q, 2, channel, nz, ny * nz, fx, fy, fz)
+                break
+            s += 1
+    return best, samples
+
+
 @numba.njit(**NJIT_PARALLEL)
 def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, light_dt, skip,
                 density, proto_off, proto_dims, origin, spacing, inv_spacing, gamma,
                 occ, occ_off, occ_dims, inst_proto, w2l, l2w,
-                node_lo, node_hi, left, right, start, count, items, light_off, out):
+                cast_items, cast_off, cast_count, light_off, out):
     """Per instance, per needed voxel point: transmittance to the sun (channel 0)
     and to the zenith (channel 1) through the whole forest. out is flat float32,
     interleaved: channel c of a point of instance i at light_off[i] + 2 * point + c.
-    Returns the number of trilinear samples taken."""
+    cast_items[cast_off[i, c]:][:cast_count[i, c]] lists the instances that can
+    shadow instance i along direction c (itself included): fixed per forest and
+    sun, so no ray needs the BVH. Returns the number of trilinear samples taken."""
     n_inst = inst_proto.shape[0]
     total = np.zeros(n_inst, np.int64)
     up = (0.0, 0.0, 1.0)
     for i in prange(n_inst):
         p = inst_proto[i]
         ny, nz = proto_dims[p, 1], proto_dims[p, 2]
-        hits = np.empty(MAX_HITS, np.int32)
-        stack = np.empty(STACK, np.int32)
         m = l2w[i]
         for q in range(needed_count[p]):
             flat = points_needed[needed_off[p] + q]
@@ -202,10 +253,10 @@ def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, lig
                     dx, dy, dz = to_sun[0], to_sun[1], to_sun[2]
                 else:
                     dx, dy, dz = up[0], up[1], up[2]
-                tau, ns = optical_depth(wx, wy, wz, dx, dy, dz, 1e30, light_dt, skip, density,
-                                        proto_off, proto_dims, origin, inv_spacing, gamma, occ,
-                                        occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi,
-                                        left, right, start, count, items, hits, stack)
+                casters = cast_items[cast_off[i, c]:]
+                tau, ns = depth_through(casters, cast_count[i, c], wx, wy, wz, dx, dy, dz, 1e30, light_dt,
+                                        skip, density, proto_off, proto_dims, origin, inv_spacing, gamma,
+                                        occ, occ_off, occ_dims, inst_proto, w2l)
                 out[light_off[i] + 2 * flat + c] = math.exp(-tau)
                 total[i] += ns
     return total.sum()
@@ -251,9 +302,11 @@ def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
 def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, light_dt, skip,
                   density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
                   occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                  hits, stack, tris, out):
+                  hits, stack, tris, light, light_off, out):
     """Lambert surface lit by the sun (shadowed by trees and meshes) and the sky
-    (seen through the trees straight up). Writes rgb into out; returns samples."""
+    (seen through the trees straight up). The trees' transmittance comes from
+    their per-voxel light at the first dense sample on the way (the same light
+    the volume samples use). Writes rgb into out; returns samples."""
     eps = 1e-4
     ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
     ndl = nx_ * sun_dir[0] + ny_ * sun_dir[1] + nz_ * sun_dir[2]
@@ -262,21 +315,22 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
     if ndl > 0.0:
         th, hit = intersect_meshes(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], eps, 1e30, tris)
         if hit < 0:
-            tau, ns = optical_depth(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt,
-                                    skip, density, proto_off, proto_dims, origin, inv_spacing, gamma,
-                                    occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left,
-                                    right, start, count, items, hits, stack)
+            n = candidates(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 0.0, 1e30, node_lo, node_hi,
+                           left, right, start, count, items, hits, stack)
+            t_sun, ns = light_at_first_sample(hits, n, ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2],
+                                              light_dt, skip, 0, density, proto_off, proto_dims, origin,
+                                              inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l, light,
+                                              light_off)
             samples += ns
-            t_sun = math.exp(-tau)
     th, hit = intersect_meshes(ox, oy, oz, 0.0, 0.0, 1.0, eps, 1e30, tris)
     v_sky = 0.0
     if hit < 0:
-        tau, ns = optical_depth(ox, oy, oz, 0.0, 0.0, 1.0, 1e30, light_dt, skip, density, proto_off,
-                                proto_dims, origin, inv_spacing, gamma, occ, occ_off, occ_dims,
-                                inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                                hits, stack)
+        n = candidates(ox, oy, oz, 0.0, 0.0, 1.0, 0.0, 1e30, node_lo, node_hi, left, right, start, count,
+                       items, hits, stack)
+        v_sky, ns = light_at_first_sample(hits, n, ox, oy, oz, 0.0, 0.0, 1.0, light_dt, skip, 1, density,
+                                          proto_off, proto_dims, origin, inv_spacing, occ, occ_off, occ_dims,
+                                          inst_proto, w2l, light, light_off)
         samples += ns
-        v_sky = math.exp(-tau)
     for c in range(3):
         out[c] = albedo[c] * (sun_rad[c] * max(ndl, 0.0) * t_sun + sky_rad[c] * v_sky)
     return samples
@@ -472,7 +526,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             mesh_color[tri_mesh[tri]], sun_dir, sun_rad, sky_rad, light_dt, skip,
                             density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
                             occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count,
-                            items, hits, stack, tris, surf)
+                            items, hits, stack, tris, light, light_off, surf)
                         lr += T * surf[0]
                         lg += T * surf[1]
                         lb += T * surf[2]
