@@ -36,7 +36,8 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, resolution, settings) -> dict[str, str]:
+def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, resolution, settings,
+                 sun_variants=()) -> dict[str, str]:
     """A hash per input of one prototype's bake, by name."""
     f64 = lambda *v: np.asarray(v, np.float64)  # noqa: E731
     return {
@@ -44,7 +45,8 @@ def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, reso
         "color": sha256_bytes(grids.color),
         "gamma": sha256_bytes(f64(grids.gamma)),
         "shading": sha256_bytes(grids.shading.encode(), f64(grids.anisotropy)),
-        "sun": sha256_bytes(np.round(f64(*sun_local), 9), f64(*sun_radiance), f64(*sky_radiance)),
+        "sun": sha256_bytes(np.round(f64(*sun_local), 9), f64(*sun_radiance), f64(*sky_radiance),
+                            np.round(np.asarray(sun_variants, np.float64).reshape(-1), 9)),
         "grid": sha256_bytes(f64(grid.az_step, grid.el_step)),
         "cells": sha256_bytes(np.asarray(sorted(nodes), np.int64).reshape(-1, 2)),
         "resolution": sha256_bytes(np.int64(resolution)),

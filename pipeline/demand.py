@@ -18,6 +18,8 @@ import numpy as np
 
 from .records import Scene  # noqa: F401
 
+SUN_TOLERANCE_DEG = 1.0   # instances whose own-frame suns agree this well share a shadow texture
+
 
 @dataclass(frozen=True)
 class Grid:
@@ -66,6 +68,7 @@ class PrototypeDemand:
     instances: int = 0
     sun_local: np.ndarray | None = None          # mean direction to the sun, own frame
     sun_spread_deg: float = 0.0                  # largest deviation of any instance's sun
+    sun_variants: list = field(default_factory=list)   # distinct suns in the own frame (shadow tiles)
     camera_inside: int = 0                       # instance-frames with the camera inside the tree
     too_close: int = 0                           # instance-frames nearer than NEAR_RADII radii
 
@@ -75,6 +78,16 @@ class PrototypeDemand:
             return lo
         n = math.ceil(2.0 * radius / self.finest_texel * supersample)
         return int(min(hi, max(lo, 8 * math.ceil(n / 8))))
+
+
+def sun_variants(dirs, tolerance_deg: float = SUN_TOLERANCE_DEG) -> list:
+    """Distinct directions (greedy clusters within tolerance), in first-seen order."""
+    cos_tol = math.cos(math.radians(tolerance_deg))
+    out = []
+    for v in dirs:
+        if not any(float(v @ u) >= cos_tol for u in out):
+            out.append(np.asarray(v, np.float64))
+    return out
 
 
 def _frustum_visible(cam, centre: np.ndarray, radius: float) -> bool:
@@ -120,6 +133,7 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
         if dirs:
             d.sun_local = s / np.linalg.norm(s)
             d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
+            d.sun_variants = sun_variants(dirs)
     scene = first
     for cam in cameras:
         # D_s of PAPER.md 4: the distance to the screen in pixels (orthographic:
@@ -172,6 +186,9 @@ def describe(demands: list[PrototypeDemand], grid: Grid, resolution_of) -> str:
         if d.sun_spread_deg > 15.0:
             lines.append(f"    warning: instances' sun directions spread {d.sun_spread_deg:.1f} degrees in the "
                          "tree's frame; one bake lights them all as the mean")
+        if d.sun_variants:
+            lines.append(f"    shadow textures: {len(d.sun_variants)} (instances' suns within "
+                         f"{SUN_TOLERANCE_DEG:g} degrees share one)")
         if d.too_close:
             lines.append(f"    note: {d.too_close} instance-frames are nearer than {NEAR_RADII:g} bounding radii "
                          f"({d.camera_inside} with the camera inside): too close for an impostor, "

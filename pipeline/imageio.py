@@ -66,7 +66,7 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
         spec.alpha_channel = names.index("A")
     if "Z" in names:
         spec.z_channel = names.index("Z")
-    spec.attribute("compression", "zips")
+    spec.attribute("compression", "zip")
     for key, value in (metadata or {}).items():
         spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
     return _write_image(path, spec, pixels)

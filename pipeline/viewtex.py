@@ -58,8 +58,10 @@ class BakedTree:
     window: float
     centre: np.ndarray
     tiles: dict                              # (i, j) -> full-resolution tile (r, r, 5) float32
-    shadow: np.ndarray                       # (r, r) opacity seen from the sun
-    sun_basis: np.ndarray                    # rows right, up, back (back: towards the sun)
+    shadow: np.ndarray                       # shadow atlas: a (r, r) tile of opacity per sun variant
+    shadow_suns: np.ndarray                  # (k, 3) the variants' suns in the tree's frame
+    shadow_bases: np.ndarray                 # (k, 3, 3) rows right, up, back (back: towards the sun)
+    shadow_rects: np.ndarray                 # (k, 4) uv rect of each tile in the shadow atlas
     sky_shadow: np.ndarray                   # (r, r) opacity seen from straight above
     sky_basis: np.ndarray                    # rows right, up, back (back: +z)
     content_hash: str
@@ -68,6 +70,10 @@ class BakedTree:
     sky_path: Path
     warned: set = field(default_factory=set)
     mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
+
+    def shadow_variant(self, sun_local: np.ndarray) -> int:
+        """The shadow tile made for the sun nearest to this one."""
+        return int(np.argmax(self.shadow_suns @ np.asarray(sun_local, np.float64)))
 
     def mip(self, node, texels: int) -> np.ndarray:
         """The smallest level of a tile still at least `texels` across."""
@@ -113,11 +119,16 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
         r, c = divmod(k, cols)
         tiles[node] = np.ascontiguousarray(stack[r * res:(r + 1) * res, c * res:(c + 1) * res])
     sch, sattrs = imageio.read_exr(shadow)
-    basis = np.asarray(json.loads(sattrs["sylva:basis"]), np.float64)
+    suns = np.asarray(json.loads(sattrs["sylva:suns"]), np.float64).reshape(-1, 3)
+    bases = np.asarray(json.loads(sattrs["sylva:bases"]), np.float64).reshape(-1, 3, 3)
+    s_cols = int(sattrs["sylva:columns"])
+    h, w = sch["A"].shape
+    rects = np.array([[(k % s_cols) * res / w, (k // s_cols) * res / h, ((k % s_cols) + 1) * res / w,
+                       ((k // s_cols) + 1) * res / h] for k in range(len(suns))], np.float64)
     kch, kattrs = imageio.read_exr(sky)
     sky_basis = np.asarray(json.loads(kattrs["sylva:basis"]), np.float64)
     return BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
-                     np.ascontiguousarray(sch["A"]), basis, np.ascontiguousarray(kch["A"]), sky_basis,
+                     np.ascontiguousarray(sch["A"]), suns, bases, rects, np.ascontiguousarray(kch["A"]), sky_basis,
                      str(attrs["sylva:contentHash"]), Path(atlas), Path(shadow), Path(sky))
 
 

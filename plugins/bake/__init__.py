@@ -102,7 +102,8 @@ def plan(context: BakeContext, demand: PrototypeDemand):
     res = resolution_for(context, demand)
     sun_local = demand.sun_local if demand.sun_local is not None else context.scene.sun.direction
     hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.radiance, context.scene.sky,
-                                    context.grid, demand.nodes, res, context.settings)
+                                    context.grid, demand.nodes, res, context.settings,
+                                    _variants(demand, sun_local))
     paths = bakecache.BakePaths(Path(context.bake_dir) / demand.asset, demand.asset)
     return paths, hashes, bakecache.content_hash(hashes), res, sun_local
 
@@ -142,10 +143,21 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
             "resolution": res, "window": window, "centre": bakecache.header_json(centre.tolist()),
             "texelSize": window / res, "sunDirection": bakecache.header_json(np.asarray(sun_local).tolist())}
     imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth"), meta)
-    shadow = volume.render_orthographic(scene, forest, _frame(sun_basis(sun_local), centre, distance),
-                                        window, res, context.settings, depth_origin=distance)
-    imageio.write_exr(paths.shadow, shadow, ("alpha",), {**meta, "cells": "[]", "basis": bakecache.header_json(
-        sun_basis(sun_local).T.tolist())}, half=True)
+    # one shadow tile per distinct own-frame sun of the instances: the card's
+    # silhouette is geometry, so it is made for each instance's sun exactly
+    variants = _variants(task, sun_local)
+    s_cols = max(1, math.ceil(math.sqrt(len(variants))))
+    s_rows = math.ceil(len(variants) / s_cols)
+    shadow = np.zeros((s_rows * res, s_cols * res), np.float32)
+    for k, v in enumerate(variants):
+        tile = volume.render_orthographic(scene, forest, _frame(sun_basis(v), centre, distance), window, res,
+                                          context.settings, depth_origin=distance)
+        r, c = divmod(k, s_cols)
+        shadow[r * res:(r + 1) * res, c * res:(c + 1) * res] = tile["alpha"]
+    imageio.write_exr(paths.shadow, {"alpha": shadow}, ("alpha",), {
+        **meta, "cells": "[]", "columns": s_cols,
+        "suns": bakecache.header_json([list(map(float, v)) for v in variants]),
+        "bases": bakecache.header_json([sun_basis(v).T.tolist() for v in variants])}, half=True)
     zenith = np.array([0.0, 0.0, 1.0])
     sky = volume.render_orthographic(scene, forest, _frame(sun_basis(zenith), centre, distance),
                                      window, res, context.settings, depth_origin=distance)
@@ -177,6 +189,10 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     bakecache.write_layer(paths, values, data)
     return BakeResult(task.asset, paths, True, reason, time.perf_counter() - t0, len(nodes), res,
                       paths.atlas.stat().st_size)
+
+
+def _variants(demand: PrototypeDemand, sun_local) -> list:
+    return [np.asarray(v, np.float64) for v in (demand.sun_variants or [sun_local])]
 
 
 def _el_range(grid: Grid, nodes) -> tuple[float, float]:

@@ -123,15 +123,18 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
             "sylva:billboard:resolution": int(res),
             "sylva:billboard:depthRange": Gf.Vec2f(-float(np.linalg.norm(right)), float(np.linalg.norm(right))),
         }, visible=entry is not None)
-        for scope, prefix, basis, (mat, rel) in (("ShadowCards", "sc", bake.sun_basis, shadow_mats[g.asset]),
-                                                 ("SkyCards", "kc", bake.sky_basis, sky_mats[g.asset])):
+        local_sun = np.linalg.solve(lin, scene.sun.direction)
+        k = bake.shadow_variant(local_sun / np.linalg.norm(local_sun))
+        for scope, prefix, basis, rect, (mat, rel) in (
+                ("ShadowCards", "sc", bake.shadow_bases[k], bake.shadow_rects[k], shadow_mats[g.asset]),
+                ("SkyCards", "kc", bake.sky_basis, (0.0, 0.0, 1.0, 1.0), sky_mats[g.asset])):
             c_right, c_up = lin @ basis[0] * half, lin @ basis[1] * half   # rows right, up, back (own frame)
             card = [centre - c_right - c_up, centre + c_right - c_up, centre + c_right + c_up,
                     centre - c_right + c_up]
-            _quad(stage, f"{ROOT}/{scope}/{prefix}_{n:04d}", card, _st((0.0, 0.0, 1.0, 1.0)), t, mat,
+            _quad(stage, f"{ROOT}/{scope}/{prefix}_{n:04d}", card, _st(tuple(rect)), t, mat,
                   "SylvaShadowCardAPI", {
                       "sylva:shadowCard:texture": Sdf.AssetPath(rel),
-                      "sylva:shadowCard:uvRect": Gf.Vec4f(0.0, 0.0, 1.0, 1.0),
+                      "sylva:shadowCard:uvRect": Gf.Vec4f(*map(float, rect)),
                       "sylva:shadowCard:instance": n,
                       "sylva:shadowCard:center": Gf.Vec3f(*map(float, centre)),
                       "sylva:shadowCard:normal": Gf.Vec3f(*map(float, _unit(np.cross(c_right, c_up)))),
