@@ -116,6 +116,22 @@ def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
     return True, ""
 
 
+def export_layer(layer, path: Path) -> Path:
+    """Write an Sdf layer to `path` under a temporary name beside it, then rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        if not layer.Export(tmp):
+            raise OSError(f"cannot write {path}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
 def write_layer(paths: BakePaths, values: dict, data: dict) -> Path:
     """The bake layer: `over "<asset>"` with SylvaBakeCacheAPI and its values."""
     from pxr import Sdf, Usd
@@ -131,17 +147,7 @@ def write_layer(paths: BakePaths, values: dict, data: dict) -> Path:
     layer = stage.GetRootLayer()
     layer.defaultPrim = paths.asset
     layer.customLayerData = data
-    fd, tmp = tempfile.mkstemp(prefix=f".{paths.layer.stem}.", suffix=".usda", dir=paths.folder)
-    os.close(fd)
-    try:
-        if not layer.Export(tmp):
-            raise OSError(f"cannot write {paths.layer}")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, paths.layer)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return paths.layer
+    return export_layer(layer, paths.layer)
 
 
 def write_overlay(path: Path, entries: list[tuple[str, str]]) -> Path:
@@ -158,15 +164,7 @@ def write_overlay(path: Path, entries: list[tuple[str, str]]) -> Path:
         for parent in Sdf.Path(prim_path).GetPrefixes():
             layer.GetPrimAtPath(parent).specifier = Sdf.SpecifierOver
         spec.referenceList.Prepend(Sdf.Reference(layer_rel))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".usda", dir=path.parent)
-    os.close(fd)
-    try:
-        layer.Export(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    export_layer(layer, path)
     return path
 
 

@@ -18,7 +18,7 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
-from .volume import intersect_meshes
+from .volume import camera_ray, facing_normal, intersect_meshes
 
 MAX_LAYERS = 64
 
@@ -117,23 +117,8 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
         lc = np.empty((MAX_LAYERS, 4))
         order = np.empty(MAX_LAYERS, np.int64)
         for col in range(width):
-            u = (col + 0.5) / width
-            v = (row + 0.5) / height
-            fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
-            fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
-            ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
-            if ortho:
-                ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
-                oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
-                oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
-                cx, cy, cz = 0.0, 0.0, -1.0
-            else:
-                cx, cy, cz = fx, fy, -focal
-            dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
-            dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
-            dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
-            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-            dx, dy, dz = dx * inv, dy * inv, dz * inv
+            ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,
+                                                (col + 0.5) / width, (row + 0.5) / height)
             cos_f = dx * fwdx + dy * fwdy + dz * fwdz
             t_near, t_far = near / cos_f, far / cos_f
             t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
@@ -190,14 +175,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 T *= 1.0 - lc[L, 3]
             a_out = 1.0 - T
             if tri >= 0:
-                ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
-                e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
-                e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
-                nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-                nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-                nx, ny, nz = nx / nn, ny / nn, nz / nn
-                if nx * dx + ny * dy + nz * dz > 0.0:
-                    nx, ny, nz = -nx, -ny, -nz
+                nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
                 px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
                 ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
                 t_sun = 0.0

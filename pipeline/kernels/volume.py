@@ -119,6 +119,51 @@ def local_ray(w2l, inst, ox, oy, oz, dx, dy, dz):
     return lox, loy, loz, ldx, ldy, ldz
 
 
+@numba.njit(inline="always", **NJIT)
+def grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz):
+    """The world ray in instance inst's grid coordinates (prototype p), same t:
+    (g0x, g0y, g0z, gdx, gdy, gdz, |d_local|)."""
+    lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
+    isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
+    return ((lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz,
+            ldx * isx, ldy * isy, ldz * isz, math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz))
+
+
+@numba.njit(inline="always", **NJIT)
+def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
+    """Ray (origin, unit direction) through image position (u, v) in [0, 1]^2,
+    v down: a pinhole at the camera, or parallel rays from an orthographic window."""
+    fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
+    fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
+    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
+    if ortho:
+        ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
+        oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
+        oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
+        cx, cy, cz = 0.0, 0.0, -1.0
+    else:
+        cx, cy, cz = fx, fy, -focal
+    dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
+    dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
+    dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
+    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+    return ox, oy, oz, dx * inv, dy * inv, dz * inv
+
+
+@numba.njit(inline="always", **NJIT)
+def facing_normal(tris, tri, dx, dy, dz):
+    """Unit normal of a triangle, turned to face against the ray direction d."""
+    ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
+    e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
+    e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
+    nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+    nl = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / nl, ny / nl, nz / nl
+    if nx * dx + ny * dy + nz * dz > 0.0:
+        return -nx, -ny, -nz
+    return nx, ny, nz
+
+
 @numba.njit(**NJIT)
 def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
                   density, proto_off, proto_dims, origin, inv_spacing, gamma,
@@ -144,17 +189,13 @@ def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density,
     for h in range(n):
         inst = instances[h]
         p = inst_proto[inst]
-        lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
         nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-        isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
-        # local box in grid coordinates: [0, n-1]
-        gx0, gy0, gz0 = (lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz
-        gdx, gdy, gdz = ldx * isx, ldy * isy, ldz * isz
+        gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz)
+        # the grid's box in grid coordinates is [0, n - 1]
         t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, 0.0, 0.0, 0.0, nx - 1.0, ny - 1.0, nz - 1.0,
                          0.0, tmax)
         if t0 >= t1:
             continue
-        dlen = math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz)
         nseg = max(1, int(math.ceil((t1 - t0) / dt)))
         h_dt = (t1 - t0) / nseg
         g = gamma[p] * dlen * h_dt
@@ -189,11 +230,8 @@ def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channe
     for h in range(n):
         inst = instances[h]
         p = inst_proto[inst]
-        lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
         nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-        isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
-        gx0, gy0, gz0 = (lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz
-        gdx, gdy, gdz = ldx * isx, ldy * isy, ldz * isz
+        gx0, gy0, gz0, gdx, gdy, gdz, _ = grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz)
         t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, 0.0, 0.0, 0.0, nx - 1.0, ny - 1.0, nz - 1.0,
                          0.0, best_t)
         if t0 >= t1:
@@ -381,21 +419,8 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                 for sx in range(ss):
                     u = (colx + (sx + 0.5) / ss) / width
                     v = (row + (sy + 0.5) / ss) / height
-                    fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
-                    fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
-                    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
-                    if ortho:
-                        ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
-                        oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
-                        oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
-                        cx, cy, cz = 0.0, 0.0, -1.0
-                    else:
-                        cx, cy, cz = fx, fy, -focal
-                    dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
-                    dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
-                    dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
-                    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-                    dx, dy, dz = dx * inv, dy * inv, dz * inv
+                    ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off,
+                                                        v_off, u, v)
                     cos_f = dx * fwdx + dy * fwdy + dz * fwdz
                     # clipping planes are camera depths; t is distance along the ray
                     t_near, t_far = near / cos_f, far / cos_f
@@ -407,11 +432,8 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                     for h in range(n):
                         inst = hits[h]
                         p = inst_proto[inst]
-                        lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
-                        g0x = (lox - origin[p, 0]) * inv_spacing[p, 0]
-                        g0y = (loy - origin[p, 1]) * inv_spacing[p, 1]
-                        g0z = (loz - origin[p, 2]) * inv_spacing[p, 2]
-                        gdx, gdy, gdz = ldx * inv_spacing[p, 0], ldy * inv_spacing[p, 1], ldz * inv_spacing[p, 2]
+                        g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                                      ox, oy, oz, dx, dy, dz)
                         t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, 0.0, 0.0, 0.0, proto_dims[p, 0] - 1.0,
                                          proto_dims[p, 1] - 1.0, proto_dims[p, 2] - 1.0, t_near, t_surf)
                         if t0 >= t1:
@@ -420,7 +442,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         ht0[nh], ht1[nh] = t0, t1
                         hg[nh, 0], hg[nh, 1], hg[nh, 2] = g0x, g0y, g0z
                         hg[nh, 3], hg[nh, 4], hg[nh, 5] = gdx, gdy, gdz
-                        hg[nh, 6] = math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz)
+                        hg[nh, 6] = dlen
                         tstart = min(tstart, t0)
                         tstop = max(tstop, t1)
                         nh += 1
@@ -513,14 +535,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         za, zw = zhalf, 1.0
                         tri = -1
                     if tri >= 0:
-                        ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
-                        e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
-                        e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
-                        nnx, nny, nnz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-                        nl = math.sqrt(nnx * nnx + nny * nny + nnz * nnz)
-                        nnx, nny, nnz = nnx / nl, nny / nl, nnz / nl
-                        if nnx * dx + nny * dy + nnz * dz > 0.0:
-                            nnx, nny, nnz = -nnx, -nny, -nnz
+                        nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
                         samples += shade_surface(
                             ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz,
                             mesh_color[tri_mesh[tri]], sun_dir, sun_rad, sky_rad, light_dt, skip,

@@ -29,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -218,16 +217,3 @@ def run(context: EmitContext, task: float) -> FrameResult:
                        textures=len(made), culled=stats["culled"], inside=stats["inside"],
                        clamped=stats["clamped"], texels=int(sum(v.shape[0] ** 2 for v in made.values())),
                        seconds=time.perf_counter() - t0, atlas_bytes=atlas_path.stat().st_size)
-
-
-def atomic_export(layer, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".usda", dir=path.parent)
-    os.close(fd)
-    try:
-        if not layer.Export(tmp):
-            raise OSError(f"cannot write {path}")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -71,9 +71,7 @@ def _st(rect):
 def write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest):
     from pxr import Gf, Sdf, Usd, UsdGeom
 
-    from sylva.bakecache import sha256_file
-
-    from . import atomic_export
+    from sylva.bakecache import export_layer, sha256_file
 
     scene = context.scene
     stage = Usd.Stage.CreateInMemory()
@@ -146,7 +144,7 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
     layer.endTimeCode = frame
     layer.customLayerData = {"sylva:emitHash": digest, "sylva:atlasSha256": sha256_file(atlas_path),
                              "sylva:frame": frame}
-    atomic_export(layer, layer_path)
+    export_layer(layer, layer_path)
 
 
 def _relpath(target, start) -> str:
