@@ -1,11 +1,12 @@
 """The sample forest at 1280x720, impostor against reference, measured in one run.
 
-    .venv/bin/python benchmarks/forest.py [--frames 1,20,40,55,70,80,100,120]
+    .venv/bin/python benchmarks/forest.py [--frames 1,20,40,55,70,80,100,120] [--lods 1,0.5,0.25]
 
 Each method runs in its own child process (so each has its own peak RSS);
-both render the same frames of sample_stages/forest.usda. Writes
-benchmarks/results/forest.json and the speed/accuracy chart forest.png; the
-last line states the speedup and FLIP.
+both render the same frames of sample_stages/forest.usda, the impostor once
+per LOD target (texels per screen pixel; 1 is the forest's setting and the
+headline). Writes benchmarks/results/forest.json and the speed/accuracy chart
+forest.png; the last line states the speedup and FLIP at LOD target 1.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 STAGE = ROOT / "sample_stages" / "forest.usda"
 
 
-def child(method: str, frames: list[float], out: Path) -> None:
+def child(method: str, frames: list[float], out: Path, lod: float = 1.0) -> None:
     """Render the frames with one method; print one JSON line of timings."""
     import sylva  # noqa: F401
     from sylva import bake, emit, imageio, registry, scene_index
@@ -55,8 +56,8 @@ def child(method: str, frames: list[float], out: Path) -> None:
             timing = {"render_seconds": time.perf_counter() - t0}
         else:
             t0 = time.perf_counter()
-            _, clips = emit.emit(STAGE, f"{f:g}", bake_dir=out / "bake", emit_dir=out / "emit",
-                                 out=lambda m: None, bake_cache=cache)
+            _, clips = emit.emit(STAGE, f"{f:g}", bake_dir=out / "bake", emit_dir=out / f"emit-{lod:g}",
+                                 out=lambda m: None, bake_cache=cache, lod_target=lod)
             t1 = time.perf_counter()
             stage = emit.open_with_bake(STAGE, out / "bake")
             stage.GetSessionLayer().subLayerPaths.insert(0, str(clips))
@@ -64,60 +65,71 @@ def child(method: str, frames: list[float], out: Path) -> None:
             aovs = delegate.render(scene, {})
             t2 = time.perf_counter()
             timing = {"emit_seconds": t1 - t0, "render_seconds": t2 - t1}
-        imageio.write_exr(out / f"{method}.{int(f):04d}.exr", aovs, ("color",))
+        imageio.write_exr(out / f"{method}-{lod:g}.{int(f):04d}.exr", aovs, ("color",))
         report["frames"][str(f)] = timing
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps(report))
 
 
-def run_child(method, frames, out):
+def run_child(method, frames, out, lod=1.0):
     proc = subprocess.run([sys.executable, __file__, "--child", method, "--frames", ",".join(f"{f:g}" for f in frames),
-                           "--out", str(out)], capture_output=True, text=True, check=True)
+                           "--out", str(out), "--lods", f"{lod:g}"], capture_output=True, text=True, check=True)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", default="1,20,40,55,70,80,100,120")
+    ap.add_argument("--lods", default="1,0.5,0.25")
     ap.add_argument("--child")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     frames = [float(f) for f in args.frames.split(",")]
+    lods = [float(x) for x in args.lods.split(",")]
     if args.child:
-        child(args.child, frames, args.out)
+        child(args.child, frames, args.out, lods[0])
         return 0
     import sylva  # noqa: F401
     from sylva import imageio, metrics
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        imp = run_child("impostor", frames, out)
         ref = run_child("volume", frames, out)
-        rows = []
-        for f in frames:
-            a = imageio.read_exr(out / f"impostor.{int(f):04d}.exr")[0]
-            b = imageio.read_exr(out / f"volume.{int(f):04d}.exr")[0]
-            A = np.stack([a[c] for c in "RGB"], -1)
-            B = np.stack([b[c] for c in "RGB"], -1)
-            m = metrics.compare(A, B)
-            ti, tr = imp["frames"][str(f)], ref["frames"][str(f)]
-            impostor_s = ti["emit_seconds"] + ti["render_seconds"]
-            rows.append({"frame": f, "emit_seconds": ti["emit_seconds"], "render_seconds": ti["render_seconds"],
-                         "impostor_seconds": impostor_s, "reference_seconds": tr["render_seconds"],
-                         "speedup": tr["render_seconds"] / impostor_s, "flip": m["flip"], "psnr": m["psnr"],
-                         "ssim": m["ssim"], "contrast_ratio": m["contrast_ratio"]})
-    mean = lambda k: float(np.mean([r[k] for r in rows]))  # noqa: E731
-    total_ref = sum(r["reference_seconds"] for r in rows)
-    total_imp = sum(r["impostor_seconds"] for r in rows)
-    result = {"frames": rows, "speedup": total_ref / total_imp, "mean_flip": mean("flip"),
-              "mean_psnr": mean("psnr"), "mean_ssim": mean("ssim"), "mean_contrast_ratio": mean("contrast_ratio"),
-              "bake_seconds": imp["precompute_seconds"], "reference_light_seconds": ref["precompute_seconds"],
+        sweeps = {}
+        for lod in lods:
+            imp = run_child("impostor", frames, out, lod)
+            rows = []
+            for f in frames:
+                a = imageio.read_exr(out / f"impostor-{lod:g}.{int(f):04d}.exr")[0]
+                b = imageio.read_exr(out / f"volume-1.{int(f):04d}.exr")[0]
+                m = metrics.compare(np.stack([a[c] for c in "RGB"], -1), np.stack([b[c] for c in "RGB"], -1))
+                ti, tr = imp["frames"][str(f)], ref["frames"][str(f)]
+                impostor_s = ti["emit_seconds"] + ti["render_seconds"]
+                rows.append({"frame": f, "emit_seconds": ti["emit_seconds"], "render_seconds": ti["render_seconds"],
+                             "impostor_seconds": impostor_s, "reference_seconds": tr["render_seconds"],
+                             "speedup": tr["render_seconds"] / impostor_s, "flip": m["flip"], "psnr": m["psnr"],
+                             "ssim": m["ssim"], "contrast_ratio": m["contrast_ratio"]})
+            sweeps[lod] = (imp, rows)
+    mean = lambda rows, k: float(np.mean([r[k] for r in rows]))  # noqa: E731
+    def summary(imp, rows):
+        return {"frames": rows, "speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
+                "mean_flip": mean(rows, "flip"), "mean_psnr": mean(rows, "psnr"), "mean_ssim": mean(rows, "ssim"),
+                "mean_contrast_ratio": mean(rows, "contrast_ratio"), "bake_seconds": imp["precompute_seconds"],
+                "peak_rss_mb": imp["peak_rss_mb"]}
+    head_lod = 1.0 if 1.0 in sweeps else lods[0]
+    head = summary(*sweeps[head_lod])
+    rows = head["frames"]
+    imp = sweeps[head_lod][0]
+    result = {**head, "lod_target": head_lod,
+              "reference_light_seconds": ref["precompute_seconds"],
               "peak_rss_mb": {"impostor": imp["peak_rss_mb"], "volume": ref["peak_rss_mb"]},
+              "lod_sweep": {f"{lod:g}": {k: v for k, v in summary(*sweeps[lod]).items() if k != "frames"}
+                            for lod in lods},
               "target": {"speedup": 30, "mean_flip": 0.1}}
     res = ROOT / "benchmarks" / "results"
     res.mkdir(parents=True, exist_ok=True)
     (res / "forest.json").write_text(json.dumps(result, indent=2) + "\n")
-    chart(rows, res / "forest.png")
+    chart(sweeps, res / "forest.png")
     print(f"{'frame':>6} {'emit s':>7} {'render s':>8} {'impostor s':>10} {'reference s':>11} {'speedup':>7} "
           f"{'FLIP':>6} {'PSNR':>6}")
     for r in rows:
@@ -125,28 +137,36 @@ def main() -> int:
               f"{r['reference_seconds']:11.2f} {r['speedup']:7.2f} {r['flip']:6.3f} {r['psnr']:6.2f}")
     print(f"bake {result['bake_seconds']:.1f} s once; reference light {result['reference_light_seconds']:.1f} s once; "
           f"peak RSS impostor {imp['peak_rss_mb']:.0f} MB, volume {ref['peak_rss_mb']:.0f} MB")
+    for lod in lods:
+        sw = result["lod_sweep"][f"{lod:g}"]
+        print(f"LOD target {lod:g} texels/pixel: speedup {sw['speedup']:.2f}x, mean FLIP {sw['mean_flip']:.3f}, "
+              f"PSNR {sw['mean_psnr']:.2f}")
     print(f"forest: speedup {result['speedup']:.2f}x (reference over impostor, emit + render) at mean FLIP "
           f"{result['mean_flip']:.3f} (target: 30x at FLIP <= 0.1)")
     return 0
 
 
-def chart(rows, path):
+def chart(sweeps, path):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.scatter([r["reference_seconds"] for r in rows], [0.0] * len(rows), label="volume (reference)", marker="s")
-    ax.scatter([r["impostor_seconds"] for r in rows], [r["flip"] for r in rows], label="impostor")
-    for r in rows:
-        ax.annotate(f"{r['frame']:g}", (r["impostor_seconds"], r["flip"]), fontsize=7, xytext=(3, 3),
-                    textcoords="offset points")
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    ref_rows = next(iter(sweeps.values()))[1]
+    ax.scatter([r["reference_seconds"] for r in ref_rows], [0.0] * len(ref_rows), label="volume (reference)",
+               marker="s", color="k")
+    for lod, (_, rows) in sweeps.items():
+        pts = ax.scatter([r["impostor_seconds"] for r in rows], [r["flip"] for r in rows], alpha=0.35, s=14)
+        mx = float(np.mean([r["impostor_seconds"] for r in rows]))
+        my = float(np.mean([r["flip"] for r in rows]))
+        ax.scatter([mx], [my], color=pts.get_facecolor()[0][:3], s=70, edgecolor="k",
+                   label=f"impostor, {lod:g} texels/pixel (mean)")
     ax.set_xlabel("seconds per 1280x720 frame (2 cores)")
-    ax.set_ylabel("mean FLIP against the reference")
+    ax.set_ylabel("FLIP against the reference")
     ax.set_title("Sylva: speed against accuracy, sample forest")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

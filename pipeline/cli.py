@@ -74,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="per-frame view textures and billboard / shadow-card layers")
     e.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the stage)")
     e.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the stage)")
+    e.add_argument("--lod-target", type=float, help="texels per screen pixel (default: the forest's lodTarget)")
     e.set_defaults(func=cmd_emit)
 
     pl = sub.add_parser("plugins", help="print the plugin registry")
@@ -85,6 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "otherwise), volume (the reference), or any delegate plugin")
     r.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the output)")
     r.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the output)")
+    r.add_argument("--lod-target", type=float,
+                   help="impostor texels per screen pixel (default: the forest's lodTarget)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_render)
     return parser
@@ -138,7 +141,7 @@ def cmd_emit(args) -> int:
     if args.output:
         raise InputError("emit writes under --emit-dir, not -o")
     emit.emit(args.stage, args.frames, bake_dir=args.bake_dir, emit_dir=args.emit_dir, camera=args.camera,
-              resolution=args.res, settings=args.settings)
+              resolution=args.res, settings=args.settings, lod_target=args.lod_target)
     return 0
 
 

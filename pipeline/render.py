@@ -72,7 +72,8 @@ def prepare_impostors(args, frames, out_dir: Path, say=_say) -> tuple[object, di
     t1 = time.perf_counter()
     _, clips = emit_mod.emit(args.stage, ",".join(f"{f:g}" for f in frames), bake_dir=bake_dir,
                              emit_dir=emit_dir, camera=args.camera, resolution=args.res,
-                             settings=args.settings, out=lambda m: say(f"emit: {m}"))
+                             settings=args.settings, out=lambda m: say(f"emit: {m}"),
+                             lod_target=getattr(args, "lod_target", None))
     t2 = time.perf_counter()
     stage = emit_mod.open_with_bake(args.stage, bake_dir)
     stage.GetSessionLayer().subLayerPaths.insert(0, str(clips))

@@ -50,7 +50,13 @@ class EmitContext:
     emit_dir: Path
     stem: str
     supersample: int = 2
+    lod_target: float | None = None   # texels per screen pixel; None: the forest's lodTarget
     warnings: list = field(default_factory=list)
+
+    @property
+    def lod(self) -> float:
+        value = self.lod_target if self.lod_target is not None else self.scene.forest.get("lodTarget")
+        return float(value or 1.0)
 
 
 @dataclass
@@ -89,7 +95,7 @@ def plan(context: EmitContext):
     """Per instance: what the frame needs. Returns (entries, textures, stats)."""
     scene = context.scene
     cam = scene.camera
-    lod = float(scene.forest.get("lodTarget") or 1.0)
+    lod = context.lod
     entries, textures, stats = [], {}, {"culled": 0, "inside": 0, "clamped": 0}
     for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
         grids = scene.prototypes[p]
@@ -148,7 +154,7 @@ def emit_hash(context: EmitContext, frame: float) -> str:
     for arr in (scene.camera.to_world, scene.instances.to_world, scene.instances.prototype,
                 np.asarray([scene.camera.focal_length, scene.camera.h_aperture, scene.camera.v_aperture,
                             scene.camera.width, scene.camera.height, float(scene.camera.orthographic), frame,
-                            float(scene.forest.get("lodTarget") or 1.0), context.supersample, FORMAT_VERSION],
+                            context.lod, context.supersample, FORMAT_VERSION],
                            np.float64)):
         h.update(np.ascontiguousarray(arr).tobytes())
     return h.hexdigest()
