@@ -107,9 +107,9 @@ def test_view_outside_the_baked_elevations_is_clamped(baked):
     assert clamped and all(node[1] <= 4 for node, _ in pairs) and np.isfinite(tex).all()
 
 
-def _emit(tmp_path, stage_path, frames, *extra):
+def _emit(tmp_path, stage_path, frames, *extra, max_resolution="32"):
     bake_dir, emit_dir = tmp_path / "bake", tmp_path / "emit"
-    run_sylva("bake", stage_path, "--frames", frames, "--bake-dir", bake_dir, "--max-resolution", "32",
+    run_sylva("bake", stage_path, "--frames", frames, "--bake-dir", bake_dir, "--max-resolution", max_resolution,
               *extra, check=0)
     return run_sylva("emit", stage_path, "--frames", frames, "--bake-dir", bake_dir, "--emit-dir",
                      emit_dir, check=0), bake_dir, emit_dir
@@ -181,3 +181,20 @@ def test_emit_without_a_bake_is_a_clear_error(tmp_path):
                      "--emit-dir", tmp_path / "emit")
     assert proc.returncode == 2 and "no bake" in proc.stderr and "sylva bake" in proc.stderr
     assert not (tmp_path / "emit").exists()
+
+
+def test_lod_target_scales_the_texture_resolution(tmp_path, sample_copy):
+    stage_path = sample_copy / "forest.usda"
+    _, bake_dir, emit_dir = _emit(tmp_path, stage_path, "55", "--azimuth-step", "90", "--elevation-step", "90",
+                                  max_resolution="128")
+    stage = emit_mod.open_with_bake(stage_path, bake_dir)
+    scene = scene_index.read_scene(stage, 55)
+    bakes = emit_mod.load_bakes(scene, {})
+    sizes = {}
+    for lod in (1.0, 0.25):
+        ctx = emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=emit_dir, stem="x", lod_target=lod)
+        _, textures, _ = emit_plugin.plan(ctx)
+        sizes[lod] = sum(v[3] ** 2 for v in textures.values())
+    assert sizes[0.25] < 0.5 * sizes[1.0]
+    bad = run_sylva("emit", stage_path, "--bake-dir", bake_dir, "--emit-dir", emit_dir, "--lod-target", "0")
+    assert bad.returncode == 2 and "--lod-target 0" in bad.stderr
