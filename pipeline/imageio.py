@@ -110,7 +110,7 @@ def write_png(path, rgb: np.ndarray) -> Path:
 # Textures handed from the stage that wrote them to the renderer in the same
 # process, keyed by file and modification time so a rewritten file is re-read.
 _TEXTURES: dict = {}
-_TEXTURE_LIMIT = 48
+_TEXTURE_BYTES = 768 * 2 ** 20   # keep at most this much; the oldest go first
 
 
 def _texture_key(path) -> tuple:
@@ -120,9 +120,10 @@ def _texture_key(path) -> tuple:
 
 def remember_texture(path, data: np.ndarray) -> None:
     """Keep what was just written to `path` (as the file holds it) for texture()."""
-    if len(_TEXTURES) >= _TEXTURE_LIMIT:
+    data = np.ascontiguousarray(data, np.float32)
+    while _TEXTURES and sum(v.nbytes for v in _TEXTURES.values()) + data.nbytes > _TEXTURE_BYTES:
         _TEXTURES.pop(next(iter(_TEXTURES)))
-    _TEXTURES[_texture_key(path)] = np.ascontiguousarray(data, np.float32)
+    _TEXTURES[_texture_key(path)] = data
 
 
 def texture(path) -> np.ndarray:
@@ -137,4 +138,6 @@ def texture(path) -> np.ndarray:
         else:
             raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
         remember_texture(path, data)
+        return _TEXTURES[key]
+    _TEXTURES[key] = _TEXTURES.pop(key)   # most recently used last
     return _TEXTURES[key]
