@@ -46,22 +46,29 @@ def quad_hit(ox, oy, oz, dx, dy, dz, q, centre, right, up, normal):
 
 
 @numba.njit(inline="always", **NJIT)
-def sample(tex, off, w, h, ch, rect, s, u, c):
-    """Bilinear channel c at quad coordinates (s, u), clamped inside the tile rect."""
+def texel(w, h, ch, off, rect, s, u):
+    """Bilinear footprint at quad coordinates (s, u), clamped inside the tile rect:
+    (index of the top-left texel's first value, x stride, y stride, fx, fy)."""
     x = (rect[0] + 0.5 * (s + 1.0) * (rect[2] - rect[0])) * w - 0.5
     y = (rect[1] + 0.5 * (1.0 - u) * (rect[3] - rect[1])) * h - 0.5
-    x0, x1 = rect[0] * w, rect[2] * w - 1.0
-    y0, y1 = rect[1] * h, rect[3] * h - 1.0
-    x = min(max(x, x0), x1)
-    y = min(max(y, y0), y1)
+    x = min(max(x, rect[0] * w), rect[2] * w - 1.0)
+    y = min(max(y, rect[1] * h), rect[3] * h - 1.0)
     i = min(int(x), w - 2) if w > 1 else 0
     j = min(int(y), h - 2) if h > 1 else 0
-    fx, fy = x - i, y - j
-    b = off + (j * w + i) * ch + c
-    sx = ch if w > 1 else 0
-    sy = w * ch if h > 1 else 0
+    return off + (j * w + i) * ch, ch if w > 1 else 0, w * ch if h > 1 else 0, x - i, y - j
+
+
+@numba.njit(inline="always", **NJIT)
+def lerp2(tex, b, sx, sy, fx, fy):
     return ((tex[b] * (1 - fx) + tex[b + sx] * fx) * (1 - fy)
             + (tex[b + sy] * (1 - fx) + tex[b + sy + sx] * fx) * fy)
+
+
+@numba.njit(inline="always", **NJIT)
+def sample(tex, off, w, h, ch, rect, s, u, c):
+    """Bilinear channel c at quad coordinates (s, u), clamped inside the tile rect."""
+    b, sx, sy, fx, fy = texel(w, h, ch, off, rect, s, u)
+    return lerp2(tex, b + c, sx, sy, fx, fy)
 
 
 @numba.njit(**NJIT)
@@ -131,10 +138,11 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 if t <= 0.0:
                     continue
                 k = bb_tex[q]
-                a = sample(tex, tex_off[k], tex_w[k], tex_h[k], 5, bb_rect[q], s, uu, 3)
+                b, sx, sy, fx, fy = texel(tex_w[k], tex_h[k], 5, tex_off[k], bb_rect[q], s, uu)
+                a = lerp2(tex, b + 3, sx, sy, fx, fy)
                 if a <= 1e-6:
                     continue
-                z = sample(tex, tex_off[k], tex_w[k], tex_h[k], 5, bb_rect[q], s, uu, 4)
+                z = lerp2(tex, b + 4, sx, sy, fx, fy)
                 dn = -(dx * bb_normal[q, 0] + dy * bb_normal[q, 1] + dz * bb_normal[q, 2])
                 tt = t + z * bb_dscale[q] / max(dn, 1e-3)
                 if tt >= t_surf or tt < t_near:
@@ -142,7 +150,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 lt[nl] = tt
                 lkey[nl] = tt if depth_sort else t
                 for c in range(3):
-                    lc[nl, c] = sample(tex, tex_off[k], tex_w[k], tex_h[k], 5, bb_rect[q], s, uu, c)
+                    lc[nl, c] = lerp2(tex, b + c, sx, sy, fx, fy)
                 lc[nl, 3] = min(a, 1.0)
                 linst[nl] = bb_instance[q]
                 nl += 1
