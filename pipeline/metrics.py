@@ -18,7 +18,8 @@ def _display(rgb: np.ndarray) -> np.ndarray:
 def psnr(test: np.ndarray, ref: np.ndarray) -> float:
     from skimage.metrics import peak_signal_noise_ratio
 
-    return float(peak_signal_noise_ratio(np.clip(ref, 0, 1), np.clip(test, 0, 1), data_range=1.0))
+    with np.errstate(divide="ignore"):   # identical images: +inf
+        return float(peak_signal_noise_ratio(np.clip(ref, 0, 1), np.clip(test, 0, 1), data_range=1.0))
 
 
 def ssim(test: np.ndarray, ref: np.ndarray) -> float:

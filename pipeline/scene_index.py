@@ -253,10 +253,10 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
         if key not in proto_index:
             proto_index[key] = len(protos)
             grids = read_tree_grids(vol_prim, tc)
-            model = root if root is not None else _enclosing_model(vol_prim)
-            name = (Usd.ModelAPI(model).GetAssetName() or model.GetName()) if model else vol_prim.GetName()
-            protos.append(replace(grids, root=str(model.GetPath()) if model else key, asset=str(name),
-                                  bake=_bake_record(model, tc) if model else None))
+            # the tree's asset root: the prototype, else the enclosing model, else the volume itself
+            model = root if root is not None else (_enclosing_model(vol_prim) or vol_prim)
+            name = Usd.ModelAPI(model).GetAssetName() or model.GetName()
+            protos.append(replace(grids, root=str(model.GetPath()), asset=str(name), bake=_bake_record(model, tc)))
         return proto_index[key]
 
     it = iter(Usd.PrimRange(stage.GetPseudoRoot()))

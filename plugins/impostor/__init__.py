@@ -55,7 +55,8 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W)."""
     s = {"depth_sort": True, **(settings or {})}
     t0 = time.perf_counter()
-    if len(scene.instances) and not scene.billboards:
+    # every instance has shadow cards in an emitted frame, even when its billboard is culled
+    if len(scene.instances) and not scene.shadow_cards:
         raise InputError("impostor delegate: the scene has trees but no emitted billboards "
                          "(run `sylva emit`, or `sylva render`, which runs it)")
     paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
