@@ -56,6 +56,21 @@ def load_bakes(scene, cache: dict) -> dict:
 
 
 def stitch(emit_dir: Path, stem: str, layers: list[Path], frames: list[float]) -> Path:
+    """Stitch every frame layer in the folder into value clips; chunks emitted by
+    concurrent tasks take turns (a lock), and the last one sees every frame."""
+    import fcntl
+    import os
+
+    fd = os.open(emit_dir / f".{stem}.stitch.lock", os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        return _stitch(emit_dir, stem, layers)
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def _stitch(emit_dir: Path, stem: str, layers: list[Path]) -> Path:
     from pxr import Sdf, UsdUtils
 
     result = emit_dir / f"{stem}.emit.usda"

@@ -41,12 +41,20 @@ class Progress:
             self.bar.close()
 
 
-def _output_pattern(args, scene) -> tuple[str, tuple[str, ...]]:
-    vars_ = ("color", "alpha", "depth")
-    if scene.products:
-        vars_ = tuple(v for v in scene.products[0].vars if v in imageio.CHANNELS) or vars_
-    pattern = args.output or (scene.products[0].name if scene.products else "render/frame.####.exr")
-    return pattern, vars_
+def _outputs(args, scene) -> list[tuple[str, tuple[str, ...]]]:
+    """(file pattern, render vars) per product: -o replaces them all with one file."""
+    default = ("color", "alpha", "depth")
+    if args.output or not scene.products:
+        vars_ = tuple(v for v in scene.products[0].vars if v in imageio.CHANNELS) if scene.products else ()
+        return [(args.output or "render/frame.####.exr", vars_ or default)]
+    out = []
+    for product in scene.products:
+        unknown = [v for v in product.vars if v not in imageio.CHANNELS]
+        if unknown:
+            raise InputError(f"render product {product.name}: render var(s) {', '.join(unknown)} are not "
+                             f"ones Sylva makes; known: {', '.join(imageio.CHANNELS)}")
+        out.append((product.name, tuple(product.vars) or default))
+    return out
 
 
 def _say(message: str) -> None:
@@ -97,7 +105,7 @@ def run(args) -> int:
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
                                    settings=args.settings)
-    pattern, _ = _output_pattern(args, first)
+    pattern = _outputs(args, first)[0][0]
     out_dir = Path(framespec.expand(pattern, frames[0])).resolve().parent
     try:   # fail before any work when the output cannot be written
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -117,8 +125,6 @@ def run(args) -> int:
                                            settings=args.settings)
             t_scene = time.perf_counter() - t0
             aovs = delegate.render(scene, {}, lambda f, n=n: progress(n + f))
-            pattern, vars_ = _output_pattern(args, scene)
-            path = Path(framespec.expand(pattern, frame))
             stats = aovs.get("stats", {})
             timings = {"scene_seconds": t_scene, **{k: v for k, v in stats.items() if k.endswith("seconds")}}
             if phases:   # bake and emit ran once for all frames: their share per frame
@@ -128,9 +134,12 @@ def run(args) -> int:
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
                     "timings": {k: round(v, 4) for k, v in timings.items()},
                     "samples": int(stats.get("samples", 0))}
-            imageio.write_exr(path, aovs, vars_, meta)
-            imageio.write_png(path.with_suffix(".png"), aovs["color"])
-            written.append(path)
+            for pattern, vars_ in _outputs(args, scene):
+                path = Path(framespec.expand(pattern, frame))
+                imageio.write_exr(path, aovs, vars_, meta)
+                if "color" in vars_:
+                    imageio.write_png(path.with_suffix(".png"), aovs["color"])
+                written.append(path)
     finally:
         progress.close()
     for path in written:

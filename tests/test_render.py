@@ -83,3 +83,29 @@ def test_stage_without_camera_is_an_input_error(tmp_path):
     (tmp_path / "empty.usda").write_text("#usda 1.0\n")
     proc = run_sylva("render", tmp_path / "empty.usda", "-q")
     assert proc.returncode == 2 and "no camera on the stage" in proc.stderr
+
+
+def test_every_render_product_is_written(tmp_path):
+    from pxr import Usd, UsdRender
+
+    stage = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    layer = stage.GetRootLayer()
+    copy = tmp_path / "two_products.usda"
+    layer.Export(str(copy))
+    stage = Usd.Stage.Open(str(copy))
+    stage.GetRootLayer().subLayerPaths.clear()
+    beauty = UsdRender.Product(stage.GetPrimAtPath("/Render/Products/beauty"))
+    beauty.GetProductNameAttr().Set(str(tmp_path / "beauty.####.exr"))
+    depth = UsdRender.Product.Define(stage, "/Render/Products/depth")
+    depth.CreateProductNameAttr(str(tmp_path / "depth.####.exr"))
+    depth.CreateOrderedVarsRel().SetTargets(["/Render/Vars/depth"])
+    settings = UsdRender.Settings(stage.GetPrimAtPath("/Render/Settings"))
+    settings.GetProductsRel().AddTarget(depth.GetPath())
+    stage.Save()
+    # assets are referenced relative to the sample folder: point them there
+    text = copy.read_text().replace("@./assets/", f"@{SAMPLES}/assets/")
+    copy.write_text(text)
+    run_sylva("render", copy, "--method", "volume", "--res", "24", "24", "-q", check=0)
+    assert list(imageio.read_exr(tmp_path / "beauty.0001.exr")[0]) == ["R", "G", "B", "A", "Z"]
+    assert list(imageio.read_exr(tmp_path / "depth.0001.exr")[0]) == ["Z"]
+    assert not (tmp_path / "depth.0001.png").exists()
