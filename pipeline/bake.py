@@ -102,5 +102,6 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
     # every prototype of the stage, whichever assets this task baked: concurrent
     # per-asset tasks all write the same overlay
     entries = [(g.root, f"./{g.asset}/{g.asset}.bake.usda") for g in scene.prototypes]
+    bake_dir.mkdir(parents=True, exist_ok=True)
     bakecache.write_overlay(overlay_path(stage_path, bake_dir), entries)
     return results

@@ -88,3 +88,17 @@ def test_camera_inside_the_tree_falls_back_to_culling_with_a_note(tmp_path):
     # the stated fallback: the impostor path drops that tree and says so; the volume method draws it
     assert "0 billboards from 0 textures (0 culled, 1 with the camera inside)" in proc.stderr
     assert np.abs(imp - ref).mean() > 0.01
+
+
+def test_a_stage_without_trees_renders_with_both_methods(tmp_path):
+    from pxr import Usd, UsdGeom
+    from sylva import authoring
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "bare.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    authoring.define_environment(stage)
+    authoring.define_camera(stage, "/Cam", {Usd.TimeCode.Default(): authoring.look_at((0, -20, 5), (0, 0, 0))})
+    authoring.define_render_settings(stage, "/Cam", (32, 18), str(tmp_path / "out" / "f.####.exr"))
+    stage.Save()
+    imp, ref, _ = _both(tmp_path, tmp_path / "bare.usda", "bare")
+    np.testing.assert_allclose(imp, ref, atol=1e-6)
