@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_validate(args) -> int:
     from . import scene_index, validation
 
-    stage = scene_index.open_stage(args.stage)
+    stage = scene_index.open_stage(args.stage, strict=False)
     problems = validation.validate(stage)
     for p in problems:
         print(p)

@@ -107,8 +107,12 @@ def find_volume_trees(root_prim):
     return out
 
 
-def open_stage(path: str | os.PathLike, load_payloads: bool = True):
-    """Open a stage file; a missing or unreadable file is an InputError naming it."""
+def open_stage(path: str | os.PathLike, load_payloads: bool = True, strict: bool = True):
+    """Open a stage file; a missing or unreadable file is an InputError naming it.
+
+    strict: composition errors (a broken reference or payload, say) are an
+    InputError naming the prim and the asset, so nothing renders a stage with
+    holes in it. `sylva validate` opens leniently and reports them instead."""
     from pxr import Tf, Usd
 
     path = os.fspath(path)
@@ -121,6 +125,12 @@ def open_stage(path: str | os.PathLike, load_payloads: bool = True):
         raise InputError(f"{path}: cannot open stage: {str(exc).strip().splitlines()[-1]}") from exc
     if stage is None:
         raise InputError(f"{path}: cannot open stage")
+    if strict:
+        errors = stage.GetCompositionErrors()
+        if errors:
+            more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
+            raise InputError(f"{path}: the stage does not compose: "
+                             + "; ".join(str(e).strip() for e in errors[:3]) + more)
     return stage
 
 

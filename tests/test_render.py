@@ -109,3 +109,14 @@ def test_every_render_product_is_written(tmp_path):
     assert list(imageio.read_exr(tmp_path / "beauty.0001.exr")[0]) == ["R", "G", "B", "A", "Z"]
     assert list(imageio.read_exr(tmp_path / "depth.0001.exr")[0]) == ["Z"]
     assert not (tmp_path / "depth.0001.png").exists()
+
+
+def test_broken_reference_stops_render_and_bake(sample_copy, tmp_path):
+    (sample_copy / "layout/forest_layout.usda").unlink()
+    for cmd in (["render", "--method", "volume"], ["bake"], ["render"]):
+        proc = run_sylva(cmd[0], sample_copy / "forest.usda", *cmd[1:], "-q" if cmd[0] == "render" else "--explain",
+                         *(["-o", tmp_path / "o" / "f.####.exr"] if cmd[0] == "render" else []))
+        assert proc.returncode == 2, proc.stderr
+        assert "does not compose" in proc.stderr and "/World/Forest" in proc.stderr
+        assert "forest_layout.usda" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").rglob("*.exr"))
