@@ -7,104 +7,13 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
-from functools import lru_cache
 
 import numpy as np
 
-from . import fields
-from .errors import InputError
 from . import records
-from .records import TreeGrids
-
-
-@lru_cache(maxsize=64)
-def _load(path: str, name: str, fmt: str, mtime_ns: int) -> fields.Field:
-    return fields.read_field(path, name, fmt)
-
-
-def load_field_asset(asset_prim, time=None) -> tuple[fields.Field, str]:
-    """Read the file of a SylvaTextureAsset prim; errors name the prim and file."""
-    from pxr import Usd
-
-    where = f"{asset_prim.GetPath()}"
-    if asset_prim.GetTypeName() != "SylvaTextureAsset":
-        raise InputError(f"{where}: field target is a {asset_prim.GetTypeName() or 'typeless prim'}, "
-                         "expected SylvaTextureAsset")
-    time = Usd.TimeCode.Default() if time is None else time
-    attr = asset_prim.GetAttribute("filePath")
-    value = attr.Get(time)
-    if value is None or not value.path:
-        raise InputError(f"{where}.filePath: no field file authored")
-    path = value.resolvedPath
-    if not path or not os.path.isfile(path):
-        raise InputError(f"{where}.filePath: field file {value.path!r} not found")
-    name = asset_prim.GetAttribute("fieldName").Get(time) or asset_prim.GetName()
-    fmt = asset_prim.GetAttribute("format").Get(time) or "auto"
-    try:
-        field = _load(path, str(name), str(fmt), os.stat(path).st_mtime_ns)
-    except InputError as exc:
-        raise InputError(f"{where}.filePath: {exc}") from exc
-    return field, path
-
-
-def read_tree_grids(volume_prim, time=None) -> TreeGrids:
-    """Density and colour of a Volume with SylvaVolumeTreeAPI, checked."""
-    from pxr import UsdVol
-
-    where = str(volume_prim.GetPath())
-    if not volume_prim.HasAPI("SylvaVolumeTreeAPI"):
-        raise InputError(f"{where}: not a Sylva tree (SylvaVolumeTreeAPI not applied)")
-    vol = UsdVol.Volume(volume_prim)
-    get = lambda n: volume_prim.GetAttribute(n).Get()  # noqa: E731
-    dens_rel = get("sylva:densityField") or "density"
-    col_rel = get("sylva:colorField") or "color"
-    field_paths = vol.GetFieldPaths()
-    if dens_rel not in field_paths:
-        raise InputError(f"{where}.field:{dens_rel}: the tree has no density field relationship")
-    stage = volume_prim.GetStage()
-    dprim = stage.GetPrimAtPath(field_paths[dens_rel])
-    if not dprim:
-        raise InputError(f"{where}.field:{dens_rel}: target {field_paths[dens_rel]} does not exist")
-    density, dpath = load_field_asset(dprim, time)
-    fields.check_values(density, f"{dprim.GetPath()} ({dpath})", components=1)
-    scale = dprim.GetAttribute("densityScale").Get()
-    dens = density.data if scale in (None, 1.0) else density.data * np.float32(scale)
-    sources = [dpath]
-    albedo = np.asarray(get("sylva:albedo") or (1, 1, 1), dtype=np.float32)
-    if col_rel in field_paths:
-        cprim = stage.GetPrimAtPath(field_paths[col_rel])
-        if not cprim:
-            raise InputError(f"{where}.field:{col_rel}: target {field_paths[col_rel]} does not exist")
-        color, cpath = load_field_asset(cprim, time)
-        fields.check_values(color, f"{cprim.GetPath()} ({cpath})", components=3)
-        if color.dims != density.dims:
-            raise InputError(f"{cprim.GetPath()} ({cpath}): colour grid {color.dims} differs from "
-                             f"density grid {density.dims}")
-        col = color.data * albedo
-        sources.append(cpath)
-    else:
-        col = np.broadcast_to(albedo, density.dims + (3,))
-    gamma = float(get("sylva:gamma") if get("sylva:gamma") is not None else 4.0)
-    if not np.isfinite(gamma) or gamma < 0:
-        raise InputError(f"{where}.sylva:gamma: {gamma} must be finite and non-negative")
-    g = float(get("sylva:anisotropy") or 0.0)
-    if not -1 < g < 1:
-        raise InputError(f"{where}.sylva:anisotropy: {g} must lie in (-1, 1)")
-    return TreeGrids(prim=where, density=np.ascontiguousarray(dens, dtype=np.float32),
-                     color=np.ascontiguousarray(col, dtype=np.float32), origin=density.origin,
-                     spacing=density.spacing, gamma=gamma, shading=str(get("sylva:shading") or "isotropic"),
-                     anisotropy=g, source=tuple(sources))
-
-
-def find_volume_trees(root_prim):
-    """Volume prims with SylvaVolumeTreeAPI at or under root_prim (instance proxies included)."""
-    from pxr import Usd
-
-    out = []
-    for prim in Usd.PrimRange(root_prim, Usd.TraverseInstanceProxies(Usd.PrimAllPrimsPredicate)):
-        if prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
-            out.append(prim)
-    return out
+from .errors import InputError
+# the scene index reads trees through these (re-exported for the validators)
+from .volume_trees import find_volume_trees, load_field_asset, read_tree_grids  # noqa: F401
 
 
 def open_stage(path: str | os.PathLike, load_payloads: bool = True, strict: bool = True):

@@ -18,7 +18,7 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
-from .volume import camera_ray, facing_normal, intersect_meshes
+from .camera import camera_ray, facing_normal, intersect_meshes
 
 MAX_LAYERS = 64
 

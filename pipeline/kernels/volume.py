@@ -14,13 +14,10 @@ Ts and Vs the transmittance towards the sun and towards the zenith, precomputed
 per voxel point (the paper's I_s / I). A sample's own segment is counted once,
 so the sum converges to the continuous model as dt -> 0 (see PAPER.md notes).
 
-Layout: every prototype's points are flat float32 arrays in C order of
-(nx, ny, nz) starting at point proto_off[p]: `density` alone (shadow rays) and
-`rgba` interleaving density and colour, 4 values a point (camera rays, one
-corner computation for all four); grid coordinates g = (p_local - origin)
-* inv_spacing. Occupancy blocks of BLOCK cells hold the largest density a
-trilinear sample inside the block can see. Distances are world units, angles
-radians, instance matrices world-to-local affine 3x4.
+Layout (see grid.py): every prototype's points start at point proto_off[p]:
+`density` alone (shadow rays) and `rgba` interleaving density and colour, 4
+values a point (camera rays, one corner computation for all four). Distances
+are world units, angles radians.
 """
 from __future__ import annotations
 
@@ -32,136 +29,11 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates, ray_box
+from .camera import camera_ray, facing_normal, intersect_meshes  # noqa: F401  (re-exported)
+from .grid import BLOCK, block_empty, block_exit, corner, gather, grid_ray, trilinear  # noqa: F401
 
-BLOCK = 4
 MAX_HITS = 64
 MAX_STEPS = 16384
-
-
-@numba.njit(inline="always", **NJIT)
-def trilinear(flat, off, nx, ny, nz, x, y, z):
-    """Trilinear value at grid coordinates (x, y, z); 0 outside the grid."""
-    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
-        return 0.0
-    i = min(int(x), nx - 2)
-    j = min(int(y), ny - 2)
-    k = min(int(z), nz - 2)
-    fx, fy, fz = x - i, y - j, z - k
-    b = off + (i * ny + j) * nz + k
-    sy, sx = nz, ny * nz
-    c00 = flat[b] * (1 - fz) + flat[b + 1] * fz
-    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + 1] * fz
-    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + 1] * fz
-    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + 1] * fz
-    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
-
-
-@numba.njit(inline="always", **NJIT)
-def corner(nx, ny, nz, x, y, z):
-    """(flat index of the lower corner point, fx, fy, fz), or index -1 outside the grid."""
-    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
-        return -1, 0.0, 0.0, 0.0
-    i = min(int(x), nx - 2)
-    j = min(int(y), ny - 2)
-    k = min(int(z), nz - 2)
-    return (i * ny + j) * nz + k, x - i, y - j, z - k
-
-
-@numba.njit(inline="always", **NJIT)
-def gather(flat, base, channels, c, sy, sx, fx, fy, fz):
-    """Trilinear value of channel c of an interleaved array (base: corner's first value)."""
-    b = base + c
-    sy *= channels
-    sx *= channels
-    c00 = flat[b] * (1 - fz) + flat[b + channels] * fz
-    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + channels] * fz
-    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + channels] * fz
-    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + channels] * fz
-    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
-
-
-@numba.njit(inline="always", **NJIT)
-def block_empty(occ, occ_off, bx, by, bz, x, y, z):
-    """True when the occupancy block holding grid point (x, y, z) has no density."""
-    i = min(int(x) // BLOCK, bx - 1)
-    j = min(int(y) // BLOCK, by - 1)
-    k = min(int(z) // BLOCK, bz - 1)
-    if i < 0 or j < 0 or k < 0:
-        return True
-    return occ[occ_off + (i * by + j) * bz + k] <= 0.0
-
-
-@numba.njit(inline="always", **NJIT)
-def block_exit(x, y, z, gx, gy, gz):
-    """Ray parameter (in units of the step of g) at which (x,y,z) + s g leaves its block."""
-    s = 1e30
-    p = (x, y, z)
-    g = (gx, gy, gz)
-    for a in range(3):
-        lo = (int(p[a]) // BLOCK) * BLOCK
-        if g[a] > 1e-12:
-            s = min(s, (lo + BLOCK - p[a]) / g[a])
-        elif g[a] < -1e-12:
-            s = min(s, (lo - p[a]) / g[a])
-    return max(s, 0.0)
-
-
-@numba.njit(**NJIT)
-def local_ray(w2l, inst, ox, oy, oz, dx, dy, dz):
-    """The world ray o + t d in an instance's local space (same t)."""
-    m = w2l[inst]
-    lox = m[0, 0] * ox + m[0, 1] * oy + m[0, 2] * oz + m[0, 3]
-    loy = m[1, 0] * ox + m[1, 1] * oy + m[1, 2] * oz + m[1, 3]
-    loz = m[2, 0] * ox + m[2, 1] * oy + m[2, 2] * oz + m[2, 3]
-    ldx = m[0, 0] * dx + m[0, 1] * dy + m[0, 2] * dz
-    ldy = m[1, 0] * dx + m[1, 1] * dy + m[1, 2] * dz
-    ldz = m[2, 0] * dx + m[2, 1] * dy + m[2, 2] * dz
-    return lox, loy, loz, ldx, ldy, ldz
-
-
-@numba.njit(inline="always", **NJIT)
-def grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz):
-    """The world ray in instance inst's grid coordinates (prototype p), same t:
-    (g0x, g0y, g0z, gdx, gdy, gdz, |d_local|)."""
-    lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
-    isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
-    return ((lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz,
-            ldx * isx, ldy * isy, ldz * isz, math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz))
-
-
-@numba.njit(inline="always", **NJIT)
-def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
-    """Ray (origin, unit direction) through image position (u, v) in [0, 1]^2,
-    v down: a pinhole at the camera, or parallel rays from an orthographic window."""
-    fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
-    fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
-    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
-    if ortho:
-        ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
-        oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
-        oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
-        cx, cy, cz = 0.0, 0.0, -1.0
-    else:
-        cx, cy, cz = fx, fy, -focal
-    dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
-    dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
-    dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
-    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-    return ox, oy, oz, dx * inv, dy * inv, dz * inv
-
-
-@numba.njit(inline="always", **NJIT)
-def facing_normal(tris, tri, dx, dy, dz):
-    """Unit normal of a triangle, turned to face against the ray direction d."""
-    ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
-    e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
-    e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
-    nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
-    nl = math.sqrt(nx * nx + ny * ny + nz * nz)
-    nx, ny, nz = nx / nl, ny / nl, nz / nl
-    if nx * dx + ny * dy + nz * dz > 0.0:
-        return -nx, -ny, -nz
-    return nx, ny, nz
 
 
 @numba.njit(**NJIT)
@@ -307,33 +179,6 @@ def phase(shading, g, cos_theta):
         d = 1.0 + g * g - 2.0 * g * cos_theta
         return (1.0 - g * g) / (d * math.sqrt(d))
     return 1.0
-
-
-@numba.njit(**NJIT)
-def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
-    """Nearest triangle hit in (tmin, tmax): (t, triangle index) or (tmax, -1)."""
-    best, hit = tmax, -1
-    for n in range(tris.shape[0]):
-        ax, ay, az = tris[n, 0, 0], tris[n, 0, 1], tris[n, 0, 2]
-        e1x, e1y, e1z = tris[n, 1, 0] - ax, tris[n, 1, 1] - ay, tris[n, 1, 2] - az
-        e2x, e2y, e2z = tris[n, 2, 0] - ax, tris[n, 2, 1] - ay, tris[n, 2, 2] - az
-        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
-        det = e1x * px + e1y * py + e1z * pz
-        if abs(det) < 1e-14:
-            continue
-        inv = 1.0 / det
-        sx, sy, sz = ox - ax, oy - ay, oz - az
-        u = (sx * px + sy * py + sz * pz) * inv
-        if u < 0.0 or u > 1.0:
-            continue
-        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
-        v = (dx * qx + dy * qy + dz * qz) * inv
-        if v < 0.0 or u + v > 1.0:
-            continue
-        t = (e2x * qx + e2y * qy + e2z * qz) * inv
-        if tmin < t < best:
-            best, hit = t, n
-    return best, hit
 
 
 @numba.njit(**NJIT)

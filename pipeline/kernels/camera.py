@@ -1,0 +1,70 @@
+"""Camera rays and triangle meshes (numba, no pxr). Distances in world units."""
+from __future__ import annotations
+
+import math
+
+import numba
+
+from . import NJIT
+
+
+@numba.njit(inline="always", **NJIT)
+def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
+    """Ray (origin, unit direction) through image position (u, v) in [0, 1]^2,
+    v down: a pinhole at the camera, or parallel rays from an orthographic window."""
+    fx = (2.0 * u - 1.0) * 0.5 * h_ap + h_off
+    fy = (1.0 - 2.0 * v) * 0.5 * v_ap + v_off
+    ox, oy, oz = cam_to_world[0, 3], cam_to_world[1, 3], cam_to_world[2, 3]
+    if ortho:
+        ox += cam_to_world[0, 0] * fx + cam_to_world[0, 1] * fy
+        oy += cam_to_world[1, 0] * fx + cam_to_world[1, 1] * fy
+        oz += cam_to_world[2, 0] * fx + cam_to_world[2, 1] * fy
+        cx, cy, cz = 0.0, 0.0, -1.0
+    else:
+        cx, cy, cz = fx, fy, -focal
+    dx = cam_to_world[0, 0] * cx + cam_to_world[0, 1] * cy + cam_to_world[0, 2] * cz
+    dy = cam_to_world[1, 0] * cx + cam_to_world[1, 1] * cy + cam_to_world[1, 2] * cz
+    dz = cam_to_world[2, 0] * cx + cam_to_world[2, 1] * cy + cam_to_world[2, 2] * cz
+    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+    return ox, oy, oz, dx * inv, dy * inv, dz * inv
+
+
+@numba.njit(inline="always", **NJIT)
+def facing_normal(tris, tri, dx, dy, dz):
+    """Unit normal of a triangle, turned to face against the ray direction d."""
+    ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
+    e1x, e1y, e1z = tris[tri, 1, 0] - ax, tris[tri, 1, 1] - ay, tris[tri, 1, 2] - az
+    e2x, e2y, e2z = tris[tri, 2, 0] - ax, tris[tri, 2, 1] - ay, tris[tri, 2, 2] - az
+    nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+    nl = math.sqrt(nx * nx + ny * ny + nz * nz)
+    nx, ny, nz = nx / nl, ny / nl, nz / nl
+    if nx * dx + ny * dy + nz * dz > 0.0:
+        return -nx, -ny, -nz
+    return nx, ny, nz
+
+
+@numba.njit(**NJIT)
+def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
+    """Nearest triangle hit in (tmin, tmax): (t, triangle index) or (tmax, -1)."""
+    best, hit = tmax, -1
+    for n in range(tris.shape[0]):
+        ax, ay, az = tris[n, 0, 0], tris[n, 0, 1], tris[n, 0, 2]
+        e1x, e1y, e1z = tris[n, 1, 0] - ax, tris[n, 1, 1] - ay, tris[n, 1, 2] - az
+        e2x, e2y, e2z = tris[n, 2, 0] - ax, tris[n, 2, 1] - ay, tris[n, 2, 2] - az
+        px, py, pz = dy * e2z - dz * e2y, dz * e2x - dx * e2z, dx * e2y - dy * e2x
+        det = e1x * px + e1y * py + e1z * pz
+        if abs(det) < 1e-14:
+            continue
+        inv = 1.0 / det
+        sx, sy, sz = ox - ax, oy - ay, oz - az
+        u = (sx * px + sy * py + sz * pz) * inv
+        if u < 0.0 or u > 1.0:
+            continue
+        qx, qy, qz = sy * e1z - sz * e1y, sz * e1x - sx * e1z, sx * e1y - sy * e1x
+        v = (dx * qx + dy * qy + dz * qz) * inv
+        if v < 0.0 or u + v > 1.0:
+            continue
+        t = (e2x * qx + e2y * qy + e2z * qz) * inv
+        if tmin < t < best:
+            best, hit = t, n
+    return best, hit

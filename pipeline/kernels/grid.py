@@ -1,0 +1,109 @@
+"""Sampling a prototype's voxel grid (numba, no pxr).
+
+Points are flat float32 arrays in C order of (nx, ny, nz); grid coordinates
+g = (p_local - origin) * inv_spacing, so the grid's box is [0, n - 1]. Values
+sit on the points and are interpolated trilinearly. Occupancy blocks of BLOCK
+cells hold the largest value a trilinear sample inside the block can see.
+Instance matrices are world-to-local affine 3x4; the ray parameter t is the
+same in world and local space.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+
+from . import NJIT
+
+BLOCK = 4
+
+
+@numba.njit(inline="always", **NJIT)
+def trilinear(flat, off, nx, ny, nz, x, y, z):
+    """Trilinear value at grid coordinates (x, y, z); 0 outside the grid."""
+    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
+        return 0.0
+    i = min(int(x), nx - 2)
+    j = min(int(y), ny - 2)
+    k = min(int(z), nz - 2)
+    fx, fy, fz = x - i, y - j, z - k
+    b = off + (i * ny + j) * nz + k
+    sy, sx = nz, ny * nz
+    c00 = flat[b] * (1 - fz) + flat[b + 1] * fz
+    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + 1] * fz
+    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + 1] * fz
+    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + 1] * fz
+    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+
+
+@numba.njit(inline="always", **NJIT)
+def corner(nx, ny, nz, x, y, z):
+    """(flat index of the lower corner point, fx, fy, fz), or index -1 outside the grid."""
+    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
+        return -1, 0.0, 0.0, 0.0
+    i = min(int(x), nx - 2)
+    j = min(int(y), ny - 2)
+    k = min(int(z), nz - 2)
+    return (i * ny + j) * nz + k, x - i, y - j, z - k
+
+
+@numba.njit(inline="always", **NJIT)
+def gather(flat, base, channels, c, sy, sx, fx, fy, fz):
+    """Trilinear value of channel c of an interleaved array (base: corner's first value)."""
+    b = base + c
+    sy *= channels
+    sx *= channels
+    c00 = flat[b] * (1 - fz) + flat[b + channels] * fz
+    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + channels] * fz
+    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + channels] * fz
+    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + channels] * fz
+    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+
+
+@numba.njit(inline="always", **NJIT)
+def block_empty(occ, occ_off, bx, by, bz, x, y, z):
+    """True when the occupancy block holding grid point (x, y, z) has no density."""
+    i = min(int(x) // BLOCK, bx - 1)
+    j = min(int(y) // BLOCK, by - 1)
+    k = min(int(z) // BLOCK, bz - 1)
+    if i < 0 or j < 0 or k < 0:
+        return True
+    return occ[occ_off + (i * by + j) * bz + k] <= 0.0
+
+
+@numba.njit(inline="always", **NJIT)
+def block_exit(x, y, z, gx, gy, gz):
+    """Ray parameter (in units of the step of g) at which (x,y,z) + s g leaves its block."""
+    s = 1e30
+    p = (x, y, z)
+    g = (gx, gy, gz)
+    for a in range(3):
+        lo = (int(p[a]) // BLOCK) * BLOCK
+        if g[a] > 1e-12:
+            s = min(s, (lo + BLOCK - p[a]) / g[a])
+        elif g[a] < -1e-12:
+            s = min(s, (lo - p[a]) / g[a])
+    return max(s, 0.0)
+
+
+@numba.njit(**NJIT)
+def local_ray(w2l, inst, ox, oy, oz, dx, dy, dz):
+    """The world ray o + t d in an instance's local space (same t)."""
+    m = w2l[inst]
+    lox = m[0, 0] * ox + m[0, 1] * oy + m[0, 2] * oz + m[0, 3]
+    loy = m[1, 0] * ox + m[1, 1] * oy + m[1, 2] * oz + m[1, 3]
+    loz = m[2, 0] * ox + m[2, 1] * oy + m[2, 2] * oz + m[2, 3]
+    ldx = m[0, 0] * dx + m[0, 1] * dy + m[0, 2] * dz
+    ldy = m[1, 0] * dx + m[1, 1] * dy + m[1, 2] * dz
+    ldz = m[2, 0] * dx + m[2, 1] * dy + m[2, 2] * dz
+    return lox, loy, loz, ldx, ldy, ldz
+
+
+@numba.njit(inline="always", **NJIT)
+def grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz):
+    """The world ray in instance inst's grid coordinates (prototype p), same t:
+    (g0x, g0y, g0z, gdx, gdy, gdz, |d_local|)."""
+    lox, loy, loz, ldx, ldy, ldz = local_ray(w2l, inst, ox, oy, oz, dx, dy, dz)
+    isx, isy, isz = inv_spacing[p, 0], inv_spacing[p, 1], inv_spacing[p, 2]
+    return ((lox - origin[p, 0]) * isx, (loy - origin[p, 1]) * isy, (loz - origin[p, 2]) * isz,
+            ldx * isx, ldy * isy, ldz * isz, math.sqrt(ldx * ldx + ldy * ldy + ldz * ldz))
