@@ -134,7 +134,7 @@ def export_layer(layer, path: Path) -> Path:
 
 def write_layer(paths: BakePaths, values: dict, data: dict) -> Path:
     """The bake layer: `over "<asset>"` with SylvaBakeCacheAPI and its values."""
-    from pxr import Sdf, Usd
+    from pxr import Usd
 
     stage = Usd.Stage.CreateInMemory()
     prim = stage.OverridePrim(f"/{paths.asset}")

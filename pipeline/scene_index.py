@@ -215,7 +215,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
 
 
 def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
-    from pxr import Usd, UsdGeom
+    from pxr import UsdGeom
 
     inst = UsdGeom.PointInstancer(prim)
     targets = inst.GetPrototypesRel().GetForwardedTargets()

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 import sylva  # noqa: F401  (registers the schemas before any stage is made)
-from pxr import Gf, Usd, UsdGeom
+from pxr import Usd, UsdGeom
 from sylva import authoring, trees
 
 SEED = 1999
@@ -113,7 +113,7 @@ def _write_shot(path: Path) -> None:
 def _write_single_tree(path: Path) -> None:
     stage = _shot_stage(path, 1, 48)
     tree = stage.DefinePrim("/World/Tree")
-    tree.GetReferences().AddReference(f"./assets/trees/oak/oak.usda")
+    tree.GetReferences().AddReference("./assets/trees/oak/oak.usda")
     keys = {}
     radius, elev, target = 32.0, math.radians(15.0), (0.0, 0.0, 5.0)
     for f in range(1, 49):

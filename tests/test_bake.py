@@ -2,7 +2,6 @@
 and a cache that is never trusted when it should not be."""
 import dataclasses
 import math
-import os
 import signal
 import subprocess
 import sys

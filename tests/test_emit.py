@@ -1,6 +1,5 @@
 """The emit stage: view textures from baked tiles (PAPER.md 3.2), LOD, the
 awkward view directions, and per-frame layers stitched as value clips."""
-import math
 
 import numpy as np
 import pytest

@@ -1,8 +1,7 @@
 """The impostor delegate: closed forms on hand-made quads, then against the
 reference on real trees."""
 import numpy as np
-import pytest
-from pxr import Gf, Usd
+from pxr import Gf
 
 from sylva import imageio, metrics, records, registry
 from helpers_stages import stage_with_volumes
@@ -100,7 +99,6 @@ def test_shadow_card_shadow_is_its_texture_projected_along_the_sun(tmp_path):
 
 def _tree_stage(tmp_path, name, placements, eye, target, res=(96, 96)):
     """A stage of sample trees (by asset) placed by 4x4 matrices, saved to disk."""
-    from sylva import authoring
 
     stage = stage_with_volumes(tmp_path, [], eye=eye, target=target, sun=(-0.6, -0.5, 0.6),
                                sky=(0.55, 0.68, 0.88), ground=True, res=res, aperture=24.0, focal=35.0)

@@ -4,7 +4,6 @@ takes a stated fallback. Bounds are about twice what was measured."""
 import math
 
 import numpy as np
-import pytest
 
 from sylva import fields, imageio, metrics, trees
 from helpers_stages import stage_with_volumes

@@ -10,7 +10,6 @@ depth without a joint bake. Distances are world units.
 """
 from __future__ import annotations
 
-import math
 
 import numba
 import numpy as np

@@ -184,16 +184,16 @@ def run(context: EmitContext, task: float) -> FrameResult:
         return FrameResult(frame, layer_path, atlas_path, False, atlas_bytes=atlas_path.stat().st_size)
     t0 = time.perf_counter()
     entries, textures, stats = plan(context)
-    made, clamped_protos = {}, set()
-    for key, (asset, az, el, res) in textures.items():   # mips first: the threads below only read
+    made = {}
+    for asset, az, el, res in textures.values():   # mips first: the threads below only read
         for node, _ in viewtex.choose_views(context.bakes[asset], az, el)[0]:
             context.bakes[asset].mip(node, res)
     # the warp kernels release the GIL: synthesise textures on every core
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, context.supersample)
                 for key, (asset, az, el, res) in textures.items()}
-    for key, (asset, az, el, res) in textures.items():
-        tex, pairs, clamped = jobs[key].result()
+    for key, (asset, az, el, _) in textures.items():
+        tex, _, clamped = jobs[key].result()
         made[key] = tex
         if clamped:
             stats["clamped"] += 1
@@ -202,7 +202,6 @@ def run(context: EmitContext, task: float) -> FrameResult:
                 bake.warned.add(asset)
                 context.warnings.append(f"{asset}: view (azimuth {az:.1f}, elevation {el:.1f}) lies outside "
                                         "the baked directions; clamped to the nearest baked cell")
-            clamped_protos.add(asset)
     width, height, places = pack_atlas({k: v.shape[0] for k, v in made.items()})
     atlas = np.zeros((height, width, 5), np.float32)
     for key, tex in made.items():
