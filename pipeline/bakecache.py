@@ -28,7 +28,19 @@ def sha256_bytes(*parts) -> str:
     return h.hexdigest()
 
 
+_FILE_HASHES: dict = {}
+
+
 def sha256_file(path: Path) -> str:
+    """SHA-256 of a file's bytes; remembered per (path, size, mtime) in this process."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+    if key not in _FILE_HASHES:
+        _FILE_HASHES[key] = _sha256_file(path)
+    return _FILE_HASHES[key]
+
+
+def _sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
