@@ -36,6 +36,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bake.py
 	$(BIN)/python benchmarks/emit.py
 	$(BIN)/python benchmarks/forest.py
+	$(BIN)/python benchmarks/update_readme.py
 
 clean:
 	rm -rf render .pytest_cache
