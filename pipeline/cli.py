@@ -88,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the output)")
     r.add_argument("--lod-target", type=float,
                    help="impostor texels per screen pixel (default: the forest's lodTarget)")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_render)
     return parser

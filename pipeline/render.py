@@ -88,7 +88,8 @@ def prepare_impostors(args, frames, out_dir: Path, say=_say) -> tuple[object, di
     return stage, {"bake_seconds": t1 - t0, "emit_seconds": t2 - t1}
 
 
-def run(args) -> int:
+def plan(args):
+    """Check the arguments against the stage: (stage, frames, method, output folder)."""
     stage = scene_index.open_stage(args.stage)
     if args.frames:
         frames = framespec.parse_frames(args.frames)
@@ -98,7 +99,7 @@ def run(args) -> int:
     if method == "auto":
         raise InputError("--method auto is not available yet: it needs the impostor error model; "
                          "use --method impostor or --method volume")
-    delegate = registry.load(method, "delegate")
+    registry.load(method, "delegate")
     if args.res is not None and (args.res[0] <= 0 or args.res[1] <= 0):
         raise InputError(f"--res {args.res[0]} {args.res[1]}: must be positive")
     if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
@@ -113,6 +114,25 @@ def run(args) -> int:
         raise InputError(f"{out_dir}: cannot write output: {exc.strerror}") from exc
     if not os.access(out_dir, os.W_OK):
         raise InputError(f"{out_dir}: cannot write output: permission denied")
+    return stage, frames, method, out_dir
+
+
+def run(args) -> int:
+    stage, frames, method, out_dir = plan(args)
+    if getattr(args, "scheduler", None):
+        from . import cluster
+
+        written = cluster.render(args, frames, method, out_dir)
+    else:
+        written = render_frames(args, stage, frames, method, out_dir)
+    for path in written:
+        print(path)
+    return 0
+
+
+def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
+    """Render the frames here; returns the files written."""
+    delegate = registry.load(method, "delegate")
     phases = {}
     if method == "impostor":
         stage, phases = prepare_impostors(args, frames, out_dir)
@@ -142,6 +162,4 @@ def run(args) -> int:
                 written.append(path)
     finally:
         progress.close()
-    for path in written:
-        print(path)
-    return 0
+    return written
