@@ -21,8 +21,8 @@ def test_frames_render_on_the_cluster_as_they_do_here(cluster, tmp_path):
                        "-o", tmp_path / "remote" / "f.####.exr")
     assert remote.returncode == 0, remote.stderr
     assert "bake: oak: baked" in remote.stderr
-    local = run_sylva("render", SAMPLES / "single_tree.usda", *args, "-o", tmp_path / "local" / "f.####.exr",
-                      check=0)
+    run_sylva("render", SAMPLES / "single_tree.usda", *args, "-o", tmp_path / "local" / "f.####.exr",
+              check=0)
     for f in (1, 13):
         a = imageio.read_exr(tmp_path / "remote" / f"f.{f:04d}.exr")[0]
         b = imageio.read_exr(tmp_path / "local" / f"f.{f:04d}.exr")[0]
