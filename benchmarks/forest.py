@@ -129,7 +129,10 @@ def main() -> int:
     res = ROOT / "benchmarks" / "results"
     res.mkdir(parents=True, exist_ok=True)
     (res / "forest.json").write_text(json.dumps(result, indent=2) + "\n")
-    chart(sweeps, res / "forest.png")
+    from sylva.compare import chart
+
+    chart(next(iter(sweeps.values()))[1], {lod: rows for lod, (_, rows) in sweeps.items()}, res / "forest.png",
+          "Sylva: speed against accuracy, sample forest (1280x720, 2 cores)")
     print(f"{'frame':>6} {'emit s':>7} {'render s':>8} {'impostor s':>10} {'reference s':>11} {'speedup':>7} "
           f"{'FLIP':>6} {'PSNR':>6}")
     for r in rows:
@@ -144,31 +147,6 @@ def main() -> int:
     print(f"forest: speedup {result['speedup']:.2f}x (reference over impostor, emit + render) at mean FLIP "
           f"{result['mean_flip']:.3f} (target: 30x at FLIP <= 0.1)")
     return 0
-
-
-def chart(sweeps, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    ref_rows = next(iter(sweeps.values()))[1]
-    ax.scatter([r["reference_seconds"] for r in ref_rows], [0.0] * len(ref_rows), label="volume (reference)",
-               marker="s", color="k")
-    for lod, (_, rows) in sweeps.items():
-        pts = ax.scatter([r["impostor_seconds"] for r in rows], [r["flip"] for r in rows], alpha=0.35, s=14)
-        mx = float(np.mean([r["impostor_seconds"] for r in rows]))
-        my = float(np.mean([r["flip"] for r in rows]))
-        ax.scatter([mx], [my], color=pts.get_facecolor()[0][:3], s=70, edgecolor="k",
-                   label=f"impostor, {lod:g} texels/pixel (mean)")
-    ax.set_xlabel("seconds per 1280x720 frame (2 cores)")
-    ax.set_ylabel("FLIP against the reference")
-    ax.set_title("Sylva: speed against accuracy, sample forest")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":

@@ -77,6 +77,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--lod-target", type=float, help="texels per screen pixel (default: the forest's lodTarget)")
     e.set_defaults(func=cmd_emit)
 
+    c = sub.add_parser("compare", parents=[_frame_options()],
+                       help="chart time against error: impostors at several LOD targets versus the reference")
+    c.add_argument("--lod-targets", default="1,0.5,0.25", help="texels per screen pixel, comma-separated")
+    c.set_defaults(func=cmd_compare)
+
     pl = sub.add_parser("plugins", help="print the plugin registry")
     pl.set_defaults(func=cmd_plugins)
 
@@ -144,6 +149,18 @@ def cmd_emit(args) -> int:
         raise InputError("emit writes under --emit-dir, not -o")
     emit.emit(args.stage, args.frames, bake_dir=args.bake_dir, emit_dir=args.emit_dir, camera=args.camera,
               resolution=args.res, settings=args.settings, lod_target=args.lod_target)
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from . import compare
+
+    try:
+        lods = [float(x) for x in args.lod_targets.split(",") if x.strip()]
+    except ValueError as exc:
+        raise InputError(f"--lod-targets {args.lod_targets!r}: {exc}") from exc
+    compare.compare(args.stage, args.frames, lod_targets=lods, out_dir=args.output, camera=args.camera,
+                    resolution=args.res, settings=args.settings)
     return 0
 
 

@@ -120,3 +120,19 @@ def test_broken_reference_stops_render_and_bake(sample_copy, tmp_path):
         assert "does not compose" in proc.stderr and "/World/Forest" in proc.stderr
         assert "forest_layout.usda" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").rglob("*.exr"))
+
+
+def test_compare_charts_time_against_error(tmp_path):
+    import json
+
+    proc = run_sylva("compare", SAMPLES / "single_tree.usda", "--frames", "1,7", "--res", "48", "48",
+                     "--lod-targets", "1,0.25", "-o", tmp_path / "cmp", check=0)
+    result = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert set(result["summary"]) == {"1", "0.25"}
+    for lod, rows in result["impostor"].items():
+        assert [r["frame"] for r in rows] == [1.0, 7.0]
+        assert all(0 <= r["flip"] < 0.2 and r["impostor_seconds"] > 0 for r in rows)
+    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
+    assert "chart:" in proc.stdout
+    bad = run_sylva("compare", SAMPLES / "single_tree.usda", "--lod-targets", "0", "-o", tmp_path / "bad")
+    assert bad.returncode == 2 and "--lod-targets" in bad.stderr

@@ -1,0 +1,133 @@
+"""`sylva compare`: how much quality do we trade for speed, on this shot?
+
+    sylva compare STAGE [--frames SPEC] [--lod-targets 1,0.5,0.25] [-o DIR] [--res W H]
+
+Renders the frames with the reference (volume) and with impostors at each LOD
+target (texels per screen pixel), in this process, and writes to DIR
+(default compare/ beside the stage): compare.json (per frame and per setting:
+seconds, FLIP, PSNR, SSIM, contrast ratio, speedup), compare.png (seconds
+against FLIP) and every frame as EXR. Bake and the reference light are done
+once and reported apart.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import bake as bake_mod
+from . import emit as emit_mod
+from . import framespec, imageio, metrics, registry, scene_index
+from .errors import InputError
+
+
+def chart(reference_rows, sweeps: dict, path: Path, title: str) -> Path:
+    """Seconds per frame against FLIP: the reference at 0, each impostor setting's frames and mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    ax.scatter([r["reference_seconds"] for r in reference_rows], [0.0] * len(reference_rows),
+               label="volume (reference)", marker="s", color="k")
+    for lod, rows in sweeps.items():
+        pts = ax.scatter([r["impostor_seconds"] for r in rows], [r["flip"] for r in rows], alpha=0.35, s=14)
+        ax.scatter([np.mean([r["impostor_seconds"] for r in rows])], [np.mean([r["flip"] for r in rows])],
+                   color=pts.get_facecolor()[0][:3], s=70, edgecolor="k",
+                   label=f"impostor, {lod:g} texels/pixel (mean)")
+    ax.set_xlabel("seconds per frame")
+    ax.set_ylabel("FLIP against the reference")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _rgb(aovs) -> np.ndarray:
+    return np.asarray(aovs["color"], np.float32)
+
+
+def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_dir=None, camera=None,
+            resolution=None, settings=None, out=print) -> dict:
+    if not lod_targets or any(not t > 0 for t in lod_targets):
+        raise InputError(f"--lod-targets {lod_targets}: give positive texels per screen pixel, e.g. 1,0.5")
+    out_dir = Path(out_dir) if out_dir else Path(stage_path).resolve().parent / "compare"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out_dir}: cannot write output: {exc.strerror}") from exc
+    stage = scene_index.open_stage(stage_path)
+    frames = bake_mod.frames_of(stage, frames_spec)
+    volume = registry.load("volume", "delegate")
+    impostor = registry.load("impostor", "delegate")
+    t0 = time.perf_counter()
+    volume.prepare(scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution,
+                                          settings=settings))
+    light_seconds = time.perf_counter() - t0
+    reference = {}
+    ref_rows = []
+    for f in frames:
+        t = time.perf_counter()
+        aovs = volume.render(scene_index.read_scene(stage, f, camera=camera, resolution=resolution,
+                                                    settings=settings))
+        ref_rows.append({"frame": f, "reference_seconds": time.perf_counter() - t})
+        reference[f] = _rgb(aovs)
+        imageio.write_exr(out_dir / framespec.expand("reference.####.exr", f), aovs, ("color", "alpha", "depth"))
+        out(f"reference frame {f:g}: {ref_rows[-1]['reference_seconds']:.2f} s")
+    t0 = time.perf_counter()
+    path_frames = bake_mod.frames_of(stage, None)
+    bake_mod.bake(stage_path, ",".join(f"{x:g}" for x in sorted({*path_frames, *frames})),
+                  bake_dir=out_dir / "bake", camera=camera, resolution=resolution, settings=settings,
+                  out=lambda m: out(f"bake: {m}"))
+    bake_seconds = time.perf_counter() - t0
+    sweeps, cache = {}, {}
+    # warm-up, not measured: bakes into memory, mip chains, the impostor kernel's JIT cache
+    _, clips = emit_mod.emit(stage_path, f"{frames[0]:g}", bake_dir=out_dir / "bake", emit_dir=out_dir / "warm",
+                             camera=camera, resolution=resolution, settings=settings, out=lambda m: None,
+                             bake_cache=cache, lod_target=lod_targets[0])
+    st = emit_mod.open_with_bake(stage_path, out_dir / "bake")
+    st.GetSessionLayer().subLayerPaths.insert(0, str(clips))
+    impostor.render(scene_index.read_scene(st, frames[0], camera=camera, resolution=resolution, settings=settings))
+    for lod in lod_targets:
+        rows = []
+        for f, ref in zip(frames, ref_rows):
+            t = time.perf_counter()
+            _, clips = emit_mod.emit(stage_path, f"{f:g}", bake_dir=out_dir / "bake",
+                                     emit_dir=out_dir / f"emit-{lod:g}", camera=camera, resolution=resolution,
+                                     settings=settings, out=lambda m: None, bake_cache=cache, lod_target=lod)
+            t_emit = time.perf_counter() - t
+            st = emit_mod.open_with_bake(stage_path, out_dir / "bake")
+            st.GetSessionLayer().subLayerPaths.insert(0, str(clips))
+            t = time.perf_counter()
+            aovs = impostor.render(scene_index.read_scene(st, f, camera=camera, resolution=resolution,
+                                                          settings=settings))
+            t_render = time.perf_counter() - t
+            imageio.write_exr(out_dir / framespec.expand(f"impostor-{lod:g}.####.exr", f), aovs,
+                              ("color", "alpha", "depth"))
+            m = metrics.compare(_rgb(aovs), reference[f])
+            rows.append({"frame": f, "emit_seconds": t_emit, "render_seconds": t_render,
+                         "impostor_seconds": t_emit + t_render, "reference_seconds": ref["reference_seconds"],
+                         "speedup": ref["reference_seconds"] / (t_emit + t_render), **m})
+            out(f"impostor {lod:g} texels/pixel, frame {f:g}: {t_emit + t_render:.2f} s, FLIP {m['flip']:.3f}")
+        sweeps[lod] = rows
+    summary = {f"{lod:g}": {
+        "speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
+        "mean_flip": float(np.mean([r["flip"] for r in rows])), "mean_psnr": float(np.mean([r["psnr"] for r in rows])),
+        "mean_ssim": float(np.mean([r["ssim"] for r in rows])),
+        "mean_contrast_ratio": float(np.mean([r["contrast_ratio"] for r in rows]))} for lod, rows in sweeps.items()}
+    result = {"stage": str(Path(stage_path).resolve()), "frames": frames, "reference": ref_rows,
+              "reference_light_seconds": light_seconds, "bake_seconds": bake_seconds,
+              "impostor": {f"{lod:g}": rows for lod, rows in sweeps.items()}, "summary": summary}
+    (out_dir / "compare.json").write_text(json.dumps(result, indent=2) + "\n")
+    chart(ref_rows, sweeps, out_dir / "compare.png", f"Sylva: speed against accuracy, {Path(stage_path).name}")
+    for lod, s in summary.items():
+        out(f"LOD target {lod}: speedup {s['speedup']:.2f}x, mean FLIP {s['mean_flip']:.3f}, "
+            f"PSNR {s['mean_psnr']:.2f}, contrast ratio {s['mean_contrast_ratio']:.3f}")
+    out(f"chart: {out_dir / 'compare.png'}")
+    return result
