@@ -129,7 +129,7 @@ def test_compare_charts_time_against_error(tmp_path):
                      "--lod-targets", "1,0.25", "-o", tmp_path / "cmp", check=0)
     result = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert set(result["summary"]) == {"1", "0.25"}
-    for lod, rows in result["impostor"].items():
+    for rows in result["impostor"].values():
         assert [r["frame"] for r in rows] == [1.0, 7.0]
         assert all(0 <= r["flip"] < 0.2 and r["impostor_seconds"] > 0 for r in rows)
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
