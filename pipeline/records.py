@@ -125,9 +125,7 @@ class Scene:
     instances: Instances
     products: tuple[RenderProduct, ...] = ()
     settings_path: str = ""
-    method: str = "impostor"
     forest: dict = field(default_factory=dict)    # SylvaForestAPI settings, by short name
     meters_per_unit: float = 1.0
     billboards: tuple = ()        # Quad per visible instance, from the emitted frame layer
     shadow_cards: tuple = ()      # Quad per instance
-    unused: tuple[str, ...] = field(default=())   # authored settings Sylva ignored

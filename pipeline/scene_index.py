@@ -209,7 +209,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",
-                         method=forest_method(stage), forest=_forest_settings(stage),
+                         forest=_forest_settings(stage),
                          billboards=tuple(billboards), shadow_cards=tuple(cards),
                          meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)))
 
