@@ -33,6 +33,7 @@ from .camera import camera_ray, facing_normal, intersect_meshes  # noqa: F401  (
 from .grid import BLOCK, block_empty, block_exit, corner, gather, grid_ray, trilinear  # noqa: F401
 
 MAX_HITS = 64
+TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
 MAX_STEPS = 16384
 
 
@@ -55,7 +56,8 @@ def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
 @numba.njit(**NJIT)
 def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
                   origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l):
-    """Optical depth along o + t d through the first n of the given instances."""
+    """Optical depth along o + t d through the first n of the given instances; with skip
+    it stops once past TAU_OPAQUE (the transmittance is then below 1e-6)."""
     tau = 0.0
     samples = 0
     for h in range(n):
@@ -85,6 +87,8 @@ def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density,
             acc += trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
             samples += 1
             s += 1
+            if skip and tau + g * acc > TAU_OPAQUE:
+                return tau + g * acc, samples   # exp(-tau) < 1e-6: no light gets through
         tau += g * acc
     return tau, samples
 
