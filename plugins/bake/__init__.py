@@ -185,7 +185,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     }
     data = {"atlasSha256": bakecache.sha256_file(paths.atlas), "shadowSha256": bakecache.sha256_file(paths.shadow),
             "skySha256": bakecache.sha256_file(paths.sky),
-            "sylva:source": ", ".join(grids.source)}
+            "sylva:source": ", ".join(dict.fromkeys(grids.source))}
     bakecache.write_layer(paths, values, data)
     return BakeResult(task.asset, paths, True, reason, time.perf_counter() - t0, len(nodes), res,
                       paths.atlas.stat().st_size)
