@@ -53,6 +53,22 @@ def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
                          origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l)
 
 
+@numba.njit(inline="always", **NJIT)
+def next_sample(s, nseg, t0, h_dt, gx0, gy0, gz0, gdx, gdy, gdz, skip, occ, occ_off, bx, by, bz):
+    """From segment s on, the first segment whose midpoint lies in a non-empty
+    occupancy block (every one when skip is off): (s, t, x, y, z); s == nseg
+    when there is none."""
+    while s < nseg:
+        t = t0 + (s + 0.5) * h_dt
+        x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
+        if not (skip and block_empty(occ, occ_off, bx, by, bz, x, y, z)):
+            return s, t, x, y, z
+        # jump to the first midpoint beyond this empty block
+        e = block_exit(x, y, z, gdx, gdy, gdz)
+        s = max(s + 1, int(math.ceil((t + e - t0) / h_dt - 0.5)))
+    return nseg, 0.0, 0.0, 0.0, 0.0
+
+
 @numba.njit(**NJIT)
 def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
                   origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l):
@@ -76,14 +92,11 @@ def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density,
         bx, by, bz = occ_dims[p, 0], occ_dims[p, 1], occ_dims[p, 2]
         s = 0
         acc = 0.0
-        while s < nseg:
-            t = t0 + (s + 0.5) * h_dt
-            x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
-            if skip and block_empty(occ, occ_off[p], bx, by, bz, x, y, z):
-                # jump to the first midpoint beyond this empty block
-                e = block_exit(x, y, z, gdx, gdy, gdz)
-                s = max(s + 1, int(math.ceil((t + e - t0) / h_dt - 0.5)))
-                continue
+        while True:
+            s, t, x, y, z = next_sample(s, nseg, t0, h_dt, gx0, gy0, gz0, gdx, gdy, gdz, skip, occ, occ_off[p],
+                                        bx, by, bz)
+            if s >= nseg:
+                break
             acc += trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
             samples += 1
             s += 1
@@ -116,13 +129,11 @@ def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channe
         h_dt = (t1 - t0) / nseg
         bx, by, bz = occ_dims[p, 0], occ_dims[p, 1], occ_dims[p, 2]
         s = 0
-        while s < nseg:
-            t = t0 + (s + 0.5) * h_dt
-            x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
-            if skip and block_empty(occ, occ_off[p], bx, by, bz, x, y, z):
-                e = block_exit(x, y, z, gdx, gdy, gdz)
-                s = max(s + 1, int(math.ceil((t + e - t0) / h_dt - 0.5)))
-                continue
+        while True:
+            s, t, x, y, z = next_sample(s, nseg, t0, h_dt, gx0, gy0, gz0, gdx, gdy, gdz, skip, occ, occ_off[p],
+                                        bx, by, bz)
+            if s >= nseg:
+                break
             q, fx, fy, fz = corner(nx, ny, nz, x, y, z)
             samples += 1
             if q >= 0 and gather(density, proto_off[p] + q, 1, 0, nz, ny * nz, fx, fy, fz) > 0.0:
