@@ -1,0 +1,63 @@
+"""EXR and PNG output: named channels, metadata, half floats, atomic writes."""
+import numpy as np
+import pytest
+
+from sylva import imageio
+from sylva.errors import InputError
+
+
+def _aovs(h=6, w=8):
+    rng = np.random.default_rng(4)
+    return {"color": rng.random((h, w, 3), dtype=np.float32), "alpha": rng.random((h, w), dtype=np.float32),
+            "depth": rng.random((h, w), dtype=np.float32) * 100}
+
+
+def test_exr_round_trip_with_metadata(tmp_path):
+    aovs = _aovs()
+    path = imageio.write_exr(tmp_path / "f.exr", aovs, ("color", "alpha", "depth"),
+                             {"method": "volume", "frame": 7.0, "timings": {"render_seconds": 1.5}})
+    chans, attrs = imageio.read_exr(path)
+    assert list(chans) == ["R", "G", "B", "A", "Z"]
+    np.testing.assert_array_equal(chans["G"], aovs["color"][..., 1])
+    np.testing.assert_array_equal(chans["Z"], aovs["depth"])
+    assert attrs["sylva:method"] == "volume" and attrs["sylva:frame"] == 7.0
+    assert '"render_seconds": 1.5' in attrs["sylva:timings"]
+    assert [p.name for p in tmp_path.iterdir()] == ["f.exr"]
+
+
+def test_half_float_and_subset_of_vars(tmp_path):
+    aovs = _aovs()
+    imageio.write_exr(tmp_path / "h.exr", aovs, ("alpha",), half=True)
+    chans, _ = imageio.read_exr(tmp_path / "h.exr")
+    assert list(chans) == ["A"]
+    np.testing.assert_allclose(chans["A"], aovs["alpha"], atol=1e-3)
+
+
+def test_unknown_var_and_unwritable_place_leave_nothing(tmp_path):
+    with pytest.raises(InputError, match="not one Sylva makes"):
+        imageio.write_exr(tmp_path / "x.exr", _aovs(), ("normals",))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(InputError, match="cannot write output"):
+        imageio.write_exr(blocker / "x.exr", _aovs())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_png_preview_is_srgb_of_the_clipped_linear_colour(tmp_path):
+    rgb = np.zeros((2, 2, 3), np.float32)
+    rgb[0, 0] = 1.0
+    rgb[0, 1] = 0.5
+    rgb[1, 0] = 7.0                          # clipped
+    out = imageio.to_display(rgb)
+    assert out[0, 0].tolist() == [255] * 3 and out[1, 0].tolist() == [255] * 3
+    assert out[0, 1, 0] == round((1.055 * 0.5 ** (1 / 2.4) - 0.055) * 255)
+    imageio.write_png(tmp_path / "p.png", rgb)
+    assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_truncated_exr_is_an_input_error(tmp_path):
+    path = imageio.write_exr(tmp_path / "f.exr", _aovs(64, 64))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    with pytest.raises(InputError, match="f.exr"):
+        imageio.read_exr(path)
