@@ -72,11 +72,14 @@ class PrototypeDemand:
     camera_inside: int = 0                       # instance-frames with the camera inside the tree
     too_close: int = 0                           # instance-frames nearer than NEAR_RADII radii
 
-    def resolution(self, radius: float, supersample: float = 2.0, lo: int = 16, hi: int = 256) -> int:
-        """Tile texels across (the tile spans the bounding sphere's diameter)."""
-        if not math.isfinite(self.finest_texel):
+    def resolution(self, radius: float, supersample: float = 2.0, lo: int = 16, hi: int = 256,
+                   min_texel: float = 0.0) -> int:
+        """Tile texels across (the tile spans the bounding sphere's diameter); texels
+        finer than min_texel (e.g. a voxel) add nothing and are not asked for."""
+        texel = max(self.finest_texel, min_texel)
+        if not math.isfinite(texel):
             return lo
-        n = math.ceil(2.0 * radius / self.finest_texel * supersample)
+        n = math.ceil(2.0 * radius / texel * supersample)
         return int(min(hi, max(lo, 8 * math.ceil(n / 8))))
 
 

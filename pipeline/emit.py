@@ -55,7 +55,7 @@ def load_bakes(scene, cache: dict) -> dict:
     return out
 
 
-def stitch(emit_dir: Path, stem: str, layers: list[Path], frames: list[float]) -> Path:
+def stitch(emit_dir: Path, stem: str, layers: list[Path]) -> Path:
     """Stitch every frame layer in the folder into value clips; chunks emitted by
     concurrent tasks take turns (a lock), and the last one sees every frame."""
     import fcntl
@@ -120,6 +120,6 @@ def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=N
                 f"-> {result.layer}")
         else:
             out(f"frame {frame:g}: up to date -> {result.layer}")
-    clips = stitch(emit_dir, stem, [r.layer for r in results], frames)
+    clips = stitch(emit_dir, stem, [r.layer for r in results])
     out(f"clips: {clips}")
     return results, clips

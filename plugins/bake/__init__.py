@@ -91,9 +91,7 @@ def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> recor
 def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
     grids = context.scene.prototypes[demand.prototype]
     _, radius = grids.bounding_sphere
-    voxel = min(grids.spacing)
-    capped = PrototypeDemand(demand.prototype, demand.asset, finest_texel=max(demand.finest_texel, voxel))
-    return capped.resolution(radius, context.supersample, hi=context.max_resolution)
+    return demand.resolution(radius, context.supersample, hi=context.max_resolution, min_texel=min(grids.spacing))
 
 
 def plan(context: BakeContext, demand: PrototypeDemand):

@@ -66,7 +66,7 @@ def prepare(scene, settings: dict | None = None) -> packing.Forest:
         _light_cache.clear()   # one forest at a time: the light of 128 trees is large
         _light_cache[key] = (forest.light, forest.light_off, forest.light_seconds, forest.light_samples)
     else:
-        forest.light, forest.light_off = _light_cache[key][:2]
+        forest.light, forest.light_off, _, forest.light_samples = _light_cache[key]
     return forest
 
 
@@ -103,7 +103,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     t_render = time.perf_counter() - t0
     return {"color": rgb, "alpha": alpha, "depth": depth,
             "stats": {"light_seconds": t_light, "render_seconds": t_render,
-                      "samples": int(samples.sum()), "light_samples": _light_cache and next(iter(_light_cache.values()))[3] or 0,
+                      "samples": int(samples.sum()), "light_samples": forest.light_samples,
                       "step": s["step"] * forest.min_spacing}}
 
 
