@@ -111,15 +111,23 @@ def write_forest_layout(path: Path, prototypes: dict[str, str], positions, orien
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> Gf.Matrix4d:
-    """Camera-to-world matrix of a camera at eye looking at target (camera -Z forward, +Y up)."""
-    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
-    back = eye - target
-    back /= np.linalg.norm(back)
-    if abs(back @ up) > 0.999:
-        up = np.array([0.0, 1.0, 0.0])
-    right = np.cross(up, back)
-    right /= np.linalg.norm(right)
-    cam_up = np.cross(back, right)
+    """Camera-to-world matrix of a camera at eye looking at target (camera -Z forward, +Y up).
+
+    Plain float arithmetic, not numpy's BLAS-backed norms, so the same inputs
+    give the same bits on every machine (the committed sample is byte-compared)."""
+    def unit(v):
+        n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        return (v[0] / n, v[1] / n, v[2] / n)
+
+    def cross(a, b):
+        return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+    eye, target, up = (tuple(float(c) for c in v) for v in (eye, target, up))
+    back = unit((eye[0] - target[0], eye[1] - target[1], eye[2] - target[2]))
+    if abs(back[0] * up[0] + back[1] * up[1] + back[2] * up[2]) > 0.999:
+        up = (0.0, 1.0, 0.0)
+    right = unit(cross(up, back))
+    cam_up = cross(back, right)
     m = Gf.Matrix4d(1.0)
     for row, vec in enumerate((right, cam_up, back, eye)):
         m.SetRow(row, Gf.Vec4d(*vec, 1.0 if row == 3 else 0.0))

@@ -149,6 +149,35 @@ def casters(forest: Forest, to_sun: np.ndarray):
     return np.asarray(items or [0], np.int32), off, count
 
 
+def caster_transforms(forest: Forest, to_sun: np.ndarray, items, off, count):
+    """Per caster-list entry (instance i, direction c, caster j): the 3x4 map
+    from i's grid coordinates to j's, and the direction in j's grid
+    coordinates with its length in j's local space (the optical depth scale)
+    and its reciprocals (1e300 for a zero component) for the slab test."""
+    n = len(forest.inst_proto)
+    m_out = np.zeros((len(items), 3, 4))
+    d_out = np.zeros((len(items), 7))
+    dirs = (to_sun / np.linalg.norm(to_sun), np.array([0.0, 0.0, 1.0]))
+    for i in range(n):
+        p = forest.inst_proto[i]
+        a_i = forest.l2w[i][:3, :3] * forest.spacing[p][None, :]          # grid -> world, linear
+        b_i = forest.l2w[i][:3, :3] @ forest.origin[p] + forest.l2w[i][:3, 3]
+        for c in range(2):
+            for e in range(off[i, c], off[i, c] + count[i, c]):
+                j = items[e]
+                pj = forest.inst_proto[j]
+                w = forest.w2l[j]
+                s = forest.inv_spacing[pj][:, None]
+                m_out[e, :, :3] = s * (w[:, :3] @ a_i)
+                m_out[e, :, 3] = s[:, 0] * (w[:, :3] @ b_i + w[:, 3] - forest.origin[pj])
+                local = w[:, :3] @ dirs[c]
+                d_out[e, :3] = s[:, 0] * local
+                d_out[e, 3] = np.linalg.norm(local)
+                g = d_out[e, :3]
+                d_out[e, 4:] = np.where(np.abs(g) > 1e-300, 1.0 / np.where(g == 0, 1.0, g), 1e300)
+    return m_out, d_out
+
+
 def light_key(scene: Scene, light_step: float, skip: bool) -> str:
     """Hash of everything the per-voxel light depends on."""
     h = hashlib.sha256()
@@ -173,11 +202,11 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
     out = np.ones(max(1, int(per_inst.sum())), np.float32)
     t0 = time.perf_counter()
     cast_items, cast_off, cast_count = casters(forest, np.asarray(to_sun, np.float64))
-    samples = light_grids(pts, n_off, n_cnt, forest.proto_npts, np.asarray(to_sun, np.float64), light_dt,
-                          skip, forest.density, forest.proto_off, forest.proto_dims, forest.origin,
-                          forest.spacing, forest.inv_spacing, forest.gamma, forest.occ, forest.occ_off,
-                          forest.occ_dims, forest.inst_proto, forest.w2l, forest.l2w,
-                          cast_items, cast_off, cast_count, light_off, out) if len(forest.inst_proto) else 0
+    cast_m, cast_d = caster_transforms(forest, np.asarray(to_sun, np.float64), cast_items, cast_off, cast_count)
+    samples = light_grids(pts, n_off, n_cnt, np.asarray(to_sun, np.float64), light_dt, skip,
+                          forest.density, forest.proto_off, forest.proto_dims, forest.gamma, forest.occ,
+                          forest.occ_off, forest.occ_dims, forest.inst_proto,
+                          cast_items, cast_off, cast_count, cast_m, cast_d, light_off, out) if len(forest.inst_proto) else 0
     forest.light, forest.light_off = out, light_off
     forest.light_seconds = time.perf_counter() - t0
     forest.light_samples = int(samples)

@@ -71,6 +71,18 @@ def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
     return _slab(oz, dz, loz, hiz, t0, t1)
 
 
+@numba.njit(inline="always", **NJIT)
+def ray_box_inv(ox, oy, oz, ix, iy, iz, hix, hiy, hiz, tmin, tmax):
+    """ray_box() against [0, hi] given the direction's reciprocals (inf for a
+    zero component is fine: IEEE arithmetic gives the right slab)."""
+    ta, tb = -ox * ix, (hix - ox) * ix
+    t0, t1 = max(tmin, min(ta, tb)), min(tmax, max(ta, tb))
+    ta, tb = -oy * iy, (hiy - oy) * iy
+    t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+    ta, tb = -oz * iz, (hiz - oz) * iz
+    return max(t0, min(ta, tb)), min(t1, max(ta, tb))
+
+
 @numba.njit(**NJIT)
 def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right, start, count,
                items, out, stack):

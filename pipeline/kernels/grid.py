@@ -15,7 +15,8 @@ import numba
 
 from . import NJIT
 
-BLOCK = 4
+BLOCK_SHIFT = 2
+BLOCK = 1 << BLOCK_SHIFT     # occupancy block edge, in cells
 
 
 @numba.njit(inline="always", **NJIT)
@@ -34,6 +35,16 @@ def trilinear(flat, off, nx, ny, nz, x, y, z):
     c10 = flat[b + sx] * (1 - fz) + flat[b + sx + 1] * fz
     c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + 1] * fz
     return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+
+
+@numba.njit(inline="always", **NJIT)
+def cell_inside(nx, ny, nz, x, y, z):
+    """Cell (i, j, k) and fractions of a point known to lie in the grid's box
+    (a midpoint of a ray segment clipped to it): no bounds test, clamped."""
+    i = min(int(x), nx - 2)
+    j = min(int(y), ny - 2)
+    k = min(int(z), nz - 2)
+    return i, j, k, x - i, y - j, z - k
 
 
 @numba.njit(inline="always", **NJIT)
@@ -61,6 +72,42 @@ def gather(flat, base, channels, c, sy, sx, fx, fy, fz):
 
 
 @numba.njit(inline="always", **NJIT)
+def gather4(flat, base, sy, sx, fx, fy, fz):
+    """Trilinear values of all four channels of a 4-interleaved array at once
+    (base: the corner's first value; sy, sx: point strides): one weight
+    computation, the four channels of a point read together."""
+    sy *= 4
+    sx *= 4
+    wz0, wz1 = 1 - fz, fz
+    r0 = r1 = r2 = r3 = 0.0
+    for c, w in ((0, (1 - fx) * (1 - fy)), (sy, (1 - fx) * fy), (sx, fx * (1 - fy)), (sx + sy, fx * fy)):
+        b = base + c
+        wa = w * wz0
+        wb = w * wz1
+        r0 += wa * flat[b] + wb * flat[b + 4]
+        r1 += wa * flat[b + 1] + wb * flat[b + 5]
+        r2 += wa * flat[b + 2] + wb * flat[b + 6]
+        r3 += wa * flat[b + 3] + wb * flat[b + 7]
+    return r0, r1, r2, r3
+
+
+@numba.njit(inline="always", **NJIT)
+def gather2(flat, base, sy, sx, fx, fy, fz):
+    """gather4() for a 2-interleaved array."""
+    sy *= 2
+    sx *= 2
+    wz0, wz1 = 1 - fz, fz
+    r0 = r1 = 0.0
+    for c, w in ((0, (1 - fx) * (1 - fy)), (sy, (1 - fx) * fy), (sx, fx * (1 - fy)), (sx + sy, fx * fy)):
+        b = base + c
+        wa = w * wz0
+        wb = w * wz1
+        r0 += wa * flat[b] + wb * flat[b + 2]
+        r1 += wa * flat[b + 1] + wb * flat[b + 3]
+    return r0, r1
+
+
+@numba.njit(inline="always", **NJIT)
 def block_empty(occ, occ_off, bx, by, bz, x, y, z):
     """True when the occupancy block holding grid point (x, y, z) has no density."""
     i = min(int(x) // BLOCK, bx - 1)
@@ -83,6 +130,30 @@ def block_exit(x, y, z, gx, gy, gz):
             s = min(s, (lo + BLOCK - p[a]) / g[a])
         elif g[a] < -1e-12:
             s = min(s, (lo - p[a]) / g[a])
+    return max(s, 0.0)
+
+
+@numba.njit(inline="always", **NJIT)
+def cell_empty(occ, occ_off, by, bz, i, j, k):
+    """True when the occupancy block of cell (i, j, k) has no density (every
+    trilinear sample in the cell is then exactly 0)."""
+    return occ[occ_off + ((i >> BLOCK_SHIFT) * by + (j >> BLOCK_SHIFT)) * bz + (k >> BLOCK_SHIFT)] <= 0.0
+
+
+@numba.njit(inline="always", **NJIT)
+def block_exit_inv(x, y, z, gx, gy, gz, igx, igy, igz):
+    """block_exit() for a point in the grid (x, y, z >= 0) given the reciprocals
+    of the direction's components."""
+    s = 1e30
+    p = (x, y, z)
+    g = (gx, gy, gz)
+    ig = (igx, igy, igz)
+    for a in range(3):
+        lo = float((int(p[a]) >> BLOCK_SHIFT) << BLOCK_SHIFT)
+        if g[a] > 1e-12:
+            s = min(s, (lo + BLOCK - p[a]) * ig[a])
+        elif g[a] < -1e-12:
+            s = min(s, (lo - p[a]) * ig[a])
     return max(s, 0.0)
 
 

@@ -28,13 +28,16 @@ import numpy as np
 from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
-from .bvh import STACK, candidates, ray_box
+from .bvh import STACK, candidates, ray_box, ray_box_inv
 from .camera import camera_ray, facing_normal, intersect_meshes  # noqa: F401  (re-exported)
-from .grid import BLOCK, block_empty, block_exit, corner, gather, grid_ray, trilinear  # noqa: F401
+from .grid import (BLOCK, block_empty, block_exit, block_exit_inv, cell_empty, cell_inside, corner, gather,  # noqa: F401
+                   gather2, gather4, grid_ray, trilinear)
 
 MAX_HITS = 64
 TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
 MAX_STEPS = 16384
+HG = 11                # per hit: grid origin, direction, gamma |d|, phase, 1 / direction
+TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
 
 
 @numba.njit(**NJIT)
@@ -54,26 +57,60 @@ def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
 
 
 @numba.njit(inline="always", **NJIT)
-def next_sample(s, nseg, t0, h_dt, gx0, gy0, gz0, gdx, gdy, gdz, skip, occ, occ_off, bx, by, bz):
-    """From segment s on, the first segment whose midpoint lies in a non-empty
-    occupancy block (every one when skip is off): (s, t, x, y, z); s == nseg
-    when there is none."""
-    while s < nseg:
-        t = t0 + (s + 0.5) * h_dt
-        x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
-        if not (skip and block_empty(occ, occ_off, bx, by, bz, x, y, z)):
-            return s, t, x, y, z
-        # jump to the first midpoint beyond this empty block
-        e = block_exit(x, y, z, gdx, gdy, gdz)
-        s = max(s + 1, int(math.ceil((t + e - t0) / h_dt - 0.5)))
-    return nseg, 0.0, 0.0, 0.0, 0.0
+def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off,
+                  by, bz, g_len, tau_before):
+    """Optical depth of one grid along g0 + t gd over [t0, t1] (t0 < t1): equal
+    segments of at most dt, sampled at their midpoints; g_len converts a
+    density to extinction per unit t (gamma |d_local|). Returns (tau, samples).
+
+    With skip, a sample whose cell lies in an empty occupancy block is not
+    taken (its value is exactly 0: the block's occupancy bounds every corner
+    of its cells), and the march stops once tau_before plus the optical depth
+    passes TAU_OPAQUE. The block index comes from the cell index the sample
+    computes anyway, so skipping costs one L1 read a step: shadow rays are
+    short (~20 samples) and jumping whole blocks cost more than it saved."""
+    nseg = max(1, int(math.ceil((t1 - t0) / dt)))
+    h_dt = (t1 - t0) / nseg
+    g = g_len * h_dt
+    acc_stop = (TAU_OPAQUE - tau_before) / g if skip else 1e300
+    t = t0 + 0.5 * h_dt
+    x, y, z = gx0 + t * gdx, gy0 + t * gdy, gz0 + t * gdz
+    sx, sy, sz = h_dt * gdx, h_dt * gdy, h_dt * gdz
+    im, jm, km = nx - 2, ny - 2, nz - 2
+    syz = ny * nz
+    acc = 0.0
+    samples = 0
+    for _ in range(nseg):
+        i = min(int(x), im)
+        j = min(int(y), jm)
+        k = min(int(z), km)
+        if skip and cell_empty(occ, occ_off, by, bz, i, j, k):
+            x += sx
+            y += sy
+            z += sz
+            continue
+        fx, fy, fz = x - i, y - j, z - k
+        b = base + (i * ny + j) * nz + k
+        c00 = density[b] * (1 - fz) + density[b + 1] * fz
+        c01 = density[b + nz] * (1 - fz) + density[b + nz + 1] * fz
+        c10 = density[b + syz] * (1 - fz) + density[b + syz + 1] * fz
+        c11 = density[b + syz + nz] * (1 - fz) + density[b + syz + nz + 1] * fz
+        acc += (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
+        samples += 1
+        if acc > acc_stop:
+            break   # exp(-tau) < 1e-6: no light gets through
+        x += sx
+        y += sy
+        z += sz
+    return g * acc, samples
 
 
 @numba.njit(**NJIT)
 def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
                   origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l):
-    """Optical depth along o + t d through the first n of the given instances; with skip
-    it stops once past TAU_OPAQUE (the transmittance is then below 1e-6)."""
+    """Optical depth along o + t d, t in [0, tmax], through the first n of the
+    given instances; with skip it stops once past TAU_OPAQUE (the
+    transmittance is then below 1e-6). Returns (tau, samples)."""
     tau = 0.0
     samples = 0
     for h in range(n):
@@ -86,23 +123,12 @@ def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density,
                          0.0, tmax)
         if t0 >= t1:
             continue
-        nseg = max(1, int(math.ceil((t1 - t0) / dt)))
-        h_dt = (t1 - t0) / nseg
-        g = gamma[p] * dlen * h_dt
-        bx, by, bz = occ_dims[p, 0], occ_dims[p, 1], occ_dims[p, 2]
-        s = 0
-        acc = 0.0
-        while True:
-            s, t, x, y, z = next_sample(s, nseg, t0, h_dt, gx0, gy0, gz0, gdx, gdy, gdz, skip, occ, occ_off[p],
-                                        bx, by, bz)
-            if s >= nseg:
-                break
-            acc += trilinear(density, proto_off[p], nx, ny, nz, x, y, z)
-            samples += 1
-            s += 1
-            if skip and tau + g * acc > TAU_OPAQUE:
-                return tau + g * acc, samples   # exp(-tau) < 1e-6: no light gets through
-        tau += g * acc
+        d_tau, ns = march_density(density, proto_off[p], nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt,
+                                  skip, occ, occ_off[p], occ_dims[p, 1], occ_dims[p, 2], gamma[p] * dlen, tau)
+        tau += d_tau
+        samples += ns
+        if skip and tau > TAU_OPAQUE:
+            break
     return tau, samples
 
 
@@ -127,63 +153,74 @@ def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channe
             continue
         nseg = max(1, int(math.ceil((t1 - t0) / dt)))
         h_dt = (t1 - t0) / nseg
-        bx, by, bz = occ_dims[p, 0], occ_dims[p, 1], occ_dims[p, 2]
-        s = 0
-        while True:
-            s, t, x, y, z = next_sample(s, nseg, t0, h_dt, gx0, gy0, gz0, gdx, gdy, gdz, skip, occ, occ_off[p],
-                                        bx, by, bz)
-            if s >= nseg:
-                break
-            q, fx, fy, fz = corner(nx, ny, nz, x, y, z)
+        by, bz = occ_dims[p, 1], occ_dims[p, 2]
+        x, y, z = gx0 + (t0 + 0.5 * h_dt) * gdx, gy0 + (t0 + 0.5 * h_dt) * gdy, gz0 + (t0 + 0.5 * h_dt) * gdz
+        sx, sy, sz = h_dt * gdx, h_dt * gdy, h_dt * gdz
+        for k in range(nseg):
+            i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
+            x += sx
+            y += sy
+            z += sz
+            if skip and cell_empty(occ, occ_off[p], by, bz, i, j, kk):
+                continue
+            q = (i * ny + j) * nz + kk
             samples += 1
-            if q >= 0 and gather(density, proto_off[p] + q, 1, 0, nz, ny * nz, fx, fy, fz) > 0.0:
-                best_t = t
+            if gather(density, proto_off[p] + q, 1, 0, nz, ny * nz, fx, fy, fz) > 0.0:
+                best_t = t0 + (k + 0.5) * h_dt
                 best = gather(light, light_off[inst] + 2 * q, 2, channel, nz, ny * nz, fx, fy, fz)
                 break
-            s += 1
     return best, samples
 
 
 @numba.njit(**NJIT_PARALLEL)
-def light_grids(points_needed, needed_off, needed_count, proto_npts, to_sun, light_dt, skip,
-                density, proto_off, proto_dims, origin, spacing, inv_spacing, gamma,
-                occ, occ_off, occ_dims, inst_proto, w2l, l2w,
-                cast_items, cast_off, cast_count, light_off, out):
+def light_grids(points_needed, needed_off, needed_count, to_sun, light_dt, skip,
+                density, proto_off, proto_dims, gamma, occ, occ_off, occ_dims, inst_proto,
+                cast_items, cast_off, cast_count, cast_m, cast_d, light_off, out):
     """Per instance, per needed voxel point: transmittance to the sun (channel 0)
     and to the zenith (channel 1) through the whole forest. out is flat float32,
     interleaved: channel c of a point of instance i at light_off[i] + 2 * point + c.
+
     cast_items[cast_off[i, c]:][:cast_count[i, c]] lists the instances that can
     shadow instance i along direction c (itself included): fixed per forest and
-    sun, so no ray needs the BVH. Returns the number of trilinear samples taken."""
+    sun, so no ray needs the BVH. Entry e of that list carries cast_m[e] (3x4),
+    instance i's grid coordinates to the caster's, and cast_d[e] = (the
+    direction in the caster's grid coordinates, |direction in its local
+    space|, the direction's reciprocals), so a shadow ray from point (ii, jj, kk) costs one 3x4 product per
+    caster. Returns the number of trilinear samples taken."""
     n_inst = inst_proto.shape[0]
     total = np.zeros(n_inst, np.int64)
-    up = (0.0, 0.0, 1.0)
     for i in prange(n_inst):
         p = inst_proto[i]
         ny, nz = proto_dims[p, 1], proto_dims[p, 2]
-        m = l2w[i]
         for q in range(needed_count[p]):
             flat = points_needed[needed_off[p] + q]
-            ii = flat // (ny * nz)
-            jj = (flat // nz) % ny
-            kk = flat % nz
-            lx = origin[p, 0] + ii * spacing[p, 0]
-            ly = origin[p, 1] + jj * spacing[p, 1]
-            lz = origin[p, 2] + kk * spacing[p, 2]
-            wx = m[0, 0] * lx + m[0, 1] * ly + m[0, 2] * lz + m[0, 3]
-            wy = m[1, 0] * lx + m[1, 1] * ly + m[1, 2] * lz + m[1, 3]
-            wz = m[2, 0] * lx + m[2, 1] * ly + m[2, 2] * lz + m[2, 3]
+            ii = float(flat // (ny * nz))
+            jj = float((flat // nz) % ny)
+            kk = float(flat % nz)
             for c in range(2):
-                if c == 0:
-                    dx, dy, dz = to_sun[0], to_sun[1], to_sun[2]
-                else:
-                    dx, dy, dz = up[0], up[1], up[2]
-                casters = cast_items[cast_off[i, c]:]
-                tau, ns = depth_through(casters, cast_count[i, c], wx, wy, wz, dx, dy, dz, 1e30, light_dt,
-                                        skip, density, proto_off, proto_dims, origin, inv_spacing, gamma,
-                                        occ, occ_off, occ_dims, inst_proto, w2l)
+                tau = 0.0
+                e0 = cast_off[i, c]
+                for e in range(e0, e0 + cast_count[i, c]):
+                    j = cast_items[e]
+                    pj = inst_proto[j]
+                    m = cast_m[e]
+                    gx0 = m[0, 0] * ii + m[0, 1] * jj + m[0, 2] * kk + m[0, 3]
+                    gy0 = m[1, 0] * ii + m[1, 1] * jj + m[1, 2] * kk + m[1, 3]
+                    gz0 = m[2, 0] * ii + m[2, 1] * jj + m[2, 2] * kk + m[2, 3]
+                    gdx, gdy, gdz, dlen = cast_d[e, 0], cast_d[e, 1], cast_d[e, 2], cast_d[e, 3]
+                    nx, nyj, nzj = proto_dims[pj, 0], proto_dims[pj, 1], proto_dims[pj, 2]
+                    t0, t1 = ray_box_inv(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], nx - 1.0,
+                                         nyj - 1.0, nzj - 1.0, 0.0, 1e30)
+                    if t0 >= t1:
+                        continue
+                    d_tau, ns = march_density(density, proto_off[pj], nx, nyj, nzj, gx0, gy0, gz0, gdx, gdy,
+                                              gdz, t0, t1, light_dt, skip, occ, occ_off[pj], occ_dims[pj, 1],
+                                              occ_dims[pj, 2], gamma[pj] * dlen, tau)
+                    tau += d_tau
+                    total[i] += ns
+                    if skip and tau > TAU_OPAQUE:
+                        break
                 out[light_off[i] + 2 * flat + c] = math.exp(-tau)
-                total[i] += ns
     return total.sum()
 
 
@@ -234,6 +271,26 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
     return samples
 
 
+@numba.njit(inline="always", **NJIT)
+def tile_count(rows, width):
+    """Number of TILE x TILE tiles covering rows x width pixels (tile_samples' length)."""
+    return ((rows + TILE - 1) // TILE) * ((width + TILE - 1) // TILE)
+
+
+@numba.njit(inline="always", **NJIT)
+def sort_hits(n, inst, t0, t1, g):
+    """Insertion sort of the first n ray-tree hits by entry t0 (n is small)."""
+    for a in range(1, n):
+        b = a
+        while b > 0 and t0[b - 1] > t0[b]:
+            inst[b - 1], inst[b] = inst[b], inst[b - 1]
+            t0[b - 1], t0[b] = t0[b], t0[b - 1]
+            t1[b - 1], t1[b] = t1[b], t1[b - 1]
+            for c in range(g.shape[1]):
+                g[b - 1, c], g[b, c] = g[b, c], g[b - 1, c]
+            b -= 1
+
+
 @numba.njit(**NJIT_PARALLEL)
 def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                   row0, ss, dt, light_dt, skip, min_transmittance, depth_mode, depth_origin,
@@ -241,9 +298,10 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                   gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off,
                   node_lo, node_hi, left, right, start, count, items,
                   tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
-                  rgb, alpha, depth, row_samples):
+                  rgb, alpha, depth, tile_samples):
     """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into rgb
-    (rows, W, 3), alpha and camera depth (rows, W).
+    (rows, W, 3), alpha and camera depth (rows, W), in TILE x TILE tiles; the
+    samples taken per tile go to tile_samples (tile_count(rows, W) long).
 
     Camera rays through ss x ss sub-pixel centres; every tree along a ray is
     marched together at world step dt so overlapping instances composite
@@ -260,20 +318,27 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
     Escaping rays see bg_rad; sky_rad lights the volumes and surfaces.
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    for r in prange(rgb.shape[0]):
-        row = row0 + r
+    rows = rgb.shape[0]
+    ntx = (width + TILE - 1) // TILE
+    for tile in prange(tile_count(rows, width)):
+        # square tiles: neighbouring rays read the same voxels while they are in cache
+        ty0, tx0 = (tile // ntx) * TILE, (tile % ntx) * TILE
         hits = np.empty(MAX_HITS, np.int32)
         stack = np.empty(STACK, np.int32)
         hinst = np.empty(MAX_HITS, np.int32)
         ht0 = np.empty(MAX_HITS)
         ht1 = np.empty(MAX_HITS)
-        hg = np.empty((MAX_HITS, 7))
+        hg = np.empty((MAX_HITS, HG))
         surf = np.empty(3)
         seg_t = np.empty(MAX_STEPS)
         seg_T = np.empty(MAX_STEPS)
         seg_tau = np.empty(MAX_STEPS)
         samples = 0
-        for colx in range(width):
+        for pix in range(TILE * TILE):
+            r, colx = ty0 + pix // TILE, tx0 + pix % TILE
+            if r >= rows or colx >= width:
+                continue
+            row = row0 + r
             acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             for sy in range(ss):
                 for sx in range(ss):
@@ -302,31 +367,42 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         ht0[nh], ht1[nh] = t0, t1
                         hg[nh, 0], hg[nh, 1], hg[nh, 2] = g0x, g0y, g0z
                         hg[nh, 3], hg[nh, 4], hg[nh, 5] = gdx, gdy, gdz
-                        hg[nh, 6] = dlen
+                        hg[nh, 6] = gamma[p] * dlen
+                        hg[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
+                        hg[nh, 8] = 1.0 / gdx if abs(gdx) > 1e-12 else 0.0
+                        hg[nh, 9] = 1.0 / gdy if abs(gdy) > 1e-12 else 0.0
+                        hg[nh, 10] = 1.0 / gdz if abs(gdz) > 1e-12 else 0.0
                         tstart = min(tstart, t0)
                         tstop = max(tstop, t1)
                         nh += 1
+                    sort_hits(nh, hinst, ht0, ht1, hg)
                     T = 1.0
                     lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
                     k = 0
                     nseg = 0
                     half = 0.5 * dt
+                    # hits sorted by entry: [lo, hi) holds every tree the segment can
+                    # overlap (hi: entered; lo: the first not yet left), so a segment
+                    # visits the trees around it, not every tree on the ray
+                    lo, hi = 0, 0
                     while nh > 0:
                         t = tstart + (k + 0.5) * dt
                         if t - half >= tstop or T < min_transmittance:
                             break
+                        while hi < nh and ht0[hi] < t + half:
+                            hi += 1
+                        while lo < hi and ht1[lo] <= t - half:
+                            lo += 1
                         # each tree's share of the segment [t - dt/2, t + dt/2] is
                         # integrated exactly by the midpoint rule on its own overlap
                         tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
                         all_empty = True
-                        next_t = tstop
-                        for h in range(nh):
+                        next_t = ht0[hi] if hi < nh else tstop
+                        for h in range(lo, hi):
                             a0 = max(t - half, ht0[h])
                             a1 = min(t + half, ht1[h])
                             if a1 <= a0:
-                                if ht0[h] > t:
-                                    next_t = min(next_t, ht0[h])
-                                continue
+                                continue    # left already
                             tm = 0.5 * (a0 + a1)
                             inst = hinst[h]
                             p = inst_proto[inst]
@@ -334,27 +410,21 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             y = hg[h, 1] + tm * hg[h, 4]
                             z = hg[h, 2] + tm * hg[h, 5]
                             nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-                            if skip and block_empty(occ, occ_off[p], occ_dims[p, 0], occ_dims[p, 1],
-                                                    occ_dims[p, 2], x, y, z):
-                                next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5]))
+                            # tm lies in the instance's clipped interval: inside the grid
+                            i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
+                            if skip and cell_empty(occ, occ_off[p], occ_dims[p, 1], occ_dims[p, 2], i, j, kk):
+                                next_t = min(next_t, tm + block_exit_inv(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5],
+                                                                         hg[h, 8], hg[h, 9], hg[h, 10]))
                                 continue
                             all_empty = False
-                            q, fx, fy, fz = corner(nx, ny, nz, x, y, z)
                             samples += 1
-                            if q < 0:
-                                continue
-                            b4 = 4 * (proto_off[p] + q)
-                            rho = gather(rgba, b4, 4, 0, nz, ny * nz, fx, fy, fz)
+                            q = (i * ny + j) * nz + kk
+                            rho, cr, cg, cb = gather4(rgba, 4 * (proto_off[p] + q), nz, ny * nz, fx, fy, fz)
                             if rho <= 0.0:
                                 continue
-                            tj = gamma[p] * rho * hg[h, 6] * (a1 - a0)
-                            cr = gather(rgba, b4, 4, 1, nz, ny * nz, fx, fy, fz)
-                            cg = gather(rgba, b4, 4, 2, nz, ny * nz, fx, fy, fz)
-                            cb = gather(rgba, b4, 4, 3, nz, ny * nz, fx, fy, fz)
-                            b2 = light_off[inst] + 2 * q
-                            ts = gather(light, b2, 2, 0, nz, ny * nz, fx, fy, fz)
-                            vs = gather(light, b2, 2, 1, nz, ny * nz, fx, fy, fz)
-                            ph = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
+                            tj = rho * hg[h, 6] * (a1 - a0)
+                            ts, vs = gather2(light, light_off[inst] + 2 * q, nz, ny * nz, fx, fy, fz)
+                            ph = hg[h, 7]
                             s_r += tj * cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs)
                             s_g += tj * cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs)
                             s_b += tj * cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs)
@@ -373,7 +443,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             lb += w * s_b
                             za += T * a * t * cos_f
                             zw += T * a
-                            if nseg < MAX_STEPS:
+                            if depth_mode == 1 and nseg < MAX_STEPS:
                                 seg_t[nseg] = t - half
                                 seg_T[nseg] = T
                                 seg_tau[nseg] = tau
@@ -425,4 +495,4 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
             rgb[r, colx, 2] = acc_b * inv_n
             alpha[r, colx] = acc_a * inv_n
             depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
-        row_samples[r] = samples
+        tile_samples[tile] = samples

@@ -32,7 +32,7 @@ import numpy as np
 
 from sylva import packing
 from sylva.errors import InputError
-from sylva.kernels.volume import render_volume
+from sylva.kernels.volume import render_volume, tile_count
 
 DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5}
@@ -81,11 +81,12 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     rgb = np.zeros((H, W, 3), np.float32)
     alpha = np.zeros((H, W), np.float32)
     depth = np.zeros((H, W), np.float32)
-    samples = np.zeros(H, np.int64)
+    samples = 0
     tris, tri_mesh, mesh_color = _meshes(scene)
     t0 = time.perf_counter()
     for r0 in range(0, H, ROWS_PER_CHUNK):
         r1 = min(H, r0 + ROWS_PER_CHUNK)
+        tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
         render_volume(
             cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
             cam.v_offset, cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
@@ -97,13 +98,14 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
             forest.light_off, *forest.bvh, tris, tri_mesh, mesh_color,
             np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
             np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64),
-            rgb[r0:r1], alpha[r0:r1], depth[r0:r1], samples[r0:r1])
+            rgb[r0:r1], alpha[r0:r1], depth[r0:r1], tile_samples)
+        samples += int(tile_samples.sum())
         if progress is not None:
             progress(r1 / H)
     t_render = time.perf_counter() - t0
     return {"color": rgb, "alpha": alpha, "depth": depth,
             "stats": {"light_seconds": t_light, "render_seconds": t_render,
-                      "samples": int(samples.sum()), "light_samples": forest.light_samples,
+                      "samples": samples, "light_samples": forest.light_samples,
                       "step": s["step"] * forest.min_spacing}}
 
 
@@ -122,7 +124,7 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     rgb = np.zeros((resolution, resolution, 3), np.float32)
     alpha = np.zeros((resolution, resolution), np.float32)
     depth = np.zeros((resolution, resolution), np.float32)
-    samples = np.zeros(resolution, np.int64)
+    samples = np.zeros(tile_count(resolution, resolution), np.int64)
     tris, tri_mesh, mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
     render_volume(
         np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
