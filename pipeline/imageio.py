@@ -48,9 +48,6 @@ def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
 def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None,
               half: bool = False) -> Path:
     """Write the AOVs named in vars_ as one EXR with channels R G B A Z (float, or half)."""
-    import OpenImageIO as oiio
-
-    path = Path(path)
     planes, names = [], []
     for var in vars_:
         if var not in CHANNELS:
@@ -58,10 +55,22 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
         data = np.asarray(aovs[var], np.float32)
         planes.append(data.reshape(data.shape[0], data.shape[1], -1))
         names.extend(CHANNELS[var])
-    pixels = np.ascontiguousarray(np.concatenate(planes, axis=2))
+    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half)
+
+
+def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = None, half: bool = False) -> Path:
+    """Write (H, W, N) pixels as an EXR with the N channel names; float32 or
+    float16 pixels are passed to OpenImageIO as they are (no copy)."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    names = tuple(names)
+    if pixels.dtype not in (np.float32, np.float16):
+        pixels = pixels.astype(np.float32)
+    pixels = np.ascontiguousarray(pixels)
     h, w, n = pixels.shape
     spec = oiio.ImageSpec(w, h, n, oiio.HALF if half else oiio.FLOAT)
-    spec.channelnames = tuple(names)
+    spec.channelnames = names
     if "A" in names:
         spec.alpha_channel = names.index("A")
     if "Z" in names:

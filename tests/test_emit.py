@@ -137,6 +137,39 @@ def test_frames_stitch_into_clips_that_step_with_time(tmp_path):
     assert again.stdout.count("up to date") >= 4
 
 
+def test_chunks_emitted_apart_stitch_into_one_clip_set(tmp_path):
+    """Frames emitted by separate calls (farm chunks) end up in one clip set;
+    the topology is made once and remade only when the scene's prims change."""
+    stage_path = SAMPLES / "single_tree.usda"
+    bake_dir, emit_dir = tmp_path / "bake", tmp_path / "emit"
+    run_sylva("bake", stage_path, "--frames", "1:4", "--bake-dir", bake_dir, "--max-resolution", 32, check=0)
+    run_sylva("emit", stage_path, "--frames", "3:4", "--bake-dir", bake_dir, "--emit-dir", emit_dir, check=0)
+    topo = emit_dir / "single_tree.emit.topology.usda"
+    first = topo.stat().st_mtime_ns
+    run_sylva("emit", stage_path, "--frames", "1:2", "--bake-dir", bake_dir, "--emit-dir", emit_dir, check=0)
+    assert topo.stat().st_mtime_ns == first             # same prims: the topology is kept
+    stage = emit_mod.open_with_bake(stage_path, bake_dir)
+    stage.GetSessionLayer().subLayerPaths.insert(0, str(emit_dir / "single_tree.emit.usda"))
+    prim = stage.GetPrimAtPath("/World/SylvaEmit")
+    clips = Usd.ClipsAPI(prim)
+    assert [p.path for p in clips.GetClipAssetPaths()] == [f"./single_tree.emit.{f:04d}.usda" for f in (1, 2, 3, 4)]
+    assert [tuple(t) for t in clips.GetClipTimes()] == [(f, f) for f in (1.0, 2.0, 3.0, 4.0)]
+    bb = stage.GetPrimAtPath("/World/SylvaEmit/Billboards/bb_0000")
+    for f in (1, 2, 3, 4):
+        own = Usd.Stage.Open(str(emit_dir / f"single_tree.emit.{f:04d}.usda"))
+        want = own.GetPrimAtPath("/World/SylvaEmit/Billboards/bb_0000").GetAttribute("points").Get(f)
+        assert np.allclose(np.asarray(bb.GetAttribute("points").Get(f)), np.asarray(want))
+    assert not [p for p in validation.usd_builtin(stage) if p.severity == "error"]
+    # a topology from another scene (another key) is remade, never trusted
+    from pxr import Sdf
+    layer = Sdf.Layer.FindOrOpen(str(topo))
+    layer.customLayerData = {"sylva:topologyKey": "stale"}
+    layer.Save()
+    run_sylva("emit", stage_path, "--frames", "1", "--bake-dir", bake_dir, "--emit-dir", emit_dir, check=0)
+    layer.Reload()
+    assert layer.customLayerData["sylva:topologyKey"] == emit_mod.topology_key(scene_index.read_scene(stage, 1))
+
+
 def test_culling_inside_and_sharing(tmp_path, sample_copy):
     stage_path = sample_copy / "forest.usda"
     proc, bake_dir, emit_dir = _emit(tmp_path, stage_path, "55,80", "--azimuth-step", "90",

@@ -72,14 +72,21 @@ def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
 
 
 @numba.njit(inline="always", **NJIT)
-def ray_box_inv(ox, oy, oz, ix, iy, iz, hix, hiy, hiz, tmin, tmax):
-    """ray_box() against [0, hi] given the direction's reciprocals (inf for a
-    zero component is fine: IEEE arithmetic gives the right slab)."""
-    ta, tb = -ox * ix, (hix - ox) * ix
+def reciprocal(d):
+    """1 / d, or 1e300 for a (near) zero component: the slab test below then
+    still gives the right interval (huge and of one sign outside the slab)."""
+    return 1.0 / d if abs(d) > 1e-300 else 1e300
+
+
+@numba.njit(inline="always", **NJIT)
+def ray_box_rcp(ox, oy, oz, ix, iy, iz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
+    """ray_box() given the direction's reciprocals: multiplications only (a
+    BVH traversal tests dozens of boxes per ray; six divisions each dominated)."""
+    ta, tb = (lox - ox) * ix, (hix - ox) * ix
     t0, t1 = max(tmin, min(ta, tb)), min(tmax, max(ta, tb))
-    ta, tb = -oy * iy, (hiy - oy) * iy
+    ta, tb = (loy - oy) * iy, (hiy - oy) * iy
     t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
-    ta, tb = -oz * iz, (hiz - oz) * iz
+    ta, tb = (loz - oz) * iz, (hiz - oz) * iz
     return max(t0, min(ta, tb)), min(t1, max(ta, tb))
 
 
@@ -91,11 +98,12 @@ def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right
     stack[0] = 0
     sp = 1
     found = 0
+    ix, iy, iz = reciprocal(dx), reciprocal(dy), reciprocal(dz)
     while sp > 0:
         sp -= 1
         nd = stack[sp]
-        t0, t1 = ray_box(ox, oy, oz, dx, dy, dz, node_lo[nd, 0], node_lo[nd, 1], node_lo[nd, 2],
-                         node_hi[nd, 0], node_hi[nd, 1], node_hi[nd, 2], tmin, tmax)
+        t0, t1 = ray_box_rcp(ox, oy, oz, ix, iy, iz, node_lo[nd, 0], node_lo[nd, 1], node_lo[nd, 2],
+                             node_hi[nd, 0], node_hi[nd, 1], node_hi[nd, 2], tmin, tmax)
         if t0 > t1:
             continue
         if count[nd] > 0:

@@ -20,6 +20,7 @@ from .bvh import STACK, candidates
 from .camera import camera_ray, facing_normal, intersect_meshes
 
 MAX_LAYERS = 64
+TILE = 16            # camera rays are traced in TILE x TILE pixel tiles
 
 
 @numba.njit(inline="always", **NJIT)
@@ -113,7 +114,10 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
     back-to-front ordering, kept for comparison).
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    for row in prange(height):
+    ntx = (width + TILE - 1) // TILE
+    for tile in prange(ntx * ((height + TILE - 1) // TILE)):
+        # square tiles: neighbouring rays read the same texels while they are in cache
+        ty0, tx0 = (tile // ntx) * TILE, (tile % ntx) * TILE
         hits = np.empty(MAX_LAYERS, np.int32)
         shits = np.empty(MAX_LAYERS, np.int32)
         linst = np.empty(MAX_LAYERS, np.int64)
@@ -122,7 +126,10 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
         lkey = np.empty(MAX_LAYERS)
         lc = np.empty((MAX_LAYERS, 4))
         order = np.empty(MAX_LAYERS, np.int64)
-        for col in range(width):
+        for pix in range(TILE * TILE):
+            row, col = ty0 + pix // TILE, tx0 + pix % TILE
+            if row >= height or col >= width:
+                continue
             ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,
                                                 (col + 0.5) / width, (row + 0.5) / height)
             cos_f = dx * fwdx + dy * fwdy + dz * fwdz

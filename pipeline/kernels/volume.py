@@ -28,7 +28,7 @@ import numpy as np
 from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
-from .bvh import STACK, candidates, ray_box, ray_box_inv
+from .bvh import STACK, candidates, ray_box, ray_box_rcp
 from .camera import camera_ray, facing_normal, intersect_meshes  # noqa: F401  (re-exported)
 from .grid import (BLOCK, block_empty, block_exit, block_exit_inv, cell_empty, cell_inside, corner, gather,  # noqa: F401
                    gather2, gather4, grid_ray, trilinear)
@@ -209,8 +209,8 @@ def light_grids(points_needed, needed_off, needed_count, to_sun, light_dt, skip,
                     gz0 = m[2, 0] * ii + m[2, 1] * jj + m[2, 2] * kk + m[2, 3]
                     gdx, gdy, gdz, dlen = cast_d[e, 0], cast_d[e, 1], cast_d[e, 2], cast_d[e, 3]
                     nx, nyj, nzj = proto_dims[pj, 0], proto_dims[pj, 1], proto_dims[pj, 2]
-                    t0, t1 = ray_box_inv(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], nx - 1.0,
-                                         nyj - 1.0, nzj - 1.0, 0.0, 1e30)
+                    t0, t1 = ray_box_rcp(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], 0.0, 0.0, 0.0,
+                                         nx - 1.0, nyj - 1.0, nzj - 1.0, 0.0, 1e30)
                     if t0 >= t1:
                         continue
                     d_tau, ns = march_density(density, proto_off[pj], nx, nyj, nzj, gx0, gy0, gz0, gdx, gdy,

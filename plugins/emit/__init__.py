@@ -211,10 +211,9 @@ def run(context: EmitContext, task: float) -> FrameResult:
         # depth in units of the billboard's half-width
         atlas[y:y + s, x:x + s, 4] /= context.bakes[textures[key][0]].window / 2
     Path(context.emit_dir).mkdir(parents=True, exist_ok=True)
-    atlas = atlas.astype(np.float16).astype(np.float32)     # what the half-float file holds
-    imageio.write_exr(atlas_path, {"color": atlas[..., :3], "alpha": atlas[..., 3], "depth": atlas[..., 4]},
-                      ("color", "alpha", "depth"), {"frame": frame, "textures": len(made)}, half=True)
-    imageio.remember_texture(atlas_path, atlas)
+    half = atlas.astype(np.float16)                          # what the half-float file holds
+    imageio.write_exr_pixels(atlas_path, half, "RGBAZ", {"frame": frame, "textures": len(made)}, half=True)
+    imageio.remember_texture(atlas_path, half)
     from . import layer as frame_layer
 
     frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest)

@@ -39,28 +39,57 @@ def _material(stage, path: str, texture: str, frame):
     return mat
 
 
-def _quad(stage, path, corners, st, frame, material, api, values, visible=True, guide=False):
-    from pxr import Sdf, UsdGeom, UsdShade, Vt
+def _schema_types(api: str) -> dict:
+    """Attribute name -> Sdf value type name of an applied API schema's properties."""
+    from pxr import Usd
 
-    mesh = UsdGeom.Mesh.Define(stage, path)
-    mesh.CreatePointsAttr().Set(Vt.Vec3fArray([tuple(map(float, c)) for c in corners]), frame)
-    mesh.CreateFaceVertexCountsAttr().Set(Vt.IntArray([4]), frame)
-    mesh.CreateFaceVertexIndicesAttr().Set(Vt.IntArray([0, 1, 2, 3]), frame)
-    mesh.CreateExtentAttr().Set(Vt.Vec3fArray([tuple(map(float, np.min(corners, 0))),
-                                               tuple(map(float, np.max(corners, 0)))]), frame)
-    mesh.CreateDoubleSidedAttr(True)
-    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                 UsdGeom.Tokens.vertex)
-    pv.Set(Vt.Vec2fArray([tuple(map(float, x)) for x in st]), frame)
-    mesh.CreateVisibilityAttr().Set(UsdGeom.Tokens.inherited if visible else UsdGeom.Tokens.invisible, frame)
+    if api not in _SCHEMA_TYPES:
+        d = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(api)
+        _SCHEMA_TYPES[api] = {n: d.GetAttributeDefinition(n).GetTypeName() for n in d.GetPropertyNames()
+                              if d.GetAttributeDefinition(n)}
+    return _SCHEMA_TYPES[api]
+
+
+_SCHEMA_TYPES: dict = {}
+
+
+def _quad(layer, parent, name, corners, st, frame, material, api, values, visible=True, guide=False):
+    """A Mesh quad authored straight into the layer's specs (Sdf, not Usd: one
+    frame has ~400 of them and the Usd API's per-call composition dominated the
+    emit). The specs are what UsdGeom.Mesh, PrimvarsAPI and
+    MaterialBindingAPI.Bind author: every value a time sample at frame."""
+    from pxr import Sdf, UsdGeom, Vt
+
+    T = Sdf.ValueTypeNames
+    prim = Sdf.PrimSpec(parent, name, Sdf.SpecifierDef, "Mesh")
+    prim.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=[api, "MaterialBindingAPI"]))
+
+    def attr(attr_name, type_name, value=None, uniform=False):
+        spec = Sdf.AttributeSpec(prim, attr_name, type_name,
+                                 Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying)
+        if uniform:
+            spec.default = value
+        elif value is not None:
+            layer.SetTimeSample(spec.path, frame, value)
+        return spec
+
+    pts = np.asarray(corners, np.float32)
+    attr("points", T.Point3fArray, Vt.Vec3fArray.FromNumpy(pts))
+    attr("faceVertexCounts", T.IntArray, Vt.IntArray([4]))
+    attr("faceVertexIndices", T.IntArray, Vt.IntArray([0, 1, 2, 3]))
+    attr("extent", T.Float3Array, Vt.Vec3fArray.FromNumpy(np.stack([pts.min(0), pts.max(0)])))
+    attr("doubleSided", T.Bool, True, uniform=True)
+    attr("primvars:st", T.TexCoord2fArray, Vt.Vec2fArray.FromNumpy(np.asarray(st, np.float32))).SetInfo(
+        "interpolation", UsdGeom.Tokens.vertex)
+    attr("visibility", T.Token, UsdGeom.Tokens.inherited if visible else UsdGeom.Tokens.invisible)
     if guide:
-        mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
-    prim = mesh.GetPrim()
-    prim.ApplyAPI(api)
-    for name, value in values.items():
-        prim.GetAttribute(name).Set(value, frame)
-    UsdShade.MaterialBindingAPI.Apply(prim).Bind(material)
-    return mesh
+        attr("purpose", T.Token, UsdGeom.Tokens.guide, uniform=True)
+    types = _schema_types(api)
+    for attr_name, value in values.items():
+        attr(attr_name, types[attr_name], value)
+    rel = Sdf.RelationshipSpec(prim, "material:binding", custom=False)
+    rel.targetPathList.explicitItems = [material]
+    return prim
 
 
 def _st(rect):
@@ -83,63 +112,67 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
     for scope in ("Materials", "Billboards", "ShadowCards", "SkyCards"):
         UsdGeom.Scope.Define(stage, f"{ROOT}/{scope}")
     atlas_rel = f"./{atlas_path.name}"
-    views = _material(stage, f"{ROOT}/Materials/Views", atlas_rel, t)
+    views = _material(stage, f"{ROOT}/Materials/Views", atlas_rel, t).GetPath()
     shadow_mats, sky_mats = {}, {}
     for g in scene.prototypes:
         if g.asset not in shadow_mats:
             rel = _relpath(context.bakes[g.asset].shadow_path, layer_path.parent)
-            shadow_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Shadow_{g.asset}", rel, t), rel)
+            shadow_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Shadow_{g.asset}", rel, t).GetPath(), rel)
             rel = _relpath(context.bakes[g.asset].sky_path, layer_path.parent)
-            sky_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Sky_{g.asset}", rel, t), rel)
-    for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
-        g = scene.prototypes[p]
-        bake = context.bakes[g.asset]
-        lin = m[:3, :3]
-        centre = lin @ bake.centre + m[:3, 3]
-        half = bake.window / 2
-        entry = entries[n]
-        if entry is not None:
-            _, key, az, el = entry
-            frame_b = viewtex.view_frame(az, el)           # columns back, right, up (own frame)
-            right, up, back = lin @ frame_b[:, 1] * half, lin @ frame_b[:, 2] * half, lin @ frame_b[:, 0]
-            x, y = places[key]
-            s = textures[key][3]
-            rect = (x / width, y / height, (x + s) / width, (y + s) / height)
-            res = s
-        else:
-            right, up, back = np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 1.0])
-            rect, res = (0.0, 0.0, 0.0, 0.0), 0
-        corners = [centre - right - up, centre + right - up, centre + right + up, centre - right + up]
-        normal = back / (np.linalg.norm(back) or 1.0)
-        _quad(stage, f"{ROOT}/Billboards/bb_{n:04d}", corners, _st(rect), t, views, "SylvaBillboardAPI", {
-            "sylva:billboard:atlas": Sdf.AssetPath(atlas_rel),
-            "sylva:billboard:uvRect": Gf.Vec4f(*rect),
-            "sylva:billboard:instance": n,
-            "sylva:billboard:center": Gf.Vec3f(*map(float, centre)),
-            "sylva:billboard:normal": Gf.Vec3f(*map(float, normal)),
-            "sylva:billboard:size": Gf.Vec2f(float(2 * np.linalg.norm(right)), float(2 * np.linalg.norm(up))),
-            "sylva:billboard:resolution": int(res),
-            "sylva:billboard:depthRange": Gf.Vec2f(-float(np.linalg.norm(right)), float(np.linalg.norm(right))),
-        }, visible=entry is not None)
-        local_sun = np.linalg.solve(lin, scene.sun.direction)
-        k = bake.shadow_variant(local_sun / np.linalg.norm(local_sun))
-        for scope, prefix, basis, rect, (mat, rel) in (
-                ("ShadowCards", "sc", bake.shadow_bases[k], bake.shadow_rects[k], shadow_mats[g.asset]),
-                ("SkyCards", "kc", bake.sky_basis, (0.0, 0.0, 1.0, 1.0), sky_mats[g.asset])):
-            c_right, c_up = lin @ basis[0] * half, lin @ basis[1] * half   # rows right, up, back (own frame)
-            card = [centre - c_right - c_up, centre + c_right - c_up, centre + c_right + c_up,
-                    centre - c_right + c_up]
-            _quad(stage, f"{ROOT}/{scope}/{prefix}_{n:04d}", card, _st(tuple(rect)), t, mat,
-                  "SylvaShadowCardAPI", {
-                      "sylva:shadowCard:texture": Sdf.AssetPath(rel),
-                      "sylva:shadowCard:uvRect": Gf.Vec4f(*map(float, rect)),
-                      "sylva:shadowCard:instance": n,
-                      "sylva:shadowCard:center": Gf.Vec3f(*map(float, centre)),
-                      "sylva:shadowCard:normal": Gf.Vec3f(*map(float, _unit(np.cross(c_right, c_up)))),
-                      "sylva:shadowCard:size": Gf.Vec2f(float(2 * np.linalg.norm(c_right)),
-                                                        float(2 * np.linalg.norm(c_up))),
-                  }, guide=True)
+            sky_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Sky_{g.asset}", rel, t).GetPath(), rel)
     layer = stage.GetRootLayer()
+    parents = {scope: layer.GetPrimAtPath(f"{ROOT}/{scope}") for scope in ("Billboards", "ShadowCards", "SkyCards")}
+    with Sdf.ChangeBlock():
+        for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
+            g = scene.prototypes[p]
+            bake = context.bakes[g.asset]
+            lin = m[:3, :3]
+            centre = lin @ bake.centre + m[:3, 3]
+            half = bake.window / 2
+            entry = entries[n]
+            if entry is not None:
+                _, key, az, el = entry
+                frame_b = viewtex.view_frame(az, el)           # columns back, right, up (own frame)
+                right, up, back = lin @ frame_b[:, 1] * half, lin @ frame_b[:, 2] * half, lin @ frame_b[:, 0]
+                x, y = places[key]
+                s = textures[key][3]
+                rect = (x / width, y / height, (x + s) / width, (y + s) / height)
+                res = s
+            else:
+                right, up, back = np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 1.0])
+                rect, res = (0.0, 0.0, 0.0, 0.0), 0
+            corners = [centre - right - up, centre + right - up, centre + right + up, centre - right + up]
+            normal = back / (np.linalg.norm(back) or 1.0)
+            r_len, u_len = float(np.linalg.norm(right)), float(np.linalg.norm(up))
+            _quad(layer, parents["Billboards"], f"bb_{n:04d}", corners, _st(rect), frame, views,
+                  "SylvaBillboardAPI", {
+                      "sylva:billboard:atlas": Sdf.AssetPath(atlas_rel),
+                      "sylva:billboard:uvRect": Gf.Vec4f(*rect),
+                      "sylva:billboard:instance": n,
+                      "sylva:billboard:center": Gf.Vec3f(*map(float, centre)),
+                      "sylva:billboard:normal": Gf.Vec3f(*map(float, normal)),
+                      "sylva:billboard:size": Gf.Vec2f(2 * r_len, 2 * u_len),
+                      "sylva:billboard:resolution": int(res),
+                      "sylva:billboard:depthRange": Gf.Vec2f(-r_len, r_len),
+                  }, visible=entry is not None)
+            local_sun = np.linalg.solve(lin, scene.sun.direction)
+            k = bake.shadow_variant(local_sun / np.linalg.norm(local_sun))
+            for scope, prefix, basis, rect, (mat, rel) in (
+                    ("ShadowCards", "sc", bake.shadow_bases[k], bake.shadow_rects[k], shadow_mats[g.asset]),
+                    ("SkyCards", "kc", bake.sky_basis, (0.0, 0.0, 1.0, 1.0), sky_mats[g.asset])):
+                c_right, c_up = lin @ basis[0] * half, lin @ basis[1] * half   # rows right, up, back (own frame)
+                card = [centre - c_right - c_up, centre + c_right - c_up, centre + c_right + c_up,
+                        centre - c_right + c_up]
+                _quad(layer, parents[scope], f"{prefix}_{n:04d}", card, _st(tuple(rect)), frame, mat,
+                      "SylvaShadowCardAPI", {
+                          "sylva:shadowCard:texture": Sdf.AssetPath(rel),
+                          "sylva:shadowCard:uvRect": Gf.Vec4f(*map(float, rect)),
+                          "sylva:shadowCard:instance": n,
+                          "sylva:shadowCard:center": Gf.Vec3f(*map(float, centre)),
+                          "sylva:shadowCard:normal": Gf.Vec3f(*map(float, _unit(np.cross(c_right, c_up)))),
+                          "sylva:shadowCard:size": Gf.Vec2f(float(2 * np.linalg.norm(c_right)),
+                                                            float(2 * np.linalg.norm(c_up))),
+                      }, guide=True)
     layer.startTimeCode = frame
     layer.endTimeCode = frame
     layer.customLayerData = {"sylva:emitHash": digest, "sylva:atlasSha256": sha256_file(atlas_path),
