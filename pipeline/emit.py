@@ -6,7 +6,7 @@ Needs a current bake (`sylva bake`, or `sylva render`, which runs both).
 Writes under the emit folder (default: emit/ beside the stage) a frame layer
 and a view atlas per frame, and <stem>.emit.usda: the frame layers stitched as
 value clips at /World/SylvaEmit, with USD's topology and manifest
-layer. Sublayer <stem>.emit.usda (and the bake overlay) in the shot to see the
+layers. Sublayer <stem>.emit.usda (and the bake overlay) in the shot to see the
 billboards in any USD application; `sylva render` does that in its session
 layer. Idempotent per frame: a frame whose inputs and atlas are unchanged is
 left alone, so frames can be emitted per chunk as separate farm tasks.

@@ -77,21 +77,24 @@ def resolve(acc, count, out):
             if count[r, c] > 0:
                 continue
             m = 0
-            s = np.zeros(5)
-            wz = 0.0
+            s0 = s1 = s2 = s3 = sz = wz = 0.0     # scalars: no allocation per texel
             for dr in range(-1, 2):
                 for dc in range(-1, 2):
                     rr, cc = r + dr, c + dc
                     if (dr or dc) and 0 <= rr < n and 0 <= cc < n and count[rr, cc] > 0:
                         m += 1
-                        for ch in range(4):
-                            s[ch] += out[rr, cc, ch]
-                        s[4] += out[rr, cc, 3] * out[rr, cc, 4]
+                        s0 += out[rr, cc, 0]
+                        s1 += out[rr, cc, 1]
+                        s2 += out[rr, cc, 2]
+                        s3 += out[rr, cc, 3]
+                        sz += out[rr, cc, 3] * out[rr, cc, 4]
                         wz += out[rr, cc, 3]
             if m > 0:
-                for ch in range(4):
-                    out[r, c, ch] = s[ch] / m
-                out[r, c, 4] = s[4] / wz if wz > 0 else 0.0
+                out[r, c, 0] = s0 / m
+                out[r, c, 1] = s1 / m
+                out[r, c, 2] = s2 / m
+                out[r, c, 3] = s3 / m
+                out[r, c, 4] = sz / wz if wz > 0 else 0.0
                 filled += 1
     return filled
 
@@ -104,18 +107,21 @@ def reduce_blend(warped, weights, ss, out):
     inv = 1.0 / (ss * ss)
     for r in range(n):
         for c in range(n):
-            acc = np.zeros(4)
-            za = 0.0
+            a0 = a1 = a2 = a3 = za = 0.0          # scalars: no allocation per texel
             for k in range(warped.shape[0]):
                 w = weights[k]
                 if w == 0.0:
                     continue
                 for i in range(ss):
                     for j in range(ss):
-                        px = warped[k, r * ss + i, c * ss + j]
-                        for ch in range(4):
-                            acc[ch] += w * px[ch]
-                        za += w * px[3] * px[4]
-            for ch in range(4):
-                out[r, c, ch] = acc[ch] * inv
-            out[r, c, 4] = za / acc[3] if acc[3] > 0 else 0.0
+                        y, x = r * ss + i, c * ss + j
+                        a0 += w * warped[k, y, x, 0]
+                        a1 += w * warped[k, y, x, 1]
+                        a2 += w * warped[k, y, x, 2]
+                        a3 += w * warped[k, y, x, 3]
+                        za += w * warped[k, y, x, 3] * warped[k, y, x, 4]
+            out[r, c, 0] = a0 * inv
+            out[r, c, 1] = a1 * inv
+            out[r, c, 2] = a2 * inv
+            out[r, c, 3] = a3 * inv
+            out[r, c, 4] = za / a3 if a3 > 0 else 0.0
