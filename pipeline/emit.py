@@ -176,7 +176,8 @@ def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=N
         results.append(result)
         if result.emitted:
             out(f"frame {frame:g}: {result.visible} billboards from {result.textures} textures "
-                f"({result.culled} culled, {result.inside} with the camera inside), {result.seconds:.2f} s "
+                f"({result.reused} from earlier frames, {result.culled} culled, {result.inside} with the camera "
+                f"inside), {result.seconds:.2f} s "
                 f"-> {result.layer}")
         else:
             out(f"frame {frame:g}: up to date -> {result.layer}")

@@ -49,6 +49,9 @@ def blend_weights(da: float, de: float, az: float, el: float) -> np.ndarray:
     return np.array([(az - da) * (el - de), (az - da) * de, da * (el - de), da * de]) / n
 
 
+VIEW_CACHE_BYTES = 64 * 2 ** 20   # per tree asset
+
+
 @dataclass
 class BakedTree:
     asset: str
@@ -70,6 +73,14 @@ class BakedTree:
     sky_path: Path
     warned: set = field(default_factory=set)
     mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
+    views: dict = field(default_factory=dict)  # emit's synthesised view textures by key, oldest first
+
+    def remember_view(self, key, value, budget: int = VIEW_CACHE_BYTES) -> None:
+        """Keep a synthesised view texture for later frames (at most budget bytes a tree)."""
+        self.views.pop(key, None)
+        self.views[key] = value
+        while len(self.views) > 1 and sum(v[0].nbytes for v in self.views.values()) > budget:
+            self.views.pop(next(iter(self.views)))
 
     def shadow_variant(self, sun_local: np.ndarray) -> int:
         """The shadow tile made for the sun nearest to this one."""

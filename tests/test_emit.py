@@ -170,6 +170,27 @@ def test_chunks_emitted_apart_stitch_into_one_clip_set(tmp_path):
     assert layer.customLayerData["sylva:topologyKey"] == emit_mod.topology_key(scene_index.read_scene(stage, 1))
 
 
+def test_view_textures_are_reused_across_frames_and_do_not_depend_on_order(tmp_path):
+    """A view texture depends only on its bin (made at the bin's centre), so a
+    later frame takes it from the cache, and a frame emitted alone equals the
+    same frame emitted after others, bit for bit."""
+    from sylva import imageio
+    stage_path = SAMPLES / "single_tree.usda"
+    bake_dir = tmp_path / "bake"
+    run_sylva("bake", stage_path, "--frames", "1:3", "--bake-dir", bake_dir, "--max-resolution", 32, check=0)
+    cache = {}
+    first, _ = emit_mod.emit(stage_path, "1:3", bake_dir=bake_dir, emit_dir=tmp_path / "a", out=lambda m: None,
+                             bake_cache=cache)
+    again, _ = emit_mod.emit(stage_path, "3", bake_dir=bake_dir, emit_dir=tmp_path / "b", out=lambda m: None,
+                             bake_cache=cache)
+    assert again[0].reused == again[0].textures > 0
+    alone, _ = emit_mod.emit(stage_path, "3", bake_dir=bake_dir, emit_dir=tmp_path / "c", out=lambda m: None)
+    assert alone[0].reused == 0
+    pixels = [imageio.read_exr(r.atlas)[0] for r in (first[2], again[0], alone[0])]
+    for other in pixels[1:]:
+        assert all(np.array_equal(pixels[0][c], other[c]) for c in "RGBAZ")
+
+
 def test_culling_inside_and_sharing(tmp_path, sample_copy):
     stage_path = sample_copy / "forest.usda"
     proc, bake_dir, emit_dir = _emit(tmp_path, stage_path, "55,80", "--azimuth-step", "90",

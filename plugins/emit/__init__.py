@@ -67,6 +67,7 @@ class FrameResult:
     emitted: bool
     visible: int = 0
     textures: int = 0
+    reused: int = 0                  # textures taken from earlier frames
     culled: int = 0
     inside: int = 0
     clamped: int = 0
@@ -91,12 +92,20 @@ def _lod_resolution(bake: viewtex.BakedTree, window_world: float, dist: float, c
     return int(min(bake.resolution, max(8, 8 * math.ceil(n / 8))))
 
 
+def _bin(value: float, origin: float, bake_step: float, want: float) -> tuple[int, float]:
+    """(bin index, bin width) of an angle in bins of about `want` degrees that
+    subdivide the bake grid's step evenly, counted from origin."""
+    k = max(1, math.ceil(bake_step / want - 1e-9))
+    width = bake_step / k
+    return round((value - origin) / width), width
+
+
 def plan(context: EmitContext):
     """Per instance: what the frame needs. Returns (entries, textures, stats)."""
     scene = context.scene
     cam = scene.camera
     lod = context.lod
-    entries, textures, stats = [], {}, {"culled": 0, "inside": 0, "clamped": 0}
+    entries, textures, stats = [], {}, {"culled": 0, "inside": 0, "clamped": 0, "reused": 0}
     for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
         grids = scene.prototypes[p]
         bake = context.bakes[grids.asset]
@@ -120,11 +129,16 @@ def plan(context: EmitContext):
             continue
         az, el = direction_angles(local_eye - c_local)
         res = _lod_resolution(bake, bake.window * float(np.linalg.norm(lin, axis=0).max()), dist, cam, lod)
-        # a view change under one texel's angle is invisible at this resolution
+        # a view change under one texel's angle is invisible at this resolution:
+        # views share the texture made at their bin's centre (bins subdivide the
+        # bake grid, so a baked direction is a centre and gets its tile exactly)
         step = max(SHARE_DEGREES, math.degrees(1.0 / res))
-        key = (p, res, round(az / step) % max(1, round(360 / step)), round(el / step))
+        b_az, w_az = _bin(az % 360.0, 0.0, bake.az_step, step)
+        b_az %= max(1, round(360.0 / w_az))
+        b_el, w_el = _bin(el, -90.0, bake.el_step, step)
+        key = (grids.asset, res, b_az, b_el)
         if key not in textures:
-            textures[key] = (grids.asset, az, el, res)
+            textures[key] = (grids.asset, b_az * w_az, min(90.0, max(-90.0, -90.0 + b_el * w_el)), res)
         entries.append((n, key, az, el))
     return entries, textures, stats
 
@@ -185,15 +199,23 @@ def run(context: EmitContext, task: float) -> FrameResult:
     t0 = time.perf_counter()
     entries, textures, stats = plan(context)
     made = {}
-    for asset, az, el, res in textures.values():   # mips first: the threads below only read
+    # a texture depends only on its key (the bin centre's direction): the ones
+    # earlier frames made are reused (consecutive frames see most trees alike)
+    todo = {key: v for key, v in textures.items() if (key, context.supersample) not in context.bakes[v[0]].views}
+    for asset, az, el, res in todo.values():   # mips first: the threads below only read
         for node, _ in viewtex.choose_views(context.bakes[asset], az, el)[0]:
             context.bakes[asset].mip(node, res)
     # the warp kernels release the GIL: synthesise textures on every core
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, context.supersample)
-                for key, (asset, az, el, res) in textures.items()}
+                for key, (asset, az, el, res) in todo.items()}
+    frame_tex = {key: jobs[key].result()[::2] if key in todo else context.bakes[v[0]].views[(key, context.supersample)]
+                 for key, v in textures.items()}
+    for key, (asset, *_) in textures.items():      # most recently used last
+        context.bakes[asset].remember_view((key, context.supersample), frame_tex[key])
+    stats["reused"] = len(textures) - len(todo)
     for key, (asset, az, el, _) in textures.items():
-        tex, _, clamped = jobs[key].result()
+        tex, clamped = frame_tex[key]
         made[key] = tex
         if clamped:
             stats["clamped"] += 1
@@ -218,6 +240,6 @@ def run(context: EmitContext, task: float) -> FrameResult:
 
     frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest)
     return FrameResult(frame, layer_path, atlas_path, True, visible=sum(e is not None for e in entries),
-                       textures=len(made), culled=stats["culled"], inside=stats["inside"],
+                       textures=len(made), reused=stats["reused"], culled=stats["culled"], inside=stats["inside"],
                        clamped=stats["clamped"], texels=int(sum(v.shape[0] ** 2 for v in made.values())),
                        seconds=time.perf_counter() - t0, atlas_bytes=atlas_path.stat().st_size)
