@@ -153,7 +153,7 @@ def _stitch(emit_dir: Path, stem: str, layers: list[Path], key: str) -> Path:
 
 
 def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=None, resolution=None,
-         settings=None, out=print, bake_cache=None, lod_target=None):
+         settings=None, out=print, bake_cache=None, lod_target=None, supersample=None):
     bake_dir = Path(bake_dir) if bake_dir else bake_mod.default_bake_dir(stage_path)
     emit_dir = Path(emit_dir) if emit_dir else default_emit_dir(stage_path)
     if lod_target is not None and not lod_target > 0:
@@ -166,7 +166,8 @@ def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=N
     results, warned = [], set()
     for frame in frames:
         scene = scene_index.read_scene(stage, frame, camera=camera, resolution=resolution, settings=settings)
-        context = plugin.EmitContext(scene=scene, bakes=load_bakes(scene, cache), emit_dir=emit_dir, stem=stem,
+        extra = {} if supersample is None else {"supersample": int(supersample)}
+        context = plugin.EmitContext(scene=scene, bakes=load_bakes(scene, cache), emit_dir=emit_dir, stem=stem, **extra,
                                      lod_target=lod_target)
         result = plugin.run(context, frame)
         for w in context.warnings:

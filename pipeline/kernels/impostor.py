@@ -18,6 +18,7 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
 from .camera import camera_ray, facing_normal, intersect_meshes
+from .shadowmap import lookup
 
 MAX_LAYERS = 64
 TILE = 16            # camera rays are traced in TILE x TILE pixel tiles
@@ -75,7 +76,9 @@ def sample(tex, off, w, h, ch, rect, s, u, c):
 def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, centre, right, up, normal, rect, tex_id,
                        instance, tex, tex_off, tex_w, tex_h, tex_ch, node_lo, node_hi, left, right_c,
                        start, count, items, hits, stack):
-    """Product of (1 - card opacity) over the shadow cards the ray crosses."""
+    """Product of (1 - card opacity) over the shadow cards the ray crosses: the
+    exact walk over the cards (a BVH), the reference the deep shadow maps the
+    renderer reads (shadowmap.py) are tested against."""
     n = candidates(ox, oy, oz, dx, dy, dz, 0.0, 1e30, node_lo, node_hi, left, right_c, start, count,
                    items, hits, stack)
     T = 1.0
@@ -97,17 +100,16 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                      depth_sort,
                      bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance, bb_dscale,
                      bb_lo, bb_hi, bb_left, bb_rightc, bb_start, bb_count, bb_items,
-                     sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex, sc_instance,
-                     sc_lo, sc_hi, sc_left, sc_rightc, sc_start, sc_count, sc_items,
-                     kc_centre, kc_right, kc_up, kc_normal, kc_rect, kc_tex, kc_instance,
-                     kc_lo, kc_hi, kc_left, kc_rightc, kc_start, kc_count, kc_items,
+                     sm_frame, sm_a0, sm_b0, sm_texel, sm_na, sm_nb, sm_off, sm_h, sm_t, sm_inst,
+                     km_frame, km_a0, km_b0, km_texel, km_na, km_nb, km_off, km_h, km_t, km_inst,
                      tex, tex_off, tex_w, tex_h, tex_ch,
                      tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                      rgb, alpha, depth):
     """Render billboards over meshes and sky into rgb (H, W, 3), alpha, depth.
 
-    sc_*: shadow cards (facing the sun) for sun rays; kc_*: sky cards (facing
-    up) for the sky seen straight up from a surface.
+    sm_*: the deep shadow map of the shadow cards (facing the sun) for sun
+    rays; km_*: that of the sky cards (facing up) for the sky seen straight up
+    from a surface (shadowmap.py).
 
     depth_sort=True composites every texel at its own depth (depth-aware);
     False sorts whole billboards by the distance of their quads (the plain
@@ -119,7 +121,6 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
         # square tiles: neighbouring rays read the same texels while they are in cache
         ty0, tx0 = (tile // ntx) * TILE, (tile % ntx) * TILE
         hits = np.empty(MAX_LAYERS, np.int32)
-        shits = np.empty(MAX_LAYERS, np.int32)
         linst = np.empty(MAX_LAYERS, np.int64)
         stack = np.empty(STACK, np.int32)
         lt = np.empty(MAX_LAYERS)
@@ -176,10 +177,8 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                     break
                 px, py, pz = ox + lt[L] * dx, oy + lt[L] * dy, oz + lt[L] * dz
                 # other trees' shadows on this texel; its own is baked in
-                ts = card_transmittance(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], linst[L],
-                                        sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex, sc_instance,
-                                        tex, tex_off, tex_w, tex_h, tex_ch, sc_lo, sc_hi, sc_left, sc_rightc,
-                                        sc_start, sc_count, sc_items, shits, stack)
+                ts = lookup(px, py, pz, linst[L], sm_frame, sm_a0, sm_b0, sm_texel, sm_na, sm_nb, sm_off, sm_h,
+                            sm_t, sm_inst)
                 w = T * ts
                 cr += w * lc[L, 0]
                 cg += w * lc[L, 1]
@@ -188,7 +187,12 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 zw += T * lc[L, 3]
                 T *= 1.0 - lc[L, 3]
             a_out = 1.0 - T
-            if tri >= 0:
+            if tri >= 0 and T < 1e-5:
+                # the texels in front hide the surface: no shadow rays for it
+                za += T * t_surf * cos_f
+                zw += T
+                a_out = 1.0
+            elif tri >= 0:
                 nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
                 px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
                 ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
@@ -196,18 +200,13 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 if ndl > 0.0:
                     th, hit = intersect_meshes(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], 1e-4, 1e30, tris)
                     if hit < 0:
-                        t_sun = card_transmittance(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], -1,
-                                                   sc_centre, sc_right, sc_up, sc_normal, sc_rect, sc_tex,
-                                                   sc_instance, tex, tex_off, tex_w, tex_h, tex_ch, sc_lo,
-                                                   sc_hi, sc_left, sc_rightc, sc_start, sc_count, sc_items,
-                                                   shits, stack)
+                        t_sun = lookup(px, py, pz, -1, sm_frame, sm_a0, sm_b0, sm_texel, sm_na, sm_nb, sm_off,
+                                       sm_h, sm_t, sm_inst)
                 th, hit = intersect_meshes(px, py, pz, 0.0, 0.0, 1.0, 1e-4, 1e30, tris)
                 v_sky = 0.0
                 if hit < 0:   # the sky straight up, through the trees' sky cards
-                    v_sky = card_transmittance(px, py, pz, 0.0, 0.0, 1.0, -1, kc_centre, kc_right, kc_up,
-                                               kc_normal, kc_rect, kc_tex, kc_instance, tex, tex_off, tex_w,
-                                               tex_h, tex_ch, kc_lo, kc_hi, kc_left, kc_rightc, kc_start,
-                                               kc_count, kc_items, shits, stack)
+                    v_sky = lookup(px, py, pz, -1, km_frame, km_a0, km_b0, km_texel, km_na, km_nb, km_off, km_h,
+                                   km_t, km_inst)
                 alb = mesh_color[tri_mesh[tri]]
                 cr += T * alb[0] * (sun_rad[0] * max(ndl, 0.0) * t_sun + sky_rad[0] * v_sky)
                 cg += T * alb[1] * (sun_rad[1] * max(ndl, 0.0) * t_sun + sky_rad[1] * v_sky)

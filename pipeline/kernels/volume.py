@@ -464,7 +464,12 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                     break
                         za, zw = zhalf, 1.0
                         tri = -1
-                    if tri >= 0:
+                    if tri >= 0 and T < min_transmittance:
+                        # the trees in front hide the surface: no shadow rays for it
+                        za += T * t_surf * cos_f
+                        zw += T
+                        acc_a += 1.0
+                    elif tri >= 0:
                         nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
                         samples += shade_surface(
                             ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz,

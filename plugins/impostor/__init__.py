@@ -7,7 +7,9 @@ and all of them are composited front to back, so interpenetrating trees need
 no joint bake. Shadow rays to the sun cross the shadow cards (each attenuates
 by its opacity) and meshes, for the ground and for billboard texels (a tree's
 own card is skipped: its self-shadow is baked). Surfaces see the sky straight
-up through the trees' sky cards (horizontal, the tree's opacity from above). Same camera, sun, ground and colour pipeline as the volume
+up through the trees' sky cards (horizontal, the tree's opacity from above).
+The cards face fixed lights, so both are looked up in deep shadow maps made
+once per frame (kernels/shadowmap.py) instead of walking the cards per ray. Same camera, sun, ground and colour pipeline as the volume
 delegate, so the two images compare pixel for pixel.
 
 ==========  =======  ============================================================
@@ -24,13 +26,16 @@ Example::
 """
 from __future__ import annotations
 
+import hashlib
+import math
+import os
 import time
 
 import numpy as np
 
 from sylva import imageio
 from sylva.errors import InputError
-from sylva.kernels import bvh
+from sylva.kernels import bvh, shadowmap
 from sylva.kernels.impostor import render_impostors
 
 
@@ -49,6 +54,44 @@ def _pack_quads(quads, tex_index):
               np.array([tex_index[q.texture] for q in quads], np.int64),
               np.array([q.instance for q in quads], np.int64))
     return arrays, np.array([q.depth_scale for q in quads], np.float64), tree
+
+
+MAP_TEXELS = 8 * 2 ** 20    # a deep shadow map's grid is at most this many texels
+
+
+def _map_texel(cards, tex_w) -> float:
+    """Light-space texel of a deep shadow map: the finest card texel (card width
+    over its texels across), so the map resolves what the card textures hold;
+    coarser when the cards' footprint would need more than MAP_TEXELS."""
+    centre, right, up, _, rect, tex_id, _ = cards
+    if not len(centre):
+        return 1.0
+    widths = 2 * np.linalg.norm(right, axis=1)
+    texels = np.maximum((rect[:, 2] - rect[:, 0]) * tex_w[tex_id], 1.0)
+    texel = 0.5 * float(np.min(widths / texels))
+    corners = np.concatenate([centre + sa * right + sb * up for sa in (-1, 1) for sb in (-1, 1)])
+    extent = float(np.ptp(corners, axis=0).max())       # bounds the footprint in any light space
+    return max(texel, extent / math.sqrt(MAP_TEXELS))
+
+
+_MAPS: dict = {}     # the last frames' deep shadow maps: the cards face a fixed sun, so frames share them
+
+
+def _shadow_map(direction, cards, card_textures, tex_args):
+    """The cards' deep shadow map, cached by everything it depends on (cards,
+    their texture files as written, the direction)."""
+    h = hashlib.sha256(np.asarray(direction, np.float64).tobytes())
+    for a in cards[:5] + cards[6:]:
+        h.update(np.ascontiguousarray(a).tobytes())
+    for p in card_textures:
+        st = os.stat(p)
+        h.update(f"{os.path.abspath(p)}:{st.st_mtime_ns}:{st.st_size};".encode())
+    key = h.hexdigest()
+    if key not in _MAPS:
+        if len(_MAPS) >= 4:
+            _MAPS.pop(next(iter(_MAPS)))
+        _MAPS[key] = shadowmap.build(direction, *cards, *tex_args, _map_texel(cards, tex_args[2]))
+    return _MAPS[key]
 
 
 def render(scene, settings: dict | None = None, progress=None) -> dict:
@@ -74,8 +117,11 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     sun = np.asarray(scene.sun.direction, np.float64)
     sky_cards = [q for q in scene.shadow_cards if q.normal @ up > q.normal @ sun + 1e-9]
     sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
-    sc, _, sc_tree = _pack_quads(sun_cards, tex_index)
-    kc, _, kc_tree = _pack_quads(sky_cards, tex_index)
+    sc, _, _ = _pack_quads(sun_cards, tex_index)
+    kc, _, _ = _pack_quads(sky_cards, tex_index)
+    tex_args = (tex, tex_off, tex_w, tex_h, tex_ch)
+    sun_map = _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args)
+    sky_map = _shadow_map(up, kc, [paths[k] for k in kc[5]], tex_args)
     from sylva.plugins.volume import _meshes
 
     tris, tri_mesh, mesh_color = _meshes(scene)
@@ -89,8 +135,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     render_impostors(cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
                      cam.h_offset, cam.v_offset, cam.near, cam.far, W, H, bool(s["depth_sort"]),
                      *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
-                     *sc, *sc_tree[:2], *sc_tree[2:], *kc, *kc_tree[:2], *kc_tree[2:],
-                     tex, tex_off, tex_w, tex_h, tex_ch, tris, tri_mesh, mesh_color,
+                     *sun_map, *sky_map, *tex_args, tris, tri_mesh, mesh_color,
                      np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
                      np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64), rgb, alpha, depth)
     if progress is not None:

@@ -1,0 +1,177 @@
+"""Deep shadow maps of shadow cards (numba, no pxr).
+
+The shadow cards face a fixed light (the sun, or the zenith for sky cards), so
+the transmittance towards that light is a function of the point alone. A deep
+shadow map stores it in light space: a grid over the cards' footprint seen
+from the light, each texel listing the cards that cover its centre as
+(height along the light direction, transmittance 1 - opacity, instance). A
+point's transmittance is the product over the entries above it (nearer the
+light), bilinear between the four texels around it; an instance can be left
+out (a billboard texel is not shadowed by its own tree's card: that shadow is
+baked). One lookup replaces a BVH walk over the cards with a texture fetch per
+card met, and the grid is made once per frame in well under the time of the
+rays it serves.
+
+Layout: texel (i, j) of an (na, nb) grid owns entries off[i * nb + j] ..
+off[i * nb + j + 1] of ent_h, ent_t, ent_inst. Light space: a = p . e1,
+b = p . e2, h = p . d (d towards the light).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from . import NJIT
+
+
+@numba.njit(inline="always", **NJIT)
+def _card_sample(tex, off, w, h, ch, rect, s, u, c):
+    """Bilinear channel c of a card's texture at card coordinates (s, u) in [-1, 1]
+    (u up), clamped inside the tile rect (the same footprint the cards use)."""
+    x = (rect[0] + 0.5 * (s + 1.0) * (rect[2] - rect[0])) * w - 0.5
+    y = (rect[1] + 0.5 * (1.0 - u) * (rect[3] - rect[1])) * h - 0.5
+    x = min(max(x, rect[0] * w), rect[2] * w - 1.0)
+    y = min(max(y, rect[1] * h), rect[3] * h - 1.0)
+    i = min(int(x), w - 2) if w > 1 else 0
+    j = min(int(y), h - 2) if h > 1 else 0
+    sx = ch if w > 1 else 0
+    sy = w * ch if h > 1 else 0
+    fx, fy = x - i, y - j
+    b = off + (j * w + i) * ch + c
+    return ((tex[b] * (1 - fx) + tex[b + sx] * fx) * (1 - fy)
+            + (tex[b + sy] * (1 - fx) + tex[b + sy + sx] * fx) * fy)
+
+
+@numba.njit(**NJIT)
+def _rasterise(fill, frame, a0, b0, texel, na, nb, centre, right, up, normal, rect, tex_id, instance,
+               tex, tex_off, tex_w, tex_h, tex_ch, counts, off, ent_h, ent_t, ent_inst):
+    """Pass 1 (fill False): count the entries per texel. Pass 2: write them."""
+    e1 = frame[0]
+    e2 = frame[1]
+    d = frame[2]
+    for q in range(centre.shape[0]):
+        dn = d[0] * normal[q, 0] + d[1] * normal[q, 1] + d[2] * normal[q, 2]
+        rr = right[q, 0] ** 2 + right[q, 1] ** 2 + right[q, 2] ** 2
+        uu = up[q, 0] ** 2 + up[q, 1] ** 2 + up[q, 2] ** 2
+        if abs(dn) < 1e-9 or rr <= 0.0 or uu <= 0.0:
+            continue        # a card edge-on to the light shadows nothing
+        # the card's footprint in light space
+        lo_a, hi_a, lo_b, hi_b = 1e300, -1e300, 1e300, -1e300
+        for sa in (-1.0, 1.0):
+            for sb in (-1.0, 1.0):
+                px = centre[q, 0] + sa * right[q, 0] + sb * up[q, 0]
+                py = centre[q, 1] + sa * right[q, 1] + sb * up[q, 1]
+                pz = centre[q, 2] + sa * right[q, 2] + sb * up[q, 2]
+                a = px * e1[0] + py * e1[1] + pz * e1[2]
+                b = px * e2[0] + py * e2[1] + pz * e2[2]
+                lo_a, hi_a = min(lo_a, a), max(hi_a, a)
+                lo_b, hi_b = min(lo_b, b), max(hi_b, b)
+        i0 = max(0, int(math.floor((lo_a - a0) / texel - 0.5)))
+        i1 = min(na - 1, int(math.ceil((hi_a - a0) / texel - 0.5)))
+        j0 = max(0, int(math.floor((lo_b - b0) / texel - 0.5)))
+        j1 = min(nb - 1, int(math.ceil((hi_b - b0) / texel - 0.5)))
+        k = tex_id[q]
+        chan = 3 if tex_ch[k] == 5 else 0
+        cn = centre[q, 0] * normal[q, 0] + centre[q, 1] * normal[q, 1] + centre[q, 2] * normal[q, 2]
+        for i in range(i0, i1 + 1):
+            a = a0 + (i + 0.5) * texel
+            for j in range(j0, j1 + 1):
+                b = b0 + (j + 0.5) * texel
+                # the light-space line through the texel centre meets the card plane at height h
+                bx, by, bz = a * e1[0] + b * e2[0], a * e1[1] + b * e2[1], a * e1[2] + b * e2[2]
+                hgt = (cn - (bx * normal[q, 0] + by * normal[q, 1] + bz * normal[q, 2])) / dn
+                px, py, pz = bx + hgt * d[0] - centre[q, 0], by + hgt * d[1] - centre[q, 1], bz + hgt * d[2] - centre[q, 2]
+                s = (px * right[q, 0] + py * right[q, 1] + pz * right[q, 2]) / rr
+                u = (px * up[q, 0] + py * up[q, 1] + pz * up[q, 2]) / uu
+                if s < -1.0 or s > 1.0 or u < -1.0 or u > 1.0:
+                    continue
+                op = _card_sample(tex, tex_off[k], tex_w[k], tex_h[k], tex_ch[k], rect[q], s, u, chan)
+                op = min(max(op, 0.0), 1.0)
+                if op <= 0.0:
+                    continue
+                t = i * nb + j
+                if fill:
+                    e = off[t] + counts[t]
+                    ent_h[e] = hgt
+                    ent_t[e] = 1.0 - op
+                    ent_inst[e] = instance[q]
+                counts[t] += 1
+
+
+def build(direction, centre, right, up, normal, rect, tex_id, instance, tex, tex_off, tex_w, tex_h, tex_ch,
+          texel: float):
+    """The deep shadow map of the cards towards `direction` at `texel` world units.
+
+    Returns a tuple for lookup(): (frame 3x3 rows e1 e2 d, a0, b0, texel, na, nb,
+    off, ent_h, ent_t, ent_inst). With no cards, a 1x1 map with no entries."""
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(helper, d)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    frame = np.ascontiguousarray(np.stack([e1, e2, d]))
+    n = len(centre)
+    if n:
+        corners = np.concatenate([centre + sa * right + sb * up for sa in (-1, 1) for sb in (-1, 1)])
+        a, b = corners @ e1, corners @ e2
+        a0, b0 = float(a.min()) - texel, float(b.min()) - texel
+        na = int(math.ceil((a.max() - a0) / texel)) + 2
+        nb = int(math.ceil((b.max() - b0) / texel)) + 2
+    else:
+        a0 = b0 = 0.0
+        na = nb = 1
+    counts = np.zeros(na * nb, np.int32)
+    empty_f, empty_i = np.zeros(1), np.zeros(1, np.int64)
+    args = (frame, a0, b0, float(texel), na, nb, centre, right, up, normal, rect, tex_id, instance,
+            tex, tex_off, tex_w, tex_h, tex_ch)
+    _rasterise(False, *args, counts, empty_i, empty_f, empty_f, empty_i)
+    off = np.zeros(na * nb + 1, np.int64)
+    np.cumsum(counts, out=off[1:])
+    total = int(off[-1])
+    ent_h = np.zeros(max(total, 1))
+    ent_t = np.ones(max(total, 1), np.float32)
+    ent_inst = np.full(max(total, 1), -1, np.int64)
+    counts[:] = 0
+    _rasterise(True, *args, counts, off, ent_h, ent_t, ent_inst)
+    return frame, a0, b0, float(texel), na, nb, off, ent_h, ent_t, ent_inst
+
+
+@numba.njit(inline="always", **NJIT)
+def _texel_transmittance(t, h, skip, off, ent_h, ent_t, ent_inst):
+    T = 1.0
+    for e in range(off[t], off[t + 1]):
+        if ent_h[e] > h and ent_inst[e] != skip:
+            T *= ent_t[e]
+    return T
+
+
+@numba.njit(**NJIT)
+def lookup(px, py, pz, skip, frame, a0, b0, texel, na, nb, off, ent_h, ent_t, ent_inst):
+    """Transmittance towards the map's light from point p, leaving out the
+    cards of instance `skip` (-1: none): bilinear between the four texels
+    around p, each the product of its entries above p."""
+    a = px * frame[0, 0] + py * frame[0, 1] + pz * frame[0, 2]
+    b = px * frame[1, 0] + py * frame[1, 1] + pz * frame[1, 2]
+    h = px * frame[2, 0] + py * frame[2, 1] + pz * frame[2, 2]
+    x = (a - a0) / texel - 0.5
+    y = (b - b0) / texel - 0.5
+    i = int(math.floor(x))
+    j = int(math.floor(y))
+    fx, fy = x - i, y - j
+    T = 0.0
+    for di in range(2):
+        ii = i + di
+        wi = fx if di else 1.0 - fx
+        for dj in range(2):
+            jj = j + dj
+            w = wi * (fy if dj else 1.0 - fy)
+            if w <= 0.0:
+                continue
+            if ii < 0 or jj < 0 or ii >= na or jj >= nb:
+                T += w          # outside every card's footprint: unshadowed
+            else:
+                T += w * _texel_transmittance(ii * nb + jj, h, skip, off, ent_h, ent_t, ent_inst)
+    return T
