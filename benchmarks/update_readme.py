@@ -47,10 +47,11 @@ def figures() -> str:
 | view textures per frame | {e["mean_atlas_bytes"] / 1e6:.2f} MB (half-float EXR) |
 | share rate (1 - textures / billboards) | {e["mean_share_rate"]:.2f} |
 | seconds per million texels synthesised | {e["mean_seconds_per_megatexel"]:.2f} |
+| consecutive frames 41-47: reusing earlier frames' textures / not | {e["consecutive"]["seconds_reuse"]:.2f} s / {e["consecutive"]["seconds_no_reuse"]:.2f} s a frame ({e["consecutive"]["reuse_rate"]:.0%} of textures reused) |
 
 | `benchmarks/reference.py` | value |
 |---|---|
-| trilinear density samples per second (camera + light, 2 threads) | {r["samples_per_second"] / 1e6:.1f} M (target 180 M) |
+| trilinear density samples per second (camera + light, 2 threads) | {r["samples_per_second"] / 1e6:.1f} M (target 180 M): camera rays {r["camera_samples_per_second"] / 1e6:.1f} M, shadow rays {r["light_samples_per_second"] / 1e6:.1f} M |
 | the machine's random 4-byte fetches per second, same run | {r["random_fetch_per_second"] / 1e6:.1f} M (ratio {r["memory_floor_ratio"]:.2f}) |
 | 64^3 tree, 512x512, light included | {r["tree_frame_seconds"]:.2f} s |
 | sample forest frame 1, 1280x720 (light {r["forest_light_seconds"]:.1f} s + camera rays {r["forest_render_seconds"]:.1f} s) | {r["forest_frame_seconds"]:.2f} s |
