@@ -49,7 +49,7 @@ def blend_weights(da: float, de: float, az: float, el: float) -> np.ndarray:
     return np.array([(az - da) * (el - de), (az - da) * de, da * (el - de), da * de]) / n
 
 
-VIEW_CACHE_BYTES = 64 * 2 ** 20   # per tree asset
+VIEW_CACHE_BYTES = 16 * 2 ** 20   # per tree asset: about two frames of its view textures
 
 
 @dataclass
