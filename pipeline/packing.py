@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kernels import bvh
-from .kernels.volume import BLOCK, light_grids
+from .kernels.grid import BLOCK
+from .kernels.volume import light_grids
 from .records import Scene
 
 

@@ -20,24 +20,6 @@ BLOCK = 1 << BLOCK_SHIFT     # occupancy block edge, in cells
 
 
 @numba.njit(inline="always", **NJIT)
-def trilinear(flat, off, nx, ny, nz, x, y, z):
-    """Trilinear value at grid coordinates (x, y, z); 0 outside the grid."""
-    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
-        return 0.0
-    i = min(int(x), nx - 2)
-    j = min(int(y), ny - 2)
-    k = min(int(z), nz - 2)
-    fx, fy, fz = x - i, y - j, z - k
-    b = off + (i * ny + j) * nz + k
-    sy, sx = nz, ny * nz
-    c00 = flat[b] * (1 - fz) + flat[b + 1] * fz
-    c01 = flat[b + sy] * (1 - fz) + flat[b + sy + 1] * fz
-    c10 = flat[b + sx] * (1 - fz) + flat[b + sx + 1] * fz
-    c11 = flat[b + sx + sy] * (1 - fz) + flat[b + sx + sy + 1] * fz
-    return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
-
-
-@numba.njit(inline="always", **NJIT)
 def cell_inside(nx, ny, nz, x, y, z):
     """Cell (i, j, k) and fractions of a point known to lie in the grid's box
     (a midpoint of a ray segment clipped to it): no bounds test, clamped."""
@@ -45,17 +27,6 @@ def cell_inside(nx, ny, nz, x, y, z):
     j = min(int(y), ny - 2)
     k = min(int(z), nz - 2)
     return i, j, k, x - i, y - j, z - k
-
-
-@numba.njit(inline="always", **NJIT)
-def corner(nx, ny, nz, x, y, z):
-    """(flat index of the lower corner point, fx, fy, fz), or index -1 outside the grid."""
-    if x < 0.0 or y < 0.0 or z < 0.0 or x > nx - 1 or y > ny - 1 or z > nz - 1:
-        return -1, 0.0, 0.0, 0.0
-    i = min(int(x), nx - 2)
-    j = min(int(y), ny - 2)
-    k = min(int(z), nz - 2)
-    return (i * ny + j) * nz + k, x - i, y - j, z - k
 
 
 @numba.njit(inline="always", **NJIT)
@@ -108,32 +79,6 @@ def gather2(flat, base, sy, sx, fx, fy, fz):
 
 
 @numba.njit(inline="always", **NJIT)
-def block_empty(occ, occ_off, bx, by, bz, x, y, z):
-    """True when the occupancy block holding grid point (x, y, z) has no density."""
-    i = min(int(x) // BLOCK, bx - 1)
-    j = min(int(y) // BLOCK, by - 1)
-    k = min(int(z) // BLOCK, bz - 1)
-    if i < 0 or j < 0 or k < 0:
-        return True
-    return occ[occ_off + (i * by + j) * bz + k] <= 0.0
-
-
-@numba.njit(inline="always", **NJIT)
-def block_exit(x, y, z, gx, gy, gz):
-    """Ray parameter (in units of the step of g) at which (x,y,z) + s g leaves its block."""
-    s = 1e30
-    p = (x, y, z)
-    g = (gx, gy, gz)
-    for a in range(3):
-        lo = (int(p[a]) // BLOCK) * BLOCK
-        if g[a] > 1e-12:
-            s = min(s, (lo + BLOCK - p[a]) / g[a])
-        elif g[a] < -1e-12:
-            s = min(s, (lo - p[a]) / g[a])
-    return max(s, 0.0)
-
-
-@numba.njit(inline="always", **NJIT)
 def cell_empty(occ, occ_off, by, bz, i, j, k):
     """True when the occupancy block of cell (i, j, k) has no density (every
     trilinear sample in the cell is then exactly 0)."""
@@ -141,9 +86,10 @@ def cell_empty(occ, occ_off, by, bz, i, j, k):
 
 
 @numba.njit(inline="always", **NJIT)
-def block_exit_inv(x, y, z, gx, gy, gz, igx, igy, igz):
-    """block_exit() for a point in the grid (x, y, z >= 0) given the reciprocals
-    of the direction's components."""
+def block_exit(x, y, z, gx, gy, gz, igx, igy, igz):
+    """Ray parameter (in units of the step of g) at which the point (x, y, z) of
+    the grid (x, y, z >= 0) leaves its occupancy block along g; igx, igy, igz
+    are the reciprocals of g's components."""
     s = 1e30
     p = (x, y, z)
     g = (gx, gy, gz)

@@ -19,6 +19,7 @@ from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
 from .camera import camera_ray, facing_normal, intersect_meshes
 from .shadowmap import lookup
+from .texture import lerp2, sample, texel
 
 MAX_LAYERS = 64
 TILE = 16            # camera rays are traced in TILE x TILE pixel tiles
@@ -44,32 +45,6 @@ def quad_hit(ox, oy, oz, dx, dy, dz, q, centre, right, up, normal):
     if s < -1.0 or s > 1.0 or u < -1.0 or u > 1.0:
         return -1.0, 0.0, 0.0
     return t, s, u
-
-
-@numba.njit(inline="always", **NJIT)
-def texel(w, h, ch, off, rect, s, u):
-    """Bilinear footprint at quad coordinates (s, u), clamped inside the tile rect:
-    (index of the top-left texel's first value, x stride, y stride, fx, fy)."""
-    x = (rect[0] + 0.5 * (s + 1.0) * (rect[2] - rect[0])) * w - 0.5
-    y = (rect[1] + 0.5 * (1.0 - u) * (rect[3] - rect[1])) * h - 0.5
-    x = min(max(x, rect[0] * w), rect[2] * w - 1.0)
-    y = min(max(y, rect[1] * h), rect[3] * h - 1.0)
-    i = min(int(x), w - 2) if w > 1 else 0
-    j = min(int(y), h - 2) if h > 1 else 0
-    return off + (j * w + i) * ch, ch if w > 1 else 0, w * ch if h > 1 else 0, x - i, y - j
-
-
-@numba.njit(inline="always", **NJIT)
-def lerp2(tex, b, sx, sy, fx, fy):
-    return ((tex[b] * (1 - fx) + tex[b + sx] * fx) * (1 - fy)
-            + (tex[b + sy] * (1 - fx) + tex[b + sy + sx] * fx) * fy)
-
-
-@numba.njit(inline="always", **NJIT)
-def sample(tex, off, w, h, ch, rect, s, u, c):
-    """Bilinear channel c at quad coordinates (s, u), clamped inside the tile rect."""
-    b, sx, sy, fx, fy = texel(w, h, ch, off, rect, s, u)
-    return lerp2(tex, b + c, sx, sy, fx, fy)
 
 
 @numba.njit(**NJIT)

@@ -24,24 +24,7 @@ import numba
 import numpy as np
 
 from . import NJIT
-
-
-@numba.njit(inline="always", **NJIT)
-def _card_sample(tex, off, w, h, ch, rect, s, u, c):
-    """Bilinear channel c of a card's texture at card coordinates (s, u) in [-1, 1]
-    (u up), clamped inside the tile rect (the same footprint the cards use)."""
-    x = (rect[0] + 0.5 * (s + 1.0) * (rect[2] - rect[0])) * w - 0.5
-    y = (rect[1] + 0.5 * (1.0 - u) * (rect[3] - rect[1])) * h - 0.5
-    x = min(max(x, rect[0] * w), rect[2] * w - 1.0)
-    y = min(max(y, rect[1] * h), rect[3] * h - 1.0)
-    i = min(int(x), w - 2) if w > 1 else 0
-    j = min(int(y), h - 2) if h > 1 else 0
-    sx = ch if w > 1 else 0
-    sy = w * ch if h > 1 else 0
-    fx, fy = x - i, y - j
-    b = off + (j * w + i) * ch + c
-    return ((tex[b] * (1 - fx) + tex[b + sx] * fx) * (1 - fy)
-            + (tex[b + sy] * (1 - fx) + tex[b + sy + sx] * fx) * fy)
+from .texture import sample
 
 
 @numba.njit(**NJIT)
@@ -87,7 +70,7 @@ def _rasterise(fill, frame, a0, b0, texel, na, nb, centre, right, up, normal, re
                 u = (px * up[q, 0] + py * up[q, 1] + pz * up[q, 2]) / uu
                 if s < -1.0 or s > 1.0 or u < -1.0 or u > 1.0:
                     continue
-                op = _card_sample(tex, tex_off[k], tex_w[k], tex_h[k], tex_ch[k], rect[q], s, u, chan)
+                op = sample(tex, tex_off[k], tex_w[k], tex_h[k], tex_ch[k], rect[q], s, u, chan)
                 op = min(max(op, 0.0), 1.0)
                 if op <= 0.0:
                     continue

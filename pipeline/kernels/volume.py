@@ -30,30 +30,13 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates, ray_box, ray_box_rcp
 from .camera import camera_ray, facing_normal, intersect_meshes  # noqa: F401  (re-exported)
-from .grid import (BLOCK, block_empty, block_exit, block_exit_inv, cell_empty, cell_inside, corner, gather,  # noqa: F401
-                   gather2, gather4, grid_ray, trilinear)
+from .grid import block_exit, cell_empty, cell_inside, gather, gather2, gather4, grid_ray
 
 MAX_HITS = 64
 TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
 MAX_STEPS = 16384
 HG = 11                # per hit: grid origin, direction, gamma |d|, phase, 1 / direction
 TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
-
-
-@numba.njit(**NJIT)
-def optical_depth(ox, oy, oz, dx, dy, dz, tmax, dt, skip,
-                  density, proto_off, proto_dims, origin, inv_spacing, gamma,
-                  occ, occ_off, occ_dims, inst_proto, w2l,
-                  node_lo, node_hi, left, right, start, count, items, hits, stack):
-    """Optical depth along o + t d, t in [0, tmax], through every tree instance.
-
-    Each instance's interval is cut into equal segments of at most dt (world
-    units) and sampled at their midpoints. Returns (tau, samples taken).
-    """
-    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, tmax, node_lo, node_hi, left, right, start,
-                   count, items, hits, stack)
-    return depth_through(hits, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
-                         origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l)
 
 
 @numba.njit(inline="always", **NJIT)
@@ -103,33 +86,6 @@ def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t
         y += sy
         z += sz
     return g * acc, samples
-
-
-@numba.njit(**NJIT)
-def depth_through(instances, n, ox, oy, oz, dx, dy, dz, tmax, dt, skip, density, proto_off, proto_dims,
-                  origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l):
-    """Optical depth along o + t d, t in [0, tmax], through the first n of the
-    given instances; with skip it stops once past TAU_OPAQUE (the
-    transmittance is then below 1e-6). Returns (tau, samples)."""
-    tau = 0.0
-    samples = 0
-    for h in range(n):
-        inst = instances[h]
-        p = inst_proto[inst]
-        nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-        gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz)
-        # the grid's box in grid coordinates is [0, n - 1]
-        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, 0.0, 0.0, 0.0, nx - 1.0, ny - 1.0, nz - 1.0,
-                         0.0, tmax)
-        if t0 >= t1:
-            continue
-        d_tau, ns = march_density(density, proto_off[p], nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt,
-                                  skip, occ, occ_off[p], occ_dims[p, 1], occ_dims[p, 2], gamma[p] * dlen, tau)
-        tau += d_tau
-        samples += ns
-        if skip and tau > TAU_OPAQUE:
-            break
-    return tau, samples
 
 
 @numba.njit(**NJIT)
@@ -413,7 +369,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             # tm lies in the instance's clipped interval: inside the grid
                             i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
                             if skip and cell_empty(occ, occ_off[p], occ_dims[p, 1], occ_dims[p, 2], i, j, kk):
-                                next_t = min(next_t, tm + block_exit_inv(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5],
+                                next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5],
                                                                          hg[h, 8], hg[h, 9], hg[h, 10]))
                                 continue
                             all_empty = False
