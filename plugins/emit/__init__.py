@@ -234,11 +234,17 @@ def run(context: EmitContext, task: float) -> FrameResult:
         atlas[y:y + s, x:x + s, 4] /= context.bakes[textures[key][0]].window / 2
     Path(context.emit_dir).mkdir(parents=True, exist_ok=True)
     half = atlas.astype(np.float16)                          # what the half-float file holds
-    imageio.write_exr_pixels(atlas_path, half, "RGBAZ", {"frame": frame, "textures": len(made)}, half=True)
-    imageio.remember_texture(atlas_path, half)
     from . import layer as frame_layer
 
-    frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest)
+    # OpenImageIO compresses and writes the atlas without the GIL while the
+    # frame layer is authored; the layer is saved only once the atlas is on disk
+    # (it records the atlas's hash), so a failed write leaves neither
+    with ThreadPoolExecutor(max_workers=1) as io:
+        written = io.submit(imageio.write_exr_pixels, atlas_path, half, "RGBAZ",
+                            {"frame": frame, "textures": len(made)}, half=True)
+        frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest,
+                          atlas_written=written.result)
+    imageio.remember_texture(atlas_path, half)
     return FrameResult(frame, layer_path, atlas_path, True, visible=sum(e is not None for e in entries),
                        textures=len(made), reused=stats["reused"], culled=stats["culled"], inside=stats["inside"],
                        clamped=stats["clamped"], texels=int(sum(v.shape[0] ** 2 for v in made.values())),

@@ -97,7 +97,10 @@ def _st(rect):
     return [(u0, 1 - v1), (u1, 1 - v1), (u1, 1 - v0), (u0, 1 - v0)]
 
 
-def write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest):
+def write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest,
+          atlas_written=lambda: None):
+    """Author the frame layer and save it to layer_path; atlas_written() is
+    called (and its errors raised) before the atlas's hash is taken."""
     from pxr import Gf, Sdf, Usd, UsdGeom
 
     from sylva.bakecache import export_layer, sha256_file
@@ -175,6 +178,7 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
                       }, guide=True)
     layer.startTimeCode = frame
     layer.endTimeCode = frame
+    atlas_written()
     layer.customLayerData = {"sylva:emitHash": digest, "sylva:atlasSha256": sha256_file(atlas_path),
                              "sylva:frame": frame}
     export_layer(layer, layer_path)
