@@ -129,7 +129,13 @@ def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
 
 
 def export_layer(layer, path: Path) -> Path:
-    """Write an Sdf layer to `path` under a temporary name beside it, then rename."""
+    """Write an Sdf layer to `path` under a temporary name beside it, then rename.
+
+    If this process has the file's layer open (a stage of an earlier frame
+    sublayers it), that layer is reloaded: Sdf keeps one layer per file, and
+    a stage opened next would otherwise get the stale copy."""
+    from pxr import Sdf
+
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
@@ -141,6 +147,9 @@ def export_layer(layer, path: Path) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    loaded = Sdf.Layer.Find(str(path))
+    if loaded is not None and loaded != layer:
+        loaded.Reload(force=True)
     return path
 
 

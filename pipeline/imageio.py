@@ -119,7 +119,7 @@ def write_png(path, rgb: np.ndarray) -> Path:
 # Textures handed from the stage that wrote them to the renderer in the same
 # process, keyed by file and modification time so a rewritten file is re-read.
 _TEXTURES: dict = {}
-_TEXTURE_BYTES = 768 * 2 ** 20   # keep at most this much; the oldest go first
+_TEXTURE_BYTES = 256 * 2 ** 20   # keep at most this much (a few frames' atlases); the oldest go first
 
 
 def _texture_key(path) -> tuple:

@@ -61,31 +61,36 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def prepare_impostors(args, frames, out_dir: Path, say=_say) -> tuple[object, dict]:
-    """Bake (over the stage's whole camera path) and emit (these frames) when stale.
-
-    Returns the stage with the bake overlay and the emitted clips in its session
-    layer, and the seconds each phase took."""
+def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
+    """Bake over the stage's whole camera path (so chunks of one shot share the
+    bake) when stale. Returns (bake folder, seconds)."""
     from . import bake as bake_mod
-    from . import emit as emit_mod
 
     bake_dir = Path(args.bake_dir) if getattr(args, "bake_dir", None) else out_dir / "bake"
-    emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
     stage = scene_index.open_stage(args.stage)
     path_frames = bake_mod.frames_of(stage, None)
     demand_spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
     t0 = time.perf_counter()
     bake_mod.bake(args.stage, demand_spec, bake_dir=bake_dir, camera=args.camera, resolution=args.res,
                   settings=args.settings, out=lambda m: say(f"bake: {m}"))
-    t1 = time.perf_counter()
+    return bake_dir, time.perf_counter() - t0
+
+
+def emit_impostors(args, frames, out_dir: Path, bake_dir: Path, bake_cache: dict, say=_say):
+    """Emit these frames when stale. Returns the stage with the bake overlay and
+    the clips in its session layer, and the seconds it took."""
+    from . import emit as emit_mod
+
+    emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
+    t0 = time.perf_counter()
     _, clips = emit_mod.emit(args.stage, ",".join(f"{f:g}" for f in frames), bake_dir=bake_dir,
                              emit_dir=emit_dir, camera=args.camera, resolution=args.res,
                              settings=args.settings, out=lambda m: say(f"emit: {m}"),
-                             lod_target=getattr(args, "lod_target", None))
-    t2 = time.perf_counter()
+                             lod_target=getattr(args, "lod_target", None), bake_cache=bake_cache)
+    t1 = time.perf_counter()
     stage = emit_mod.open_with_bake(args.stage, bake_dir)
     stage.GetSessionLayer().subLayerPaths.insert(0, str(clips))
-    return stage, {"bake_seconds": t1 - t0, "emit_seconds": t2 - t1}
+    return stage, t1 - t0
 
 
 def plan(args):
@@ -131,24 +136,30 @@ def run(args) -> int:
 
 
 def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
-    """Render the frames here; returns the files written."""
+    """Render the frames here; returns the files written.
+
+    With impostors: bake once, then emit and render frame by frame, so each
+    frame's view atlas goes from the emit to the renderer in memory (and the
+    first frame is on disk before the last is emitted)."""
     delegate = registry.load(method, "delegate")
-    phases = {}
+    bake_dir, bake_seconds, bake_cache = None, 0.0, {}
     if method == "impostor":
-        stage, phases = prepare_impostors(args, frames, out_dir)
+        bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written = []
     try:
         for n, frame in enumerate(frames):
+            timings = {}
+            if method == "impostor":
+                stage, timings["emit_seconds"] = emit_impostors(args, [frame], out_dir, bake_dir, bake_cache)
+                timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
             t0 = time.perf_counter()
             scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
                                            settings=args.settings)
-            t_scene = time.perf_counter() - t0
+            timings["scene_seconds"] = time.perf_counter() - t0
             aovs = delegate.render(scene, {}, lambda f, n=n: progress(n + f))
             stats = aovs.get("stats", {})
-            timings = {"scene_seconds": t_scene, **{k: v for k, v in stats.items() if k.endswith("seconds")}}
-            if phases:   # bake and emit ran once for all frames: their share per frame
-                timings.update({k: v / len(frames) for k, v in phases.items()})
+            timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
             meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
                     "camera": scene.camera.path, "settings": scene.settings_path,
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
