@@ -174,8 +174,7 @@ def caster_transforms(forest: Forest, to_sun: np.ndarray, items, off, count):
                 local = w[:, :3] @ dirs[c]
                 d_out[e, :3] = s[:, 0] * local
                 d_out[e, 3] = np.linalg.norm(local)
-                g = d_out[e, :3]
-                d_out[e, 4:] = np.where(np.abs(g) > 1e-300, 1.0 / np.where(g == 0, 1.0, g), 1e300)
+                d_out[e, 4:] = [bvh.reciprocal(g) for g in d_out[e, :3]]
     return m_out, d_out
 
 

@@ -8,6 +8,24 @@ import numba
 from . import NJIT
 
 
+TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
+
+
+@numba.njit(inline="always", **NJIT)
+def tile_count(rows, width):
+    """Number of TILE x TILE tiles covering rows x width pixels."""
+    return ((rows + TILE - 1) // TILE) * ((width + TILE - 1) // TILE)
+
+
+@numba.njit(inline="always", **NJIT)
+def tile_pixel(tile, pix, width):
+    """(row, column) of pixel pix (0 .. TILE^2 - 1, row by row) of a tile; square
+    tiles keep neighbouring rays on the same data while it is in cache. The
+    caller skips pixels past the image's last row or column."""
+    ntx = (width + TILE - 1) // TILE
+    return (tile // ntx) * TILE + pix // TILE, (tile % ntx) * TILE + pix % TILE
+
+
 @numba.njit(inline="always", **NJIT)
 def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
     """Ray (origin, unit direction) through image position (u, v) in [0, 1]^2,

@@ -17,12 +17,11 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
-from .camera import camera_ray, facing_normal, intersect_meshes
+from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
 from .shadowmap import lookup
 from .texture import lerp2, sample, texel
 
 MAX_LAYERS = 64
-TILE = 16            # camera rays are traced in TILE x TILE pixel tiles
 
 
 @numba.njit(inline="always", **NJIT)
@@ -91,10 +90,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
     back-to-front ordering, kept for comparison).
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    ntx = (width + TILE - 1) // TILE
-    for tile in prange(ntx * ((height + TILE - 1) // TILE)):
-        # square tiles: neighbouring rays read the same texels while they are in cache
-        ty0, tx0 = (tile // ntx) * TILE, (tile % ntx) * TILE
+    for tile in prange(tile_count(height, width)):
         hits = np.empty(MAX_LAYERS, np.int32)
         linst = np.empty(MAX_LAYERS, np.int64)
         stack = np.empty(STACK, np.int32)
@@ -103,7 +99,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
         lc = np.empty((MAX_LAYERS, 4))
         order = np.empty(MAX_LAYERS, np.int64)
         for pix in range(TILE * TILE):
-            row, col = ty0 + pix // TILE, tx0 + pix % TILE
+            row, col = tile_pixel(tile, pix, width)
             if row >= height or col >= width:
                 continue
             ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,

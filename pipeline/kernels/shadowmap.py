@@ -9,8 +9,8 @@ point's transmittance is the product over the entries above it (nearer the
 light), bilinear between the four texels around it; an instance can be left
 out (a billboard texel is not shadowed by its own tree's card: that shadow is
 baked). One lookup replaces a BVH walk over the cards with a texture fetch per
-card met, and the grid is made once per frame in well under the time of the
-rays it serves.
+card met; the cards and their light are the same in every frame, so the
+delegate builds the map once and reuses it.
 
 Layout: texel (i, j) of an (na, nb) grid owns entries off[i * nb + j] ..
 off[i * nb + j + 1] of ent_h, ent_t, ent_inst. Light space: a = p . e1,

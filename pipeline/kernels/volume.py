@@ -28,15 +28,14 @@ import numpy as np
 from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
-from .bvh import STACK, candidates, ray_box, ray_box_rcp
-from .camera import camera_ray, facing_normal, intersect_meshes  # noqa: F401  (re-exported)
+from .bvh import STACK, candidates, ray_box, ray_box_rcp, reciprocal
+from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
 from .grid import block_exit, cell_empty, cell_inside, gather, gather2, gather4, grid_ray
 
 MAX_HITS = 64
 TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
 MAX_STEPS = 16384
 HG = 11                # per hit: grid origin, direction, gamma |d|, phase, 1 / direction
-TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
 
 
 @numba.njit(inline="always", **NJIT)
@@ -228,12 +227,6 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
 
 
 @numba.njit(inline="always", **NJIT)
-def tile_count(rows, width):
-    """Number of TILE x TILE tiles covering rows x width pixels (tile_samples' length)."""
-    return ((rows + TILE - 1) // TILE) * ((width + TILE - 1) // TILE)
-
-
-@numba.njit(inline="always", **NJIT)
 def sort_hits(n, inst, t0, t1, g):
     """Insertion sort of the first n ray-tree hits by entry t0 (n is small)."""
     for a in range(1, n):
@@ -275,10 +268,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     rows = rgb.shape[0]
-    ntx = (width + TILE - 1) // TILE
     for tile in prange(tile_count(rows, width)):
-        # square tiles: neighbouring rays read the same voxels while they are in cache
-        ty0, tx0 = (tile // ntx) * TILE, (tile % ntx) * TILE
         hits = np.empty(MAX_HITS, np.int32)
         stack = np.empty(STACK, np.int32)
         hinst = np.empty(MAX_HITS, np.int32)
@@ -291,7 +281,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
         seg_tau = np.empty(MAX_STEPS)
         samples = 0
         for pix in range(TILE * TILE):
-            r, colx = ty0 + pix // TILE, tx0 + pix % TILE
+            r, colx = tile_pixel(tile, pix, width)
             if r >= rows or colx >= width:
                 continue
             row = row0 + r
@@ -325,9 +315,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         hg[nh, 3], hg[nh, 4], hg[nh, 5] = gdx, gdy, gdz
                         hg[nh, 6] = gamma[p] * dlen
                         hg[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
-                        hg[nh, 8] = 1.0 / gdx if abs(gdx) > 1e-12 else 0.0
-                        hg[nh, 9] = 1.0 / gdy if abs(gdy) > 1e-12 else 0.0
-                        hg[nh, 10] = 1.0 / gdz if abs(gdz) > 1e-12 else 0.0
+                        hg[nh, 8], hg[nh, 9], hg[nh, 10] = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
                         tstart = min(tstart, t0)
                         tstop = max(tstop, t1)
                         nh += 1

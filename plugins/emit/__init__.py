@@ -201,7 +201,10 @@ def run(context: EmitContext, task: float) -> FrameResult:
     made = {}
     # a texture depends only on its key (the bin centre's direction): the ones
     # earlier frames made are reused (consecutive frames see most trees alike)
-    todo = {key: v for key, v in textures.items() if (key, context.supersample) not in context.bakes[v[0]].views}
+    def cached(key):
+        return key, context.supersample
+
+    todo = {key: v for key, v in textures.items() if cached(key) not in context.bakes[v[0]].views}
     for asset, az, el, res in todo.values():   # mips first: the threads below only read
         for node, _ in viewtex.choose_views(context.bakes[asset], az, el)[0]:
             context.bakes[asset].mip(node, res)
@@ -209,10 +212,15 @@ def run(context: EmitContext, task: float) -> FrameResult:
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, context.supersample)
                 for key, (asset, az, el, res) in todo.items()}
-    frame_tex = {key: jobs[key].result()[::2] if key in todo else context.bakes[v[0]].views[(key, context.supersample)]
-                 for key, v in textures.items()}
-    for key, (asset, *_) in textures.items():      # most recently used last
-        context.bakes[asset].remember_view((key, context.supersample), frame_tex[key])
+    frame_tex = {}   # key -> (texture, clamped)
+    for key, (asset, *_) in textures.items():
+        bake = context.bakes[asset]
+        if key in todo:
+            tex, _, clamped = jobs[key].result()
+            frame_tex[key] = (tex, clamped)
+        else:
+            frame_tex[key] = bake.views[cached(key)]
+        bake.remember_view(cached(key), frame_tex[key])     # most recently used last
     stats["reused"] = len(textures) - len(todo)
     for key, (asset, az, el, _) in textures.items():
         tex, clamped = frame_tex[key]

@@ -11,7 +11,7 @@ import numpy as np
 
 from sylva import viewtex
 
-ROOT = "/World/SylvaEmit"
+from sylva.emit import ROOT   # the clip set's prim: frame layers and the stitch agree on it
 
 
 def _material(stage, path: str, texture: str, frame):

@@ -8,8 +8,9 @@ no joint bake. Shadow rays to the sun cross the shadow cards (each attenuates
 by its opacity) and meshes, for the ground and for billboard texels (a tree's
 own card is skipped: its self-shadow is baked). Surfaces see the sky straight
 up through the trees' sky cards (horizontal, the tree's opacity from above).
-The cards face fixed lights, so both are looked up in deep shadow maps made
-once per frame (kernels/shadowmap.py) instead of walking the cards per ray. Same camera, sun, ground and colour pipeline as the volume
+The cards face fixed lights, so both are looked up in deep shadow maps
+(kernels/shadowmap.py), built once per set of cards and reused by every frame,
+instead of walking the cards per ray. Same camera, sun, ground and colour pipeline as the volume
 delegate, so the two images compare pixel for pixel.
 
 ==========  =======  ============================================================
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 import time
 
 import numpy as np
@@ -39,17 +39,21 @@ from sylva.kernels import bvh, shadowmap
 from sylva.kernels.impostor import render_impostors
 
 
-def _pack_quads(quads, tex_index):
-    """Arrays of the quads and a BVH over their boxes (an empty set packs to empty arrays)."""
+def _pack_quads(quads, tex_index, with_tree=True):
+    """Arrays of the quads and (with_tree) a BVH over their boxes; an empty set
+    packs to empty arrays."""
     n = len(quads)
     if not n:
         empty = (np.zeros((0, 3)),) * 4 + (np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        return empty, np.zeros(0), bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
+        tree = bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30)) if with_tree else None
+        return empty, np.zeros(0), tree
     f = lambda attr: np.array([getattr(q, attr) for q in quads], np.float64).reshape(n, -1)  # noqa: E731
     centre, right, up = f("centre"), f("right"), f("up")
-    corners = [centre + sx * right + sy * up for sx in (-1, 1) for sy in (-1, 1)]
-    pad = 1e-4
-    tree = bvh.build(np.minimum.reduce(corners) - pad, np.maximum.reduce(corners) + pad)
+    tree = None
+    if with_tree:
+        corners = [centre + sx * right + sy * up for sx in (-1, 1) for sy in (-1, 1)]
+        pad = 1e-4
+        tree = bvh.build(np.minimum.reduce(corners) - pad, np.maximum.reduce(corners) + pad)
     arrays = (centre, right, up, f("normal"), f("uv_rect"),
               np.array([tex_index[q.texture] for q in quads], np.int64),
               np.array([q.instance for q in quads], np.int64))
@@ -60,9 +64,9 @@ MAP_TEXELS = 8 * 2 ** 20    # a deep shadow map's grid is at most this many texe
 
 
 def _map_texel(cards, tex_w) -> float:
-    """Light-space texel of a deep shadow map: the finest card texel (card width
-    over its texels across), so the map resolves what the card textures hold;
-    coarser when the cards' footprint would need more than MAP_TEXELS."""
+    """Light-space texel of a deep shadow map: half the finest card texel (card
+    width over its texels across), so the map resolves what the card textures
+    hold; coarser when the cards' footprint would need more than MAP_TEXELS."""
     centre, right, up, _, rect, tex_id, _ = cards
     if not len(centre):
         return 1.0
@@ -84,8 +88,7 @@ def _shadow_map(direction, cards, card_textures, tex_args):
     for a in cards[:5] + cards[6:]:
         h.update(np.ascontiguousarray(a).tobytes())
     for p in card_textures:
-        st = os.stat(p)
-        h.update(f"{os.path.abspath(p)}:{st.st_mtime_ns}:{st.st_size};".encode())
+        h.update(repr(imageio._texture_key(p)).encode())     # the file as written (path, mtime, size)
     key = h.hexdigest()
     if key not in _MAPS:
         if len(_MAPS) >= 4:
@@ -117,8 +120,8 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     sun = np.asarray(scene.sun.direction, np.float64)
     sky_cards = [q for q in scene.shadow_cards if q.normal @ up > q.normal @ sun + 1e-9]
     sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
-    sc, _, _ = _pack_quads(sun_cards, tex_index)
-    kc, _, _ = _pack_quads(sky_cards, tex_index)
+    sc = _pack_quads(sun_cards, tex_index, with_tree=False)[0]   # read through shadow maps, not a BVH
+    kc = _pack_quads(sky_cards, tex_index, with_tree=False)[0]
     tex_args = (tex, tex_off, tex_w, tex_h, tex_ch)
     sun_map = _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args)
     sky_map = _shadow_map(up, kc, [paths[k] for k in kc[5]], tex_args)

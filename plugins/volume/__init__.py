@@ -32,7 +32,8 @@ import numpy as np
 
 from sylva import packing
 from sylva.errors import InputError
-from sylva.kernels.volume import render_volume, tile_count
+from sylva.kernels.camera import tile_count
+from sylva.kernels.volume import render_volume
 
 DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5}
