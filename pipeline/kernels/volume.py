@@ -227,6 +227,23 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
 
 
 @numba.njit(inline="always", **NJIT)
+def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light, l_off, ph, sun_rad, sky_rad):
+    """One camera-ray sample of a tree at grid point (x, y, z), which lies in
+    the grid's box: (density, emitted r, g, b per unit optical depth), or
+    density -1 when the point's occupancy block is empty (skip)."""
+    i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
+    if skip and cell_empty(occ, o_off, by, bz, i, j, kk):
+        return -1.0, 0.0, 0.0, 0.0
+    q = (i * ny + j) * nz + kk
+    rho, cr, cg, cb = gather4(rgba, 4 * (base + q), nz, ny * nz, fx, fy, fz)
+    if rho <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0
+    ts, vs = gather2(light, l_off + 2 * q, nz, ny * nz, fx, fy, fz)
+    return (rho, cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs), cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs),
+            cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs))
+
+
+@numba.njit(inline="always", **NJIT)
 def sort_hits(n, inst, t0, t1, g):
     """Insertion sort of the first n ray-tree hits by entry t0 (n is small)."""
     for a in range(1, n):
@@ -337,6 +354,52 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             hi += 1
                         while lo < hi and ht1[lo] <= t - half:
                             lo += 1
+                        lim = -1e30
+                        if hi - lo == 1:
+                            lim = min(ht1[lo], ht0[hi]) if hi < nh else ht1[lo]
+                        if t + half <= lim and t - half >= ht0[lo]:
+                            # the common case: segments wholly inside one tree and
+                            # no other; the same sums as below, with the tree's
+                            # constants held and no window to keep
+                            h = lo
+                            inst = hinst[h]
+                            p = inst_proto[inst]
+                            nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
+                            o_off, by, bz = occ_off[p], occ_dims[p, 1], occ_dims[p, 2]
+                            base, l_off = proto_off[p], light_off[inst]
+                            g0x, g0y, g0z, gdx, gdy, gdz = hg[h, 0], hg[h, 1], hg[h, 2], hg[h, 3], hg[h, 4], hg[h, 5]
+                            g_len, ph = hg[h, 6], hg[h, 7]
+                            while T >= min_transmittance:
+                                t = tstart + (k + 0.5) * dt
+                                if t + half > lim:
+                                    break
+                                tm = 0.5 * ((t - half) + (t + half))
+                                x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
+                                rho, e_r, e_g, e_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz,
+                                                                 rgba, base, light, l_off, ph, sun_rad, sky_rad)
+                                if rho < 0.0:
+                                    next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hg[h, 8],
+                                                                      hg[h, 9], hg[h, 10]))
+                                    k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
+                                    continue
+                                samples += 1
+                                tau = rho * g_len * dt
+                                if tau > 0.0:
+                                    a = 1.0 - math.exp(-tau)
+                                    w = T * a
+                                    lr += w * e_r
+                                    lg += w * e_g
+                                    lb += w * e_b
+                                    za += w * t * cos_f
+                                    zw += w
+                                    if depth_mode == 1 and nseg < MAX_STEPS:
+                                        seg_t[nseg] = t - half
+                                        seg_T[nseg] = T
+                                        seg_tau[nseg] = tau
+                                        nseg += 1
+                                    T *= 1.0 - a
+                                k += 1
+                            continue
                         # each tree's share of the segment [t - dt/2, t + dt/2] is
                         # integrated exactly by the midpoint rule on its own overlap
                         tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
@@ -353,25 +416,20 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             x = hg[h, 0] + tm * hg[h, 3]
                             y = hg[h, 1] + tm * hg[h, 4]
                             z = hg[h, 2] + tm * hg[h, 5]
-                            nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-                            # tm lies in the instance's clipped interval: inside the grid
-                            i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
-                            if skip and cell_empty(occ, occ_off[p], occ_dims[p, 1], occ_dims[p, 2], i, j, kk):
+                            rho, e_r, e_g, e_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
+                                                             proto_dims[p, 2], skip, occ, occ_off[p],
+                                                             occ_dims[p, 1], occ_dims[p, 2], rgba, proto_off[p],
+                                                             light, light_off[inst], hg[h, 7], sun_rad, sky_rad)
+                            if rho < 0.0:
                                 next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5],
                                                                          hg[h, 8], hg[h, 9], hg[h, 10]))
                                 continue
                             all_empty = False
                             samples += 1
-                            q = (i * ny + j) * nz + kk
-                            rho, cr, cg, cb = gather4(rgba, 4 * (proto_off[p] + q), nz, ny * nz, fx, fy, fz)
-                            if rho <= 0.0:
-                                continue
                             tj = rho * hg[h, 6] * (a1 - a0)
-                            ts, vs = gather2(light, light_off[inst] + 2 * q, nz, ny * nz, fx, fy, fz)
-                            ph = hg[h, 7]
-                            s_r += tj * cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs)
-                            s_g += tj * cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs)
-                            s_b += tj * cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs)
+                            s_r += tj * e_r
+                            s_g += tj * e_g
+                            s_b += tj * e_b
                             tau += tj
                         if all_empty:
                             if skip:
