@@ -93,26 +93,29 @@ def sun_variants(dirs, tolerance_deg: float = SUN_TOLERANCE_DEG) -> list:
     return out
 
 
-def _frustum_visible(cam, centre: np.ndarray, radius: float) -> bool:
-    """Bounding sphere against the view frustum (conservative)."""
+def frustum_visible(cam, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Bounding spheres (n, 3) and (n,) against the view frustum (conservative): a mask (n,)."""
     w2c = np.linalg.inv(cam.to_world)
-    p = w2c[:3, :3] @ centre + w2c[:3, 3]
-    depth = -p[2]
-    if depth + radius < cam.near or depth - radius > cam.far:
-        return False
+    p = np.asarray(centres, np.float64) @ w2c[:3, :3].T + w2c[:3, 3]
+    r = np.asarray(radii, np.float64)
+    depth = -p[:, 2]
+    ok = (depth + r >= cam.near) & (depth - r <= cam.far)
     if cam.orthographic:
-        return (abs(p[0] - cam.h_offset) <= 0.5 * cam.h_aperture + radius
-                and abs(p[1] - cam.v_offset) <= 0.5 * cam.v_aperture + radius)
-    for half, off, coord in ((0.5 * cam.h_aperture, cam.h_offset, p[0]),
-                             (0.5 * cam.v_aperture, cam.v_offset, p[1])):
+        return (ok & (np.abs(p[:, 0] - cam.h_offset) <= 0.5 * cam.h_aperture + r)
+                & (np.abs(p[:, 1] - cam.v_offset) <= 0.5 * cam.v_aperture + r))
+    for axis, half, off in ((0, 0.5 * cam.h_aperture, cam.h_offset), (1, 0.5 * cam.v_aperture, cam.v_offset)):
         for sign in (1.0, -1.0):
             # plane through the eye and the window edge (sign * half + off, -focal)
             ex, ez = sign * half + off, -cam.focal_length
             n = np.array([-ez * sign, ex * sign])          # outward normal in (coord, z)
             n /= np.linalg.norm(n)
-            if n[0] * coord + n[1] * p[2] > radius:
-                return False
-    return True
+            ok &= n[0] * p[:, axis] + n[1] * p[:, 2] <= r
+    return ok
+
+
+def _frustum_visible(cam, centre: np.ndarray, radius: float) -> bool:
+    """One bounding sphere against the view frustum."""
+    return bool(frustum_visible(cam, np.asarray(centre, np.float64)[None], np.array([radius]))[0])
 
 
 NEAR_RADII = 2.0   # closer than this many bounding radii, a tree is too close for an impostor
@@ -137,35 +140,39 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
             d.sun_local = s / np.linalg.norm(s)
             d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
             d.sun_variants = sun_variants(dirs)
-    scene = first
+    # per instance, once: bounding sphere in the world, scale, world-to-local
+    mats = np.asarray(first.instances.to_world, np.float64).reshape(-1, 4, 4)
+    spheres = [first.prototypes[p].bounding_sphere for p in first.instances.prototype]
+    c_local = np.array([c for c, _ in spheres], np.float64).reshape(-1, 3)
+    r_local = np.array([r for _, r in spheres], np.float64)
+    col_norms = np.linalg.norm(mats[:, :3, :3], axis=1)
+    scales = col_norms.min(axis=1) if len(mats) else np.zeros(0)
+    radii = r_local * (col_norms.max(axis=1) if len(mats) else np.zeros(0))
+    centres = np.einsum("nij,nj->ni", mats[:, :3, :3], c_local) + mats[:, :3, 3]
+    w2l = np.linalg.inv(mats) if len(mats) else mats
     for cam in cameras:
         # D_s of PAPER.md 4: the distance to the screen in pixels (orthographic:
         # a texel per pixel of the window, at any distance)
         focal_px = cam.focal_length / cam.h_aperture * cam.width
-        eye = cam.position
-        for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
-            grids = scene.prototypes[p]
-            c_local, r_local = grids.bounding_sphere
-            scale = float(np.linalg.norm(m[:3, :3], axis=0).min())
-            centre = m[:3, :3] @ c_local + m[:3, 3]
-            radius = r_local * float(np.linalg.norm(m[:3, :3], axis=0).max())
-            if not _frustum_visible(cam, centre, radius):
-                continue
-            d = out[p]
-            d.visible_instances.add(n)
-            dist = float(np.linalg.norm(eye - centre))
+        eye = np.asarray(cam.position, np.float64)
+        visible = np.flatnonzero(frustum_visible(cam, centres, radii))
+        dists = np.linalg.norm(eye - centres[visible], axis=1)
+        local_eyes = np.einsum("nij,j->ni", w2l[visible, :3, :3], eye) + w2l[visible, :3, 3]
+        for n, dist, local_eye in zip(visible, dists, local_eyes):
+            d = out[first.instances.prototype[n]]
+            radius = float(radii[n])
+            dist = float(dist)
+            d.visible_instances.add(int(n))
             if dist < radius:
                 d.camera_inside += 1
             d.nearest_distance = min(d.nearest_distance, dist)
             if cam.orthographic or dist >= NEAR_RADII * radius:
                 pixel = cam.h_aperture / cam.width if cam.orthographic else dist / focal_px
                 texel_world = pixel / max(lod_target, 1e-6)
-                d.finest_texel = min(d.finest_texel, texel_world / scale)
+                d.finest_texel = min(d.finest_texel, texel_world / float(scales[n]))
             else:
                 d.too_close += 1
-            w2l = np.linalg.inv(m)
-            local_eye = w2l[:3, :3] @ eye + w2l[:3, 3]
-            az, el = direction_angles(local_eye - c_local)
+            az, el = direction_angles(local_eye - c_local[n])
             i0, j0, _, _ = grid.cell_of(az, el)
             for i in range(i0 - margin, i0 + 2 + margin):
                 for j in range(max(0, j0 - margin), min(grid.n_el - 1, j0 + 1 + margin) + 1):
