@@ -18,7 +18,7 @@ import numpy as np
 
 from . import imageio
 from .errors import InputError
-from .kernels.warp import reduce_blend, resolve, splat
+from .kernels.warp import halve, reduce_blend, resolve, splat
 
 
 def rot_y(deg: float) -> np.ndarray:
@@ -100,15 +100,9 @@ class BakedTree:
 def _mips(tile: np.ndarray) -> list[np.ndarray]:
     levels = [tile]
     while levels[-1].shape[0] >= 16 and levels[-1].shape[0] % 2 == 0:
-        t = levels[-1]
-        r = t.shape[0] // 2
-        q = t.reshape(r, 2, r, 2, 5)
-        colour = q[..., :4].mean(axis=(1, 3))
-        a = q[..., 3]
-        za = (q[..., 4] * a).sum(axis=(1, 3))
-        asum = a.sum(axis=(1, 3))
-        depth = np.where(asum > 0, za / np.maximum(asum, 1e-12), 0.0)
-        levels.append(np.concatenate([colour, depth[..., None]], axis=-1).astype(np.float32))
+        r = levels[-1].shape[0] // 2
+        levels.append(np.empty((r, r, 5), np.float32))
+        halve(levels[-2], levels[-1])
     return levels
 
 

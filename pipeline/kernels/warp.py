@@ -124,3 +124,26 @@ def reduce_blend(warped, weights, ss, out):
             out[r, c, 2] = a2 * inv
             out[r, c, 3] = a3 * inv
             out[r, c, 4] = za / a3 if a3 > 0 else 0.0
+
+
+@numba.njit(**NJIT)
+def halve(src, out):
+    """One mip level: out (r, r, 5) from src (2r, 2r, 5), 2x2 boxes; colour and
+    opacity averaged, depth opacity-weighted (0 where the box is empty)."""
+    r = out.shape[0]
+    for i in range(r):
+        for j in range(r):
+            c0 = c1 = c2 = a = za = 0.0
+            for di in range(2):
+                for dj in range(2):
+                    y, x = 2 * i + di, 2 * j + dj
+                    c0 += src[y, x, 0]
+                    c1 += src[y, x, 1]
+                    c2 += src[y, x, 2]
+                    a += src[y, x, 3]
+                    za += src[y, x, 4] * src[y, x, 3]
+            out[i, j, 0] = 0.25 * c0
+            out[i, j, 1] = 0.25 * c1
+            out[i, j, 2] = 0.25 * c2
+            out[i, j, 3] = 0.25 * a
+            out[i, j, 4] = za / a if a > 0 else 0.0

@@ -233,26 +233,27 @@ def run(context: EmitContext, task: float) -> FrameResult:
                 context.warnings.append(f"{asset}: view (azimuth {az:.1f}, elevation {el:.1f}) lies outside "
                                         "the baked directions; clamped to the nearest baked cell")
     width, height, places = pack_atlas({k: v.shape[0] for k, v in made.items()})
-    atlas = np.zeros((height, width, 5), np.float32)
+    half = np.zeros((height, width, 5), np.float16)        # what the half-float file holds
     for key, tex in made.items():
         x, y = places[key]
         s = tex.shape[0]
-        atlas[y:y + s, x:x + s] = tex
+        half[y:y + s, x:x + s, :4] = tex[..., :4]
         # depth in units of the billboard's half-width
-        atlas[y:y + s, x:x + s, 4] /= context.bakes[textures[key][0]].window / 2
+        half[y:y + s, x:x + s, 4] = tex[..., 4] / np.float32(context.bakes[textures[key][0]].window / 2)
     Path(context.emit_dir).mkdir(parents=True, exist_ok=True)
-    half = atlas.astype(np.float16)                          # what the half-float file holds
     from . import layer as frame_layer
 
-    # OpenImageIO compresses and writes the atlas without the GIL while the
-    # frame layer is authored; the layer is saved only once the atlas is on disk
-    # (it records the atlas's hash), so a failed write leaves neither
-    with ThreadPoolExecutor(max_workers=1) as io:
+    # OpenImageIO compresses and writes the atlas, and numpy widens it for the
+    # renderer, without the GIL while the frame layer is authored; the layer is
+    # saved only once the atlas is on disk (it records the atlas's hash), so a
+    # failed write leaves neither
+    with ThreadPoolExecutor(max_workers=2) as io:
         written = io.submit(imageio.write_exr_pixels, atlas_path, half, "RGBAZ",
                             {"frame": frame, "textures": len(made)}, half=True)
+        widened = io.submit(half.astype, np.float32)
         frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest,
                           atlas_written=written.result)
-    imageio.remember_texture(atlas_path, half)
+    imageio.remember_texture(atlas_path, widened.result())
     return FrameResult(frame, layer_path, atlas_path, True, visible=sum(e is not None for e in entries),
                        textures=len(made), reused=stats["reused"], culled=stats["culled"], inside=stats["inside"],
                        clamped=stats["clamped"], texels=int(sum(v.shape[0] ** 2 for v in made.values())),
