@@ -46,8 +46,9 @@ def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
 
 
 def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None,
-              half: bool = False) -> Path:
-    """Write the AOVs named in vars_ as one EXR with channels R G B A Z (float, or half)."""
+              half: bool = False, float_channels: tuple = ()) -> Path:
+    """Write the AOVs named in vars_ as one EXR with channels R G B A Z (float,
+    or half but for the channels named in float_channels)."""
     planes, names = [], []
     for var in vars_:
         if var not in CHANNELS:
@@ -55,12 +56,14 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
         data = np.asarray(aovs[var], np.float32)
         planes.append(data.reshape(data.shape[0], data.shape[1], -1))
         names.extend(CHANNELS[var])
-    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half)
+    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half, float_channels)
 
 
-def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = None, half: bool = False) -> Path:
-    """Write (H, W, N) pixels as an EXR with the N channel names; float32 or
-    float16 pixels are passed to OpenImageIO as they are (no copy)."""
+def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = None, half: bool = False,
+                     float_channels: tuple = ()) -> Path:
+    """Write (H, W, N) pixels as an EXR with the N channel names, stored as
+    float32, or as half floats but for the channels in float_channels; float32
+    or float16 pixels are passed to OpenImageIO as they are (no copy)."""
     import OpenImageIO as oiio
 
     path = Path(path)
@@ -71,6 +74,8 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
     h, w, n = pixels.shape
     spec = oiio.ImageSpec(w, h, n, oiio.HALF if half else oiio.FLOAT)
     spec.channelnames = names
+    if half and any(c in float_channels for c in names):
+        spec.channelformats = tuple(oiio.TypeDesc(oiio.FLOAT if c in float_channels else oiio.HALF) for c in names)
     if "A" in names:
         spec.alpha_channel = names.index("A")
     if "Z" in names:

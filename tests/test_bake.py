@@ -66,8 +66,10 @@ def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path):
     ref = volume.render(dataclasses.replace(ref_scene, sky=scene.sky, meshes=()), {})
     # the sky lights both the same way but the reference shows it behind: take it off
     bg = (1 - ref["alpha"])[..., None] * scene.sky
-    np.testing.assert_allclose(tile["A"], ref["alpha"], atol=1e-4)
-    np.testing.assert_allclose(np.stack([tile["R"], tile["G"], tile["B"]], -1), ref["color"] - bg, atol=1e-4)
+    # the atlas holds half floats: equal to the reference within their rounding (2^-11 relative)
+    np.testing.assert_allclose(tile["A"], ref["alpha"], atol=1e-4, rtol=2.0 ** -11)
+    np.testing.assert_allclose(np.stack([tile["R"], tile["G"], tile["B"]], -1), ref["color"] - bg, atol=1e-4,
+                               rtol=2.0 ** -11)
     assert tile["A"].max() > 0.5
 
 

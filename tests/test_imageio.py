@@ -33,6 +33,15 @@ def test_half_float_and_subset_of_vars(tmp_path):
     np.testing.assert_allclose(chans["A"], aovs["alpha"], atol=1e-3)
 
 
+def test_half_floats_with_depth_kept_float(tmp_path):
+    aovs = _aovs()
+    imageio.write_exr(tmp_path / "m.exr", aovs, ("color", "alpha", "depth"), half=True, float_channels=("Z",))
+    chans, _ = imageio.read_exr(tmp_path / "m.exr")
+    np.testing.assert_array_equal(chans["Z"], aovs["depth"])                       # float: exact
+    np.testing.assert_array_equal(chans["A"], aovs["alpha"].astype(np.float16))    # half: rounded
+    assert not np.array_equal(chans["A"], aovs["alpha"])
+
+
 def test_unknown_var_and_unwritable_place_leave_nothing(tmp_path):
     with pytest.raises(InputError, match="not one Sylva makes"):
         imageio.write_exr(tmp_path / "x.exr", _aovs(), ("normals",))

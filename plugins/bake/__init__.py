@@ -140,7 +140,9 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
             "cells": bakecache.header_json([list(n) for n in nodes]), "columns": cols,
             "resolution": res, "window": window, "centre": bakecache.header_json(centre.tolist()),
             "texelSize": window / res, "sunDirection": bakecache.header_json(np.asarray(sun_local).tolist())}
-    imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth"), meta)
+    # colour and opacity in half floats, as the emit's per-frame atlases hold
+    # them; depth in float (the warp moves texels by it)
+    imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth"), meta, half=True, float_channels=("Z",))
     # one shadow tile per distinct own-frame sun of the instances: the card's
     # silhouette is geometry, so it is made for each instance's sun exactly
     variants = _variants(task, sun_local)
