@@ -88,6 +88,12 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
 
 def read_exr(path) -> tuple[dict, dict]:
     """(channels by name as (H, W) float32, header attributes) of an EXR."""
+    pixels, names, attrs = read_exr_pixels(path)
+    return {name: pixels[:, :, i] for i, name in enumerate(names)}, attrs
+
+
+def read_exr_pixels(path) -> tuple[np.ndarray, tuple, dict]:
+    """(pixels (H, W, N) float32, the N channel names, header attributes) of an EXR."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(str(path))
@@ -100,9 +106,17 @@ def read_exr(path) -> tuple[dict, dict]:
         inp.close()
     if pixels is None:
         raise InputError(f"{path}: truncated or corrupt image")
-    chans = {name: pixels[:, :, i] for i, name in enumerate(spec.channelnames)}
-    attrs = {a.name: a.value for a in spec.extra_attribs}
-    return chans, attrs
+    return pixels.reshape(spec.height, spec.width, -1), tuple(spec.channelnames), \
+        {a.name: a.value for a in spec.extra_attribs}
+
+
+def rgbaz(pixels: np.ndarray, names: tuple) -> np.ndarray | None:
+    """The pixels as (H, W, 5) R G B A Z, or None without those channels."""
+    if names[:5] == tuple("RGBAZ"):
+        return pixels[:, :, :5]
+    if not set("RGBAZ") <= set(names):
+        return None
+    return np.stack([pixels[:, :, names.index(c)] for c in "RGBAZ"], axis=-1)
 
 
 def to_display(rgb: np.ndarray) -> np.ndarray:
@@ -144,12 +158,11 @@ def texture(path) -> np.ndarray:
     """A Sylva texture as (H, W, C) float32: C = 5 (R G B A Z) or 1 (A)."""
     key = _texture_key(path)
     if key not in _TEXTURES:
-        chans, _ = read_exr(path)
-        if set("RGBAZ") <= set(chans):
-            data = np.stack([chans[c] for c in "RGBAZ"], axis=-1)
-        elif "A" in chans:
-            data = chans["A"][..., None]
-        else:
+        pixels, names, _ = read_exr_pixels(path)
+        data = rgbaz(pixels, names)
+        if data is None and "A" in names:
+            data = pixels[:, :, names.index("A")][..., None]
+        elif data is None:
             raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
         remember_texture(path, data)
         return _TEXTURES[key]

@@ -109,7 +109,7 @@ def _mips(tile: np.ndarray) -> list[np.ndarray]:
 def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
     """Read the atlas, shadow and sky-shadow EXRs written by the bake stage."""
     sky = Path(sky) if sky else Path(atlas).with_name(Path(atlas).name.replace(".atlas.exr", ".sky.exr"))
-    chans, attrs = imageio.read_exr(atlas)
+    pixels, names, attrs = imageio.read_exr_pixels(atlas)
     try:
         cells = [tuple(c) for c in json.loads(attrs["sylva:cells"])]
         res, cols = int(attrs["sylva:resolution"]), int(attrs["sylva:columns"])
@@ -118,7 +118,9 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
         centre = np.asarray(json.loads(attrs["sylva:centre"]), np.float64)
     except (KeyError, ValueError, TypeError) as exc:
         raise InputError(f"{atlas}: not a Sylva bake atlas (header: {exc})") from exc
-    stack = np.stack([chans[c] for c in ("R", "G", "B", "A", "Z")], axis=-1).astype(np.float32)
+    stack = imageio.rgbaz(pixels, names)
+    if stack is None:
+        raise InputError(f"{atlas}: a Sylva bake atlas needs channels R G B A Z, not {' '.join(names)}")
     tiles = {}
     for k, node in enumerate(cells):
         r, c = divmod(k, cols)

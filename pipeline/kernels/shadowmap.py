@@ -22,15 +22,30 @@ import math
 
 import numba
 import numpy as np
+from numba import prange
 
-from . import NJIT
+from . import NJIT, NJIT_PARALLEL
 from .texture import sample
 
 
-@numba.njit(**NJIT)
+BANDS = 16     # rows of the map are rasterised in bands, one thread a band
+
+
+@numba.njit(**NJIT_PARALLEL)
 def _rasterise(fill, frame, a0, b0, texel, na, nb, centre, right, up, normal, rect, tex_id, instance,
                tex, tex_off, tex_w, tex_h, tex_ch, counts, off, ent_h, ent_t, ent_inst):
-    """Pass 1 (fill False): count the entries per texel. Pass 2: write them."""
+    """Pass 1 (fill False): count the entries per texel. Pass 2: write them.
+    A band of rows visits every card in order, so a texel's entries come in
+    card order whatever the threads do."""
+    for band in prange(BANDS):
+        _rasterise_rows(fill, band * na // BANDS, (band + 1) * na // BANDS - 1, frame, a0, b0, texel, na, nb,
+                        centre, right, up, normal, rect, tex_id, instance, tex, tex_off, tex_w, tex_h, tex_ch,
+                        counts, off, ent_h, ent_t, ent_inst)
+
+
+@numba.njit(**NJIT)
+def _rasterise_rows(fill, row_lo, row_hi, frame, a0, b0, texel, na, nb, centre, right, up, normal, rect, tex_id,
+                    instance, tex, tex_off, tex_w, tex_h, tex_ch, counts, off, ent_h, ent_t, ent_inst):
     e1 = frame[0]
     e2 = frame[1]
     d = frame[2]
@@ -51,8 +66,8 @@ def _rasterise(fill, frame, a0, b0, texel, na, nb, centre, right, up, normal, re
                 b = px * e2[0] + py * e2[1] + pz * e2[2]
                 lo_a, hi_a = min(lo_a, a), max(hi_a, a)
                 lo_b, hi_b = min(lo_b, b), max(hi_b, b)
-        i0 = max(0, int(math.floor((lo_a - a0) / texel - 0.5)))
-        i1 = min(na - 1, int(math.ceil((hi_a - a0) / texel - 0.5)))
+        i0 = max(row_lo, int(math.floor((lo_a - a0) / texel - 0.5)))
+        i1 = min(row_hi, int(math.ceil((hi_a - a0) / texel - 0.5)))
         j0 = max(0, int(math.floor((lo_b - b0) / texel - 0.5)))
         j1 = min(nb - 1, int(math.ceil((hi_b - b0) / texel - 0.5)))
         k = tex_id[q]
