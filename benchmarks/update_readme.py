@@ -38,7 +38,7 @@ def figures() -> str:
 |---|---|
 | demand of frames 1-120 | {b["demand_total"]["tiles"]} tiles in {b["demand_total"]["seconds"]:.1f} s, {b["demand_total"]["atlas_bytes"] / 1e6:.1f} MB of atlases |
 | full sphere, same tile size | {b["sphere_total"]["tiles"]} tiles in {b["sphere_total"]["seconds"]:.1f} s, {b["sphere_total"]["atlas_bytes"] / 1e6:.1f} MB |
-| per tile (224x224, float EXR, shadow tiles included) | {b["demand_total"]["seconds"] / b["demand_total"]["tiles"] * 1000:.0f} ms |
+| per tile (224x224, EXR of half-float colour and float depth, shadow tiles included) | {b["demand_total"]["seconds"] / b["demand_total"]["tiles"] * 1000:.0f} ms |
 | paper Table 2 (computed, 1 byte a channel, 64^3, four directions in memory) | pre-pass 380 / 335 / 324 KB at Ds / 2Ds / 4Ds; volume 2048 KB |
 
 | `benchmarks/emit.py`: frames 1-120, every 7th | value |
