@@ -25,6 +25,7 @@ class Forest:
     proto_off: np.ndarray
     proto_npts: np.ndarray
     proto_dims: np.ndarray
+    proto_box: np.ndarray        # (n, 6) lo xyz, hi xyz in grid coordinates: where density can be
     origin: np.ndarray
     spacing: np.ndarray
     inv_spacing: np.ndarray
@@ -78,14 +79,33 @@ def needed_points(density: np.ndarray) -> np.ndarray:
     return np.flatnonzero(need).astype(np.int64)
 
 
-def _world_boxes(scene: Scene):
+def support_box(density: np.ndarray) -> np.ndarray:
+    """(lo xyz, hi xyz) in grid coordinates outside which every trilinear sample
+    is exactly 0: one point beyond the non-zero points each way, within the
+    grid. Rays and shadow rays are clipped to it, so the empty margins of a
+    tree's grid cost nothing. An empty grid gives a single point (no ray
+    overlaps it)."""
+    nz = np.nonzero(density > 0)
+    if not len(nz[0]):
+        return np.zeros(6)
+    hi_pt = np.asarray(density.shape) - 1
+    return np.array([max(0, int(a.min()) - 1) for a in nz] + [min(h, int(a.max()) + 1) for a, h in zip(nz, hi_pt)],
+                    np.float64)
+
+
+def _box_corners(origin, spacing, box, to_world) -> np.ndarray:
+    """World corners (8, 3) of a grid-coordinate box of an instance."""
+    a = np.asarray(origin) + box[:3] * np.asarray(spacing)
+    b = np.asarray(origin) + box[3:] * np.asarray(spacing)
+    corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
+    return corners @ to_world[:3, :3].T + to_world[:3, 3]
+
+
+def _world_boxes(scene: Scene, boxes):
     lo, hi = [], []
     for p, m in zip(scene.instances.prototype, scene.instances.to_world):
         g = scene.prototypes[p]
-        a = np.asarray(g.origin)
-        b = a + (np.asarray(g.density.shape) - 1) * np.asarray(g.spacing)
-        corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
-        w = corners @ m[:3, :3].T + m[:3, 3]
+        w = _box_corners(g.origin, g.spacing, boxes[p], m)
         lo.append(w.min(0)), hi.append(w.max(0))
     return np.asarray(lo).reshape(-1, 3), np.asarray(hi).reshape(-1, 3)
 
@@ -102,14 +122,15 @@ def pack(scene: Scene) -> Forest:
     occ_off = np.concatenate([[0], np.cumsum(occ_n)[:-1]]).astype(np.int64) if protos else np.zeros(0, np.int64)
     inst_l2w = scene.instances.to_world
     w2l = np.linalg.inv(inst_l2w)[:, :3, :] if len(inst_l2w) else np.zeros((0, 3, 4))
-    lo, hi = _world_boxes(scene)
+    boxes = np.array([support_box(g.density) for g in protos], np.float64).reshape(-1, 6)
+    lo, hi = _world_boxes(scene, boxes)
     tree = bvh.build(lo, hi) if len(lo) else bvh.build(np.zeros((1, 3)) + 1e30, np.zeros((1, 3)) + 1e30)
     scales = [np.linalg.norm(m[:3, :3], axis=0).min() * min(protos[p].spacing)
               for p, m in zip(scene.instances.prototype, inst_l2w)]
     return Forest(
         density=np.ascontiguousarray(density, np.float32), rgba=np.ascontiguousarray(rgba, np.float32),
         proto_off=off, proto_npts=npts,
-        proto_dims=np.array([g.density.shape for g in protos], np.int64).reshape(-1, 3),
+        proto_dims=np.array([g.density.shape for g in protos], np.int64).reshape(-1, 3), proto_box=boxes,
         origin=np.array([g.origin for g in protos], np.float64).reshape(-1, 3),
         spacing=np.array([g.spacing for g in protos], np.float64).reshape(-1, 3),
         inv_spacing=1.0 / np.array([g.spacing for g in protos], np.float64).reshape(-1, 3),
@@ -129,10 +150,7 @@ def casters(forest: Forest, to_sun: np.ndarray):
     n = len(forest.inst_proto)
     centres, radii = np.zeros((n, 3)), np.zeros(n)
     for i, p in enumerate(forest.inst_proto):
-        a = forest.origin[p]
-        b = a + (forest.proto_dims[p] - 1) * forest.spacing[p]
-        corners = np.array([[x, y, z] for x in (a[0], b[0]) for y in (a[1], b[1]) for z in (a[2], b[2])])
-        w = corners @ forest.l2w[i][:3, :3].T + forest.l2w[i][:3, 3]
+        w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
         centres[i] = w.mean(axis=0)
         radii[i] = np.linalg.norm(w - centres[i], axis=1).max()
     items, off, count = [], np.zeros((n, 2), np.int64), np.zeros((n, 2), np.int64)
@@ -204,7 +222,8 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
     cast_items, cast_off, cast_count = casters(forest, np.asarray(to_sun, np.float64))
     cast_m, cast_d = caster_transforms(forest, np.asarray(to_sun, np.float64), cast_items, cast_off, cast_count)
     samples = light_grids(pts, n_off, n_cnt, np.asarray(to_sun, np.float64), light_dt, skip,
-                          forest.density, forest.proto_off, forest.proto_dims, forest.gamma, forest.occ,
+                          forest.density, forest.proto_off, forest.proto_dims, forest.proto_box, forest.gamma,
+                          forest.occ,
                           forest.occ_off, forest.occ_dims, forest.inst_proto,
                           cast_items, cast_off, cast_count, cast_m, cast_d, light_off, out) if len(forest.inst_proto) else 0
     forest.light, forest.light_off = out, light_off

@@ -89,7 +89,7 @@ def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t
 
 @numba.njit(**NJIT)
 def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channel, density, proto_off,
-                          proto_dims, origin, inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l,
+                          proto_dims, proto_box, origin, inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l,
                           light, light_off):
     """Transmittance towards a light seen from o along d: the per-voxel light
     (channel 0 sun, 1 zenith) at the first sample with density along the ray,
@@ -102,8 +102,8 @@ def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channe
         p = inst_proto[inst]
         nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
         gx0, gy0, gz0, gdx, gdy, gdz, _ = grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz)
-        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, 0.0, 0.0, 0.0, nx - 1.0, ny - 1.0, nz - 1.0,
-                         0.0, best_t)
+        bx = proto_box[p]
+        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5], 0.0, best_t)
         if t0 >= t1:
             continue
         nseg = max(1, int(math.ceil((t1 - t0) / dt)))
@@ -129,7 +129,7 @@ def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channe
 
 @numba.njit(**NJIT_PARALLEL)
 def light_grids(points_needed, needed_off, needed_count, to_sun, light_dt, skip,
-                density, proto_off, proto_dims, gamma, occ, occ_off, occ_dims, inst_proto,
+                density, proto_off, proto_dims, proto_box, gamma, occ, occ_off, occ_dims, inst_proto,
                 cast_items, cast_off, cast_count, cast_m, cast_d, light_off, out):
     """Per instance, per needed voxel point: transmittance to the sun (channel 0)
     and to the zenith (channel 1) through the whole forest. out is flat float32,
@@ -164,8 +164,9 @@ def light_grids(points_needed, needed_off, needed_count, to_sun, light_dt, skip,
                     gz0 = m[2, 0] * ii + m[2, 1] * jj + m[2, 2] * kk + m[2, 3]
                     gdx, gdy, gdz, dlen = cast_d[e, 0], cast_d[e, 1], cast_d[e, 2], cast_d[e, 3]
                     nx, nyj, nzj = proto_dims[pj, 0], proto_dims[pj, 1], proto_dims[pj, 2]
-                    t0, t1 = ray_box_rcp(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], 0.0, 0.0, 0.0,
-                                         nx - 1.0, nyj - 1.0, nzj - 1.0, 0.0, 1e30)
+                    bx = proto_box[pj]
+                    t0, t1 = ray_box_rcp(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], bx[0], bx[1],
+                                         bx[2], bx[3], bx[4], bx[5], 0.0, 1e30)
                     if t0 >= t1:
                         continue
                     d_tau, ns = march_density(density, proto_off[pj], nx, nyj, nzj, gx0, gy0, gz0, gdx, gdy,
@@ -190,7 +191,7 @@ def phase(shading, g, cos_theta):
 
 @numba.njit(**NJIT)
 def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, light_dt, skip,
-                  density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
+                  density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
                   occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
                   hits, stack, tris, light, light_off, out):
     """Lambert surface lit by the sun (shadowed by trees and meshes) and the sky
@@ -208,7 +209,7 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
             n = candidates(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 0.0, 1e30, node_lo, node_hi,
                            left, right, start, count, items, hits, stack)
             t_sun, ns = light_at_first_sample(hits, n, ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2],
-                                              light_dt, skip, 0, density, proto_off, proto_dims, origin,
+                                              light_dt, skip, 0, density, proto_off, proto_dims, proto_box, origin,
                                               inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l, light,
                                               light_off)
             samples += ns
@@ -218,7 +219,7 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
         n = candidates(ox, oy, oz, 0.0, 0.0, 1.0, 0.0, 1e30, node_lo, node_hi, left, right, start, count,
                        items, hits, stack)
         v_sky, ns = light_at_first_sample(hits, n, ox, oy, oz, 0.0, 0.0, 1.0, light_dt, skip, 1, density,
-                                          proto_off, proto_dims, origin, inv_spacing, occ, occ_off, occ_dims,
+                                          proto_off, proto_dims, proto_box, origin, inv_spacing, occ, occ_off, occ_dims,
                                           inst_proto, w2l, light, light_off)
         samples += ns
     for c in range(3):
@@ -260,7 +261,7 @@ def sort_hits(n, inst, t0, t1, g):
 @numba.njit(**NJIT_PARALLEL)
 def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                   row0, ss, dt, light_dt, skip, min_transmittance, depth_mode, depth_origin,
-                  density, rgba, light, proto_off, proto_npts, proto_dims, origin, inv_spacing,
+                  density, rgba, light, proto_off, proto_npts, proto_dims, proto_box, origin, inv_spacing,
                   gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off,
                   node_lo, node_hi, left, right, start, count, items,
                   tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
@@ -322,8 +323,9 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         p = inst_proto[inst]
                         g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
                                                                       ox, oy, oz, dx, dy, dz)
-                        t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, 0.0, 0.0, 0.0, proto_dims[p, 0] - 1.0,
-                                         proto_dims[p, 1] - 1.0, proto_dims[p, 2] - 1.0, t_near, t_surf)
+                        bx = proto_box[p]
+                        t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
+                                         t_near, t_surf)
                         if t0 >= t1:
                             continue
                         hinst[nh] = inst
@@ -476,7 +478,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         samples += shade_surface(
                             ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz,
                             mesh_color[tri_mesh[tri]], sun_dir, sun_rad, sky_rad, light_dt, skip,
-                            density, proto_off, proto_dims, origin, inv_spacing, gamma, occ, occ_off,
+                            density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
                             occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count,
                             items, hits, stack, tris, light, light_off, surf)
                         lr += T * surf[0]
