@@ -46,19 +46,25 @@ class Forest:
     light_samples: int = 0
 
 
+def _block_max(a: np.ndarray, axis: int) -> np.ndarray:
+    """Along one axis: the max over each block's points i*BLOCK .. (i+1)*BLOCK
+    (inclusive, clipped to the grid); values are >= 0, so zero padding is neutral."""
+    n = a.shape[axis]
+    nb = max(1, -(-(n - 1) // BLOCK))
+    widths = [(0, 0)] * a.ndim
+    widths[axis] = (0, nb * BLOCK + 1 - n)
+    a = np.pad(a, widths)
+    body = np.take(a, np.arange(nb * BLOCK), axis=axis)
+    body = body.reshape(a.shape[:axis] + (nb, BLOCK) + a.shape[axis + 1:]).max(axis=axis + 1)
+    return np.maximum(body, np.take(a, np.arange(BLOCK, nb * BLOCK + 1, BLOCK), axis=axis))
+
+
 def occupancy(density: np.ndarray) -> np.ndarray:
     """Largest density each BLOCK^3 cell block can interpolate from (its points, inclusive)."""
-    nx, ny, nz = density.shape
-    bx, by, bz = (max(1, -(-(n - 1) // BLOCK)) for n in density.shape)
-    occ = np.zeros((bx, by, bz), np.float32)
-    for i in range(bx):
-        xs = slice(i * BLOCK, min((i + 1) * BLOCK, nx - 1) + 1)
-        for j in range(by):
-            ys = slice(j * BLOCK, min((j + 1) * BLOCK, ny - 1) + 1)
-            col = density[xs, ys, :]
-            for k in range(bz):
-                occ[i, j, k] = col[:, :, k * BLOCK:min((k + 1) * BLOCK, nz - 1) + 1].max()
-    return occ
+    occ = np.asarray(density, np.float32)
+    for axis in range(3):
+        occ = _block_max(occ, axis)
+    return np.ascontiguousarray(occ)
 
 
 def needed_points(density: np.ndarray) -> np.ndarray:
