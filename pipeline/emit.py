@@ -14,6 +14,7 @@ left alone, so frames can be emitted per chunk as separate farm tasks.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import uuid
 from pathlib import Path
@@ -41,24 +42,35 @@ def open_with_bake(stage_path, bake_dir: Path):
 
 
 def load_bakes(scene, cache: dict) -> dict:
-    """BakedTree per asset of the scene, from the bake records; errors name the asset."""
+    """BakedTree per asset of the scene, from the bake records; errors name the asset.
+
+    A bake is checked (format, inputs, file hashes) when it is read into the
+    cache; later frames use what was read and checked. Bakes are read on every
+    core (OpenImageIO and hashlib release the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from .bakecache import BakePaths, trusted
 
-    out = {}
+    todo = {}
     for g in scene.prototypes:
-        if g.asset in out:
-            continue
         if not g.bake or not g.bake.get("atlas"):
             raise InputError(f"{g.root}: tree {g.asset!r} has no bake (run `sylva bake`)")
-        paths = BakePaths(Path(g.bake["atlas"]).parent, g.asset)
+        key = (g.asset, g.bake["contentHash"])
+        if key not in cache and key not in todo:
+            todo[key] = (g, BakePaths(Path(g.bake["atlas"]).parent, g.asset))
+
+    def load(g, paths):
         ok, why = trusted(paths, g.bake["contentHash"])
         if not ok:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
-        key = (g.asset, g.bake["contentHash"])
-        if key not in cache:
-            cache[key] = viewtex.load_bake(paths.atlas, paths.shadow, paths.sky)
-        out[g.asset] = cache[key]
-    return out
+        return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky)
+
+    if todo:
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+            jobs = {key: pool.submit(load, *job) for key, job in todo.items()}
+        for key in todo:            # in the scene's order: the first bad bake is the one named
+            cache[key] = jobs[key].result()
+    return {g.asset: cache[(g.asset, g.bake["contentHash"])] for g in scene.prototypes}
 
 
 def topology_key(scene) -> str:
