@@ -18,6 +18,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -28,7 +29,7 @@ STAGE = ROOT / "sample_stages" / "forest.usda"
 def child(method: str, frames: list[float], out: Path, lod: float = 1.0) -> None:
     """Render the frames with one method; print one JSON line of timings."""
     import sylva  # noqa: F401
-    from sylva import bake, emit, imageio, registry, scene_index
+    from sylva import bake, emit, imageio, registry, render, scene_index
 
     delegate = registry.load(method, "delegate")
     report = {"method": method, "frames": {}}
@@ -47,7 +48,10 @@ def child(method: str, frames: list[float], out: Path, lod: float = 1.0) -> None
         bake.bake(STAGE, None, bake_dir=out / "bake", out=lambda m: None)
         report["precompute_seconds"] = time.perf_counter() - t0
         emit.emit(STAGE, f"{frames[0]:g}", bake_dir=out / "bake", emit_dir=out / "warm", out=lambda m: None)
-        cache = {}
+        # frame by frame as `sylva render` does it: one stage, the bakes read once
+        args = SimpleNamespace(stage=str(STAGE), emit_dir=str(out / f"emit-{lod:g}"), camera=None, res=None,
+                               settings=None, lod_target=lod)
+        cache, stage = {}, None
     for f in frames:
         if method == "volume":
             t0 = time.perf_counter()
@@ -56,11 +60,8 @@ def child(method: str, frames: list[float], out: Path, lod: float = 1.0) -> None
             timing = {"render_seconds": time.perf_counter() - t0}
         else:
             t0 = time.perf_counter()
-            _, clips = emit.emit(STAGE, f"{f:g}", bake_dir=out / "bake", emit_dir=out / f"emit-{lod:g}",
-                                 out=lambda m: None, bake_cache=cache, lod_target=lod)
+            stage, _ = render.emit_impostors(args, [f], out, out / "bake", cache, say=lambda m: None, stage=stage)
             t1 = time.perf_counter()
-            stage = emit.open_with_bake(STAGE, out / "bake")
-            stage.GetSessionLayer().subLayerPaths.insert(0, str(clips))
             scene = scene_index.read_scene(stage, f)
             aovs = delegate.render(scene, {})
             t2 = time.perf_counter()

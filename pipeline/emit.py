@@ -165,12 +165,16 @@ def _stitch(emit_dir: Path, stem: str, layers: list[Path], key: str) -> Path:
 
 
 def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=None, resolution=None,
-         settings=None, out=print, bake_cache=None, lod_target=None, supersample=None):
+         settings=None, out=print, bake_cache=None, lod_target=None, supersample=None, stage=None):
+    """Emit the frames of frames_spec; returns (frame results, the clips layer).
+
+    stage: the stage already open with this bake's overlay (open_with_bake),
+    to be read instead of opening it again (a render of many frames keeps one)."""
     bake_dir = Path(bake_dir) if bake_dir else bake_mod.default_bake_dir(stage_path)
     emit_dir = Path(emit_dir) if emit_dir else default_emit_dir(stage_path)
     if lod_target is not None and not lod_target > 0:
         raise InputError(f"--lod-target {lod_target}: must be positive (texels per screen pixel)")
-    stage = open_with_bake(stage_path, bake_dir)
+    stage = stage if stage is not None else open_with_bake(stage_path, bake_dir)
     frames = bake_mod.frames_of(stage, frames_spec)
     plugin = registry.load("emit", "stage")
     cache = {} if bake_cache is None else bake_cache

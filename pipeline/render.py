@@ -76,20 +76,24 @@ def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
     return bake_dir, time.perf_counter() - t0
 
 
-def emit_impostors(args, frames, out_dir: Path, bake_dir: Path, bake_cache: dict, say=_say):
+def emit_impostors(args, frames, out_dir: Path, bake_dir: Path, bake_cache: dict, say=_say, stage=None):
     """Emit these frames when stale. Returns the stage with the bake overlay and
-    the clips in its session layer, and the seconds it took."""
+    the clips in its session layer, and the seconds it took. Given the stage
+    this returned for earlier frames, it is read and returned again (the clips
+    layer it holds is reloaded when the new frames are stitched in)."""
     from . import emit as emit_mod
 
     emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
     t0 = time.perf_counter()
+    stage = stage if stage is not None else emit_mod.open_with_bake(args.stage, bake_dir)
     _, clips = emit_mod.emit(args.stage, ",".join(f"{f:g}" for f in frames), bake_dir=bake_dir,
                              emit_dir=emit_dir, camera=args.camera, resolution=args.res,
                              settings=args.settings, out=lambda m: say(f"emit: {m}"),
-                             lod_target=getattr(args, "lod_target", None), bake_cache=bake_cache)
+                             lod_target=getattr(args, "lod_target", None), bake_cache=bake_cache, stage=stage)
     t1 = time.perf_counter()
-    stage = emit_mod.open_with_bake(args.stage, bake_dir)
-    stage.GetSessionLayer().subLayerPaths.insert(0, str(clips))
+    session = stage.GetSessionLayer()
+    if str(clips) not in session.subLayerPaths:
+        session.subLayerPaths.insert(0, str(clips))
     return stage, t1 - t0
 
 
@@ -142,7 +146,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     frame's view atlas goes from the emit to the renderer in memory (and the
     first frame is on disk before the last is emitted)."""
     delegate = registry.load(method, "delegate")
-    bake_dir, bake_seconds, bake_cache = None, 0.0, {}
+    bake_dir, bake_seconds, bake_cache, emitted = None, 0.0, {}, None
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
@@ -151,7 +155,10 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
         for n, frame in enumerate(frames):
             timings = {}
             if method == "impostor":
-                stage, timings["emit_seconds"] = emit_impostors(args, [frame], out_dir, bake_dir, bake_cache)
+                # one stage for every frame: each frame's clip joins the clips layer it holds
+                stage, timings["emit_seconds"] = emit_impostors(args, [frame], out_dir, bake_dir, bake_cache,
+                                                                stage=emitted)
+                emitted = stage
                 timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
             t0 = time.perf_counter()
             scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
