@@ -21,6 +21,8 @@ def figures() -> str:
     mean = lambda k: sum(x[k] for x in f["frames"]) / nf  # noqa: E731
     sweep = ", ".join(f"{k}: {v['speedup']:.2f}x at FLIP {v['mean_flip']:.3f}" for k, v in f["lod_sweep"].items())
     frames = ", ".join(f"{x['frame']:g}" for x in f["frames"])
+    grids = "; ".join(f"{k} deg: bake {v['bake_seconds']:.0f} s, FLIP {v['mean_flip']:.3f}, {v['speedup']:.2f}x, "
+                      f"RSS {v['peak_rss_mb']:.0f} MB" for k, v in f.get("grid_sweep", {}).items()) or "not run"
     return f"""
 | `benchmarks/forest.py`: sample forest, 1280x720, frames {frames} | value |
 |---|---|
@@ -28,6 +30,7 @@ def figures() -> str:
 | mean FLIP / PSNR / SSIM of impostor against reference | {f["mean_flip"]:.3f} / {f["mean_psnr"]:.1f} dB / {f["mean_ssim"]:.3f} (target FLIP <= 0.1) |
 | FLIP per frame | {", ".join(f"{x['flip']:.3f}" for x in f["frames"])} |
 | LOD target sweep (texels per pixel: speedup, FLIP) | {sweep} |
+| bake grid sweep at LOD target 1 (the forest's own grid: 30 deg, bake {f["bake_seconds"]:.0f} s) | {grids} |
 | contrast ratio, impostor over reference (the paper's "lower contrast") | {f["mean_contrast_ratio"]:.3f} |
 | impostor per frame: emit + render (mean) | {mean("emit_seconds"):.2f} s + {mean("render_seconds"):.2f} s |
 | reference per frame (mean, camera rays) | {mean("reference_seconds"):.2f} s |

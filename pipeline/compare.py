@@ -24,7 +24,8 @@ from .errors import InputError
 
 
 def chart(reference_rows, sweeps: dict, path: Path, title: str) -> Path:
-    """Seconds per frame against FLIP: the reference at 0, each impostor setting's frames and mean."""
+    """Seconds per frame against FLIP: the reference at 0, each impostor setting's
+    frames and mean (sweeps: a label per setting -> its rows)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -33,11 +34,11 @@ def chart(reference_rows, sweeps: dict, path: Path, title: str) -> Path:
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     ax.scatter([r["reference_seconds"] for r in reference_rows], [0.0] * len(reference_rows),
                label="volume (reference)", marker="s", color="k")
-    for lod, rows in sweeps.items():
+    for name, rows in sweeps.items():
         pts = ax.scatter([r["impostor_seconds"] for r in rows], [r["flip"] for r in rows], alpha=0.35, s=14)
         ax.scatter([np.mean([r["impostor_seconds"] for r in rows])], [np.mean([r["flip"] for r in rows])],
                    color=pts.get_facecolor()[0][:3], s=70, edgecolor="k",
-                   label=f"impostor, {lod:g} texels/pixel (mean)")
+                   label=f"{name} (mean)")
     ax.set_xlabel("seconds per frame")
     ax.set_ylabel("FLIP against the reference")
     ax.set_title(title)
@@ -125,7 +126,8 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
               "reference_light_seconds": light_seconds, "bake_seconds": bake_seconds,
               "impostor": {f"{lod:g}": rows for lod, rows in sweeps.items()}, "summary": summary}
     (out_dir / "compare.json").write_text(json.dumps(result, indent=2) + "\n")
-    chart(ref_rows, sweeps, out_dir / "compare.png", f"Sylva: speed against accuracy, {Path(stage_path).name}")
+    chart(ref_rows, {f"impostor, {lod:g} texels/pixel": rows for lod, rows in sweeps.items()},
+          out_dir / "compare.png", f"Sylva: speed against accuracy, {Path(stage_path).name}")
     for lod, s in summary.items():
         out(f"LOD target {lod}: speedup {s['speedup']:.2f}x, mean FLIP {s['mean_flip']:.3f}, "
             f"PSNR {s['mean_psnr']:.2f}, contrast ratio {s['mean_contrast_ratio']:.3f}")
