@@ -245,6 +245,23 @@ def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light
 
 
 @numba.njit(inline="always", **NJIT)
+def composite(T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T, seg_tau, lr, lg, lb, za, zw):
+    """Front to back, one ray segment centred at t of optical depth tau that
+    emits (e_r, e_g, e_b) per unit optical depth: its light T (1 - exp(-tau)) e
+    and opacity-weighted camera depth are added; with depth_mode 1 the segment
+    is recorded for the half-opacity depth. Returns (T after it, lr, lg, lb, za,
+    zw, nseg)."""
+    a = 1.0 - math.exp(-tau)
+    w = T * a
+    if depth_mode == 1 and nseg < MAX_STEPS:
+        seg_t[nseg] = t - half
+        seg_T[nseg] = T
+        seg_tau[nseg] = tau
+        nseg += 1
+    return (T * (1.0 - a), lr + w * e_r, lg + w * e_g, lb + w * e_b, za + w * t * cos_f, zw + w, nseg)
+
+
+@numba.njit(inline="always", **NJIT)
 def sort_hits(n, inst, t0, t1, g):
     """Insertion sort of the first n ray-tree hits by entry t0 (n is small)."""
     for a in range(1, n):
@@ -387,19 +404,9 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                 samples += 1
                                 tau = rho * g_len * dt
                                 if tau > 0.0:
-                                    a = 1.0 - math.exp(-tau)
-                                    w = T * a
-                                    lr += w * e_r
-                                    lg += w * e_g
-                                    lb += w * e_b
-                                    za += w * t * cos_f
-                                    zw += w
-                                    if depth_mode == 1 and nseg < MAX_STEPS:
-                                        seg_t[nseg] = t - half
-                                        seg_T[nseg] = T
-                                        seg_tau[nseg] = tau
-                                        nseg += 1
-                                    T *= 1.0 - a
+                                    T, lr, lg, lb, za, zw, nseg = composite(
+                                        T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
+                                        seg_tau, lr, lg, lb, za, zw)
                                 k += 1
                             continue
                         # each tree's share of the segment [t - dt/2, t + dt/2] is
@@ -440,19 +447,10 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                 k += 1
                             continue
                         if tau > 0.0:
-                            a = 1.0 - math.exp(-tau)
-                            w = T * a / tau
-                            lr += w * s_r
-                            lg += w * s_g
-                            lb += w * s_b
-                            za += T * a * t * cos_f
-                            zw += T * a
-                            if depth_mode == 1 and nseg < MAX_STEPS:
-                                seg_t[nseg] = t - half
-                                seg_T[nseg] = T
-                                seg_tau[nseg] = tau
-                                nseg += 1
-                            T *= 1.0 - a
+                            inv = 1.0 / tau
+                            T, lr, lg, lb, za, zw, nseg = composite(
+                                T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
+                                seg_T, seg_tau, lr, lg, lb, za, zw)
                         k += 1
                     if depth_mode == 1:
                         # opacity reaches half its final value inside the first segment
