@@ -14,12 +14,12 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from . import bake as bake_mod
-from . import emit as emit_mod
-from . import framespec, imageio, metrics, registry, scene_index
+from . import framespec, imageio, metrics, registry, render, scene_index
 from .errors import InputError
 
 
@@ -88,23 +88,20 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
                   out=lambda m: out(f"bake: {m}"))
     bake_seconds = time.perf_counter() - t0
     sweeps, cache = {}, {}
+
+    def emit_args(folder, lod):   # emitted frame by frame as `sylva render` does it
+        return SimpleNamespace(stage=stage_path, emit_dir=str(out_dir / folder), camera=camera, res=resolution,
+                               settings=settings, lod_target=lod)
+
     # warm-up, not measured: bakes into memory, mip chains, the impostor kernel's JIT cache
-    _, clips = emit_mod.emit(stage_path, f"{frames[0]:g}", bake_dir=out_dir / "bake", emit_dir=out_dir / "warm",
-                             camera=camera, resolution=resolution, settings=settings, out=lambda m: None,
-                             bake_cache=cache, lod_target=lod_targets[0])
-    st = emit_mod.open_with_bake(stage_path, out_dir / "bake")
-    st.GetSessionLayer().subLayerPaths.insert(0, str(clips))
+    st, _ = render.emit_impostors(emit_args("warm", lod_targets[0]), [frames[0]], out_dir, out_dir / "bake", cache,
+                                  say=lambda m: None)
     impostor.render(scene_index.read_scene(st, frames[0], camera=camera, resolution=resolution, settings=settings))
     for lod in lod_targets:
-        rows = []
+        rows, st = [], None
         for f, ref in zip(frames, ref_rows):
-            t = time.perf_counter()
-            _, clips = emit_mod.emit(stage_path, f"{f:g}", bake_dir=out_dir / "bake",
-                                     emit_dir=out_dir / f"emit-{lod:g}", camera=camera, resolution=resolution,
-                                     settings=settings, out=lambda m: None, bake_cache=cache, lod_target=lod)
-            t_emit = time.perf_counter() - t
-            st = emit_mod.open_with_bake(stage_path, out_dir / "bake")
-            st.GetSessionLayer().subLayerPaths.insert(0, str(clips))
+            st, t_emit = render.emit_impostors(emit_args(f"emit-{lod:g}", lod), [f], out_dir, out_dir / "bake", cache,
+                                               say=lambda m: None, stage=st)
             t = time.perf_counter()
             aovs = impostor.render(scene_index.read_scene(st, f, camera=camera, resolution=resolution,
                                                           settings=settings))
