@@ -392,7 +392,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                 t = tstart + (k + 0.5) * dt
                                 if t + half > lim:
                                     break
-                                tm = 0.5 * ((t - half) + (t + half))
+                                tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
                                 x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
                                 rho, e_r, e_g, e_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz,
                                                                  rgba, base, light, l_off, ph, sun_rad, sky_rad)
