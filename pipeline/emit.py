@@ -85,7 +85,6 @@ def stitch(emit_dir: Path, stem: str, layers: list[Path], key: str) -> Path:
     """Stitch every frame layer in the folder into value clips; chunks emitted by
     concurrent tasks take turns (a lock), and the last one sees every frame."""
     import fcntl
-    import os
 
     fd = os.open(emit_dir / f".{stem}.stitch.lock", os.O_CREAT | os.O_RDWR, 0o644)
     try:

@@ -141,7 +141,8 @@ _TEXTURES: dict = {}
 _TEXTURE_BYTES = 256 * 2 ** 20   # keep at most this much (a few frames' atlases); the oldest go first
 
 
-def _texture_key(path) -> tuple:
+def texture_key(path) -> tuple:
+    """What identifies a file as written: (absolute path, mtime in ns, size)."""
     st = os.stat(path)
     return (os.path.abspath(path), st.st_mtime_ns, st.st_size)
 
@@ -151,12 +152,12 @@ def remember_texture(path, data: np.ndarray) -> None:
     data = np.ascontiguousarray(data, np.float32)
     while _TEXTURES and sum(v.nbytes for v in _TEXTURES.values()) + data.nbytes > _TEXTURE_BYTES:
         _TEXTURES.pop(next(iter(_TEXTURES)))
-    _TEXTURES[_texture_key(path)] = data
+    _TEXTURES[texture_key(path)] = data
 
 
 def texture(path) -> np.ndarray:
     """A Sylva texture as (H, W, C) float32: C = 5 (R G B A Z) or 1 (A)."""
-    key = _texture_key(path)
+    key = texture_key(path)
     if key not in _TEXTURES:
         pixels, names, _ = read_exr_pixels(path)
         data = rgbaz(pixels, names)

@@ -46,32 +46,6 @@ def build(lo: np.ndarray, hi: np.ndarray):
 
 
 @numba.njit(inline="always", **NJIT)
-def _slab(o, d, lo, hi, t0, t1):
-    if abs(d) < 1e-30:
-        if o < lo or o > hi:
-            return 1.0, 0.0
-        return t0, t1
-    inv = 1.0 / d
-    ta = (lo - o) * inv
-    tb = (hi - o) * inv
-    if ta > tb:
-        ta, tb = tb, ta
-    return max(t0, ta), min(t1, tb)
-
-
-@numba.njit(inline="always", **NJIT)
-def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
-    """Slab test of the ray o + t d against box [lo, hi]; returns (t0, t1), t0 > t1 if missed."""
-    t0, t1 = _slab(ox, dx, lox, hix, tmin, tmax)
-    if t0 > t1:
-        return t0, t1
-    t0, t1 = _slab(oy, dy, loy, hiy, t0, t1)
-    if t0 > t1:
-        return t0, t1
-    return _slab(oz, dz, loz, hiz, t0, t1)
-
-
-@numba.njit(inline="always", **NJIT)
 def reciprocal(d):
     """1 / d, or 1e300 for a (near) zero component: the slab test below then
     still gives the right interval (huge and of one sign outside the slab)."""
@@ -80,14 +54,22 @@ def reciprocal(d):
 
 @numba.njit(inline="always", **NJIT)
 def ray_box_rcp(ox, oy, oz, ix, iy, iz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
-    """ray_box() given the direction's reciprocals: multiplications only (a
-    BVH traversal tests dozens of boxes per ray; six divisions each dominated)."""
+    """Slab test of the ray o + t d against box [lo, hi], given the reciprocals
+    of d's components (multiplications only: a BVH traversal tests dozens of
+    boxes per ray); returns (t0, t1), t0 > t1 if missed."""
     ta, tb = (lox - ox) * ix, (hix - ox) * ix
     t0, t1 = max(tmin, min(ta, tb)), min(tmax, max(ta, tb))
     ta, tb = (loy - oy) * iy, (hiy - oy) * iy
     t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
     ta, tb = (loz - oz) * iz, (hiz - oz) * iz
     return max(t0, min(ta, tb)), min(t1, max(ta, tb))
+
+
+@numba.njit(inline="always", **NJIT)
+def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
+    """ray_box_rcp() given the direction itself."""
+    return ray_box_rcp(ox, oy, oz, reciprocal(dx), reciprocal(dy), reciprocal(dz), lox, loy, loz, hix, hiy, hiz,
+                       tmin, tmax)
 
 
 @numba.njit(**NJIT)

@@ -341,8 +341,9 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
                                                                       ox, oy, oz, dx, dy, dz)
                         bx = proto_box[p]
-                        t0, t1 = ray_box(g0x, g0y, g0z, gdx, gdy, gdz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
-                                         t_near, t_surf)
+                        igx, igy, igz = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
+                        t0, t1 = ray_box_rcp(g0x, g0y, g0z, igx, igy, igz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
+                                             t_near, t_surf)
                         if t0 >= t1:
                             continue
                         hinst[nh] = inst
@@ -351,7 +352,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         hg[nh, 3], hg[nh, 4], hg[nh, 5] = gdx, gdy, gdz
                         hg[nh, 6] = gamma[p] * dlen
                         hg[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
-                        hg[nh, 8], hg[nh, 9], hg[nh, 10] = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
+                        hg[nh, 8], hg[nh, 9], hg[nh, 10] = igx, igy, igz
                         tstart = min(tstart, t0)
                         tstop = max(tstop, t1)
                         nh += 1

@@ -88,7 +88,7 @@ def _shadow_map(direction, cards, card_textures, tex_args):
     for a in cards[:5] + cards[6:]:
         h.update(np.ascontiguousarray(a).tobytes())
     for p in card_textures:
-        h.update(repr(imageio._texture_key(p)).encode())     # the file as written (path, mtime, size)
+        h.update(repr(imageio.texture_key(p)).encode())     # the file as written (path, mtime, size)
     key = h.hexdigest()
     if key not in _MAPS:
         if len(_MAPS) >= 4:
