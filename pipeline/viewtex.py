@@ -75,8 +75,10 @@ class BakedTree:
     mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
     views: dict = field(default_factory=dict)  # emit's synthesised view textures by key, oldest first
 
-    def remember_view(self, key, value, budget: int = VIEW_CACHE_BYTES) -> None:
-        """Keep a synthesised view texture for later frames (at most budget bytes a tree)."""
+    def remember_view(self, key, value, budget: int | None = None) -> None:
+        """Keep a synthesised view texture for later frames (at most budget
+        bytes a tree, VIEW_CACHE_BYTES unless given)."""
+        budget = VIEW_CACHE_BYTES if budget is None else budget
         self.views.pop(key, None)
         self.views[key] = value
         while len(self.views) > 1 and sum(v[0].nbytes for v in self.views.values()) > budget:

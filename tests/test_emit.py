@@ -262,3 +262,23 @@ def test_lod_target_scales_the_texture_resolution(tmp_path, sample_copy):
     assert sizes[0.25] < 0.5 * sizes[1.0]
     bad = run_sylva("emit", stage_path, "--bake-dir", bake_dir, "--emit-dir", emit_dir, "--lod-target", "0")
     assert bad.returncode == 2 and "--lod-target 0" in bad.stderr
+
+
+def test_a_view_cache_smaller_than_a_frame_never_drops_what_the_frame_reads(tmp_path, monkeypatch):
+    """Consecutive frames of the forest with a view cache of one texture a tree:
+    every remembered texture evicts another, including ones the frame reuses and
+    has still to read (frame 3 of `sylva render --frames 1:3` once failed so).
+    The frames must still equal the same frames emitted without any reuse."""
+    from sylva import imageio
+    stage_path = SAMPLES / "forest.usda"
+    bake_dir = tmp_path / "bake"
+    run_sylva("bake", stage_path, "--frames", "41:43", "--bake-dir", bake_dir, "--max-resolution", 32, check=0)
+    monkeypatch.setattr(viewtex, "VIEW_CACHE_BYTES", 1)
+    cache = {}
+    small = dict(resolution=(320, 180), out=lambda m: None)
+    shot, _ = emit_mod.emit(stage_path, "41:43", bake_dir=bake_dir, emit_dir=tmp_path / "a", bake_cache=cache, **small)
+    assert sum(r.reused for r in shot) > 0, "no texture was reused: the case is not exercised"
+    for r in shot:
+        alone, _ = emit_mod.emit(stage_path, f"{r.frame:g}", bake_dir=bake_dir, emit_dir=tmp_path / "b", **small)
+        a, b = imageio.read_exr(r.atlas)[0], imageio.read_exr(alone[0].atlas)[0]
+        assert all(np.array_equal(a[c], b[c]) for c in "RGBAZ"), r.frame

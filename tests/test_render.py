@@ -144,3 +144,21 @@ def test_compare_charts_time_against_error(tmp_path):
     assert "chart:" in proc.stdout
     bad = run_sylva("compare", SAMPLES / "single_tree.usda", "--lod-targets", "0", "-o", tmp_path / "bad")
     assert bad.returncode == 2 and "--lod-targets" in bad.stderr
+
+
+@pytest.mark.slow
+def test_a_whole_shot_of_consecutive_frames_renders_at_full_resolution(tmp_path):
+    """The main job as users run it: 24 consecutive frames of the sample forest
+    at the stage's own 1280x720, one process, every frame written and distinct."""
+    out = tmp_path / "shot" / "forest.####.exr"
+    proc = run_sylva("render", SAMPLES / "forest.usda", "--frames", "41:64", "-o", out, "-q", check=0)
+    frames = [tmp_path / "shot" / f"forest.{f:04d}.exr" for f in range(41, 65)]
+    assert proc.stdout.split() == [str(f) for f in frames]
+    previous = None
+    for f in frames:
+        pixels, attrs = imageio.read_exr(f)
+        assert pixels["R"].shape == (720, 1280) and np.isfinite(pixels["R"]).all()
+        assert 0.2 < float(np.mean(pixels["A"])) <= 1.0
+        if previous is not None:
+            assert np.abs(pixels["R"] - previous).mean() > 1e-4, f"{f} repeats the frame before it"
+        previous = pixels["R"]

@@ -212,15 +212,12 @@ def run(context: EmitContext, task: float) -> FrameResult:
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, context.supersample)
                 for key, (asset, az, el, res) in todo.items()}
-    frame_tex = {}   # key -> (texture, clamped)
+    # every texture this frame uses is taken (reused or made) before any is
+    # remembered: remembering evicts the oldest, which may be one still to read
+    frame_tex = {key: (jobs[key].result()[0], jobs[key].result()[2]) if key in todo
+                 else context.bakes[asset].views[cached(key)] for key, (asset, *_) in textures.items()}
     for key, (asset, *_) in textures.items():
-        bake = context.bakes[asset]
-        if key in todo:
-            tex, _, clamped = jobs[key].result()
-            frame_tex[key] = (tex, clamped)
-        else:
-            frame_tex[key] = bake.views[cached(key)]
-        bake.remember_view(cached(key), frame_tex[key])     # most recently used last
+        context.bakes[asset].remember_view(cached(key), frame_tex[key])     # most recently used last
     stats["reused"] = len(textures) - len(todo)
     for key, (asset, az, el, _) in textures.items():
         tex, clamped = frame_tex[key]
