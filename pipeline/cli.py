@@ -80,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", parents=[_frame_options()],
                        help="chart time against error: impostors at several LOD targets versus the reference")
     c.add_argument("--lod-targets", default="1,0.5,0.25", help="texels per screen pixel, comma-separated")
+    c.add_argument("--impostor-modes", default="blend,paper", help="impostor modes to chart, comma-separated")
     c.set_defaults(func=cmd_compare)
 
     pl = sub.add_parser("plugins", help="print the plugin registry")
@@ -93,6 +94,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the output)")
     r.add_argument("--lod-target", type=float,
                    help="impostor texels per screen pixel (default: the forest's lodTarget)")
+    r.add_argument("--impostor-mode", choices=["blend", "paper"], default=None,
+                   help="blend: per-pixel view blending of the baked tiles (the default unless the forest's "
+                        "impostorMode says otherwise); paper: the paper's per-frame view textures")
+    r.add_argument("--write-emit", action="store_true",
+                   help="also write what `sylva emit` writes (frame layers, view atlases, clips) per frame")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
@@ -159,8 +165,12 @@ def cmd_compare(args) -> int:
         lods = [float(x) for x in args.lod_targets.split(",") if x.strip()]
     except ValueError as exc:
         raise InputError(f"--lod-targets {args.lod_targets!r}: {exc}") from exc
+    modes = [m.strip() for m in args.impostor_modes.split(",") if m.strip()]
+    unknown = [m for m in modes if m not in ("blend", "paper")]
+    if unknown or not modes:
+        raise InputError(f"--impostor-modes {args.impostor_modes!r}: known modes are blend, paper")
     compare.compare(args.stage, args.frames, lod_targets=lods, out_dir=args.output, camera=args.camera,
-                    resolution=args.res, settings=args.settings)
+                    resolution=args.res, settings=args.settings, modes=modes)
     return 0
 
 

@@ -2,8 +2,10 @@
 
     sylva compare STAGE [--frames SPEC] [--lod-targets 1,0.5,0.25] [-o DIR] [--res W H]
 
-Renders the frames with the reference (volume) and with impostors at each LOD
-target (texels per screen pixel), in this process, and writes to DIR
+Renders the frames with the reference (volume) and with impostors in each
+mode (blend, paper) at each LOD target (texels per screen pixel), in this
+process, each impostor setting as one in-memory render job (shot.Shot) as
+`sylva render` runs it, and writes to DIR
 (default compare/ beside the stage): compare.json (per frame and per setting:
 seconds, FLIP, PSNR, SSIM, contrast ratio, speedup), compare.png (seconds
 against FLIP) and every frame as EXR. Bake and the reference light are done
@@ -14,12 +16,11 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
 from . import bake as bake_mod
-from . import framespec, imageio, metrics, registry, render, scene_index
+from . import framespec, imageio, metrics, registry, scene_index
 from .errors import InputError
 
 
@@ -55,7 +56,7 @@ def _rgb(aovs) -> np.ndarray:
 
 
 def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_dir=None, camera=None,
-            resolution=None, settings=None, out=print) -> dict:
+            resolution=None, settings=None, out=print, modes=("blend", "paper")) -> dict:
     if not lod_targets or any(not t > 0 for t in lod_targets):
         raise InputError(f"--lod-targets {lod_targets}: give positive texels per screen pixel, e.g. 1,0.5")
     out_dir = Path(out_dir) if out_dir else Path(stage_path).resolve().parent / "compare"
@@ -66,7 +67,6 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
     stage = scene_index.open_stage(stage_path)
     frames = bake_mod.frames_of(stage, frames_spec)
     volume = registry.load("volume", "delegate")
-    impostor = registry.load("impostor", "delegate")
     t0 = time.perf_counter()
     volume.prepare(scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution,
                                           settings=settings))
@@ -87,46 +87,46 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
                   bake_dir=out_dir / "bake", camera=camera, resolution=resolution, settings=settings,
                   out=lambda m: out(f"bake: {m}"))
     bake_seconds = time.perf_counter() - t0
-    sweeps, cache = {}, {}
+    sweeps = {}
+    from .shot import Shot
 
-    def emit_args(folder, lod):   # emitted frame by frame as `sylva render` does it
-        return SimpleNamespace(stage=stage_path, emit_dir=str(out_dir / folder), camera=camera, res=resolution,
-                               settings=settings, lod_target=lod)
+    def shot(mode, lod):   # the in-memory render job, as `sylva render` runs it
+        return Shot(stage_path, out_dir / "bake", emit_dir=out_dir / "emit", camera=camera, resolution=resolution,
+                    settings=settings, lod_target=lod, mode=mode, say=lambda m: None)
 
-    # warm-up, not measured: bakes into memory, mip chains, the impostor kernel's JIT cache
-    st, _ = render.emit_impostors(emit_args("warm", lod_targets[0]), [frames[0]], out_dir, out_dir / "bake", cache,
-                                  say=lambda m: None)
-    impostor.render(scene_index.read_scene(st, frames[0], camera=camera, resolution=resolution, settings=settings))
-    for lod in lod_targets:
-        rows, st = [], None
-        for f, ref in zip(frames, ref_rows):
-            st, t_emit = render.emit_impostors(emit_args(f"emit-{lod:g}", lod), [f], out_dir, out_dir / "bake", cache,
-                                               say=lambda m: None, stage=st)
-            t = time.perf_counter()
-            aovs = impostor.render(scene_index.read_scene(st, f, camera=camera, resolution=resolution,
-                                                          settings=settings))
-            t_render = time.perf_counter() - t
-            imageio.write_exr(out_dir / framespec.expand(f"impostor-{lod:g}.####.exr", f), aovs,
-                              ("color", "alpha", "depth"))
-            m = metrics.compare(_rgb(aovs), reference[f])
-            rows.append({"frame": f, "emit_seconds": t_emit, "render_seconds": t_render,
-                         "impostor_seconds": t_emit + t_render, "reference_seconds": ref["reference_seconds"],
-                         "speedup": ref["reference_seconds"] / (t_emit + t_render), **m})
-            out(f"impostor {lod:g} texels/pixel, frame {f:g}: {t_emit + t_render:.2f} s, FLIP {m['flip']:.3f}")
-        sweeps[lod] = rows
-    summary = {f"{lod:g}": {
+    # warm-up, not measured: the impostor kernels' JIT caches
+    for mode in modes:
+        shot(mode, lod_targets[0]).render(frames[0])
+    for mode in modes:
+        for lod in lod_targets:
+            rows, job = [], shot(mode, lod)
+            job.render(frames[0])        # loads the bakes and builds the shadow maps: once per shot, not per frame
+            for f, ref in zip(frames, ref_rows):
+                t = time.perf_counter()
+                aovs, timings = job.render(f)
+                seconds = time.perf_counter() - t
+                imageio.write_exr(out_dir / framespec.expand(f"{mode}-{lod:g}.####.exr", f), aovs,
+                                  ("color", "alpha", "depth"))
+                m = metrics.compare(_rgb(aovs), reference[f])
+                rows.append({"frame": f, "synthesis_seconds": timings.get("synthesis_seconds", 0.0),
+                             "render_seconds": timings.get("render_seconds", 0.0), "impostor_seconds": seconds,
+                             "reference_seconds": ref["reference_seconds"],
+                             "speedup": ref["reference_seconds"] / seconds, **m})
+                out(f"impostor {mode} {lod:g} texels/pixel, frame {f:g}: {seconds:.2f} s, FLIP {m['flip']:.3f}")
+            sweeps[f"{mode}-{lod:g}"] = rows
+    summary = {key: {
         "speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
         "mean_flip": float(np.mean([r["flip"] for r in rows])), "mean_psnr": float(np.mean([r["psnr"] for r in rows])),
         "mean_ssim": float(np.mean([r["ssim"] for r in rows])),
-        "mean_contrast_ratio": float(np.mean([r["contrast_ratio"] for r in rows]))} for lod, rows in sweeps.items()}
+        "mean_contrast_ratio": float(np.mean([r["contrast_ratio"] for r in rows]))} for key, rows in sweeps.items()}
     result = {"stage": str(Path(stage_path).resolve()), "frames": frames, "reference": ref_rows,
               "reference_light_seconds": light_seconds, "bake_seconds": bake_seconds,
-              "impostor": {f"{lod:g}": rows for lod, rows in sweeps.items()}, "summary": summary}
+              "impostor": sweeps, "summary": summary}
     (out_dir / "compare.json").write_text(json.dumps(result, indent=2) + "\n")
-    chart(ref_rows, {f"impostor, {lod:g} texels/pixel": rows for lod, rows in sweeps.items()},
+    chart(ref_rows, {f"impostor {k.split('-')[0]}, {k.split('-')[1]} texels/pixel": rows for k, rows in sweeps.items()},
           out_dir / "compare.png", f"Sylva: speed against accuracy, {Path(stage_path).name}")
-    for lod, s in summary.items():
-        out(f"LOD target {lod}: speedup {s['speedup']:.2f}x, mean FLIP {s['mean_flip']:.3f}, "
+    for key, s in summary.items():
+        out(f"{key.split('-')[0]}, LOD target {key.split('-')[1]}: speedup {s['speedup']:.2f}x, mean FLIP {s['mean_flip']:.3f}, "
             f"PSNR {s['mean_psnr']:.2f}, contrast ratio {s['mean_contrast_ratio']:.3f}")
     out(f"chart: {out_dir / 'compare.png'}")
     return result

@@ -127,5 +127,7 @@ class Scene:
     settings_path: str = ""
     forest: dict = field(default_factory=dict)    # SylvaForestAPI settings, by short name
     meters_per_unit: float = 1.0
-    billboards: tuple = ()        # Quad per visible instance, from the emitted frame layer
+    billboards: tuple = ()        # Quad per visible instance, from the emitted frame layer (or the emit in memory)
     shadow_cards: tuple = ()      # Quad per instance
+    textures: dict = field(default_factory=dict)   # texture name -> (H, W, C) float32 held in memory (else a file)
+    bakes: dict = field(default_factory=dict)      # asset -> viewtex.BakedTree, for the blend impostor mode

@@ -76,25 +76,15 @@ def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
     return bake_dir, time.perf_counter() - t0
 
 
-def emit_impostors(args, frames, out_dir: Path, bake_dir: Path, bake_cache: dict, say=_say, stage=None):
-    """Emit these frames when stale. Returns the stage with the bake overlay and
-    the clips in its session layer, and the seconds it took. Given the stage
-    this returned for earlier frames, it is read and returned again (the clips
-    layer it holds is reloaded when the new frames are stitched in)."""
-    from . import emit as emit_mod
+def open_shot(args, out_dir: Path, bake_dir: Path, say=_say):
+    """The in-memory impostor render job of these arguments (shot.Shot)."""
+    from .shot import Shot
 
     emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
-    t0 = time.perf_counter()
-    stage = stage if stage is not None else emit_mod.open_with_bake(args.stage, bake_dir)
-    _, clips = emit_mod.emit(args.stage, ",".join(f"{f:g}" for f in frames), bake_dir=bake_dir,
-                             emit_dir=emit_dir, camera=args.camera, resolution=args.res,
-                             settings=args.settings, out=lambda m: say(f"emit: {m}"),
-                             lod_target=getattr(args, "lod_target", None), bake_cache=bake_cache, stage=stage)
-    t1 = time.perf_counter()
-    session = stage.GetSessionLayer()
-    if str(clips) not in session.subLayerPaths:
-        session.subLayerPaths.insert(0, str(clips))
-    return stage, t1 - t0
+    return Shot(args.stage, bake_dir, emit_dir=emit_dir, camera=args.camera, resolution=args.res,
+                settings=args.settings, lod_target=getattr(args, "lod_target", None),
+                mode=getattr(args, "impostor_mode", None), write_emit=bool(getattr(args, "write_emit", False)),
+                say=say)
 
 
 def plan(args):
@@ -115,6 +105,10 @@ def plan(args):
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
                                    settings=args.settings)
+    if method == "impostor" and getattr(args, "impostor_mode", None) is None:
+        from .shot import forest_mode
+
+        forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
     pattern = _outputs(args, first)[0][0]
     out_dir = Path(framespec.expand(pattern, frames[0])).resolve().parent
     try:   # fail before any work when the output cannot be written
@@ -142,29 +136,30 @@ def run(args) -> int:
 def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     """Render the frames here; returns the files written.
 
-    With impostors: bake once, then emit and render frame by frame, so each
-    frame's view atlas goes from the emit to the renderer in memory (and the
-    first frame is on disk before the last is emitted)."""
+    With impostors: bake once, then frame by frame the emit's records go to
+    the impostor delegate in memory (shot.Shot: the static scene, the bakes and
+    the shadow maps are read and built once); per frame nothing is written but
+    the frame's products, unless --write-emit."""
     delegate = registry.load(method, "delegate")
-    bake_dir, bake_seconds, bake_cache, emitted = None, 0.0, {}, None
+    bake_seconds, job = 0.0, None
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
+        job = open_shot(args, out_dir, bake_dir)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written = []
     try:
         for n, frame in enumerate(frames):
             timings = {}
-            if method == "impostor":
-                # one stage for every frame: each frame's clip joins the clips layer it holds
-                stage, timings["emit_seconds"] = emit_impostors(args, [frame], out_dir, bake_dir, bake_cache,
-                                                                stage=emitted)
-                emitted = stage
+            if job is not None:
+                aovs, timings = job.render(frame, lambda f, n=n: progress(n + f))
                 timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
-            t0 = time.perf_counter()
-            scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
-                                           settings=args.settings)
-            timings["scene_seconds"] = time.perf_counter() - t0
-            aovs = delegate.render(scene, {}, lambda f, n=n: progress(n + f))
+                scene = job.scene(frame)
+            else:
+                t0 = time.perf_counter()
+                scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
+                                               settings=args.settings)
+                timings["scene_seconds"] = time.perf_counter() - t0
+                aovs = delegate.render(scene, {}, lambda f, n=n: progress(n + f))
             stats = aovs.get("stats", {})
             timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
             meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
@@ -172,6 +167,8 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
                     "timings": {k: round(v, 4) for k, v in timings.items()},
                     "samples": int(stats.get("samples", 0))}
+            if job is not None:
+                meta["impostorMode"] = job.mode_of(scene)
             for pattern, vars_ in _outputs(args, scene):
                 path = Path(framespec.expand(pattern, frame))
                 imageio.write_exr(path, aovs, vars_, meta)

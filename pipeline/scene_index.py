@@ -328,6 +328,17 @@ def forest_method(stage) -> str:
     return "impostor"
 
 
+def time_varying_prims(stage) -> set[str]:
+    """Paths of the prims with an attribute that may change over time (time
+    samples or value clips), payloads loaded: what a renderer of several frames
+    must read again per frame; the rest it can read once."""
+    out = set()
+    for prim in stage.Traverse():
+        if any(a.ValueMightBeTimeVarying() for a in prim.GetAttributes()):
+            out.add(str(prim.GetPath()))
+    return out
+
+
 def read_cameras(stage, frames, *, camera: str | None = None, resolution=None, settings: str | None = None):
     """Only the camera record at each frame (for demand analysis over a frame range)."""
     from pxr import Usd

@@ -91,7 +91,7 @@ class BakedTree:
     def mip(self, node, texels: int) -> np.ndarray:
         """The smallest level of a tile still at least `texels` across."""
         if node not in self.mips:
-            self.mips[node] = _mips(self.tiles[node])
+            self.mips[node] = mip_chain(self.tiles[node])
         levels = self.mips[node]
         for level in reversed(levels):
             if level.shape[0] >= texels:
@@ -99,7 +99,8 @@ class BakedTree:
         return levels[0]
 
 
-def _mips(tile: np.ndarray) -> list[np.ndarray]:
+def mip_chain(tile: np.ndarray) -> list[np.ndarray]:
+    """The tile and its halvings (box filter; depth weighted by opacity) while they stay even and >= 8."""
     levels = [tile]
     while levels[-1].shape[0] >= 16 and levels[-1].shape[0] % 2 == 0:
         r = levels[-1].shape[0] // 2

@@ -16,7 +16,7 @@ def cluster():
 
 
 def test_frames_render_on_the_cluster_as_they_do_here(cluster, tmp_path):
-    args = ["--frames", "1,13", "--res", "40", "40", "-q"]
+    args = ["--frames", "1,13", "--res", "40", "40", "-q", "--write-emit"]
     remote = run_sylva("render", SAMPLES / "single_tree.usda", *args, "--scheduler", cluster,
                        "-o", tmp_path / "remote" / "f.####.exr")
     assert remote.returncode == 0, remote.stderr
@@ -28,6 +28,7 @@ def test_frames_render_on_the_cluster_as_they_do_here(cluster, tmp_path):
         b = imageio.read_exr(tmp_path / "local" / f"f.{f:04d}.exr")[0]
         np.testing.assert_allclose(a["R"], b["R"], atol=1e-6)
         assert str(tmp_path / "remote" / f"f.{f:04d}.exr") in remote.stdout
+    # --write-emit: each worker's frame layers join one clip set
     clips = (tmp_path / "remote" / "emit" / "single_tree.emit.usda").read_text()
     assert "single_tree.emit.0001.usda" in clips and "single_tree.emit.0013.usda" in clips
 

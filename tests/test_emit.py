@@ -41,7 +41,7 @@ def test_mip_levels_average_colour_and_weight_depth_by_opacity():
     tile[0, 0] = (0.2, 0.4, 0.6, 0.8, 3.0)      # one box of four: two opaque-ish texels, two empty
     tile[0, 1] = (0.1, 0.1, 0.1, 0.2, -2.0)
     tile[1, 1, 4] = 7.0                         # depth of an empty texel counts for nothing
-    levels = viewtex._mips(tile)
+    levels = viewtex.mip_chain(tile)
     assert [lv.shape[0] for lv in levels] == [32, 16, 8]
     np.testing.assert_allclose(levels[1][0, 0], [0.075, 0.125, 0.175, 0.25, (0.8 * 3 - 0.2 * 2) / 1.0], rtol=1e-6)
     assert levels[1][5, 5, 4] == 0.0 and levels[2][0, 0, 3] == pytest.approx(0.0625)

@@ -115,10 +115,10 @@ def _tree_stage(tmp_path, name, placements, eye, target, res=(96, 96)):
     return tmp_path / f"{name}.usda"
 
 
-def _render_both(tmp_path, stage_path, *extra):
+def _render_both(tmp_path, stage_path, *extra, impostor=()):
     for method in ("impostor", "volume"):
         run_sylva("render", stage_path, "--method", method, "-q", "-o", tmp_path / method / "f.####.exr",
-                  *extra, check=0)
+                  *extra, *(impostor if method == "impostor" else ()), check=0)
     read = lambda m: np.stack([imageio.read_exr(tmp_path / m / "f.0000.exr")[0][c] for c in "RGB"], -1)  # noqa
     return read("impostor"), read("volume")
 
@@ -140,7 +140,7 @@ def test_depth_compositing_beats_billboard_sorting_for_interpenetrating_trees(tm
     shift[:3, 3] = (2.5, 1.5, 0.0)
     stage = _tree_stage(tmp_path, "two", [("oak", np.eye(4)), ("maple", shift)], (22.0, -26.0, 9.0),
                         (1.2, 0.7, 4.5))
-    imp, ref = _render_both(tmp_path, stage, "--frames", "0")
+    imp, ref = _render_both(tmp_path, stage, "--frames", "0", impostor=("--impostor-mode", "paper", "--write-emit"))
     # the same emitted frame, composited by whole billboards instead of texel depth
     from sylva import emit as emit_mod, scene_index
     st = emit_mod.open_with_bake(stage, tmp_path / "impostor" / "bake")

@@ -85,7 +85,7 @@ def test_camera_inside_the_tree_falls_back_to_culling_with_a_note(tmp_path):
     stage = _stage(tmp_path, "inside", _tree(), eye=(2.9, 2.9, 3.0), target=(6, 6, 3.0))
     imp, ref, proc = _both(tmp_path, stage, "inside")
     # the stated fallback: the impostor path drops that tree and says so; the volume method draws it
-    assert "0 billboards from 0 textures (0 from earlier frames, 0 culled, 1 with the camera inside)" in proc.stderr
+    assert "1 tree(s) with the camera inside not drawn" in proc.stderr
     assert np.abs(imp - ref).mean() > 0.01
 
 

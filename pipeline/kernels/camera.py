@@ -61,7 +61,7 @@ def facing_normal(tris, tri, dx, dy, dz):
     return nx, ny, nz
 
 
-@numba.njit(**NJIT)
+@numba.njit(inline="always", **NJIT)
 def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
     """Nearest triangle hit in (tmin, tmax): (t, triangle index) or (tmax, -1)."""
     best, hit = tmax, -1

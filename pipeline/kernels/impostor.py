@@ -18,7 +18,7 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
 from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
-from .shadowmap import lookup
+from .shadowmap import lookup_map
 from .texture import lerp2, sample, texel
 
 MAX_LAYERS = 64
@@ -69,20 +69,49 @@ def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, centre, right, up,
     return T
 
 
+@numba.njit(inline="always", **NJIT)
+def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
+                 sun_map,
+                 sky_map):
+    """Radiance (r, g, b) of the surface a camera ray meets at t_surf (triangle
+    tri): Lambert under the sun through the trees' shadow cards and the meshes,
+    plus the sky straight up through the trees' sky cards (both deep shadow
+    maps, shadowmap.py); shadow_tris are the meshes that can shadow it (the
+    caller leaves out what cannot: meshes that all lie in one plane). Shared
+    by both impostor kernels."""
+    nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
+    px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
+    ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
+    t_sun = 0.0
+    if ndl > 0.0:
+        th, hit = intersect_meshes(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], 1e-4, 1e30, shadow_tris)
+        if hit < 0:
+            t_sun = lookup_map(px, py, pz, -1, sun_map)
+    th, hit = intersect_meshes(px, py, pz, 0.0, 0.0, 1.0, 1e-4, 1e30, shadow_tris)
+    v_sky = 0.0
+    # with the meshes in one plane left out, a ray up into that plane is still blocked
+    if hit < 0 and not (shadow_tris.shape[0] == 0 and nz < 0.0):   # the sky straight up, through the trees' sky cards
+        v_sky = lookup_map(px, py, pz, -1, sky_map)
+    alb = mesh_color[tri_mesh[tri]]
+    return (alb[0] * (sun_rad[0] * max(ndl, 0.0) * t_sun + sky_rad[0] * v_sky),
+            alb[1] * (sun_rad[1] * max(ndl, 0.0) * t_sun + sky_rad[1] * v_sky),
+            alb[2] * (sun_rad[2] * max(ndl, 0.0) * t_sun + sky_rad[2] * v_sky))
+
+
 @numba.njit(**NJIT_PARALLEL)
 def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                      depth_sort,
                      bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance, bb_dscale,
                      bb_lo, bb_hi, bb_left, bb_rightc, bb_start, bb_count, bb_items,
-                     sm_frame, sm_a0, sm_b0, sm_texel, sm_na, sm_nb, sm_off, sm_h, sm_t, sm_inst,
-                     km_frame, km_a0, km_b0, km_texel, km_na, km_nb, km_off, km_h, km_t, km_inst,
+                     sun_map,
+                     sky_map,
                      tex, tex_off, tex_w, tex_h, tex_ch,
-                     tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
+                     tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                      rgb, alpha, depth):
     """Render billboards over meshes and sky into rgb (H, W, 3), alpha, depth.
 
-    sm_*: the deep shadow map of the shadow cards (facing the sun) for sun
-    rays; km_*: that of the sky cards (facing up) for the sky seen straight up
+    sun_map: the deep shadow map of the shadow cards (facing the sun) for sun
+    rays; sky_map: that of the sky cards (facing up) for the sky seen straight up
     from a surface (shadowmap.py).
 
     depth_sort=True composites every texel at its own depth (depth-aware);
@@ -148,8 +177,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                     break
                 px, py, pz = ox + lt[L] * dx, oy + lt[L] * dy, oz + lt[L] * dz
                 # other trees' shadows on this texel; its own is baked in
-                ts = lookup(px, py, pz, linst[L], sm_frame, sm_a0, sm_b0, sm_texel, sm_na, sm_nb, sm_off, sm_h,
-                            sm_t, sm_inst)
+                ts = lookup_map(px, py, pz, linst[L], sun_map)
                 w = T * ts
                 cr += w * lc[L, 0]
                 cg += w * lc[L, 1]
@@ -164,24 +192,11 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 zw += T
                 a_out = 1.0
             elif tri >= 0:
-                nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
-                px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
-                ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
-                t_sun = 0.0
-                if ndl > 0.0:
-                    th, hit = intersect_meshes(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], 1e-4, 1e30, tris)
-                    if hit < 0:
-                        t_sun = lookup(px, py, pz, -1, sm_frame, sm_a0, sm_b0, sm_texel, sm_na, sm_nb, sm_off,
-                                       sm_h, sm_t, sm_inst)
-                th, hit = intersect_meshes(px, py, pz, 0.0, 0.0, 1.0, 1e-4, 1e30, tris)
-                v_sky = 0.0
-                if hit < 0:   # the sky straight up, through the trees' sky cards
-                    v_sky = lookup(px, py, pz, -1, km_frame, km_a0, km_b0, km_texel, km_na, km_nb, km_off, km_h,
-                                   km_t, km_inst)
-                alb = mesh_color[tri_mesh[tri]]
-                cr += T * alb[0] * (sun_rad[0] * max(ndl, 0.0) * t_sun + sky_rad[0] * v_sky)
-                cg += T * alb[1] * (sun_rad[1] * max(ndl, 0.0) * t_sun + sky_rad[1] * v_sky)
-                cb += T * alb[2] * (sun_rad[2] * max(ndl, 0.0) * t_sun + sky_rad[2] * v_sky)
+                sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color, sun_dir,
+                                          sun_rad, sky_rad, sun_map, sky_map)
+                cr += T * sr
+                cg += T * sg
+                cb += T * sb
                 za += T * t_surf * cos_f
                 zw += T
                 a_out = 1.0

@@ -146,7 +146,7 @@ def _texel_transmittance(t, h, skip, off, ent_h, ent_t, ent_inst):
     return T
 
 
-@numba.njit(**NJIT)
+@numba.njit(inline="always", **NJIT)
 def lookup(px, py, pz, skip, frame, a0, b0, texel, na, nb, off, ent_h, ent_t, ent_inst):
     """Transmittance towards the map's light from point p, leaving out the
     cards of instance `skip` (-1: none): bilinear between the four texels
@@ -173,3 +173,9 @@ def lookup(px, py, pz, skip, frame, a0, b0, texel, na, nb, off, ent_h, ent_t, en
             else:
                 T += w * _texel_transmittance(ii * nb + jj, h, skip, off, ent_h, ent_t, ent_inst)
     return T
+
+
+@numba.njit(inline="always", **NJIT)
+def lookup_map(px, py, pz, skip, m):
+    """lookup() with the map as the tuple build() returns."""
+    return lookup(px, py, pz, skip, m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9])

@@ -189,16 +189,118 @@ def is_current(layer_path: Path, atlas_path: Path, digest: str) -> bool:
     return data.get("sylva:emitHash") == digest and data.get("sylva:atlasSha256") == sha256_file(atlas_path)
 
 
-def run(context: EmitContext, task: float) -> FrameResult:
-    """Emit frame `task` (a time code) unless its outputs are current."""
-    frame = float(task)
-    layer_path, atlas_path = frame_paths(context, frame)
-    digest = emit_hash(context, frame)
-    if is_current(layer_path, atlas_path, digest):
-        return FrameResult(frame, layer_path, atlas_path, False, atlas_bytes=atlas_path.stat().st_size)
+@dataclass
+class QuadSpec:
+    """One emitted quad as the frame layer authors it (corners (-1,-1) (1,-1)
+    (1,1) (-1,1) in world space); `record()` gives the records.Quad that the
+    scene index reads back from the layer, so the in-memory render path and
+    the written files describe the same quads."""
+    kind: str                    # billboard, shadow (faces the sun) or sky (faces up)
+    instance: int
+    centre: np.ndarray
+    right: np.ndarray            # half-extent vectors, world units
+    up: np.ndarray
+    normal: np.ndarray
+    rect: tuple                  # uv rect in the texture (image convention)
+    texture: str                 # the atlas, shadow or sky-shadow file
+    resolution: int = 0
+    visible: bool = True
+
+    @property
+    def corners(self) -> np.ndarray:
+        c, r, u = self.centre, self.right, self.up
+        return np.asarray([c - r - u, c + r - u, c + r + u, c - r + u], np.float32)
+
+    def record(self) -> records.Quad:
+        w = self.corners.astype(np.float64)      # as the layer stores them (point3f)
+        right, up = (w[1] - w[0]) / 2, (w[3] - w[0]) / 2
+        normal = np.cross(right, up)
+        normal /= np.linalg.norm(normal)
+        return records.Quad(instance=self.instance, centre=w.mean(axis=0), right=right, up=up, normal=normal,
+                            uv_rect=np.asarray(self.rect, np.float32).astype(np.float64), texture=self.texture,
+                            depth_scale=float(np.linalg.norm(right)))
+
+
+def _unit(v):
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else np.array([0.0, 0.0, 1.0])
+
+
+def card_quads(scene, bakes) -> list:
+    """Per instance its shadow card (facing the baked sun variant nearest to the
+    scene's sun) and its sky card (facing up): [(shadow, sky), ...]. They depend
+    on the instances, the bakes and the sun, not on the camera."""
+    out = []
+    for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
+        bake = bakes[scene.prototypes[p].asset]
+        lin = m[:3, :3]
+        centre = lin @ bake.centre + m[:3, 3]
+        half = bake.window / 2
+        local_sun = np.linalg.solve(lin, scene.sun.direction)
+        k = bake.shadow_variant(local_sun / np.linalg.norm(local_sun))
+        pair = []
+        for kind, basis, rect, path in (("shadow", bake.shadow_bases[k], bake.shadow_rects[k], bake.shadow_path),
+                                        ("sky", bake.sky_basis, (0.0, 0.0, 1.0, 1.0), bake.sky_path)):
+            c_right, c_up = lin @ basis[0] * half, lin @ basis[1] * half   # rows right, up, back (own frame)
+            pair.append(QuadSpec(kind, n, centre, c_right, c_up, _unit(np.cross(c_right, c_up)),
+                                 tuple(float(v) for v in rect), str(path)))
+        out.append(tuple(pair))
+    return out
+
+
+def billboard_quads(context: EmitContext, entries, textures, places, width, height, atlas: str) -> list:
+    """Per instance its billboard (perpendicular to its view direction; zero-sized
+    and invisible when culled), uv rects into the frame's atlas."""
+    scene = context.scene
+    out = []
+    for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
+        bake = context.bakes[scene.prototypes[p].asset]
+        lin = m[:3, :3]
+        centre = lin @ bake.centre + m[:3, 3]
+        half = bake.window / 2
+        entry = entries[n]
+        if entry is not None:
+            _, key, az, el = entry
+            frame_b = viewtex.view_frame(az, el)           # columns back, right, up (own frame)
+            right, up, back = lin @ frame_b[:, 1] * half, lin @ frame_b[:, 2] * half, lin @ frame_b[:, 0]
+            x, y = places[key]
+            res = textures[key][3]
+            rect = (x / width, y / height, (x + res) / width, (y + res) / height)
+        else:
+            right, up, back = np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 1.0])
+            rect, res = (0.0, 0.0, 0.0, 0.0), 0
+        out.append(QuadSpec("billboard", n, centre, right, up, back / (np.linalg.norm(back) or 1.0), rect, atlas,
+                            int(res), entry is not None))
+    return out
+
+
+@dataclass
+class Frame:
+    """What the emit makes for one frame, before any file: its quads (every
+    instance's billboard, shadow card and sky card, in that order) and the
+    view atlas as half floats (R G B premultiplied, A, Z in billboard half-widths)."""
+    frame: float
+    quads: list
+    atlas: np.ndarray
+    textures: int
+    texels: int
+    stats: dict
+    seconds: float
+
+    def records(self, atlas_name: str):
+        """(billboards, shadow and sky cards, {texture name: float32 array}) as
+        the impostor delegate reads them; the cards' textures are the bakes'."""
+        bbs = [q for q in self.quads if q.kind == "billboard"]
+        cards = [q for q in self.quads if q.kind == "shadow"] + [q for q in self.quads if q.kind == "sky"]
+        return (tuple(q.record() for q in bbs if q.visible), tuple(q.record() for q in cards),
+                {atlas_name: self.atlas.astype(np.float32)})
+
+
+def make(context: EmitContext, frame: float, atlas: str, cards: list | None = None) -> Frame:
+    """The frame's quads and view atlas (`atlas` names it in the billboards).
+    cards: card_quads() of this scene when the caller holds them already."""
     t0 = time.perf_counter()
     entries, textures, stats = plan(context)
-    made = {}
     # a texture depends only on its key (the bin centre's direction): the ones
     # earlier frames made are reused (consecutive frames see most trees alike)
     def cached(key):
@@ -219,6 +321,7 @@ def run(context: EmitContext, task: float) -> FrameResult:
     for key, (asset, *_) in textures.items():
         context.bakes[asset].remember_view(cached(key), frame_tex[key])     # most recently used last
     stats["reused"] = len(textures) - len(todo)
+    made = {}
     for key, (asset, az, el, _) in textures.items():
         tex, clamped = frame_tex[key]
         made[key] = tex
@@ -237,6 +340,23 @@ def run(context: EmitContext, task: float) -> FrameResult:
         half[y:y + s, x:x + s, :4] = tex[..., :4]
         # depth in units of the billboard's half-width
         half[y:y + s, x:x + s, 4] = tex[..., 4] / np.float32(context.bakes[textures[key][0]].window / 2)
+    bbs = billboard_quads(context, entries, textures, places, width, height, atlas)
+    cards = cards if cards is not None else card_quads(context.scene, context.bakes)
+    quads = [q for n, bb in enumerate(bbs) for q in (bb, *cards[n])]
+    return Frame(frame, quads, half, len(made), int(sum(v.shape[0] ** 2 for v in made.values())), stats,
+                 time.perf_counter() - t0)
+
+
+def run(context: EmitContext, task: float) -> FrameResult:
+    """Emit frame `task` (a time code) unless its outputs are current: the
+    frame's view atlas and its layer of billboards and cards, as files."""
+    frame = float(task)
+    layer_path, atlas_path = frame_paths(context, frame)
+    digest = emit_hash(context, frame)
+    if is_current(layer_path, atlas_path, digest):
+        return FrameResult(frame, layer_path, atlas_path, False, atlas_bytes=atlas_path.stat().st_size)
+    t0 = time.perf_counter()
+    made = make(context, frame, str(atlas_path))
     Path(context.emit_dir).mkdir(parents=True, exist_ok=True)
     from . import layer as frame_layer
 
@@ -245,13 +365,14 @@ def run(context: EmitContext, task: float) -> FrameResult:
     # saved only once the atlas is on disk (it records the atlas's hash), so a
     # failed write leaves neither
     with ThreadPoolExecutor(max_workers=2) as io:
-        written = io.submit(imageio.write_exr_pixels, atlas_path, half, "RGBAZ",
-                            {"frame": frame, "textures": len(made)}, half=True)
-        widened = io.submit(half.astype, np.float32)
-        frame_layer.write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest,
-                          atlas_written=written.result)
+        written = io.submit(imageio.write_exr_pixels, atlas_path, made.atlas, "RGBAZ",
+                            {"frame": frame, "textures": made.textures}, half=True)
+        widened = io.submit(made.atlas.astype, np.float32)
+        frame_layer.write(context, frame, layer_path, atlas_path, made.quads, digest, atlas_written=written.result)
     imageio.remember_texture(atlas_path, widened.result())
-    return FrameResult(frame, layer_path, atlas_path, True, visible=sum(e is not None for e in entries),
-                       textures=len(made), reused=stats["reused"], culled=stats["culled"], inside=stats["inside"],
-                       clamped=stats["clamped"], texels=int(sum(v.shape[0] ** 2 for v in made.values())),
-                       seconds=time.perf_counter() - t0, atlas_bytes=atlas_path.stat().st_size)
+    stats = made.stats
+    return FrameResult(frame, layer_path, atlas_path, True,
+                       visible=sum(q.visible for q in made.quads if q.kind == "billboard"),
+                       textures=made.textures, reused=stats["reused"], culled=stats["culled"], inside=stats["inside"],
+                       clamped=stats["clamped"], texels=made.texels, seconds=time.perf_counter() - t0,
+                       atlas_bytes=atlas_path.stat().st_size)

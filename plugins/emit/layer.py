@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from sylva import viewtex
-
 from sylva.emit import ROOT   # the clip set's prim: frame layers and the stitch agree on it
 
 
@@ -97,10 +95,10 @@ def _st(rect):
     return [(u0, 1 - v1), (u1, 1 - v1), (u1, 1 - v0), (u0, 1 - v0)]
 
 
-def write(context, frame, layer_path, atlas_path, entries, textures, places, width, height, digest,
-          atlas_written=lambda: None):
-    """Author the frame layer and save it to layer_path; atlas_written() is
-    called (and its errors raised) before the atlas's hash is taken."""
+def write(context, frame, layer_path, atlas_path, quads, digest, atlas_written=lambda: None):
+    """Author the frame layer from the frame's quads (emit.frame_quads) and save
+    it to layer_path; atlas_written() is called (and its errors raised) before
+    the atlas's hash is taken."""
     from pxr import Gf, Sdf, Usd, UsdGeom
 
     from sylva.bakecache import export_layer, sha256_file
@@ -116,66 +114,45 @@ def write(context, frame, layer_path, atlas_path, entries, textures, places, wid
         UsdGeom.Scope.Define(stage, f"{ROOT}/{scope}")
     atlas_rel = f"./{atlas_path.name}"
     views = _material(stage, f"{ROOT}/Materials/Views", atlas_rel, t).GetPath()
-    shadow_mats, sky_mats = {}, {}
+    mats = {}
     for g in scene.prototypes:
-        if g.asset not in shadow_mats:
-            rel = _relpath(context.bakes[g.asset].shadow_path, layer_path.parent)
-            shadow_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Shadow_{g.asset}", rel, t).GetPath(), rel)
-            rel = _relpath(context.bakes[g.asset].sky_path, layer_path.parent)
-            sky_mats[g.asset] = (_material(stage, f"{ROOT}/Materials/Sky_{g.asset}", rel, t).GetPath(), rel)
+        if (g.asset, "shadow") not in mats:
+            for kind, path, prefix in (("shadow", context.bakes[g.asset].shadow_path, "Shadow"),
+                                       ("sky", context.bakes[g.asset].sky_path, "Sky")):
+                rel = _relpath(path, layer_path.parent)
+                mats[(g.asset, kind)] = (_material(stage, f"{ROOT}/Materials/{prefix}_{g.asset}", rel, t).GetPath(),
+                                         rel)
     layer = stage.GetRootLayer()
     parents = {scope: layer.GetPrimAtPath(f"{ROOT}/{scope}") for scope in ("Billboards", "ShadowCards", "SkyCards")}
     with Sdf.ChangeBlock():
-        for n, (p, m) in enumerate(zip(scene.instances.prototype, scene.instances.to_world)):
-            g = scene.prototypes[p]
-            bake = context.bakes[g.asset]
-            lin = m[:3, :3]
-            centre = lin @ bake.centre + m[:3, 3]
-            half = bake.window / 2
-            entry = entries[n]
-            if entry is not None:
-                _, key, az, el = entry
-                frame_b = viewtex.view_frame(az, el)           # columns back, right, up (own frame)
-                right, up, back = lin @ frame_b[:, 1] * half, lin @ frame_b[:, 2] * half, lin @ frame_b[:, 0]
-                x, y = places[key]
-                s = textures[key][3]
-                rect = (x / width, y / height, (x + s) / width, (y + s) / height)
-                res = s
-            else:
-                right, up, back = np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 1.0])
-                rect, res = (0.0, 0.0, 0.0, 0.0), 0
-            corners = [centre - right - up, centre + right - up, centre + right + up, centre - right + up]
-            normal = back / (np.linalg.norm(back) or 1.0)
-            r_len, u_len = float(np.linalg.norm(right)), float(np.linalg.norm(up))
-            _quad(layer, parents["Billboards"], f"bb_{n:04d}", corners, _st(rect), frame, views,
-                  "SylvaBillboardAPI", {
-                      "sylva:billboard:atlas": Sdf.AssetPath(atlas_rel),
-                      "sylva:billboard:uvRect": Gf.Vec4f(*rect),
-                      "sylva:billboard:instance": n,
-                      "sylva:billboard:center": Gf.Vec3f(*map(float, centre)),
-                      "sylva:billboard:normal": Gf.Vec3f(*map(float, normal)),
-                      "sylva:billboard:size": Gf.Vec2f(2 * r_len, 2 * u_len),
-                      "sylva:billboard:resolution": int(res),
-                      "sylva:billboard:depthRange": Gf.Vec2f(-r_len, r_len),
-                  }, visible=entry is not None)
-            local_sun = np.linalg.solve(lin, scene.sun.direction)
-            k = bake.shadow_variant(local_sun / np.linalg.norm(local_sun))
-            for scope, prefix, basis, rect, (mat, rel) in (
-                    ("ShadowCards", "sc", bake.shadow_bases[k], bake.shadow_rects[k], shadow_mats[g.asset]),
-                    ("SkyCards", "kc", bake.sky_basis, (0.0, 0.0, 1.0, 1.0), sky_mats[g.asset])):
-                c_right, c_up = lin @ basis[0] * half, lin @ basis[1] * half   # rows right, up, back (own frame)
-                card = [centre - c_right - c_up, centre + c_right - c_up, centre + c_right + c_up,
-                        centre - c_right + c_up]
-                _quad(layer, parents[scope], f"{prefix}_{n:04d}", card, _st(tuple(rect)), frame, mat,
-                      "SylvaShadowCardAPI", {
-                          "sylva:shadowCard:texture": Sdf.AssetPath(rel),
-                          "sylva:shadowCard:uvRect": Gf.Vec4f(*map(float, rect)),
-                          "sylva:shadowCard:instance": n,
-                          "sylva:shadowCard:center": Gf.Vec3f(*map(float, centre)),
-                          "sylva:shadowCard:normal": Gf.Vec3f(*map(float, _unit(np.cross(c_right, c_up)))),
-                          "sylva:shadowCard:size": Gf.Vec2f(float(2 * np.linalg.norm(c_right)),
-                                                            float(2 * np.linalg.norm(c_up))),
-                      }, guide=True)
+        for q in quads:
+            n = q.instance
+            if q.kind == "billboard":
+                r_len, u_len = (float(np.linalg.norm(v)) for v in (q.right, q.up))
+                _quad(layer, parents["Billboards"], f"bb_{n:04d}", q.corners, _st(q.rect), frame, views,
+                      "SylvaBillboardAPI", {
+                          "sylva:billboard:atlas": Sdf.AssetPath(atlas_rel),
+                          "sylva:billboard:uvRect": Gf.Vec4f(*q.rect),
+                          "sylva:billboard:instance": n,
+                          "sylva:billboard:center": Gf.Vec3f(*map(float, q.centre)),
+                          "sylva:billboard:normal": Gf.Vec3f(*map(float, q.normal)),
+                          "sylva:billboard:size": Gf.Vec2f(2 * r_len, 2 * u_len),
+                          "sylva:billboard:resolution": int(q.resolution),
+                          "sylva:billboard:depthRange": Gf.Vec2f(-r_len, r_len),
+                      }, visible=q.visible)
+                continue
+            scope, prefix = ("ShadowCards", "sc") if q.kind == "shadow" else ("SkyCards", "kc")
+            mat, rel = mats[(scene.prototypes[scene.instances.prototype[n]].asset, q.kind)]
+            _quad(layer, parents[scope], f"{prefix}_{n:04d}", q.corners, _st(q.rect), frame, mat,
+                  "SylvaShadowCardAPI", {
+                      "sylva:shadowCard:texture": Sdf.AssetPath(rel),
+                      "sylva:shadowCard:uvRect": Gf.Vec4f(*map(float, q.rect)),
+                      "sylva:shadowCard:instance": n,
+                      "sylva:shadowCard:center": Gf.Vec3f(*map(float, q.centre)),
+                      "sylva:shadowCard:normal": Gf.Vec3f(*map(float, q.normal)),
+                      "sylva:shadowCard:size": Gf.Vec2f(float(2 * np.linalg.norm(q.right)),
+                                                        float(2 * np.linalg.norm(q.up))),
+                  }, guide=True)
     layer.startTimeCode = frame
     layer.endTimeCode = frame
     atlas_written()
@@ -188,8 +165,3 @@ def _relpath(target, start) -> str:
     import os
 
     return "./" + os.path.relpath(str(target), str(start)).replace(os.sep, "/")
-
-
-def _unit(v):
-    n = float(np.linalg.norm(v))
-    return v / n if n > 0 else np.array([0.0, 0.0, 1.0])

@@ -13,12 +13,24 @@ The cards face fixed lights, so both are looked up in deep shadow maps
 instead of walking the cards per ray. Same camera, sun, ground and colour pipeline as the volume
 delegate, so the two images compare pixel for pixel.
 
+Two modes (`sylva:forest:impostorMode`, `sylva render --impostor-mode`):
+`paper` renders the frame's billboards with their view textures (the emit's
+per-frame synthesis, PAPER.md 3.2); `blend` makes each ray's own view of every
+tree it meets from the baked tiles (kernels/blend.py): no per-frame textures.
+
 ==========  =======  ============================================================
 setting     default  meaning
 ==========  =======  ============================================================
-depth_sort  True     composite texels by their own depth; False sorts whole
-                     billboards by quad distance (plain billboard sorting)
+mode        paper    paper (billboards with view textures) or blend
+depth_sort  True     paper: composite texels by their own depth; False sorts
+                     whole billboards by quad distance (plain billboard sorting)
+iterations  1        blend: parallax corrections by the baked depth per view
+lod         1.0      blend: texels per screen pixel (the forest's lodTarget)
 ==========  =======  ============================================================
+
+`cache` (a dict the caller keeps for a shot) holds what frames share: the
+cards' deep shadow maps and textures, and the blend mode's packed tiles;
+without one, a module-level cache keyed by the card files as written.
 
 Example::
 
@@ -78,43 +90,56 @@ def _map_texel(cards, tex_w) -> float:
     return max(texel, extent / math.sqrt(MAP_TEXELS))
 
 
-_MAPS: dict = {}     # the last frames' deep shadow maps: the cards face a fixed sun, so frames share them
+_MAPS: dict = {}     # without a caller's cache: the last frames' deep shadow maps, keyed by the card files
 
 
-def _shadow_map(direction, cards, card_textures, tex_args):
+def _shadow_map(direction, cards, card_textures, tex_args, cache=None):
     """The cards' deep shadow map, cached by everything it depends on (cards,
-    their texture files as written, the direction)."""
+    their textures, the direction). In the caller's cache a texture is known by
+    its name (the shot's textures do not change under it); in the module's, by
+    the file as written (path, mtime, size)."""
     h = hashlib.sha256(np.asarray(direction, np.float64).tobytes())
     for a in cards[:5] + cards[6:]:
         h.update(np.ascontiguousarray(a).tobytes())
     for p in card_textures:
-        h.update(repr(imageio.texture_key(p)).encode())     # the file as written (path, mtime, size)
-    key = h.hexdigest()
-    if key not in _MAPS:
-        if len(_MAPS) >= 4:
-            _MAPS.pop(next(iter(_MAPS)))
-        _MAPS[key] = shadowmap.build(direction, *cards, *tex_args, _map_texel(cards, tex_args[2]))
-    return _MAPS[key]
+        h.update(repr(p if cache is not None else imageio.texture_key(p)).encode())
+    key = "map:" + h.hexdigest()
+    store = _MAPS if cache is None else cache
+    if key not in store:
+        maps = [k for k in store if isinstance(k, str) and k.startswith("map:")]
+        for k in maps[:max(0, len(maps) - 3)]:      # keep the last few (animated cards make new ones)
+            store.pop(k)
+        store[key] = shadowmap.build(direction, *cards, *tex_args, _map_texel(cards, tex_args[2]))
+    return store[key]
 
 
-def render(scene, settings: dict | None = None, progress=None) -> dict:
-    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W)."""
-    s = {"depth_sort": True, **(settings or {})}
-    t0 = time.perf_counter()
-    # every instance has shadow cards in an emitted frame, even when its billboard is culled
-    if len(scene.instances) and not scene.shadow_cards:
-        raise InputError("impostor delegate: the scene has trees but no emitted billboards "
-                         "(run `sylva emit`, or `sylva render`, which runs it)")
-    paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
-    textures = [imageio.texture(p) for p in paths]
+SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0}
+MODES = ("paper", "blend")
+
+
+def _texture(scene, name):
+    return scene.textures[name] if name in scene.textures else imageio.texture(name)
+
+
+def _pack_textures(arrays):
+    sizes = [t.size for t in arrays]
+    tex = np.concatenate([t.ravel() for t in arrays]) if arrays else np.zeros(1, np.float32)
+    tex_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if arrays else np.zeros(1, np.int64)
+    tex_w = np.array([t.shape[1] for t in arrays] or [1], np.int64)
+    tex_h = np.array([t.shape[0] for t in arrays] or [1], np.int64)
+    tex_ch = np.array([t.shape[2] for t in arrays] or [1], np.int64)
+    return tex, tex_off, tex_w, tex_h, tex_ch
+
+
+def _card_maps(scene, cache):
+    """The sun cards' and sky cards' deep shadow maps of the scene."""
+    paths = sorted({q.texture for q in scene.shadow_cards})
+    key = "cards:" + "|".join(paths)
+    store = cache if cache is not None else {}
+    if key not in store:
+        store[key] = _pack_textures([_texture(scene, p) for p in paths])
+    tex_args = store[key]
     tex_index = {p: i for i, p in enumerate(paths)}
-    sizes = [t.size for t in textures]
-    tex = np.concatenate([t.ravel() for t in textures]) if textures else np.zeros(1, np.float32)
-    tex_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if textures else np.zeros(1, np.int64)
-    tex_w = np.array([t.shape[1] for t in textures] or [1], np.int64)
-    tex_h = np.array([t.shape[0] for t in textures] or [1], np.int64)
-    tex_ch = np.array([t.shape[2] for t in textures] or [1], np.int64)
-    bb, bb_dscale, bb_tree = _pack_quads(scene.billboards, tex_index)
     # cards facing the sun shadow sun rays; cards facing up (sky cards) the sky
     up = np.array([0.0, 0.0, 1.0])
     sun = np.asarray(scene.sun.direction, np.float64)
@@ -122,27 +147,100 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
     sc = _pack_quads(sun_cards, tex_index, with_tree=False)[0]   # read through shadow maps, not a BVH
     kc = _pack_quads(sky_cards, tex_index, with_tree=False)[0]
-    tex_args = (tex, tex_off, tex_w, tex_h, tex_ch)
-    sun_map = _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args)
-    sky_map = _shadow_map(up, kc, [paths[k] for k in kc[5]], tex_args)
+    return (_shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache),
+            _shadow_map(up, kc, [paths[k] for k in kc[5]], tex_args, cache))
+
+
+def _shadow_casters(tris):
+    """The triangles that can shadow a surface point: none when every mesh lies
+    in one plane (a ray leaving a plane cannot meet it again), else all."""
+    if not len(tris):
+        return tris
+    v = tris.reshape(-1, 3)
+    n = np.cross(tris[0, 1] - tris[0, 0], tris[0, 2] - tris[0, 0])
+    size = float(np.ptp(v, axis=0).max()) or 1.0
+    if np.linalg.norm(n) > 0 and np.abs((v - tris[0, 0]) @ (n / np.linalg.norm(n))).max() <= 1e-9 * size:
+        return np.zeros((0, 3, 3))
+    return tris
+
+
+def settings_of(settings: dict | None) -> dict:
+    s = {**SETTINGS, **(settings or {})}
+    unknown = sorted(set(s) - set(SETTINGS))
+    if unknown:
+        raise InputError(f"impostor delegate: unknown setting(s) {', '.join(unknown)}; known: {', '.join(SETTINGS)}")
+    if s["mode"] not in MODES:
+        raise InputError(f"impostor mode {s['mode']!r}: known modes are {', '.join(MODES)}")
+    if not (isinstance(s["iterations"], int) and 0 <= s["iterations"] <= 8):
+        raise InputError(f"impostor setting iterations={s['iterations']!r}: an integer 0..8")
+    if not (float(s["lod"]) > 0 and math.isfinite(float(s["lod"]))):
+        raise InputError(f"impostor setting lod={s['lod']!r}: texels per pixel, positive and finite")
+    return s
+
+
+def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None) -> dict:
+    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W)."""
+    s = settings_of(settings)
+    t0 = time.perf_counter()
+    # every instance has shadow cards in an emitted frame, even when its billboard is culled
+    if len(scene.instances) and not scene.shadow_cards:
+        raise InputError("impostor delegate: the scene has trees but no emitted billboards "
+                         "(run `sylva emit`, or `sylva render`, which runs it)")
+    sun_map, sky_map = _card_maps(scene, cache)
     from sylva.plugins.volume import _meshes
 
     tris, tri_mesh, mesh_color = _meshes(scene)
+    shadow_tris = _shadow_casters(tris)
     cam = scene.camera
     W, H = cam.width, cam.height
     rgb = np.zeros((H, W, 3), np.float32)
     alpha = np.zeros((H, W), np.float32)
     depth = np.zeros((H, W), np.float32)
-    t_prep = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    render_impostors(cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
-                     cam.h_offset, cam.v_offset, cam.near, cam.far, W, H, bool(s["depth_sort"]),
-                     *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
-                     *sun_map, *sky_map, *tex_args, tris, tri_mesh, mesh_color,
-                     np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
-                     np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64), rgb, alpha, depth)
+    stats = {}
+    light = (tris, shadow_tris, tri_mesh, mesh_color, np.asarray(scene.sun.direction, np.float64),
+             np.asarray(scene.sun.radiance, np.float64), np.asarray(scene.sky, np.float64),
+             np.asarray(scene.sky, np.float64), rgb, alpha, depth)
+    camera = (cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
+              cam.h_offset, cam.v_offset, cam.near, cam.far, W, H)
+    if s["mode"] == "blend":
+        from sylva import viewblend
+        from sylva.kernels.blend import bin_spheres, render_blended
+
+        missing = [g.asset for g in scene.prototypes if g.asset not in scene.bakes]
+        if missing:
+            raise InputError(f"impostor delegate (blend): no bake in memory for {missing[0]!r}")
+        store = cache if cache is not None else {}
+        tiles_key = tuple((g.asset, scene.bakes[g.asset].content_hash) for g in scene.prototypes)
+        h = hashlib.sha256(np.ascontiguousarray(scene.instances.to_world).tobytes())
+        h.update(np.ascontiguousarray(scene.instances.prototype).tobytes())
+        old = store.get("blend")
+        if old is None or old[0] != tiles_key:         # packs the tiles once per set of bakes
+            store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes))
+        elif old[1] != h.hexdigest():                  # moved instances: only they are packed again
+            store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2]))
+        pk = store["blend"][2]
+        drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
+        clamped = np.zeros(len(pk.inst_proto), np.uint8)
+        stats.update(counts)
+        t_prep = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
+        render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
+                       tile_items, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
+                       pk.slot_basis, pk.slot_off, pk.slot_res, pk.tex, int(s["iterations"]),
+                       sun_map, sky_map, *light, clamped)
+        stats["clamped"] = int(clamped.sum())
+    else:
+        paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
+        tex_index = {p: i for i, p in enumerate(paths)}
+        tex_args = _pack_textures([_texture(scene, p) for p in paths])
+        bb, bb_dscale, bb_tree = _pack_quads(scene.billboards, tex_index)
+        t_prep = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        render_impostors(*camera, bool(s["depth_sort"]), *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
+                         sun_map, sky_map, *tex_args, *light)
+        stats["billboards"] = len(scene.billboards)
     if progress is not None:
         progress(1.0)
-    return {"color": rgb, "alpha": alpha, "depth": depth,
-            "stats": {"prepare_seconds": t_prep, "render_seconds": time.perf_counter() - t1,
-                      "billboards": len(scene.billboards)}}
+    stats.update({"prepare_seconds": t_prep, "render_seconds": time.perf_counter() - t1})
+    return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats}

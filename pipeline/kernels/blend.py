@@ -1,0 +1,370 @@
+"""Per-pixel view blending of baked tiles (the `blend` impostor mode; numba, no pxr).
+
+Instead of a view texture per tree and frame (PAPER.md 3.2), every camera ray
+that meets a tree's bounding sphere makes its own view of the tree from the
+baked tiles, as octahedral impostors do:
+
+1. the ray's direction in the tree's frame (towards the viewer) gives an
+   azimuth and elevation, hence the four surrounding baked directions and the
+   corrected bilinear weights (the paper's a00..a11);
+2. for each of those views the ray is met with the plane through the tree's
+   centre perpendicular to the view, the tile's depth is read there, and the
+   point moves along the ray to that depth (parallax correction; `iterations`
+   times), where colour, opacity and depth are read (bilinear, at the mip
+   level the instance's LOD asks for);
+3. the four are blended with the weights into one layer per tree at the
+   opacity-weighted depth, and the layers of all trees on the ray are
+   composited front to back by that depth, with other trees' shadows (the
+   sun cards' deep shadow map) on each layer as in the `paper` mode.
+
+A near tree thus gets each ray's own direction, not one per tree, and no
+texture is made per frame. Tile convention (warp.py): texel (row, col) of a
+tile W wide sits at right = (col + 0.5) / r * W - W / 2, up = W / 2 -
+(row + 0.5) / r * W, and depth Z behind the plane through the centre (away
+from the viewer); tiles are (r, r, 5) float32 interleaved: premultiplied
+colour, opacity, depth. Angles are radians inside the kernel, lengths the
+prototype's local units unless said (world units on the camera ray).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from . import NJIT, NJIT_PARALLEL
+from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
+from .impostor import shade_ground
+from .shadowmap import lookup_map
+
+
+@numba.njit(inline="always", **NJIT)
+def fetch(tex, off, r, x, y):
+    """Bilinear read of the five channels of an (r, r, 5) tile at continuous
+    texel coordinates (x right, y down, texel centres at integers), clamped to
+    the edge texels; (cr, cg, cb, a, z)."""
+    x = min(max(x, 0.0), r - 1.0)
+    y = min(max(y, 0.0), r - 1.0)
+    i = min(int(x), r - 2) if r > 1 else 0
+    j = min(int(y), r - 2) if r > 1 else 0
+    fx, fy = x - i, y - j
+    b = off + (j * r + i) * 5
+    sx = 5 if r > 1 else 0
+    sy = r * 5 if r > 1 else 0
+    w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+    c0 = w00 * tex[b] + w10 * tex[b + sx] + w01 * tex[b + sy] + w11 * tex[b + sy + sx]
+    c1 = w00 * tex[b + 1] + w10 * tex[b + sx + 1] + w01 * tex[b + sy + 1] + w11 * tex[b + sy + sx + 1]
+    c2 = w00 * tex[b + 2] + w10 * tex[b + sx + 2] + w01 * tex[b + sy + 2] + w11 * tex[b + sy + sx + 2]
+    c3 = w00 * tex[b + 3] + w10 * tex[b + sx + 3] + w01 * tex[b + sy + 3] + w11 * tex[b + sy + sx + 3]
+    c4 = w00 * tex[b + 4] + w10 * tex[b + sx + 4] + w01 * tex[b + sy + 4] + w11 * tex[b + sy + sx + 4]
+    return c0, c1, c2, c3, c4
+
+
+@numba.njit(inline="always", **NJIT)
+def fetch_az(tex, off, r, x, y):
+    """fetch() of the opacity and depth alone: (a, z)."""
+    x = min(max(x, 0.0), r - 1.0)
+    y = min(max(y, 0.0), r - 1.0)
+    i = min(int(x), r - 2) if r > 1 else 0
+    j = min(int(y), r - 2) if r > 1 else 0
+    fx, fy = x - i, y - j
+    b = off + (j * r + i) * 5 + 3
+    sx = 5 if r > 1 else 0
+    sy = r * 5 if r > 1 else 0
+    w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+    a = w00 * tex[b] + w10 * tex[b + sx] + w01 * tex[b + sy] + w11 * tex[b + sy + sx]
+    z = w00 * tex[b + 1] + w10 * tex[b + sx + 1] + w01 * tex[b + sy + 1] + w11 * tex[b + sy + sx + 1]
+    return a, z
+
+
+@numba.njit(inline="always", **NJIT)
+def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi):
+    """The four baked directions around unit direction v (towards the viewer,
+    tree frame) and their bilinear weights: (i0, j0, i1, j1, w00, w01, w10,
+    w11, clamped). Steps and limits in degrees; the elevation is clamped into
+    the baked rows [el_lo, el_hi]; azimuth wraps at 360."""
+    el = math.degrees(math.asin(min(1.0, max(-1.0, vz))))
+    az = math.degrees(math.atan2(vy, vx)) if abs(vz) < 1.0 - 1e-12 else 0.0
+    if az < 0.0:
+        az += 360.0
+    clamped = el < el_lo - 1e-9 or el > el_hi + 1e-9
+    el = min(max(el, el_lo), el_hi)
+    i0 = min(int(az // az_step), n_az - 1)
+    j0 = min(max(int((el + 90.0) // el_step), 0), n_el - 2)
+    da = min(max(az - i0 * az_step, 0.0), az_step)
+    de = min(max(el - (-90.0 + j0 * el_step), 0.0), el_step)
+    n = az_step * el_step
+    i1 = (i0 + 1) % n_az
+    return (i0, j0, i1, j0 + 1, (az_step - da) * (el_step - de) / n, (az_step - da) * de / n,
+            da * (el_step - de) / n, da * de / n, clamped)
+
+
+@numba.njit(inline="always", **NJIT)
+def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, iterations):
+    """One baked view's sample along the local ray q + lam * l (q relative to
+    the tree's centre): (lam, cr, cg, cb, a) after `iterations` parallax
+    corrections by the tile's depth. basis rows: back, right, up of the view."""
+    bq = qx * basis[0, 0] + qy * basis[0, 1] + qz * basis[0, 2]
+    bl = lx * basis[0, 0] + ly * basis[0, 1] + lz * basis[0, 2]
+    rq = qx * basis[1, 0] + qy * basis[1, 1] + qz * basis[1, 2]
+    rl = lx * basis[1, 0] + ly * basis[1, 1] + lz * basis[1, 2]
+    uq = qx * basis[2, 0] + qy * basis[2, 1] + qz * basis[2, 2]
+    ul = lx * basis[2, 0] + ly * basis[2, 1] + lz * basis[2, 2]
+    if bl > -1e-6:
+        return 0.0, 0.0, 0.0, 0.0, 0.0      # the ray does not travel into this view's tile
+    # depth behind the plane at lam: -(bq + lam * bl) = Z  =>  lam = -(bq + Z) / bl
+    lam = -bq / bl
+    scale = r / width
+    x = (rq + lam * rl) * scale + 0.5 * r - 0.5
+    y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
+    if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
+        return lam, 0.0, 0.0, 0.0, 0.0
+    for _ in range(iterations):
+        a, z = fetch_az(tex, off, r, x, y)
+        if a <= 1e-6:
+            return lam, 0.0, 0.0, 0.0, 0.0   # nothing here: the depth would not move the point
+        lam = -(bq + z) / bl
+        x = (rq + lam * rl) * scale + 0.5 * r - 0.5
+        y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
+        if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
+            return lam, 0.0, 0.0, 0.0, 0.0
+    cr, cg, cb, a, z = fetch(tex, off, r, x, y)
+    return lam, cr, cg, cb, a
+
+
+@numba.njit(inline="always", **NJIT)
+def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_grid, proto_centre, proto_window,
+               node_slot, node_off, slot_basis, slot_off, slot_res, tex, iterations):
+    """The blended layer of instance inst (prototype p) on the world ray:
+    (t, cr, cg, cb, a, clamped); a = 0 when the ray meets nothing of it.
+    proto_grid[p]: az_step, el_step, n_az, n_el, el_lo, el_hi (degrees)."""
+    m = inst_w2l[inst]
+    lx = m[0, 0] * dx + m[0, 1] * dy + m[0, 2] * dz
+    ly = m[1, 0] * dx + m[1, 1] * dy + m[1, 2] * dz
+    lz = m[2, 0] * dx + m[2, 1] * dy + m[2, 2] * dz
+    qx = m[0, 0] * ox + m[0, 1] * oy + m[0, 2] * oz + m[0, 3] - proto_centre[p, 0]
+    qy = m[1, 0] * ox + m[1, 1] * oy + m[1, 2] * oz + m[1, 3] - proto_centre[p, 1]
+    qz = m[2, 0] * ox + m[2, 1] * oy + m[2, 2] * oz + m[2, 3] - proto_centre[p, 2]
+    inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
+    g = proto_grid[p]
+    n_az, n_el = int(g[2]), int(g[3])
+    i0, j0, i1, j1, w00, w01, w10, w11, clamped = view_nodes(-lx * inv, -ly * inv, -lz * inv, g[0], g[1],
+                                                             n_az, n_el, g[4], g[5])
+    width = proto_window[p]
+    wsum = 0.0
+    t_acc = cr = cg = cb = a = 0.0
+    for k in range(4):
+        i = i0 if k < 2 else i1
+        j = j0 if k % 2 == 0 else j1
+        w = w00 if k == 0 else (w01 if k == 1 else (w10 if k == 2 else w11))
+        if w <= 0.0:
+            continue
+        s = node_slot[node_off[p] + i * n_el + j]
+        if s < 0:
+            clamped = True        # not baked: the others stand for it
+            continue
+        lev = min(level, slot_res.shape[1] - 1)
+        while slot_res[s, lev] <= 0:
+            lev -= 1
+        lam, sr, sg, sb, sa = view_sample(tex, slot_off[s, lev], slot_res[s, lev], slot_basis[s], width,
+                                          qx, qy, qz, lx, ly, lz, iterations)
+        wsum += w
+        cr += w * sr
+        cg += w * sg
+        cb += w * sb
+        a += w * sa
+        t_acc += w * sa * lam
+    if wsum <= 0.0 or a <= 1e-6:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, clamped
+    return t_acc / a, cr / wsum, cg / wsum, cb / wsum, min(a / wsum, 1.0), clamped
+
+
+@numba.njit(**NJIT)
+def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, height, centre, radius, drawn):
+    """Screen tiles (TILE x TILE pixels) each drawn sphere can cover: (tile_off
+    (tiles + 1,), items), a tile's instances items[tile_off[t]:tile_off[t + 1]]
+    nearest first (by the depth of the sphere's near side). Conservative: the
+    image of the sphere's camera-space box (the convex hull of its corners'
+    images); a sphere reaching behind the camera covers every tile."""
+    ntx = (width + TILE - 1) // TILE
+    nty = (height + TILE - 1) // TILE
+    n = centre.shape[0]
+    # world to camera: the inverse of a rigid (rotation + translation) camera transform
+    rect = np.empty((n, 4), np.int64)
+    key = np.empty(n)
+    for q in range(n):
+        rect[q, 0], rect[q, 1], rect[q, 2], rect[q, 3] = 1, 0, 1, 0
+        key[q] = np.inf
+        if not drawn[q]:
+            continue
+        px = centre[q, 0] - cam_to_world[0, 3]
+        py = centre[q, 1] - cam_to_world[1, 3]
+        pz = centre[q, 2] - cam_to_world[2, 3]
+        cx = px * cam_to_world[0, 0] + py * cam_to_world[1, 0] + pz * cam_to_world[2, 0]
+        cy = px * cam_to_world[0, 1] + py * cam_to_world[1, 1] + pz * cam_to_world[2, 1]
+        cz = px * cam_to_world[0, 2] + py * cam_to_world[1, 2] + pz * cam_to_world[2, 2]
+        r = radius[q]
+        depth = -cz
+        key[q] = depth - r
+        if ortho:
+            x0, x1, y0, y1 = cx - r, cx + r, cy - r, cy + r
+        elif depth - r <= 1e-9:
+            x0, x1, y0, y1 = -np.inf, np.inf, -np.inf, np.inf
+        else:
+            x0, x1, y0, y1 = np.inf, -np.inf, np.inf, -np.inf
+            for sx in (-1.0, 1.0):
+                for sd in (-1.0, 1.0):
+                    d = depth + sd * r
+                    x = (cx + sx * r) * focal / d
+                    y = (cy + sx * r) * focal / d
+                    x0, x1, y0, y1 = min(x0, x), max(x1, x), min(y0, y), max(y1, y)
+        # image plane -> pixel: col = u W - 0.5 with fx = (2u - 1) h_ap / 2 + h_off (camera_ray); rows go down
+        c0 = ((x0 - h_off) / (0.5 * h_ap) + 1.0) * 0.5 * width - 0.5
+        c1 = ((x1 - h_off) / (0.5 * h_ap) + 1.0) * 0.5 * width - 0.5
+        r0 = (1.0 - (y1 - v_off) / (0.5 * v_ap)) * 0.5 * height - 0.5
+        r1 = (1.0 - (y0 - v_off) / (0.5 * v_ap)) * 0.5 * height - 0.5
+        if c1 < -1.0 or r1 < -1.0 or c0 > width or r0 > height:
+            continue
+        rect[q, 0] = max(0, int(math.floor(max(c0, -1.0))) // TILE)
+        rect[q, 1] = min(ntx - 1, int(math.ceil(min(c1, width + 1.0))) // TILE)
+        rect[q, 2] = max(0, int(math.floor(max(r0, -1.0))) // TILE)
+        rect[q, 3] = min(nty - 1, int(math.ceil(min(r1, height + 1.0))) // TILE)
+    counts = np.zeros(ntx * nty + 1, np.int64)
+    for q in range(n):
+        for ty in range(rect[q, 2], rect[q, 3] + 1):
+            for tx in range(rect[q, 0], rect[q, 1] + 1):
+                counts[ty * ntx + tx + 1] += 1
+    tile_off = np.cumsum(counts)
+    items = np.empty(tile_off[-1], np.int64)
+    fill = tile_off[:-1].copy()
+    for q in np.argsort(key):
+        for ty in range(rect[q, 2], rect[q, 3] + 1):
+            for tx in range(rect[q, 0], rect[q, 1] + 1):
+                t = ty * ntx + tx
+                items[fill[t]] = q
+                fill[t] += 1
+    return tile_off, items
+
+
+@numba.njit(**NJIT_PARALLEL)
+def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
+                   inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
+                   proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
+                   tex, iterations,
+                   sun_map,
+                   sky_map,
+                   tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
+                   rgb, alpha, depth, clamped_out):
+    """Render the trees by per-pixel view blending over meshes and sky into
+    rgb (H, W, 3), alpha, depth (camera depth, +inf where nothing is hit).
+
+    Instances (world units): bounding sphere centre and radius, world-to-local
+    3x4, mip level (0 = the baked resolution); tile_off / tile_items: the
+    frame's instances per screen tile (bin_spheres). shadow_tris: the meshes
+    that can shadow a surface (none when all meshes lie in one plane).
+    Candidates are taken by sphere entry, and
+    layers are composited as soon as no later tree can come in front of them,
+    so rays stop at the first opaque trees. clamped_out[inst] is set to 1
+    when a view of it fell outside what was baked.
+    """
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    for tile in prange(tile_count(height, width)):
+        first, last = tile_off[tile], tile_off[tile + 1]
+        cap = max(1, last - first)
+        h_t0 = np.empty(cap)
+        order = np.empty(cap, np.int64)
+        pend = np.empty((cap, 6))      # t, r, g, b, a, instance
+        for pix in range(TILE * TILE):
+            row, col = tile_pixel(tile, pix, width)
+            if row >= height or col >= width:
+                continue
+            ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,
+                                                (col + 0.5) / width, (row + 0.5) / height)
+            cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+            t_near, t_far = near / cos_f, far / cos_f
+            t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+            nh = 0
+            for h in range(first, last):     # the spheres the ray really meets, by entry
+                q = tile_items[h]
+                cx, cy, cz = inst_centre[q, 0] - ox, inst_centre[q, 1] - oy, inst_centre[q, 2] - oz
+                b = cx * dx + cy * dy + cz * dz
+                disc = b * b - (cx * cx + cy * cy + cz * cz) + inst_radius[q] * inst_radius[q]
+                if disc <= 0.0:
+                    continue
+                sq = math.sqrt(disc)
+                if b + sq < t_near or b - sq > t_surf:
+                    continue
+                h_t0[nh] = b - sq
+                order[nh] = q
+                j = nh
+                while j > 0 and h_t0[j - 1] > h_t0[j]:
+                    h_t0[j - 1], h_t0[j] = h_t0[j], h_t0[j - 1]
+                    order[j - 1], order[j] = order[j], order[j - 1]
+                    j -= 1
+                nh += 1
+            T = 1.0
+            cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+            npend = 0
+            for h in range(nh + 1):
+                if h < nh:
+                    q = order[h]
+                    t, lr, lg, lb, la, clamped = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
+                                                            inst_w2l, proto_grid, proto_centre, proto_window,
+                                                            node_slot, node_off, slot_basis, slot_off, slot_res,
+                                                            tex, iterations)
+                    if clamped:
+                        clamped_out[q] = 1
+                    if la > 1e-6 and t_near <= t < t_surf:
+                        j = npend       # pending layers stay sorted by depth
+                        while j > 0 and pend[j - 1, 0] > t:
+                            pend[j] = pend[j - 1]
+                            j -= 1
+                        pend[j, 0], pend[j, 1], pend[j, 2], pend[j, 3], pend[j, 4] = t, lr, lg, lb, la
+                        pend[j, 5] = q
+                        npend += 1
+                    nxt = h_t0[h + 1] if h + 1 < nh else np.inf
+                else:
+                    nxt = np.inf
+                # layers in front of every tree still to come are final
+                done = 0
+                while done < npend and pend[done, 0] <= nxt and T >= 1e-5:
+                    px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
+                    ts = lookup_map(px, py, pz, int(pend[done, 5]), sun_map)
+                    w = T * ts
+                    cr += w * pend[done, 1]
+                    cg += w * pend[done, 2]
+                    cb += w * pend[done, 3]
+                    za += T * pend[done, 4] * pend[done, 0] * cos_f
+                    zw += T * pend[done, 4]
+                    T *= 1.0 - pend[done, 4]
+                    done += 1
+                if done:
+                    for j in range(done, npend):
+                        pend[j - done] = pend[j]
+                    npend -= done
+                if T < 1e-5:
+                    break
+            a_out = 1.0 - T
+            if tri >= 0 and T < 1e-5:
+                za += T * t_surf * cos_f     # the trees in front hide the surface: no shadow rays
+                zw += T
+                a_out = 1.0
+            elif tri >= 0:
+                sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color, sun_dir,
+                                          sun_rad, sky_rad, sun_map, sky_map)
+                cr += T * sr
+                cg += T * sg
+                cb += T * sb
+                za += T * t_surf * cos_f
+                zw += T
+                a_out = 1.0
+            else:
+                cr += T * bg_rad[0]
+                cg += T * bg_rad[1]
+                cb += T * bg_rad[2]
+            rgb[row, col, 0] = cr
+            rgb[row, col, 1] = cg
+            rgb[row, col, 2] = cb
+            alpha[row, col] = a_out
+            depth[row, col] = za / zw if zw > 0.0 else np.inf

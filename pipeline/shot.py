@@ -1,0 +1,155 @@
+"""One render job over a shot, in memory: the impostor render path.
+
+As a Hydra scene-index filter adds prims at render time without writing
+files, `Shot` hands each frame's billboards, cards and view textures from the
+emit straight to the impostor delegate as records. Per shot, once: the stage
+is opened (with the bake overlay in its session layer), the static part of the
+scene (prototypes, instances, meshes, lights, settings) is read, the bakes are
+loaded and checked, and the shadow and sky cards with their deep shadow maps
+(they face fixed lights) are built. Per frame only what is animated is read:
+the camera, or the whole scene when anything but the camera has time samples.
+
+Modes (`sylva:forest:impostorMode`, `--impostor-mode`):
+  paper   the paper's per-frame view textures (PAPER.md 3.2: four baked views
+          warped by depth and blended), in memory, on billboards
+  blend   per-pixel view blending at render time (kernels/blend.py): no
+          per-frame texture at all
+
+Nothing per frame is written unless `write_emit` is set, which writes exactly
+what `sylva emit` writes (frame layers, view atlases, value clips), for
+usdview and other renderers.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from . import registry, scene_index
+from .errors import InputError
+
+MODES = ("paper", "blend")
+DEFAULT_MODE = "blend"
+
+
+def forest_mode(scene) -> str:
+    """sylva:forest:impostorMode of the scene's forest, else the default."""
+    mode = str(scene.forest.get("impostorMode") or DEFAULT_MODE)
+    if mode not in MODES:
+        raise InputError(f"sylva:forest:impostorMode {mode!r}: known modes are {', '.join(MODES)}")
+    return mode
+
+
+class Shot:
+    """The state a render job keeps across the frames of one shot.
+
+    stage_path: the shot; bake_dir: a current bake of it (`sylva bake`);
+    emit_dir: where `write_emit` writes; camera, resolution, settings: as
+    `sylva render` takes them; lod_target: texels per pixel (None: the
+    forest's); mode: paper or blend (None: the forest's impostorMode);
+    delegate_settings: more settings for the impostor delegate (e.g.
+    iterations), checked there."""
+
+    def __init__(self, stage_path, bake_dir: Path, *, emit_dir: Path | None = None, camera=None, resolution=None,
+                 settings=None, lod_target=None, mode=None, write_emit=False, say=print, stage=None,
+                 delegate_settings: dict | None = None):
+        from . import emit as emit_mod
+
+        if lod_target is not None and not lod_target > 0:
+            raise InputError(f"--lod-target {lod_target}: must be positive (texels per screen pixel)")
+        if mode is not None and mode not in MODES:
+            raise InputError(f"--impostor-mode {mode}: known modes are {', '.join(MODES)}")
+        self.stage_path, self.bake_dir = str(stage_path), Path(bake_dir)
+        self.emit_dir = Path(emit_dir) if emit_dir else emit_mod.default_emit_dir(stage_path)
+        self.camera, self.resolution, self.settings = camera, resolution, settings
+        self.write_emit, self.say = write_emit, say
+        t0 = time.perf_counter()
+        self.stage = stage if stage is not None else emit_mod.open_with_bake(stage_path, self.bake_dir)
+        # emitted prims (a shot that sublayers its emit clips) are replaced from memory, not read
+        self.varying = {p for p in scene_index.time_varying_prims(self.stage) if not p.startswith(emit_mod.ROOT)}
+        self._static = None            # the scene of the first frame, whose static part later frames share
+        self._cards = self._card_records = None
+        self.bake_cache: dict = {}     # (asset, content hash) -> viewtex.BakedTree
+        self.cache: dict = {}          # the delegate's per-shot cache (shadow maps, card textures, packed tiles)
+        self.delegate = registry.load("impostor", "delegate")
+        self.emit_plugin = registry.load("emit", "stage")
+        self.mode = mode
+        self.delegate_settings = dict(delegate_settings or {})
+        self.delegate.settings_of(self.delegate_settings)     # unknown or bad settings fail before any frame
+        self.lod_target = lod_target
+        self.open_seconds = time.perf_counter() - t0
+
+    def camera_only(self, camera_path: str) -> bool:
+        """True when nothing but the camera prim has time samples."""
+        return self.varying <= {camera_path}
+
+    def scene(self, frame: float):
+        """The frame's scene records: the static part read once, the camera per frame."""
+        if self._static is not None and self.camera_only(self._static.camera.path):
+            cam = scene_index.read_cameras(self.stage, [frame], camera=self.camera, resolution=self.resolution,
+                                           settings=self.settings)[0]
+            return replace(self._static, time=float(frame), camera=cam)
+        scene = scene_index.read_scene(self.stage, frame, camera=self.camera, resolution=self.resolution,
+                                       settings=self.settings)
+        scene = replace(scene, billboards=(), shadow_cards=())   # emitted prims come from memory, not the stage
+        if self._static is None or not self.camera_only(scene.camera.path):
+            self._cards = None       # instances, sun or bakes may have changed
+        self._static = scene
+        return scene
+
+    def mode_of(self, scene) -> str:
+        return self.mode or forest_mode(scene)
+
+    def render(self, frame: float, progress=None) -> tuple[dict, dict]:
+        """(AOVs, timings in seconds) of one frame."""
+        from . import emit as emit_mod
+
+        timings = {}
+        t0 = time.perf_counter()
+        scene = self.scene(frame)
+        timings["scene_seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        bakes = emit_mod.load_bakes(scene, self.bake_cache)
+        mode = self.mode_of(scene)
+        lod = float(self.lod_target if self.lod_target is not None else scene.forest.get("lodTarget") or 1.0)
+        context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
+                                               stem=Path(self.stage_path).stem, lod_target=self.lod_target)
+        if self._cards is None:
+            self._cards = self.emit_plugin.card_quads(scene, bakes)
+            self._card_records = tuple(q.record() for kind in ("shadow", "sky")
+                                       for pair in self._cards for q in pair if q.kind == kind)
+        textures = {}
+        for g in scene.prototypes:
+            b = bakes[g.asset]
+            textures[str(b.shadow_path)] = b.shadow[..., None]
+            textures[str(b.sky_path)] = b.sky_shadow[..., None]
+        timings["bake_load_seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if self.write_emit:
+            emit_mod.emit(self.stage_path, f"{frame:g}", bake_dir=self.bake_dir, emit_dir=self.emit_dir,
+                          camera=self.camera, resolution=self.resolution, settings=self.settings,
+                          out=lambda m: self.say(f"emit: {m}"), lod_target=self.lod_target,
+                          bake_cache=self.bake_cache, stage=self.stage)
+        timings["write_emit_seconds"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        billboards, inside = (), 0
+        if mode == "paper":
+            name = f"memory:{Path(self.stage_path).stem}.views.{frame:g}"
+            made = self.emit_plugin.make(context, frame, name, cards=self._cards)
+            billboards, _, atlas = made.records(name)
+            inside = made.stats["inside"]
+            textures.update(atlas)
+            for w in context.warnings:
+                self.say(f"emit: warning: {w}")
+        timings["synthesis_seconds"] = time.perf_counter() - t0
+        frame_scene = replace(scene, billboards=billboards, shadow_cards=self._card_records, textures=textures,
+                              bakes=bakes)
+        aovs = self.delegate.render(frame_scene, {**self.delegate_settings, "mode": mode, "lod": lod}, progress,
+                                    cache=self.cache)
+        stats = aovs.get("stats", {})
+        inside = stats.get("inside", inside)
+        if inside:
+            self.say(f"impostor: frame {frame:g}: {inside} tree(s) with the camera inside not drawn "
+                     "(an impostor cannot stand for a tree around the camera; --method volume draws it)")
+        timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
+        return aovs, timings

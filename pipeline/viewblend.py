@@ -1,0 +1,156 @@
+"""The `blend` impostor mode's data: baked tiles packed for per-pixel view
+blending (kernels/blend.py), and each frame's per-instance LOD and culling.
+
+Packed once per shot (`pack`): every baked tile of every prototype with its
+mip chain in one flat float32 array (the BakedTree's tiles and mips become
+views into it, so nothing is held twice), a table from (prototype, azimuth
+cell, elevation cell) to the tile, each tile's basis (rows back, right, up of
+its direction) and the instances' world-to-local transforms, bounding spheres
+and a BVH over them. Per frame (`frame_instances`): which instances are drawn
+(in the view frustum, camera not inside) and at which mip level: the coarsest
+whose texels are still no larger than 1 / lodTarget screen pixels at the
+tree's distance (PAPER.md 4: P' = P / P_s). Angles in degrees, lengths in
+world units unless said.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import viewtex
+from .demand import frustum_visible
+from .kernels import bvh
+
+
+@dataclass
+class Packed:
+    tex: np.ndarray            # flat float32: every level of every tile, (r, r, 5) interleaved
+    proto_grid: np.ndarray     # (P, 6) az step, el step, n_az, n_el, lowest and highest baked elevation
+    proto_centre: np.ndarray   # (P, 3) the tiles' centre, prototype-local
+    proto_window: np.ndarray   # (P,) the tiles' width, prototype-local
+    proto_resolution: np.ndarray   # (P,) texels across a level-0 tile
+    proto_levels: np.ndarray   # (P,) mip levels of the prototype's tiles
+    node_off: np.ndarray       # (P,) offset of a prototype's (n_az x n_el) block in node_slot
+    node_slot: np.ndarray      # tile index per (prototype, i, j); -1 where not baked
+    slot_basis: np.ndarray     # (S, 3, 3) rows back, right, up (prototype-local)
+    slot_off: np.ndarray       # (S, L) offset of each level in tex
+    slot_res: np.ndarray       # (S, L) texels across each level; 0 past the chain
+    inst_proto: np.ndarray     # (N,) prototype per instance
+    inst_w2l: np.ndarray       # (N, 3, 4) world to prototype-local
+    inst_centre: np.ndarray    # (N, 3) bounding sphere of the tiles' window, world
+    inst_radius: np.ndarray    # (N,)
+    inst_window: np.ndarray    # (N,) the window's width in world units (largest axis scale)
+    inst_local_box: np.ndarray  # (N, 2, 3) the prototype's grid box, local: the camera inside it drops the tree
+    tree: tuple                # BVH over the spheres' boxes
+
+
+def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
+    """Pack the scene's prototypes' bakes (asset -> viewtex.BakedTree) and
+    instances; with `reuse` (a Packed of the same bakes), only the instances."""
+    protos = scene.prototypes
+    if reuse is not None:
+        return _with_instances(scene, reuse.tex, reuse.proto_grid, reuse.proto_centre, reuse.proto_window,
+                               reuse.proto_resolution, reuse.proto_levels, reuse.node_off, reuse.node_slot,
+                               reuse.slot_basis, reuse.slot_off, reuse.slot_res)
+    grids, centres, windows, resolutions, n_levels, offsets = [], [], [], [], [], []
+    slots = []           # (prototype, node)
+    table = []
+    for p, g in enumerate(protos):
+        b = bakes[g.asset]
+        n_az, n_el = int(round(360.0 / b.az_step)), int(round(180.0 / b.el_step)) + 1
+        rows = sorted({j for _, j in b.tiles})
+        grids.append((b.az_step, b.el_step, n_az, n_el, -90.0 + rows[0] * b.el_step if rows else -90.0,
+                      -90.0 + rows[-1] * b.el_step if rows else 90.0))
+        centres.append(b.centre)
+        windows.append(b.window)
+        resolutions.append(b.resolution)
+        block = np.full(n_az * n_el, -1, np.int32)
+        for node in sorted(b.tiles):
+            block[node[0] * n_el + node[1]] = len(slots)
+            slots.append((p, node))
+        offsets.append(sum(len(t) for t in table))
+        table.append(block)
+    chains = []
+    for p, node in slots:
+        b = bakes[protos[p].asset]
+        chains.append(b.mips.get(node) or viewtex.mip_chain(b.tiles[node]))
+    depth = max((len(c) for c in chains), default=1)
+    slot_off = np.zeros((len(slots), depth), np.int64)
+    slot_res = np.zeros((len(slots), depth), np.int64)
+    total = 0
+    for s, chain in enumerate(chains):
+        for lev, arr in enumerate(chain):
+            slot_off[s, lev], slot_res[s, lev] = total, arr.shape[0]
+            total += arr.size
+    tex = np.empty(max(total, 1), np.float32)
+    basis = np.zeros((len(slots), 3, 3))
+    for s, ((p, node), chain) in enumerate(zip(slots, chains)):
+        b = bakes[protos[p].asset]
+        views = []
+        for lev, arr in enumerate(chain):
+            view = tex[slot_off[s, lev]:slot_off[s, lev] + arr.size].reshape(arr.shape)
+            view[...] = arr
+            views.append(view)
+        b.tiles[node], b.mips[node] = views[0], views     # the bake reads the packed copy from now on
+        basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
+    for p in range(len(protos)):
+        n_levels.append(max((len(chains[s]) for s, (q, _) in enumerate(slots) if q == p), default=1))
+    return _with_instances(scene, tex, np.asarray(grids, np.float64).reshape(-1, 6),
+                           np.asarray(centres, np.float64).reshape(-1, 3), np.asarray(windows, np.float64),
+                           np.asarray(resolutions, np.int64), np.asarray(n_levels, np.int64),
+                           np.asarray(offsets, np.int64), np.concatenate(table) if table else np.zeros(1, np.int32),
+                           basis, slot_off, slot_res)
+
+
+def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off,
+                    node_slot, slot_basis, slot_off, slot_res) -> Packed:
+    protos = scene.prototypes
+    inst = scene.instances
+    m = inst.to_world
+    lin = m[:, :3, :3]
+    scale = np.linalg.norm(lin, axis=1).max(axis=1)            # largest axis scale per instance
+    p_idx = np.asarray(inst.prototype, np.int64)
+    c_local = proto_centre[p_idx] if len(p_idx) else np.zeros((0, 3))
+    centre = np.einsum("nij,nj->ni", lin, c_local) + m[:, :3, 3]
+    win = proto_window[p_idx] * scale if len(p_idx) else np.zeros(0)
+    radius = 0.5 * win
+    w2l = np.linalg.inv(m)[:, :3, :] if len(m) else np.zeros((0, 3, 4))
+    boxes = np.array([np.stack(protos[p].local_box) for p in p_idx]).reshape(-1, 2, 3)
+    tree = bvh.build(centre - radius[:, None], centre + radius[:, None]) if len(p_idx) else \
+        bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
+    return Packed(tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off, node_slot,
+                  slot_basis, slot_off, slot_res, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
+                  win, boxes, tree)
+
+
+def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(drawn (N,) uint8, mip level (N,) int64, counts) for this camera.
+
+    Culled: outside the view frustum, or the camera inside the tree's grid box
+    (an impostor cannot stand for a tree around the camera; the volume method
+    can). The level is the coarsest whose texels cover at most 1 / lod pixels."""
+    n = len(packed.inst_proto)
+    if not n:
+        return np.zeros(0, np.uint8), np.zeros(0, np.int64), {"culled": 0, "inside": 0, "drawn": 0}
+    visible = frustum_visible(cam, packed.inst_centre, packed.inst_radius)
+    eye = cam.position
+    local_eye = np.einsum("nij,j->ni", packed.inst_w2l[:, :, :3], eye) + packed.inst_w2l[:, :, 3]
+    inside = np.all((local_eye >= packed.inst_local_box[:, 0]) & (local_eye <= packed.inst_local_box[:, 1]), axis=1)
+    inside &= not cam.orthographic
+    drawn = visible & ~inside
+    if cam.orthographic:
+        pixel = np.full(n, cam.h_aperture / cam.width)
+    else:
+        dist = np.linalg.norm(packed.inst_centre - eye, axis=1)
+        pixel = np.maximum(dist, 1e-6) / (cam.focal_length / cam.h_aperture * cam.width)
+    want = np.maximum(packed.inst_window / pixel * float(lod), 1.0)         # texels across the tile
+    res = packed.proto_resolution[packed.inst_proto].astype(np.float64)
+    level = np.floor(np.log2(np.maximum(res / want, 1.0))).astype(np.int64)
+    level = np.minimum(level, packed.proto_levels[packed.inst_proto] - 1)
+    return (drawn.astype(np.uint8), np.maximum(level, 0),
+            {"culled": int((~visible).sum()), "inside": int((visible & inside).sum()), "drawn": int(drawn.sum())})
+
+
+def describe(packed: Packed) -> str:
+    return f"{len(packed.slot_basis)} tiles in {packed.tex.nbytes / 2 ** 20:.0f} MB (every mip level)"

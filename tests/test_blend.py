@@ -1,0 +1,174 @@
+"""The blend impostor mode (kernels/blend.py, viewblend.py): per-pixel view
+blending of the baked tiles, checked against brute force, the paper's weight
+properties and the reference renderer."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sylva import bake as bake_mod, fields, imageio, metrics, shot as shot_mod
+from sylva.kernels.blend import bin_spheres, view_nodes
+from sylva.kernels.camera import camera_ray
+from helpers_stages import stage_with_volumes
+from conftest import run_sylva
+
+
+def test_view_weights_sum_to_one_are_exact_at_nodes_and_continuous():
+    rng = np.random.default_rng(3)
+    def weights(v, el_lo=-90.0, el_hi=90.0):
+        i0, j0, i1, j1, *w, clamped = view_nodes(*v, 30.0, 30.0, 12, 7, el_lo, el_hi)
+        out = {}
+        for node, wk in zip([(i0, j0), (i0, j1), (i1, j0), (i1, j1)], w):
+            out[node] = out.get(node, 0.0) + wk
+        return out, clamped
+    def unit(az, el):
+        a, e = math.radians(az), math.radians(el)
+        return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+    for node in [(0, 3), (5, 4), (11, 2), (3, 1)]:
+        w, _ = weights(unit(node[0] * 30.0, -90.0 + node[1] * 30.0))
+        assert w.get(node, 0.0) == pytest.approx(1.0, abs=1e-9), (node, w)
+    for _ in range(500):
+        v = rng.normal(size=3)
+        v /= np.linalg.norm(v)
+        w, _ = weights(v)
+        assert sum(w.values()) == pytest.approx(1.0, abs=1e-12) and min(w.values()) >= -1e-12
+        # a direction 1e-4 rad away (across cell borders and the 360 wrap too) barely changes any weight
+        u = v + 1e-4 * np.cross(v, rng.normal(size=3))
+        u /= np.linalg.norm(u)
+        w2, _ = weights(u)
+        if abs(v[2]) < 0.999:    # not at a pole, where azimuth is a convention
+            assert max(abs(w.get(k, 0.0) - w2.get(k, 0.0)) for k in {*w, *w2}) < 0.01
+    # outside the baked rows: clamped to the nearest one, and said so
+    w, clamped = weights(unit(10.0, 75.0), el_lo=-30.0, el_hi=30.0)
+    assert clamped and all(j == 4 for _, j in w if w[(_, j)] > 0)
+
+
+@pytest.mark.parametrize("ortho", [False, True])
+def test_screen_bins_hold_every_sphere_a_pixel_ray_meets(ortho):
+    """Brute force: every (pixel, sphere) pair whose ray meets the sphere is in
+    that pixel's tile list, for spheres in front, around and behind the camera."""
+    rng = np.random.default_rng(1)
+    cam = np.eye(4)
+    cam[:3, :3] = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    if np.linalg.det(cam[:3, :3]) < 0:
+        cam[:3, 0] *= -1
+    cam[:3, 3] = (1.0, 2.0, 3.0)
+    forward = -cam[:3, 2]
+    centres = cam[:3, 3] + forward * rng.uniform(-5, 40, (60, 1)) + rng.normal(scale=8.0, size=(60, 3))
+    radius = rng.uniform(0.2, 4.0, 60)
+    drawn = np.ones(60, np.uint8)
+    drawn[::7] = 0
+    W, H = 61, 37
+    focal, h_ap, v_ap = 35.0, 36.0, 36.0 * H / W
+    if ortho:
+        h_ap, v_ap = 30.0, 30.0 * H / W
+    tile_off, items = bin_spheres(cam, ortho, focal, h_ap, v_ap, 0.0, 0.0, W, H, centres, radius, drawn)
+    ntx = (W + 15) // 16
+    missing = 0
+    for row in range(H):
+        for col in range(W):
+            o = np.array(camera_ray(cam, ortho, focal, h_ap, v_ap, 0.0, 0.0, (col + 0.5) / W, (row + 0.5) / H))
+            oc = centres - o[:3]
+            b = oc @ o[3:]
+            disc = b * b - (oc * oc).sum(1) + radius ** 2
+            hit = (disc > 0) & (b + np.sqrt(np.maximum(disc, 0)) > 0) & (drawn > 0)
+            tile = (row // 16) * ntx + col // 16
+            listed = set(items[tile_off[tile]:tile_off[tile + 1]].tolist())
+            missing += len(set(np.flatnonzero(hit).tolist()) - listed)
+    assert missing == 0
+    assert not set(items.tolist()) & set(np.flatnonzero(drawn == 0).tolist())
+
+
+def _cube_stage(tmp_path, az, el, dist=200.0, res=64):
+    """A 33^3 grid (8 m) holding only an opaque 2 m cube 2.5 m off the grid's
+    centre along x, seen from (az, el) degrees from far away (nearly parallel rays)."""
+    d = np.zeros((33, 33, 33), np.float32)
+    d[22:31, 12:21, 12:21] = 8.0
+    path = fields.write_fields(tmp_path / "cube.npz", {"density": d, "color": np.full(d.shape + (3,), 0.6,
+                                                                                    np.float32)},
+                               (0, 0, 0), (0.25,) * 3)
+    centre = np.array([4.0, 4.0, 4.0])
+    a, e = math.radians(az), math.radians(el)
+    eye = centre + dist * np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+    aperture = 15.0 / dist * 50.0
+    stage = stage_with_volumes(tmp_path, [(path, d.shape, None)], eye=tuple(eye), target=tuple(centre),
+                               sun=(0.3, -0.4, 0.85), res=(res, res), focal=50.0, aperture=aperture)
+    out = tmp_path / "cube.usda"
+    stage.GetRootLayer().Export(str(out))
+    return out
+
+
+def _blend_alpha(stage_path, bake_dir, iterations):
+    job = shot_mod.Shot(stage_path, bake_dir, mode="blend", say=lambda m: None,
+                        delegate_settings={"iterations": iterations})
+    return job.render(0.0)[0]
+
+
+def test_parallax_correction_puts_an_off_centre_cube_where_the_reference_sees_it(tmp_path):
+    """Halfway between four baked directions, each baked view sees the cube
+    elsewhere on its tile (parallax: 2.5 m off the centre). Corrected by the
+    baked depth, the four samples agree and the cube lands where the volume
+    renderer puts it; uncorrected (0 iterations) the four ghosts blur it."""
+    stage = _cube_stage(tmp_path, az=15.0, el=15.0)
+    bake_dir = tmp_path / "bake"
+    bake_mod.bake(stage, "0", bake_dir=bake_dir, out=lambda m: None)
+    ref = run_sylva("render", stage, "--method", "volume", "--frames", "0", "-q", "-o", tmp_path / "ref.####.exr",
+                    check=0)
+    assert ref.returncode == 0
+    ref_a = imageio.read_exr(tmp_path / "ref.0000.exr")[0]["A"]
+    errs = {}
+    for it in (0, 1, 2):
+        alpha = _blend_alpha(stage, bake_dir, it)["alpha"]
+        errs[it] = float(np.abs(alpha - ref_a).mean())
+        ys, xs = np.nonzero(alpha > 0.5)
+        ry, rx = np.nonzero(ref_a > 0.5)
+        if it:
+            assert abs(xs.mean() - rx.mean()) < 0.5 and abs(ys.mean() - ry.mean()) < 0.5, it
+    # measured (2026-12-16): 0 iterations 0.024, 1: 0.0059, 2: 0.0043 (mean |alpha - reference|)
+    print("mean |alpha - reference| by iterations", errs)
+    assert errs[1] < 0.5 * errs[0] and errs[2] <= errs[1] * 1.1 and errs[1] < 0.012, errs
+
+
+@pytest.mark.parametrize("mode", ["blend", "paper"])
+def test_both_modes_match_the_reference_off_the_baked_directions(tmp_path, mode):
+    """A sample oak seen from between baked directions (azimuth 15, elevation 45):
+    either mode stays close to the volume rendering of the same camera."""
+    from test_impostor import _tree_stage
+    d = 40.0
+    a, e = math.radians(15.0), math.radians(45.0)
+    eye = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), 5.0 + d * math.sin(e))
+    stage = _tree_stage(tmp_path, "one", [("oak", np.eye(4))], eye, (0, 0, 5.0))
+    got = {}
+    for method in ("impostor", "volume"):
+        run_sylva("render", stage, "--method", method, "--impostor-mode", mode, "--frames", "0", "-q",
+                  "-o", tmp_path / method / "f.####.exr", check=0)
+        ch = imageio.read_exr(tmp_path / method / "f.0000.exr")[0]
+        got[method] = np.stack([ch[c] for c in "RGB"], -1)
+    m = metrics.compare(got["impostor"], got["volume"])
+    # measured (2026-12-16): blend FLIP 0.030, paper 0.034
+    print(mode, m)
+    assert m["flip"] < 0.06 and m["mean_abs"] < 0.015, m
+
+
+def test_impostor_mode_comes_from_the_option_or_the_forest_and_bad_ones_stop(tmp_path, sample_copy):
+    from pxr import Usd
+    layout = sample_copy / "layout" / "forest_layout.usda"
+    stage = Usd.Stage.Open(str(layout))
+    forest = stage.GetPrimAtPath("/Forest")
+    forest.GetAttribute("sylva:forest:impostorMode").Set("paper")
+    stage.GetRootLayer().Save()
+    out = tmp_path / "a" / "f.####.exr"
+    run_sylva("render", sample_copy / "forest.usda", "--frames", "30", "--res", "64", "36", "-q", "-o", out,
+              check=0)
+    assert imageio.read_exr(tmp_path / "a" / "f.0030.exr")[1]["sylva:impostorMode"] == "paper"
+    run_sylva("render", sample_copy / "forest.usda", "--frames", "30", "--res", "64", "36", "-q", "-o", out,
+              "--impostor-mode", "blend", "--bake-dir", tmp_path / "a" / "bake", check=0)
+    assert imageio.read_exr(tmp_path / "a" / "f.0030.exr")[1]["sylva:impostorMode"] == "blend"
+    forest.GetAttribute("sylva:forest:impostorMode").Set("octahedral")
+    stage.GetRootLayer().Save()
+    bad = run_sylva("render", sample_copy / "forest.usda", "--frames", "30", "--res", "64", "36", "-q",
+                    "-o", tmp_path / "b" / "f.####.exr")
+    assert bad.returncode == 2 and "impostorMode" in bad.stderr and "octahedral" in bad.stderr
+    assert not list((tmp_path / "b").glob("f.*.exr")) if (tmp_path / "b").exists() else True
+    assert Path(out).parent.exists()

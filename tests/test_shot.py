@@ -1,0 +1,109 @@
+"""The in-memory render path (shot.Shot): records from the emit straight into
+the impostor delegate, the static scene read once, and files only on request."""
+import numpy as np
+import pytest
+from pxr import Sdf, Usd
+
+from sylva import bake as bake_mod, emit as emit_mod, imageio, registry, scene_index, shot as shot_mod
+from conftest import SAMPLES, run_sylva
+
+RES = (160, 90)
+
+
+@pytest.fixture(scope="module")
+def forest_bake(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("forest")
+    bake_mod.bake(SAMPLES / "forest.usda", "1:120", bake_dir=tmp / "bake", resolution=RES, max_resolution=32,
+                  out=lambda m: None)
+    return tmp / "bake"
+
+
+def _shot(bake_dir, mode, **kw):
+    return shot_mod.Shot(SAMPLES / "forest.usda", bake_dir, mode=mode, resolution=RES, say=lambda m: None, **kw)
+
+
+def test_records_in_memory_render_as_the_written_layers_read_back(forest_bake, tmp_path):
+    """The paper mode in memory against the files `sylva emit` writes, read back
+    through USD (clips and all) into the same delegate: the same pixels."""
+    emit_dir = tmp_path / "emit"
+    emit_mod.emit(SAMPLES / "forest.usda", "20,55", bake_dir=forest_bake, emit_dir=emit_dir, resolution=RES,
+                  out=lambda m: None)
+    stage = emit_mod.open_with_bake(SAMPLES / "forest.usda", forest_bake)
+    stage.GetSessionLayer().subLayerPaths.insert(0, str(emit_dir / "forest.emit.usda"))
+    delegate = registry.load("impostor", "delegate")
+    job = _shot(forest_bake, "paper")
+    for f in (20.0, 55.0):
+        from_files = delegate.render(scene_index.read_scene(stage, f, resolution=RES))
+        in_memory, _ = job.render(f)
+        assert len(scene_index.read_scene(stage, f, resolution=RES).billboards) > 10
+        for aov in ("color", "alpha", "depth"):
+            assert np.array_equal(from_files[aov], in_memory[aov]), (f, aov)
+    before = sorted(p.name for p in emit_dir.iterdir())
+    job.render(56.0)
+    assert sorted(p.name for p in emit_dir.iterdir()) == before      # in memory: nothing written
+
+
+@pytest.mark.parametrize("mode", ["blend", "paper"])
+def test_a_frame_after_others_equals_the_frame_alone(forest_bake, mode):
+    """What a shot keeps (static scene, bakes, shadow maps, packed tiles, view
+    textures) changes no pixel: frame 57 after 41 and 56 equals 57 alone."""
+    job = _shot(forest_bake, mode)
+    for f in (41.0, 56.0):
+        job.render(f)
+    later, _ = job.render(57.0)
+    alone, _ = _shot(forest_bake, mode).render(57.0)
+    for aov in ("color", "alpha", "depth"):
+        assert np.array_equal(later[aov], alone[aov]), aov
+
+
+def test_only_the_camera_is_read_per_frame_unless_more_is_animated(forest_bake, tmp_path):
+    job = _shot(forest_bake, "blend")
+    assert job.camera_only("/Cameras/main")
+    a, b = job.scene(10.0), job.scene(11.0)
+    assert a.prototypes is b.prototypes and a.instances is b.instances      # read once
+    assert not np.array_equal(a.camera.to_world, b.camera.to_world)
+    # a shot whose forest moves: the instances are read again every frame
+    moving = tmp_path / "moving.usda"
+    layer = Sdf.Layer.CreateNew(str(moving))
+    layer.subLayerPaths.append(str(SAMPLES / "forest.usda"))
+    layer.Save()
+    stage = Usd.Stage.Open(str(moving))
+    attr = stage.GetPrimAtPath("/World/Forest").GetAttribute("positions")
+    pos = np.asarray(attr.Get())
+    attr.Set(pos, 10.0)
+    attr.Set(pos + np.float32([6.0, 0.0, 0.0]), 11.0)
+    stage.GetRootLayer().Save()
+    job = shot_mod.Shot(moving, forest_bake, mode="blend", resolution=RES, say=lambda m: None)
+    assert not job.camera_only("/Cameras/main")
+    a, b = job.scene(10.0), job.scene(11.0)
+    assert np.allclose(b.instances.to_world[:, 0, 3] - a.instances.to_world[:, 0, 3], 6.0)
+    # and the render follows them: frame 11 after 10 equals frame 11 of a fresh job
+    job.render(10.0)
+    later, _ = job.render(11.0)
+    fresh, _ = shot_mod.Shot(moving, forest_bake, mode="blend", resolution=RES, say=lambda m: None).render(11.0)
+    assert np.array_equal(later["color"], fresh["color"])
+    still, _ = _shot(forest_bake, "blend").render(11.0)
+    assert np.abs(still["color"] - later["color"]).max() > 0.05
+
+
+def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes(tmp_path):
+    args = ["--frames", "40:41", "--res", *map(str, RES), "-q"]
+    run_sylva("render", SAMPLES / "forest.usda", *args, "-o", tmp_path / "a" / "f.####.exr", check=0)
+    assert not (tmp_path / "a" / "emit").exists()
+    assert sorted(p.name for p in (tmp_path / "a").glob("f.*")) == ["f.0040.exr", "f.0040.png", "f.0041.exr",
+                                                                     "f.0041.png"]
+    run_sylva("render", SAMPLES / "forest.usda", *args, "--write-emit", "-o", tmp_path / "b" / "f.####.exr",
+              check=0)
+    run_sylva("emit", SAMPLES / "forest.usda", "--frames", "40:41", "--res", *map(str, RES), "--bake-dir",
+              tmp_path / "b" / "bake", "--emit-dir", tmp_path / "c", check=0)
+    written = sorted(p.name for p in (tmp_path / "b" / "emit").iterdir() if not p.name.startswith("."))
+    assert written == sorted(p.name for p in (tmp_path / "c").iterdir() if not p.name.startswith("."))
+    for f in ("0040", "0041"):
+        a = imageio.read_exr(tmp_path / "b" / "emit" / f"forest.views.{f}.exr")[0]
+        c = imageio.read_exr(tmp_path / "c" / f"forest.views.{f}.exr")[0]
+        assert all(np.array_equal(a[k], c[k]) for k in "RGBAZ")
+    # the frames themselves do not depend on --write-emit
+    for f in ("0040", "0041"):
+        a = imageio.read_exr(tmp_path / "a" / f"f.{f}.exr")[0]
+        b = imageio.read_exr(tmp_path / "b" / f"f.{f}.exr")[0]
+        assert all(np.array_equal(a[k], b[k]) for k in "RGBA")
