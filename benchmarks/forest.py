@@ -1,15 +1,24 @@
-"""The sample forest at 1280x720, impostor against reference, measured in one run.
+"""The sample forest at 1280x720: each impostor mode against the reference, in one run.
 
-    .venv/bin/python benchmarks/forest.py [--frames 1,20,40,55,70,80,100,120] [--lods 1,0.5,0.25]
-                                          [--grids 15,10]
+    .venv/bin/python benchmarks/forest.py [--spread 1,20,40,55,70,80,100,120] [--shot 41:64]
+                                          [--modes blend,paper] [--lods 1]
 
-Each method runs in its own child process (so each has its own peak RSS);
-both render the same frames of sample_stages/forest.usda, the impostor once
-per LOD target (texels per screen pixel; 1 is the forest's setting and the
-headline) with the forest's own bake grid, and once per extra bake grid
-(azimuth = elevation step in degrees) at LOD target 1, each baked afresh.
+Two runs of frames of sample_stages/forest.usda: frames spread over the shot,
+and a real shot of consecutive frames. Every (method, run) renders in its own
+child process, so each has its own peak RSS: the reference (`--method
+volume`) and the impostor in each mode at each LOD target, in memory, frame by
+frame as `sylva render` runs it (shot.Shot). The bake is made once, apart
+(its seconds reported). Every child warms the kernels' JIT on an 8x8 render
+of the same stage first; the once-per-shot costs (the reference's light pass;
+the impostor's stage, bakes, packing and shadow maps, with its first frame)
+are reported apart, then every frame of the run is timed whole (reading its
+scene included). Per frame: seconds per phase, FLIP / PSNR / SSIM against the
+reference frame of the same run, and on the consecutive run the popping: the
+mean absolute change from the frame before, impostor minus reference (0 when
+the impostor changes exactly as the reference does).
+
 Writes benchmarks/results/forest.json and the speed/accuracy chart forest.png;
-the last line states the speedup and FLIP of the headline.
+the last line states speedup, FLIP and popping per mode.
 """
 from __future__ import annotations
 
@@ -21,7 +30,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -29,139 +37,204 @@ ROOT = Path(__file__).resolve().parents[1]
 STAGE = ROOT / "sample_stages" / "forest.usda"
 
 
-def child(method: str, frames: list[float], out: Path, lod: float = 1.0, grid: float | None = None) -> None:
-    """Render the frames with one method; print one JSON line of timings.
-    grid: the impostor's bake grid step in degrees (None: the forest's own)."""
+def _frames(spec: str) -> list[float]:
     import sylva  # noqa: F401
-    from sylva import bake, emit, imageio, registry, render, scene_index
+    from sylva import framespec
 
-    delegate = registry.load(method, "delegate")
+    return framespec.parse_frames(spec)
+
+
+def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: float) -> None:
+    """Render the frames with one method; print one JSON line of timings."""
+    import sylva  # noqa: F401
+    from sylva import imageio, registry, scene_index, shot
+
     report = {"method": method, "frames": {}}
-    # warm the JIT caches on a tiny render so compile time is not measured
-    warm = scene_index.read_scene(scene_index.open_stage(STAGE), frames[0], resolution=(8, 8))
     if method == "volume":
-        delegate.prepare(warm)
-        delegate._light_cache.clear()    # the warm-up computed this forest's light: measure it afresh
+        delegate = registry.load("volume", "delegate")
+        stage = scene_index.open_stage(STAGE)
+        delegate.render(scene_index.read_scene(stage, frames[0], resolution=(8, 8)), {})   # JIT warm-up
+        delegate._light_cache.clear()      # the warm-up computed this forest's light: measure it afresh
         t0 = time.perf_counter()
         stage = scene_index.open_stage(STAGE)
-        scene = scene_index.read_scene(stage, frames[0])
-        delegate.prepare(scene)          # the fixed sun's light, once per forest
-        report["precompute_seconds"] = time.perf_counter() - t0
-    else:
-        bake_dir = out / (f"bake-{grid:g}" if grid else "bake")
-        t0 = time.perf_counter()
-        bake.bake(STAGE, None, bake_dir=bake_dir, out=lambda m: None, az_step=grid, el_step=grid)
-        report["precompute_seconds"] = time.perf_counter() - t0
-        emit.emit(STAGE, f"{frames[0]:g}", bake_dir=bake_dir, emit_dir=out / f"warm-{grid}", out=lambda m: None)
-        # frame by frame as `sylva render` does it: one stage, the bakes read once
-        args = SimpleNamespace(stage=str(STAGE), emit_dir=str(out / f"emit-{grid}-{lod:g}"), camera=None, res=None,
-                               settings=None, lod_target=lod)
-        cache, stage = {}, None
-    for f in frames:
-        if method == "volume":
+        delegate.prepare(scene_index.read_scene(stage, frames[0]))     # the fixed sun's light, once per forest
+        report["once_seconds"] = time.perf_counter() - t0
+        for f in frames:
             t0 = time.perf_counter()
             scene = scene_index.read_scene(stage, f)
-            aovs = delegate.render(scene, {})
-            timing = {"render_seconds": time.perf_counter() - t0}
-        else:
-            t0 = time.perf_counter()
-            stage, _ = render.emit_impostors(args, [f], out, bake_dir, cache, say=lambda m: None, stage=stage)
             t1 = time.perf_counter()
-            scene = scene_index.read_scene(stage, f)
             aovs = delegate.render(scene, {})
             t2 = time.perf_counter()
-            timing = {"emit_seconds": t1 - t0, "render_seconds": t2 - t1}
-        imageio.write_exr(out / f"{method}-{grid}-{lod:g}.{int(f):04d}.exr", aovs, ("color",))
-        report["frames"][str(f)] = timing
+            report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1}
+            imageio.write_exr(out / f"{method}.{int(f):04d}.exr", aovs, ("color",))
+    else:
+        mode = method
+        shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, resolution=(8, 8), say=lambda m: None).render(frames[0])
+        t0 = time.perf_counter()
+        job = shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, say=lambda m: None)
+        job.render(frames[0])
+        report["once_seconds"] = time.perf_counter() - t0
+        for f in frames:
+            t0 = time.perf_counter()
+            aovs, timings = job.render(f)
+            report["frames"][str(f)] = {"seconds": time.perf_counter() - t0, **timings}
+            imageio.write_exr(out / f"{method}-{lod:g}.{int(f):04d}.exr", aovs, ("color",))
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps(report))
 
 
-def run_child(method, frames, out, lod=1.0, grid=None):
-    proc = subprocess.run([sys.executable, __file__, "--child", method, "--frames", ",".join(f"{f:g}" for f in frames),
-                           "--out", str(out), "--lods", f"{lod:g}", "--grids", f"{grid:g}" if grid else ""],
-                          capture_output=True, text=True, check=True)
+def bake_child(bake_dir: Path) -> None:
+    import sylva  # noqa: F401
+    from sylva import bake, registry, scene_index
+
+    delegate = registry.load("volume", "delegate")      # the bake's kernels are the reference's: warm them
+    delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
+    t0 = time.perf_counter()
+    bake.bake(STAGE, None, bake_dir=bake_dir, out=lambda m: None)
+    seconds = time.perf_counter() - t0
+    size = sum(p.stat().st_size for p in bake_dir.rglob("*.exr"))
+    print(json.dumps({"bake_seconds": seconds, "bake_bytes": size,
+                      "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+
+
+def run_child(*argv):
+    proc = subprocess.run([sys.executable, __file__, *map(str, argv)], capture_output=True, text=True)
+    if proc.returncode:
+        raise SystemExit(f"child {argv[:2]} failed:\n{proc.stderr}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def rgb(path: Path) -> np.ndarray:
+    from sylva import imageio
+
+    ch = imageio.read_exr(path)[0]
+    return np.stack([ch[c] for c in "RGB"], -1)
+
+
+def measure_run(name, frames, out, bake_dir, settings):
+    """One run's rows per setting: {setting: {"rows": [...], "once_seconds", "peak_rss_mb"}}."""
+    from sylva import metrics
+
+    run_dir = out / name
+    run_dir.mkdir()
+    spec = ",".join(f"{f:g}" for f in frames)
+    ref = run_child("--child", "volume", "--frames", spec, "--out", run_dir, "--bake-dir", bake_dir, "--lod", 1)
+    result = {"volume": {"once_seconds": ref["once_seconds"], "peak_rss_mb": ref["peak_rss_mb"],
+                         "rows": [{"frame": f, **ref["frames"][str(f)]} for f in frames]}}
+    refs = {f: rgb(run_dir / f"volume.{int(f):04d}.exr") for f in frames}
+    for mode, lod in settings:
+        imp = run_child("--child", mode, "--frames", spec, "--out", run_dir, "--bake-dir", bake_dir, "--lod", lod)
+        rows, previous = [], None
+        for f in frames:
+            img = rgb(run_dir / f"{mode}-{lod:g}.{int(f):04d}.exr")
+            m = metrics.compare(img, refs[f])
+            t, tr = imp["frames"][str(f)], ref["frames"][str(f)]
+            row = {"frame": f, **{k: v for k, v in t.items()}, "impostor_seconds": t["seconds"],
+                   "reference_seconds": tr["seconds"], "speedup": tr["seconds"] / t["seconds"], "flip": m["flip"],
+                   "psnr": m["psnr"], "ssim": m["ssim"], "contrast_ratio": m["contrast_ratio"]}
+            if previous is not None and f - previous[0] == 1:
+                change = float(np.abs(img - previous[1]).mean())
+                ref_change = float(np.abs(refs[f] - refs[previous[0]]).mean())
+                row["popping"] = change - ref_change
+            rows.append(row)
+            previous = (f, img)
+        result[f"{mode}-{lod:g}"] = {"once_seconds": imp["once_seconds"], "peak_rss_mb": imp["peak_rss_mb"],
+                                     "rows": rows}
+    return result
+
+
+def summarise(run: dict) -> dict:
+    ref_rows = run["volume"]["rows"]
+    out = {}
+    for key, s in run.items():
+        if key == "volume":
+            continue
+        rows = s["rows"]
+        pops = [r["popping"] for r in rows if "popping" in r]
+        out[key] = {"speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
+                    "mean_flip": float(np.mean([r["flip"] for r in rows])),
+                    "max_flip": float(np.max([r["flip"] for r in rows])),
+                    "mean_psnr": float(np.mean([r["psnr"] for r in rows])),
+                    "mean_ssim": float(np.mean([r["ssim"] for r in rows])),
+                    "mean_contrast_ratio": float(np.mean([r["contrast_ratio"] for r in rows])),
+                    "mean_seconds": float(np.mean([r["impostor_seconds"] for r in rows])),
+                    "mean_phase_seconds": {k: float(np.mean([r.get(k, 0.0) for r in rows])) for k in
+                                           ("scene_seconds", "synthesis_seconds", "prepare_seconds",
+                                            "render_seconds", "write_emit_seconds")},
+                    "popping": float(np.mean(pops)) if pops else None,
+                    "popping_abs": float(np.mean(np.abs(pops))) if pops else None,
+                    "once_seconds": s["once_seconds"], "peak_rss_mb": s["peak_rss_mb"]}
+    out["volume"] = {"mean_seconds": float(np.mean([r["seconds"] for r in ref_rows])),
+                     "once_seconds": run["volume"]["once_seconds"], "peak_rss_mb": run["volume"]["peak_rss_mb"]}
+    return out
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", default="1,20,40,55,70,80,100,120")
-    ap.add_argument("--lods", default="1,0.5,0.25")
-    ap.add_argument("--grids", default="15,10", help="extra bake grid steps in degrees ('' for none)")
+    ap.add_argument("--spread", default="1,20,40,55,70,80,100,120")
+    ap.add_argument("--shot", default="41:64")
+    ap.add_argument("--modes", default="blend,paper")
+    ap.add_argument("--lods", default="1")
     ap.add_argument("--child")
+    ap.add_argument("--frames")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--bake-dir", type=Path)
+    ap.add_argument("--lod", type=float, default=1.0)
     args = ap.parse_args()
-    frames = [float(f) for f in args.frames.split(",")]
-    lods = [float(x) for x in args.lods.split(",")]
-    grids = [float(x) for x in args.grids.split(",") if x.strip()]
-    if args.child:
-        child(args.child, frames, args.out, lods[0], grids[0] if grids else None)
+    if args.child == "bake":
+        bake_child(args.bake_dir)
         return 0
-    import sylva  # noqa: F401
-    from sylva import imageio, metrics
-
+    if args.child:
+        child(args.child, [float(f) for f in args.frames.split(",")], args.out, args.bake_dir, args.lod)
+        return 0
+    modes = [m for m in args.modes.split(",") if m]
+    lods = [float(x) for x in args.lods.split(",") if x]
+    settings = [(m, lod) for m in modes for lod in lods]
+    runs = {"spread": _frames(args.spread), "shot": _frames(args.shot)}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        ref = run_child("volume", frames, out)
-        sweeps = {}   # (bake grid or None: the forest's own, LOD target) -> (child report, rows)
-        for grid, lod in [(None, lod) for lod in lods] + [(g, 1.0) for g in grids]:
-            imp = run_child("impostor", frames, out, lod, grid)
-            rows = []
-            for f in frames:
-                a = imageio.read_exr(out / f"impostor-{grid}-{lod:g}.{int(f):04d}.exr")[0]
-                b = imageio.read_exr(out / f"volume-None-1.{int(f):04d}.exr")[0]
-                m = metrics.compare(np.stack([a[c] for c in "RGB"], -1), np.stack([b[c] for c in "RGB"], -1))
-                ti, tr = imp["frames"][str(f)], ref["frames"][str(f)]
-                impostor_s = ti["emit_seconds"] + ti["render_seconds"]
-                rows.append({"frame": f, "emit_seconds": ti["emit_seconds"], "render_seconds": ti["render_seconds"],
-                             "impostor_seconds": impostor_s, "reference_seconds": tr["render_seconds"],
-                             "speedup": tr["render_seconds"] / impostor_s, "flip": m["flip"], "psnr": m["psnr"],
-                             "ssim": m["ssim"], "contrast_ratio": m["contrast_ratio"]})
-            sweeps[grid, lod] = (imp, rows)
-    mean = lambda rows, k: float(np.mean([r[k] for r in rows]))  # noqa: E731
-    def summary(imp, rows):
-        return {"frames": rows, "speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
-                "mean_flip": mean(rows, "flip"), "mean_psnr": mean(rows, "psnr"), "mean_ssim": mean(rows, "ssim"),
-                "mean_contrast_ratio": mean(rows, "contrast_ratio"), "bake_seconds": imp["precompute_seconds"],
-                "peak_rss_mb": imp["peak_rss_mb"]}
-    head_lod = 1.0 if 1.0 in lods else lods[0]
-    head = summary(*sweeps[None, head_lod])
-    rows = head["frames"]
-    imp = sweeps[None, head_lod][0]
-    brief = lambda key: {k: v for k, v in summary(*sweeps[key]).items() if k != "frames"}  # noqa: E731
-    result = {**head, "lod_target": head_lod,
-              "reference_light_seconds": ref["precompute_seconds"],
-              "peak_rss_mb": {"impostor": imp["peak_rss_mb"], "volume": ref["peak_rss_mb"]},
-              "lod_sweep": {f"{lod:g}": brief((None, lod)) for lod in lods},
-              "grid_sweep": {f"{g:g}": brief((g, 1.0)) for g in grids},
-              "target": {"speedup": 30, "mean_flip": 0.1}}
+        bake = run_child("--child", "bake", "--bake-dir", out / "bake")
+        measured = {name: measure_run(name, frames, out, out / "bake", settings) for name, frames in runs.items()}
+    summary = {name: summarise(run) for name, run in measured.items()}
+    combined = {}
+    for key in summary["spread"]:
+        if key == "volume":
+            continue
+        rows = measured["spread"][key]["rows"] + measured["shot"][key]["rows"]
+        combined[key] = {"speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
+                         "mean_flip": float(np.mean([r["flip"] for r in rows]))}
+    result = {"stage": "sample_stages/forest.usda", "resolution": "1280x720", "runs": runs, "bake": bake,
+              "measured": measured, "summary": summary, "combined": combined,
+              "target": {"speedup": 30, "flip_over_paper": 0.005}}
     res = ROOT / "benchmarks" / "results"
     res.mkdir(parents=True, exist_ok=True)
     (res / "forest.json").write_text(json.dumps(result, indent=2) + "\n")
     from sylva.compare import chart
 
-    label = lambda g, lod: (f"impostor, {lod:g} texels/pixel" if g is None  # noqa: E731
-                            else f"impostor, {g:g} deg bake grid, {lod:g} texels/pixel")
-    chart(rows, {label(*key): r for key, (_, r) in sweeps.items()}, res / "forest.png",
-          "Sylva: speed against accuracy, sample forest (1280x720, 2 cores)")
-    print(f"{'frame':>6} {'emit s':>7} {'render s':>8} {'impostor s':>10} {'reference s':>11} {'speedup':>7} "
-          f"{'FLIP':>6} {'PSNR':>6}")
-    for r in rows:
-        print(f"{r['frame']:6g} {r['emit_seconds']:7.2f} {r['render_seconds']:8.2f} {r['impostor_seconds']:10.2f} "
-              f"{r['reference_seconds']:11.2f} {r['speedup']:7.2f} {r['flip']:6.3f} {r['psnr']:6.2f}")
-    print(f"bake {result['bake_seconds']:.1f} s once; reference light {result['reference_light_seconds']:.1f} s once; "
-          f"peak RSS impostor {imp['peak_rss_mb']:.0f} MB, volume {ref['peak_rss_mb']:.0f} MB")
-    for lod in lods:
-        sw = result["lod_sweep"][f"{lod:g}"]
-        print(f"LOD target {lod:g} texels/pixel: speedup {sw['speedup']:.2f}x, mean FLIP {sw['mean_flip']:.3f}, "
-              f"PSNR {sw['mean_psnr']:.2f}")
-    for g in grids:
-        sw = result["grid_sweep"][f"{g:g}"]
-        print(f"bake grid {g:g} degrees (LOD target 1): bake {sw['bake_seconds']:.1f} s, speedup {sw['speedup']:.2f}x, "
-              f"mean FLIP {sw['mean_flip']:.3f}, PSNR {sw['mean_psnr']:.2f}, peak RSS {sw['peak_rss_mb']:.0f} MB")
-    print(f"forest: speedup {result['speedup']:.2f}x (reference over impostor, emit + render) at mean FLIP "
-          f"{result['mean_flip']:.3f} (target: 30x at FLIP <= 0.1)")
+    sweeps = {f"{key} ({name})": measured[name][key]["rows"] for name in runs for key in measured[name]
+              if key != "volume"}
+    ref_rows = [{"reference_seconds": r["seconds"]} for name in runs for r in measured[name]["volume"]["rows"]]
+    chart(ref_rows, sweeps, res / "forest.png", "Sylva: speed against accuracy, sample forest (1280x720, 2 cores)")
+    print(f"bake {bake['bake_seconds']:.1f} s once ({bake['bake_bytes'] / 1e6:.1f} MB)")
+    for name in runs:
+        v = summary[name]["volume"]
+        print(f"[{name}] reference: {v['mean_seconds']:.2f} s a frame, light {v['once_seconds']:.1f} s once, "
+              f"peak RSS {v['peak_rss_mb']:.0f} MB")
+        for key, s in summary[name].items():
+            if key == "volume":
+                continue
+            ph = s["mean_phase_seconds"]
+            pop = f", popping {s['popping']:+.4f} (|.| {s['popping_abs']:.4f})" if s["popping"] is not None else ""
+            print(f"[{name}] {key}: {s['mean_seconds']:.3f} s a frame (scene {ph['scene_seconds']:.3f}, synthesis "
+                  f"{ph['synthesis_seconds']:.3f}, prepare {ph['prepare_seconds']:.3f}, render "
+                  f"{ph['render_seconds']:.3f}), first frame and once-per-shot {s['once_seconds']:.2f} s, speedup "
+                  f"{s['speedup']:.1f}x, FLIP mean {s['mean_flip']:.3f} max {s['max_flip']:.3f}{pop}, "
+                  f"peak RSS {s['peak_rss_mb']:.0f} MB")
+    last = "; ".join(
+        f"{key}: speedup {summary['spread'][key]['speedup']:.1f}x / {summary['shot'][key]['speedup']:.1f}x, FLIP "
+        f"{summary['spread'][key]['mean_flip']:.3f} / {summary['shot'][key]['mean_flip']:.3f}, popping "
+        f"{summary['shot'][key]['popping']:+.4f}" for key in combined)
+    print(f"forest (spread / shot): {last} (target: 30x both runs)")
     return 0
 
 
