@@ -21,6 +21,7 @@ import numpy as np
 from . import viewtex
 from .demand import frustum_visible
 from .kernels import bvh
+from .kernels.warp import halve
 
 
 @dataclass
@@ -38,7 +39,7 @@ class Packed:
     slot_res: np.ndarray       # (S, L) texels across each level; 0 past the chain
     inst_proto: np.ndarray     # (N,) prototype per instance
     inst_w2l: np.ndarray       # (N, 3, 4) world to prototype-local
-    inst_centre: np.ndarray    # (N, 3) bounding sphere of the tiles' window, world
+    inst_centre: np.ndarray    # (N, 3) bounding sphere of the density's support, world
     inst_radius: np.ndarray    # (N,)
     inst_window: np.ndarray    # (N,) the window's width in world units (largest axis scale)
     inst_local_box: np.ndarray  # (N, 2, 3) the prototype's grid box, local: the camera inside it drops the tree
@@ -71,31 +72,37 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
             slots.append((p, node))
         offsets.append(sum(len(t) for t in table))
         table.append(block)
-    chains = []
-    for p, node in slots:
-        b = bakes[protos[p].asset]
-        chains.append(b.mips.get(node) or viewtex.mip_chain(b.tiles[node]))
-    depth = max((len(c) for c in chains), default=1)
+    # the mip chain of a tile: halvings while even and at least 16 (viewtex.mip_chain)
+    def chain_sizes(r):
+        sizes = [r]
+        while sizes[-1] >= 16 and sizes[-1] % 2 == 0:
+            sizes.append(sizes[-1] // 2)
+        return sizes
+
+    sizes = [chain_sizes(bakes[protos[p].asset].tiles[node].shape[0]) for p, node in slots]
+    depth = max((len(c) for c in sizes), default=1)
     slot_off = np.zeros((len(slots), depth), np.int64)
     slot_res = np.zeros((len(slots), depth), np.int64)
     total = 0
-    for s, chain in enumerate(chains):
-        for lev, arr in enumerate(chain):
-            slot_off[s, lev], slot_res[s, lev] = total, arr.shape[0]
-            total += arr.size
+    for s, chain in enumerate(sizes):
+        for lev, r in enumerate(chain):
+            slot_off[s, lev], slot_res[s, lev] = total, r
+            total += r * r * 5
     tex = np.empty(max(total, 1), np.float32)
     basis = np.zeros((len(slots), 3, 3))
-    for s, ((p, node), chain) in enumerate(zip(slots, chains)):
+    for s, (p, node) in enumerate(slots):
+        # each tile moves into the packed array and its own copy is let go at
+        # once, so packing never holds every tile twice
         b = bakes[protos[p].asset]
-        views = []
-        for lev, arr in enumerate(chain):
-            view = tex[slot_off[s, lev]:slot_off[s, lev] + arr.size].reshape(arr.shape)
-            view[...] = arr
-            views.append(view)
+        views = [tex[slot_off[s, lev]:slot_off[s, lev] + r * r * 5].reshape(r, r, 5)
+                 for lev, r in enumerate(sizes[s])]
+        views[0][...] = b.tiles[node]
+        for lev in range(1, len(views)):
+            halve(views[lev - 1], views[lev])
         b.tiles[node], b.mips[node] = views[0], views     # the bake reads the packed copy from now on
         basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
     for p in range(len(protos)):
-        n_levels.append(max((len(chains[s]) for s, (q, _) in enumerate(slots) if q == p), default=1))
+        n_levels.append(max((len(sizes[s]) for s, (q, _) in enumerate(slots) if q == p), default=1))
     return _with_instances(scene, tex, np.asarray(grids, np.float64).reshape(-1, 6),
                            np.asarray(centres, np.float64).reshape(-1, 3), np.asarray(windows, np.float64),
                            np.asarray(resolutions, np.int64), np.asarray(n_levels, np.int64),
@@ -111,10 +118,14 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     lin = m[:, :3, :3]
     scale = np.linalg.norm(lin, axis=1).max(axis=1)            # largest axis scale per instance
     p_idx = np.asarray(inst.prototype, np.int64)
-    c_local = proto_centre[p_idx] if len(p_idx) else np.zeros((0, 3))
-    centre = np.einsum("nij,nj->ni", lin, c_local) + m[:, :3, 3]
     win = proto_window[p_idx] * scale if len(p_idx) else np.zeros(0)
-    radius = 0.5 * win
+    # rays are culled and binned by the sphere around the density's support
+    # (one point beyond its non-zero values): the tiles' window is wider
+    spheres = [_support_sphere(g) for g in protos]
+    s_centre = np.asarray([c for c, _ in spheres], np.float64).reshape(-1, 3)
+    s_radius = np.asarray([r for _, r in spheres], np.float64)
+    centre = np.einsum("nij,nj->ni", lin, s_centre[p_idx]) + m[:, :3, 3] if len(p_idx) else np.zeros((0, 3))
+    radius = s_radius[p_idx] * scale if len(p_idx) else np.zeros(0)
     w2l = np.linalg.inv(m)[:, :3, :] if len(m) else np.zeros((0, 3, 4))
     boxes = np.array([np.stack(protos[p].local_box) for p in p_idx]).reshape(-1, 2, 3)
     tree = bvh.build(centre - radius[:, None], centre + radius[:, None]) if len(p_idx) else \
@@ -122,6 +133,16 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     return Packed(tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off, node_slot,
                   slot_basis, slot_off, slot_res, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
                   win, boxes, tree)
+
+
+def _support_sphere(grids) -> tuple[np.ndarray, float]:
+    """Bounding sphere (local centre, radius) of a prototype's density support box."""
+    from .packing import support_box
+
+    box = support_box(grids.density)
+    lo = np.asarray(grids.origin) + box[:3] * np.asarray(grids.spacing)
+    hi = np.asarray(grids.origin) + box[3:] * np.asarray(grids.spacing)
+    return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
 
 
 def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.ndarray, dict]:

@@ -73,14 +73,16 @@ def test_only_the_camera_is_read_per_frame_unless_more_is_animated(forest_bake, 
     attr.Set(pos, 10.0)
     attr.Set(pos + np.float32([6.0, 0.0, 0.0]), 11.0)
     stage.GetRootLayer().Save()
-    job = shot_mod.Shot(moving, forest_bake, mode="blend", resolution=RES, say=lambda m: None)
+    moving_bake = tmp_path / "bake"      # its own: the instances' directions change the demand
+    bake_mod.bake(moving, "1:120", bake_dir=moving_bake, resolution=RES, max_resolution=32, out=lambda m: None)
+    job = shot_mod.Shot(moving, moving_bake, mode="blend", resolution=RES, say=lambda m: None)
     assert not job.camera_only("/Cameras/main")
     a, b = job.scene(10.0), job.scene(11.0)
     assert np.allclose(b.instances.to_world[:, 0, 3] - a.instances.to_world[:, 0, 3], 6.0)
     # and the render follows them: frame 11 after 10 equals frame 11 of a fresh job
     job.render(10.0)
     later, _ = job.render(11.0)
-    fresh, _ = shot_mod.Shot(moving, forest_bake, mode="blend", resolution=RES, say=lambda m: None).render(11.0)
+    fresh, _ = shot_mod.Shot(moving, moving_bake, mode="blend", resolution=RES, say=lambda m: None).render(11.0)
     assert np.array_equal(later["color"], fresh["color"])
     still, _ = _shot(forest_bake, "blend").render(11.0)
     assert np.abs(still["color"] - later["color"]).max() > 0.05

@@ -8,10 +8,13 @@ baked tiles, as octahedral impostors do:
    azimuth and elevation, hence the four surrounding baked directions and the
    corrected bilinear weights (the paper's a00..a11);
 2. for each of those views the ray is met with the plane through the tree's
-   centre perpendicular to the view, the tile's depth is read there, and the
-   point moves along the ray to that depth (parallax correction; `iterations`
-   times), where colour, opacity and depth are read (bilinear, at the mip
-   level the instance's LOD asks for);
+   centre perpendicular to the view and the tile's opacity and depth are read
+   there; their opacity-weighted mean depth is where every view starts: the
+   point on the ray at that depth, moved along the ray to the depth the view's
+   tile holds there (parallax correction; `iterations` times), where colour,
+   opacity and depth are read (bilinear, at the mip level the instance's LOD
+   asks for). A view whose own plane crossing misses the tree still finds it
+   from the others' depth;
 3. the four are blended with the weights into one layer per tree at the
    opacity-weighted depth, and the layers of all trees on the ray are
    composited front to back by that depth, with other trees' shadows (the
@@ -101,44 +104,69 @@ def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi):
 
 
 @numba.njit(inline="always", **NJIT)
-def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, iterations):
-    """One baked view's sample along the local ray q + lam * l (q relative to
-    the tree's centre): (lam, cr, cg, cb, a) after `iterations` parallax
-    corrections by the tile's depth. basis rows: back, right, up of the view."""
-    bq = qx * basis[0, 0] + qy * basis[0, 1] + qz * basis[0, 2]
-    bl = lx * basis[0, 0] + ly * basis[0, 1] + lz * basis[0, 2]
-    rq = qx * basis[1, 0] + qy * basis[1, 1] + qz * basis[1, 2]
-    rl = lx * basis[1, 0] + ly * basis[1, 1] + lz * basis[1, 2]
-    uq = qx * basis[2, 0] + qy * basis[2, 1] + qz * basis[2, 2]
-    ul = lx * basis[2, 0] + ly * basis[2, 1] + lz * basis[2, 2]
+def _project(basis, qx, qy, qz, lx, ly, lz):
+    """The ray q + lam * l in a view's frame: (bq, bl, rq, rl, uq, ul), the
+    back, right and up coordinates of q and of l."""
+    return (qx * basis[0, 0] + qy * basis[0, 1] + qz * basis[0, 2], lx * basis[0, 0] + ly * basis[0, 1] + lz * basis[0, 2],
+            qx * basis[1, 0] + qy * basis[1, 1] + qz * basis[1, 2], lx * basis[1, 0] + ly * basis[1, 1] + lz * basis[1, 2],
+            qx * basis[2, 0] + qy * basis[2, 1] + qz * basis[2, 2], lx * basis[2, 0] + ly * basis[2, 1] + lz * basis[2, 2])
+
+
+@numba.njit(inline="always", **NJIT)
+def plane_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz):
+    """(opacity, depth) of a baked view where the ray crosses the plane
+    through the tree's centre perpendicular to the view; (0, 0) off the tile."""
+    bq, bl, rq, rl, uq, ul = _project(basis, qx, qy, qz, lx, ly, lz)
     if bl > -1e-6:
-        return 0.0, 0.0, 0.0, 0.0, 0.0      # the ray does not travel into this view's tile
-    # depth behind the plane at lam: -(bq + lam * bl) = Z  =>  lam = -(bq + Z) / bl
+        return 0.0, 0.0
     lam = -bq / bl
     scale = r / width
     x = (rq + lam * rl) * scale + 0.5 * r - 0.5
     y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
     if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
-        return lam, 0.0, 0.0, 0.0, 0.0
+        return 0.0, 0.0
+    return fetch_az(tex, off, r, x, y)
+
+
+@numba.njit(inline="always", **NJIT)
+def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
+    """One baked view's sample along the local ray q + lam * l (q relative to
+    the tree's centre): (lam, cr, cg, cb, a), starting where the ray is at
+    depth z0 behind the plane (the four views' estimate) and moved `iterations`
+    times to the depth the tile holds there. basis rows: back, right, up."""
+    bq, bl, rq, rl, uq, ul = _project(basis, qx, qy, qz, lx, ly, lz)
+    if bl > -1e-6:
+        return 0.0, 0.0, 0.0, 0.0, 0.0      # the ray does not travel into this view's tile
+    # depth behind the plane at lam: -(bq + lam * bl) = Z  =>  lam = -(bq + Z) / bl
+    lam = -(bq + z0) / bl
+    scale = r / width
+    x = (rq + lam * rl) * scale + 0.5 * r - 0.5
+    y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
     for _ in range(iterations):
+        if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
+            return lam, 0.0, 0.0, 0.0, 0.0
         a, z = fetch_az(tex, off, r, x, y)
         if a <= 1e-6:
-            return lam, 0.0, 0.0, 0.0, 0.0   # nothing here: the depth would not move the point
+            break              # nothing of the tree here: no depth to move to
         lam = -(bq + z) / bl
         x = (rq + lam * rl) * scale + 0.5 * r - 0.5
         y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
-        if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
-            return lam, 0.0, 0.0, 0.0, 0.0
+    if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
+        return lam, 0.0, 0.0, 0.0, 0.0
     cr, cg, cb, a, z = fetch(tex, off, r, x, y)
     return lam, cr, cg, cb, a
 
 
 @numba.njit(inline="always", **NJIT)
 def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_grid, proto_centre, proto_window,
-               node_slot, node_off, slot_basis, slot_off, slot_res, tex, iterations):
+               node_slot, node_off, slot_basis, slot_off, slot_res, tex, iterations, per_ray):
     """The blended layer of instance inst (prototype p) on the world ray:
     (t, cr, cg, cb, a, clamped); a = 0 when the ray meets nothing of it.
-    proto_grid[p]: az_step, el_step, n_az, n_el, el_lo, el_hi (degrees)."""
+    proto_grid[p]: az_step, el_step, n_az, n_el, el_lo, el_hi (degrees).
+    per_ray: the four views and weights from the ray's own direction; else
+    from the direction of the tree's centre to the ray's origin (the eye; one
+    set per tree, as the paper's view texture has), each view still sampled
+    along the ray with its parallax correction."""
     m = inst_w2l[inst]
     lx = m[0, 0] * dx + m[0, 1] * dy + m[0, 2] * dz
     ly = m[1, 0] * dx + m[1, 1] * dy + m[1, 2] * dz
@@ -146,12 +174,47 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_grid, pro
     qx = m[0, 0] * ox + m[0, 1] * oy + m[0, 2] * oz + m[0, 3] - proto_centre[p, 0]
     qy = m[1, 0] * ox + m[1, 1] * oy + m[1, 2] * oz + m[1, 3] - proto_centre[p, 1]
     qz = m[2, 0] * ox + m[2, 1] * oy + m[2, 2] * oz + m[2, 3] - proto_centre[p, 2]
-    inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
+    if per_ray:
+        inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
+        vx, vy, vz = -lx * inv, -ly * inv, -lz * inv
+    else:
+        inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
+        vx, vy, vz = qx * inv, qy * inv, qz * inv
     g = proto_grid[p]
     n_az, n_el = int(g[2]), int(g[3])
-    i0, j0, i1, j1, w00, w01, w10, w11, clamped = view_nodes(-lx * inv, -ly * inv, -lz * inv, g[0], g[1],
-                                                             n_az, n_el, g[4], g[5])
+    i0, j0, i1, j1, w00, w01, w10, w11, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5])
+    base = node_off[p]
+    if per_ray and ((w00 > 0.0 and node_slot[base + i0 * n_el + j0] < 0)
+                    or (w01 > 0.0 and node_slot[base + i0 * n_el + j1] < 0)
+                    or (w10 > 0.0 and node_slot[base + i1 * n_el + j0] < 0)
+                    or (w11 > 0.0 and node_slot[base + i1 * n_el + j1] < 0)):
+        # a ray's own direction beyond what was baked (the bake follows the
+        # trees' directions from the camera): this tree's direction instead
+        inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
+        i0, j0, i1, j1, w00, w01, w10, w11, clamped = view_nodes(qx * inv, qy * inv, qz * inv, g[0], g[1], n_az,
+                                                                 n_el, g[4], g[5])
     width = proto_window[p]
+    lev0 = min(level, slot_res.shape[1] - 1)
+    # 1. where the ray crosses each view's centre plane: is the tree there, and
+    #    at what depth (opacity-weighted over the views: the start of step 2)
+    za = aa = 0.0
+    for k in range(4):
+        i = i0 if k < 2 else i1
+        j = j0 if k % 2 == 0 else j1
+        w = w00 if k == 0 else (w01 if k == 1 else (w10 if k == 2 else w11))
+        s = node_slot[base + i * n_el + j]
+        if w <= 0.0 or s < 0:
+            continue
+        lev = lev0
+        while slot_res[s, lev] <= 0:
+            lev -= 1
+        pa, pz = plane_sample(tex, slot_off[s, lev], slot_res[s, lev], slot_basis[s], width, qx, qy, qz, lx, ly, lz)
+        za += w * pa * pz
+        aa += w * pa
+    if aa <= 1e-6:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, clamped     # no view sees the tree on this ray's plane crossings
+    z0 = za / aa
+    # 2. each view from that depth, corrected by its own depth, then read
     wsum = 0.0
     t_acc = cr = cg = cb = a = 0.0
     for k in range(4):
@@ -160,15 +223,15 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_grid, pro
         w = w00 if k == 0 else (w01 if k == 1 else (w10 if k == 2 else w11))
         if w <= 0.0:
             continue
-        s = node_slot[node_off[p] + i * n_el + j]
+        s = node_slot[base + i * n_el + j]
         if s < 0:
             clamped = True        # not baked: the others stand for it
             continue
-        lev = min(level, slot_res.shape[1] - 1)
+        lev = lev0
         while slot_res[s, lev] <= 0:
             lev -= 1
         lam, sr, sg, sb, sa = view_sample(tex, slot_off[s, lev], slot_res[s, lev], slot_basis[s], width,
-                                          qx, qy, qz, lx, ly, lz, iterations)
+                                          qx, qy, qz, lx, ly, lz, z0, iterations)
         wsum += w
         cr += w * sr
         cg += w * sg
@@ -251,9 +314,7 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
                    proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
-                   tex, iterations,
-                   sun_map,
-                   sky_map,
+                   tex, iterations, per_ray, sun_map, sky_map,
                    tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                    rgb, alpha, depth, clamped_out):
     """Render the trees by per-pixel view blending over meshes and sky into
@@ -312,7 +373,7 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                     t, lr, lg, lb, la, clamped = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
                                                             inst_w2l, proto_grid, proto_centre, proto_window,
                                                             node_slot, node_off, slot_basis, slot_off, slot_res,
-                                                            tex, iterations)
+                                                            tex, iterations, per_ray or ortho)
                     if clamped:
                         clamped_out[q] = 1
                     if la > 1e-6 and t_near <= t < t_surf:

@@ -72,7 +72,7 @@ def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
                        tmin, tmax)
 
 
-@numba.njit(**NJIT)
+@numba.njit(inline="always", **NJIT)
 def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right, start, count,
                items, out, stack):
     """Write into `out` the items whose box the ray meets in [tmin, tmax]; return how many.

@@ -24,7 +24,9 @@ setting     default  meaning
 mode        paper    paper (billboards with view textures) or blend
 depth_sort  True     paper: composite texels by their own depth; False sorts
                      whole billboards by quad distance (plain billboard sorting)
-iterations  1        blend: parallax corrections by the baked depth per view
+iterations  2        blend: parallax corrections by the baked depth per view
+views       ray      blend: the four views and weights from each ray's direction
+                     (ray) or from the tree's direction to the eye (tree)
 lod         1.0      blend: texels per screen pixel (the forest's lodTarget)
 ==========  =======  ============================================================
 
@@ -113,7 +115,8 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache=None):
     return store[key]
 
 
-SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0}
+SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 2, "lod": 1.0, "views": "ray"}
+VIEWS = ("ray", "tree")
 MODES = ("paper", "blend")
 
 
@@ -173,6 +176,8 @@ def settings_of(settings: dict | None) -> dict:
         raise InputError(f"impostor mode {s['mode']!r}: known modes are {', '.join(MODES)}")
     if not (isinstance(s["iterations"], int) and 0 <= s["iterations"] <= 8):
         raise InputError(f"impostor setting iterations={s['iterations']!r}: an integer 0..8")
+    if s["views"] not in VIEWS:
+        raise InputError(f"impostor setting views={s['views']!r}: one of {', '.join(VIEWS)}")
     if not (float(s["lod"]) > 0 and math.isfinite(float(s["lod"]))):
         raise InputError(f"impostor setting lod={s['lod']!r}: texels per pixel, positive and finite")
     return s
@@ -227,7 +232,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
         render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
                        tile_items, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
-                       pk.slot_basis, pk.slot_off, pk.slot_res, pk.tex, int(s["iterations"]),
+                       pk.slot_basis, pk.slot_off, pk.slot_res, pk.tex, int(s["iterations"]), s["views"] == "ray",
                        sun_map, sky_map, *light, clamped)
         stats["clamped"] = int(clamped.sum())
     else:
