@@ -17,25 +17,32 @@ START, END = "<!-- figures:start -->", "<!-- figures:end -->"
 def figures() -> str:
     load = lambda name: json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())  # noqa: E731
     f, b, e, r = load("forest"), load("bake"), load("emit"), load("reference")
-    nf = len(f["frames"])
-    mean = lambda k: sum(x[k] for x in f["frames"]) / nf  # noqa: E731
-    sweep = ", ".join(f"{k}: {v['speedup']:.2f}x at FLIP {v['mean_flip']:.3f}" for k, v in f["lod_sweep"].items())
-    frames = ", ".join(f"{x['frame']:g}" for x in f["frames"])
-    grids = "; ".join(f"{k} deg: bake {v['bake_seconds']:.0f} s, FLIP {v['mean_flip']:.3f}, {v['speedup']:.2f}x, "
-                      f"RSS {v['peak_rss_mb']:.0f} MB" for k, v in f.get("grid_sweep", {}).items()) or "not run"
+    runs = f["runs"]
+    spread = ", ".join(f"{x:g}" for x in runs["spread"])
+    shot = f"{runs['shot'][0]:g}-{runs['shot'][-1]:g}"
+    keys = [k for k in f["summary"]["spread"] if k != "volume"]
+    rows = []
+    for k in keys:
+        a, c = f["summary"]["spread"][k], f["summary"]["shot"][k]
+        ph = c["mean_phase_seconds"]
+        rows.append(f"| impostor `{k.split('-')[0]}` (LOD target {k.split('-')[1]}) | {a['speedup']:.1f}x / "
+                    f"{c['speedup']:.1f}x | {a['mean_flip']:.3f} / {c['mean_flip']:.3f} (max {a['max_flip']:.3f}) | "
+                    f"{c['popping']:+.4f} | {a['mean_seconds']:.2f} / {c['mean_seconds']:.2f} s (scene "
+                    f"{ph['scene_seconds'] * 1000:.0f} ms, synthesis {ph['synthesis_seconds'] * 1000:.0f} ms, render "
+                    f"{(ph['render_seconds'] + ph['prepare_seconds']) * 1000:.0f} ms) | {c['once_seconds']:.1f} s | "
+                    f"{c['peak_rss_mb']:.0f} MB |")
+    va, vc = f["summary"]["spread"]["volume"], f["summary"]["shot"]["volume"]
+    per_frame = {k: ", ".join(f"{x['flip']:.3f}" for x in f["measured"]["spread"][k]["rows"]) for k in keys}
+    flips = "; ".join(f"`{k}` {v}" for k, v in per_frame.items())
     return f"""
-| `benchmarks/forest.py`: sample forest, 1280x720, frames {frames} | value |
-|---|---|
-| speedup, reference over impostor (emit + render), LOD target 1 texel/pixel | {f["speedup"]:.2f}x (target 30x) |
-| mean FLIP / PSNR / SSIM of impostor against reference | {f["mean_flip"]:.3f} / {f["mean_psnr"]:.1f} dB / {f["mean_ssim"]:.3f} (target FLIP <= 0.1) |
-| FLIP per frame | {", ".join(f"{x['flip']:.3f}" for x in f["frames"])} |
-| LOD target sweep (texels per pixel: speedup, FLIP) | {sweep} |
-| bake grid sweep at LOD target 1 (the forest's own grid: 30 deg, bake {f["bake_seconds"]:.0f} s) | {grids} |
-| contrast ratio, impostor over reference (the paper's "lower contrast") | {f["mean_contrast_ratio"]:.3f} |
-| impostor per frame: emit + render (mean) | {mean("emit_seconds"):.2f} s + {mean("render_seconds"):.2f} s |
-| reference per frame (mean, camera rays) | {mean("reference_seconds"):.2f} s |
-| once per forest: bake / reference light | {f["bake_seconds"]:.1f} s / {f["reference_light_seconds"]:.1f} s |
-| peak RSS impostor / reference | {f["peak_rss_mb"]["impostor"]:.0f} MB / {f["peak_rss_mb"]["volume"]:.0f} MB |
+| `benchmarks/forest.py`: sample forest, 1280x720; spread frames {spread} / shot {shot} | speedup over the reference (spread / shot; target 30x) | mean FLIP against the reference (spread / shot) | popping (shot) | seconds a frame (spread / shot; phases on the shot) | once per shot (bakes, packing, shadow maps, first frame) | peak RSS |
+|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+| reference (`--method volume`) | 1x | 0 | 0 | {va['mean_seconds']:.2f} / {vc['mean_seconds']:.2f} s | light {vc['once_seconds']:.1f} s | {vc['peak_rss_mb']:.0f} MB |
+
+FLIP per spread frame: {flips}. The bake, once for the shot: {f["bake"]["bake_seconds"]:.1f} s,
+{f["bake"]["bake_bytes"] / 1e6:.1f} MB. Popping is the mean absolute change from the frame
+before, impostor minus reference, over the shot (0: it changes exactly as the reference does).
 
 | `benchmarks/bake.py`: the 8 trees, 30 x 30 degree grid | value |
 |---|---|

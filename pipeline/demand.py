@@ -4,9 +4,9 @@ camera path can ask of each tree prototype ("model no more than the scene needs"
 Fixed directions sit on a grid of azimuth step AZ and elevation step EL in a
 prototype's own frame: node (i, j) looks from azimuth i * AZ and elevation
 -90 + j * EL (degrees). A view direction inside cell (i0, j0) blends nodes
-i0..i0+1 x j0..j0+1 (PAPER.md 3.2); one cell of margin each way covers the
+i0..i0+1 x j0..j0+1 (paper 3.2); one cell of margin each way covers the
 camera's motion between the sampled times. The finest texel any frame needs is
-P_s = D_t / D_s (PAPER.md 4) with D_s the camera's focal length in pixels,
+P_s = D_t / D_s (paper 4) with D_s the camera's focal length in pixels,
 divided by the forest's LOD target and the instance's scale.
 """
 from __future__ import annotations
@@ -151,7 +151,7 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
     centres = np.einsum("nij,nj->ni", mats[:, :3, :3], c_local) + mats[:, :3, 3]
     w2l = np.linalg.inv(mats) if len(mats) else mats
     for cam in cameras:
-        # D_s of PAPER.md 4: the distance to the screen in pixels (orthographic:
+        # D_s of paper 4: the distance to the screen in pixels (orthographic:
         # a texel per pixel of the window, at any distance)
         focal_px = cam.focal_length / cam.h_aperture * cam.width
         eye = np.asarray(cam.position, np.float64)

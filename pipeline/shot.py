@@ -10,7 +10,7 @@ loaded and checked, and the shadow and sky cards with their deep shadow maps
 the camera, or the whole scene when anything but the camera has time samples.
 
 Modes (`sylva:forest:impostorMode`, `--impostor-mode`):
-  paper   the paper's per-frame view textures (PAPER.md 3.2: four baked views
+  paper   the paper's per-frame view textures (paper 3.2: four baked views
           warped by depth and blended), in memory, on billboards
   blend   per-pixel view blending at render time (kernels/blend.py): no
           per-frame texture at all

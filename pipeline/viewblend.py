@@ -9,7 +9,7 @@ its direction) and the instances' world-to-local transforms, bounding spheres
 and a BVH over them. Per frame (`frame_instances`): which instances are drawn
 (in the view frustum, camera not inside) and at which mip level: the coarsest
 whose texels are still no larger than 1 / lodTarget screen pixels at the
-tree's distance (PAPER.md 4: P' = P / P_s). Angles in degrees, lengths in
+tree's distance (paper 4: P' = P / P_s). Angles in degrees, lengths in
 world units unless said.
 """
 from __future__ import annotations

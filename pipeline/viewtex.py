@@ -1,4 +1,4 @@
-"""View-direction textures from baked fixed-direction tiles (PAPER.md 3.2, 4).
+"""View-direction textures from baked fixed-direction tiles (paper 3.2, 4).
 
 `BakedTree` holds one prototype's bake in memory (tiles with a mip chain, the
 shadow texture, and the layout from the atlas header). `synthesize` makes the
@@ -42,7 +42,7 @@ def view_frame(a: float, e: float) -> np.ndarray:
 
 
 def blend_weights(da: float, de: float, az: float, el: float) -> np.ndarray:
-    """The corrected bilinear weights a00, a01, a10, a11 (PAPER.md 3.2 erratum)."""
+    """The corrected bilinear weights a00, a01, a10, a11 (paper 3.2 erratum)."""
     da = min(max(da, 0.0), az)
     de = min(max(de, 0.0), el)
     n = az * el

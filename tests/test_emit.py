@@ -1,4 +1,4 @@
-"""The emit stage: view textures from baked tiles (PAPER.md 3.2), LOD, the
+"""The emit stage: view textures from baked tiles (paper 3.2), LOD, the
 awkward view directions, and per-frame layers stitched as value clips."""
 
 import numpy as np

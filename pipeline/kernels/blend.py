@@ -1,6 +1,6 @@
 """Per-pixel view blending of baked tiles (the `blend` impostor mode; numba, no pxr).
 
-Instead of a view texture per tree and frame (PAPER.md 3.2), every camera ray
+Instead of a view texture per tree and frame (paper 3.2), every camera ray
 that meets a tree's bounding sphere makes its own view of the tree from the
 baked tiles, as octahedral impostors do:
 

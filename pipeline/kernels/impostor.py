@@ -1,4 +1,4 @@
-"""Ray-tracing kernels of the impostor renderer (PAPER.md 3.3).
+"""Ray-tracing kernels of the impostor renderer (paper 3.3).
 
 Billboards and shadow cards are parallelograms centre + s * right + t * up,
 s, t in [-1, 1]; textures are flat float32 arrays, interleaved, `channels` a

@@ -1,4 +1,4 @@
-"""Ray-marching kernels of the reference renderer (PAPER.md section 2).
+"""Ray-marching kernels of the reference renderer (paper section 2).
 
 Model: emission-absorption with single scattering of a fixed sun plus sky
 light, integrated per segment exactly for piecewise-constant extinction:
@@ -12,7 +12,7 @@ sampled at the midpoint of its own overlap len_j, so box edges are exact)
 sigma_j = gamma_j * rho_j * |d_local| (extinction per world unit along the ray),
 Ts and Vs the transmittance towards the sun and towards the zenith, precomputed
 per voxel point (the paper's I_s / I). A sample's own segment is counted once,
-so the sum converges to the continuous model as dt -> 0 (see PAPER.md notes).
+so the sum converges to the continuous model as dt -> 0 (see docs/method.md).
 
 Layout (see grid.py): every prototype's points start at point proto_off[p]:
 `density` alone (shadow rays) and `rgba` interleaving density and colour, 4
@@ -296,7 +296,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
     ortho=True: parallel rays along the camera's -Z from a window h_ap x v_ap
     world units wide (the bake's fixed-direction views).
     depth_mode 0: the opacity-weighted mean camera depth (+inf where nothing is
-    hit). depth_mode 1 (PAPER.md 3.1): the distance along the ray at which the
+    hit). depth_mode 1 (paper 3.1): the distance along the ray at which the
     opacity reaches half of the pixel's final opacity, minus depth_origin
     (0 where the pixel stays empty); volumes only, meshes ignored.
     Escaping rays see bg_rad; sky_rad lights the volumes and surfaces.

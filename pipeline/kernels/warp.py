@@ -1,4 +1,4 @@
-"""View-direction texture synthesis kernels (PAPER.md 3.2).
+"""View-direction texture synthesis kernels (paper 3.2).
 
 A fixed-direction tile is a 3D point set: texel (row, col) of a tile W world
 units wide, with depth Z (signed distance from the plane through the tree's

@@ -1,4 +1,4 @@
-"""The bake stage (PAPER.md 3.1): fixed-direction textures and a shadow texture.
+"""The bake stage (paper 3.1): fixed-direction textures and a shadow texture.
 
 For one tree prototype and the directions its demand asks for, render
 orthographic views of the isolated tree in its own frame with the reference

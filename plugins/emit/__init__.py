@@ -1,4 +1,4 @@
-"""The emit stage (PAPER.md 3.2, 4): one frame's billboards and shadow cards.
+"""The emit stage (paper 3.2, 4): one frame's billboards and shadow cards.
 
 Per instance the camera can see: the view direction in the instance's own
 frame picks four baked views, warped and blended into a view texture at the

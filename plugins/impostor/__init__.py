@@ -1,4 +1,4 @@
-"""The impostor render delegate (`--method impostor`, the default), PAPER.md 3.3.
+"""The impostor render delegate (`--method impostor`, the default), paper 3.3.
 
 Camera rays meet the frame's billboards (a BVH over their boxes: the cost grows
 with the pixels and the trees a ray can meet, not with the forest) and the
@@ -15,7 +15,7 @@ delegate, so the two images compare pixel for pixel.
 
 Two modes (`sylva:forest:impostorMode`, `sylva render --impostor-mode`):
 `paper` renders the frame's billboards with their view textures (the emit's
-per-frame synthesis, PAPER.md 3.2); `blend` makes each ray's own view of every
+per-frame synthesis, paper 3.2); `blend` makes each ray's own view of every
 tree it meets from the baked tiles (kernels/blend.py): no per-frame textures.
 
 ==========  =======  ============================================================

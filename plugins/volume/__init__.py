@@ -116,7 +116,7 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     """Parallel-ray view of the scene's trees (no meshes) through a square window.
 
     to_world: 4x4 whose columns are the window's right, up and back axes and its
-    centre; rays travel along -back. Depth is PAPER.md 3.1's: the distance
+    centre; rays travel along -back. Depth is paper 3.1's: the distance
     along the ray where the opacity reaches half of its final value, measured
     from the window plane less depth_origin (0 where a pixel stays empty). Used by the bake, so a fixed-direction texture and
     the reference share every kernel and the light.
