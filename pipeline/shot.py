@@ -70,6 +70,7 @@ class Shot:
         self._static = None            # the scene of the first frame, whose static part later frames share
         self._cards = self._card_records = None
         self.bake_cache: dict = {}     # (asset, content hash) -> viewtex.BakedTree
+        self._emit_cache: dict = {}    # the same, for --write-emit in the blend mode
         self.cache: dict = {}          # the delegate's per-shot cache (shadow maps, card textures, packed tiles)
         self.delegate = registry.load("impostor", "delegate")
         self.emit_plugin = registry.load("emit", "stage")
@@ -126,10 +127,12 @@ class Shot:
         timings["bake_load_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         if self.write_emit:
+            # the files come from the paper mode's synthesis, which needs the bakes' float tiles: the
+            # blend mode packs and releases its own, so the writer keeps a cache of its own
             emit_mod.emit(self.stage_path, f"{frame:g}", bake_dir=self.bake_dir, emit_dir=self.emit_dir,
                           camera=self.camera, resolution=self.resolution, settings=self.settings,
                           out=lambda m: self.say(f"emit: {m}"), lod_target=self.lod_target,
-                          bake_cache=self.bake_cache, stage=self.stage)
+                          bake_cache=self.bake_cache if mode == "paper" else self._emit_cache, stage=self.stage)
         timings["write_emit_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         billboards, inside = (), 0

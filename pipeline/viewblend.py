@@ -2,8 +2,8 @@
 blending (kernels/blend.py), and each frame's per-instance LOD and culling.
 
 Packed once per shot (`pack`): every baked tile of every prototype with its
-mip chain in one flat float32 array (the BakedTree's tiles and mips become
-views into it, so nothing is held twice), a table from (prototype, azimuth
+mip chain in one flat array of half floats (the BakedTree's float tiles are
+released as they are packed, so nothing is held twice), a table from (prototype, azimuth
 cell, elevation cell) to the tile, each tile's basis (rows back, right, up of
 its direction) and the instances' world-to-local transforms, bounding spheres
 and a BVH over them. Per frame (`frame_instances`): which instances are drawn
@@ -26,7 +26,7 @@ from .kernels.warp import halve
 
 @dataclass
 class Packed:
-    tex: np.ndarray            # flat float32: every level of every tile, (r, r, 5) interleaved
+    tex: np.ndarray            # flat uint16 (half-float bits): every level of every tile, (r, r, 5) interleaved
     proto_grid: np.ndarray     # (P, 6) az step, el step, n_az, n_el, lowest and highest baked elevation
     proto_centre: np.ndarray   # (P, 3) the tiles' centre, prototype-local
     proto_window: np.ndarray   # (P,) the tiles' width, prototype-local
@@ -88,19 +88,26 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
         for lev, r in enumerate(chain):
             slot_off[s, lev], slot_res[s, lev] = total, r
             total += r * r * 5
-    tex = np.empty(max(total, 1), np.float32)
+    tex = np.empty(max(total, 1), np.uint16)
     basis = np.zeros((len(slots), 3, 3))
     for s, (p, node) in enumerate(slots):
-        # each tile moves into the packed array and its own copy is let go at
-        # once, so packing never holds every tile twice
+        # each tile and its mips move into the packed array as half floats, and
+        # the bake's float copy is let go at once: packing never holds every
+        # tile twice, and the blend mode keeps half the bytes
         b = bakes[protos[p].asset]
-        views = [tex[slot_off[s, lev]:slot_off[s, lev] + r * r * 5].reshape(r, r, 5)
-                 for lev, r in enumerate(sizes[s])]
-        views[0][...] = b.tiles[node]
-        for lev in range(1, len(views)):
-            halve(views[lev - 1], views[lev])
-        b.tiles[node], b.mips[node] = views[0], views     # the bake reads the packed copy from now on
+        level = np.ascontiguousarray(b.tiles[node], np.float32)
+        for lev, r in enumerate(sizes[s]):
+            if lev:
+                smaller = np.empty((r, r, 5), np.float32)
+                halve(level, smaller)
+                level = smaller
+            tex[slot_off[s, lev]:slot_off[s, lev] + r * r * 5] = level.astype(np.float16).view(np.uint16).ravel()
+        b.tiles[node] = None          # taken over by the packed array (BakedTree.released)
+        b.mips.pop(node, None)
         basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
+    for b in {id(bakes[g.asset]): bakes[g.asset] for g in protos}.values():
+        b.released = True
+    _trim_heap()
     for p in range(len(protos)):
         n_levels.append(max((len(sizes[s]) for s, (q, _) in enumerate(slots) if q == p), default=1))
     return _with_instances(scene, tex, np.asarray(grids, np.float64).reshape(-1, 6),
@@ -108,6 +115,20 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
                            np.asarray(resolutions, np.int64), np.asarray(n_levels, np.int64),
                            np.asarray(offsets, np.int64), np.concatenate(table) if table else np.zeros(1, np.int32),
                            basis, slot_off, slot_res)
+
+
+HALF = np.arange(2 ** 16, dtype=np.uint16).view(np.float16).astype(np.float32)   # half bits -> value
+
+
+def _trim_heap() -> None:
+    """Give the freed float tiles back to the system (glibc keeps freed heap
+    memory otherwise, so the process would stay as large as both copies)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off,
@@ -173,5 +194,5 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
             {"culled": int((~visible).sum()), "inside": int((visible & inside).sum()), "drawn": int(drawn.sum())})
 
 
-def describe(packed: Packed) -> str:
+def describe(packed: Packed) -> str:  # noqa: D103
     return f"{len(packed.slot_basis)} tiles in {packed.tex.nbytes / 2 ** 20:.0f} MB (every mip level)"

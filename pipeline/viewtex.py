@@ -74,6 +74,7 @@ class BakedTree:
     warned: set = field(default_factory=set)
     mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
     views: dict = field(default_factory=dict)  # emit's synthesised view textures by key, oldest first
+    released: bool = False                     # the blend mode packed the tiles and let them go
 
     def remember_view(self, key, value, budget: int | None = None) -> None:
         """Keep a synthesised view texture for later frames (at most budget
@@ -90,6 +91,8 @@ class BakedTree:
 
     def mip(self, node, texels: int) -> np.ndarray:
         """The smallest level of a tile still at least `texels` across."""
+        if self.released:
+            raise RuntimeError(f"{self.asset}: the bake's tiles were packed for the blend mode and released")
         if node not in self.mips:
             self.mips[node] = mip_chain(self.tiles[node])
         levels = self.mips[node]

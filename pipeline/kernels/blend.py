@@ -24,8 +24,9 @@ A near tree thus gets each ray's own direction, not one per tree, and no
 texture is made per frame. Tile convention (warp.py): texel (row, col) of a
 tile W wide sits at right = (col + 0.5) / r * W - W / 2, up = W / 2 -
 (row + 0.5) / r * W, and depth Z behind the plane through the centre (away
-from the viewer); tiles are (r, r, 5) float32 interleaved: premultiplied
-colour, opacity, depth. Angles are radians inside the kernel, lengths the
+from the viewer); tiles are (r, r, 5) interleaved: premultiplied colour,
+opacity, depth, held as half floats (decoded through a table).
+Angles are radians inside the kernel, lengths the
 prototype's local units unless said (world units on the camera ray).
 """
 from __future__ import annotations
@@ -43,10 +44,17 @@ from .shadowmap import lookup_map
 
 
 @numba.njit(inline="always", **NJIT)
+def _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11):
+    return w00 * lut[bits[b]] + w10 * lut[bits[b + sx]] + w01 * lut[bits[b + sy]] + w11 * lut[bits[b + sy + sx]]
+
+
+@numba.njit(inline="always", **NJIT)
 def fetch(tex, off, r, x, y):
     """Bilinear read of the five channels of an (r, r, 5) tile at continuous
     texel coordinates (x right, y down, texel centres at integers), clamped to
-    the edge texels; (cr, cg, cb, a, z)."""
+    the edge texels; (cr, cg, cb, a, z). tex: (bits, lut), the tiles as half
+    floats (uint16 bits) and the 65536 float32 values they stand for."""
+    bits, lut = tex
     x = min(max(x, 0.0), r - 1.0)
     y = min(max(y, 0.0), r - 1.0)
     i = min(int(x), r - 2) if r > 1 else 0
@@ -56,17 +64,18 @@ def fetch(tex, off, r, x, y):
     sx = 5 if r > 1 else 0
     sy = r * 5 if r > 1 else 0
     w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
-    c0 = w00 * tex[b] + w10 * tex[b + sx] + w01 * tex[b + sy] + w11 * tex[b + sy + sx]
-    c1 = w00 * tex[b + 1] + w10 * tex[b + sx + 1] + w01 * tex[b + sy + 1] + w11 * tex[b + sy + sx + 1]
-    c2 = w00 * tex[b + 2] + w10 * tex[b + sx + 2] + w01 * tex[b + sy + 2] + w11 * tex[b + sy + sx + 2]
-    c3 = w00 * tex[b + 3] + w10 * tex[b + sx + 3] + w01 * tex[b + sy + 3] + w11 * tex[b + sy + sx + 3]
-    c4 = w00 * tex[b + 4] + w10 * tex[b + sx + 4] + w01 * tex[b + sy + 4] + w11 * tex[b + sy + sx + 4]
+    c0 = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
+    c1 = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
+    c2 = _lerp(bits, lut, b + 2, sx, sy, w00, w10, w01, w11)
+    c3 = _lerp(bits, lut, b + 3, sx, sy, w00, w10, w01, w11)
+    c4 = _lerp(bits, lut, b + 4, sx, sy, w00, w10, w01, w11)
     return c0, c1, c2, c3, c4
 
 
 @numba.njit(inline="always", **NJIT)
 def fetch_az(tex, off, r, x, y):
     """fetch() of the opacity and depth alone: (a, z)."""
+    bits, lut = tex
     x = min(max(x, 0.0), r - 1.0)
     y = min(max(y, 0.0), r - 1.0)
     i = min(int(x), r - 2) if r > 1 else 0
@@ -76,8 +85,8 @@ def fetch_az(tex, off, r, x, y):
     sx = 5 if r > 1 else 0
     sy = r * 5 if r > 1 else 0
     w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
-    a = w00 * tex[b] + w10 * tex[b + sx] + w01 * tex[b + sy] + w11 * tex[b + sy + sx]
-    z = w00 * tex[b + 1] + w10 * tex[b + sx + 1] + w01 * tex[b + sy + 1] + w11 * tex[b + sy + sx + 1]
+    a = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
+    z = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
     return a, z
 
 
