@@ -55,11 +55,12 @@ def test_screen_bins_hold_every_sphere_a_pixel_ray_meets(ortho):
         cam[:3, 0] *= -1
     cam[:3, 3] = (1.0, 2.0, 3.0)
     forward = -cam[:3, 2]
-    centres = cam[:3, 3] + forward * rng.uniform(-5, 40, (60, 1)) + rng.normal(scale=8.0, size=(60, 3))
-    radius = rng.uniform(0.2, 4.0, 60)
-    drawn = np.ones(60, np.uint8)
+    n = 120     # many near the camera and off its axis, where a sphere's image is widest
+    centres = cam[:3, 3] + forward * rng.uniform(-3, 25, (n, 1)) + rng.normal(scale=6.0, size=(n, 3))
+    radius = rng.uniform(0.2, 3.0, n)
+    drawn = np.ones(n, np.uint8)
     drawn[::7] = 0
-    W, H = 61, 37
+    W, H = 197, 113
     focal, h_ap, v_ap = 35.0, 36.0, 36.0 * H / W
     if ortho:
         h_ap, v_ap = 30.0, 30.0 * H / W
@@ -175,3 +176,21 @@ def test_impostor_mode_comes_from_the_option_or_the_forest_and_bad_ones_stop(tmp
     assert bad.returncode == 2 and "impostorMode" in bad.stderr and "octahedral" in bad.stderr
     assert not list((tmp_path / "b").glob("f.*.exr")) if (tmp_path / "b").exists() else True
     assert Path(out).parent.exists()
+
+
+def test_interpenetrating_trees_composite_by_depth_in_blend_mode(tmp_path):
+    """Two trees whose crowns interpenetrate (the paper bakes such trees
+    together): each ray's layers are composited by their own depth, so the
+    result stays close to the volume rendering of both."""
+    from test_impostor import _render_both, _tree_stage
+    shift = np.eye(4)
+    shift[:3, 3] = (2.5, 1.5, 0.0)
+    stage = _tree_stage(tmp_path, "two", [("oak", np.eye(4)), ("maple", shift)], (22.0, -26.0, 9.0),
+                        (1.2, 0.7, 4.5))
+    imp, ref = _render_both(tmp_path, stage, "--frames", "0", impostor=("--impostor-mode", "blend"))
+    m = metrics.compare(imp, ref)
+    # measured (2026-12-16): mean_abs 0.0083, FLIP 0.0377 (the paper mode: 0.0106, 0.045); composited
+    # in the order the rays enter the trees' spheres instead of by depth: 0.0091, 0.0432. Deterministic,
+    # so the bounds sit between the two
+    print("blend, interpenetrating", m)
+    assert m["mean_abs"] < 0.0088 and m["flip"] < 0.0405, m
