@@ -39,8 +39,22 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
-from .impostor import shade_ground
+from .impostor import finish_pixel
 from .shadowmap import lookup_map
+
+
+@numba.njit(inline="always", **NJIT)
+def _footprint(off, r, x, y):
+    """The four texels around (x, y) of an (r, r, 5) tile at off, clamped to
+    its edge texels: (first value, x stride, y stride, bilinear weights)."""
+    x = min(max(x, 0.0), r - 1.0)
+    y = min(max(y, 0.0), r - 1.0)
+    i = min(int(x), r - 2) if r > 1 else 0
+    j = min(int(y), r - 2) if r > 1 else 0
+    fx, fy = x - i, y - j
+    sx = 5 if r > 1 else 0
+    sy = r * 5 if r > 1 else 0
+    return (off + (j * r + i) * 5, sx, sy, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy)
 
 
 @numba.njit(inline="always", **NJIT)
@@ -55,15 +69,7 @@ def fetch(tex, off, r, x, y):
     the edge texels; (cr, cg, cb, a, z). tex: (bits, lut), the tiles as half
     floats (uint16 bits) and the 65536 float32 values they stand for."""
     bits, lut = tex
-    x = min(max(x, 0.0), r - 1.0)
-    y = min(max(y, 0.0), r - 1.0)
-    i = min(int(x), r - 2) if r > 1 else 0
-    j = min(int(y), r - 2) if r > 1 else 0
-    fx, fy = x - i, y - j
-    b = off + (j * r + i) * 5
-    sx = 5 if r > 1 else 0
-    sy = r * 5 if r > 1 else 0
-    w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+    b, sx, sy, w00, w10, w01, w11 = _footprint(off, r, x, y)
     c0 = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
     c1 = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
     c2 = _lerp(bits, lut, b + 2, sx, sy, w00, w10, w01, w11)
@@ -76,15 +82,8 @@ def fetch(tex, off, r, x, y):
 def fetch_az(tex, off, r, x, y):
     """fetch() of the opacity and depth alone: (a, z)."""
     bits, lut = tex
-    x = min(max(x, 0.0), r - 1.0)
-    y = min(max(y, 0.0), r - 1.0)
-    i = min(int(x), r - 2) if r > 1 else 0
-    j = min(int(y), r - 2) if r > 1 else 0
-    fx, fy = x - i, y - j
-    b = off + (j * r + i) * 5 + 3
-    sx = 5 if r > 1 else 0
-    sy = r * 5 if r > 1 else 0
-    w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+    b, sx, sy, w00, w10, w01, w11 = _footprint(off, r, x, y)
+    b += 3
     a = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
     z = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
     return a, z
@@ -415,26 +414,11 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                     npend -= done
                 if T < 1e-5:
                     break
-            a_out = 1.0 - T
-            if tri >= 0 and T < 1e-5:
-                za += T * t_surf * cos_f     # the trees in front hide the surface: no shadow rays
-                zw += T
-                a_out = 1.0
-            elif tri >= 0:
-                sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color, sun_dir,
-                                          sun_rad, sky_rad, sun_map, sky_map)
-                cr += T * sr
-                cg += T * sg
-                cb += T * sb
-                za += T * t_surf * cos_f
-                zw += T
-                a_out = 1.0
-            else:
-                cr += T * bg_rad[0]
-                cg += T * bg_rad[1]
-                cb += T * bg_rad[2]
-            rgb[row, col, 0] = cr
-            rgb[row, col, 1] = cg
-            rgb[row, col, 2] = cb
-            alpha[row, col] = a_out
-            depth[row, col] = za / zw if zw > 0.0 else np.inf
+            pr, pg, pb, pa, pd = finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f,
+                                              tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
+                                              bg_rad, sun_map, sky_map)
+            rgb[row, col, 0] = pr
+            rgb[row, col, 1] = pg
+            rgb[row, col, 2] = pb
+            alpha[row, col] = pa
+            depth[row, col] = pd

@@ -98,6 +98,34 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mes
             alb[2] * (sun_rad[2] * max(ndl, 0.0) * t_sun + sky_rad[2] * v_sky))
 
 
+@numba.njit(inline="always", **NJIT)
+def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, tris, shadow_tris, tri_mesh,
+                 mesh_color, sun_dir, sun_rad, sky_rad, bg_rad, sun_map, sky_map):
+    """Close a pixel after its trees (colour cr, cg, cb and transmittance T so
+    far; za / zw the opacity-weighted depth): the surface at t_surf (shaded by
+    shade_ground unless the trees in front hide it) or the sky behind.
+    Returns the pixel's (r, g, b, alpha, depth). Shared by both impostor kernels."""
+    a_out = 1.0 - T
+    if tri >= 0 and T < 1e-5:
+        za += T * t_surf * cos_f        # the trees in front hide the surface: no shadow rays for it
+        zw += T
+        a_out = 1.0
+    elif tri >= 0:
+        sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color,
+                                  sun_dir, sun_rad, sky_rad, sun_map, sky_map)
+        cr += T * sr
+        cg += T * sg
+        cb += T * sb
+        za += T * t_surf * cos_f
+        zw += T
+        a_out = 1.0
+    else:
+        cr += T * bg_rad[0]
+        cg += T * bg_rad[1]
+        cb += T * bg_rad[2]
+    return cr, cg, cb, a_out, za / zw if zw > 0.0 else np.inf
+
+
 @numba.njit(**NJIT_PARALLEL)
 def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                      depth_sort,
@@ -185,27 +213,11 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 za += T * lc[L, 3] * lt[L] * cos_f
                 zw += T * lc[L, 3]
                 T *= 1.0 - lc[L, 3]
-            a_out = 1.0 - T
-            if tri >= 0 and T < 1e-5:
-                # the texels in front hide the surface: no shadow rays for it
-                za += T * t_surf * cos_f
-                zw += T
-                a_out = 1.0
-            elif tri >= 0:
-                sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color, sun_dir,
-                                          sun_rad, sky_rad, sun_map, sky_map)
-                cr += T * sr
-                cg += T * sg
-                cb += T * sb
-                za += T * t_surf * cos_f
-                zw += T
-                a_out = 1.0
-            else:
-                cr += T * bg_rad[0]
-                cg += T * bg_rad[1]
-                cb += T * bg_rad[2]
-            rgb[row, col, 0] = cr
-            rgb[row, col, 1] = cg
-            rgb[row, col, 2] = cb
-            alpha[row, col] = a_out
-            depth[row, col] = za / zw if zw > 0.0 else np.inf
+            pr, pg, pb, pa, pd = finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f,
+                                              tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
+                                              bg_rad, sun_map, sky_map)
+            rgb[row, col, 0] = pr
+            rgb[row, col, 1] = pg
+            rgb[row, col, 2] = pb
+            alpha[row, col] = pa
+            depth[row, col] = pd
