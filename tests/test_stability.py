@@ -50,7 +50,8 @@ def test_fully_opaque_volume(tmp_path):
     stage = _stage(tmp_path, "opaque", np.full((12, 12, 12), 200.0), eye=(10, -10, 6), target=(1.5, 1.5, 1.5))
     imp, ref, _ = _both(tmp_path, stage, "opaque")
     m = metrics.compare(imp, ref)
-    assert m["flip"] < 0.08, m          # measured 0.041
+    print(stage.stem, m)
+    assert m["flip"] < 0.08, m          # measured 0.036 (blend; paper mode 0.041)
 
 
 def test_grazing_sun(tmp_path):
@@ -58,14 +59,16 @@ def test_grazing_sun(tmp_path):
     stage = _stage(tmp_path, "grazing", _tree(), eye=(12, -16, 6), target=(3, 3, 2.5), sun=sun)
     imp, ref, _ = _both(tmp_path, stage, "grazing")
     m = metrics.compare(imp, ref)
-    assert m["flip"] < 0.06, m          # measured 0.030
+    print(stage.stem, m)
+    assert m["flip"] < 0.06, m          # measured 0.020 (blend; paper mode 0.030)
 
 
 def test_top_down_view_is_the_pole(tmp_path):
     stage = _stage(tmp_path, "top", _tree(), eye=(2.9, 2.9, 40), target=(2.9, 2.9, 0))
     imp, ref, _ = _both(tmp_path, stage, "top")
     m = metrics.compare(imp, ref)
-    assert m["flip"] < 0.015, m         # measured 0.0072
+    print(stage.stem, m)
+    assert m["flip"] < 0.015, m         # measured 0.0056 (blend; paper mode 0.0072)
 
 
 def test_sub_pixel_tree_far_away(tmp_path):
@@ -78,7 +81,8 @@ def test_non_cubic_volume(tmp_path):
     stage = _stage(tmp_path, "flat", _tree((40, 24, 32), "acacia"), eye=(18, -14, 7), target=(5, 3, 3))
     imp, ref, _ = _both(tmp_path, stage, "flat")
     m = metrics.compare(imp, ref)
-    assert m["flip"] < 0.05, m          # measured 0.025
+    print(stage.stem, m)
+    assert m["flip"] < 0.05, m          # measured 0.017 (blend; paper mode 0.025)
 
 
 def test_camera_inside_the_tree_falls_back_to_culling_with_a_note(tmp_path):
