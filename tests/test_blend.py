@@ -194,3 +194,32 @@ def test_interpenetrating_trees_composite_by_depth_in_blend_mode(tmp_path):
     # so the bounds sit between the two
     print("blend, interpenetrating", m)
     assert m["mean_abs"] < 0.0088 and m["flip"] < 0.0405, m
+
+
+def test_lod_picks_the_coarsest_level_whose_texels_still_cover_a_pixel_or_less():
+    """The paper's section 4 rule in the blend mode, from first principles: at the chosen
+    mip level a texel spans at most 1 / lod screen pixels at the tree's
+    distance, and the next coarser level would span more (or there is none)."""
+    from types import SimpleNamespace
+    from sylva import records, viewblend
+    rng = np.random.default_rng(5)
+    n = 40
+    res, levels, window = 224, 5, 12.0
+    to_world = np.tile(np.eye(4), (n, 1, 1))
+    to_world[:, :3, 3] = rng.uniform(-300, 300, (n, 3)) + np.array([0.0, 400.0, 0.0])
+    packed = SimpleNamespace(inst_proto=np.zeros(n, np.int64), inst_centre=to_world[:, :3, 3].copy(),
+                             inst_radius=np.full(n, 5.0), inst_window=np.full(n, window),
+                             inst_w2l=np.linalg.inv(to_world)[:, :3, :], inst_local_box=np.tile(
+                                 np.array([[-6.0, -6.0, -6.0], [6.0, 6.0, 6.0]]), (n, 1, 1)),
+                             proto_resolution=np.array([res]), proto_levels=np.array([levels]))
+    cam = records.Camera("/c", np.array([[1.0, 0, 0, 0], [0, 0, -1.0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1]]), 35.0,
+                         36.0, 20.25, 0.0, 0.0, 0.1, 1e4, 1280, 720)
+    for lod in (1.0, 0.5, 0.25):
+        drawn, level, _ = viewblend.frame_instances(packed, cam, lod)
+        dist = np.linalg.norm(packed.inst_centre - cam.position, axis=1)
+        pixel = dist * cam.h_aperture / cam.focal_length / cam.width       # world size of a pixel there
+        texel = window / (res / 2.0 ** level)                              # world size of a texel at the level
+        coarser = window / (res / 2.0 ** (level + 1))
+        assert np.all((texel <= pixel / lod * (1 + 1e-9)) | (level == 0))
+        assert np.all((coarser > pixel / lod) | (level == levels - 1))
+        assert drawn.sum() > 5
