@@ -41,12 +41,13 @@ def open_with_bake(stage_path, bake_dir: Path):
     return stage
 
 
-def load_bakes(scene, cache: dict) -> dict:
+def load_bakes(scene, cache: dict, prepare=None) -> dict:
     """BakedTree per asset of the scene, from the bake records; errors name the asset.
 
     A bake is checked (format, inputs, file hashes) when it is read into the
     cache; later frames use what was read and checked. Bakes are read on every
-    core (OpenImageIO and hashlib release the GIL)."""
+    core (OpenImageIO and hashlib release the GIL). prepare(tree), if given,
+    runs on each tree as soon as it is read (before the next is read)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from .bakecache import BakePaths, trusted
@@ -63,7 +64,10 @@ def load_bakes(scene, cache: dict) -> dict:
         ok, why = trusted(paths, g.bake["contentHash"])
         if not ok:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
-        return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky)
+        tree = viewtex.load_bake(paths.atlas, paths.shadow, paths.sky)
+        if prepare is not None:
+            prepare(tree)
+        return tree
 
     if todo:
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:

@@ -32,6 +32,14 @@ MODES = ("paper", "blend")
 DEFAULT_MODE = "blend"
 
 
+def _to_half(tree) -> None:
+    """Keep a bake's tiles as half floats (what the blend mode packs)."""
+    import numpy as np
+
+    for node, tile in tree.tiles.items():
+        tree.tiles[node] = tile.astype(np.float16)
+
+
 def forest_mode(scene) -> str:
     """sylva:forest:impostorMode of the scene's forest, else the default."""
     mode = str(scene.forest.get("impostorMode") or DEFAULT_MODE)
@@ -110,8 +118,10 @@ class Shot:
         scene = self.scene(frame)
         timings["scene_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        bakes = emit_mod.load_bakes(scene, self.bake_cache)
         mode = self.mode_of(scene)
+        # the blend mode packs the tiles as half floats: each bake is narrowed as soon as it
+        # is read, so the float tiles of every bake are never in memory at once
+        bakes = emit_mod.load_bakes(scene, self.bake_cache, prepare=_to_half if mode == "blend" else None)
         lod = float(self.lod_target if self.lod_target is not None else scene.forest.get("lodTarget") or 1.0)
         context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
                                                stem=Path(self.stage_path).stem, lod_target=self.lod_target)
