@@ -153,7 +153,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
             if job is not None:
                 aovs, timings = job.render(frame, lambda f, n=n: progress(n + f))
                 timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
-                scene = job.scene(frame)
+                scene = job.last_scene
             else:
                 t0 = time.perf_counter()
                 scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,

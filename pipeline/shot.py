@@ -75,6 +75,7 @@ class Shot:
         self.stage = stage if stage is not None else emit_mod.open_with_bake(stage_path, self.bake_dir)
         # emitted prims (a shot that sublayers its emit clips) are replaced from memory, not read
         self.varying = {p for p in scene_index.time_varying_prims(self.stage) if not p.startswith(emit_mod.ROOT)}
+        self.last_scene = None         # the scene of the frame rendered last
         self._static = None            # the scene of the first frame, whose static part later frames share
         self._cards = self._card_records = None
         self.bake_cache: dict = {}     # (asset, content hash) -> viewtex.BakedTree
@@ -123,8 +124,6 @@ class Shot:
         # is read, so the float tiles of every bake are never in memory at once
         bakes = emit_mod.load_bakes(scene, self.bake_cache, prepare=_to_half if mode == "blend" else None)
         lod = float(self.lod_target if self.lod_target is not None else scene.forest.get("lodTarget") or 1.0)
-        context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
-                                               stem=Path(self.stage_path).stem, lod_target=self.lod_target)
         if self._cards is None:
             self._cards = self.emit_plugin.card_quads(scene, bakes)
             self._card_records = tuple(q.record() for kind in ("shadow", "sky")
@@ -148,6 +147,8 @@ class Shot:
         billboards, inside = (), 0
         if mode == "paper":
             name = f"memory:{Path(self.stage_path).stem}.views.{frame:g}"
+            context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
+                                                   stem=Path(self.stage_path).stem, lod_target=self.lod_target)
             made = self.emit_plugin.make(context, frame, name, cards=self._cards)
             billboards, _, atlas = made.records(name)
             inside = made.stats["inside"]
@@ -155,6 +156,7 @@ class Shot:
             for w in context.warnings:
                 self.say(f"emit: warning: {w}")
         timings["synthesis_seconds"] = time.perf_counter() - t0
+        self.last_scene = scene            # what the caller writes in the frame's header
         frame_scene = replace(scene, billboards=billboards, shadow_cards=self._card_records, textures=textures,
                               bakes=bakes)
         aovs = self.delegate.render(frame_scene, {**self.delegate_settings, "mode": mode, "lod": lod}, progress,

@@ -192,7 +192,3 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
     level = np.minimum(level, packed.proto_levels[packed.inst_proto] - 1)
     return (drawn.astype(np.uint8), np.maximum(level, 0),
             {"culled": int((~visible).sum()), "inside": int((visible & inside).sum()), "drawn": int(drawn.sum())})
-
-
-def describe(packed: Packed) -> str:  # noqa: D103
-    return f"{len(packed.slot_basis)} tiles in {packed.tex.nbytes / 2 ** 20:.0f} MB (every mip level)"
