@@ -154,10 +154,12 @@ def sun_rotation(azimuth_deg: float, elevation_deg: float) -> Gf.Matrix4d:
     return look_at((0, 0, 0), -to_sun).SetTranslateOnly(Gf.Vec3d(0, 0, 0))
 
 
-def define_environment(stage: Usd.Stage, sun_azimuth=220.0, sun_elevation=35.0, sun_intensity=2.5,
+def define_environment(stage: Usd.Stage, sun_azimuth=220.0, sun_elevation=35.0, sun_intensity=10.0,
                        sky_color=(0.55, 0.68, 0.88), ground_size=400.0,
                        ground_color=(0.28, 0.30, 0.16)):
-    """Ground mesh (z = 0), the fixed sun (DistantLight) and the sky (DomeLight colour)."""
+    """Ground mesh (z = 0), the fixed sun (DistantLight, normalised: its
+    intensity is the irradiance on a plane facing it) and the sky (a constant
+    DomeLight: its colour is the radiance from every direction)."""
     UsdGeom.Xform.Define(stage, "/World")
     ground = UsdGeom.Mesh.Define(stage, "/World/Ground")
     h = ground_size / 2
@@ -172,6 +174,7 @@ def define_environment(stage: Usd.Stage, sun_azimuth=220.0, sun_elevation=35.0, 
     sun.CreateIntensityAttr(float(sun_intensity))
     sun.CreateColorAttr(Gf.Vec3f(1.0, 0.96, 0.88))
     sun.CreateAngleAttr(0.53)
+    sun.CreateNormalizeAttr(True)
     sun.AddTransformOp().Set(sun_rotation(sun_azimuth, sun_elevation))
     sky = UsdLux.DomeLight.Define(stage, "/Lights/Sky")
     sky.CreateColorAttr(Gf.Vec3f(*sky_color))

@@ -1,8 +1,9 @@
 """Scene records -> the flat arrays the kernels take (and the per-voxel light).
 
-The light (transmittance to the sun and to the zenith per voxel point of every
-instance) depends only on the trees and the fixed sun, not on the camera, so it
-is computed once and reused for every frame that has the same forest.
+The light (per voxel point of every instance: the optical depth to the sun and
+the dome's visibility through the forest and meshes; per surface: its sky
+visibility map) depends only on the trees, the meshes and the fixed sun, not on
+the camera, so it is computed once and reused for every frame of the forest.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from .kernels import bvh
 from .kernels.grid import BLOCK
-from .kernels.volume import light_grids
+from .kernels.volume import light_grids, surface_sky
 from .records import Scene
 
 
@@ -44,6 +45,14 @@ class Forest:
     light_off: np.ndarray | None = None
     light_seconds: float = 0.0
     light_samples: int = 0
+    nch: int = 2                 # light values a point: sun optical depth, dome s0 (+ s1 xyz with HG)
+    tris: np.ndarray = None      # (m, 3, 3) world triangles of the meshes
+    tri_mesh: np.ndarray = None
+    mesh_color: np.ndarray = None
+    tri_group: np.ndarray = None  # per triangle its sky map's plane group, -1: none
+    groups: np.ndarray = None     # (g, 15) per plane group: origin, u, v, u0, v0, step, nu, nv, offset
+    sky_map: np.ndarray = None    # flat float32 cosine-weighted dome visibility of the surfaces
+    sky_seconds: float = 0.0
 
 
 def _block_max(a: np.ndarray, axis: int) -> np.ndarray:
@@ -150,21 +159,45 @@ def pack(scene: Scene) -> Forest:
         min_spacing=float(min(scales)) if scales else 1.0)
 
 
-def casters(forest: Forest, to_sun: np.ndarray):
-    """Per instance and light direction (sun, zenith), the instances whose
-    bounding sphere meets the instance's sphere swept towards the light."""
+def sphere_directions(k: int) -> np.ndarray:
+    """k directions of equal solid angle over the sphere (spherical Fibonacci)."""
+    i = np.arange(k) + 0.5
+    z = 1.0 - 2.0 * i / k
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def cosine_directions(k: int) -> np.ndarray:
+    """k directions about +Z, each carrying 1/k of the cosine-weighted
+    hemisphere (a Fibonacci disc lifted to the hemisphere, Malley's method)."""
+    i = np.arange(k) + 0.5
+    r = np.sqrt(i / k)
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1.0 - r * r))], axis=1)
+
+
+def _spheres(forest: Forest):
     n = len(forest.inst_proto)
     centres, radii = np.zeros((n, 3)), np.zeros(n)
     for i, p in enumerate(forest.inst_proto):
         w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
         centres[i] = w.mean(axis=0)
         radii[i] = np.linalg.norm(w - centres[i], axis=1).max()
-    items, off, count = [], np.zeros((n, 2), np.int64), np.zeros((n, 2), np.int64)
-    for c, d in enumerate((to_sun / np.linalg.norm(to_sun), np.array([0.0, 0.0, 1.0]))):
-        rel = centres[None, :, :] - centres[:, None, :]          # [i, j] = c_j - c_i
+    return centres, radii
+
+
+def casters(forest: Forest, dirs: np.ndarray):
+    """Per instance and light direction (rows of dirs), the instances whose
+    bounding sphere meets the instance's sphere swept along the direction."""
+    n = len(forest.inst_proto)
+    centres, radii = _spheres(forest)
+    items, off, count = [], np.zeros((n, len(dirs)), np.int64), np.zeros((n, len(dirs)), np.int64)
+    rel = centres[None, :, :] - centres[:, None, :]          # [i, j] = c_j - c_i
+    reach = radii[:, None] + radii[None, :]
+    for c, d in enumerate(dirs):
         along = rel @ d
         perp = np.linalg.norm(rel - along[..., None] * d, axis=-1)
-        reach = radii[:, None] + radii[None, :]
         hit = (along > -reach) & (perp < reach)
         for i in range(n):
             js = np.flatnonzero(hit[i])
@@ -174,7 +207,14 @@ def casters(forest: Forest, to_sun: np.ndarray):
     return np.asarray(items or [0], np.int32), off, count
 
 
-def caster_transforms(forest: Forest, to_sun: np.ndarray, items, off, count):
+def _grid_to_world(forest: Forest, i: int):
+    p = forest.inst_proto[i]
+    a = forest.l2w[i][:3, :3] * forest.spacing[p][None, :]          # grid -> world, linear
+    b = forest.l2w[i][:3, :3] @ forest.origin[p] + forest.l2w[i][:3, 3]
+    return a, b
+
+
+def caster_transforms(forest: Forest, dirs: np.ndarray, items, off, count):
     """Per caster-list entry (instance i, direction c, caster j): the 3x4 map
     from i's grid coordinates to j's, and the direction in j's grid
     coordinates with its length in j's local space (the optical depth scale)
@@ -182,56 +222,220 @@ def caster_transforms(forest: Forest, to_sun: np.ndarray, items, off, count):
     n = len(forest.inst_proto)
     m_out = np.zeros((len(items), 3, 4))
     d_out = np.zeros((len(items), 7))
-    dirs = (to_sun / np.linalg.norm(to_sun), np.array([0.0, 0.0, 1.0]))
     for i in range(n):
-        p = forest.inst_proto[i]
-        a_i = forest.l2w[i][:3, :3] * forest.spacing[p][None, :]          # grid -> world, linear
-        b_i = forest.l2w[i][:3, :3] @ forest.origin[p] + forest.l2w[i][:3, 3]
-        for c in range(2):
-            for e in range(off[i, c], off[i, c] + count[i, c]):
-                j = items[e]
-                pj = forest.inst_proto[j]
-                w = forest.w2l[j]
-                s = forest.inv_spacing[pj][:, None]
-                m_out[e, :, :3] = s * (w[:, :3] @ a_i)
-                m_out[e, :, 3] = s[:, 0] * (w[:, :3] @ b_i + w[:, 3] - forest.origin[pj])
-                local = w[:, :3] @ dirs[c]
-                d_out[e, :3] = s[:, 0] * local
-                d_out[e, 3] = np.linalg.norm(local)
-                d_out[e, 4:] = [bvh.reciprocal(g) for g in d_out[e, :3]]
+        a_i, b_i = _grid_to_world(forest, i)
+        for c in range(len(dirs)):
+            e0, e1 = off[i, c], off[i, c] + count[i, c]
+            if e1 == e0:
+                continue
+            js = items[e0:e1]
+            pj = forest.inst_proto[js]
+            w = forest.w2l[js]                                   # (m, 3, 4)
+            s_ = forest.inv_spacing[pj]                          # (m, 3)
+            m_out[e0:e1, :, :3] = s_[:, :, None] * np.einsum("mab,bc->mac", w[:, :, :3], a_i)
+            m_out[e0:e1, :, 3] = s_ * (np.einsum("mab,b->ma", w[:, :, :3], b_i) + w[:, :, 3] - forest.origin[pj])
+            local = np.einsum("mab,b->ma", w[:, :, :3], dirs[c])
+            d_out[e0:e1, :3] = s_ * local
+            d_out[e0:e1, 3] = np.linalg.norm(local, axis=1)
+            g = d_out[e0:e1, :3]
+            with np.errstate(divide="ignore"):
+                d_out[e0:e1, 4:] = np.where(np.abs(g) > 1e-300, 1.0 / np.where(g == 0, 1.0, g), 1e300)
     return m_out, d_out
 
 
-def light_key(scene: Scene, light_step: float, skip: bool) -> str:
-    """Hash of everything the per-voxel light depends on."""
+def light_key(scene: Scene, light_step: float, skip: bool, sky: tuple = ()) -> str:
+    """Hash of everything the per-voxel light and the surfaces' sky maps depend
+    on (sky: the dome's sampling settings, empty when there is no dome)."""
     h = hashlib.sha256()
     for g in scene.prototypes:
         h.update(g.density.tobytes()), h.update(np.asarray(g.origin + g.spacing).tobytes())
-        h.update(np.float64(g.gamma).tobytes())
+        h.update(np.float64([g.gamma, g.anisotropy]).tobytes()), h.update(g.shading.encode())
     h.update(scene.instances.prototype.tobytes()), h.update(scene.instances.to_world.tobytes())
     h.update(np.asarray(scene.sun.direction, np.float64).tobytes())
     h.update(np.float64(light_step).tobytes()), h.update(bytes([skip]))
+    h.update(repr(tuple(sky)).encode())
+    if sky:
+        for m in scene.meshes:
+            h.update(np.ascontiguousarray(m.triangles, np.float64).tobytes())
     return h.hexdigest()
 
 
-def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True) -> None:
-    """Fill forest.light: per instance, transmittance to the sun and zenith per voxel point."""
+def attach_meshes(forest: Forest, scene: Scene) -> None:
+    """The scene's meshes as the kernels take them: triangles, owner, albedo."""
+    if scene.meshes:
+        forest.tris = np.ascontiguousarray(np.concatenate([m.triangles for m in scene.meshes]), np.float64)
+        forest.tri_mesh = np.concatenate([np.full(len(m.triangles), i, np.int64) for i, m in enumerate(scene.meshes)])
+        forest.mesh_color = np.array([m.color for m in scene.meshes], np.float64)
+    else:
+        forest.tris, forest.tri_mesh, forest.mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
+    forest.tri_group = np.full(len(forest.tris), -1, np.int64)
+    forest.groups = np.zeros((1, 15))
+    forest.sky_map = np.ones(1, np.float32)
+
+
+def _coarse_points(dims, needed: np.ndarray, stride: int) -> np.ndarray:
+    """Flat indices of the lattice points (every stride-th point per axis, and
+    the last) at the corners of the lattice cells holding the needed points."""
+    dims = np.asarray(dims)
+    ijk = np.stack(np.unravel_index(needed, tuple(dims)), axis=1)
+    nc = (dims - 2) // stride + 2                              # lattice points per axis, last at n - 1
+    c = np.minimum(ijk // stride, nc - 2)
+    out = []
+    for a in (0, 1):
+        for b in (0, 1):
+            for d in (0, 1):
+                q = np.minimum((c + [a, b, d]) * stride, dims - 1)
+                out.append(np.ravel_multi_index(q.T, tuple(dims)))
+    return np.unique(np.concatenate(out)).astype(np.int64)
+
+
+def _upsample_sky(light: np.ndarray, base: int, nch: int, dims, needed: np.ndarray, stride: int) -> None:
+    """Fill the dome channels of the needed points trilinearly from the lattice."""
+    dims = np.asarray(dims)
+    ijk = np.stack(np.unravel_index(needed, tuple(dims)), axis=1)
+    nc = (dims - 2) // stride + 2
+    c = np.minimum(ijk // stride, nc - 2)
+    lo = c * stride
+    hi = np.minimum((c + 1) * stride, dims - 1)
+    f = (ijk - lo) / (hi - lo)
+    vals = np.zeros((len(needed), nch - 1))
+    view = light[base:base + nch * int(np.prod(dims))].reshape(-1, nch)
+    for a in (0, 1):
+        for b in (0, 1):
+            for d in (0, 1):
+                corner = np.stack([hi[:, 0] if a else lo[:, 0], hi[:, 1] if b else lo[:, 1],
+                                   hi[:, 2] if d else lo[:, 2]], axis=1)
+                w = ((f[:, 0] if a else 1 - f[:, 0]) * (f[:, 1] if b else 1 - f[:, 1])
+                     * (f[:, 2] if d else 1 - f[:, 2]))
+                vals += w[:, None] * view[np.ravel_multi_index(corner.T, tuple(dims)), 1:]
+    view[needed, 1:] = vals
+
+
+def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True, sky_directions: int = 0,
+                  sky_stride: int = 1, sun: bool = True) -> None:
+    """Fill forest.light: per instance and needed voxel point, the optical
+    depth to the sun (unless not sun: the camera samples then cast their own
+    shadow rays) and (sky_directions > 0) the dome's visibility moments
+    from that many directions, computed on every sky_stride-th point per axis
+    and interpolated between (the dome's light varies slowly)."""
+    forest.nch = 5 if (sky_directions and np.any(forest.shading == 1)) else 2
+    nch = forest.nch
     needed = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
               for o, dims in zip(forest.proto_off, forest.proto_dims)]
-    n_off = np.concatenate([[0], np.cumsum([len(n) for n in needed])[:-1]]).astype(np.int64) if needed else np.zeros(0, np.int64)
-    n_cnt = np.array([len(n) for n in needed], np.int64)
-    pts = np.concatenate(needed) if needed else np.zeros(1, np.int64)
-    per_inst = 2 * forest.proto_npts[forest.inst_proto] if len(forest.inst_proto) else np.zeros(0, np.int64)
+    per_inst = nch * forest.proto_npts[forest.inst_proto] if len(forest.inst_proto) else np.zeros(0, np.int64)
     light_off = np.concatenate([[0], np.cumsum(per_inst)[:-1]]).astype(np.int64) if len(per_inst) else np.zeros(0, np.int64)
-    out = np.ones(max(1, int(per_inst.sum())), np.float32)
+    out = np.zeros(max(1, int(per_inst.sum())), np.float32)    # tau 0, -log s0 = 0: unshadowed
     t0 = time.perf_counter()
-    cast_items, cast_off, cast_count = casters(forest, np.asarray(to_sun, np.float64))
-    cast_m, cast_d = caster_transforms(forest, np.asarray(to_sun, np.float64), cast_items, cast_off, cast_count)
-    samples = light_grids(pts, n_off, n_cnt, np.asarray(to_sun, np.float64), light_dt, skip,
-                          forest.density, forest.proto_off, forest.proto_dims, forest.proto_box, forest.gamma,
-                          forest.occ,
-                          forest.occ_off, forest.occ_dims, forest.inst_proto,
-                          cast_items, cast_off, cast_count, cast_m, cast_d, light_off, out) if len(forest.inst_proto) else 0
+    samples = 0
+    if len(forest.inst_proto):
+        g2w = np.zeros((len(forest.inst_proto), 3, 4))
+        for i in range(len(forest.inst_proto)):
+            a, b = _grid_to_world(forest, i)
+            g2w[i, :, :3], g2w[i, :, 3] = a, b
+        tris = forest.tris if forest.tris is not None else np.zeros((0, 3, 3))
+        passes = [(np.asarray(to_sun, np.float64).reshape(1, 3) / np.linalg.norm(to_sun), False, needed)] if sun else []
+        if sky_directions:
+            passes.append((sphere_directions(int(sky_directions)), True,
+                           needed if sky_stride == 1 else
+                           [_coarse_points(d, n, int(sky_stride)) for d, n in zip(forest.proto_dims, needed)]))
+        for dirs, sky, pts in passes:
+            off = np.concatenate([[0], np.cumsum([len(n) for n in pts])[:-1]]).astype(np.int64)
+            cnt = np.array([len(n) for n in pts], np.int64)
+            flat = np.concatenate(pts) if pts else np.zeros(1, np.int64)
+            items, c_off, c_cnt = casters(forest, dirs)
+            cast_m, cast_d = caster_transforms(forest, dirs, items, c_off, c_cnt)
+            samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), sky, nch, light_dt, skip,
+                                   forest.density, forest.proto_off, forest.proto_dims, forest.proto_box,
+                                   forest.gamma, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto,
+                                   items, c_off, c_cnt, cast_m, cast_d, g2w, tris, light_off, out)
+        if sky_directions and sky_stride > 1:
+            for i, p in enumerate(forest.inst_proto):
+                _upsample_sky(out, int(light_off[i]), nch, forest.proto_dims[p], needed[p], int(sky_stride))
     forest.light, forest.light_off = out, light_off
     forest.light_seconds = time.perf_counter() - t0
     forest.light_samples = int(samples)
+
+
+def _plane_groups(tris: np.ndarray, tri_mesh: np.ndarray):
+    """Triangles of one mesh in one plane share a group: (group per triangle,
+    list of (normal facing +Z, offset))."""
+    group = np.full(len(tris), -1, np.int64)
+    planes = []
+    for t in range(len(tris)):
+        n = np.cross(tris[t, 1] - tris[t, 0], tris[t, 2] - tris[t, 0])
+        ln = np.linalg.norm(n)
+        if ln < 1e-14:
+            continue
+        n = n / ln
+        if n[2] < 0 or (n[2] == 0 and (n[1] < 0 or (n[1] == 0 and n[0] < 0))):
+            n = -n
+        d = float(n @ tris[t, 0])
+        for gi, (m, gn, gd) in enumerate(planes):
+            if m == tri_mesh[t] and gn @ n > 1 - 1e-9 and abs(gd - d) < 1e-6 * max(1.0, abs(d)):
+                group[t] = gi
+                break
+        else:
+            group[t] = len(planes)
+            planes.append((int(tri_mesh[t]), n, d))
+    return group, planes
+
+
+def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions: int, step: float,
+                        reach: float) -> None:
+    """Sky visibility maps of the meshes: per plane group of each mesh, a grid
+    of `step` world units over the part of the plane within `reach` of the
+    trees' bounding box (beyond it the trees hide a negligible part of the
+    sky: the map is absent and the visibility 1), the cosine-weighted dome
+    visibility of its upper side through the trees and meshes."""
+    t0 = time.perf_counter()
+    tris = forest.tris
+    group, planes = _plane_groups(tris, forest.tri_mesh)
+    if not len(forest.inst_proto) or not planes:
+        forest.sky_seconds = 0.0
+        return
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for i, p in enumerate(forest.inst_proto):
+        w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
+        lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
+    lo, hi = lo - reach, hi + reach
+    box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    rows, centres, normals = [], [], []
+    tri_group = np.full(len(tris), -1, np.int64)
+    offset = 0
+    for gi, (m, n, d) in enumerate(planes):
+        members = np.flatnonzero(group == gi)
+        o = tris[members[0], 0]
+        u = tris[members[0], 1] - o
+        u = u - (u @ n) * n
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        pts = tris[members].reshape(-1, 3) - o
+        side = (box - o) @ n
+        if not side.min() <= 0.0 <= side.max():
+            continue                                              # the plane misses the reach box
+        uv = np.stack([pts @ u, pts @ v], 1)
+        buv = np.stack([(box - o) @ u, (box - o) @ v], 1)
+        a0 = np.maximum(uv.min(0), buv.min(0))
+        a1 = np.minimum(uv.max(0), buv.max(0))
+        if np.any(a1 < a0):
+            continue
+        nu, nv = (np.ceil((a1 - a0) / step).astype(int) + 1)
+        uu, vv = np.meshgrid(a0[0] + np.arange(nu) * step, a0[1] + np.arange(nv) * step, indexing="ij")
+        centres.append(o + uu.reshape(-1, 1) * u + vv.reshape(-1, 1) * v)
+        normals.append(np.broadcast_to(n, (nu * nv, 3)))
+        tri_group[members] = len(rows)
+        rows.append(np.concatenate([o, u, v, [a0[0], a0[1], step, nu, nv, offset]]))
+        offset += nu * nv
+    if not rows:
+        forest.sky_seconds = time.perf_counter() - t0
+        return
+    c = np.ascontiguousarray(np.concatenate(centres), np.float64)
+    nrm = np.ascontiguousarray(np.concatenate(normals), np.float64)
+    out = np.ones(len(c), np.float32)
+    samples = surface_sky(c, nrm, cosine_directions(int(directions)), light_dt, skip, forest.density,
+                          forest.proto_off, forest.proto_dims, forest.proto_box, forest.origin, forest.inv_spacing,
+                          forest.gamma, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
+                          *forest.bvh, tris, out)
+    forest.tri_group, forest.groups, forest.sky_map = tri_group, np.array(rows, np.float64), out
+    forest.sky_seconds = time.perf_counter() - t0
+    forest.light_samples += int(samples)

@@ -68,7 +68,7 @@ class Camera:
 @dataclass(frozen=True)
 class Sun:
     direction: np.ndarray         # unit vector towards the sun, world space
-    radiance: np.ndarray          # rgb: colour * intensity
+    irradiance: np.ndarray        # rgb irradiance on a plane facing the sun (UsdLux units)
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,8 @@ Nothing downstream of this module imports pxr. Field files are loaded once per
 """
 from __future__ import annotations
 
+import math
+
 import os
 from dataclasses import replace
 
@@ -106,11 +108,32 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
         near=float(clip.min), far=float(clip.max), width=width, height=height, orthographic=ortho)
 
 
-def _light_radiance(light, time) -> np.ndarray:
+def _emission(light, time) -> np.ndarray:
+    """UsdLux's scalar emission times colour: intensity * 2^exposure * color,
+    times the blackbody colour of colorTemperature when it is enabled."""
     color = np.asarray(light.GetColorAttr().Get(time) or (1, 1, 1), dtype=np.float64)
     intensity = light.GetIntensityAttr().Get(time)
     exposure = light.GetExposureAttr().Get(time) or 0.0
+    if light.GetEnableColorTemperatureAttr().Get(time):
+        from pxr import UsdLux
+
+        temp = light.GetColorTemperatureAttr().Get(time)
+        color = color * np.asarray(UsdLux.BlackbodyTemperatureAsRgb(float(6500 if temp is None else temp)), np.float64)
     return color * (1.0 if intensity is None else float(intensity)) * 2.0 ** float(exposure)
+
+
+def sun_irradiance(light, time) -> np.ndarray:
+    """A DistantLight's irradiance on a plane facing it, as UsdLux defines it:
+    with inputs:normalize the emission is the illuminance itself; otherwise it
+    is the luminance of a disc of angular diameter inputs:angle, whose solid
+    angle 2 pi (1 - cos(angle / 2)) turns it into irradiance (an angle of 0
+    has no disc: the emission is then taken as the illuminance)."""
+    e = _emission(light, time)
+    angle = light.GetAngleAttr().Get(time)
+    angle = 0.53 if angle is None else float(angle)
+    if light.GetNormalizeAttr().Get(time) or angle <= 0.0:
+        return e
+    return e * 2.0 * math.pi * (1.0 - math.cos(math.radians(min(angle, 360.0)) / 2.0))
 
 
 def _lights(stage, time, xf_cache):
@@ -122,9 +145,10 @@ def _lights(stage, time, xf_cache):
         raise InputError(f"{stage.GetRootLayer().identifier}: no UsdLuxDistantLight (the sun) on the stage")
     m = _matrix(xf_cache.GetLocalToWorldTransform(suns[0]))
     to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])   # the light shines along its -Z
-    sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun), radiance=_light_radiance(UsdLux.DistantLight(suns[0]), time))
+    sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun),
+                      irradiance=sun_irradiance(UsdLux.DistantLight(suns[0]), time))
     domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight)]
-    sky = _light_radiance(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)
+    sky = _emission(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)   # radiance, every direction
     return sun, sky
 
 

@@ -39,6 +39,7 @@ def stage_with_volumes(tmp: Path, volumes, eye, target, *, sun=(0.0, 0.0, 1.0), 
 
     s = UsdLux.DistantLight.Define(stage, "/Sun")
     s.CreateIntensityAttr(sun_intensity)
+    s.CreateNormalizeAttr(True)      # the intensity is the irradiance
     to_sun = np.asarray(sun, float) / np.linalg.norm(sun)
     s.AddTransformOp().Set(authoring.look_at((0, 0, 0), -to_sun).SetTranslateOnly(Gf.Vec3d(0, 0, 0)))
     if any(sky):

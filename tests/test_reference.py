@@ -28,19 +28,22 @@ def test_uniform_box_face_on_opacity_is_one_minus_exp_tau(tmp_path):
 
 
 def test_uniform_box_lit_from_behind_the_camera_has_closed_form_brightness(tmp_path):
-    # sun along the view ray: I_s(s) = I exp(-sigma (s - entry)), so
-    # B = c I int_0^L sigma exp(-2 sigma s) ds = c I (1 - exp(-2 sigma L)) / 2
+    # sun along the view ray: the light at depth s is E exp(-sigma s), scattered
+    # by the isotropic phase 1 / (4 pi), so
+    # B = c E / (4 pi) int_0^L sigma exp(-2 sigma s) ds = c E (1 - exp(-2 sigma L)) / (8 pi)
     path, dims = box_asset(tmp_path, color=(0.8, 0.6, 0.4))
     gamma, L = 0.5, 2.0
     stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(1, 1, 60), target=(1, 1, 0),
                                gamma=gamma, sun=(0, 0, 1), sun_intensity=1.0, res=(9, 9))
     fine = _render(stage, step=0.05, light_step=0.05)
     c = 4
-    closed = np.array([0.8, 0.6, 0.4]) * (1 - math.exp(-2 * gamma * L)) / 2
+    closed = np.array([0.8, 0.6, 0.4]) * (1 - math.exp(-2 * gamma * L)) / (8 * math.pi)
     np.testing.assert_allclose(fine["color"][c, c], closed, rtol=2e-3)
+    grid = _render(stage, step=0.05, light_step=0.05, sun_shadows="grid")
+    np.testing.assert_allclose(grid["color"][c, c], closed, rtol=2e-3)
 
 
-def _ramp_value(tmp_path, n, step):
+def _ramp_value(tmp_path, n, step, shadows="grid"):
     ramp = np.broadcast_to(np.linspace(0.2, 1.8, n, dtype=np.float32)[None, None, :], (n, n, n)).copy()
     spacing = 2.0 / (n - 1)
     from sylva import fields
@@ -49,13 +52,13 @@ def _ramp_value(tmp_path, n, step):
     stage = stage_with_volumes(tmp_path, [], eye=(1, 1, 60), target=(1, 1, 0), sun=(0, 0, 1), res=(9, 9))
     from sylva import authoring
     authoring.define_volume_tree(stage, "/World/Ramp", str(path), (np.zeros(3), np.full(3, 2.0)), 0.5)
-    return _render(stage, step=step, light_step=step)["color"][4, 4, 0]
+    return _render(stage, step=step, light_step=step, sun_shadows=shadows)["color"][4, 4, 0]
 
 
 def test_brightness_converges_as_the_step_and_grid_shrink(tmp_path):
     # density ramp along z, view and sun both along z: the continuous model gives
-    # B = int sigma exp(-2 tau) dz = (1 - exp(-2 tau_total)) / 2, tau_total = 1
-    closed = (1 - math.exp(-2.0)) / 2
+    # B = int sigma exp(-2 tau) dz / (4 pi) = (1 - exp(-2 tau_total)) / (8 pi), tau_total = 1
+    closed = (1 - math.exp(-2.0)) / (8 * math.pi)
     values = [_ramp_value(tmp_path, 9, s) for s in (0.8, 0.4, 0.2, 0.1)]
     diffs = np.abs(np.diff(values))
     assert diffs[0] > diffs[1] > diffs[2]          # converges in the step
@@ -63,6 +66,9 @@ def test_brightness_converges_as_the_step_and_grid_shrink(tmp_path):
     fine = abs(_ramp_value(tmp_path, 17, 0.1) - closed)
     assert coarse < 1e-2 * closed                  # what is left is the light grid's
     assert fine < 0.4 * coarse                     # interpolation, and it goes as h^2
+    # shadow rays from the camera samples leave no interpolation: converged on the coarse grid
+    exact = _ramp_value(tmp_path, 9, 0.1, "exact")
+    assert abs(exact - closed) < 0.25 * coarse
 
 
 def test_skipping_and_early_termination_change_no_pixel(tmp_path):
@@ -134,7 +140,9 @@ def test_shadow_falls_where_the_sun_says_and_shadowed_tree_is_darker(tmp_path):
         return out["color"][row, col, 0]
     shadowed = pixel(1.0 - 3.0, 1.0)
     lit = pixel(1.0 + 3.0, 1.0)
-    assert lit > 0.5 and shadowed < 0.05 * lit
+    # Lambert: albedo 1 under irradiance 1 at 45 degrees gives cos(45) / pi
+    assert lit == pytest.approx(math.cos(math.pi / 4) / math.pi, rel=1e-3)
+    assert shadowed < 0.05 * lit
     # a second cube in the first one's shadow is darker than the first
     side = Gf.Matrix4d(1.0).SetTranslate(Gf.Vec3d(-2.0, 0, 0.0))
     stage2 = stage_with_volumes(tmp_path, [(path, dims, lift), (path, dims, side)], eye=(0.0, -30.0, 3.0),
@@ -143,8 +151,9 @@ def test_shadow_falls_where_the_sun_says_and_shadowed_tree_is_darker(tmp_path):
     s2 = scene_index.read_scene(stage2, 0)
     forest = volume.prepare(s2)
     n0 = forest.proto_npts[0]
-    lit_cube = forest.light[forest.light_off[0]:forest.light_off[0] + 2 * n0:2].reshape(dims)
-    shaded_cube = forest.light[forest.light_off[1]:forest.light_off[1] + 2 * n0:2].reshape(dims)
+    # channel 0 of the per-voxel light: the optical depth to the sun
+    lit_cube = np.exp(-forest.light[forest.light_off[0]:forest.light_off[0] + 2 * n0:2].reshape(dims))
+    shaded_cube = np.exp(-forest.light[forest.light_off[1]:forest.light_off[1] + 2 * n0:2].reshape(dims))
     assert shaded_cube[2:7, 2:7, 6].mean() < 0.2 * lit_cube[2:7, 2:7, 6].mean()
 
 

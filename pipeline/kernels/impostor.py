@@ -10,6 +10,7 @@ depth without a joint bake. Distances are world units.
 """
 from __future__ import annotations
 
+import math
 
 import numba
 import numpy as np
@@ -93,9 +94,10 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mes
     if hit < 0 and not (shadow_tris.shape[0] == 0 and nz < 0.0):   # the sky straight up, through the trees' sky cards
         v_sky = lookup_map(px, py, pz, -1, sky_map)
     alb = mesh_color[tri_mesh[tri]]
-    return (alb[0] * (sun_rad[0] * max(ndl, 0.0) * t_sun + sky_rad[0] * v_sky),
-            alb[1] * (sun_rad[1] * max(ndl, 0.0) * t_sun + sky_rad[1] * v_sky),
-            alb[2] * (sun_rad[2] * max(ndl, 0.0) * t_sun + sky_rad[2] * v_sky))
+    e = max(ndl, 0.0) * t_sun / math.pi     # Lambert: albedo / pi times the irradiance
+    return (alb[0] * (sun_rad[0] * e + sky_rad[0] * v_sky),
+            alb[1] * (sun_rad[1] * e + sky_rad[1] * v_sky),
+            alb[2] * (sun_rad[2] * e + sky_rad[2] * v_sky))
 
 
 @numba.njit(inline="always", **NJIT)

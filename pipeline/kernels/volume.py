@@ -1,17 +1,25 @@
 """Ray-marching kernels of the reference renderer (paper section 2).
 
-Model: emission-absorption with single scattering of a fixed sun plus sky
-light, integrated per segment exactly for piecewise-constant extinction:
+Model: emission-absorption with single scattering of a distant sun and a
+constant dome (UsdLux units: the sun's irradiance E on a plane facing it, the
+dome's radiance L), integrated per segment exactly for piecewise-constant
+extinction:
 
-    L = sum_k T_k (1 - exp(-tau_k)) * S_k / tau_k  +  T_end * L_background
-    tau_k = sum_j sigma_j len_j,   S_k = sum_j sigma_j len_j c_j (phi_j I_sun Ts_j + I_sky Vs_j)
+    L_pix = sum_k T_k (1 - exp(-tau_k)) * S_k / tau_k  +  T_end * L_background
+    tau_k = sum_j sigma_j len_j,   S_k = sum_j sigma_j len_j c_j (p_j E Ts_j + L Vs_j)
 
 (k: segments of length dt along the ray; j: trees overlapping segment k, each
 sampled at the midpoint of its own overlap len_j, so box edges are exact)
 
 sigma_j = gamma_j * rho_j * |d_local| (extinction per world unit along the ray),
-Ts and Vs the transmittance towards the sun and towards the zenith, precomputed
-per voxel point (the paper's I_s / I). A sample's own segment is counted once,
+c_j the colour as single-scattering albedo, p_j the phase function normalised
+over the sphere (isotropic 1/(4 pi) or Henyey-Greenstein), Ts_j = exp(-tau_sun)
+the transmittance to the sun (its optical depth precomputed per voxel point
+and interpolated as optical depth) and Vs_j the dome seen from the point
+through the forest and meshes (the mean transmittance over K directions, plus
+its first moment for anisotropic phases). Surfaces are Lambertian (albedo/pi):
+E cos T_sun / pi with the shadow ray integrated through the trees, plus L times
+their cosine-weighted sky visibility. A sample's own segment is counted once,
 so the sum converges to the continuous model as dt -> 0 (see docs/method.md).
 
 Layout (see grid.py): every prototype's points start at point proto_off[p]:
@@ -35,7 +43,7 @@ from .grid import block_exit, cell_empty, cell_inside, gather, gather2, gather4,
 MAX_HITS = 64
 TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
 MAX_STEPS = 16384
-HG = 11                # per hit: grid origin, direction, gamma |d|, phase, 1 / direction
+HG = 14                # per hit: grid origin, direction, gamma |d|, phase, 1 / direction, g d
 
 
 @numba.njit(inline="always", **NJIT)
@@ -87,72 +95,84 @@ def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t
     return g * acc, samples
 
 
-@numba.njit(**NJIT)
-def light_at_first_sample(instances, n, ox, oy, oz, dx, dy, dz, dt, skip, channel, density, proto_off,
-                          proto_dims, proto_box, origin, inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l,
-                          light, light_off):
-    """Transmittance towards a light seen from o along d: the per-voxel light
-    (channel 0 sun, 1 zenith) at the first sample with density along the ray,
-    which already holds everything between there and the light. 1 if the ray
-    meets no density. Returns (transmittance, samples taken)."""
-    best_t, best = 1e30, 1.0
+@numba.njit(inline="always", **NJIT)
+def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, density, proto_off, proto_dims, proto_box, origin,
+              inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start,
+              count, items, hits, stack):
+    """Optical depth along the world ray o + t d, 0 < t < t_max, through every
+    tree the BVH says it meets: each tree's overlap marched like a shadow ray
+    of the light pass (steps of at most dt, exact at its box's faces), so a
+    surface's shadow integrates the same field as a voxel's. Stops past
+    TAU_OPAQUE when skip. Returns (tau, samples)."""
+    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, t_max, node_lo, node_hi, left, right, start, count, items,
+                   hits, stack)
+    tau = 0.0
     samples = 0
     for h in range(n):
-        inst = instances[h]
+        inst = hits[h]
         p = inst_proto[inst]
-        nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-        gx0, gy0, gz0, gdx, gdy, gdz, _ = grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz)
+        gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz)
         bx = proto_box[p]
-        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5], 0.0, best_t)
+        t0, t1 = ray_box(gx0, gy0, gz0, gdx, gdy, gdz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5], 0.0, t_max)
         if t0 >= t1:
             continue
-        nseg = max(1, int(math.ceil((t1 - t0) / dt)))
-        h_dt = (t1 - t0) / nseg
-        by, bz = occ_dims[p, 1], occ_dims[p, 2]
-        x, y, z = gx0 + (t0 + 0.5 * h_dt) * gdx, gy0 + (t0 + 0.5 * h_dt) * gdy, gz0 + (t0 + 0.5 * h_dt) * gdz
-        sx, sy, sz = h_dt * gdx, h_dt * gdy, h_dt * gdz
-        for k in range(nseg):
-            i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
-            x += sx
-            y += sy
-            z += sz
-            if skip and cell_empty(occ, occ_off[p], by, bz, i, j, kk):
-                continue
-            q = (i * ny + j) * nz + kk
-            samples += 1
-            if gather(density, proto_off[p] + q, 1, 0, nz, ny * nz, fx, fy, fz) > 0.0:
-                best_t = t0 + (k + 0.5) * h_dt
-                best = gather(light, light_off[inst] + 2 * q, 2, channel, nz, ny * nz, fx, fy, fz)
-                break
-    return best, samples
+        d_tau, ns = march_density(density, proto_off[p], proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2],
+                                  gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off[p],
+                                  occ_dims[p, 1], occ_dims[p, 2], gamma[p] * dlen, tau)
+        tau += d_tau
+        samples += ns
+        if skip and tau > TAU_OPAQUE:
+            break
+    return tau, samples
 
 
 @numba.njit(**NJIT_PARALLEL)
-def light_grids(points_needed, needed_off, needed_count, to_sun, light_dt, skip,
+def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip,
                 density, proto_off, proto_dims, proto_box, gamma, occ, occ_off, occ_dims, inst_proto,
-                cast_items, cast_off, cast_count, cast_m, cast_d, light_off, out):
-    """Per instance, per needed voxel point: transmittance to the sun (channel 0)
-    and to the zenith (channel 1) through the whole forest. out is flat float32,
-    interleaved: channel c of a point of instance i at light_off[i] + 2 * point + c.
+                cast_items, cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out):
+    """Per instance, per listed voxel point (points[pts_off[p]:][:pts_count[p]],
+    flat indices of prototype p's grid): shadow rays along every direction of
+    dirs through the whole forest. out is flat float32, nch values a point: a
+    point of instance i starts at light_off[i] + nch * point.
+
+    sky=False: dirs is the sun alone; its optical depth tau goes to channel 0
+    (interpolated as optical depth, which is smooth along the light, not as
+    exp(-tau), which is not).
+    sky=True: dirs are K directions of equal solid angle 4 pi / K over the
+    sphere; channel 1 gets -log of the mean transmittance s0 = (1/4pi) int T dw
+    (interpolated in log space: s0 falls roughly exponentially into a tree,
+    and linear interpolation of it overestimates it between points) and,
+    with nch = 5, channels 2..4 the first-order moment s1 = (3/4pi) int T w dw
+    (the dome's light seen through a phase of asymmetry g is L (s0 + g s1 . d)
+    to first order in spherical harmonics; exactly L s0 when isotropic). A
+    direction that meets a mesh (g2w: instance grid -> world, 3x4) is dark.
 
     cast_items[cast_off[i, c]:][:cast_count[i, c]] lists the instances that can
-    shadow instance i along direction c (itself included): fixed per forest and
-    sun, so no ray needs the BVH. Entry e of that list carries cast_m[e] (3x4),
-    instance i's grid coordinates to the caster's, and cast_d[e] = (the
-    direction in the caster's grid coordinates, |direction in its local
-    space|, the direction's reciprocals), so a shadow ray from point (ii, jj, kk) costs one 3x4 product per
-    caster. Returns the number of trilinear samples taken."""
+    shadow instance i along direction c (itself included). Entry e carries
+    cast_m[e] (3x4), i's grid coordinates to the caster's, and cast_d[e] = (the
+    direction in the caster's grid coordinates, |direction in its local space|,
+    the direction's reciprocals). Returns the number of trilinear samples."""
     n_inst = inst_proto.shape[0]
+    ndir = dirs.shape[0]
     total = np.zeros(n_inst, np.int64)
     for i in prange(n_inst):
         p = inst_proto[i]
         ny, nz = proto_dims[p, 1], proto_dims[p, 2]
-        for q in range(needed_count[p]):
-            flat = points_needed[needed_off[p] + q]
+        g = g2w[i]
+        for q in range(pts_count[p]):
+            flat = points[pts_off[p] + q]
             ii = float(flat // (ny * nz))
             jj = float((flat // nz) % ny)
             kk = float(flat % nz)
-            for c in range(2):
+            s0, s1x, s1y, s1z = 0.0, 0.0, 0.0, 0.0
+            for c in range(ndir):
+                if sky and tris.shape[0] > 0:
+                    wx = g[0, 0] * ii + g[0, 1] * jj + g[0, 2] * kk + g[0, 3]
+                    wy = g[1, 0] * ii + g[1, 1] * jj + g[1, 2] * kk + g[1, 3]
+                    wz = g[2, 0] * ii + g[2, 1] * jj + g[2, 2] * kk + g[2, 3]
+                    _, hit = intersect_meshes(wx, wy, wz, dirs[c, 0], dirs[c, 1], dirs[c, 2], 0.0, 1e30, tris)
+                    if hit >= 0:
+                        continue
                 tau = 0.0
                 e0 = cast_off[i, c]
                 for e in range(e0, e0 + cast_count[i, c]):
@@ -176,28 +196,106 @@ def light_grids(points_needed, needed_off, needed_count, to_sun, light_dt, skip,
                     total[i] += ns
                     if skip and tau > TAU_OPAQUE:
                         break
-                out[light_off[i] + 2 * flat + c] = math.exp(-tau)
+                if not sky:
+                    out[light_off[i] + nch * flat] = tau
+                    continue
+                tr = math.exp(-tau)
+                s0 += tr
+                s1x += tr * dirs[c, 0]
+                s1y += tr * dirs[c, 1]
+                s1z += tr * dirs[c, 2]
+            if sky:
+                b = light_off[i] + nch * flat
+                out[b + 1] = -math.log(max(s0 / ndir, 1e-30))
+                if nch == 5:
+                    out[b + 2] = 3.0 * s1x / ndir
+                    out[b + 3] = 3.0 * s1y / ndir
+                    out[b + 4] = 3.0 * s1z / ndir
+    return total.sum()
+
+
+@numba.njit(**NJIT_PARALLEL)
+def surface_sky(centres, normals, dirs, light_dt, skip, density, proto_off, proto_dims, proto_box, origin,
+                inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start,
+                count, items, tris, out):
+    """Cosine-weighted visibility of the dome from surface points: out[n] =
+    (1/pi) int_hemisphere T(w) cos dw, estimated by the mean transmittance over
+    dirs (K directions cosine-distributed about +Z, rotated to each point's
+    normal) through the trees and meshes. Returns samples taken."""
+    m = centres.shape[0]
+    total = np.zeros(m, np.int64)
+    for q in prange(m):
+        hits = np.empty(MAX_HITS, np.int32)
+        stack = np.empty(STACK, np.int32)
+        nx_, ny_, nz_ = normals[q, 0], normals[q, 1], normals[q, 2]
+        # an orthonormal frame about the normal (Duff et al. 2017)
+        sg = 1.0 if nz_ >= 0.0 else -1.0
+        a = -1.0 / (sg + nz_)
+        b = nx_ * ny_ * a
+        tx, ty, tz = 1.0 + sg * nx_ * nx_ * a, sg * b, -sg * nx_
+        bx_, by_, bz_ = b, sg + ny_ * ny_ * a, -ny_
+        eps = 1e-4
+        ox, oy, oz = centres[q, 0] + eps * nx_, centres[q, 1] + eps * ny_, centres[q, 2] + eps * nz_
+        acc = 0.0
+        for c in range(dirs.shape[0]):
+            dx = dirs[c, 0] * tx + dirs[c, 1] * bx_ + dirs[c, 2] * nx_
+            dy = dirs[c, 0] * ty + dirs[c, 1] * by_ + dirs[c, 2] * ny_
+            dz = dirs[c, 0] * tz + dirs[c, 1] * bz_ + dirs[c, 2] * nz_
+            _, hit = intersect_meshes(ox, oy, oz, dx, dy, dz, eps, 1e30, tris)
+            if hit >= 0:
+                continue
+            tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, density, proto_off, proto_dims,
+                                proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l,
+                                node_lo, node_hi, left, right, start, count, items, hits, stack)
+            total[q] += ns
+            acc += math.exp(-tau)
+        out[q] = acc / dirs.shape[0]
     return total.sum()
 
 
 @numba.njit(inline="always", **NJIT)
 def phase(shading, g, cos_theta):
-    """Shading function phi, normalised so the isotropic one is 1 (mean 1 over the sphere)."""
+    """Phase function, normalised over the sphere (1/sr): isotropic 1/(4 pi),
+    or Henyey-Greenstein of asymmetry g; cos_theta between the light's travel
+    and the scattered direction (here: camera ray . direction to the sun)."""
     if shading == 1:
         d = 1.0 + g * g - 2.0 * g * cos_theta
-        return (1.0 - g * g) / (d * math.sqrt(d))
-    return 1.0
+        return (1.0 - g * g) / (4.0 * math.pi * d * math.sqrt(d))
+    return 1.0 / (4.0 * math.pi)
+
+
+@numba.njit(inline="always", **NJIT)
+def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
+    """Bilinear lookup of the surface sky visibility of triangle tri's plane
+    group at p (1 where the triangle has no map: nothing but the dome above)."""
+    gi = tri_group[tri]
+    if gi < 0:
+        return 1.0
+    g = groups[gi]
+    rx, ry, rz = px - g[0], py - g[1], pz - g[2]
+    u = (rx * g[3] + ry * g[4] + rz * g[5] - g[9]) / g[11]
+    v = (rx * g[6] + ry * g[7] + rz * g[8] - g[10]) / g[11]
+    nu, nv, off = int(g[12]), int(g[13]), int(g[14])
+    u = min(max(u, 0.0), nu - 1.0)
+    v = min(max(v, 0.0), nv - 1.0)
+    i = min(int(u), max(nu - 2, 0))
+    j = min(int(v), max(nv - 2, 0))
+    fu, fv = u - i, v - j
+    i1, j1 = min(i + 1, nu - 1), min(j + 1, nv - 1)
+    a = sky_map[off + i * nv + j] * (1 - fv) + sky_map[off + i * nv + j1] * fv
+    b = sky_map[off + i1 * nv + j] * (1 - fv) + sky_map[off + i1 * nv + j1] * fv
+    return a * (1 - fu) + b * fu
 
 
 @numba.njit(**NJIT)
-def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, light_dt, skip,
+def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, light_dt, skip,
                   density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
                   occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                  hits, stack, tris, light, light_off, out):
-    """Lambert surface lit by the sun (shadowed by trees and meshes) and the sky
-    (seen through the trees straight up). The trees' transmittance comes from
-    their per-voxel light at the first dense sample on the way (the same light
-    the volume samples use). Writes rgb into out; returns samples."""
+                  hits, stack, tris, tri_group, groups, sky_map, out):
+    """Lambert surface (albedo / pi) under the sun's irradiance, shadowed by the
+    meshes and by the trees' optical depth integrated along the shadow ray, and
+    under the dome's radiance times the surface's precomputed cosine-weighted
+    sky visibility (sky_map). Writes rgb into out; returns samples."""
     eps = 1e-4
     ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
     ndl = nx_ * sun_dir[0] + ny_ * sun_dir[1] + nz_ * sun_dir[2]
@@ -206,42 +304,54 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, albedo, sun_dir, sun_rad, sky_rad, 
     if ndl > 0.0:
         th, hit = intersect_meshes(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], eps, 1e30, tris)
         if hit < 0:
-            n = candidates(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 0.0, 1e30, node_lo, node_hi,
-                           left, right, start, count, items, hits, stack)
-            t_sun, ns = light_at_first_sample(hits, n, ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2],
-                                              light_dt, skip, 0, density, proto_off, proto_dims, proto_box, origin,
-                                              inv_spacing, occ, occ_off, occ_dims, inst_proto, w2l, light,
-                                              light_off)
+            tau, ns = world_tau(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt, skip, density,
+                                proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
+                                occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
+                                hits, stack)
+            t_sun = math.exp(-tau)
             samples += ns
-    th, hit = intersect_meshes(ox, oy, oz, 0.0, 0.0, 1.0, eps, 1e30, tris)
-    v_sky = 0.0
-    if hit < 0:
-        n = candidates(ox, oy, oz, 0.0, 0.0, 1.0, 0.0, 1e30, node_lo, node_hi, left, right, start, count,
-                       items, hits, stack)
-        v_sky, ns = light_at_first_sample(hits, n, ox, oy, oz, 0.0, 0.0, 1.0, light_dt, skip, 1, density,
-                                          proto_off, proto_dims, proto_box, origin, inv_spacing, occ, occ_off, occ_dims,
-                                          inst_proto, w2l, light, light_off)
-        samples += ns
+    v_sky = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
     for c in range(3):
-        out[c] = albedo[c] * (sun_rad[c] * max(ndl, 0.0) * t_sun + sky_rad[c] * v_sky)
+        out[c] = albedo[c] * (sun_irr[c] * max(ndl, 0.0) * t_sun / math.pi + sky_rad[c] * v_sky)
     return samples
 
 
 @numba.njit(inline="always", **NJIT)
-def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light, l_off, ph, sun_rad, sky_rad):
+def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light, l_off, nch, ph, gdx, gdy, gdz):
     """One camera-ray sample of a tree at grid point (x, y, z), which lies in
-    the grid's box: (density, emitted r, g, b per unit optical depth), or
-    density -1 when the point's occupancy block is empty (skip)."""
+    the grid's box: (density, albedo r, g, b, phase * transmittance to the
+    sun, dome visibility), or density -1 when the point's occupancy block is
+    empty (skip). ph: the sun's phase value; (gdx, gdy, gdz) = g d, the
+    asymmetry times the camera ray's direction, for the dome's first-order
+    term."""
     i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
     if skip and cell_empty(occ, o_off, by, bz, i, j, kk):
-        return -1.0, 0.0, 0.0, 0.0
+        return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0
     q = (i * ny + j) * nz + kk
     rho, cr, cg, cb = gather4(rgba, 4 * (base + q), nz, ny * nz, fx, fy, fz)
     if rho <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0
-    ts, vs = gather2(light, l_off + 2 * q, nz, ny * nz, fx, fy, fz)
-    return (rho, cr * (ph * sun_rad[0] * ts + sky_rad[0] * vs), cg * (ph * sun_rad[1] * ts + sky_rad[1] * vs),
-            cb * (ph * sun_rad[2] * ts + sky_rad[2] * vs))
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if nch == 2:
+        tau, tau_sky = gather2(light, l_off + 2 * q, nz, ny * nz, fx, fy, fz)
+        vs = math.exp(-tau_sky)
+    else:
+        b = l_off + nch * q
+        tau = gather(light, b, nch, 0, nz, ny * nz, fx, fy, fz)
+        vs = math.exp(-gather(light, b, nch, 1, nz, ny * nz, fx, fy, fz))
+        if gdx != 0.0 or gdy != 0.0 or gdz != 0.0:
+            vs += (gdx * gather(light, b, nch, 2, nz, ny * nz, fx, fy, fz)
+                   + gdy * gather(light, b, nch, 3, nz, ny * nz, fx, fy, fz)
+                   + gdz * gather(light, b, nch, 4, nz, ny * nz, fx, fy, fz))
+            vs = max(vs, 0.0)
+    return rho, cr, cg, cb, ph * math.exp(-tau), vs
+
+
+@numba.njit(inline="always", **NJIT)
+def scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad):
+    """Light scattered towards the camera per unit optical depth: the albedo
+    times (phase * sun irradiance * transmittance + dome radiance * visibility)."""
+    return (cr * (sun_irr[0] * ts + sky_rad[0] * vs), cg * (sun_irr[1] * ts + sky_rad[1] * vs),
+            cb * (sun_irr[2] * ts + sky_rad[2] * vs))
 
 
 @numba.njit(inline="always", **NJIT)
@@ -277,11 +387,11 @@ def sort_hits(n, inst, t0, t1, g):
 
 @numba.njit(**NJIT_PARALLEL)
 def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
-                  row0, ss, dt, light_dt, skip, min_transmittance, depth_mode, depth_origin,
+                  row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin,
                   density, rgba, light, proto_off, proto_npts, proto_dims, proto_box, origin, inv_spacing,
-                  gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off,
+                  gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off, nch,
                   node_lo, node_hi, left, right, start, count, items,
-                  tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
+                  tris, tri_mesh, mesh_color, tri_group, groups, sky_map, sun_dir, sun_irr, sky_rad, bg_rad,
                   rgb, alpha, depth, tile_samples):
     """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into rgb
     (rows, W, 3), alpha and camera depth (rows, W), in TILE x TILE tiles; the
@@ -299,7 +409,13 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
     hit). depth_mode 1 (paper 3.1): the distance along the ray at which the
     opacity reaches half of the pixel's final opacity, minus depth_origin
     (0 where the pixel stays empty); volumes only, meshes ignored.
-    Escaping rays see bg_rad; sky_rad lights the volumes and surfaces.
+    exact_t: a camera sample with density seen through more than this
+    transmittance casts its own shadow ray to the sun (steps of light_dt);
+    the others interpolate the per-voxel optical depth (exact_t > 1: all). Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
+    on a plane facing it) and the dome's radiance sky_rad; the per-voxel light
+    `light` (nch values a point: the sun's optical depth, then the dome's
+    visibility moments, see light_grids) and the surfaces' sky visibility maps
+    (tri_group, groups, sky_map: see sky_map_value).
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     rows = rgb.shape[0]
@@ -353,6 +469,8 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         hg[nh, 6] = gamma[p] * dlen
                         hg[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
                         hg[nh, 8], hg[nh, 9], hg[nh, 10] = igx, igy, igz
+                        ga = aniso[p] if shading[p] == 1 else 0.0
+                        hg[nh, 11], hg[nh, 12], hg[nh, 13] = ga * dx, ga * dy, ga * dz
                         tstart = min(tstart, t0)
                         tstop = max(tstop, t1)
                         nh += 1
@@ -395,14 +513,25 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                     break
                                 tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
                                 x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
-                                rho, e_r, e_g, e_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz,
-                                                                 rgba, base, light, l_off, ph, sun_rad, sky_rad)
+                                rho, cr, cg, cb, ts, vs = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
+                                                                      bz, rgba, base, light, l_off, nch, ph,
+                                                                      hg[h, 11], hg[h, 12], hg[h, 13])
                                 if rho < 0.0:
                                     next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hg[h, 8],
                                                                       hg[h, 9], hg[h, 10]))
                                     k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
                                     continue
                                 samples += 1
+                                if rho > 0.0 and T > exact_t:
+                                    tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
+                                                          sun_dir[1], sun_dir[2], 1e30, light_dt, skip, density,
+                                                          proto_off, proto_dims, proto_box, origin, inv_spacing,
+                                                          gamma, occ, occ_off, occ_dims, inst_proto, w2l,
+                                                          node_lo, node_hi, left, right, start, count, items,
+                                                          hits, stack)
+                                    ts = ph * math.exp(-tau_s)
+                                    samples += ns
+                                e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
                                 tau = rho * g_len * dt
                                 if tau > 0.0:
                                     T, lr, lg, lb, za, zw, nseg = composite(
@@ -426,16 +555,26 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             x = hg[h, 0] + tm * hg[h, 3]
                             y = hg[h, 1] + tm * hg[h, 4]
                             z = hg[h, 2] + tm * hg[h, 5]
-                            rho, e_r, e_g, e_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
-                                                             proto_dims[p, 2], skip, occ, occ_off[p],
-                                                             occ_dims[p, 1], occ_dims[p, 2], rgba, proto_off[p],
-                                                             light, light_off[inst], hg[h, 7], sun_rad, sky_rad)
+                            rho, cr, cg, cb, ts, vs = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
+                                                                  proto_dims[p, 2], skip, occ, occ_off[p],
+                                                                  occ_dims[p, 1], occ_dims[p, 2], rgba,
+                                                                  proto_off[p], light, light_off[inst], nch,
+                                                                  hg[h, 7], hg[h, 11], hg[h, 12], hg[h, 13])
                             if rho < 0.0:
                                 next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5],
                                                                          hg[h, 8], hg[h, 9], hg[h, 10]))
                                 continue
                             all_empty = False
                             samples += 1
+                            if rho > 0.0 and T > exact_t:
+                                tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
+                                                      sun_dir[1], sun_dir[2], 1e30, light_dt, skip, density,
+                                                      proto_off, proto_dims, proto_box, origin, inv_spacing, gamma,
+                                                      occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi,
+                                                      left, right, start, count, items, hits, stack)
+                                ts = hg[h, 7] * math.exp(-tau_s)
+                                samples += ns
+                            e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
                             tj = rho * hg[h, 6] * (a1 - a0)
                             s_r += tj * e_r
                             s_g += tj * e_g
@@ -475,11 +614,11 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                     elif tri >= 0:
                         nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
                         samples += shade_surface(
-                            ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz,
-                            mesh_color[tri_mesh[tri]], sun_dir, sun_rad, sky_rad, light_dt, skip,
+                            ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
+                            mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, light_dt, skip,
                             density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
                             occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count,
-                            items, hits, stack, tris, light, light_off, surf)
+                            items, hits, stack, tris, tri_group, groups, sky_map, surf)
                         lr += T * surf[0]
                         lg += T * surf[1]
                         lb += T * surf[2]

@@ -81,11 +81,20 @@ def _frame(basis: np.ndarray, centre: np.ndarray, distance: float) -> np.ndarray
 
 
 def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> records.Scene:
-    """The prototype alone at the origin of its own frame, lit by the sun in that frame."""
+    """The prototype alone at the origin of its own frame, lit by the sun in
+    that frame, standing on level ground: a plane at its local z = 0 (or at its
+    lowest voxel, if lower) hides the lower half of the dome from its voxels as
+    the forest's ground does. The plane is not drawn into the textures."""
+    g = scene.prototypes[p]
+    _, radius = g.bounding_sphere
+    z = min(0.0, float(g.local_box[0][2]))
+    h = 50.0 * radius
+    quad = np.array([[[-h, -h, z], [h, -h, z], [h, h, z]], [[-h, -h, z], [h, h, z], [-h, h, z]]], np.float64)
+    ground = records.Mesh(path="/bake/ground", triangles=quad, color=np.zeros(3))
     return records.Scene(
-        time=scene.time, camera=scene.camera, sun=records.Sun(np.asarray(sun_local, np.float64), scene.sun.radiance),
-        sky=scene.sky, meshes=(), prototypes=(scene.prototypes[p],),
-        instances=records.Instances(np.zeros(1, np.int32), np.eye(4)[None], (scene.prototypes[p].prim,)))
+        time=scene.time, camera=scene.camera, sun=records.Sun(np.asarray(sun_local, np.float64), scene.sun.irradiance),
+        sky=scene.sky, meshes=(ground,), prototypes=(g,),
+        instances=records.Instances(np.zeros(1, np.int32), np.eye(4)[None], (g.prim,)))
 
 
 def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
@@ -99,7 +108,7 @@ def plan(context: BakeContext, demand: PrototypeDemand):
     grids = context.scene.prototypes[demand.prototype]
     res = resolution_for(context, demand)
     sun_local = demand.sun_local if demand.sun_local is not None else context.scene.sun.direction
-    hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.radiance, context.scene.sky,
+    hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.irradiance, context.scene.sky,
                                     context.grid, demand.nodes, res, context.settings,
                                     _variants(demand, sun_local))
     paths = bakecache.BakePaths(Path(context.bake_dir) / demand.asset, demand.asset)

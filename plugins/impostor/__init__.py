@@ -203,7 +203,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     depth = np.zeros((H, W), np.float32)
     stats = {}
     light = (tris, shadow_tris, tri_mesh, mesh_color, np.asarray(scene.sun.direction, np.float64),
-             np.asarray(scene.sun.radiance, np.float64), np.asarray(scene.sky, np.float64),
+             np.asarray(scene.sun.irradiance, np.float64), np.asarray(scene.sky, np.float64),
              np.asarray(scene.sky, np.float64), rgb, alpha, depth)
     camera = (cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
               cam.h_offset, cam.v_offset, cam.near, cam.far, W, H)

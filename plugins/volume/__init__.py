@@ -2,10 +2,13 @@
 
 Ray-marches every volume-tree instance in world space along perspective
 camera rays, all trees on a ray marched together so overlapping instances
-composite correctly, over the stage's meshes and sky. The sun's light per
-voxel (the paper's I_s) comes from exact shadow rays through the whole forest,
-so trees shadow each other and the ground; it is computed once per forest and
-sun and reused for every frame.
+composite correctly, over the stage's meshes and sky. Light in UsdLux units
+(the sun's irradiance, the dome's radiance; docs/method.md): per voxel the
+optical depth to the sun from shadow rays through the whole forest, so trees
+shadow each other, and the dome's visibility over sky_directions directions
+through the forest and the meshes; per surface an exact shadow ray to the sun
+and a map of its cosine-weighted sky visibility. The light is computed once per
+forest and sun and reused for every frame.
 
 ==================  =======  ====================================================
 setting             default  meaning
@@ -15,6 +18,13 @@ light_step          1.0      shadow-ray step, in voxels
 subsamples          1        sub-pixel rays per axis (2 gives 4 rays a pixel)
 skip_empty          True     skip empty 4^3 occupancy blocks (changes no pixel)
 min_transmittance   1e-5     stop a ray once this little light gets through
+sky_directions      64       dome directions per voxel (equal solid angles)
+sky_stride          1        dome light on every n-th voxel point, interpolated
+surface_directions  64       dome directions per surface texel (cosine-weighted)
+surface_step        2.0      surface sky-map texel, in voxels of the finest tree
+sun_shadows         exact    exact: a shadow ray to the sun from every camera
+                             sample; grid: the per-voxel optical depth,
+                             interpolated (faster, darker near lit edges)
 ==================  =======  ====================================================
 
 Example::
@@ -36,7 +46,9 @@ from sylva.kernels.camera import tile_count
 from sylva.kernels.volume import render_volume
 
 DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
-            "min_transmittance": 1e-5}
+            "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
+            "surface_step": 2.0, "sun_shadows": "hybrid", "exact_above": 0.01}
+SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many of its largest extents
 ROWS_PER_CHUNK = 16
 _light_cache: dict[str, tuple] = {}
 
@@ -53,22 +65,69 @@ def _settings(given: dict | None) -> dict:
         raise InputError(f"volume delegate: subsamples {s['subsamples']} must be at least 1")
     if not 0 <= s["min_transmittance"] < 1:
         raise InputError(f"volume delegate: min_transmittance {s['min_transmittance']} must be in [0, 1)")
+    for key in ("sky_directions", "sky_stride", "surface_directions"):
+        if int(s[key]) != s[key] or int(s[key]) < 1:
+            raise InputError(f"volume delegate: {key} {s[key]} must be a whole number of at least 1")
+    if s["sun_shadows"] not in ("exact", "grid", "hybrid"):
+        raise InputError(f"volume delegate: sun_shadows {s['sun_shadows']!r} must be exact, hybrid or grid")
+    if not s["surface_step"] > 0:
+        raise InputError(f"volume delegate: surface_step {s['surface_step']} must be positive")
     return s
 
 
 def prepare(scene, settings: dict | None = None) -> packing.Forest:
-    """Pack the scene and attach the per-voxel light (cached per forest and sun)."""
+    """Pack the scene and attach the light: per voxel (the sun, the dome) and
+    per surface (the dome's visibility maps), cached per forest and sun."""
     s = _settings(settings)
     forest = packing.pack(scene)
-    key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]))
+    packing.attach_meshes(forest, scene)
+    dome = bool(np.any(np.asarray(scene.sky) > 0))
+    sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["surface_directions"]),
+           float(s["surface_step"])) if dome else ()
+    sky = sky + (s["sun_shadows"],)
+    key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
     if key not in _light_cache:
-        packing.compute_light(forest, scene.sun.direction, s["light_step"] * forest.min_spacing,
-                              bool(s["skip_empty"]))
+        light_dt = s["light_step"] * forest.min_spacing
+        packing.compute_light(forest, scene.sun.direction, light_dt, bool(s["skip_empty"]),
+                              sky[0] if dome else 0, sky[1] if dome else 1, sun=s["sun_shadows"] != "exact")
+        if dome and len(forest.tris):
+            extent = _trees_extent(forest)
+            packing.compute_surface_sky(forest, light_dt, bool(s["skip_empty"]), sky[2],
+                                        sky[3] * forest.min_spacing, SKY_REACH * extent)
         _light_cache.clear()   # one forest at a time: the light of 128 trees is large
-        _light_cache[key] = (forest.light, forest.light_off, forest.light_seconds, forest.light_samples)
+        _light_cache[key] = (forest.light, forest.light_off, forest.nch, forest.light_seconds, forest.light_samples,
+                             forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds)
     else:
-        forest.light, forest.light_off, _, forest.light_samples = _light_cache[key]
+        (forest.light, forest.light_off, forest.nch, _, forest.light_samples, forest.tri_group, forest.groups,
+         forest.sky_map, _) = _light_cache[key]
     return forest
+
+
+def _exact_t(s) -> float:
+    return {"exact": -1.0, "grid": 2.0}.get(s["sun_shadows"], float(s.get("exact_above", 0.01)))
+
+
+def _trees_extent(forest) -> float:
+    """The largest edge of one tree instance's world bounding box."""
+    ext = 0.0
+    for i, p in enumerate(forest.inst_proto):
+        w = packing._box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
+        ext = max(ext, float((w.max(0) - w.min(0)).max()))
+    return ext
+
+
+def _kernel_args(forest, meshes: bool):
+    """The forest's arrays in render_volume's order, from density to the sky maps."""
+    if meshes:
+        tris, tri_mesh, mesh_color = forest.tris, forest.tri_mesh, forest.mesh_color
+        tri_group, groups, sky_map = forest.tri_group, forest.groups, forest.sky_map
+    else:
+        tris, tri_mesh, mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
+        tri_group, groups, sky_map = np.zeros(0, np.int64), np.zeros((1, 15)), np.ones(1, np.float32)
+    return (forest.density, forest.rgba, forest.light, forest.proto_off, forest.proto_npts,
+            forest.proto_dims, forest.proto_box, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
+            forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
+            forest.light_off, forest.nch, *forest.bvh, tris, tri_mesh, mesh_color, tri_group, groups, sky_map)
 
 
 def render(scene, settings: dict | None = None, progress=None) -> dict:
@@ -83,7 +142,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     alpha = np.zeros((H, W), np.float32)
     depth = np.zeros((H, W), np.float32)
     samples = 0
-    tris, tri_mesh, mesh_color = _meshes(scene)
+    args = _kernel_args(forest, True)
     t0 = time.perf_counter()
     for r0 in range(0, H, ROWS_PER_CHUNK):
         r1 = min(H, r0 + ROWS_PER_CHUNK)
@@ -91,13 +150,9 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
         render_volume(
             cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
             cam.v_offset, cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
-            s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), float(s["min_transmittance"]),
-            0, 0.0,
-            forest.density, forest.rgba, forest.light, forest.proto_off, forest.proto_npts,
-            forest.proto_dims, forest.proto_box, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
-            forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
-            forest.light_off, *forest.bvh, tris, tri_mesh, mesh_color,
-            np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
+            s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), _exact_t(s),
+            float(s["min_transmittance"]), 0, 0.0, *args,
+            np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
             np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64),
             rgb[r0:r1], alpha[r0:r1], depth[r0:r1], tile_samples)
         samples += int(tile_samples.sum())
@@ -107,6 +162,7 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     return {"color": rgb, "alpha": alpha, "depth": depth,
             "stats": {"light_seconds": t_light, "render_seconds": t_render,
                       "samples": samples, "light_samples": forest.light_samples,
+                      "sky_seconds": forest.sky_seconds,
                       "step": s["step"] * forest.min_spacing}}
 
 
@@ -126,24 +182,12 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     alpha = np.zeros((resolution, resolution), np.float32)
     depth = np.zeros((resolution, resolution), np.float32)
     samples = np.zeros(tile_count(resolution, resolution), np.int64)
-    tris, tri_mesh, mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
     render_volume(
         np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
         0.0, 1e30, resolution, resolution, 0, 1, s["step"] * forest.min_spacing,
-        s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), float(s["min_transmittance"]), 1, float(depth_origin),
-        forest.density, forest.rgba, forest.light, forest.proto_off, forest.proto_npts,
-        forest.proto_dims, forest.proto_box, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
-        forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
-        forest.light_off, *forest.bvh, tris, tri_mesh, mesh_color,
-        np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.radiance, np.float64),
+        s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), _exact_t(s),
+        float(s["min_transmittance"]), 1, float(depth_origin),
+        *_kernel_args(forest, False),
+        np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
         np.asarray(scene.sky, np.float64), np.asarray(background, np.float64), rgb, alpha, depth, samples)
     return {"color": rgb, "alpha": alpha, "depth": depth, "samples": int(samples.sum())}
-
-
-def _meshes(scene):
-    if not scene.meshes:
-        return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
-    tris = np.concatenate([m.triangles for m in scene.meshes])
-    owner = np.concatenate([np.full(len(m.triangles), i, np.int64) for i, m in enumerate(scene.meshes)])
-    colors = np.array([m.color for m in scene.meshes], np.float64)
-    return np.ascontiguousarray(tris), owner, colors

@@ -1,0 +1,207 @@
+"""The reference's light against closed forms: UsdLux units, the phase
+function, slabs under the sun and under the dome, their shadows on the ground,
+partial segments. Every expected value is computed here from the physics
+(quadrature of the formulas), not from the renderer's code."""
+import math
+
+import numpy as np
+import pytest
+from pxr import Gf, Usd, UsdLux
+from scipy import integrate
+
+from sylva import registry, scene_index
+from sylva.kernels.volume import phase
+from helpers_stages import box_asset, stage_with_volumes
+
+volume = registry.load("volume", "delegate")
+
+
+def _render(stage, **settings):
+    return volume.render(scene_index.read_scene(stage, 0), settings)
+
+
+def _slab(tmp_path, gamma=1.0, color=(0.6, 0.6, 0.6), n=(81, 81, 5), spacing=0.25, name="slab"):
+    """A uniform slab of density 1: 20 x 20 x 1 world units from the origin."""
+    d = np.ones(n, np.float32)
+    path, dims = box_asset(tmp_path, name=name, density=d, color=color, spacing=spacing)
+    return path, dims
+
+
+def _e_n(n, x):
+    """Exponential integral E_n(x) = int_0^1 mu^(n-2) exp(-x / mu) dmu, by quadrature."""
+    return integrate.quad(lambda mu: mu ** (n - 2) * math.exp(-x / mu) if mu > 0 else 0.0, 0.0, 1.0,
+                          epsabs=1e-12)[0]
+
+
+# --- units ---------------------------------------------------------------------
+
+_STAGES = []
+
+
+def _distant(**attrs):
+    stage = Usd.Stage.CreateInMemory()
+    _STAGES.append(stage)                 # the light's prim lives as long as its stage
+    light = UsdLux.DistantLight.Define(stage, "/Sun")
+    for name, value in attrs.items():
+        light.GetPrim().GetAttribute(f"inputs:{name}").Set(Gf.Vec3f(*value) if name == "color" else value)
+    return light
+
+
+def test_distant_light_units_follow_usdlux():
+    # normalised: the intensity is the irradiance, times 2^exposure and colour
+    e = scene_index.sun_irradiance(_distant(intensity=3.0, exposure=2.0, normalize=True, color=(1, 0.5, 0.25)), 0)
+    np.testing.assert_allclose(e, [12.0, 6.0, 3.0], rtol=1e-6)
+    # not normalised: a disc of radiance `intensity` and angular diameter `angle`
+    # gives the irradiance of its solid angle (integrated here over the cap)
+    for angle in (0.53, 10.0, 90.0):
+        half = math.radians(angle) / 2
+        omega = integrate.quad(lambda t: 2 * math.pi * math.sin(t), 0.0, half)[0]
+        e = scene_index.sun_irradiance(_distant(intensity=50000.0, angle=angle), 0)
+        np.testing.assert_allclose(e, 50000.0 * omega, rtol=1e-5)
+    # an angle of 0 has no disc: the intensity is taken as the irradiance
+    np.testing.assert_allclose(scene_index.sun_irradiance(_distant(intensity=2.0, angle=0.0), 0), 2.0)
+    # a colour temperature of 6500 K is close to white, 3000 K is warm
+    warm = scene_index.sun_irradiance(_distant(intensity=1.0, normalize=True, enableColorTemperature=True,
+                                               colorTemperature=3000.0), 0)
+    assert warm[0] > warm[1] > warm[2]
+
+
+def test_phase_functions_integrate_to_one_over_the_sphere():
+    for shading, g in ((0, 0.0), (1, 0.0), (1, 0.5), (1, -0.3), (1, 0.85)):
+        total = 2 * math.pi * integrate.quad(lambda mu: phase(shading, g, mu), -1.0, 1.0, epsabs=1e-10)[0]
+        assert total == pytest.approx(1.0, abs=1e-6), (shading, g)
+    assert phase(0, 0.0, 0.3) == pytest.approx(1 / (4 * math.pi))
+    # Henyey-Greenstein's mean cosine is g
+    g = 0.6
+    mean = 2 * math.pi * integrate.quad(lambda mu: mu * phase(1, g, mu), -1.0, 1.0)[0]
+    assert mean == pytest.approx(g, abs=1e-6)
+
+
+# --- slabs under the sun --------------------------------------------------------
+
+@pytest.mark.parametrize("g", [0.0, 0.5, -0.4])
+def test_slab_under_the_sun_has_the_single_scattering_closed_form(tmp_path, g):
+    # a slab of extinction sigma and thickness H, sun at cosine mu0, camera at mu:
+    # B = c E p(theta) mu0 / (mu0 + mu) (1 - exp(-sigma H (1/mu0 + 1/mu)))
+    # with ground beside it (albedo 1) at a E mu0 / pi: one sun for both
+    gamma, c = 0.8, 0.6
+    path, dims = _slab(tmp_path, gamma, (c, c, c))
+    sun = np.array([0.3, -0.2, 0.9])
+    sun /= np.linalg.norm(sun)
+    eye, target = np.array([10.0, 4.0, 25.0]), np.array([10.0, 10.0, 1.0])
+    lift = Gf.Matrix4d(1.0).SetTranslate((0.0, 0.0, 2.0))
+    stage = stage_with_volumes(tmp_path, [(path, dims, lift)], eye=tuple(eye), target=tuple(target),
+                               sun=tuple(sun), sun_intensity=2.0, gamma=gamma, ground=True, res=(9, 9),
+                               focal=50.0, aperture=2.0)
+    prim = stage.GetPrimAtPath("/World/V0")
+    prim.GetAttribute("sylva:shading").Set("henyeyGreenstein" if g else "isotropic")
+    prim.GetAttribute("sylva:anisotropy").Set(g)
+    out = _render(stage)
+    d = (target - eye) / np.linalg.norm(target - eye)
+    mu, mu0 = -d[2], sun[2]
+    p = (1 - g * g) / (4 * math.pi * (1 + g * g - 2 * g * (d @ sun)) ** 1.5)
+    closed = c * 2.0 * p * mu0 / (mu0 + mu) * (1 - math.exp(-gamma * 1.0 * (1 / mu0 + 1 / mu)))
+    # behind it the ground (albedo 1) in the slab's shadow, seen through the slab
+    ground = 2.0 * mu0 / math.pi * math.exp(-gamma / mu0)
+    closed += math.exp(-gamma / mu) * ground
+    assert out["color"][4, 4, 0] == pytest.approx(closed, rel=5e-3)
+
+
+def test_ground_in_a_slabs_shadow_integrates_the_shadow_ray(tmp_path):
+    # ground under a wide slab at height 2, sun at mu0: E mu0 / pi exp(-tau0 / mu0),
+    # and beside the slab's shadow E mu0 / pi; one image holds both
+    gamma = 1.3
+    path, dims = _slab(tmp_path, gamma)
+    sun = np.array([0.0, 0.5, 0.8])
+    sun /= np.linalg.norm(sun)
+    lift = Gf.Matrix4d(1.0).SetTranslate((0.0, 0.0, 2.0))
+    # a low camera under the slab's edge looks at the ground under its middle
+    stage = stage_with_volumes(tmp_path, [(path, dims, lift)], eye=(10.0, 10.0, 1.0), target=(10.0, 10.6, 0.0),
+                               sun=tuple(sun), sun_intensity=1.0, gamma=gamma, ground=True, res=(9, 9),
+                               focal=50.0, aperture=1.0)
+    out = _render(stage)
+    mu0 = sun[2]
+    closed = mu0 / math.pi * math.exp(-gamma * 1.0 / mu0)
+    assert out["color"][4, 4, 0] == pytest.approx(closed, rel=5e-3)
+
+
+# --- the dome --------------------------------------------------------------------
+
+def _dome_slab(tmp_path, n_z, spacing, **settings):
+    gamma, c, L = 1.0, 0.7, 0.5
+    n = (int(round(20 / spacing)) + 1, int(round(20 / spacing)) + 1, n_z)
+    path, dims = box_asset(tmp_path, name=f"slab{n_z}", density=np.ones(n, np.float32), color=(c, c, c),
+                           spacing=spacing)
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(10.0, 10.0001, 30.0), target=(10.0, 10.0, 0.0),
+                               sun=(0.0, 0.0, 1.0), sun_intensity=0.0, sky=(L, L, L), gamma=gamma, res=(9, 9),
+                               focal=50.0, aperture=0.5)
+    return _render(stage, **settings)["color"][4, 4, 0]
+
+
+def test_slab_under_the_dome_sees_the_sky_through_every_direction(tmp_path):
+    # a slab alone under a constant dome L (no ground), seen from straight above:
+    # the dome light at depth z is L s0(z), s0 = (E2(sigma z) + E2(sigma (H - z))) / 2,
+    # and B = int_0^H c L s0(z) sigma exp(-sigma z) dz + L exp(-sigma H) (mu = 1)
+    gamma, c, L, H = 1.0, 0.7, 0.5, 1.0
+    sigma = gamma
+
+    def s0(z):
+        return 0.5 * (_e_n(2, sigma * z) + _e_n(2, sigma * (H - z)))
+
+    closed = integrate.quad(lambda z: c * L * s0(z) * sigma * math.exp(-sigma * z), 0.0, H, epsabs=1e-10)[0]
+    closed += L * math.exp(-sigma * H)          # the dome behind, through the slab
+    coarse = _dome_slab(tmp_path, 5, 0.25, sky_directions=512)
+    fine = _dome_slab(tmp_path, 9, 0.125, sky_directions=512)
+    # what is left is the interpolation of the dome's light between voxel
+    # points (s0 has an infinite slope at the surface): it shrinks with the grid
+    assert abs(coarse / closed - 1) < 0.015
+    assert abs(fine / closed - 1) < 0.006
+    assert abs(fine - closed) < 0.45 * abs(coarse - closed)
+    assert _dome_slab(tmp_path, 5, 0.25) == pytest.approx(coarse, rel=5e-3)     # 64 directions suffice
+    # the old model (the zenith's transmittance alone, 1 at the top) is far brighter
+    zenith_only = c * L * (1 - math.exp(-sigma * H)) + L * math.exp(-sigma * H)
+    assert closed < 0.9 * zenith_only
+
+
+def test_ground_under_a_slab_sees_the_dome_through_it(tmp_path):
+    # ground under a wide slab of optical depth tau0, constant dome L:
+    # cosine-weighted visibility 2 int_0^1 mu exp(-tau0 / mu) dmu = 2 E3(tau0)
+    # for the part of the sky the slab covers (all but a thin rim at the horizon)
+    gamma, L = 0.9, 0.4
+    path, dims = box_asset(tmp_path, name="wide", density=np.ones((161, 161, 5), np.float32), spacing=0.25)
+    lift = Gf.Matrix4d(1.0).SetTranslate((-10.0, -10.0, 0.5))   # 40 x 40 at z 0.5 .. 1.5
+    stage = stage_with_volumes(tmp_path, [(path, dims, lift)], eye=(10.0, 10.0, 0.3), target=(10.0, 10.5, 0.0),
+                               sun=(0.0, 0.0, 1.0), sun_intensity=0.0, sky=(L, L, L), gamma=gamma, ground=True,
+                               res=(9, 9), focal=50.0, aperture=0.5)
+    out = _render(stage, surface_directions=256, surface_step=4.0)
+    tau0 = gamma * 1.0
+    # the slab reaches 30 units from the point at height >= 0.5: directions below
+    # atan(0.5 / 30) see past it (their cosine weight is sin^2 of that, 3e-4)
+    rim = math.sin(math.atan(0.5 / 30.0)) ** 2
+    closed = L * (2 * _e_n(3, tau0) * (1 - rim) + rim)
+    assert out["color"][4, 4, 0] == pytest.approx(closed, rel=1e-2)
+
+
+def test_ground_and_dome_without_trees_is_albedo_times_radiance(tmp_path):
+    stage = stage_with_volumes(tmp_path, [], eye=(0.0, -5.0, 3.0), target=(0.0, 0.0, 0.0), sun=(0, 0, 1),
+                               sun_intensity=0.0, sky=(0.3, 0.4, 0.5), ground=True, res=(9, 9))
+    out = _render(stage)
+    np.testing.assert_allclose(out["color"][4, 4], [0.3, 0.4, 0.5], rtol=1e-6)
+
+
+# --- partial segments -------------------------------------------------------------
+
+def test_boxes_the_step_does_not_divide_have_exact_opacity(tmp_path):
+    # a box of side 2 at an offset, the step 0.37 voxels, and a second box that
+    # overlaps part of the first along the ray: tau = gamma (L1 + L2) exactly
+    path, dims = box_asset(tmp_path)                      # density 1 over [0, 2]^3
+    gamma = 0.45
+    a = Gf.Matrix4d(1.0).SetTranslate((0.13, 0.07, 0.31))
+    b = Gf.Matrix4d(1.0).SetTranslate((0.13, 0.07, 1.56))   # overlaps the first over 0.75 in z
+    one = stage_with_volumes(tmp_path, [(path, dims, a)], eye=(1.13, 1.07, 40.0), target=(1.13, 1.07, 0.0),
+                             gamma=gamma, sun=(0, 0, -1), res=(9, 9), aperture=0.2)
+    two = stage_with_volumes(tmp_path, [(path, dims, a), (path, dims, b)], eye=(1.13, 1.07, 40.0),
+                             target=(1.13, 1.07, 0.0), gamma=gamma, sun=(0, 0, -1), res=(9, 9), aperture=0.2)
+    for step in (0.37, 0.5, 1.3):
+        assert _render(one, step=step)["alpha"][4, 4] == pytest.approx(1 - math.exp(-gamma * 2.0), abs=2e-6)
+        assert _render(two, step=step)["alpha"][4, 4] == pytest.approx(1 - math.exp(-gamma * 4.0), abs=2e-6)
