@@ -12,6 +12,35 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 START, END = "<!-- figures:start -->", "<!-- figures:end -->"
+A_START, A_END = "<!-- accuracy:start -->", "<!-- accuracy:end -->"
+
+
+def accuracy() -> str:
+    """The table of benchmarks/results/accuracy.json (the reference against Mitsuba 3)."""
+    a = json.loads((ROOT / "benchmarks" / "results" / "accuracy.json").read_text())
+    rows = []
+    for name, r in a["volumes"].items():
+        cells = " | ".join(f"{100 * r[t]['rel_rmse']:.2f}% ({r[t]['mean_ratio']:.3f})"
+                           for t in ("sun", "dome", "ground", "gdome"))
+        secs = sum(r[t]["sylva_seconds"] for t in ("sun", "dome", "ground"))
+        msecs = sum(r[t]["mitsuba_seconds"] for t in ("sun", "dome", "ground"))
+        rows.append(f"| {name} | {cells} | {r['ground_over_volume']:.4f} | {secs:.1f} s / {msecs:.0f} s |")
+    return f"""
+`benchmarks/accuracy.py` (Mitsuba {a['mitsuba']} `{a['variant']}`, {a['res']}x{a['res']}, {a['spp']} spp twice;
+Sylva with {a['settings']}): systematic relative RMSE beyond Mitsuba's own noise (mean ratio Sylva / Mitsuba)
+
+| volume | sun on the trees | dome on the trees | ground under the sun | ground under the dome | ground / volume | seconds, Sylva / Mitsuba |
+|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+![Sylva | Mitsuba 3 | 4x difference, sun + dome, per volume](benchmarks/results/accuracy.png)
+"""
+
+
+def _replace(text: str, start: str, end: str, body: str) -> str:
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return head + start + body + end + tail
 
 
 def figures() -> str:
@@ -75,9 +104,10 @@ def main() -> int:
     if START not in text or END not in text:
         print(f"README.md has no {START} ... {END} markers", file=sys.stderr)
         return 1
-    head, rest = text.split(START, 1)
-    _, tail = rest.split(END, 1)
-    readme.write_text(head + START + figures() + END + tail)
+    text = _replace(text, START, END, figures())
+    if A_START in text and (ROOT / "benchmarks" / "results" / "accuracy.json").exists():
+        text = _replace(text, A_START, A_END, accuracy())
+    readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0
 

@@ -260,14 +260,19 @@ def light_key(scene: Scene, light_step: float, skip: bool, sky: tuple = ()) -> s
     return h.hexdigest()
 
 
+def mesh_arrays(scene: Scene):
+    """The scene's meshes as the kernels take them: world triangles (m, 3, 3),
+    the mesh of each, the meshes' albedos."""
+    if not scene.meshes:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
+    tris = np.ascontiguousarray(np.concatenate([m.triangles for m in scene.meshes]), np.float64)
+    owner = np.concatenate([np.full(len(m.triangles), i, np.int64) for i, m in enumerate(scene.meshes)])
+    return tris, owner, np.array([m.color for m in scene.meshes], np.float64)
+
+
 def attach_meshes(forest: Forest, scene: Scene) -> None:
-    """The scene's meshes as the kernels take them: triangles, owner, albedo."""
-    if scene.meshes:
-        forest.tris = np.ascontiguousarray(np.concatenate([m.triangles for m in scene.meshes]), np.float64)
-        forest.tri_mesh = np.concatenate([np.full(len(m.triangles), i, np.int64) for i, m in enumerate(scene.meshes)])
-        forest.mesh_color = np.array([m.color for m in scene.meshes], np.float64)
-    else:
-        forest.tris, forest.tri_mesh, forest.mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
+    """The scene's meshes on the forest, with no sky maps yet (visibility 1)."""
+    forest.tris, forest.tri_mesh, forest.mesh_color = mesh_arrays(scene)
     forest.tri_group = np.full(len(forest.tris), -1, np.int64)
     forest.groups = np.zeros((1, 15))
     forest.sky_map = np.ones(1, np.float32)
@@ -380,6 +385,31 @@ def _plane_groups(tris: np.ndarray, tri_mesh: np.ndarray):
     return group, planes
 
 
+def trees_extent(forest: Forest) -> float:
+    """The largest edge of one tree instance's world bounding box."""
+    ext = 0.0
+    for i, p in enumerate(forest.inst_proto):
+        w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
+        ext = max(ext, float((w.max(0) - w.min(0)).max()))
+    return ext
+
+
+SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many of its largest extents
+
+
+def surface_sky_maps(scene: Scene, light_step: float = 1.0, skip: bool = True, directions: int = 64,
+                     step: float = 2.0):
+    """(tri_group, groups, values, seconds) of the scene's surfaces under its
+    dome (compute_surface_sky), steps in voxels of the finest tree: what both
+    render delegates read for the ground's sky."""
+    forest = pack(scene)
+    attach_meshes(forest, scene)
+    if len(forest.tris) and len(forest.inst_proto) and np.any(np.asarray(scene.sky) > 0):
+        compute_surface_sky(forest, light_step * forest.min_spacing, skip, directions, step * forest.min_spacing,
+                            SKY_REACH * trees_extent(forest))
+    return forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds
+
+
 def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions: int, step: float,
                         reach: float) -> None:
     """Sky visibility maps of the meshes: per plane group of each mesh, a grid
@@ -402,7 +432,7 @@ def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions:
     rows, centres, normals = [], [], []
     tri_group = np.full(len(tris), -1, np.int64)
     offset = 0
-    for gi, (m, n, d) in enumerate(planes):
+    for gi, (_, n, _d) in enumerate(planes):
         members = np.flatnonzero(group == gi)
         o = tris[members[0], 0]
         u = tris[members[0], 1] - o

@@ -15,7 +15,8 @@ def box_asset(tmp: Path, name="box", n=9, spacing=0.25, value=1.0, color=(0.5, 0
 
 
 def stage_with_volumes(tmp: Path, volumes, eye, target, *, sun=(0.0, 0.0, 1.0), sun_intensity=1.0,
-                       sky=(0, 0, 0), ground=False, res=(33, 33), focal=50.0, aperture=2.0, gamma=1.0):
+                       sky=(0, 0, 0), ground=False, res=(33, 33), focal=50.0, aperture=2.0, gamma=1.0,
+                       ground_size=100.0):
     """volumes: list of (field file, xform 4x4 row-major Gf matrix or None)."""
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -30,7 +31,7 @@ def stage_with_volumes(tmp: Path, volumes, eye, target, *, sun=(0.0, 0.0, 1.0), 
         from pxr import UsdGeom as G
 
         g = G.Mesh.Define(stage, "/World/Ground")
-        h = 50.0
+        h = ground_size / 2
         g.CreatePointsAttr([(-h, -h, 0), (h, -h, 0), (h, h, 0), (-h, h, 0)])
         g.CreateFaceVertexCountsAttr([4])
         g.CreateFaceVertexIndicesAttr([0, 1, 2, 3])

@@ -37,22 +37,9 @@ def _demand(scene, nodes, texel):
     return d
 
 
-def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path):
-    from sylva import fields, trees
-
-    g = trees.generate(trees.TreeSpec("maple", 4, (20, 20, 20), 5.0))
-    path = fields.write_fields(tmp_path / "maple.npz", g, (0, 0, 0), (0.25,) * 3)
-    stage = stage_with_volumes(tmp_path, [(path, (20, 20, 20), None)], eye=(30, 0, 2), target=(0, 0, 2),
-                               sun=(0.3, 0.5, 0.8), sky=(0.2, 0.3, 0.4))
-    scene = scene_index.read_scene(stage, 0)
-    node = (2, 4)                                    # azimuth 60, elevation +30
-    d = _demand(scene, [node], texel=0.1)
-    result = bake_plugin.run(_context(scene, tmp_path), d)
-    res = result.resolution
-    tile, attrs = _atlas_tile(result.paths.atlas, 0, res)
-    # the reference: the same tree on a stage with an orthographic camera on that direction
+def _ortho_reference(stage, scene, res, node_dir, meshes):
     centre, radius = scene.prototypes[0].bounding_sphere
-    basis = bake_plugin.tile_basis(60.0, 30.0)
+    basis = bake_plugin.tile_basis(*node_dir)
     cam = UsdGeom.Camera.Define(stage, "/Ortho")
     cam.CreateProjectionAttr("orthographic")
     cam.CreateHorizontalApertureAttr(2 * radius * 10)
@@ -61,16 +48,42 @@ def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path):
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = basis, centre + basis[:, 2] * (radius + 10.0)
     cam.AddTransformOp().Set(Gf.Matrix4d(m.T.tolist()))
-    stage.RemovePrim("/Sky")                            # background black, as in the bake
     ref_scene = scene_index.read_scene(stage, 0, camera="/Ortho", resolution=(res, res))
-    ref = volume.render(dataclasses.replace(ref_scene, sky=scene.sky, meshes=()), {})
-    # the sky lights both the same way but the reference shows it behind: take it off
-    bg = (1 - ref["alpha"])[..., None] * scene.sky
-    # the atlas holds half floats: equal to the reference within their rounding (2^-11 relative)
-    np.testing.assert_allclose(tile["A"], ref["alpha"], atol=1e-4, rtol=2.0 ** -11)
-    np.testing.assert_allclose(np.stack([tile["R"], tile["G"], tile["B"]], -1), ref["color"] - bg, atol=1e-4,
-                               rtol=2.0 ** -11)
+    if not meshes:
+        ref_scene = dataclasses.replace(ref_scene, meshes=())
+    return volume.render(ref_scene, {})
+
+
+@pytest.mark.parametrize("sky", [False, True])
+def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path, sky):
+    from sylva import fields, trees
+
+    g = trees.generate(trees.TreeSpec("maple", 4, (20, 20, 20), 5.0))
+    path = fields.write_fields(tmp_path / "maple.npz", g, (0, 0, 0), (0.25,) * 3)
+    # the bake stands the tree on level ground at its local z = 0: so does the reference
+    stage = stage_with_volumes(tmp_path, [(path, (20, 20, 20), None)], eye=(30, 0, 2), target=(0, 0, 2),
+                               sun=(0.3, 0.5, 0.8), sky=(0.2, 0.3, 0.4) if sky else (0, 0, 0), ground=sky,
+                               ground_size=2e6)
+    scene = scene_index.read_scene(stage, 0)
+    node = (2, 4)                                    # azimuth 60, elevation +30
+    d = _demand(scene, [node], texel=0.1)
+    result = bake_plugin.run(_context(scene, tmp_path), d)
+    res = result.resolution
+    tile, attrs = _atlas_tile(result.paths.atlas, 0, res)
+    # the reference: the same tree on a stage with an orthographic camera on that direction
+    ref = _ortho_reference(stage, scene, res, (60.0, 30.0), meshes=sky)
+    rgb = np.stack([tile["R"], tile["G"], tile["B"]], -1)
     assert tile["A"].max() > 0.5
+    if not sky:
+        # the atlas holds half floats: equal to the reference within their rounding (2^-11 relative)
+        np.testing.assert_allclose(tile["A"], ref["alpha"], atol=1e-4, rtol=2.0 ** -11)
+        np.testing.assert_allclose(rgb, ref["color"], atol=1e-4, rtol=2.0 ** -11)
+        return
+    # under the dome the reference shows the ground behind the tree: compare
+    # where the tree is opaque (the ground adds at most (1 - alpha) * its radiance)
+    opaque = tile["A"] > 0.999
+    assert opaque.sum() > 20
+    np.testing.assert_allclose(rgb[opaque], ref["color"][opaque], atol=1e-3, rtol=2.0 ** -10)
 
 
 def test_depth_of_a_uniform_slab_is_where_opacity_reaches_half_its_final_value(tmp_path):

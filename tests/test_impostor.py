@@ -78,7 +78,8 @@ def test_shadow_card_shadow_is_its_texture_projected_along_the_sun(tmp_path):
     cam = records.Camera("/Cam", np.array([[1, 0, 0, -2.25], [0, 1, 0, 0], [0, 0, 1, 30], [0, 0, 0, 1.0]]),
                          50.0, 10.0, 10.0, 0.0, 0.0, 0.1, 1e4, 60, 60)   # straight down over the shadow
     out = impostor.render(_scene(cam, [], [card], [g], sun=sun))
-    # expected: each ground point's sun ray meets the card at (s, u); lit = ndl * (1 - alpha)
+    # expected: each ground point's sun ray meets the card at (s, u); Lambert under
+    # irradiance 1, albedo 1: lit = ndl / pi * (1 - alpha)
     n = 60
     half = 30 * 5 / 50
     xs = -2.25 + ((np.arange(n) + 0.5) / n * 2 - 1) * half
@@ -91,13 +92,14 @@ def test_shadow_card_shadow_is_its_texture_projected_along_the_sun(tmp_path):
     u = Q @ up / (up @ up)
     inside = (np.abs(s) < 0.97) & (np.abs(u) < 0.97)
     a = _bilinear(alpha, (s + 1) / 2 * 16 - 0.5, (1 - u) / 2 * 16 - 0.5)
-    expected = np.where(inside, 0.8 * (1 - a), 0.8)
+    lit = 0.8 / np.pi
+    expected = np.where(inside, lit * (1 - a), lit)
     border = ~inside & ((np.abs(s) < 1.03) & (np.abs(u) < 1.03))
     assert inside.sum() > 500
     # the renderer reads the card through its deep shadow map (half a card texel
     # a map texel, bilinear): measured here, max 0.0097 and mean 0.0006 of the
-    # lit 0.8, the largest within a map texel of the card's edge
-    err = np.abs(out["color"][..., 0] - expected)[~border]
+    # lit 0.8 (scaled to it here), the largest within a map texel of the card's edge
+    err = np.abs(out["color"][..., 0] - expected)[~border] / lit * 0.8
     assert err.mean() < 1e-3 and err.max() < 0.012, (err.mean(), err.max())
 
 

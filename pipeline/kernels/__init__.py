@@ -8,6 +8,32 @@ inf for "no depth" and 1e30 for "unbounded"): contraction into FMA,
 reassociation (vectorised reductions), reciprocal approximations of
 divisions by the same value, and no signed zeros. No 'nnan'/'ninf'.
 """
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+import numba
+
+
+def _cache_dir() -> str:
+    """Numba's on-disk cache, in a folder named by a hash of every kernel
+    source: numba checks only the defining file's time stamp, so a kernel that
+    inlines a helper from another file would otherwise keep a stale compiled
+    copy after that file changes. Under NUMBA_CACHE_DIR when it is set."""
+    h = hashlib.sha256()
+    here = Path(__file__).resolve().parent
+    for f in sorted(here.glob("*.py")):
+        h.update(f.name.encode()), h.update(f.read_bytes())
+    base = Path(os.environ.get("NUMBA_CACHE_DIR") or str(here / "__pycache__"))
+    mine = base / f"sylva-{h.hexdigest()[:16]}"
+    for old in base.glob("sylva-*"):          # caches of earlier sources: never read again
+        if old != mine:
+            shutil.rmtree(old, ignore_errors=True)
+    return str(mine)
+
+
+numba.config.CACHE_DIR = _cache_dir()
 FASTMATH = {"contract", "reassoc", "nsz", "arcp"}
 NJIT = dict(nogil=True, cache=True, fastmath=FASTMATH)
 NJIT_PARALLEL = dict(NJIT, parallel=True)

@@ -19,7 +19,7 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
 from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
-from .shadowmap import lookup_map
+from .shadowmap import lookup_map, sky_map_value
 from .texture import lerp2, sample, texel
 
 MAX_LAYERS = 64
@@ -75,11 +75,12 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mes
                  sun_map,
                  sky_map):
     """Radiance (r, g, b) of the surface a camera ray meets at t_surf (triangle
-    tri): Lambert under the sun through the trees' shadow cards and the meshes,
-    plus the sky straight up through the trees' sky cards (both deep shadow
-    maps, shadowmap.py); shadow_tris are the meshes that can shadow it (the
-    caller leaves out what cannot: meshes that all lie in one plane). Shared
-    by both impostor kernels."""
+    tri): Lambert (albedo / pi) under the sun's irradiance through the trees'
+    shadow cards (a deep shadow map, shadowmap.py) and the meshes, plus the
+    dome's radiance times the surface's cosine-weighted sky visibility (sky_map:
+    the tri_group, groups and values of shadowmap.sky_map_value); shadow_tris
+    are the meshes that can shadow it (the caller leaves out what cannot:
+    meshes that all lie in one plane). Shared by both impostor kernels."""
     nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
     px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
     ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
@@ -88,11 +89,9 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mes
         th, hit = intersect_meshes(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], 1e-4, 1e30, shadow_tris)
         if hit < 0:
             t_sun = lookup_map(px, py, pz, -1, sun_map)
-    th, hit = intersect_meshes(px, py, pz, 0.0, 0.0, 1.0, 1e-4, 1e30, shadow_tris)
-    v_sky = 0.0
-    # with the meshes in one plane left out, a ray up into that plane is still blocked
-    if hit < 0 and not (shadow_tris.shape[0] == 0 and nz < 0.0):   # the sky straight up, through the trees' sky cards
-        v_sky = lookup_map(px, py, pz, -1, sky_map)
+    # the dome through the trees and meshes: the surfaces' sky visibility map,
+    # made once per forest from the volumes as the reference makes it
+    v_sky = sky_map_value(px, py, pz, tri, sky_map[0], sky_map[1], sky_map[2])
     alb = mesh_color[tri_mesh[tri]]
     e = max(ndl, 0.0) * t_sun / math.pi     # Lambert: albedo / pi times the irradiance
     return (alb[0] * (sun_rad[0] * e + sky_rad[0] * v_sky),

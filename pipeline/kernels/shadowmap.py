@@ -179,3 +179,26 @@ def lookup(px, py, pz, skip, frame, a0, b0, texel, na, nb, off, ent_h, ent_t, en
 def lookup_map(px, py, pz, skip, m):
     """lookup() with the map as the tuple build() returns."""
     return lookup(px, py, pz, skip, m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9])
+
+
+@numba.njit(inline="always", **NJIT)
+def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
+    """Bilinear lookup of the surface sky visibility of triangle tri's plane
+    group at p (1 where the triangle has no map: nothing but the dome above)."""
+    gi = tri_group[tri]
+    if gi < 0:
+        return 1.0
+    g = groups[gi]
+    rx, ry, rz = px - g[0], py - g[1], pz - g[2]
+    u = (rx * g[3] + ry * g[4] + rz * g[5] - g[9]) / g[11]
+    v = (rx * g[6] + ry * g[7] + rz * g[8] - g[10]) / g[11]
+    nu, nv, off = int(g[12]), int(g[13]), int(g[14])
+    u = min(max(u, 0.0), nu - 1.0)
+    v = min(max(v, 0.0), nv - 1.0)
+    i = min(int(u), max(nu - 2, 0))
+    j = min(int(v), max(nv - 2, 0))
+    fu, fv = u - i, v - j
+    i1, j1 = min(i + 1, nu - 1), min(j + 1, nv - 1)
+    a = sky_map[off + i * nv + j] * (1 - fv) + sky_map[off + i * nv + j1] * fv
+    b = sky_map[off + i1 * nv + j] * (1 - fv) + sky_map[off + i1 * nv + j1] * fv
+    return a * (1 - fu) + b * fu

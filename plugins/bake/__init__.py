@@ -88,7 +88,7 @@ def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> recor
     g = scene.prototypes[p]
     _, radius = g.bounding_sphere
     z = min(0.0, float(g.local_box[0][2]))
-    h = 50.0 * radius
+    h = 1e6                    # level ground to the horizon, as far as the dome can tell
     quad = np.array([[[-h, -h, z], [h, -h, z], [h, h, z]], [[-h, -h, z], [h, h, z], [-h, h, z]]], np.float64)
     ground = records.Mesh(path="/bake/ground", triangles=quad, color=np.zeros(3))
     return records.Scene(

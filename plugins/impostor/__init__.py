@@ -47,7 +47,7 @@ import time
 
 import numpy as np
 
-from sylva import imageio
+from sylva import imageio, packing
 from sylva.errors import InputError
 from sylva.kernels import bvh, shadowmap
 from sylva.kernels.impostor import render_impostors
@@ -135,7 +135,7 @@ def _pack_textures(arrays):
 
 
 def _card_maps(scene, cache):
-    """The sun cards' and sky cards' deep shadow maps of the scene."""
+    """The sun cards' deep shadow map of the scene."""
     paths = sorted({q.texture for q in scene.shadow_cards})
     key = "cards:" + "|".join(paths)
     store = cache if cache is not None else {}
@@ -146,12 +146,30 @@ def _card_maps(scene, cache):
     # cards facing the sun shadow sun rays; cards facing up (sky cards) the sky
     up = np.array([0.0, 0.0, 1.0])
     sun = np.asarray(scene.sun.direction, np.float64)
-    sky_cards = [q for q in scene.shadow_cards if q.normal @ up > q.normal @ sun + 1e-9]
     sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
     sc = _pack_quads(sun_cards, tex_index, with_tree=False)[0]   # read through shadow maps, not a BVH
-    kc = _pack_quads(sky_cards, tex_index, with_tree=False)[0]
-    return (_shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache),
-            _shadow_map(up, kc, [paths[k] for k in kc[5]], tex_args, cache))
+    # the sky cards stay in the emitted layers; the ground's dome comes from _ground_sky
+    return _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache)
+
+
+def _ground_sky(scene, cache):
+    """The surfaces' cosine-weighted dome visibility through the trees, made
+    once per forest (not per frame) from the volumes as the reference makes it
+    (packing.surface_sky_maps), so the ground under a crown sees the sky
+    through the leaves in every direction, not only straight up."""
+    h = hashlib.sha256()
+    for g in scene.prototypes:
+        h.update(g.density.tobytes()), h.update(np.asarray(g.origin + g.spacing).tobytes())
+        h.update(np.float64(g.gamma).tobytes())
+    h.update(scene.instances.prototype.tobytes()), h.update(np.ascontiguousarray(scene.instances.to_world).tobytes())
+    for m in scene.meshes:
+        h.update(np.ascontiguousarray(m.triangles, np.float64).tobytes())
+    h.update(np.asarray(scene.sky, np.float64).tobytes())
+    key = "groundsky:" + h.hexdigest()
+    store = cache if cache is not None else {}
+    if key not in store:
+        store[key] = packing.surface_sky_maps(scene)[:3]
+    return store[key]
 
 
 def _shadow_casters(tris):
@@ -191,10 +209,9 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     if len(scene.instances) and not scene.shadow_cards:
         raise InputError("impostor delegate: the scene has trees but no emitted billboards "
                          "(run `sylva emit`, or `sylva render`, which runs it)")
-    sun_map, sky_map = _card_maps(scene, cache)
-    from sylva.plugins.volume import _meshes
-
-    tris, tri_mesh, mesh_color = _meshes(scene)
+    sun_map = _card_maps(scene, cache)
+    sky_map = _ground_sky(scene, cache)
+    tris, tri_mesh, mesh_color = packing.mesh_arrays(scene)
     shadow_tris = _shadow_casters(tris)
     cam = scene.camera
     W, H = cam.width, cam.height

@@ -48,7 +48,6 @@ from sylva.kernels.volume import render_volume
 DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
             "surface_step": 2.0, "sun_shadows": "hybrid", "exact_above": 0.01}
-SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many of its largest extents
 ROWS_PER_CHUNK = 16
 _light_cache: dict[str, tuple] = {}
 
@@ -91,9 +90,8 @@ def prepare(scene, settings: dict | None = None) -> packing.Forest:
         packing.compute_light(forest, scene.sun.direction, light_dt, bool(s["skip_empty"]),
                               sky[0] if dome else 0, sky[1] if dome else 1, sun=s["sun_shadows"] != "exact")
         if dome and len(forest.tris):
-            extent = _trees_extent(forest)
             packing.compute_surface_sky(forest, light_dt, bool(s["skip_empty"]), sky[2],
-                                        sky[3] * forest.min_spacing, SKY_REACH * extent)
+                                        sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
         _light_cache.clear()   # one forest at a time: the light of 128 trees is large
         _light_cache[key] = (forest.light, forest.light_off, forest.nch, forest.light_seconds, forest.light_samples,
                              forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds)
@@ -105,15 +103,6 @@ def prepare(scene, settings: dict | None = None) -> packing.Forest:
 
 def _exact_t(s) -> float:
     return {"exact": -1.0, "grid": 2.0}.get(s["sun_shadows"], float(s.get("exact_above", 0.01)))
-
-
-def _trees_extent(forest) -> float:
-    """The largest edge of one tree instance's world bounding box."""
-    ext = 0.0
-    for i, p in enumerate(forest.inst_proto):
-        w = packing._box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
-        ext = max(ext, float((w.max(0) - w.min(0)).max()))
-    return ext
 
 
 def _kernel_args(forest, meshes: bool):
