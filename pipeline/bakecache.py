@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3     # 3: UsdLux light units, the dome integrated over directions, exact sun shadows
 
 
 def sha256_bytes(*parts) -> str:
@@ -63,6 +63,8 @@ def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, reso
         "cells": sha256_bytes(np.asarray(sorted(nodes), np.int64).reshape(-1, 2)),
         "resolution": sha256_bytes(np.int64(resolution)),
         "march": sha256_bytes(f64(settings["step"], settings["light_step"])),
+        "light": sha256_bytes(repr([settings.get(k) for k in ("sky_directions", "sky_stride", "sun_shadows",
+                                                              "exact_above")]).encode()),
         "formatVersion": sha256_bytes(np.int64(FORMAT_VERSION)),
     }
 
