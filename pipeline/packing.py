@@ -329,7 +329,9 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
               for o, dims in zip(forest.proto_off, forest.proto_dims)]
     per_inst = nch * forest.proto_npts[forest.inst_proto] if len(forest.inst_proto) else np.zeros(0, np.int64)
     light_off = np.concatenate([[0], np.cumsum(per_inst)[:-1]]).astype(np.int64) if len(per_inst) else np.zeros(0, np.int64)
-    out = np.zeros(max(1, int(per_inst.sum())), np.float32)    # tau 0, -log s0 = 0: unshadowed
+    out = np.zeros((max(1, int(per_inst.sum())) // nch, nch), np.float32)
+    out[:, 1] = 1.0                                             # tau 0, s0 1: unshadowed
+    out = out.ravel()
     t0 = time.perf_counter()
     samples = 0
     if len(forest.inst_proto):

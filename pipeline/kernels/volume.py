@@ -140,9 +140,10 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip,
     (interpolated as optical depth, which is smooth along the light, not as
     exp(-tau), which is not).
     sky=True: dirs are K directions of equal solid angle 4 pi / K over the
-    sphere; channel 1 gets -log of the mean transmittance s0 = (1/4pi) int T dw
-    (interpolated in log space: s0 falls roughly exponentially into a tree,
-    and linear interpolation of it overestimates it between points) and,
+    sphere; channel 1 gets the mean transmittance s0 = (1/4pi) int T dw
+    (interpolated linearly: at a dense surface s0 falls faster than linearly
+    within the first voxel, so this overestimates it there; interpolating
+    -log s0 instead underestimates it by more, measured against Mitsuba 3) and,
     with nch = 5, channels 2..4 the first-order moment s1 = (3/4pi) int T w dw
     (the dome's light seen through a phase of asymmetry g is L (s0 + g s1 . d)
     to first order in spherical harmonics; exactly L s0 when isotropic). A
@@ -207,7 +208,7 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip,
                 s1z += tr * dirs[c, 2]
             if sky:
                 b = light_off[i] + nch * flat
-                out[b + 1] = -math.log(max(s0 / ndir, 1e-30))
+                out[b + 1] = s0 / ndir
                 if nch == 5:
                     out[b + 2] = 3.0 * s1x / ndir
                     out[b + 3] = 3.0 * s1y / ndir
@@ -310,12 +311,11 @@ def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light
     if rho <= 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     if nch == 2:
-        tau, tau_sky = gather2(light, l_off + 2 * q, nz, ny * nz, fx, fy, fz)
-        vs = math.exp(-tau_sky)
+        tau, vs = gather2(light, l_off + 2 * q, nz, ny * nz, fx, fy, fz)
     else:
         b = l_off + nch * q
         tau = gather(light, b, nch, 0, nz, ny * nz, fx, fy, fz)
-        vs = math.exp(-gather(light, b, nch, 1, nz, ny * nz, fx, fy, fz))
+        vs = gather(light, b, nch, 1, nz, ny * nz, fx, fy, fz)
         if gdx != 0.0 or gdy != 0.0 or gdz != 0.0:
             vs += (gdx * gather(light, b, nch, 2, nz, ny * nz, fx, fy, fz)
                    + gdy * gather(light, b, nch, 3, nz, ny * nz, fx, fy, fz)
