@@ -157,15 +157,10 @@ def _ground_sky(scene, cache):
     once per forest (not per frame) from the volumes as the reference makes it
     (packing.surface_sky_maps), so the ground under a crown sees the sky
     through the leaves in every direction, not only straight up."""
-    h = hashlib.sha256()
-    for g in scene.prototypes:
-        h.update(g.density.tobytes()), h.update(np.asarray(g.origin + g.spacing).tobytes())
-        h.update(np.float64(g.gamma).tobytes())
-    h.update(scene.instances.prototype.tobytes()), h.update(np.ascontiguousarray(scene.instances.to_world).tobytes())
-    for m in scene.meshes:
-        h.update(np.ascontiguousarray(m.triangles, np.float64).tobytes())
-    h.update(np.asarray(scene.sky, np.float64).tobytes())
-    key = "groundsky:" + h.hexdigest()
+    # what the map depends on is what the reference's light depends on (the
+    # sun direction besides, fixed per shot), keyed the same way
+    dome = bool(np.any(np.asarray(scene.sky) > 0))
+    key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface", dome))
     store = cache if cache is not None else {}
     if key not in store:
         store[key] = packing.surface_sky_maps(scene)[:3]

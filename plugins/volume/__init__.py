@@ -102,7 +102,7 @@ def prepare(scene, settings: dict | None = None) -> packing.Forest:
 
 
 def _exact_t(s) -> float:
-    return {"exact": -1.0, "grid": 2.0}.get(s["sun_shadows"], float(s.get("exact_above", 0.01)))
+    return {"exact": -1.0, "grid": 2.0}.get(s["sun_shadows"], float(s["exact_above"]))
 
 
 def _kernel_args(forest, meshes: bool):
