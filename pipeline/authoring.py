@@ -7,26 +7,45 @@ which writes to a temporary file and renames.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdVol, Vt
 
-from . import fields, trees
+from . import fields, files, trees
 
 RENDER_SETTINGS = "/Render/Settings"
 
 
-def _new_layer_stage(path: Path, default_prim: str | None = None) -> Usd.Stage:
+def new_layer_stage(path: Path, default_prim: str | None = None) -> Usd.Stage:
+    """A new stage whose root layer is written beside `path` under a temporary
+    name (so relative references resolve as they will), for save_layer_stage."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists():
-        path.unlink()
-    stage = Usd.Stage.CreateNew(str(path))
+    tmp = files.temporary(path)
+    tmp.unlink()
+    stage = Usd.Stage.CreateNew(str(tmp))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     if default_prim:
         stage.SetDefaultPrim(stage.DefinePrim(f"/{default_prim}", "Xform"))
     return stage
+
+
+def save_layer_stage(stage: Usd.Stage, path: Path) -> Path:
+    """Save a new_layer_stage and rename it to `path` (an interrupted write
+    leaves the previous file, never a partial one)."""
+    layer = stage.GetRootLayer()
+    try:
+        if not layer.Save():
+            raise OSError(f"cannot write {path}")
+        os.chmod(layer.realPath, 0o644)
+        os.replace(layer.realPath, path)
+    except BaseException:
+        Path(layer.realPath).unlink(missing_ok=True)
+        raise
+    return Path(path)
 
 
 def define_volume_tree(stage: Usd.Stage, path: str, field_file: str, bounds,
@@ -59,12 +78,12 @@ def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float =
     lo = np.asarray(spec.origin)
     hi = lo + (np.asarray(spec.dims) - 1) * spec.spacing
 
-    payload = _new_layer_stage(folder / f"{name}.payload.usda", name)
+    payload = new_layer_stage(folder / f"{name}.payload.usda", name)
     define_volume_tree(payload, f"/{name}/volume", f"./{name}.vti", (lo, hi), gamma)
     payload.WriteFallbackPrimTypes()
-    payload.GetRootLayer().Save()
+    save_layer_stage(payload, folder / f"{name}.payload.usda")
 
-    asset = _new_layer_stage(folder / f"{name}.usda", name)
+    asset = new_layer_stage(folder / f"{name}.usda", name)
     prim = asset.GetDefaultPrim()
     Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
     Usd.ModelAPI(prim).SetAssetInfo({
@@ -72,8 +91,7 @@ def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float =
         "sylva:species": spec.species, "sylva:seed": spec.seed})
     prim.GetPayloads().AddPayload(f"./{name}.payload.usda")
     UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*lo), Gf.Vec3f(*hi)]))
-    asset.GetRootLayer().Save()
-    return folder / f"{name}.usda"
+    return save_layer_stage(asset, folder / f"{name}.usda")
 
 
 def write_forest_layout(path: Path, prototypes: dict[str, str], positions, orientations_deg,
@@ -83,7 +101,7 @@ def write_forest_layout(path: Path, prototypes: dict[str, str], positions, orien
     prototypes maps a name to the asset file path relative to `path`.
     orientations_deg are rotations about +z, in degrees.
     """
-    stage = _new_layer_stage(Path(path))
+    stage = new_layer_stage(Path(path))
     inst = UsdGeom.PointInstancer.Define(stage, "/Forest")
     stage.SetDefaultPrim(inst.GetPrim())
     Usd.ModelAPI(inst.GetPrim()).SetKind(Kind.Tokens.assembly)
@@ -106,8 +124,7 @@ def write_forest_layout(path: Path, prototypes: dict[str, str], positions, orien
     inst.CreateOrientationsAttr(Vt.QuathArray(quats))
     inst.CreateScalesAttr(Vt.Vec3fArray([Gf.Vec3f(float(s), float(s), float(s)) for s in scales]))
     inst.CreateProtoIndicesAttr(Vt.IntArray([int(i) for i in proto_indices]))
-    stage.GetRootLayer().Save()
-    return Path(path)
+    return save_layer_stage(stage, Path(path))
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> Gf.Matrix4d:

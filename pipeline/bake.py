@@ -12,23 +12,32 @@ per asset (--asset): a lock per asset serialises bakes of the same asset.
 """
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 from contextlib import contextmanager
 from pathlib import Path
 
 from . import demand as demand_mod
-from . import framespec, registry, scene_index
+from . import checks, files, framespec, registry, scene_index
 from .errors import InputError
 
 
 @contextmanager
 def _asset_lock(folder: Path, asset: str):
-    folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder / f".{asset}.lock", os.O_CREAT | os.O_RDWR, 0o644)
+    """Hold the asset's bake lock; yields False (no lock) when the folder is
+    read-only, a published bake: it may then be read, not written."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(folder / f".{asset}.lock", os.O_CREAT | os.O_RDWR, 0o644)
+    except OSError as exc:
+        if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+            yield False
+            return
+        raise InputError(f"{folder}: cannot use the bake folder: {exc.strerror}") from exc
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
+        yield True
     finally:
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
@@ -69,7 +78,12 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
 def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,
          camera=None, resolution=None, settings=None, az_step=None, el_step=None, max_resolution=256,
          out=print):
-    """Bake (or explain) the stage's prototypes; returns the bake results."""
+    """Bake (or explain) the stage's prototypes; returns the bake results.
+    Every input is checked before anything is written."""
+    checks.folder(bake_dir, "--bake-dir")
+    if not (isinstance(max_resolution, int) and 8 <= max_resolution <= 8192):
+        raise InputError(f"--max-resolution {max_resolution}: a tile size from 8 to 8192 texels")
+    checks.resolution(resolution)
     stage = scene_index.open_stage(stage_path)
     frames = frames_of(stage, frames_spec)
     scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution,
@@ -80,6 +94,8 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
         if missing:
             raise InputError(f"--asset {', '.join(missing)}: not a tree of this stage; known: {', '.join(known)}")
         demands = [d for d in demands if d.asset in assets]
+    for g in scene.prototypes:     # asset names name the bake's folders and files
+        files.check_name(g.asset, f"{g.root} assetInfo name")
     plugin = registry.load("bake", "stage")
     bake_dir = Path(bake_dir) if bake_dir else default_bake_dir(stage_path)
     context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=bake_dir, force=force,
@@ -91,10 +107,10 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
         return []
     results = []
     for d in demands:
-        with _asset_lock(bake_dir / d.asset, d.asset):
-            result = plugin.run(context, d)
+        with _asset_lock(bake_dir / d.asset, d.asset) as writable:
+            result = plugin.run(context, d) if writable else plugin.check_published(context, d)
         results.append(result)
-        verb = f"baked ({result.reason})" if result.baked else "up to date"
+        verb = f"baked ({result.reason})" if result.baked else result.reason
         out(f"{d.asset}: {verb}: {result.tiles} tiles of {result.resolution}^2, "
             f"{result.atlas_bytes / 1e6:.2f} MB, {result.seconds:.2f} s -> {result.paths.atlas}")
     from . import bakecache
@@ -102,6 +118,5 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
     # every prototype of the stage, whichever assets this task baked: concurrent
     # per-asset tasks all write the same overlay
     entries = [(g.root, f"./{g.asset}/{g.asset}.bake.usda") for g in scene.prototypes]
-    bake_dir.mkdir(parents=True, exist_ok=True)
     bakecache.write_overlay(overlay_path(stage_path, bake_dir), entries)
     return results

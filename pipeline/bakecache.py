@@ -12,11 +12,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from . import files
+from .errors import InputError
 
 FORMAT_VERSION = 3     # 3: UsdLux light units, the dome integrated over directions, exact sun shadows
 
@@ -48,6 +50,27 @@ def _sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+_CODE_HASH: list = []
+
+
+def code_hash() -> str:
+    """SHA-256 of the source that makes a bake's pixels: the kernels, the light
+    (packing), the volume delegate and the bake plugin. Any change to it makes
+    every bake stale, so an upgraded Sylva never reuses a bake of older code."""
+    if not _CODE_HASH:
+        from . import kernels, packing
+        from .plugins import bake, volume
+
+        sources = sorted(Path(kernels.__file__).resolve().parent.glob("*.py")) + [
+            Path(m.__file__).resolve() for m in (packing, volume, bake)]
+        h = hashlib.sha256()
+        for f in sources:
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+        _CODE_HASH.append(h.hexdigest())
+    return _CODE_HASH[0]
+
+
 def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, resolution, settings,
                  sun_variants=()) -> dict[str, str]:
     """A hash per input of one prototype's bake, by name."""
@@ -66,6 +89,7 @@ def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, reso
         "light": sha256_bytes(repr([settings.get(k) for k in ("sky_directions", "sky_stride", "sun_shadows",
                                                               "exact_above")]).encode()),
         "formatVersion": sha256_bytes(np.int64(FORMAT_VERSION)),
+        "code": code_hash(),
     }
 
 
@@ -95,16 +119,29 @@ class BakePaths:
         return self.folder / f"{self.asset}.bake.usda"
 
 
+def open_layer(path: Path):
+    """A cache layer (bake, emit frame, clip topology) as it is on disk now, or
+    None when it is missing or does not parse (garbage, empty, cut short): the
+    caller treats it as stale and writes it again."""
+    from pxr import Sdf, Tf
+
+    if not Path(path).is_file():
+        return None
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(path))
+        if layer is None:
+            return None
+        layer.Reload()
+    except Tf.ErrorException:
+        return None
+    return layer
+
+
 def read_layer(paths: BakePaths) -> dict | None:
     """What a bake layer records, or None if it is missing or unreadable."""
-    from pxr import Sdf
-
-    if not paths.layer.is_file():
-        return None
-    layer = Sdf.Layer.FindOrOpen(str(paths.layer))
+    layer = open_layer(paths.layer)
     if layer is None:
         return None
-    layer.Reload()
     prim = layer.GetPrimAtPath(f"/{paths.asset}")
     if prim is None:
         return None
@@ -116,7 +153,7 @@ def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
     """(True, '') if the bake on disk is current and intact, else (False, why)."""
     record = read_layer(paths)
     if record is None:
-        return False, "no bake layer"
+        return False, "bake layer unreadable" if paths.layer.is_file() else "no bake layer"
     attrs, data = record["attrs"], record["data"]
     if attrs.get("sylva:bake:formatVersion") != FORMAT_VERSION:
         return False, "format version differs"
@@ -139,8 +176,7 @@ def export_layer(layer, path: Path) -> Path:
     from pxr import Sdf
 
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    tmp = str(files.temporary(path))
     try:
         if not layer.Export(tmp):
             raise OSError(f"cannot write {path}")
@@ -177,8 +213,9 @@ def write_overlay(path: Path, entries: list[tuple[str, str]]) -> Path:
     """A shot-level layer that references each prototype's bake layer.
 
     entries: (prototype root prim path, bake layer path relative to `path`).
-    Its content depends only on the stage, so concurrent bakes write the same file.
-    """
+    Its content depends only on the stage, so concurrent bakes write the same
+    file; a file that already holds it is left alone (a re-bake of an
+    unchanged shot writes nothing, and a read-only published bake is used)."""
     from pxr import Sdf
 
     layer = Sdf.Layer.CreateAnonymous(".usda")   # authored as specs: nothing to resolve here
@@ -187,7 +224,17 @@ def write_overlay(path: Path, entries: list[tuple[str, str]]) -> Path:
         for parent in Sdf.Path(prim_path).GetPrefixes():
             layer.GetPrimAtPath(parent).specifier = Sdf.SpecifierOver
         spec.referenceList.Prepend(Sdf.Reference(layer_rel))
-    export_layer(layer, path)
+    path = Path(path)
+    try:
+        if path.read_text() == layer.ExportToString():
+            return path
+    except (OSError, UnicodeDecodeError):
+        pass
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        export_layer(layer, path)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write the bake overlay: {exc.strerror or exc}") from exc
     return path
 
 

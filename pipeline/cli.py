@@ -10,6 +10,7 @@ Exit codes: 0 ok, 2 bad input or usage (message, no traceback), 1 internal error
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -121,11 +122,14 @@ def cmd_validate(args) -> int:
 def cmd_trees(args) -> int:
     from . import authoring, fields, trees
 
+    from . import checks, files
+
     names = list(trees.SPECIES) if "all" in args.species else args.species
-    if args.size < 8:
-        raise InputError(f"--size {args.size}: at least 8 grid points per axis")
-    if args.height <= 0:
-        raise InputError(f"--height {args.height}: must be positive")
+    if not 8 <= args.size <= trees.MAX_SIZE:
+        raise InputError(f"--size {args.size}: from 8 to {trees.MAX_SIZE} grid points per axis")
+    files.check_memory(trees.BYTES_PER_POINT * float(args.size) ** 3, f"--size {args.size}")
+    checks.positive(args.height, "--height", "tree height in world units")
+    checks.folder(args.out, "OUT")
     for k, name in enumerate(names):
         spec = trees.spec_for(name, seed=args.seed + k, size=args.size, height=args.height)
         if args.asset:
@@ -187,21 +191,41 @@ def cmd_render(args) -> int:
     return render.run(args)
 
 
+class Terminated(BaseException):
+    """SIGTERM (what farm managers send to stop a task), raised in the main
+    thread like Ctrl-C's KeyboardInterrupt, so every write in flight removes
+    its temporary and nothing half-written gets a final name."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args) or 0)
     except SylvaError as exc:
         print(f"sylva {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print("sylva: interrupted", file=sys.stderr)
+        print(f"sylva {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"sylva {args.command}: terminated (SIGTERM); nothing half-written is left", file=sys.stderr)
+        return 143
+    except MemoryError:
+        print(f"sylva {args.command}: error: out of memory (lower --res, the grid sizes or the frame count)",
+              file=sys.stderr)
+        return 2
     except Exception:  # an internal error: keep the traceback for the bug report
         traceback.print_exc()
         print(f"sylva {args.command}: internal error (exit 1)", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

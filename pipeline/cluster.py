@@ -50,6 +50,9 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
         client = Client(args.scheduler, timeout="15s")
     except (OSError, TimeoutError) as exc:
         raise InputError(f"--scheduler {args.scheduler}: cannot reach the Dask scheduler ({exc})") from exc
+    except Exception as exc:   # something answered, not in Dask's protocol (a garbage length is a MemoryError)
+        raise InputError(f"--scheduler {args.scheduler}: what answers there is not a Dask scheduler "
+                         f"({type(exc).__name__})") from exc
     argd = _absolute(args)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     with client:

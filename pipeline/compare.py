@@ -14,13 +14,14 @@ once and reported apart.
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 from . import bake as bake_mod
-from . import framespec, imageio, metrics, registry, scene_index
+from . import checks, files, framespec, imageio, metrics, registry, scene_index
 from .errors import InputError
 
 
@@ -57,8 +58,10 @@ def _rgb(aovs) -> np.ndarray:
 
 def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_dir=None, camera=None,
             resolution=None, settings=None, out=print, modes=("blend", "paper")) -> dict:
-    if not lod_targets or any(not t > 0 for t in lod_targets):
+    if not lod_targets or any(not (math.isfinite(t) and t > 0) for t in lod_targets):
         raise InputError(f"--lod-targets {lod_targets}: give positive texels per screen pixel, e.g. 1,0.5")
+    checks.folder(out_dir, "-o")
+    checks.resolution(resolution)
     out_dir = Path(out_dir) if out_dir else Path(stage_path).resolve().parent / "compare"
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -122,7 +125,7 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
     result = {"stage": str(Path(stage_path).resolve()), "frames": frames, "reference": ref_rows,
               "reference_light_seconds": light_seconds, "bake_seconds": bake_seconds,
               "impostor": sweeps, "summary": summary}
-    (out_dir / "compare.json").write_text(json.dumps(result, indent=2) + "\n")
+    files.write_text(out_dir / "compare.json", json.dumps(result, indent=2) + "\n")
     chart(ref_rows, {f"impostor {k.split('-')[0]}, {k.split('-')[1]} texels/pixel": rows for k, rows in sweeps.items()},
           out_dir / "compare.png", f"Sylva: speed against accuracy, {Path(stage_path).name}")
     for key, s in summary.items():

@@ -16,11 +16,10 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import uuid
 from pathlib import Path
 
 from . import bake as bake_mod
-from . import registry, scene_index, viewtex
+from . import checks, files, registry, scene_index, viewtex
 from .errors import InputError
 
 ROOT = "/World/SylvaEmit"
@@ -114,7 +113,7 @@ def _stitch(emit_dir: Path, stem: str, layers: list[Path], key: str) -> Path:
     every call instead, which grew with the frames already in the folder."""
     from pxr import Sdf, Usd, UsdUtils
 
-    from .bakecache import export_layer
+    from .bakecache import export_layer, open_layer
 
     prim_path = Sdf.Path(ROOT)
     result = emit_dir / f"{stem}.emit.usda"
@@ -124,16 +123,18 @@ def _stitch(emit_dir: Path, stem: str, layers: list[Path], key: str) -> Path:
                    if (f := _frame_of(stem, p)) is not None)
     if not clips:
         raise InputError(f"{emit_dir}: no frame layers to stitch")
-    newest = Sdf.Layer.FindOrOpen(str(layers[-1] if layers else clips[-1][1]))
+    newest = open_layer(layers[-1] if layers else clips[-1][1])
+    if newest is None:
+        raise InputError(f"{layers[-1] if layers else clips[-1][1]}: the newest frame layer does not parse; "
+                         "emit that frame again")
     stage_info = {k: newest.pseudoRoot.GetInfo(k) for k in ("upAxis", "metersPerUnit")
                   if newest.pseudoRoot.HasInfo(k)}
-    topo = Sdf.Layer.FindOrOpen(str(topo_path)) if topo_path.is_file() else None
-    if topo is not None:
-        topo.Reload()
+    topo = open_layer(topo_path)
     if (topo is None or dict(topo.customLayerData).get("sylva:topologyKey") != key
-            or not manifest_path.is_file()):
+            or open_layer(manifest_path) is None):
         # StitchClipsTopology saves the layer it fills: give it a temporary file
-        tmp = emit_dir / f".{topo_path.stem}.{uuid.uuid4().hex}.usda"
+        tmp = files.temporary(topo_path)
+        tmp.unlink()
         try:
             topo = Sdf.Layer.CreateNew(str(tmp))
             if not UsdUtils.StitchClipsTopology(topo, [newest.identifier]):
@@ -173,10 +174,13 @@ def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=N
 
     stage: the stage already open with this bake's overlay (open_with_bake),
     to be read instead of opening it again (a render of many frames keeps one)."""
+    checks.folder(bake_dir, "--bake-dir")
+    checks.folder(emit_dir, "--emit-dir")
+    checks.resolution(resolution)
+    if lod_target is not None:
+        checks.positive(lod_target, "--lod-target", "texels per screen pixel")
     bake_dir = Path(bake_dir) if bake_dir else bake_mod.default_bake_dir(stage_path)
     emit_dir = Path(emit_dir) if emit_dir else default_emit_dir(stage_path)
-    if lod_target is not None and not lod_target > 0:
-        raise InputError(f"--lod-target {lod_target}: must be positive (texels per screen pixel)")
     stage = stage if stage is not None else open_with_bake(stage_path, bake_dir)
     frames = bake_mod.frames_of(stage, frames_spec)
     plugin = registry.load("emit", "stage")

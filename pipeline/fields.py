@@ -7,13 +7,16 @@ in world units.
 """
 from __future__ import annotations
 
+import logging
 import os
-import tempfile
+import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import files
 from .errors import InputError
 
 FORMATS = ("vti", "npz")
@@ -63,6 +66,56 @@ def _grid_from_vtk(grid, path, name) -> Field:
                  tuple(float(v) for v in grid.origin), tuple(float(v) for v in grid.spacing))
 
 
+VTI_BYTES_PER_POINT = 64     # the file's float32 arrays (density, colour) as VTK decodes them and as copied
+_EXTENT = re.compile(rb'WholeExtent="\s*(-?\d+)\s+(-?\d+)\s+(-?\d+)\s+(-?\d+)\s+(-?\d+)\s+(-?\d+)\s*"')
+
+
+def _read_vti(path: Path):
+    """A .vti read by VTK (through pyvista) once its header says what it holds:
+    the grid's size is checked against the memory available before VTK
+    allocates it, and VTK's own error output is caught and summarised in one
+    line naming the file."""
+    import pyvista as pv
+    from vtkmodules.vtkCommonCore import vtkLogger, vtkOutputWindow, vtkStringOutputWindow
+
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    m = _EXTENT.search(head)
+    if b"<VTKFile" not in head or b'type="ImageData"' not in head or m is None:
+        raise InputError(f"{path}: not a VTK XML image file (.vti): no ImageData header")
+    lo, hi = np.array(m.groups()[0::2], np.int64), np.array(m.groups()[1::2], np.int64)
+    dims = hi - lo + 1
+    if np.any(dims < 1):
+        raise InputError(f"{path}: WholeExtent {' '.join(g.decode() for g in m.groups())} is empty")
+    files.check_memory(float(np.prod(dims.astype(np.float64))) * VTI_BYTES_PER_POINT,
+                       f"{path}: a {dims[0]} x {dims[1]} x {dims[2]} grid")
+    window = vtkStringOutputWindow()
+    previous = vtkOutputWindow.GetInstance()
+    verbosity = vtkLogger.GetCurrentVerbosityCutoff()
+    vtkOutputWindow.SetInstance(window)
+    vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)    # VTK 9 also logs errors to stderr itself
+    logging.disable(logging.ERROR)       # pyvista repeats VTK's errors through logging and warnings
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            grid = pv.read(str(path))
+    except Exception as exc:        # pyvista raises on some of what VTK reports
+        grid, raised = None, str(exc)
+    else:
+        raised = ""
+    finally:
+        logging.disable(logging.NOTSET)
+        vtkOutputWindow.SetInstance(previous)
+        vtkLogger.SetStderrVerbosity(verbosity)
+    errors = [" ".join(chunk.split()) for chunk in window.GetOutput().split("ERROR:")[1:]]
+    errors = [re.sub(r"^In \S+, line \d+ \w+ \(0x[0-9a-f]+\): ", "", e) for e in errors] or ([raised] if raised else [])
+    if errors or grid is None or tuple(int(n) for n in grid.dimensions) != tuple(int(n) for n in dims):
+        detail = errors[0] if errors else "the data do not match the header"
+        more = f" (and {len(errors) - 1} more VTK errors)" if len(errors) > 1 else ""
+        raise InputError(f"{path}: cannot read the VTK image (truncated or corrupt?): {detail[:160]}{more}")
+    return grid
+
+
 def read_field(path: str | os.PathLike, name: str, fmt: str = "auto") -> Field:
     """Read array `name` from a .vti or .npz file; raises InputError naming the file."""
     path = Path(path)
@@ -71,10 +124,7 @@ def read_field(path: str | os.PathLike, name: str, fmt: str = "auto") -> Field:
         raise InputError(f"{path}: field file does not exist")
     try:
         if fmt == "vti":
-            import pyvista as pv
-
-            grid = pv.read(str(path))
-            return _grid_from_vtk(grid, path, name)
+            return _grid_from_vtk(_read_vti(path), path, name)
         with np.load(path, allow_pickle=False) as npz:
             if name not in npz:
                 raise InputError(f"{path}: no array {name!r} (arrays: {', '.join(npz.files)})")
@@ -114,9 +164,7 @@ def _umask() -> int:
 
 def _atomic_target(path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    return Path(tmp)
+    return files.temporary(path)
 
 
 def write_fields(path: str | os.PathLike, arrays: dict[str, np.ndarray],

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from . import files
 from .errors import InputError
 
 CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
@@ -17,11 +17,9 @@ CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
 def _tmp_beside(path: Path) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+        return files.temporary(path)
     except OSError as exc:
         raise InputError(f"{path}: cannot write output: {exc.strerror}") from exc
-    os.close(fd)
-    return Path(tmp)
 
 
 def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:

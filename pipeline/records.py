@@ -112,6 +112,7 @@ class Quad:
 class RenderProduct:
     name: str                     # output pattern (may hold #### or $F4)
     vars: tuple[str, ...]         # source names: color, alpha, depth
+    path: str = ""                # the RenderProduct prim
 
 
 @dataclass(frozen=True)
@@ -131,3 +132,4 @@ class Scene:
     shadow_cards: tuple = ()      # Quad per instance
     textures: dict = field(default_factory=dict)   # texture name -> (H, W, C) float32 held in memory (else a file)
     bakes: dict = field(default_factory=dict)      # asset -> viewtex.BakedTree, for the blend impostor mode
+    notes: tuple = ()             # legal but odd inputs and the fallback taken (stderr and the EXR header)

@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from . import framespec, imageio, registry, scene_index
+from . import checks, files, framespec, imageio, registry, scene_index
 from .errors import InputError
 
 class Progress:
@@ -49,6 +49,7 @@ def _outputs(args, scene) -> list[tuple[str, tuple[str, ...]]]:
         return [(args.output or "render/frame.####.exr", vars_ or default)]
     out = []
     for product in scene.products:
+        checks.product_name(product.name, product.path or product.name)
         unknown = [v for v in product.vars if v not in imageio.CHANNELS]
         if unknown:
             raise InputError(f"render product {product.name}: render var(s) {', '.join(unknown)} are not "
@@ -88,35 +89,53 @@ def open_shot(args, out_dir: Path, bake_dir: Path, say=_say):
 
 
 def plan(args):
-    """Check the arguments against the stage: (stage, frames, method, output folder)."""
+    """Check the arguments against the stage before any work: (stage, frames,
+    method, output folder). Options first, then the stage, its first frame's
+    scene and every frame's camera, the render products and the output folder."""
+    frames_spec = getattr(args, "frames", None)
+    requested = framespec.parse_frames(frames_spec) if frames_spec is not None else None
+    checks.resolution(args.res)
+    if getattr(args, "lod_target", None) is not None:
+        checks.positive(args.lod_target, "--lod-target", "texels per screen pixel")
+    if args.output:
+        checks.output_pattern(args.output, "-o")
+    checks.folder(getattr(args, "bake_dir", None), "--bake-dir")
+    checks.folder(getattr(args, "emit_dir", None), "--emit-dir")
+    if getattr(args, "scheduler", None):
+        checks.scheduler_address(args.scheduler)
     stage = scene_index.open_stage(args.stage)
-    if args.frames:
-        frames = framespec.parse_frames(args.frames)
-    else:
-        frames = [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
+    frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
     if method == "auto":
         raise InputError("--method auto is not available yet: it needs the impostor error model; "
                          "use --method impostor or --method volume")
     registry.load(method, "delegate")
-    if args.res is not None and (args.res[0] <= 0 or args.res[1] <= 0):
-        raise InputError(f"--res {args.res[0]} {args.res[1]}: must be positive")
     if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
                                    settings=args.settings)
-    if method == "impostor" and getattr(args, "impostor_mode", None) is None:
-        from .shot import forest_mode
+    scene_index.read_cameras(stage, frames[1:], camera=args.camera, resolution=args.res, settings=args.settings)
+    if method == "impostor":
+        for g in first.prototypes:
+            files.check_name(g.asset, f"{g.root} assetInfo name")
+        if getattr(args, "impostor_mode", None) is None:
+            from .shot import forest_mode
 
-        forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
-    pattern = _outputs(args, first)[0][0]
-    out_dir = Path(framespec.expand(pattern, frames[0])).resolve().parent
-    try:   # fail before any work when the output cannot be written
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out_dir}: cannot write output: {exc.strerror}") from exc
-    if not os.access(out_dir, os.W_OK):
-        raise InputError(f"{out_dir}: cannot write output: permission denied")
+            forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
+    outputs = _outputs(args, first)
+    if not args.output:
+        for pattern, _ in outputs:
+            if len(frames) > 1 and not framespec.has_frame_token(pattern):
+                raise InputError(f"render product {pattern}: several frames need #### or $F4 in its name")
+    out_dir = Path(framespec.expand(outputs[0][0], frames[0])).resolve().parent
+    for pattern, _ in outputs:
+        folder = Path(framespec.expand(pattern, frames[0])).resolve().parent
+        try:   # fail before any work when the output cannot be written
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{folder}: cannot write output: {exc.strerror}") from exc
+        if not os.access(folder, os.W_OK):
+            raise InputError(f"{folder}: cannot write output: permission denied")
     return stage, frames, method, out_dir
 
 
@@ -146,7 +165,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
         job = open_shot(args, out_dir, bake_dir)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
-    written = []
+    written, said = [], set()
     try:
         for n, frame in enumerate(frames):
             timings = {}
@@ -169,6 +188,13 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                     "samples": int(stats.get("samples", 0))}
             if job is not None:
                 meta["impostorMode"] = job.mode_of(scene)
+            notes = list(scene.notes) + list(aovs.get("notes", ()))
+            if notes:
+                meta["notes"] = notes
+            for note in notes:
+                if note not in said:
+                    said.add(note)
+                    _say(f"sylva render: note: {note}")
             for pattern, vars_ in _outputs(args, scene):
                 path = Path(framespec.expand(pattern, frame))
                 imageio.write_exr(path, aovs, vars_, meta)

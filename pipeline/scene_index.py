@@ -100,20 +100,32 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
     else:
         h_ap = v_ap * width / height
     clip = gf.clippingRange
+    near, far = float(clip.min), float(clip.max)
+    if not (math.isfinite(near) and near >= 0 and far > near):
+        raise InputError(f"{camera_path}.clippingRange: ({near:g}, {far:g}) must be 0 <= near < far "
+                         "(far may be inf)")
     return records.Camera(
         path=camera_path, to_world=_matrix(gf.transform), focal_length=float(gf.focalLength),
         h_aperture=h_ap, v_aperture=v_ap,
         h_offset=float(gf.horizontalApertureOffset) * (Gf.Camera.APERTURE_UNIT if ortho else 1.0),
         v_offset=float(gf.verticalApertureOffset) * (Gf.Camera.APERTURE_UNIT if ortho else 1.0),
-        near=float(clip.min), far=float(clip.max), width=width, height=height, orthographic=ortho)
+        near=near, far=far, width=width, height=height, orthographic=ortho)
 
 
 def _emission(light, time) -> np.ndarray:
     """UsdLux's scalar emission times colour: intensity * 2^exposure * color,
-    times the blackbody colour of colorTemperature when it is enabled."""
+    times the blackbody colour of colorTemperature when it is enabled. A
+    negative or non-finite value is an InputError naming the attribute."""
+    where = light.GetPrim().GetPath()
     color = np.asarray(light.GetColorAttr().Get(time) or (1, 1, 1), dtype=np.float64)
     intensity = light.GetIntensityAttr().Get(time)
     exposure = light.GetExposureAttr().Get(time) or 0.0
+    for name, value in (("inputs:color", color), ("inputs:intensity", 1.0 if intensity is None else intensity)):
+        v = np.asarray(value, np.float64)
+        if not (np.all(np.isfinite(v)) and np.all(v >= 0)):
+            raise InputError(f"{where}.{name}: {np.round(v, 6).tolist()} must be finite and non-negative")
+    if not (math.isfinite(float(exposure)) and float(exposure) < 1000):
+        raise InputError(f"{where}.inputs:exposure: {exposure} must be finite")
     if light.GetEnableColorTemperatureAttr().Get(time):
         from pxr import UsdLux
 
@@ -131,6 +143,8 @@ def sun_irradiance(light, time) -> np.ndarray:
     e = _emission(light, time)
     angle = light.GetAngleAttr().Get(time)
     angle = 0.53 if angle is None else float(angle)
+    if not (math.isfinite(angle) and angle >= 0):
+        raise InputError(f"{light.GetPrim().GetPath()}.inputs:angle: {angle} must be finite and non-negative")
     if light.GetNormalizeAttr().Get(time) or angle <= 0.0:
         return e
     return e * 2.0 * math.pi * (1.0 - math.cos(math.radians(min(angle, 360.0)) / 2.0))
@@ -145,6 +159,8 @@ def _lights(stage, time, xf_cache):
         raise InputError(f"{stage.GetRootLayer().identifier}: no UsdLuxDistantLight (the sun) on the stage")
     m = _matrix(xf_cache.GetLocalToWorldTransform(suns[0]))
     to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])   # the light shines along its -Z
+    if not (np.all(np.isfinite(to_sun)) and np.linalg.norm(to_sun) > 1e-12):
+        raise InputError(f"{suns[0].GetPath()}: its transform gives no direction (singular or non-finite)")
     sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun),
                       irradiance=sun_irradiance(UsdLux.DistantLight(suns[0]), time))
     domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight)]
@@ -226,6 +242,15 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
             rec = _mesh_record(prim, tc, xf_cache)
             if rec is not None:
                 meshes.append(rec)
+    notes = []
+    if stage.HasAuthoredTimeCodeRange() and not stage.GetStartTimeCode() <= time <= stage.GetEndTimeCode():
+        notes.append(f"frame {time:g} lies outside the stage's time range {stage.GetStartTimeCode():g}-"
+                     f"{stage.GetEndTimeCode():g}: animated values hold at their nearest sample")
+    up = 2 if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else 1
+    if sun.direction[up] < 0 and np.any(sun.irradiance > 0):
+        notes.append(f"the sun is {math.degrees(math.asin(min(1.0, -sun.direction[up]))):.1f} degrees below "
+                     "the horizon: rendered as authored (the ground gets no sun, the trees only the sun "
+                     "that no geometry blocks, and the sky light)")
     instances = records.Instances(
         prototype=np.asarray(inst_proto, dtype=np.int32),
         to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4), paths=tuple(inst_paths))
@@ -235,7 +260,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",
                          forest=_forest_settings(stage),
                          billboards=tuple(billboards), shadow_cards=tuple(cards),
-                         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)))
+                         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)), notes=tuple(notes))
 
 
 def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
@@ -331,7 +356,7 @@ def _products(stage, settings_prim):
                 raise InputError(f"{target}.orderedVars: {var} is not a RenderVar")
             vars_.append(str(rv.GetSourceNameAttr().Get() or var.name))
         out.append(records.RenderProduct(str(product.GetProductNameAttr().Get() or target.name),
-                                         tuple(vars_)))
+                                         tuple(vars_), str(target)))
     return tuple(out)
 
 

@@ -25,6 +25,8 @@ SPECIES = {
     "willow":  ("weeping",   0.30, 0.42, 12, 75, 3.4, (0.36, 0.50, 0.20), (0.36, 0.30, 0.22)),
 }
 SAMPLE_NAMES = tuple(SPECIES)
+MAX_SIZE = 2048          # grid points per axis
+BYTES_PER_POINT = 112    # float64 wood, leaf and tint grids, the float32 fields and the writer's copies
 
 
 @dataclass(frozen=True)

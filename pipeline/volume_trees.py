@@ -15,6 +15,8 @@ from . import fields
 from .errors import InputError
 from .records import TreeGrids
 
+SHADINGS = ("isotropic", "henyeyGreenstein")     # sylva:shading's allowedTokens
+
 
 @lru_cache(maxsize=64)
 def _load(path: str, name: str, fmt: str, mtime_ns: int) -> fields.Field:
@@ -67,9 +69,13 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
     density, dpath = load_field_asset(dprim, time)
     fields.check_values(density, f"{dprim.GetPath()} ({dpath})", components=1)
     scale = dprim.GetAttribute("densityScale").Get()
+    if scale is not None and not (np.isfinite(scale) and scale >= 0):
+        raise InputError(f"{dprim.GetPath()}.densityScale: {scale} must be finite and non-negative")
     dens = density.data if scale in (None, 1.0) else density.data * np.float32(scale)
     sources = [dpath]
     albedo = np.asarray(get("sylva:albedo") or (1, 1, 1), dtype=np.float32)
+    if not (np.all(np.isfinite(albedo)) and np.all(albedo >= 0)):
+        raise InputError(f"{where}.sylva:albedo: {tuple(albedo.tolist())} must be finite and non-negative")
     if col_rel in field_paths:
         cprim = stage.GetPrimAtPath(field_paths[col_rel])
         if not cprim:
@@ -86,12 +92,16 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
     gamma = float(get("sylva:gamma") if get("sylva:gamma") is not None else 4.0)
     if not np.isfinite(gamma) or gamma < 0:
         raise InputError(f"{where}.sylva:gamma: {gamma} must be finite and non-negative")
+    shading = str(get("sylva:shading") or "isotropic")
+    if shading not in SHADINGS:
+        raise InputError(f"{where}.sylva:shading: {shading!r} is not a shading Sylva knows; "
+                         f"known: {', '.join(SHADINGS)}")
     g = float(get("sylva:anisotropy") or 0.0)
     if not -1 < g < 1:
         raise InputError(f"{where}.sylva:anisotropy: {g} must lie in (-1, 1)")
     return TreeGrids(prim=where, density=np.ascontiguousarray(dens, dtype=np.float32),
                      color=np.ascontiguousarray(col, dtype=np.float32), origin=density.origin,
-                     spacing=density.spacing, gamma=gamma, shading=str(get("sylva:shading") or "isotropic"),
+                     spacing=density.spacing, gamma=gamma, shading=shading,
                      anisotropy=g, source=tuple(sources))
 
 

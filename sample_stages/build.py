@@ -81,9 +81,7 @@ def build(out: Path) -> None:
 
 
 def _shot_stage(path: Path, start: float, end: float) -> Usd.Stage:
-    if path.exists():
-        path.unlink()
-    stage = Usd.Stage.CreateNew(str(path))
+    stage = authoring.new_layer_stage(path)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     stage.SetStartTimeCode(start)
@@ -107,7 +105,7 @@ def _write_shot(path: Path) -> None:
     UsdGeom.Scope.Define(stage, "/Cameras")
     authoring.define_camera(stage, "/Cameras/main", keys)
     authoring.define_render_settings(stage, "/Cameras/main", (1280, 720), "render/forest.####.exr")
-    stage.GetRootLayer().Save()
+    authoring.save_layer_stage(stage, path)
 
 
 def _write_single_tree(path: Path) -> None:
@@ -125,7 +123,7 @@ def _write_single_tree(path: Path) -> None:
     authoring.define_camera(stage, "/Cameras/orbit", keys, horizontal_aperture=24.0,
                             vertical_aperture=24.0)
     authoring.define_render_settings(stage, "/Cameras/orbit", (512, 512), "render/single_tree.####.exr")
-    stage.GetRootLayer().Save()
+    authoring.save_layer_stage(stage, path)
 
 
 if __name__ == "__main__":

@@ -226,3 +226,95 @@ def test_bad_bake_input(tmp_path):
     assert bad.returncode == 2 and "baobab" in bad.stderr and "known: oak" in bad.stderr
     bad = run_sylva("bake", SAMPLES / "forest.usda", "--azimuth-step", "7", "--bake-dir", tmp_path)
     assert bad.returncode == 2 and "azimuth step 7" in bad.stderr
+
+
+# -- the cache against a change of each input it hashes ----------------------------------------------------------
+
+_QUICK = ["--frames", "1", "--max-resolution", "16", "--azimuth-step", "90", "--elevation-step", "90"]
+
+
+@pytest.fixture(scope="module")
+def quick_bake(tmp_path_factory):
+    """The sample oak baked small (a few tiles of 16^2), once, to change in copies."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("quick")
+    shutil.copytree(SAMPLES, root / "s", ignore=shutil.ignore_patterns("render", "bake", "emit"))
+    run_sylva("bake", root / "s" / "single_tree.usda", "--bake-dir", root / "bake", *_QUICK, check=0)
+    return root
+
+
+def _field(s, scale_density=1.0, scale_color=1.0):
+    from sylva import fields
+
+    f = s / "assets/trees/oak/oak.vti"
+    d, c = fields.read_field(f, "density"), fields.read_field(f, "color")
+    fields.write_fields(f, {"density": d.data * scale_density, "color": c.data * scale_color}, d.origin, d.spacing)
+
+
+def _attr(file, prim, name, value):
+    stage = Usd.Stage.Open(str(file))
+    stage.GetPrimAtPath(prim).GetAttribute(name).Set(value)
+    stage.GetRootLayer().Save()
+
+
+_CHANGES = {
+    "density": (lambda s: _field(s, scale_density=1.1), []),
+    "color": (lambda s: _field(s, scale_color=0.9), []),
+    "gamma": (lambda s: _attr(s / "assets/trees/oak/oak.payload.usda", "/oak/volume", "sylva:gamma", 3.0), []),
+    "shading": (lambda s: _attr(s / "assets/trees/oak/oak.payload.usda", "/oak/volume", "sylva:shading",
+                                "henyeyGreenstein"), []),
+    "albedo": (lambda s: _attr(s / "assets/trees/oak/oak.payload.usda", "/oak/volume", "sylva:albedo",
+                               Gf.Vec3f(0.8, 0.8, 0.8)), []),
+    "sun direction": (lambda s: _attr(s / "single_tree.usda", "/Lights/Sun", "xformOp:transform",
+                                      authoring.sun_rotation(100.0, 50.0)), []),
+    "sun intensity": (lambda s: _attr(s / "single_tree.usda", "/Lights/Sun", "inputs:intensity", 7.0), []),
+    "sky": (lambda s: _attr(s / "single_tree.usda", "/Lights/Sky", "inputs:intensity", 0.5), []),
+    "grid": (None, ["--azimuth-step", "45"]),
+    "resolution": (None, ["--max-resolution", "24"]),
+}
+
+
+@pytest.mark.parametrize("change", list(_CHANGES))
+def test_a_change_of_any_hashed_input_rebakes_and_then_the_bake_is_current(quick_bake, tmp_path, change):
+    import shutil
+
+    shutil.copytree(quick_bake, tmp_path / "c")
+    s, bake_dir = tmp_path / "c" / "s", tmp_path / "c" / "bake"
+    same = run_sylva("bake", s / "single_tree.usda", "--bake-dir", bake_dir, *_QUICK, check=0)
+    assert "oak: up to date" in same.stdout
+    mutate, extra = _CHANGES[change]
+    if mutate:
+        mutate(s)
+    args = [*_QUICK, *extra]                       # later options win
+    changed = run_sylva("bake", s / "single_tree.usda", "--bake-dir", bake_dir, *args, check=0)
+    assert "oak: baked (inputs changed)" in changed.stdout, changed.stdout
+    again = run_sylva("bake", s / "single_tree.usda", "--bake-dir", bake_dir, *args, check=0)
+    assert "oak: up to date" in again.stdout
+
+
+@pytest.mark.parametrize("change", ["cells", "step", "light_step", "sky_directions", "sun_shadows", "format",
+                                    "code"])
+def test_settings_format_version_and_code_are_part_of_the_bake_key(tmp_path, monkeypatch, change):
+    stage = scene_index.open_stage(SAMPLES / "single_tree.usda")
+    from sylva import bake as bake_mod
+
+    scene, grid, demands = bake_mod.analyse(stage, [1.0], az_step=90, el_step=90)
+    ctx = bake_plugin.BakeContext(scene=scene, grid=grid, bake_dir=tmp_path / "bake", max_resolution=16)
+    assert bake_plugin.run(ctx, demands[0]).baked
+    assert not bake_plugin.run(ctx, demands[0]).baked                 # current
+    if change == "format":
+        monkeypatch.setattr(bakecache, "FORMAT_VERSION", bakecache.FORMAT_VERSION + 1)
+        want = "format version differs"
+    elif change == "cells":                                           # the camera path asks for other directions
+        demands[0].nodes = set(sorted(demands[0].nodes)[1:])
+        want = "inputs changed"
+    elif change == "code":                                            # as after an upgrade of the kernels
+        monkeypatch.setattr(bakecache, "_CODE_HASH", ["0" * 64])
+        want = "inputs changed"
+    else:
+        value = {"step": 0.25, "light_step": 0.5, "sky_directions": 32, "sun_shadows": "grid"}[change]
+        ctx = dataclasses.replace(ctx, settings={**ctx.settings, change: value})
+        want = "inputs changed"
+    result = bake_plugin.run(ctx, demands[0])
+    assert result.baked and result.reason == want, result.reason

@@ -282,3 +282,73 @@ def test_a_view_cache_smaller_than_a_frame_never_drops_what_the_frame_reads(tmp_
         alone, _ = emit_mod.emit(stage_path, f"{r.frame:g}", bake_dir=bake_dir, emit_dir=tmp_path / "b", **small)
         a, b = imageio.read_exr(r.atlas)[0], imageio.read_exr(alone[0].atlas)[0]
         assert all(np.array_equal(a[c], b[c]) for c in "RGBAZ"), r.frame
+
+
+def _basis(az, el):
+    a, e = np.radians(az), np.radians(el)
+    back = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+    right = np.array([-np.sin(a), np.cos(a), 0.0])
+    return back, right, np.cross(back, right)
+
+
+def _point_bake(X, res=64, radius=1.0, step=30.0):
+    """A bake of one small opaque patch at the tree-frame point X, made from
+    the documented tile convention alone (plugins/bake: right (-sin a, cos a,
+    0), up = back x right, back the view direction; the tile spans the
+    bounding sphere's diameter, row 0 at the top; Z is the distance from the
+    plane through the centre, positive away from the viewer). The patch sits
+    on whole texels, so each tile holds a point X' near X: returned per node."""
+    tiles, points = {}, {}
+    for i in range(int(360 / step)):
+        for j in range(int(180 / step) + 1):
+            back, right, up = _basis(i * step, -90 + j * step)
+            col = (X @ right + radius) / (2 * radius) * res - 0.5
+            row = (radius - X @ up) / (2 * radius) * res - 0.5
+            tile = np.zeros((res, res, 5), np.float32)
+            r0, c0 = int(round(row)), int(round(col))
+            tile[r0 - 2:r0 + 3, c0 - 2:c0 + 3] = (1.0, 1.0, 1.0, 1.0, -(X @ back))
+            tiles[(i, j)] = tile
+            u, v = (c0 + 0.5) / res * 2 * radius - radius, radius - (r0 + 0.5) / res * 2 * radius
+            points[(i, j)] = u * right + v * up + (X @ back) * back
+    z = np.zeros((res, res), np.float32)
+    bake = viewtex.BakedTree("point", step, step, res, 2 * radius, np.zeros(3), tiles, z, np.zeros((1, 3)),
+                             np.eye(3)[None], np.array([[0, 0, 1, 1.0]]), z, np.eye(3), "", None, None, None)
+    return bake, points
+
+
+@pytest.mark.parametrize("az,el", [(15.0, 15.0), (100.0, -40.0), (200.0, 70.0), (347.0, 5.0)])
+def test_warp_moves_each_texel_by_its_depth_to_the_analytic_position_off_the_grid(az, el):
+    from sylva.kernels.warp import splat
+
+    # a point far off the centre plane: a flipped or missing parallax moves it
+    # by 2 * depth * sin(angle) (several texels here) in some views
+    X = np.array([0.45, -0.3, 0.35])
+    bake, points = _point_bake(X)
+    back, right, up = _basis(az, el)
+
+    def seen(P, n):        # where the view (az, el) sees the tree-frame point P, in texels of an n grid
+        return np.array([(1.0 - P @ up) / 2.0 * n - 0.5, (P @ right + 1.0) / 2.0 * n - 0.5])
+
+    pairs, clamped = viewtex.choose_views(bake, az, el)
+    assert len(pairs) == 4 and not clamped
+    n = 128                     # the emit's supersample 2
+    rows, cols = np.mgrid[0:n, 0:n]
+    for node, _ in pairs:       # each corner view's patch, warped alone
+        acc, count = np.zeros((n, n, 5)), np.zeros((n, n), np.int32)
+        splat(bake.tiles[node], viewtex.paper_t(az, el, node[0] * 30.0, -90.0 + node[1] * 30.0), bake.window,
+              acc, count)
+        a = acc[..., 3]
+        got = np.array([(a * rows).sum(), (a * cols).sum()]) / a.sum()
+        # measured: within 0.15 texel of the 64 grid (splats land on half texels)
+        assert np.abs(got - seen(points[node], n)).max() / 2 < 0.3, (node, got, seen(points[node], n))
+    # the synthesised view: the four patches blended by the views' weights and
+    # hole-filled (which grows a patch by a texel on the side it fills: measured
+    # up to 0.53 texel of shift), one patch, not four ghosts
+    tex, _, _ = viewtex.synthesize(bake, az, el, 64, supersample=2)
+    want = sum(w * seen(points[node], 64) for node, w in pairs)
+    alpha = tex[..., 3]
+    rows, cols = np.mgrid[0:64, 0:64]
+    got = np.array([(alpha * rows).sum(), (alpha * cols).sum()]) / alpha.sum()
+    assert np.abs(got - want).max() < 1.0, (got, want)
+    spread = np.sqrt((alpha * ((rows - got[0]) ** 2 + (cols - got[1]) ** 2)).sum() / alpha.sum())
+    assert spread < 2.6, spread

@@ -1,6 +1,7 @@
 """The impostor delegate: closed forms on hand-made quads, then against the
 reference on real trees."""
 import numpy as np
+import pytest
 from pxr import Gf
 
 from sylva import imageio, metrics, records, registry
@@ -154,3 +155,81 @@ def test_depth_compositing_beats_billboard_sorting_for_interpenetrating_trees(tm
     print("depth-composited", depth_err, "billboard-sorted", plain_err)
     assert depth_err["mean_abs"] < plain_err["mean_abs"], (depth_err, plain_err)
     assert depth_err["flip"] < plain_err["flip"], (depth_err, plain_err)
+
+
+def _pixel_rays(cam):
+    """World ray directions through the pixel centres of a records.Camera (perspective)."""
+    h, w = cam.height, cam.width
+    x = ((np.arange(w) + 0.5) / w * 2 - 1) * cam.h_aperture / 2 / cam.focal_length
+    y = (1 - (np.arange(h) + 0.5) / h * 2) * cam.v_aperture / 2 / cam.focal_length
+    X, Y = np.meshgrid(x, y)
+    d = np.stack([X, Y, -np.ones_like(X)], -1) @ cam.to_world[:3, :3].T
+    return cam.to_world[:3, 3], d
+
+
+def _hits(eye, d, centre, half):
+    """Where each ray meets the plane y = centre[1] inside |x|, |z| < half (a facing quad)."""
+    t = (centre[1] - eye[1]) / d[..., 1]
+    P = eye + t[..., None] * d
+    return (np.abs(P[..., 0] - centre[0]) < half) & (np.abs(P[..., 2] - centre[2]) < half)
+
+
+@pytest.mark.parametrize("front", ["small", "large"])
+def test_two_overlapping_semi_transparent_billboards_composite_by_the_closed_form(tmp_path, front):
+    # premultiplied colours: over = c_front + (1 - a_front) c_back, alpha a_f + (1 - a_f) a_b
+    small = (np.array([0.9, 0.2, 0.1]) * 0.6, 0.6, 1.0)          # colour, opacity, half size
+    large = (np.array([0.1, 0.3, 0.8]) * 0.5, 0.5, 2.5)
+    cam = _camera((0, -10, 0), (0, 0, 0))
+    quads, placed = [], {}
+    for k, (name, (rgb, a, half)) in enumerate((("small", small), ("large", large))):
+        y = 0.0 if name == front else 3.0
+        tex = _texture(tmp_path / f"{name}.exr", rgb.astype(np.float32), np.full((8, 8), a, np.float32))
+        quads.append(records.Quad(k, np.array([0.0, y, 0.0]), np.array([half, 0, 0]), np.array([0, 0, half]),
+                                  np.array([0, -1.0, 0]), np.array([0, 0, 1.0, 1.0]), tex, 1.0))
+        placed[name] = (np.array([0.0, y, 0.0]), half)
+    out = impostor.render(_scene(cam, quads))
+    eye, d = _pixel_rays(cam)
+    inner = {n: _hits(eye, d, c, h - 0.05) for n, (c, h) in placed.items()}
+    outer = {n: _hits(eye, d, c, h + 0.05) for n, (c, h) in placed.items()}
+    back = "large" if front == "small" else "small"
+    f, b = dict(small=small, large=large)[front], dict(small=small, large=large)[back]
+    both = inner["small"] & inner["large"]
+    only_large = inner["large"] & ~outer["small"]
+    assert both.sum() > 30 and only_large.sum() > 30
+    np.testing.assert_allclose(out["color"][both], np.tile(f[0] + (1 - f[1]) * b[0], (both.sum(), 1)), atol=1e-5)
+    np.testing.assert_allclose(out["alpha"][both], f[1] + (1 - f[1]) * b[1], atol=1e-5)
+    np.testing.assert_allclose(out["color"][only_large], np.tile(large[0], (only_large.sum(), 1)), atol=1e-5)
+    assert (out["alpha"][~(outer["small"] | outer["large"])] == 0).all()
+
+
+def test_another_trees_shadow_card_darkens_a_billboard_texel_by_its_opacity(tmp_path):
+    # a lit billboard (instance 0) and, between it and the sun, the shadow card
+    # of another tree (instance 1, opacity 0.7): the texels it shadows keep 0.3
+    # of their colour, the rest all of it; a card of the billboard's own tree
+    # casts nothing on it (its own shadow is in the bake)
+    rgb = np.array([0.5, 0.4, 0.3], np.float32)
+    bb_tex = _texture(tmp_path / "bb.exr", rgb, np.ones((8, 8), np.float32))
+    billboard = records.Quad(0, np.zeros(3), np.array([2.0, 0, 0]), np.array([0, 0, 2.0]), np.array([0, -1.0, 0]),
+                             np.array([0, 0, 1.0, 1.0]), bb_tex, 1.0)
+    sun = np.array([0.0, -1.0, 1.0]) / np.sqrt(2)
+    card_tex = _texture(tmp_path / "card.exr", np.zeros(3, np.float32), np.full((8, 8), 0.7, np.float32))
+    c_centre = np.array([0.5, 0.0, 0.3]) + 3.0 * sun
+    c_right = np.array([0.6, 0.0, 0.0])
+    c_up = np.cross(sun, c_right / 0.6) * 0.6
+    results = {}
+    for owner in (1, 0):
+        card = records.Quad(owner, c_centre, c_right, c_up, sun, np.array([0, 0, 1.0, 1.0]), card_tex, 1.0)
+        cam = _camera((0, -10, 0), (0, 0, 0), w=96, h=96, aperture=20.0)
+        results[owner] = impostor.render(_scene(cam, [billboard], [card], sun=sun))["color"]
+    eye, d = _pixel_rays(cam)
+    t = -eye[1] / d[..., 1]
+    P = eye + t[..., None] * d                                   # on the billboard's plane y = 0
+    on_bb = (np.abs(P[..., 0]) < 1.9) & (np.abs(P[..., 2]) < 1.9)
+    s = ((P - c_centre) @ c_right) / (c_right @ c_right)       # where P's sun ray crosses the card
+    u = ((P - c_centre) @ c_up) / (c_up @ c_up)
+    core, rim = (np.abs(s) < 0.9) & (np.abs(u) < 0.9), (np.abs(s) < 1.1) & (np.abs(u) < 1.1)
+    lit, shade = on_bb & ~rim, on_bb & core
+    assert shade.sum() > 40 and lit.sum() > 200
+    np.testing.assert_allclose(results[1][shade], np.tile(rgb * 0.3, (shade.sum(), 1)), atol=2e-3)
+    np.testing.assert_allclose(results[1][lit], np.tile(rgb, (lit.sum(), 1)), atol=2e-3)
+    np.testing.assert_allclose(results[0][on_bb], np.tile(rgb, (on_bb.sum(), 1)), atol=1e-6)

@@ -49,7 +49,7 @@ def test_default_output_follows_the_render_product(tmp_path):
 
 
 @pytest.mark.parametrize("args,message", [
-    (["--frames", "1:x"], "bad frame spec"),
+    (["--frames", "1:x"], "--frames '1:x': bad frame spec"),
     (["--camera", "/Nope"], "/Nope: camera prim not found"),
     (["--method", "auto"], "--method auto is not available yet"),
     (["--method", "raytrace"], "unknown delegate plugin 'raytrace'; known: impostor, volume"),

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from sylva import bakecache, imageio, records
+from sylva.errors import InputError
 from sylva.demand import Grid, PrototypeDemand
 from sylva.plugins import volume
 
@@ -198,6 +199,20 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     bakecache.write_layer(paths, values, data)
     return BakeResult(task.asset, paths, True, reason, time.perf_counter() - t0, len(nodes), res,
                       paths.atlas.stat().st_size)
+
+
+def check_published(context: BakeContext, task: PrototypeDemand) -> BakeResult:
+    """A bake in a folder this process cannot write (a published, read-only
+    bake): used when current, else an InputError saying so."""
+    paths, _, digest, res, _ = plan(context, task)
+    ok, why = bakecache.trusted(paths, digest)
+    if not ok:
+        raise InputError(f"{paths.folder}: read-only, and its bake of {task.asset} is stale ({why}); "
+                         "bake into a writable --bake-dir")
+    if context.force:
+        raise InputError(f"{paths.folder}: read-only: --force cannot re-bake {task.asset} there")
+    return BakeResult(task.asset, paths, False, "up to date (read-only)", resolution=res, tiles=len(task.nodes),
+                      atlas_bytes=paths.atlas.stat().st_size)
 
 
 def _variants(demand: PrototypeDemand, sun_local) -> list:

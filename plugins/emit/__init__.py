@@ -175,16 +175,11 @@ def emit_hash(context: EmitContext, frame: float) -> str:
 
 
 def is_current(layer_path: Path, atlas_path: Path, digest: str) -> bool:
-    from pxr import Sdf
+    from sylva.bakecache import open_layer, sha256_file
 
-    from sylva.bakecache import sha256_file
-
-    if not (layer_path.is_file() and atlas_path.is_file()):
-        return False
-    layer = Sdf.Layer.FindOrOpen(str(layer_path))
+    layer = open_layer(layer_path) if atlas_path.is_file() else None
     if layer is None:
         return False
-    layer.Reload()
     data = dict(layer.customLayerData)
     return data.get("sylva:emitHash") == digest and data.get("sylva:atlasSha256") == sha256_file(atlas_path)
 

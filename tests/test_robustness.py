@@ -1,0 +1,341 @@
+"""Sylva as a farm tool under bad input, broken caches, kills and signals, run
+as users run it (the CLI in a fresh interpreter). Each case states what a user
+sees: exit 2 and one line naming the culprit before any work, caches that
+heal, nothing written outside the folders given, nothing half-written."""
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Sdf, Usd
+
+from sylva import files, imageio
+from conftest import SAMPLES, run_sylva
+
+ST = "single_tree.usda"
+
+
+def _tree(root: Path) -> dict:
+    """Every path under root with (size, mtime, inode): what a run changed."""
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns, p.stat().st_ino)
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _one_line_error(proc, *needles):
+    lines = [l for l in proc.stderr.splitlines() if not l.startswith("ALF_PROGRESS")]
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+# -- options: checked before any work, one line, exit 2, nothing written ------------------------------------------
+
+@pytest.mark.parametrize("argv,needle", [
+    (["render", ST, "--frames", ""], "--frames ''"),
+    (["render", ST, "--frames", "1:100000000"], "more than 100,000 frames"),
+    (["render", ST, "-o", "out/"], "is a folder"),
+    (["render", ST, "-o", "out/f.####.jpg"], "Sylva writes OpenEXR"),
+    (["render", ST, "--lod-target", "0"], "--lod-target 0"),
+    (["render", ST, "--lod-target", "-1"], "--lod-target -1"),
+    (["render", ST, "--lod-target", "nan"], "--lod-target nan"),
+    (["render", ST, "--lod-target", "inf"], "--lod-target inf"),
+    (["render", ST, "--res", "100000", "100000"], "--res 100000 100000"),
+    (["render", ST, "--res", "30000", "30000"], "GiB"),
+    (["render", ST, "--scheduler", "not a url"], "--scheduler 'not a url'"),
+    (["render", ST, "--bake-dir", "afile"], "--bake-dir afile: is a file"),
+    (["render", ST, "--emit-dir", "afile/sub"], "afile is a file"),
+    (["bake", ST, "--max-resolution", "0"], "--max-resolution 0"),
+    (["bake", ST, "--bake-dir", "afile"], "--bake-dir afile: is a file"),
+    (["emit", ST, "--lod-target", "nan"], "--lod-target nan"),
+    (["trees", "t", "--height", "nan"], "--height nan"),
+    (["trees", "t", "--size", "100000"], "--size 100000"),
+    (["trees", "t", "--size", "1800"], "GiB"),
+    (["trees", "afile"], "afile: is a file"),
+])
+def test_bad_options_stop_before_any_work(sample_copy, argv, needle):
+    (sample_copy / "afile").write_text("not a folder")
+    before = _tree(sample_copy)
+    t0 = time.perf_counter()
+    proc = run_sylva(*argv, cwd=sample_copy)
+    _one_line_error(proc, needle)
+    assert time.perf_counter() - t0 < 60            # no hang (1:100000000 used to)
+    assert _tree(sample_copy) == before               # nothing made, nothing touched
+
+
+# -- values in the stage ------------------------------------------------------------------------------------------
+
+def _set(stage_file: Path, prim: str, attr: str, value, type_name=None):
+    stage = Usd.Stage.Open(str(stage_file))
+    p = stage.GetPrimAtPath(prim)
+    a = p.GetAttribute(attr)
+    if not a:
+        a = p.CreateAttribute(attr, type_name)
+    a.Set(value)
+    stage.GetRootLayer().Save()
+
+
+def _set_asset_name(sample_copy: Path, name: str):
+    asset = sample_copy / "assets/trees/oak/oak.usda"
+    text = asset.read_text()
+    assert 'string name = "oak"' in text
+    asset.write_text(text.replace('string name = "oak"', f'string name = "{name}"'))
+
+
+@pytest.mark.parametrize("mutate,needle", [
+    (lambda s: _set(s / ST, "/Lights/Sun", "inputs:intensity", -10.0), "/Lights/Sun.inputs:intensity: -10"),
+    (lambda s: _set(s / ST, "/Lights/Sun", "inputs:intensity", float("nan")), "/Lights/Sun.inputs:intensity: nan"),
+    (lambda s: _set(s / ST, "/Lights/Sky", "inputs:color", (0.5, -1.0, 0.5)), "/Lights/Sky.inputs:color"),
+    (lambda s: _set(s / ST, "/Cameras/orbit", "clippingRange", (100.0, 1.0)), "/Cameras/orbit.clippingRange"),
+    (lambda s: _set(s / ST, "/Cameras/orbit", "clippingRange", (-1.0, 100.0)), "/Cameras/orbit.clippingRange"),
+    (lambda s: _set(s / "assets/trees/oak/oak.payload.usda", "/oak/volume", "sylva:shading", "phong"),
+     "/World/Tree/volume.sylva:shading: 'phong'"),
+    (lambda s: _set(s / "assets/trees/oak/oak.payload.usda", "/oak/volume/density", "densityScale", -2.0),
+     "densityScale: -2"),
+])
+@pytest.mark.parametrize("method", ["volume", "impostor"])
+def test_bad_values_in_the_stage_name_prim_and_attribute(sample_copy, mutate, needle, method):
+    from pxr import Sdf as _Sdf  # noqa: F401  (value types below are Python floats/tuples)
+
+    mutate(sample_copy)
+    before = _tree(sample_copy)
+    proc = run_sylva("render", ST, "--method", method, "--res", "32", "18", cwd=sample_copy)
+    _one_line_error(proc, needle)
+    assert _tree(sample_copy) == before
+
+
+@pytest.mark.parametrize("name", ["../../../escape", "/tmp/sylva-escape-abs", "a/b", "..", ".hidden"])
+def test_asset_names_never_become_paths_outside_the_bake(sample_copy, tmp_path, name):
+    _set_asset_name(sample_copy, name)
+    outside = {p for p in tmp_path.parent.iterdir()} | set(Path("/").iterdir())
+    for argv in (["bake", ST, "--bake-dir", "bk"], ["render", ST, "--res", "32", "18", "-o", "r/f.exr"]):
+        proc = run_sylva(*argv, cwd=sample_copy)
+        _one_line_error(proc, "/World/Tree assetInfo name", repr(name))
+    assert {p for p in tmp_path.parent.iterdir()} | set(Path("/").iterdir()) == outside
+    assert not (sample_copy / "bk").exists() and not (sample_copy / "r").exists()
+    assert not Path("/tmp/sylva-escape-abs").exists()
+
+
+def test_product_names_may_not_climb_out_of_the_current_folder(sample_copy):
+    stage = Usd.Stage.Open(str(sample_copy / ST))
+    product = [p for p in stage.Traverse() if p.GetTypeName() == "RenderProduct"][0]
+    product.GetAttribute("productName").Set("../../escaped.####.exr")
+    stage.GetRootLayer().Save()
+    proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", cwd=sample_copy)
+    _one_line_error(proc, f"{product.GetPath()}.productName", "'..'")
+    # -o is the user's own choice and may point anywhere
+    run_sylva("render", ST, "--method", "volume", "--res", "16", "16", "-o", sample_copy / "x.exr", "-q",
+              cwd=sample_copy, check=0)
+
+
+@pytest.mark.parametrize("case", ["outside", "below"])
+def test_legal_but_odd_inputs_render_with_a_note_on_stderr_and_in_the_header(sample_copy, case):
+    if case == "below":       # the sun 20 degrees below the horizon, lighting from underneath
+        from sylva import authoring
+
+        _set(sample_copy / ST, "/Lights/Sun", "xformOp:transform", authoring.sun_rotation(40.0, -20.0))
+        frames, needle = "1", "degrees below the horizon"
+    else:
+        frames, needle = "500", "outside the stage's time range 1-48"
+    proc = run_sylva("render", ST, "--method", "volume", "--frames", frames, "--res", "24", "16",
+                     "-o", "o/f.####.exr", cwd=sample_copy, check=0)
+    notes = [l for l in proc.stderr.splitlines() if "note:" in l]
+    assert len(notes) == 1 and needle in notes[0]
+    _, attrs = imageio.read_exr(sample_copy / "o" / f"f.{int(frames):04d}.exr")
+    assert needle in attrs["sylva:notes"]
+
+
+# -- field files --------------------------------------------------------------------------------------------------
+
+def test_a_vti_declaring_a_huge_grid_is_refused_before_vtk_allocates_it(sample_copy):
+    vti = sample_copy / "assets/trees/oak/oak.vti"
+    data = vti.read_bytes()
+    data = re.sub(rb'WholeExtent="[^"]*"', b'WholeExtent="0 2047 0 2047 0 2047"', data, count=1)
+    vti.write_bytes(re.sub(rb'Piece Extent="[^"]*"', b'Piece Extent="0 2047 0 2047 0 2047"', data, count=1))
+    proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", cwd=sample_copy)
+    _one_line_error(proc, "oak.vti", "2048 x 2048 x 2048", "GiB")     # not SIGABRT (std::bad_alloc)
+
+
+@pytest.mark.parametrize("cut", [0.5, 0.02])
+def test_a_truncated_vti_is_one_line_without_vtk_noise(sample_copy, cut):
+    vti = sample_copy / "assets/trees/oak/oak.vti"
+    data = vti.read_bytes()
+    vti.write_bytes(data[:int(len(data) * cut)])
+    proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", cwd=sample_copy)
+    line = _one_line_error(proc, "oak.vti")
+    assert "no point-data array" not in line        # the old, misleading text
+    assert "truncated or corrupt" in line or "not a VTK XML image file" in line
+
+
+# -- caches that heal ---------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    """The sample's single tree rendered with impostors and --write-emit: a
+    bake folder, an emit folder and a frame, to break in copies."""
+    root = tmp_path_factory.mktemp("baked")
+    shutil.copytree(SAMPLES, root / "s", ignore=shutil.ignore_patterns("render", "bake", "emit"))
+    run_sylva("render", root / "s" / ST, "--res", "64", "36", "-o", root / "o/f.####.exr", "--write-emit",
+              "-q", check=0)
+    return root
+
+
+def _copy(baked, tmp_path) -> Path:
+    dst = tmp_path / "case"
+    shutil.copytree(baked, dst)
+    return dst
+
+
+def _render(d: Path, *extra):
+    return run_sylva("render", d / "s" / ST, "--res", "64", "36", "-o", d / "o/f.####.exr", "--write-emit",
+                     *extra, check=0)
+
+
+def _frame(d: Path):
+    return imageio.read_exr(d / "o/f.0001.exr")[0]
+
+
+@pytest.mark.parametrize("target,content,said", [
+    ("bake/oak/oak.bake.usda", b"", "oak: baked (bake layer unreadable)"),
+    ("bake/oak/oak.bake.usda", b"#usda 1.0\n garbage (((\n", "oak: baked (bake layer unreadable)"),
+    ("bake/oak/oak.atlas.exr", b"v/1\x01" + b"garbage" * 99, "oak: baked (oak.atlas.exr altered or truncated)"),
+    ("bake/oak/oak.shadow.exr", b"", "oak: baked (oak.shadow.exr altered or truncated)"),
+    ("bake/single_tree.bake.usda", b"\x00\x01garbage", "oak: up to date"),
+    ("emit/single_tree.emit.0001.usda", b"garbage", "oak: up to date"),
+    ("emit/single_tree.emit.topology.usda", b"", "oak: up to date"),
+    ("emit/single_tree.emit.manifest.usda", b"garbage", "oak: up to date"),
+    ("emit/single_tree.emit.usda", b"garbage", "oak: up to date"),
+])
+def test_a_cache_file_that_does_not_parse_is_rebuilt_and_said_so(baked, tmp_path, target, content, said):
+    d = _copy(baked, tmp_path)
+    (d / "o" / target).write_bytes(content)
+    first = _render(d)
+    assert said in first.stderr
+    again = _render(d)                   # healed: the next run trusts what the first rebuilt
+    assert "oak: up to date" in again.stderr
+    for c, v in _frame(d).items():       # the same frame as before anything broke
+        np.testing.assert_allclose(v, _frame(baked)[c], atol=1e-6)
+    for layer in (d / "o").rglob("*.usda"):
+        assert Sdf.Layer.OpenAsAnonymous(str(layer)) is not None, layer
+    clips = Usd.Stage.Open(str(d / "o/emit/single_tree.emit.usda"))
+    assert clips.GetPrimAtPath("/World/SylvaEmit")
+
+
+def test_an_unchanged_bake_rewrites_nothing(baked, tmp_path):
+    d = _copy(baked, tmp_path)
+    before = _tree(d / "o/bake")
+    proc = run_sylva("bake", d / "s" / ST, "--res", "64", "36", "--bake-dir", d / "o/bake", check=0)
+    assert "oak: up to date" in proc.stdout
+    after = _tree(d / "o/bake")
+    assert after == before
+
+
+def test_a_read_only_published_bake_is_used_when_current_and_refused_when_stale(baked, tmp_path):
+    if shutil.which("unshare") is None or subprocess.run(
+            ["unshare", "--mount", "true"], capture_output=True).returncode != 0:
+        pytest.skip("needs `unshare --mount` (root or user namespaces) to mount a read-only bake")
+    d = _copy(baked, tmp_path)
+    bake = d / "o/bake"
+
+    def render_ro(*extra):
+        cmd = (f"mount --bind -o ro {bake} {bake} && exec {sys.executable} -m sylva render {d / 's' / ST} "
+               f"--res 64 36 -o {d / 'out/f.####.exr'} --bake-dir {bake} {' '.join(extra)}")
+        return subprocess.run(["unshare", "--mount", "sh", "-c", cmd], capture_output=True, text=True)
+
+    before = _tree(bake)
+    proc = render_ro()
+    assert proc.returncode == 0, proc.stderr
+    assert "oak: up to date (read-only)" in proc.stderr
+    np.testing.assert_allclose(imageio.read_exr(d / "out/f.0001.exr")[0]["G"], _frame(baked)["G"], atol=1e-6)
+    assert _tree(bake) == before
+    _set(d / "s" / ST, "/Lights/Sun", "inputs:intensity", 5.0)       # the published bake is now stale
+    proc = render_ro()
+    _one_line_error(proc, "read-only", "stale (inputs changed)", "writable --bake-dir")
+
+
+def test_temporaries_of_killed_runs_are_removed_by_the_next_run(baked, tmp_path):
+    d = _copy(baked, tmp_path)
+    host = files._HOST
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    try:
+        made = {
+            "dead": d / "o" / f".f.0001.sylva-{host}-{dead.pid}-abcd1234.exr",
+            "dead_bake": d / "o/bake/oak" / f".oak.atlas.sylva-{host}-{dead.pid}-0123abcd.exr",
+            "alive": d / "o" / f".f.0001.sylva-{host}-{sleeper.pid}-abcd1234.exr",
+            "other_old": d / "o" / ".f.0001.sylva-otherhost-12-abcd1234.exr",
+            "other_new": d / "o" / ".f.0001.sylva-otherhost-13-abcd1234.exr",
+            "user_file": d / "o" / ".f.0001.notes.exr",
+        }
+        for p in made.values():
+            p.write_bytes(b"partial")
+        two_days = time.time() - 2 * 86400
+        os.utime(made["other_old"], (two_days, two_days))
+        # the run writes its frame into o/ and, the atlas being stale, re-bakes into bake/oak/
+        (d / "o/bake/oak/oak.atlas.exr").write_bytes(b"stale")
+        proc = _render(d)
+        assert proc.returncode == 0 and "oak: baked" in proc.stderr, proc.stderr
+        gone = {k for k, p in made.items() if not p.exists()}
+        assert gone == {"dead", "dead_bake", "other_old"}
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+
+
+def test_sigterm_stops_with_a_message_and_leaves_nothing_half_written(sample_copy):
+    out = sample_copy / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "sylva", "render", str(sample_copy / ST), "--method", "volume",
+                             "--frames", "1:48", "--res", "160", "160", "-o", str(out / "f.####.exr")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (out / "f.0002.exr").exists() and proc.poll() is None:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 143, err
+    assert "terminated (SIGTERM)" in err.splitlines()[-1] and "Traceback" not in err
+    left = sorted(p.name for p in out.iterdir())
+    assert left and not [n for n in left if n.startswith(".")]       # no temporaries
+    for p in out.glob("*.exr"):                                       # whatever has a final name is whole
+        chans, _ = imageio.read_exr(p)
+        assert chans["R"].shape == (160, 160)
+
+
+# -- the cluster's front door -------------------------------------------------------------------------------------
+
+def test_a_scheduler_address_answering_garbage_is_an_input_error(sample_copy):
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    port = srv.getsockname()[1]
+
+    def serve():
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            try:
+                c.sendall(b"HTTP/1.0 200 OK\r\n\r\n" + b"\xff" * 4096)
+                c.recv(64)
+            except OSError:
+                pass
+            c.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    try:
+        proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", "--scheduler",
+                         f"tcp://127.0.0.1:{port}", cwd=sample_copy)
+    finally:
+        srv.close()
+    _one_line_error(proc, f"--scheduler tcp://127.0.0.1:{port}")
