@@ -112,7 +112,7 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
         near=near, far=far, width=width, height=height, orthographic=ortho)
 
 
-def _emission(light, time) -> np.ndarray:
+def emission(light, time) -> np.ndarray:
     """UsdLux's scalar emission times colour: intensity * 2^exposure * color,
     times the blackbody colour of colorTemperature when it is enabled. A
     negative or non-finite value is an InputError naming the attribute."""
@@ -140,7 +140,7 @@ def sun_irradiance(light, time) -> np.ndarray:
     is the luminance of a disc of angular diameter inputs:angle, whose solid
     angle 2 pi (1 - cos(angle / 2)) turns it into irradiance (an angle of 0
     has no disc: the emission is then taken as the illuminance)."""
-    e = _emission(light, time)
+    e = emission(light, time)
     angle = light.GetAngleAttr().Get(time)
     angle = 0.53 if angle is None else float(angle)
     if not (math.isfinite(angle) and angle >= 0):
@@ -164,7 +164,7 @@ def _lights(stage, time, xf_cache):
     sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun),
                       irradiance=sun_irradiance(UsdLux.DistantLight(suns[0]), time))
     domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight)]
-    sky = _emission(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)   # radiance, every direction
+    sky = emission(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)   # radiance, every direction
     return sun, sky
 
 
@@ -213,7 +213,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
             proto_index[key] = len(protos)
             grids = read_tree_grids(vol_prim, tc)
             # the tree's asset root: the prototype, else the enclosing model, else the volume itself
-            model = root if root is not None else (_enclosing_model(vol_prim) or vol_prim)
+            model = root if root is not None else (enclosing_model(vol_prim) or vol_prim)
             name = Usd.ModelAPI(model).GetAssetName() or model.GetName()
             protos.append(replace(grids, root=str(model.GetPath()), asset=str(name), bake=_bake_record(model, tc)))
         return proto_index[key]
@@ -328,7 +328,7 @@ def _quad(prim, tc, xf_cache, api, tex_attr) -> records.Quad:
                         texture=tex.resolvedPath, depth_scale=float(np.linalg.norm(right)))
 
 
-def _enclosing_model(prim):
+def enclosing_model(prim):
     """The nearest ancestor-or-self with a kind (the tree's asset root), else None."""
     from pxr import Usd
 

@@ -65,20 +65,20 @@ def test_weights_sum_to_one_and_are_continuous_across_cell_borders(baked):
 
 
 def test_paper_rotations_match_the_analytic_change_of_frame():
+    # the change of frame written from the bake's documented basis vectors
+    # (back, right, up as explicit trigonometry, _basis below), not from
+    # viewtex's rotation helpers: t maps a point's (back, right, up)
+    # coordinates in the fixed view (a_n, e_n) to those in the view (a, e)
     rng = np.random.default_rng(3)
     pts = rng.normal(size=(3, 50))
     for a, e, a_n, e_n in [(10, 15, 0, 0), (10, 15, 0, 30), (10, 15, 30, 0), (10, 15, 30, 30),
-                           (359, -80, 330, -90), (200, 89, 210, 90)]:
+                           (359, -80, 330, -90), (200, 89, 210, 90), (95, -40, 120, -30)]:
         t = viewtex.paper_t(a, e, a_n, e_n)
-        analytic = viewtex.view_frame(a, e).T @ viewtex.view_frame(a_n, e_n)
-        np.testing.assert_allclose(t @ pts, analytic @ pts, atol=1e-12)
-        np.testing.assert_allclose(t @ t.T, np.eye(3), atol=1e-12)
+        to = np.stack(_basis(a, e), axis=1)             # columns back, right, up in the tree's frame
+        frm = np.stack(_basis(a_n, e_n), axis=1)
+        world = frm @ pts                               # the points in the tree's frame
+        np.testing.assert_allclose(t @ pts, to.T @ world, atol=1e-12)
         assert np.linalg.det(t) == pytest.approx(1.0)
-    # a point on the view axis of (a_n, e_n) maps onto the world direction it came from
-    v = viewtex.view_frame(40, 20)[:, 0]
-    p_src = np.array([1.0, 0.0, 0.0])            # the source view's own axis
-    p_view = viewtex.paper_t(40, 20, 40, 20) @ p_src
-    np.testing.assert_allclose(viewtex.view_frame(40, 20) @ p_view, v, atol=1e-12)
 
 
 def test_hole_filling_fills_isolated_misses_and_leaves_background_empty():

@@ -75,3 +75,25 @@ def test_checks_run_in_process_on_an_in_memory_stage():
     problems = sylva_checks.validate(stage)
     assert {p.message.split(":")[0] for p in problems} == {"no UsdGeomCamera on the stage",
                                                           "no UsdLuxDistantLight on the stage"}
+
+
+def test_bad_light_camera_and_name_values_are_reported_by_prim(sample_copy):
+    from pxr import Gf
+
+    shot = Usd.Stage.Open(str(sample_copy / "forest.usda"))
+    shot.GetPrimAtPath("/Lights/Sun").GetAttribute("inputs:intensity").Set(float("nan"))
+    shot.GetPrimAtPath("/Lights/Sky").GetAttribute("inputs:color").Set(Gf.Vec3f(0.5, -0.1, 0.5))
+    shot.GetPrimAtPath("/Cameras/main").GetAttribute("clippingRange").Set(Gf.Vec2f(50, 5), 30.0)  # a bad sample
+    product = [p for p in shot.Traverse() if p.GetTypeName() == "RenderProduct"][0]
+    product.GetAttribute("productName").Set("../../up.####.exr")
+    shot.Save()
+    asset = sample_copy / "assets/trees/pine/pine.usda"
+    asset.write_text(asset.read_text().replace('string name = "pine"', 'string name = "../pine"'))
+    proc = run_sylva("validate", sample_copy / "forest.usda", check=2)
+    out = proc.stdout
+    assert "/Lights/Sun.inputs:intensity: nan must be finite and non-negative" in out
+    assert "/Lights/Sky.inputs:color" in out
+    assert "/Cameras/main.clippingRange: (50, 5) must be 0 <= near < far" in out
+    assert f"{product.GetPath()}.productName: '../../up.####.exr'" in out
+    assert "/World/Forest/Prototypes/pine assetInfo name: '../pine'" in out
+    assert "5 error(s)" in out

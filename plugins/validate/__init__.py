@@ -121,7 +121,64 @@ def check_render_settings(stage) -> list[Problem]:
     return out
 
 
-CHECKS = (check_fields, check_forests, check_camera_and_sun, check_render_settings)
+def check_light_and_camera_values(stage) -> list[Problem]:
+    """Lights' emission (intensity, colour, exposure, angle) and cameras'
+    clipping ranges, at the default time and at every authored sample."""
+    from pxr import Usd, UsdGeom, UsdLux
+
+    out = []
+    for prim in Usd.PrimRange(stage.GetPseudoRoot()):
+        times = {Usd.TimeCode.Default()}
+        for attr in prim.GetAttributes():
+            times.update(Usd.TimeCode(t) for t in attr.GetTimeSamples())
+        for tc in sorted(times, key=lambda t: (not t.IsDefault(), t.GetValue() if not t.IsDefault() else 0)):
+            try:
+                if prim.IsA(UsdLux.DistantLight):
+                    scene_index.sun_irradiance(UsdLux.DistantLight(prim), tc)
+                elif prim.IsA(UsdLux.DomeLight):
+                    scene_index.emission(UsdLux.DomeLight(prim), tc)
+                elif prim.IsA(UsdGeom.Camera):
+                    clip = UsdGeom.Camera(prim).GetClippingRangeAttr().Get(tc)
+                    if clip is not None and not (0 <= clip[0] < clip[1]):
+                        raise InputError(f"{prim.GetPath()}.clippingRange: ({clip[0]:g}, {clip[1]:g}) must be "
+                                         "0 <= near < far")
+            except InputError as exc:
+                out.append(_problem(prim.GetPath(), str(exc)))
+                break
+    return out
+
+
+def check_names(stage) -> list[Problem]:
+    """Names that become paths: tree asset names (bake folders) and render
+    product names (no '..')."""
+    from pxr import Usd, UsdRender
+
+    from sylva import checks, files
+
+    out, seen = [], set()
+    for vol in scene_index.find_volume_trees(stage.GetPseudoRoot()):
+        model = scene_index.enclosing_model(vol) or vol
+        if model.GetPath() in seen:
+            continue
+        seen.add(model.GetPath())
+        name = Usd.ModelAPI(model).GetAssetName() or model.GetName()
+        try:
+            files.check_name(str(name), f"{model.GetPath()} assetInfo name")
+        except InputError as exc:
+            out.append(_problem(model.GetPath(), str(exc)))
+    for prim in Usd.PrimRange(stage.GetPseudoRoot()):
+        if prim.IsA(UsdRender.Product):
+            name = UsdRender.Product(prim).GetProductNameAttr().Get()
+            if name:
+                try:
+                    checks.product_name(str(name), str(prim.GetPath()))
+                except InputError as exc:
+                    out.append(_problem(prim.GetPath(), str(exc)))
+    return out
+
+
+CHECKS = (check_fields, check_forests, check_camera_and_sun, check_render_settings, check_light_and_camera_values,
+          check_names)
 
 
 def validate(stage) -> list[Problem]:
