@@ -176,15 +176,9 @@ def export_layer(layer, path: Path) -> Path:
     from pxr import Sdf
 
     path = Path(path)
-    tmp = str(files.temporary(path))
-    try:
-        if not layer.Export(tmp):
+    with files.replacing(path) as tmp:
+        if not layer.Export(str(tmp)):
             raise OSError(f"cannot write {path}")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     loaded = Sdf.Layer.Find(str(path))
     if loaded is not None and loaded != layer:
         loaded.Reload(force=True)

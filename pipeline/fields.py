@@ -162,19 +162,14 @@ def _umask() -> int:
     return mask
 
 
-def _atomic_target(path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    return files.temporary(path)
-
-
 def write_fields(path: str | os.PathLike, arrays: dict[str, np.ndarray],
                  origin, spacing, fmt: str = "auto") -> Path:
     """Write named arrays on one grid to .vti or .npz, under a temporary name then renamed."""
     path = Path(path)
     fmt = detect_format(path, fmt)
     dims = next(iter(arrays.values())).shape[:3]
-    tmp = _atomic_target(path)
-    try:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with files.replacing(path, 0o666 & ~_umask()) as tmp:
         if fmt == "vti":
             import pyvista as pv
 
@@ -190,9 +185,4 @@ def write_fields(path: str | os.PathLike, arrays: dict[str, np.ndarray],
                 np.savez_compressed(fh, origin=np.asarray(origin, np.float64),
                                     spacing=np.asarray(spacing, np.float64),
                                     **{k: np.asarray(v, np.float32) for k, v in arrays.items()})
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

@@ -14,6 +14,7 @@ import os
 import re
 import socket
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from .errors import InputError
@@ -58,18 +59,25 @@ def temporary(path: Path) -> Path:
     raise OSError(f"cannot make a temporary name beside {path}")
 
 
-def write_text(path: Path, text: str) -> Path:
-    """Write a text file under a temporary name, then rename."""
-    path = Path(path)
+@contextmanager
+def replacing(path: Path, mode: int = 0o644):
+    """Yield a fresh temporary beside `path` to write; when the block ends
+    without error it gets `mode` and is renamed to `path`, otherwise removed."""
     tmp = temporary(path)
     try:
-        tmp.write_text(text)
-        os.chmod(tmp, 0o644)
+        yield tmp
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return path
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write a text file under a temporary name, then rename."""
+    with replacing(Path(path)) as tmp:
+        tmp.write_text(text)
+    return Path(path)
 
 
 def _alive(pid: int) -> bool:

@@ -14,32 +14,22 @@ from .errors import InputError
 CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
 
 
-def _tmp_beside(path: Path) -> Path:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return files.temporary(path)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write output: {exc.strerror}") from exc
-
-
 def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
     """Write pixels with spec under a temporary name beside path, then rename."""
     import OpenImageIO as oiio
 
-    tmp = _tmp_beside(path)
     try:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
-        ok = out.write_image(pixels)
-        out.close()
-        if not ok:
-            raise InputError(f"{path}: writing failed: {oiio.geterror()}")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with files.replacing(path) as tmp:
+            out = oiio.ImageOutput.create(str(tmp))
+            if out is None or not out.open(str(tmp), spec):
+                raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
+            ok = out.write_image(pixels)
+            out.close()
+            if not ok:
+                raise InputError(f"{path}: writing failed: {oiio.geterror()}")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write output: {exc.strerror or exc}") from exc
     return path
 
 
