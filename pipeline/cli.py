@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "impostorMode says otherwise); paper: the paper's per-frame view textures")
     r.add_argument("--write-emit", action="store_true",
                    help="also write what `sylva emit` writes (frame layers, view atlases, clips) per frame")
+    r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",
+                   help="a render delegate setting (repeatable), e.g. -s light_step=0.5 -s sky_stride=2 "
+                        "for the volume delegate; see `sylva plugins` and the README")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")

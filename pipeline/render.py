@@ -77,15 +77,16 @@ def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
     return bake_dir, time.perf_counter() - t0
 
 
-def open_shot(args, out_dir: Path, bake_dir: Path, say=_say):
-    """The in-memory impostor render job of these arguments (shot.Shot)."""
+def open_shot(args, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None):
+    """The in-memory impostor render job of these arguments (shot.Shot);
+    settings: more impostor delegate settings (-s)."""
     from .shot import Shot
 
     emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
     return Shot(args.stage, bake_dir, emit_dir=emit_dir, camera=args.camera, resolution=args.res,
                 settings=args.settings, lod_target=getattr(args, "lod_target", None),
                 mode=getattr(args, "impostor_mode", None), write_emit=bool(getattr(args, "write_emit", False)),
-                say=say)
+                say=say, delegate_settings=settings)
 
 
 def plan(args):
@@ -109,7 +110,8 @@ def plan(args):
     if method == "auto":
         raise InputError("--method auto is not available yet: it needs the impostor error model; "
                          "use --method impostor or --method volume")
-    registry.load(method, "delegate")
+    delegate = registry.load(method, "delegate")
+    args.delegate_settings = checks.delegate_settings(getattr(args, "delegate_setting", None), delegate, method)
     if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
@@ -160,10 +162,13 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     the shadow maps are read and built once); per frame nothing is written but
     the frame's products, unless --write-emit."""
     delegate = registry.load(method, "delegate")
+    settings = getattr(args, "delegate_settings", None)
+    if settings is None:
+        settings = checks.delegate_settings(getattr(args, "delegate_setting", None), delegate, method)
     bake_seconds, job = 0.0, None
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
-        job = open_shot(args, out_dir, bake_dir)
+        job = open_shot(args, out_dir, bake_dir, settings=settings)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written, said = [], set()
     try:
@@ -178,7 +183,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                 scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
                                                settings=args.settings)
                 timings["scene_seconds"] = time.perf_counter() - t0
-                aovs = delegate.render(scene, {}, lambda f, n=n: progress(n + f))
+                aovs = delegate.render(scene, dict(settings), lambda f, n=n: progress(n + f))
             stats = aovs.get("stats", {})
             timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
             meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
@@ -186,6 +191,8 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
                     "timings": {k: round(v, 4) for k, v in timings.items()},
                     "samples": int(stats.get("samples", 0))}
+            if settings:
+                meta["delegateSettings"] = settings
             if job is not None:
                 meta["impostorMode"] = job.mode_of(scene)
             notes = list(scene.notes) + list(aovs.get("notes", ()))

@@ -162,3 +162,35 @@ def test_a_whole_shot_of_consecutive_frames_renders_at_full_resolution(tmp_path)
         if previous is not None:
             assert np.abs(pixels["R"] - previous).mean() > 1e-4, f"{f} repeats the frame before it"
         previous = pixels["R"]
+
+
+def test_delegate_settings_from_the_command_line_reach_the_delegate(tmp_path):
+    from sylva import registry, scene_index
+
+    run_sylva("render", SAMPLES / "single_tree.usda", "--method", "volume", "--res", "40", "24", "-q",
+              "-s", "light_step=0.5", "-s", "sun_shadows=grid", "-o", tmp_path / "s.exr", check=0)
+    chans, attrs = imageio.read_exr(tmp_path / "s.exr")
+    import json
+
+    assert json.loads(attrs["sylva:delegateSettings"]) == {"light_step": 0.5, "sun_shadows": "grid"}
+    scene = scene_index.read_scene(scene_index.open_stage(SAMPLES / "single_tree.usda"), 1, resolution=(40, 24))
+    volume = registry.load("volume", "delegate")
+    want = volume.render(scene, {"light_step": 0.5, "sun_shadows": "grid"})["color"]
+    default = volume.render(scene, {})["color"]
+    got = np.stack([chans[c] for c in "RGB"], -1)
+    np.testing.assert_array_equal(got, want)
+    assert np.abs(got - default).max() > 1e-3          # the settings changed the frame
+
+
+@pytest.mark.parametrize("pair,message", [
+    ("nope=1", "-s nope: not a setting of the volume delegate"),
+    ("light_step=abc", "-s light_step=abc: a number"),
+    ("light_step", "give KEY=VALUE"),
+    ("sun_shadows=phong", "sun_shadows 'phong'"),
+    ("sky_stride=0", "sky_stride 0"),
+])
+def test_bad_delegate_settings_stop_before_any_work(tmp_path, pair, message):
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "--method", "volume", "-s", pair, "-o",
+                     tmp_path / "x.exr")
+    assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert not any(tmp_path.iterdir())
