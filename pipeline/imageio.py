@@ -33,10 +33,54 @@ def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
     return path
 
 
+def camera_attributes(camera, fps: float, frame: float) -> dict:
+    """The standard OpenEXR attributes compositing packages read to rebuild
+    the shot, as (OpenImageIO type, value) by OpenImageIO name:
+
+    worldToCamera (OIIO worldtocamera): world to RenderMan's left-handed camera
+      space (x right, y up, z along the view, positive in front); USD's camera
+      looks down its -z, so z flips.
+    worldToNDC (worldtoNDC): world to NDC, (0, 0) the top left and (1, 1) the
+      bottom right of the display window after the divide by w; z is depth
+      mapped to [0, 1] between the clipping planes (perspective) so the matrix
+      stays invertible.
+    Both are Imath matrices: row vectors, p' = p M (the transpose of the
+    column-vector matrices here). framesPerSecond (rational) and timeCode
+    (SMPTE, hh:mm:ss:ff of the frame number at that rate, BCD-packed)."""
+    from fractions import Fraction
+
+    flip = np.diag([1.0, 1.0, -1.0, 1.0])
+    w2c = flip @ np.linalg.inv(np.asarray(camera.to_world, np.float64))
+    h_ap, v_ap, f = camera.h_aperture, camera.v_aperture, camera.focal_length
+    ox, oy = camera.h_offset / h_ap, camera.v_offset / v_ap
+    near, far = camera.near, camera.far
+    if camera.orthographic:
+        depth = (far if np.isfinite(far) else 1e6) - near
+        proj = np.array([[1.0 / h_ap, 0, 0, 0.5 - ox], [0, -1.0 / v_ap, 0, 0.5 + oy],
+                         [0, 0, 1.0 / depth, -near / depth], [0, 0, 0, 1.0]])
+    else:
+        zz = (far / (far - near), -far * near / (far - near)) if np.isfinite(far) else (1.0, -near)
+        proj = np.array([[f / h_ap, 0, 0.5 - ox, 0], [0, -f / v_ap, 0.5 + oy, 0], [0, 0, zz[0], zz[1]],
+                         [0, 0, 1.0, 0]])
+    w2ndc = proj @ w2c
+    rate = Fraction(float(fps)).limit_denominator(1001) if fps and fps > 0 else Fraction(24)
+    per_second = max(1, round(float(rate)))
+    n = max(0, int(round(float(frame))))
+    ff, secs = n % per_second, n // per_second
+    hh, mm, ss = (secs // 3600) % 24, (secs // 60) % 60, secs % 60
+    bcd = lambda v: ((v // 10) << 4) | (v % 10)  # noqa: E731
+    packed = bcd(ff) | (bcd(ss) << 8) | (bcd(mm) << 16) | (bcd(hh) << 24)
+    return {"worldtocamera": ("matrix", w2c.T.astype(np.float32).ravel().tolist()),
+            "worldtoNDC": ("matrix", w2ndc.T.astype(np.float32).ravel().tolist()),
+            "framesPerSecond": ("rational", [rate.numerator, rate.denominator]),
+            "smpte:TimeCode": ("timecode", [packed, 0])}
+
+
 def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None,
-              half: bool = False, float_channels: tuple = ()) -> Path:
+              half: bool = False, float_channels: tuple = (), standard: dict | None = None) -> Path:
     """Write the AOVs named in vars_ as one EXR with channels R G B A Z (float,
-    or half but for the channels named in float_channels)."""
+    or half but for the channels named in float_channels); standard: more
+    attributes by OpenImageIO name as (type, value), e.g. camera_attributes."""
     planes, names = [], []
     for var in vars_:
         if var not in CHANNELS:
@@ -44,11 +88,11 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
         data = np.asarray(aovs[var], np.float32)
         planes.append(data.reshape(data.shape[0], data.shape[1], -1))
         names.extend(CHANNELS[var])
-    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half, float_channels)
+    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half, float_channels, standard)
 
 
 def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = None, half: bool = False,
-                     float_channels: tuple = ()) -> Path:
+                     float_channels: tuple = (), standard: dict | None = None) -> Path:
     """Write (H, W, N) pixels as an EXR with the N channel names, stored as
     float32, or as half floats but for the channels in float_channels; float32
     or float16 pixels are passed to OpenImageIO as they are (no copy)."""
@@ -71,6 +115,8 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
     spec.attribute("compression", "zip")
     for key, value in (metadata or {}).items():
         spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
+    for key, (type_name, value) in (standard or {}).items():
+        spec.attribute(key, oiio.TypeDesc(type_name), value)
     return _write_image(path, spec, pixels)
 
 

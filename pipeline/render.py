@@ -169,6 +169,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
         job = open_shot(args, out_dir, bake_dir, settings=settings)
+    fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written, said = [], set()
     try:
@@ -202,9 +203,10 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                 if note not in said:
                     said.add(note)
                     _say(f"sylva render: note: {note}")
+            standard = imageio.camera_attributes(scene.camera, fps, frame)
             for pattern, vars_ in _outputs(args, scene):
                 path = Path(framespec.expand(pattern, frame))
-                imageio.write_exr(path, aovs, vars_, meta)
+                imageio.write_exr(path, aovs, vars_, meta, standard=standard)
                 if "color" in vars_:
                     imageio.write_png(path.with_suffix(".png"), aovs["color"])
                 written.append(path)

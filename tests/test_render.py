@@ -194,3 +194,40 @@ def test_bad_delegate_settings_stop_before_any_work(tmp_path, pair, message):
                      tmp_path / "x.exr")
     assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.splitlines()) == 1, proc.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_standard_exr_attributes_put_the_world_where_the_pixels_show_it(tmp_path):
+    """worldToCamera, worldToNDC, framesPerSecond and timeCode as OpenEXR
+    defines them (read back with the OpenEXR library, not OpenImageIO): the
+    centre of a small opaque box off the view axis lands, through worldToNDC,
+    on the centroid of its pixels in the reference render."""
+    import OpenEXR
+    from pxr import Gf
+    from helpers_stages import box_asset, stage_with_volumes
+
+    path, dims = box_asset(tmp_path, n=5, value=60.0)
+    centre = np.array([1.3, -0.7, 0.9])
+    xf = Gf.Matrix4d().SetTranslate(Gf.Vec3d(*(centre - 0.5)))       # the box spans 0..1 (4 voxels of 0.25)
+    eye, target = np.array([9.0, -12.0, 5.0]), np.array([0.0, 0.0, 1.0])
+    stage = stage_with_volumes(tmp_path, [(path, dims, xf)], eye, target, res=(96, 64), focal=35.0, aperture=20.0)
+    stage.SetStartTimeCode(1), stage.SetEndTimeCode(100), stage.SetTimeCodesPerSecond(25)
+    stage.SetFramesPerSecond(25)
+    stage.GetRootLayer().Export(str(tmp_path / "box.usda"))
+    run_sylva("render", tmp_path / "box.usda", "--method", "volume", "--frames", "90", "-o", tmp_path / "b.####.exr",
+              "-q", check=0)
+    h = OpenEXR.File(str(tmp_path / "b.0090.exr")).header()
+    w2c, w2ndc = np.asarray(h["worldToCamera"], np.float64), np.asarray(h["worldToNDC"], np.float64)
+    # camera space: the eye at the origin, the target straight ahead at +z
+    np.testing.assert_allclose(np.append(eye, 1) @ w2c, [0, 0, 0, 1], atol=1e-4)
+    np.testing.assert_allclose((np.append(target, 1) @ w2c)[:3], [0, 0, np.linalg.norm(target - eye)], atol=1e-4)
+    ndc = np.append(target, 1) @ w2ndc
+    np.testing.assert_allclose(ndc[:2] / ndc[3], [0.5, 0.5], atol=1e-6)
+    ndc = np.append(centre, 1) @ w2ndc
+    want = ndc[:2] / ndc[3] * (96, 64) - 0.5                            # pixel (column, row) of the box centre
+    a = imageio.read_exr(tmp_path / "b.0090.exr")[0]["A"]
+    rows, cols = np.mgrid[0:64, 0:96]
+    got = np.array([(a * cols).sum(), (a * rows).sum()]) / a.sum()
+    assert a.sum() > 10 and np.abs(got - want).max() < 0.35, (got, want)
+    assert float(h["framesPerSecond"]) == 25.0
+    tc = h["timeCode"]
+    assert (tc.hours, tc.minutes, tc.seconds, tc.frame) == (0, 0, 3, 15)  # frame 90 at 25 fps: 00:00:03:15
