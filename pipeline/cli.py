@@ -84,6 +84,21 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--impostor-modes", default="blend,paper", help="impostor modes to chart, comma-separated")
     c.set_defaults(func=cmd_compare)
 
+    pv_ = sub.add_parser("preview", help="look at the stage in 3D: tree volumes, ground, sun, camera path")
+    pv_.add_argument("stage", help="the USD stage file")
+    pv_.add_argument("--frame", "-f", type=float, help="time code (default: the stage's start)")
+    pv_.add_argument("--camera", metavar="PRIM", help="camera prim path (default: render settings' camera)")
+    pv_.add_argument("--res", nargs=2, type=int, metavar=("W", "H"), help="override the resolution")
+    pv_.add_argument("--settings", metavar="PRIM", help="UsdRenderSettings prim")
+    pv_.add_argument("--view", choices=["camera", "overview"], default="camera",
+                     help="through the shot camera (default) or from outside with the camera path and frustum")
+    pv_.add_argument("--screenshot", metavar="PNG", help="render off screen to this PNG instead of a window")
+    pv_.add_argument("--impostors", action="store_true",
+                     help="bake and emit the frame and show its billboards (and shadow cards) instead of the volumes")
+    pv_.add_argument("--bake-dir", type=Path, help="bake folder for --impostors (default: bake/ beside the output)")
+    pv_.add_argument("--emit-dir", type=Path, help="emit folder for --impostors (default: emit/ beside the output)")
+    pv_.set_defaults(func=cmd_preview)
+
     pl = sub.add_parser("plugins", help="print the plugin registry")
     pl.set_defaults(func=cmd_plugins)
 
@@ -178,6 +193,15 @@ def cmd_compare(args) -> int:
         raise InputError(f"--impostor-modes {args.impostor_modes!r}: known modes are blend, paper")
     compare.compare(args.stage, args.frames, lod_targets=lods, out_dir=args.output, camera=args.camera,
                     resolution=args.res, settings=args.settings, modes=modes)
+    return 0
+
+
+def cmd_preview(args) -> int:
+    from . import preview
+
+    preview.preview(args.stage, args.frame, camera=args.camera, resolution=args.res, settings=args.settings,
+                    screenshot=args.screenshot, view=args.view, impostors=args.impostors, bake_dir=args.bake_dir,
+                    emit_dir=args.emit_dir)
     return 0
 
 

@@ -161,12 +161,17 @@ def to_display(rgb: np.ndarray) -> np.ndarray:
 
 
 def write_png(path, rgb: np.ndarray) -> Path:
+    """A PNG preview of linear colour (display-encoded)."""
+    return write_png_pixels(path, to_display(rgb))
+
+
+def write_png_pixels(path, pixels: np.ndarray) -> Path:
+    """(H, W, 3) uint8 pixels as a PNG, under a temporary name then renamed."""
     import OpenImageIO as oiio
 
-    path = Path(path)
-    pixels = np.ascontiguousarray(to_display(rgb))
-    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], 3, oiio.UINT8)
-    return _write_image(path, spec, pixels)
+    pixels = np.ascontiguousarray(pixels, np.uint8)
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], oiio.UINT8)
+    return _write_image(Path(path), spec, pixels)
 
 
 # Textures handed from the stage that wrote them to the renderer in the same
