@@ -72,11 +72,19 @@ def define_volume_tree(stage: Usd.Stage, path: str, field_file: str, bounds,
 
 def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float = 4.0) -> Path:
     """assets/trees/<name>/: <name>.usda (component, payload), <name>.payload.usda, <name>.vti."""
+    return write_volume_asset(root, name, trees.generate(spec), spec.origin, (spec.spacing,) * 3, gamma,
+                              {"sylva:species": spec.species, "sylva:seed": spec.seed})
+
+
+def write_volume_asset(root: Path, name: str, grids: dict, origin, spacing, gamma: float = 4.0,
+                       info: dict | None = None) -> Path:
+    """<root>/<name>/: <name>.usda (a component with assetInfo and a payload),
+    <name>.payload.usda (the Volume with SylvaVolumeTreeAPI) and <name>.vti
+    (grids 'density' and 'color', values on points from origin by spacing)."""
     folder = Path(root) / name
-    grids = trees.generate(spec)
-    fields.write_fields(folder / f"{name}.vti", grids, spec.origin, (spec.spacing,) * 3)
-    lo = np.asarray(spec.origin)
-    hi = lo + (np.asarray(spec.dims) - 1) * spec.spacing
+    fields.write_fields(folder / f"{name}.vti", grids, origin, spacing)
+    lo = np.asarray(origin, np.float64)
+    hi = lo + (np.asarray(grids["density"].shape) - 1) * np.asarray(spacing, np.float64)
 
     payload = new_layer_stage(folder / f"{name}.payload.usda", name)
     define_volume_tree(payload, f"/{name}/volume", f"./{name}.vti", (lo, hi), gamma)
@@ -87,10 +95,9 @@ def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float =
     prim = asset.GetDefaultPrim()
     Usd.ModelAPI(prim).SetKind(Kind.Tokens.component)
     Usd.ModelAPI(prim).SetAssetInfo({
-        "identifier": Sdf.AssetPath(f"./{name}.usda"), "name": name, "version": "1",
-        "sylva:species": spec.species, "sylva:seed": spec.seed})
+        "identifier": Sdf.AssetPath(f"./{name}.usda"), "name": name, "version": "1", **(info or {})})
     prim.GetPayloads().AddPayload(f"./{name}.payload.usda")
-    UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*lo), Gf.Vec3f(*hi)]))
+    UsdGeom.ModelAPI(prim).SetExtentsHint(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
     return save_layer_stage(asset, folder / f"{name}.usda")
 
 

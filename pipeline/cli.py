@@ -99,6 +99,19 @@ def build_parser() -> argparse.ArgumentParser:
     pv_.add_argument("--emit-dir", type=Path, help="emit folder for --impostors (default: emit/ beside the output)")
     pv_.set_defaults(func=cmd_preview)
 
+    im = sub.add_parser("import-mesh", help="voxelise a tree mesh (OBJ, PLY, USD) into a tree asset")
+    im.add_argument("mesh", type=Path, help="the mesh file: .obj .ply .stl .vtk .vtp or .usd/.usda/.usdc")
+    im.add_argument("-o", "--output", type=Path, required=True, metavar="ASSET_DIR",
+                    help="folder the asset folder <name>/ is written into")
+    im.add_argument("--voxel", type=float, help="voxel size in the mesh's units (default: longest extent / 63)")
+    im.add_argument("--leaf-density", type=float, default=1.0,
+                    help="density of a voxel fully crossed by leaf cards (default 1)")
+    im.add_argument("--wood-density", type=float, default=3.0,
+                    help="density inside closed parts, trunks and branches (default 3)")
+    im.add_argument("--texture", type=Path, help="leaf-card image: alpha as opacity, RGB as colour, at the mesh's UVs")
+    im.add_argument("--name", help="asset name (default: the mesh file's stem)")
+    im.set_defaults(func=cmd_import_mesh)
+
     pl = sub.add_parser("plugins", help="print the plugin registry")
     pl.set_defaults(func=cmd_plugins)
 
@@ -202,6 +215,16 @@ def cmd_preview(args) -> int:
     preview.preview(args.stage, args.frame, camera=args.camera, resolution=args.res, settings=args.settings,
                     screenshot=args.screenshot, view=args.view, impostors=args.impostors, bake_dir=args.bake_dir,
                     emit_dir=args.emit_dir)
+    return 0
+
+
+def cmd_import_mesh(args) -> int:
+    from . import meshimport
+
+    meshimport.import_mesh(args.mesh, args.output, voxel=args.voxel, leaf_density=args.leaf_density,
+                           wood_density=args.wood_density, texture=args.texture, name=args.name,
+                           say=lambda m: print(m, file=sys.stderr))
+    print(args.output / (args.name or args.mesh.stem) / f"{args.name or args.mesh.stem}.usda")
     return 0
 
 
