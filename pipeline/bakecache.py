@@ -58,11 +58,13 @@ def code_hash() -> str:
     (packing), the volume delegate and the bake plugin. Any change to it makes
     every bake stale, so an upgraded Sylva never reuses a bake of older code."""
     if not _CODE_HASH:
-        from . import kernels, packing
-        from .plugins import bake, volume
+        import importlib.util
 
-        sources = sorted(Path(kernels.__file__).resolve().parent.glob("*.py")) + [
-            Path(m.__file__).resolve() for m in (packing, volume, bake)]
+        def source(name):          # found, not imported: the bake plugin imports this module
+            return Path(importlib.util.find_spec(name).origin).resolve()
+
+        sources = sorted(source("sylva.kernels").parent.glob("*.py")) + [
+            source(n) for n in ("sylva.packing", "sylva.plugins.volume", "sylva.plugins.bake")]
         h = hashlib.sha256()
         for f in sources:
             h.update(f.name.encode())

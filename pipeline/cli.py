@@ -238,7 +238,16 @@ def cmd_plugins(args) -> int:
 def cmd_render(args) -> int:
     from . import render
 
-    return render.run(args)
+    stage, frames, method, out_dir = render.plan(args)
+    if args.scheduler:
+        from . import cluster
+
+        written = cluster.render(args, frames, method, out_dir)
+    else:
+        written = render.render_frames(args, stage, frames, method, out_dir)
+    for path in written:
+        print(path)
+    return 0
 
 
 class Terminated(BaseException):

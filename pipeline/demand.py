@@ -113,7 +113,7 @@ def frustum_visible(cam, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
     return ok
 
 
-def _frustum_visible(cam, centre: np.ndarray, radius: float) -> bool:
+def sphere_visible(cam, centre: np.ndarray, radius: float) -> bool:
     """One bounding sphere against the view frustum."""
     return bool(frustum_visible(cam, np.asarray(centre, np.float64)[None], np.array([radius]))[0])
 

@@ -141,19 +141,6 @@ def plan(args):
     return stage, frames, method, out_dir
 
 
-def run(args) -> int:
-    stage, frames, method, out_dir = plan(args)
-    if getattr(args, "scheduler", None):
-        from . import cluster
-
-        written = cluster.render(args, frames, method, out_dir)
-    else:
-        written = render_frames(args, stage, frames, method, out_dir)
-    for path in written:
-        print(path)
-    return 0
-
-
 def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     """Render the frames here; returns the files written.
 

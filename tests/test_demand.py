@@ -32,11 +32,11 @@ def _camera(eye, target):
 
 def test_frustum_culls_behind_and_aside_but_keeps_edges():
     cam = _camera((0, -20, 0), (0, 0, 0))
-    assert demand._frustum_visible(cam, np.array([0.0, 0, 0]), 1.0)
-    assert not demand._frustum_visible(cam, np.array([0.0, -40, 0]), 1.0)      # behind
+    assert demand.sphere_visible(cam, np.array([0.0, 0, 0]), 1.0)
+    assert not demand.sphere_visible(cam, np.array([0.0, -40, 0]), 1.0)      # behind
     half = 20 * 18 / 35                                                       # half width at the target
-    assert demand._frustum_visible(cam, np.array([half + 0.9, 0, 0]), 1.0)   # overlaps the edge
-    assert not demand._frustum_visible(cam, np.array([half + 3.0, 0, 0]), 1.0)
+    assert demand.sphere_visible(cam, np.array([half + 0.9, 0, 0]), 1.0)   # overlaps the edge
+    assert not demand.sphere_visible(cam, np.array([half + 3.0, 0, 0]), 1.0)
 
 
 def test_sun_variants_cluster_within_the_tolerance():

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from sylva import imageio, records, viewtex
-from sylva.demand import _frustum_visible, direction_angles
+from sylva.demand import sphere_visible, direction_angles
 
 SHARE_DEGREES = 1.0
 FORMAT_VERSION = 1
@@ -114,7 +114,7 @@ def plan(context: EmitContext):
         lin = m[:3, :3]
         centre = lin @ c_local + m[:3, 3]
         radius_world = half * float(np.linalg.norm(lin, axis=0).max())
-        if not _frustum_visible(cam, centre, radius_world):
+        if not sphere_visible(cam, centre, radius_world):
             stats["culled"] += 1
             entries.append(None)
             continue

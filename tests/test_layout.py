@@ -1,0 +1,100 @@
+"""The house layout: the import graph of sylva (every import, at module level or
+inside a function, read with ast) has no cycles, and no module imports another
+module's private (underscore) names."""
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = {"sylva": REPO / "pipeline", "sylva.plugins": REPO / "plugins", "sylva.schemas": REPO / "schemas"}
+
+
+def _modules():
+    out = {}
+    for pkg, root in PACKAGES.items():
+        for f in root.rglob("*.py"):
+            if "__pycache__" in f.parts:
+                continue
+            rel = f.relative_to(root).with_suffix("")
+            parts = [p for p in rel.parts if p != "__init__"]
+            out[".".join([pkg, *parts])] = f
+    return out
+
+
+def _imports(name, path, modules):
+    """(imported module, [imported names]) for each import in the file."""
+    tree = ast.parse(path.read_text())
+    is_pkg = path.name == "__init__.py"
+    base = name.split(".") if is_pkg else name.split(".")[:-1]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, []
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                mod = ".".join(base[:len(base) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            names = [a.name for a in node.names]
+            sub = [f"{mod}.{n}" for n in names if f"{mod}.{n}" in modules]
+            if sub:                      # `from . import x`: x is a module
+                for s in sub:
+                    yield s, []
+                rest = [n for n in names if f"{mod}.{n}" not in modules]
+                if rest:
+                    yield mod, rest
+            else:
+                yield mod, names
+
+
+def _owner(mod, modules):
+    while mod and mod not in modules:
+        mod = mod.rpartition(".")[0]
+    return mod
+
+
+def _graph():
+    modules = _modules()
+    edges, private = {m: set() for m in modules}, []
+    for name, path in modules.items():
+        for mod, names in _imports(name, path, modules):
+            target = _owner(mod, modules)
+            if not target or target == name:
+                continue
+            if not (target == "sylva" or name.startswith(target + ".")):   # a package's own __init__ re-exports
+                edges[name].add(target)
+            for n in names:
+                if n.startswith("_") and not n.startswith("__") and target != name:
+                    private.append(f"{name} imports {target}.{n}")
+    return edges, private
+
+
+def test_no_import_cycles():
+    edges, _ = _graph()
+    cycles, state = [], {}
+
+    def visit(n, stack):
+        state[n] = 1
+        stack.append(n)
+        for m in sorted(edges.get(n, ())):
+            if state.get(m) == 1:
+                cycles.append(" -> ".join(stack[stack.index(m):] + [m]))
+            elif not state.get(m):
+                visit(m, stack)
+        stack.pop()
+        state[n] = 2
+
+    for n in sorted(edges):
+        if not state.get(n):
+            visit(n, [])
+    assert not cycles, "\n".join(cycles)
+
+
+def test_no_module_imports_anothers_private_names():
+    _, private = _graph()
+    assert not private, "\n".join(private)
+
+
+def test_the_graph_sees_imports_inside_functions():
+    # guard the guard: a function-level import (render -> shot) is an edge
+    edges, _ = _graph()
+    assert "sylva.shot" in edges["sylva.render"] and "sylva.kernels.volume" in edges["sylva.plugins.volume"]
