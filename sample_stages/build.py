@@ -8,6 +8,8 @@ Writes, under OUT_DIR (default: this folder):
   forest.usda            the shot: ground, sun, sky, fly-over camera 1-120 @ 24 fps,
                          RenderSettings (1280x720 EXR: colour, alpha, depth)
   single_tree.usda       one tree, camera orbit at 15 degrees elevation (paper 6.1)
+  large_forest.usda      the same shot over 128 x 128 = 16,384 trees (layout/large_forest_layout.usdc)
+Any size: build.py --forest N [--name NAME] [OUT_DIR] writes OUT_DIR/forest_N.usda.
 The output is deterministic; tests rebuild it and compare with the committed files.
 """
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pxr import Usd, UsdGeom
 from sylva import authoring, trees
 
 SEED = 1999
+LARGE = 128 * 128      # large_forest.usda: the scale benchmark's largest forest
 GRID = (8, 16)
 SPACING = 12.0
 TREE_HEIGHT = 10.0
@@ -64,6 +67,40 @@ def forest_instances():
     return positions, rotations, scales, protos
 
 
+def scatter(n: int, seed: int = SEED):
+    """n trees on a jittered square grid of ceil(sqrt(n)) columns at SPACING,
+    centred on the origin (the first n cells, row by row): the layout of
+    large_forest.usda and of any `--forest N`, around the sample's camera path."""
+    rng = np.random.default_rng(seed + n)
+    cols = int(math.ceil(math.sqrt(n)))
+    rows = int(math.ceil(n / cols))
+    positions, rotations, scales, protos = [], [], [], []
+    for k in range(n):
+        j, i = divmod(k, cols)
+        x = (i - (cols - 1) / 2) * SPACING + rng.uniform(-1.5, 1.5)
+        y = (j - (rows - 1) / 2) * SPACING + rng.uniform(-1.5, 1.5)
+        positions.append((round(x, 3), round(y, 3), 0.0))
+        rotations.append(round(float(rng.uniform(-12, 12)), 2))
+        scales.append(round(float(rng.uniform(0.85, 1.15)), 3))
+        protos.append(int(rng.integers(0, len(trees.SAMPLE_NAMES))))
+    return positions, rotations, scales, protos
+
+
+def write_forest_shot(out: Path, n: int, name: str) -> Path:
+    """<out>/<name>.usda: the sample shot (camera path, sun, sky, ground, settings)
+    over a forest of n sample trees (layout/<name>_layout.usdc, a binary crate:
+    16,384 instances are 0.5 MB there), referencing the assets under <out>/assets."""
+    out = Path(out)
+    positions, rotations, scales, protos = scatter(n)
+    authoring.write_forest_layout(
+        out / "layout" / f"{name}_layout.usdc",
+        {t: f"../assets/trees/{t}/{t}.usda" for t in trees.SAMPLE_NAMES},
+        positions, rotations, scales, protos,
+        method="impostor", lodTarget=1.0, errorBudget=0.05, azimuthStep=30.0, elevationStep=30.0)
+    half = (int(math.ceil(math.sqrt(n))) * SPACING) / 2 + 20.0
+    return _write_shot(out / f"{name}.usda", f"./layout/{name}_layout.usdc", ground=max(200.0, half))
+
+
 def build(out: Path) -> None:
     out = Path(out)
     asset_root = out / "assets" / "trees"
@@ -78,9 +115,10 @@ def build(out: Path) -> None:
         method="impostor", lodTarget=1.0, errorBudget=0.05, azimuthStep=30.0, elevationStep=30.0)
     _write_shot(out / "forest.usda")
     _write_single_tree(out / "single_tree.usda")
+    write_forest_shot(out, LARGE, "large_forest")
 
 
-def _shot_stage(path: Path, start: float, end: float) -> Usd.Stage:
+def _shot_stage(path: Path, start: float, end: float, ground: float | None = None) -> Usd.Stage:
     stage = authoring.new_layer_stage(path)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
@@ -88,15 +126,18 @@ def _shot_stage(path: Path, start: float, end: float) -> Usd.Stage:
     stage.SetEndTimeCode(end)
     stage.SetTimeCodesPerSecond(24)
     stage.SetFramesPerSecond(24)
-    authoring.define_environment(stage)
+    if ground is None:
+        authoring.define_environment(stage)
+    else:
+        authoring.define_environment(stage, ground_size=2 * ground)
     stage.SetDefaultPrim(stage.GetPrimAtPath("/World"))
     return stage
 
 
-def _write_shot(path: Path) -> None:
-    stage = _shot_stage(path, 1, 120)
+def _write_shot(path: Path, layout: str = "./layout/forest_layout.usda", ground: float | None = None) -> Path:
+    stage = _shot_stage(path, 1, 120, ground)
     forest = stage.DefinePrim("/World/Forest")
-    forest.GetReferences().AddReference("./layout/forest_layout.usda")
+    forest.GetReferences().AddReference(layout)
     keys = {}
     for f in range(1, 121):
         eye = catmull_rom([(k[0], k[1]) for k in CAMERA_KEYS], f)
@@ -104,8 +145,8 @@ def _write_shot(path: Path) -> None:
         keys[float(f)] = authoring.look_at(np.round(eye, 4), np.round(target, 4))
     UsdGeom.Scope.Define(stage, "/Cameras")
     authoring.define_camera(stage, "/Cameras/main", keys)
-    authoring.define_render_settings(stage, "/Cameras/main", (1280, 720), "render/forest.####.exr")
-    authoring.save_layer_stage(stage, path)
+    authoring.define_render_settings(stage, "/Cameras/main", (1280, 720), f"render/{path.stem}.####.exr")
+    return authoring.save_layer_stage(stage, path)
 
 
 def _write_single_tree(path: Path) -> None:
@@ -126,5 +167,28 @@ def _write_single_tree(path: Path) -> None:
     authoring.save_layer_stage(stage, path)
 
 
+def main(argv) -> int:
+    """build.py [OUT_DIR]: everything; build.py --forest N [--name NAME] [OUT_DIR]:
+    one shot of N trees (the assets are built first if OUT_DIR has none)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="sample_stages/build.py")
+    p.add_argument("out", nargs="?", type=Path, default=Path(__file__).resolve().parent)
+    p.add_argument("--forest", type=int, metavar="N", help="write only a shot of N trees")
+    p.add_argument("--name", help="its file name (default forest_N)")
+    a = p.parse_args(argv)
+    if a.forest is None:
+        build(a.out)
+        return 0
+    if not 1 <= a.forest <= 1_000_000:
+        p.error(f"--forest {a.forest}: from 1 to 1000000 trees")
+    if not (a.out / "assets" / "trees").is_dir():
+        for k, name in enumerate(trees.SAMPLE_NAMES):
+            authoring.write_tree_asset(a.out / "assets" / "trees", name,
+                                       trees.spec_for(name, seed=SEED + k, height=TREE_HEIGHT))
+    print(write_forest_shot(a.out, a.forest, a.name or f"forest_{a.forest}"))
+    return 0
+
+
 if __name__ == "__main__":
-    build(Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parent)
+    sys.exit(main(sys.argv[1:]))

@@ -5,6 +5,8 @@ import filecmp
 import subprocess
 import sys
 
+import numpy as np
+
 from pxr import Kind, Usd, UsdGeom, UsdLux, UsdRender
 
 from conftest import SAMPLES
@@ -14,7 +16,7 @@ def test_committed_files_equal_the_builder_output(tmp_path):
     subprocess.run([sys.executable, str(SAMPLES / "build.py"), str(tmp_path)], check=True)
     built = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     committed = sorted(p.relative_to(SAMPLES) for p in SAMPLES.rglob("*")
-                       if p.is_file() and p.suffix in (".usda", ".vti")
+                       if p.is_file() and p.suffix in (".usda", ".usdc", ".vti")
                        and "render" not in p.parts and ".bake." not in p.name)
     assert built == committed
     for rel in built:
@@ -68,3 +70,26 @@ def test_single_tree_orbits_at_fifteen_degrees():
         horizontal = (eye[0] ** 2 + eye[1] ** 2) ** 0.5
         import math
         assert math.degrees(math.atan2(eye[2] - 5.0, horizontal)) == __import__("pytest").approx(15, abs=0.01)
+
+
+def test_large_forest_is_the_shot_over_128_by_128_trees_and_any_size_can_be_made(tmp_path):
+    stage = Usd.Stage.Open(str(SAMPLES / "large_forest.usda"))
+    inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Forest"))
+    assert stage.GetPrimAtPath("/World/Forest").GetPrimStack()[-1].layer.GetFileFormat().formatId == "usdc"
+    indices = inst.GetProtoIndicesAttr().Get()
+    positions = np.asarray(inst.GetPositionsAttr().Get())
+    assert len(indices) == 128 * 128 and set(indices) == set(range(8))
+    # a square of 128 columns at 12 m (jittered by at most 1.5 m), centred on the sample's
+    assert np.abs(positions[:, :2]).max() <= (127 / 2) * 12.0 + 1.5 + 1e-3
+    ground = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Ground"))
+    assert np.abs(np.asarray(ground.GetPointsAttr().Get())).max() >= np.abs(positions).max()
+    # the same camera path as the sample forest
+    small = Usd.Stage.Open(str(SAMPLES / "forest.usda"))
+    for f in (1, 55, 120):
+        a = UsdGeom.Camera(stage.GetPrimAtPath("/Cameras/main")).ComputeLocalToWorldTransform(f)
+        b = UsdGeom.Camera(small.GetPrimAtPath("/Cameras/main")).ComputeLocalToWorldTransform(f)
+        assert a == b
+    out = subprocess.run([sys.executable, str(SAMPLES / "build.py"), "--forest", "300", str(tmp_path)],
+                         check=True, capture_output=True, text=True).stdout.strip()
+    made = Usd.Stage.Open(out)
+    assert len(UsdGeom.PointInstancer(made.GetPrimAtPath("/World/Forest")).GetProtoIndicesAttr().Get()) == 300
