@@ -1,0 +1,178 @@
+"""How a frame's cost grows with the forest: both methods on forests of N trees
+around one camera path.
+
+    .venv/bin/python benchmarks/scale.py [--sizes 128,1024,4096,16384] [--frames 1,55]
+                                         [--res 640 360] [--reference-sizes 128,1024,4096,16384]
+
+Each forest is the sample shot (camera path, lights, render settings) over N
+of the sample's trees on a jittered square grid 12 m apart
+(`sample_stages/build.py --forest N`; 16,384 is `large_forest.usda`'s), in a
+temporary folder. Per forest, each in its own child process (its own peak RSS):
+the bake (seconds, bytes; its demand is per prototype and direction, so it
+should not grow with N), the impostor (blend mode) and the reference
+(`--method volume`) frame by frame in memory as `sylva render` runs them,
+after a JIT warm-up on an 8x8 render of the same forest. Once per forest: the
+impostor's job setup with its first frame, and the reference's light pass
+(seconds and RSS). Per frame: seconds per phase, trees drawn and culled (the
+impostor's frustum and LOD planning), the reference's samples.
+
+Writes benchmarks/results/scale.json and scale.png (log-log seconds a frame
+against trees, both methods); the last line states the impostor's ratio of
+per-frame time and of peak RSS between the largest and the smallest forest
+(targets: at most 3x and 2x).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+def make_forest(folder: Path, n: int) -> Path:
+    """forest_<n>.usda in folder, its assets the sample's (linked, not copied)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / "assets").exists():
+        os.symlink(ROOT / "sample_stages" / "assets", folder / "assets")
+    sys.path.insert(0, str(ROOT / "sample_stages"))
+    import build
+
+    return build.write_forest_shot(folder, n, f"forest_{n}")
+
+
+def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> None:
+    import sylva  # noqa: F401
+    from sylva import bake, registry, scene_index, shot
+
+    report = {"kind": kind, "frames": {}}
+    if kind == "bake":
+        delegate = registry.load("volume", "delegate")     # the bake's kernels are the reference's: warm them
+        delegate.render(scene_index.read_scene(scene_index.open_stage(stage), frames[0], resolution=(8, 8)), {})
+        t0 = time.perf_counter()
+        bake.bake(stage, None, bake_dir=bake_dir, resolution=res, out=lambda m: None)
+        report["bake_seconds"] = time.perf_counter() - t0
+        report["bake_bytes"] = sum(p.stat().st_size for p in bake_dir.rglob("*.exr"))
+    elif kind == "volume":
+        delegate = registry.load("volume", "delegate")
+        st = scene_index.open_stage(stage)
+        delegate.render(scene_index.read_scene(st, frames[0], resolution=(8, 8)), {})     # JIT warm-up
+        delegate._light_cache.clear()            # measure this forest's light pass afresh
+        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        t0 = time.perf_counter()
+        delegate.prepare(scene_index.read_scene(st, frames[0], resolution=res))
+        report["light_seconds"] = time.perf_counter() - t0
+        report["light_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss0
+        for f in frames:
+            t0 = time.perf_counter()
+            scene = scene_index.read_scene(st, f, resolution=res)
+            t1 = time.perf_counter()
+            aovs = delegate.render(scene, {})
+            t2 = time.perf_counter()
+            report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1,
+                                        "samples": int(aovs.get("stats", {}).get("samples", 0))}
+    else:
+        shot.Shot(stage, bake_dir, mode="blend", resolution=(8, 8), say=lambda m: None).render(frames[0])
+        t0 = time.perf_counter()
+        job = shot.Shot(stage, bake_dir, mode="blend", resolution=res, say=lambda m: None)
+        job.render(frames[0])
+        report["once_seconds"] = time.perf_counter() - t0
+        for f in frames:
+            t0 = time.perf_counter()
+            aovs, timings = job.render(f)
+            stats = aovs.get("stats", {})
+            report["frames"][str(f)] = {"seconds": time.perf_counter() - t0, **timings,
+                                        **{k: int(stats[k]) for k in ("drawn", "culled", "inside") if k in stats}}
+    report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps(report))
+
+
+def run_child(*argv):
+    proc = subprocess.run([sys.executable, __file__, *map(str, argv)], capture_output=True, text=True)
+    if proc.returncode:
+        raise SystemExit(f"child {argv[:3]} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def chart(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for kind, label, marker in (("impostor", "impostor (blend)", "o"), ("volume", "reference (volume)", "s")):
+        pts = [(r["trees"], r[kind]["mean_seconds"]) for r in result["forests"] if r.get(kind)]
+        if pts:
+            ax.loglog(*zip(*pts), marker=marker, label=label)
+    ax.set_xlabel("trees in the forest")
+    ax.set_ylabel("seconds a frame (mean over the frames)")
+    ax.set_title(f"Cost a frame against forest size, {result['resolution'][0]}x{result['resolution'][1]}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="128,1024,4096,16384")
+    ap.add_argument("--reference-sizes", default=None, help="sizes the reference renders (default: all)")
+    ap.add_argument("--frames", default="1,55")
+    ap.add_argument("--res", nargs=2, type=int, default=(640, 360))
+    ap.add_argument("--child")
+    ap.add_argument("--stage", type=Path)
+    ap.add_argument("--bake-dir", type=Path)
+    args = ap.parse_args()
+    frames = [float(f) for f in args.frames.split(",")]
+    res = tuple(args.res)
+    if args.child:
+        child(args.child, args.stage, frames, res, args.bake_dir)
+        return 0
+    sizes = [int(n) for n in args.sizes.split(",")]
+    ref_sizes = set(int(n) for n in (args.reference_sizes or args.sizes).split(","))
+    forests = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for n in sizes:
+            stage = make_forest(tmp, n)
+            common = ["--stage", stage, "--frames", args.frames, "--res", *res, "--bake-dir", tmp / f"bake_{n}"]
+            row = {"trees": n, "bake": run_child("--child", "bake", *common)}
+            imp = run_child("--child", "impostor", *common)
+            row["impostor"] = {"once_seconds": imp["once_seconds"], "peak_rss_mb": imp["peak_rss_mb"],
+                               "frames": imp["frames"],
+                               "mean_seconds": float(np.mean([v["seconds"] for v in imp["frames"].values()]))}
+            if n in ref_sizes:
+                ref = run_child("--child", "volume", *common)
+                row["volume"] = {"light_seconds": ref["light_seconds"], "light_rss_mb": ref["light_rss_mb"],
+                                 "peak_rss_mb": ref["peak_rss_mb"], "frames": ref["frames"],
+                                 "mean_seconds": float(np.mean([v["seconds"] for v in ref["frames"].values()]))}
+            forests.append(row)
+            print(f"{n} trees: bake {row['bake']['bake_seconds']:.1f} s, impostor {row['impostor']['mean_seconds']:.3f} "
+                  f"s a frame ({row['impostor']['peak_rss_mb']:.0f} MB)"
+                  + (f", reference {row['volume']['mean_seconds']:.2f} s a frame, light {row['volume']['light_seconds']:.1f} s "
+                     f"({row['volume']['peak_rss_mb']:.0f} MB)" if "volume" in row else ""), flush=True)
+    small, large = forests[0], forests[-1]
+    result = {"resolution": list(res), "frames": frames, "forests": forests,
+              "impostor_time_ratio": large["impostor"]["mean_seconds"] / small["impostor"]["mean_seconds"],
+              "impostor_rss_ratio": large["impostor"]["peak_rss_mb"] / small["impostor"]["peak_rss_mb"],
+              "targets": {"impostor_time_ratio": 3.0, "impostor_rss_ratio": 2.0}}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "scale.json").write_text(json.dumps(result, indent=1) + "\n")
+    chart(result, RESULTS / "scale.png")
+    print(f"impostor at {large['trees']} trees vs {small['trees']}: {result['impostor_time_ratio']:.2f}x the time a "
+          f"frame (target <= 3), {result['impostor_rss_ratio']:.2f}x the peak RSS (target <= 2)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
