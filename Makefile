@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.sylva-installed
 
-.PHONY: render test test-fast sample schemas bench clean
+.PHONY: render test test-fast sample schemas bench bench-scale clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -36,6 +36,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bake.py
 	$(BIN)/python benchmarks/emit.py
 	$(BIN)/python benchmarks/forest.py
+	$(BIN)/python benchmarks/update_readme.py
+
+# Cost against forest size (long: a bake per forest, the reference's light pass grows with trees).
+bench-scale: $(STAMP)
+	$(BIN)/python benchmarks/scale.py --reference-sizes 128,1024
 	$(BIN)/python benchmarks/update_readme.py
 
 clean:

@@ -37,6 +37,38 @@ Sylva with {a['settings']}): systematic relative RMSE beyond Mitsuba's own noise
 """
 
 
+S_START, S_END = "<!-- scale:start -->", "<!-- scale:end -->"
+
+
+def scale() -> str:
+    """The table and chart of benchmarks/results/scale.json (cost against forest size)."""
+    s = json.loads((ROOT / "benchmarks" / "results" / "scale.json").read_text())
+    rows = []
+    for r in s["forests"]:
+        imp, ref = r["impostor"], r.get("volume")
+        frames = list(imp["frames"].values())
+        drawn = "/".join(str(v.get("drawn", "?")) for v in frames)
+        culled = "/".join(str(v.get("culled", "?")) for v in frames)
+        ref_cells = (f"{ref['mean_seconds']:.2f} s | {ref['light_seconds']:.0f} s ({ref['light_rss_mb']:.0f} MB) | "
+                     f"{ref['peak_rss_mb']:.0f} MB") if ref else "not run | not run | -"
+        rows.append(f"| {r['trees']:,} | {r['bake']['bake_seconds']:.0f} s, {r['bake']['bake_bytes'] / 1e6:.1f} MB | "
+                    f"{imp['mean_seconds'] * 1000:.0f} ms | {drawn} / {culled} | {imp['once_seconds']:.1f} s | "
+                    f"{imp['peak_rss_mb']:.0f} MB | {ref_cells} |")
+    frames = ", ".join(f"{f:g}" for f in s["frames"])
+    return f"""
+`benchmarks/scale.py`, {s['resolution'][0]}x{s['resolution'][1]}, frames {frames} of the sample's camera path over
+forests of N trees: the impostor takes {s['impostor_time_ratio']:.2f}x the time a frame and
+{s['impostor_rss_ratio']:.2f}x the peak RSS at {s['forests'][-1]['trees']:,} trees as at {s['forests'][0]['trees']:,}
+(targets: at most {s['targets']['impostor_time_ratio']:g}x and {s['targets']['impostor_rss_ratio']:g}x).
+
+| trees | bake (once) | impostor a frame | drawn / culled per frame | impostor once (job, first frame) | impostor peak RSS | reference a frame | reference light pass (RSS) | reference peak RSS |
+|---|---|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+![Seconds a frame against trees, log-log, both methods](benchmarks/results/scale.png)
+"""
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -107,6 +139,8 @@ def main() -> int:
     text = _replace(text, START, END, figures())
     if A_START in text and (ROOT / "benchmarks" / "results" / "accuracy.json").exists():
         text = _replace(text, A_START, A_END, accuracy())
+    if S_START in text and (ROOT / "benchmarks" / "results" / "scale.json").exists():
+        text = _replace(text, S_START, S_END, scale())
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0
