@@ -117,6 +117,8 @@ def plan(args):
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
                                    settings=args.settings)
     scene_index.read_cameras(stage, frames[1:], camera=args.camera, resolution=args.res, settings=args.settings)
+    if args.res is None:      # the stage's own resolution, checked as --res is
+        checks.resolution((first.camera.width, first.camera.height), f"{first.settings_path or 'the stage'}.resolution")
     if method == "impostor":
         for g in first.prototypes:
             files.check_name(g.asset, f"{g.root} assetInfo name")

@@ -101,6 +101,8 @@ def _set_asset_name(sample_copy: Path, name: str):
      "/World/Tree/volume.sylva:shading: 'phong'"),
     (lambda s: _set(s / "assets/trees/oak/oak.payload.usda", "/oak/volume/density", "densityScale", -2.0),
      "densityScale: -2"),
+    (lambda s: _set(s / ST, "/Render/Settings", "resolution", (100000, 100000)),
+     "/Render/Settings.resolution 100000 100000"),
 ])
 @pytest.mark.parametrize("method", ["volume", "impostor"])
 def test_bad_values_in_the_stage_name_prim_and_attribute(sample_copy, mutate, needle, method):
@@ -108,7 +110,8 @@ def test_bad_values_in_the_stage_name_prim_and_attribute(sample_copy, mutate, ne
 
     mutate(sample_copy)
     before = _tree(sample_copy)
-    proc = run_sylva("render", ST, "--method", method, "--res", "32", "18", cwd=sample_copy)
+    res = [] if "resolution" in needle else ["--res", "32", "18"]
+    proc = run_sylva("render", ST, "--method", method, *res, cwd=sample_copy)
     _one_line_error(proc, needle)
     assert _tree(sample_copy) == before
 
