@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd
+from pxr import Gf, Sdf, Usd
 
 from sylva import files, imageio
 from conftest import SAMPLES, run_sylva
@@ -101,7 +101,7 @@ def _set_asset_name(sample_copy: Path, name: str):
      "/World/Tree/volume.sylva:shading: 'phong'"),
     (lambda s: _set(s / "assets/trees/oak/oak.payload.usda", "/oak/volume/density", "densityScale", -2.0),
      "densityScale: -2"),
-    (lambda s: _set(s / ST, "/Render/Settings", "resolution", (100000, 100000)),
+    (lambda s: _set(s / ST, "/Render/Settings", "resolution", Gf.Vec2i(100000, 100000)),
      "/Render/Settings.resolution 100000 100000"),
 ])
 @pytest.mark.parametrize("method", ["volume", "impostor"])
