@@ -123,6 +123,19 @@ def chart(result: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _write(res, frames, forests, failed) -> dict:
+    """scale.json and scale.png of the forests measured so far."""
+    small, large = forests[0], forests[-1]
+    result = {"resolution": list(res), "frames": frames, "forests": forests, "failed": failed,
+              "impostor_time_ratio": large["impostor"]["mean_seconds"] / small["impostor"]["mean_seconds"],
+              "impostor_rss_ratio": large["impostor"]["peak_rss_mb"] / small["impostor"]["peak_rss_mb"],
+              "targets": {"impostor_time_ratio": 3.0, "impostor_rss_ratio": 2.0}}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "scale.json").write_text(json.dumps(result, indent=1) + "\n")
+    chart(result, RESULTS / "scale.png")
+    return result
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="128,1024,4096,16384")
@@ -140,37 +153,43 @@ def main() -> int:
         return 0
     sizes = [int(n) for n in args.sizes.split(",")]
     ref_sizes = set(int(n) for n in (args.reference_sizes or args.sizes).split(","))
-    forests = []
+    forests, failed = [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for n in sizes:
             stage = make_forest(tmp, n)
             common = ["--stage", stage, "--frames", args.frames, "--res", *res, "--bake-dir", tmp / f"bake_{n}"]
-            row = {"trees": n, "bake": run_child("--child", "bake", *common)}
-            imp = run_child("--child", "impostor", *common)
+            try:
+                row = {"trees": n, "bake": run_child("--child", "bake", *common)}
+                imp = run_child("--child", "impostor", *common)
+            except SystemExit as exc:           # recorded, and the forests measured so far kept
+                print(f"{n} trees: failed: {str(exc)[-300:]}", flush=True)
+                failed.append({"trees": n, "error": str(exc)[-2000:]})
+                continue
             row["impostor"] = {"once_seconds": imp["once_seconds"], "peak_rss_mb": imp["peak_rss_mb"],
                                "frames": imp["frames"],
                                "mean_seconds": float(np.mean([v["seconds"] for v in imp["frames"].values()]))}
             if n in ref_sizes:
-                ref = run_child("--child", "volume", *common)
+                try:
+                    ref = run_child("--child", "volume", *common)
+                except SystemExit as exc:
+                    print(f"{n} trees: reference failed: {str(exc)[-300:]}", flush=True)
+                    failed.append({"trees": n, "method": "volume", "error": str(exc)[-2000:]})
+                    ref = None
+            if n in ref_sizes and ref is not None:
                 row["volume"] = {"light_seconds": ref["light_seconds"], "light_rss_mb": ref["light_rss_mb"],
                                  "peak_rss_mb": ref["peak_rss_mb"], "frames": ref["frames"],
                                  "mean_seconds": float(np.mean([v["seconds"] for v in ref["frames"].values()]))}
             forests.append(row)
+            _write(res, frames, forests, failed)      # after every forest: a long run interrupted keeps its figures
             print(f"{n} trees: bake {row['bake']['bake_seconds']:.1f} s, impostor {row['impostor']['mean_seconds']:.3f} "
                   f"s a frame ({row['impostor']['peak_rss_mb']:.0f} MB)"
                   + (f", reference {row['volume']['mean_seconds']:.2f} s a frame, light {row['volume']['light_seconds']:.1f} s "
                      f"({row['volume']['peak_rss_mb']:.0f} MB)" if "volume" in row else ""), flush=True)
-    small, large = forests[0], forests[-1]
-    result = {"resolution": list(res), "frames": frames, "forests": forests,
-              "impostor_time_ratio": large["impostor"]["mean_seconds"] / small["impostor"]["mean_seconds"],
-              "impostor_rss_ratio": large["impostor"]["peak_rss_mb"] / small["impostor"]["peak_rss_mb"],
-              "targets": {"impostor_time_ratio": 3.0, "impostor_rss_ratio": 2.0}}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "scale.json").write_text(json.dumps(result, indent=1) + "\n")
-    chart(result, RESULTS / "scale.png")
-    print(f"impostor at {large['trees']} trees vs {small['trees']}: {result['impostor_time_ratio']:.2f}x the time a "
-          f"frame (target <= 3), {result['impostor_rss_ratio']:.2f}x the peak RSS (target <= 2)")
+    result = _write(res, frames, forests, failed)
+    print(f"impostor at {result['forests'][-1]['trees']} trees vs {result['forests'][0]['trees']}: "
+          f"{result['impostor_time_ratio']:.2f}x the time a frame (target <= 3), {result['impostor_rss_ratio']:.2f}x "
+          f"the peak RSS (target <= 2)")
     return 0
 
 
