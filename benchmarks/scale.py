@@ -13,7 +13,8 @@ should not grow with N), the impostor (blend mode) and the reference
 (`--method volume`) frame by frame in memory as `sylva render` runs them,
 after a JIT warm-up on an 8x8 render of the same forest. Once per forest: the
 impostor's job setup with its first frame, and the reference's light pass
-(seconds and RSS). Per frame: seconds per phase, trees drawn and culled (the
+(seconds and RSS). The JIT is warmed on the single-tree sample (a warm-up on
+the forest would pay its light pass twice). Per frame: seconds per phase, trees drawn and culled (the
 impostor's frustum and LOD planning), the reference's samples.
 
 Writes benchmarks/results/scale.json and scale.png (log-log seconds a frame
@@ -55,9 +56,12 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
     from sylva import bake, registry, scene_index, shot
 
     report = {"kind": kind, "frames": {}}
+    # JIT warm-up on the single-tree sample (the same kernels and types): a warm-up
+    # on the forest itself would pay its whole light pass, which grows with the trees
+    warm = scene_index.open_stage(ROOT / "sample_stages" / "single_tree.usda")
     if kind == "bake":
         delegate = registry.load("volume", "delegate")     # the bake's kernels are the reference's: warm them
-        delegate.render(scene_index.read_scene(scene_index.open_stage(stage), frames[0], resolution=(8, 8)), {})
+        delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
         t0 = time.perf_counter()
         bake.bake(stage, None, bake_dir=bake_dir, resolution=res, out=lambda m: None)
         report["bake_seconds"] = time.perf_counter() - t0
@@ -65,8 +69,8 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
     elif kind == "volume":
         delegate = registry.load("volume", "delegate")
         st = scene_index.open_stage(stage)
-        delegate.render(scene_index.read_scene(st, frames[0], resolution=(8, 8)), {})     # JIT warm-up
-        delegate._light_cache.clear()            # measure this forest's light pass afresh
+        delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
+        delegate._light_cache.clear()
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         t0 = time.perf_counter()
         delegate.prepare(scene_index.read_scene(st, frames[0], resolution=res))
@@ -81,7 +85,8 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
             report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1,
                                         "samples": int(aovs.get("stats", {}).get("samples", 0))}
     else:
-        shot.Shot(stage, bake_dir, mode="blend", resolution=(8, 8), say=lambda m: None).render(frames[0])
+        shot.Shot(stage, bake_dir, mode="blend", resolution=(8, 8), say=lambda m: None).render(frames[0])   # this
+        # forest's bakes and packing are per shot: warmed here on the forest, then the job measured is a new one
         t0 = time.perf_counter()
         job = shot.Shot(stage, bake_dir, mode="blend", resolution=res, say=lambda m: None)
         job.render(frames[0])

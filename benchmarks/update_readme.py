@@ -46,13 +46,11 @@ def scale() -> str:
     rows = []
     for r in s["forests"]:
         imp, ref = r["impostor"], r.get("volume")
-        frames = list(imp["frames"].values())
-        drawn = "/".join(str(v.get("drawn", "?")) for v in frames)
-        culled = "/".join(str(v.get("culled", "?")) for v in frames)
+        counts = "; ".join(f"{v.get('drawn', '?')} / {v.get('culled', '?')}" for v in imp["frames"].values())
         ref_cells = (f"{ref['mean_seconds']:.2f} s | {ref['light_seconds']:.0f} s ({ref['light_rss_mb']:.0f} MB) | "
                      f"{ref['peak_rss_mb']:.0f} MB") if ref else "not run | not run | -"
         rows.append(f"| {r['trees']:,} | {r['bake']['bake_seconds']:.0f} s, {r['bake']['bake_bytes'] / 1e6:.1f} MB | "
-                    f"{imp['mean_seconds'] * 1000:.0f} ms | {drawn} / {culled} | {imp['once_seconds']:.1f} s | "
+                    f"{imp['mean_seconds'] * 1000:.0f} ms | {counts} | {imp['once_seconds']:.1f} s | "
                     f"{imp['peak_rss_mb']:.0f} MB | {ref_cells} |")
     frames = ", ".join(f"{f:g}" for f in s["frames"])
     return f"""
@@ -61,7 +59,7 @@ forests of N trees: the impostor takes {s['impostor_time_ratio']:.2f}x the time 
 {s['impostor_rss_ratio']:.2f}x the peak RSS at {s['forests'][-1]['trees']:,} trees as at {s['forests'][0]['trees']:,}
 (targets: at most {s['targets']['impostor_time_ratio']:g}x and {s['targets']['impostor_rss_ratio']:g}x).
 
-| trees | bake (once) | impostor a frame | drawn / culled per frame | impostor once (job, first frame) | impostor peak RSS | reference a frame | reference light pass (RSS) | reference peak RSS |
+| trees | bake (once) | impostor a frame | drawn / culled (each frame) | impostor once (job, first frame) | impostor peak RSS | reference a frame | reference light pass (RSS) | reference peak RSS |
 |---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
