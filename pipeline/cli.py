@@ -151,9 +151,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_trees(args) -> int:
-    from . import authoring, fields, trees
-
-    from . import checks, files
+    from . import authoring, checks, fields, files, trees
 
     names = list(trees.SPECIES) if "all" in args.species else args.species
     if not 8 <= args.size <= trees.MAX_SIZE:

@@ -36,14 +36,6 @@ def check_name(name: str, where: str) -> str:
     return name
 
 
-def inside(folder: Path, path: Path) -> Path:
-    """`path`, resolved, if it lies inside `folder`; else an InputError."""
-    folder, resolved = Path(folder).resolve(), Path(path).resolve()
-    if resolved != folder and folder not in resolved.parents:
-        raise InputError(f"{path}: outside the folder {folder}")
-    return resolved
-
-
 def temporary(path: Path) -> Path:
     """A fresh temporary name beside `path` (created empty, mode 0600)."""
     path = Path(path)

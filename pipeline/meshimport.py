@@ -272,18 +272,13 @@ def voxelise(tris: Triangles, voxel: float | None = None, *, leaf_density: float
         stats["open_parts"] += 1
         ids, bary, w = _area_samples(corners, h)
         pos = np.einsum("kc,kcd->kd", bary, corners[ids])
-        if tris.colors is not None:
-            col = np.einsum("kc,kcd->kd", bary, tris.colors[sel][ids])
-        elif tex_rgb is not None and tris.uvs is not None:
-            col = None
-        else:
-            col = np.broadcast_to(np.asarray(LEAF), (len(ids), 3))
+        col = np.einsum("kc,kcd->kd", bary, tris.colors[sel][ids]) if tris.colors is not None else None
         if tex_alpha is not None and tris.uvs is not None:
             uv = np.einsum("kc,kcd->kd", bary, tris.uvs[sel][ids])
             w = w * _lookup(tex_alpha, uv)
             if col is None:
                 col = _lookup(tex_rgb, uv)
-        elif col is None:
+        if col is None:
             col = np.broadcast_to(np.asarray(LEAF), (len(ids), 3))
         ijk = np.rint((pos - origin) / h).astype(int)
         cover = w / (h * h)

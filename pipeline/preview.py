@@ -171,7 +171,8 @@ def preview(stage_path, frame=None, *, camera=None, resolution=None, settings=No
     vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_ERROR)    # VTK says when it falls back from X to EGL
     try:
         plotter = pv.Plotter(off_screen=off, window_size=size)
-        plotter.ren_win.Initialize() if off else None
+        if off:
+            plotter.ren_win.Initialize()
     finally:
         vtkLogger.SetStderrVerbosity(level)
     plotter.set_background((0.55, 0.68, 0.88) if np.any(scene.sky > 0) else (0.0, 0.0, 0.0))
