@@ -37,6 +37,7 @@ class Packed:
     slot_basis: np.ndarray     # (S, 3, 3) rows back, right, up (prototype-local)
     slot_off: np.ndarray       # (S, L) offset of each level in tex
     slot_res: np.ndarray       # (S, L) texels across each level; 0 past the chain
+    proto_box: np.ndarray      # (P, 6) the density's support box, prototype-local (lo xyz, hi xyz)
     inst_proto: np.ndarray     # (N,) prototype per instance
     inst_w2l: np.ndarray       # (N, 3, 4) world to prototype-local
     inst_centre: np.ndarray    # (N, 3) bounding sphere of the density's support, world
@@ -152,17 +153,24 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     tree = bvh.build(centre - radius[:, None], centre + radius[:, None]) if len(p_idx) else \
         bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
     return Packed(tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off, node_slot,
-                  slot_basis, slot_off, slot_res, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
+                  slot_basis, slot_off, slot_res, np.asarray([_support_local(g) for g in protos], np.float64).reshape(-1, 6),
+                  p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
                   win, boxes, tree)
+
+
+def _support_local(grids) -> np.ndarray:
+    """A prototype's density support box, local: (lo xyz, hi xyz)."""
+    from .packing import support_box
+
+    box = support_box(grids.density)
+    return np.concatenate([np.asarray(grids.origin) + box[:3] * np.asarray(grids.spacing),
+                           np.asarray(grids.origin) + box[3:] * np.asarray(grids.spacing)])
 
 
 def _support_sphere(grids) -> tuple[np.ndarray, float]:
     """Bounding sphere (local centre, radius) of a prototype's density support box."""
-    from .packing import support_box
-
-    box = support_box(grids.density)
-    lo = np.asarray(grids.origin) + box[:3] * np.asarray(grids.spacing)
-    hi = np.asarray(grids.origin) + box[3:] * np.asarray(grids.spacing)
+    box = _support_local(grids)
+    lo, hi = box[:3], box[3:]
     return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
 
 

@@ -321,7 +321,7 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 @numba.njit(**NJIT_PARALLEL)
 def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
-                   proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
+                   proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
                    tex, iterations, per_ray, sun_map, sky_map,
                    tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                    rgb, alpha, depth, clamped_out):
@@ -362,9 +362,26 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                 if disc <= 0.0:
                     continue
                 sq = math.sqrt(disc)
-                if b + sq < t_near or b - sq > t_surf:
+                t0, t1 = max(b - sq, t_near), min(b + sq, t_surf)
+                if t0 > t1:
                     continue
-                h_t0[nh] = b - sq
+                # the density's support box in the prototype's frame (t is the
+                # same on the local ray: the map is affine): tighter than the sphere
+                m = inst_w2l[q]
+                bx = proto_box[inst_proto[q]]
+                for a in range(3):
+                    la = m[a, 0] * dx + m[a, 1] * dy + m[a, 2] * dz
+                    oa = m[a, 0] * ox + m[a, 1] * oy + m[a, 2] * oz + m[a, 3]
+                    if abs(la) < 1e-300:
+                        if oa < bx[a] or oa > bx[a + 3]:
+                            t0 = np.inf
+                    else:
+                        ta, tb = (bx[a] - oa) / la, (bx[a + 3] - oa) / la
+                        t0 = max(t0, min(ta, tb))
+                        t1 = min(t1, max(ta, tb))
+                if t0 > t1:
+                    continue
+                h_t0[nh] = t0
                 order[nh] = q
                 j = nh
                 while j > 0 and h_t0[j - 1] > h_t0[j]:

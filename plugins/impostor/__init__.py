@@ -243,7 +243,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         t1 = time.perf_counter()
         tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
         render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
-                       tile_items, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
+                       tile_items, pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
                        pk.slot_basis, pk.slot_off, pk.slot_res, (pk.tex, viewblend.HALF), int(s["iterations"]),
                        s["views"] == "ray",
                        sun_map, sky_map, *light, clamped)
