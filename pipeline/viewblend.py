@@ -200,3 +200,34 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
     level = np.minimum(level, packed.proto_levels[packed.inst_proto] - 1)
     return (drawn.astype(np.uint8), np.maximum(level, 0),
             {"culled": int((~visible).sum()), "inside": int((visible & inside).sum()), "drawn": int(drawn.sum())})
+
+
+def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float) -> tuple:
+    """(per_ray (N,) uint8, views (N, 16), clamped (N,) uint8) for the frame:
+    which instances blend the baked views by each ray's own direction and,
+    for the others, their four views from the tree's direction to the eye
+    (kernels/blend.instance_views). views: "ray" (every tree per ray), "tree"
+    (every tree one set) or "auto": per ray where the tree's angular radius
+    seen from the eye exceeds `cells` view-grid cells (the smaller of its
+    azimuth and elevation steps), where one direction per tree would be off
+    by more than that across its silhouette; one set for the rest."""
+    from .kernels.blend import instance_views
+
+    n = len(packed.inst_proto)
+    out = np.zeros((n, 16))
+    clamped = np.zeros(n, np.uint8)
+    if cam.orthographic or views == "ray" or not n:
+        return np.ones(n, np.uint8), out, clamped
+    if views == "tree":
+        per_ray = np.zeros(n, np.uint8)
+    else:
+        dist = np.linalg.norm(packed.inst_centre - cam.position, axis=1)
+        angle = np.degrees(np.arcsin(np.clip(packed.inst_radius / np.maximum(dist, 1e-300), 0.0, 1.0)))
+        step = packed.proto_grid[packed.inst_proto][:, :2].min(axis=1)
+        per_ray = (angle > float(cells) * step).astype(np.uint8)
+    instance_views(np.asarray(cam.position, np.float64), False, packed.inst_proto, packed.inst_w2l, level,
+                   packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_off,
+                   packed.slot_res, out, clamped)
+    clamped[per_ray != 0] = 0          # those report what their rays met
+    return per_ray, out, clamped
+

@@ -101,8 +101,8 @@ def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi):
         az += 360.0
     clamped = el < el_lo - 1e-9 or el > el_hi + 1e-9
     el = min(max(el, el_lo), el_hi)
-    i0 = min(int(az // az_step), n_az - 1)
-    j0 = min(max(int((el + 90.0) // el_step), 0), n_el - 2)
+    i0 = min(int(math.floor(az / az_step)), n_az - 1)
+    j0 = min(max(int(math.floor((el + 90.0) / el_step)), 0), n_el - 2)
     da = min(max(az - i0 * az_step, 0.0), az_step)
     de = min(max(el - (-90.0 + j0 * el_step), 0.0), el_step)
     n = az_step * el_step
@@ -166,15 +166,92 @@ def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, z0, iteration
 
 
 @numba.njit(inline="always", **NJIT)
-def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_grid, proto_centre, proto_window,
-               node_slot, node_off, slot_basis, slot_off, slot_res, tex, iterations, per_ray):
+def _view_level(s, level, slot_off, slot_res):
+    """(offset, texels across) of slot s's tile at mip level `level`, or its
+    coarsest level when its chain is shorter; (0, 0) for no slot."""
+    if s < 0:
+        return 0, 0
+    lev = min(level, slot_res.shape[1] - 1)
+    while slot_res[s, lev] <= 0:
+        lev -= 1
+    return slot_off[s, lev], slot_res[s, lev]
+
+
+@numba.njit(inline="always", **NJIT)
+def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot):
+    """The four baked views around unit direction v (tree frame, towards the
+    viewer) of prototype p: (s0, s1, s2, s3, w0, w1, w2, w3, clamped), tile
+    slots (-1 where the weight is 0 or the cell was not baked) and bilinear
+    weights; clamped when v's elevation is beyond the baked rows or a view
+    with weight was not baked."""
+    g = proto_grid[p]
+    n_az, n_el = int(g[2]), int(g[3])
+    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5])
+    base = node_off[p]
+    s0 = node_slot[base + i0 * n_el + j0] if w0 > 0.0 else -1
+    s1 = node_slot[base + i0 * n_el + j1] if w1 > 0.0 else -1
+    s2 = node_slot[base + i1 * n_el + j0] if w2 > 0.0 else -1
+    s3 = node_slot[base + i1 * n_el + j1] if w3 > 0.0 else -1
+    missing = (w0 > 0.0 and s0 < 0) or (w1 > 0.0 and s1 < 0) or (w2 > 0.0 and s2 < 0) or (w3 > 0.0 and s3 < 0)
+    return s0, s1, s2, s3, w0, w1, w2, w3, clamped or missing
+
+
+@numba.njit(**NJIT)
+def instance_views(eye, ortho, inst_proto, inst_w2l, inst_level, proto_grid, proto_centre, node_off, node_slot,
+                   slot_off, slot_res, views, clamped_out):
+    """Each instance's four views from the direction of its centre to the eye
+    (one set per tree, as the paper's view texture has), for the frame:
+    views (N, 16) float64: slots, level offsets, texels across (as floats)
+    and weights, four of each. clamped_out[inst] = 1 where a view fell
+    outside what was baked. Orthographic cameras have no eye: nothing is set."""
+    if ortho:
+        return
+    for q in range(inst_proto.shape[0]):
+        m = inst_w2l[q]
+        p = inst_proto[q]
+        qx = m[0, 0] * eye[0] + m[0, 1] * eye[1] + m[0, 2] * eye[2] + m[0, 3] - proto_centre[p, 0]
+        qy = m[1, 0] * eye[0] + m[1, 1] * eye[1] + m[1, 2] * eye[2] + m[1, 3] - proto_centre[p, 1]
+        qz = m[2, 0] * eye[0] + m[2, 1] * eye[1] + m[2, 2] * eye[2] + m[2, 3] - proto_centre[p, 2]
+        inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
+        s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
+                                                               node_off, node_slot)
+        if clamped:
+            clamped_out[q] = 1
+        k = 0
+        for s, w in ((s0, w0), (s1, w1), (s2, w2), (s3, w3)):
+            off, res = _view_level(s, inst_level[q], slot_off, slot_res)
+            views[q, k], views[q, 4 + k], views[q, 8 + k] = s, off, res
+            views[q, 12 + k] = w
+            k += 1
+
+
+@numba.njit(inline="always", **NJIT)
+def _plane_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz):
+    """One view's share of step 1: (w a z, w a) where the ray crosses its plane."""
+    if s < 0:
+        return 0.0, 0.0
+    pa, pz = plane_sample(tex, off, r, slot_basis[s], width, qx, qy, qz, lx, ly, lz)
+    return w * pa * pz, w * pa
+
+
+@numba.njit(inline="always", **NJIT)
+def _view_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
+    """One view's share of step 2: (w, w cr, w cg, w cb, w a, w a lam)."""
+    if s < 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    lam, sr, sg, sb, sa = view_sample(tex, off, r, slot_basis[s], width, qx, qy, qz, lx, ly, lz, z0, iterations)
+    return w, w * sr, w * sg, w * sb, w * sa, w * sa * lam
+
+
+@numba.njit(inline="always", **NJIT)
+def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, proto_window, proto_grid, node_off,
+               node_slot, slot_basis, slot_off, slot_res, tex, iterations, per_ray, views):
     """The blended layer of instance inst (prototype p) on the world ray:
     (t, cr, cg, cb, a, clamped); a = 0 when the ray meets nothing of it.
-    proto_grid[p]: az_step, el_step, n_az, n_el, el_lo, el_hi (degrees).
-    per_ray: the four views and weights from the ray's own direction; else
-    from the direction of the tree's centre to the ray's origin (the eye; one
-    set per tree, as the paper's view texture has), each view still sampled
-    along the ray with its parallax correction."""
+    per_ray: the four views and weights from the ray's own direction (where
+    the bake has them; else the tree's); else the instance's views for the
+    frame (instance_views: one set per tree, as the paper's view texture
+    has), each view still sampled along the ray with its parallax correction."""
     m = inst_w2l[inst]
     lx = m[0, 0] * dx + m[0, 1] * dy + m[0, 2] * dz
     ly = m[1, 0] * dx + m[1, 1] * dy + m[1, 2] * dz
@@ -182,74 +259,58 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_grid, pro
     qx = m[0, 0] * ox + m[0, 1] * oy + m[0, 2] * oz + m[0, 3] - proto_centre[p, 0]
     qy = m[1, 0] * ox + m[1, 1] * oy + m[1, 2] * oz + m[1, 3] - proto_centre[p, 1]
     qz = m[2, 0] * ox + m[2, 1] * oy + m[2, 2] * oz + m[2, 3] - proto_centre[p, 2]
+    clamped = False
     if per_ray:
         inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
-        vx, vy, vz = -lx * inv, -ly * inv, -lz * inv
+        s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(-lx * inv, -ly * inv, -lz * inv, p, proto_grid,
+                                                               node_off, node_slot)
+        if clamped and ((w0 > 0.0 and s0 < 0) or (w1 > 0.0 and s1 < 0) or (w2 > 0.0 and s2 < 0)
+                        or (w3 > 0.0 and s3 < 0)):
+            # a ray's own direction beyond what was baked (the bake follows
+            # the trees' directions from the camera): this tree's direction instead
+            inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
+            s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
+                                                                   node_off, node_slot)
+        o0, r0 = _view_level(s0, level, slot_off, slot_res)
+        o1, r1 = _view_level(s1, level, slot_off, slot_res)
+        o2, r2 = _view_level(s2, level, slot_off, slot_res)
+        o3, r3 = _view_level(s3, level, slot_off, slot_res)
     else:
-        inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
-        vx, vy, vz = qx * inv, qy * inv, qz * inv
-    g = proto_grid[p]
-    n_az, n_el = int(g[2]), int(g[3])
-    i0, j0, i1, j1, w00, w01, w10, w11, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5])
-    base = node_off[p]
-    if per_ray and ((w00 > 0.0 and node_slot[base + i0 * n_el + j0] < 0)
-                    or (w01 > 0.0 and node_slot[base + i0 * n_el + j1] < 0)
-                    or (w10 > 0.0 and node_slot[base + i1 * n_el + j0] < 0)
-                    or (w11 > 0.0 and node_slot[base + i1 * n_el + j1] < 0)):
-        # a ray's own direction beyond what was baked (the bake follows the
-        # trees' directions from the camera): this tree's direction instead
-        inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
-        i0, j0, i1, j1, w00, w01, w10, w11, clamped = view_nodes(qx * inv, qy * inv, qz * inv, g[0], g[1], n_az,
-                                                                 n_el, g[4], g[5])
+        v = views[inst]
+        s0, s1, s2, s3 = int(v[0]), int(v[1]), int(v[2]), int(v[3])
+        o0, o1, o2, o3 = int(v[4]), int(v[5]), int(v[6]), int(v[7])
+        r0, r1, r2, r3 = int(v[8]), int(v[9]), int(v[10]), int(v[11])
+        w0, w1, w2, w3 = v[12], v[13], v[14], v[15]
     width = proto_window[p]
-    lev0 = min(level, slot_res.shape[1] - 1)
     # 1. where the ray crosses each view's centre plane: is the tree there, and
     #    at what depth (opacity-weighted over the views: the start of step 2)
-    za = aa = 0.0
-    for k in range(4):
-        i = i0 if k < 2 else i1
-        j = j0 if k % 2 == 0 else j1
-        w = w00 if k == 0 else (w01 if k == 1 else (w10 if k == 2 else w11))
-        s = node_slot[base + i * n_el + j]
-        if w <= 0.0 or s < 0:
-            continue
-        lev = lev0
-        while slot_res[s, lev] <= 0:
-            lev -= 1
-        pa, pz = plane_sample(tex, slot_off[s, lev], slot_res[s, lev], slot_basis[s], width, qx, qy, qz, lx, ly, lz)
-        za += w * pa * pz
-        aa += w * pa
+    za, aa = _plane_part(tex, s0, o0, r0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz)
+    a1, b1 = _plane_part(tex, s1, o1, r1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz)
+    a2, b2 = _plane_part(tex, s2, o2, r2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz)
+    a3, b3 = _plane_part(tex, s3, o3, r3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz)
+    za += a1 + a2 + a3
+    aa += b1 + b2 + b3
     if aa <= 1e-6:
         return 0.0, 0.0, 0.0, 0.0, 0.0, clamped     # no view sees the tree on this ray's plane crossings
     z0 = za / aa
     # 2. each view from that depth, corrected by its own depth, then read
-    wsum = 0.0
-    t_acc = cr = cg = cb = a = 0.0
-    for k in range(4):
-        i = i0 if k < 2 else i1
-        j = j0 if k % 2 == 0 else j1
-        w = w00 if k == 0 else (w01 if k == 1 else (w10 if k == 2 else w11))
-        if w <= 0.0:
-            continue
-        s = node_slot[base + i * n_el + j]
-        if s < 0:
-            clamped = True        # not baked: the others stand for it
-            continue
-        lev = lev0
-        while slot_res[s, lev] <= 0:
-            lev -= 1
-        lam, sr, sg, sb, sa = view_sample(tex, slot_off[s, lev], slot_res[s, lev], slot_basis[s], width,
-                                          qx, qy, qz, lx, ly, lz, z0, iterations)
-        wsum += w
-        cr += w * sr
-        cg += w * sg
-        cb += w * sb
-        a += w * sa
-        t_acc += w * sa * lam
+    wsum, cr, cg, cb, a, t_acc = _view_part(tex, s0, o0, r0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+                                            iterations)
+    e0, e1, e2, e3, e4, e5 = _view_part(tex, s1, o1, r1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+                                        iterations)
+    f0, f1, f2, f3, f4, f5 = _view_part(tex, s2, o2, r2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+                                        iterations)
+    g0, g1, g2, g3, g4, g5 = _view_part(tex, s3, o3, r3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+                                        iterations)
+    wsum += e0 + f0 + g0
+    cr += e1 + f1 + g1
+    cg += e2 + f2 + g2
+    cb += e3 + f3 + g3
+    a += e4 + f4 + g4
+    t_acc += e5 + f5 + g5
     if wsum <= 0.0 or a <= 1e-6:
         return 0.0, 0.0, 0.0, 0.0, 0.0, clamped
     return t_acc / a, cr / wsum, cg / wsum, cb / wsum, min(a / wsum, 1.0), clamped
-
 
 @numba.njit(**NJIT)
 def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, height, centre, radius, drawn):
@@ -322,7 +383,7 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
                    proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
-                   tex, iterations, per_ray, sun_map, sky_map,
+                   tex, iterations, inst_per_ray, inst_views, sun_map, sky_map,
                    tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                    rgb, alpha, depth, clamped_out):
     """Render the trees by per-pixel view blending over meshes and sky into
@@ -330,9 +391,12 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
 
     Instances (world units): bounding sphere centre and radius, world-to-local
     3x4, mip level (0 = the baked resolution); tile_off / tile_items: the
-    frame's instances per screen tile (bin_spheres). shadow_tris: the meshes
-    that can shadow a surface (none when all meshes lie in one plane).
-    Candidates are taken by sphere entry, and
+    frame's instances per screen tile (bin_spheres). inst_per_ray[inst]: the
+    views from each ray's direction, else inst_views[inst] (instance_views).
+    proto_box: each prototype's density support box, local (lo, hi).
+    shadow_tris: the meshes that can shadow a surface (none when all meshes
+    lie in one plane). Candidates are met with their sphere, then their box,
+    taken by box entry, and
     layers are composited as soon as no later tree can come in front of them,
     so rays stop at the first opaque trees. clamped_out[inst] is set to 1
     when a view of it fell outside what was baked.
@@ -396,9 +460,10 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                 if h < nh:
                     q = order[h]
                     t, lr, lg, lb, la, clamped = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
-                                                            inst_w2l, proto_grid, proto_centre, proto_window,
-                                                            node_slot, node_off, slot_basis, slot_off, slot_res,
-                                                            tex, iterations, per_ray or ortho)
+                                                            inst_w2l, proto_centre, proto_window, proto_grid,
+                                                            node_off, node_slot, slot_basis, slot_off, slot_res,
+                                                            tex, iterations, ortho or inst_per_ray[q] != 0,
+                                                            inst_views)
                     if clamped:
                         clamped_out[q] = 1
                     if la > 1e-6 and t_near <= t < t_surf:

@@ -25,8 +25,12 @@ mode        paper    paper (billboards with view textures) or blend
 depth_sort  True     paper: composite texels by their own depth; False sorts
                      whole billboards by quad distance (plain billboard sorting)
 iterations  2        blend: parallax corrections by the baked depth per view
-views       ray      blend: the four views and weights from each ray's direction
-                     (ray) or from the tree's direction to the eye (tree)
+views       auto     blend: the four views and weights from each ray's direction
+                     (ray), from the tree's direction to the eye, one set a
+                     tree and frame (tree), or per ray only for trees whose
+                     angular radius exceeds ray_cells view-grid cells (auto)
+ray_cells   0.5      blend, views auto: that threshold, in cells of the bake's
+                     direction grid (its smaller step)
 lod         1.0      blend: texels per screen pixel (the forest's lodTarget)
 ==========  =======  ============================================================
 
@@ -115,8 +119,8 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache=None):
     return store[key]
 
 
-SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 2, "lod": 1.0, "views": "ray"}
-VIEWS = ("ray", "tree")
+SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 2, "lod": 1.0, "views": "auto", "ray_cells": 0.5}
+VIEWS = ("auto", "ray", "tree")
 MODES = ("paper", "blend")
 
 
@@ -191,6 +195,8 @@ def settings_of(settings: dict | None) -> dict:
         raise InputError(f"impostor setting iterations={s['iterations']!r}: an integer 0..8")
     if s["views"] not in VIEWS:
         raise InputError(f"impostor setting views={s['views']!r}: one of {', '.join(VIEWS)}")
+    if not (isinstance(s["ray_cells"], (int, float)) and 0 <= float(s["ray_cells"]) < math.inf):
+        raise InputError(f"impostor setting ray_cells={s['ray_cells']!r}: view-grid cells, finite and >= 0")
     if not (float(s["lod"]) > 0 and math.isfinite(float(s["lod"]))):
         raise InputError(f"impostor setting lod={s['lod']!r}: texels per pixel, positive and finite")
     return s
@@ -237,15 +243,16 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
             store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2]))
         pk = store["blend"][2]
         drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
-        clamped = np.zeros(len(pk.inst_proto), np.uint8)
+        per_ray, views, clamped = viewblend.frame_views(pk, cam, level, s["views"], s["ray_cells"])
         stats.update(counts)
+        stats["per_ray"] = int(per_ray[drawn != 0].sum())
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()
         tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
         render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
                        tile_items, pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
                        pk.slot_basis, pk.slot_off, pk.slot_res, (pk.tex, viewblend.HALF), int(s["iterations"]),
-                       s["views"] == "ray",
+                       per_ray, views,
                        sun_map, sky_map, *light, clamped)
         stats["clamped"] = int(clamped.sum())
     else:
