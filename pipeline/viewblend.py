@@ -202,7 +202,7 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
             {"culled": int((~visible).sum()), "inside": int((visible & inside).sum()), "drawn": int(drawn.sum())})
 
 
-def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float) -> tuple:
+def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float, triangle: bool) -> tuple:
     """(per_ray (N,) uint8, views (N, 16), clamped (N,) uint8) for the frame:
     which instances blend the baked views by each ray's own direction and,
     for the others, their four views from the tree's direction to the eye
@@ -227,7 +227,7 @@ def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float
         per_ray = (angle > float(cells) * step).astype(np.uint8)
     instance_views(np.asarray(cam.position, np.float64), False, packed.inst_proto, packed.inst_w2l, level,
                    packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_off,
-                   packed.slot_res, out, clamped)
+                   packed.slot_res, triangle, out, clamped)
     clamped[per_ray != 0] = 0          # those report what their rays met
     return per_ray, out, clamped
 

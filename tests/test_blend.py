@@ -17,7 +17,7 @@ from conftest import run_sylva
 def test_view_weights_sum_to_one_are_exact_at_nodes_and_continuous():
     rng = np.random.default_rng(3)
     def weights(v, el_lo=-90.0, el_hi=90.0):
-        i0, j0, i1, j1, *w, clamped = view_nodes(*v, 30.0, 30.0, 12, 7, el_lo, el_hi)
+        i0, j0, i1, j1, *w, clamped = view_nodes(*v, 30.0, 30.0, 12, 7, el_lo, el_hi, False)
         out = {}
         for node, wk in zip([(i0, j0), (i0, j1), (i1, j0), (i1, j1)], w):
             out[node] = out.get(node, 0.0) + wk

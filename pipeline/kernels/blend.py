@@ -1,21 +1,27 @@
 """Per-pixel view blending of baked tiles (the `blend` impostor mode; numba, no pxr).
 
 Instead of a view texture per tree and frame (paper 3.2), every camera ray
-that meets a tree's bounding sphere makes its own view of the tree from the
-baked tiles, as octahedral impostors do:
+that meets a tree makes its own view of the tree from the baked tiles, as
+octahedral impostors do:
 
-1. the ray's direction in the tree's frame (towards the viewer) gives an
-   azimuth and elevation, hence the four surrounding baked directions and the
-   corrected bilinear weights (the paper's a00..a11);
+0. the ray is met with the tree's bounding sphere, then with its density's
+   support box in the tree's frame (tighter; t is the same on both rays);
+1. a direction in the tree's frame (towards the viewer) gives the baked
+   directions around it and their weights: three, barycentric in the half of
+   the azimuth/elevation cell it falls in (`triangle`), or the cell's four
+   corners, bilinear (the paper's a00..a11). The direction is the ray's own
+   for a near tree (`per_ray`: its angular radius exceeds a fraction of a
+   cell), else the tree's direction to the eye, chosen once per frame
+   (instance_views);
 2. for each of those views the ray is met with the plane through the tree's
    centre perpendicular to the view and the tile's opacity and depth are read
-   there; their opacity-weighted mean depth is where every view starts: the
-   point on the ray at that depth, moved along the ray to the depth the view's
-   tile holds there (parallax correction; `iterations` times), where colour,
-   opacity and depth are read (bilinear, at the mip level the instance's LOD
-   asks for). A view whose own plane crossing misses the tree still finds it
-   from the others' depth;
-3. the four are blended with the weights into one layer per tree at the
+   there (the nearest texel, or bilinear); their opacity-weighted mean depth
+   is where every view starts: the point on the ray at that depth, moved
+   along the ray to the depth the view's tile holds there (parallax
+   correction; `iterations` times), where colour and opacity are read
+   (bilinear, at the mip level the instance's LOD asks for). A view whose own
+   plane crossing misses the tree still finds it from the others' depth;
+3. the views are blended with the weights into one layer per tree at the
    opacity-weighted depth, and the layers of all trees on the ray are
    composited front to back by that depth, with other trees' shadows (the
    sun cards' deep shadow map) on each layer as in the `paper` mode.
@@ -90,11 +96,13 @@ def fetch_az(tex, off, r, x, y):
 
 
 @numba.njit(inline="always", **NJIT)
-def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi):
+def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle):
     """The four baked directions around unit direction v (towards the viewer,
     tree frame) and their bilinear weights: (i0, j0, i1, j1, w00, w01, w10,
     w11, clamped). Steps and limits in degrees; the elevation is clamped into
-    the baked rows [el_lo, el_hi]; azimuth wraps at 360."""
+    the baked rows [el_lo, el_hi]; azimuth wraps at 360. triangle: three
+    views (barycentric in the half of the cell v falls in; the fourth weight
+    0) instead of four bilinear ones."""
     el = math.degrees(math.asin(min(1.0, max(-1.0, vz))))
     az = math.degrees(math.atan2(vy, vx)) if abs(vz) < 1.0 - 1e-12 else 0.0
     if az < 0.0:
@@ -105,10 +113,16 @@ def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi):
     j0 = min(max(int(math.floor((el + 90.0) / el_step)), 0), n_el - 2)
     da = min(max(az - i0 * az_step, 0.0), az_step)
     de = min(max(el - (-90.0 + j0 * el_step), 0.0), el_step)
-    n = az_step * el_step
     i1 = (i0 + 1) % n_az
-    return (i0, j0, i1, j0 + 1, (az_step - da) * (el_step - de) / n, (az_step - da) * de / n,
-            da * (el_step - de) / n, da * de / n, clamped)
+    fa, fe = da / az_step, de / el_step
+    if not triangle:
+        return i0, j0, i1, j0 + 1, (1.0 - fa) * (1.0 - fe), (1.0 - fa) * fe, fa * (1.0 - fe), fa * fe, clamped
+    # the cell's two triangles (split along its (i1, j0) - (i0, j1) diagonal):
+    # barycentric weights of three views, continuous across the diagonal and
+    # equal to the bilinear weights along the cell's edges
+    if fa + fe <= 1.0:
+        return i0, j0, i1, j0 + 1, 1.0 - fa - fe, fe, fa, 0.0, clamped
+    return i0, j0, i1, j0 + 1, 0.0, 1.0 - fa, 1.0 - fe, fa + fe - 1.0, clamped
 
 
 @numba.njit(inline="always", **NJIT)
@@ -121,9 +135,10 @@ def _project(basis, qx, qy, qz, lx, ly, lz):
 
 
 @numba.njit(inline="always", **NJIT)
-def plane_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz):
+def plane_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, nearest):
     """(opacity, depth) of a baked view where the ray crosses the plane
-    through the tree's centre perpendicular to the view; (0, 0) off the tile."""
+    through the tree's centre perpendicular to the view, bilinear or from the
+    nearest texel; (0, 0) off the tile."""
     bq, bl, rq, rl, uq, ul = _project(basis, qx, qy, qz, lx, ly, lz)
     if bl > -1e-6:
         return 0.0, 0.0
@@ -133,6 +148,10 @@ def plane_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz):
     y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
     if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
         return 0.0, 0.0
+    if nearest:
+        bits, lut = tex
+        b = off + (min(int(y + 0.5), r - 1) * r + min(int(x + 0.5), r - 1)) * 5 + 3
+        return lut[bits[b]], lut[bits[b + 1]]
     return fetch_az(tex, off, r, x, y)
 
 
@@ -178,7 +197,7 @@ def _view_level(s, level, slot_off, slot_res):
 
 
 @numba.njit(inline="always", **NJIT)
-def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot):
+def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
     """The four baked views around unit direction v (tree frame, towards the
     viewer) of prototype p: (s0, s1, s2, s3, w0, w1, w2, w3, clamped), tile
     slots (-1 where the weight is 0 or the cell was not baked) and bilinear
@@ -186,7 +205,7 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot):
     with weight was not baked."""
     g = proto_grid[p]
     n_az, n_el = int(g[2]), int(g[3])
-    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5])
+    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5], triangle)
     base = node_off[p]
     s0 = node_slot[base + i0 * n_el + j0] if w0 > 0.0 else -1
     s1 = node_slot[base + i0 * n_el + j1] if w1 > 0.0 else -1
@@ -198,7 +217,7 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot):
 
 @numba.njit(**NJIT)
 def instance_views(eye, ortho, inst_proto, inst_w2l, inst_level, proto_grid, proto_centre, node_off, node_slot,
-                   slot_off, slot_res, views, clamped_out):
+                   slot_off, slot_res, triangle, views, clamped_out):
     """Each instance's four views from the direction of its centre to the eye
     (one set per tree, as the paper's view texture has), for the frame:
     views (N, 16) float64: slots, level offsets, texels across (as floats)
@@ -214,7 +233,7 @@ def instance_views(eye, ortho, inst_proto, inst_w2l, inst_level, proto_grid, pro
         qz = m[2, 0] * eye[0] + m[2, 1] * eye[1] + m[2, 2] * eye[2] + m[2, 3] - proto_centre[p, 2]
         inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
         s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
-                                                               node_off, node_slot)
+                                                               node_off, node_slot, triangle)
         if clamped:
             clamped_out[q] = 1
         k = 0
@@ -226,11 +245,11 @@ def instance_views(eye, ortho, inst_proto, inst_w2l, inst_level, proto_grid, pro
 
 
 @numba.njit(inline="always", **NJIT)
-def _plane_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz):
+def _plane_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz, nearest):
     """One view's share of step 1: (w a z, w a) where the ray crosses its plane."""
     if s < 0:
         return 0.0, 0.0
-    pa, pz = plane_sample(tex, off, r, slot_basis[s], width, qx, qy, qz, lx, ly, lz)
+    pa, pz = plane_sample(tex, off, r, slot_basis[s], width, qx, qy, qz, lx, ly, lz, nearest)
     return w * pa * pz, w * pa
 
 
@@ -245,7 +264,8 @@ def _view_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
 
 @numba.njit(inline="always", **NJIT)
 def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, proto_window, proto_grid, node_off,
-               node_slot, slot_basis, slot_off, slot_res, tex, iterations, per_ray, views):
+               node_slot, slot_basis, slot_off, slot_res, tex, iterations, triangle, plane_nearest,
+               per_ray, views):
     """The blended layer of instance inst (prototype p) on the world ray:
     (t, cr, cg, cb, a, clamped); a = 0 when the ray meets nothing of it.
     per_ray: the four views and weights from the ray's own direction (where
@@ -263,14 +283,14 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     if per_ray:
         inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
         s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(-lx * inv, -ly * inv, -lz * inv, p, proto_grid,
-                                                               node_off, node_slot)
+                                                               node_off, node_slot, triangle)
         if clamped and ((w0 > 0.0 and s0 < 0) or (w1 > 0.0 and s1 < 0) or (w2 > 0.0 and s2 < 0)
                         or (w3 > 0.0 and s3 < 0)):
             # a ray's own direction beyond what was baked (the bake follows
             # the trees' directions from the camera): this tree's direction instead
             inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
             s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
-                                                                   node_off, node_slot)
+                                                                   node_off, node_slot, triangle)
         o0, r0 = _view_level(s0, level, slot_off, slot_res)
         o1, r1 = _view_level(s1, level, slot_off, slot_res)
         o2, r2 = _view_level(s2, level, slot_off, slot_res)
@@ -284,10 +304,10 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     width = proto_window[p]
     # 1. where the ray crosses each view's centre plane: is the tree there, and
     #    at what depth (opacity-weighted over the views: the start of step 2)
-    za, aa = _plane_part(tex, s0, o0, r0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz)
-    a1, b1 = _plane_part(tex, s1, o1, r1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz)
-    a2, b2 = _plane_part(tex, s2, o2, r2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz)
-    a3, b3 = _plane_part(tex, s3, o3, r3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz)
+    za, aa = _plane_part(tex, s0, o0, r0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    a1, b1 = _plane_part(tex, s1, o1, r1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    a2, b2 = _plane_part(tex, s2, o2, r2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    a3, b3 = _plane_part(tex, s3, o3, r3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
     za += a1 + a2 + a3
     aa += b1 + b2 + b3
     if aa <= 1e-6:
@@ -383,7 +403,7 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
                    proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
-                   tex, iterations, inst_per_ray, inst_views, sun_map, sky_map,
+                   tex, iterations, triangle, plane_nearest, inst_per_ray, inst_views, sun_map, sky_map,
                    tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                    rgb, alpha, depth, clamped_out):
     """Render the trees by per-pixel view blending over meshes and sky into
@@ -462,7 +482,8 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                     t, lr, lg, lb, la, clamped = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
                                                             inst_w2l, proto_centre, proto_window, proto_grid,
                                                             node_off, node_slot, slot_basis, slot_off, slot_res,
-                                                            tex, iterations, ortho or inst_per_ray[q] != 0,
+                                                            tex, iterations, triangle, plane_nearest,
+                                                            ortho or inst_per_ray[q] != 0,
                                                             inst_views)
                     if clamped:
                         clamped_out[q] = 1

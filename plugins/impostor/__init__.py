@@ -24,8 +24,14 @@ setting     default  meaning
 mode        paper    paper (billboards with view textures) or blend
 depth_sort  True     paper: composite texels by their own depth; False sorts
                      whole billboards by quad distance (plain billboard sorting)
-iterations  2        blend: parallax corrections by the baked depth per view
-views       auto     blend: the four views and weights from each ray's direction
+iterations  1        blend: parallax corrections by the baked depth per view
+weights     triangle blend: the views around a direction: three, barycentric
+                     in the half of the direction-grid cell (triangle), or
+                     the cell's four corners, bilinear (bilinear)
+start       nearest  blend: the views' opacity and depth on their centre
+                     planes, where each view's correction starts, read from
+                     the nearest texel (nearest) or bilinear (bilinear)
+views       auto     blend: the views and weights from each ray's direction
                      (ray), from the tree's direction to the eye, one set a
                      tree and frame (tree), or per ray only for trees whose
                      angular radius exceeds ray_cells view-grid cells (auto)
@@ -119,7 +125,10 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache=None):
     return store[key]
 
 
-SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 2, "lod": 1.0, "views": "auto", "ray_cells": 0.5}
+SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0, "views": "auto", "ray_cells": 0.5,
+            "weights": "triangle", "start": "nearest"}
+STARTS = ("nearest", "bilinear")
+WEIGHTS = ("bilinear", "triangle")
 VIEWS = ("auto", "ray", "tree")
 MODES = ("paper", "blend")
 
@@ -164,8 +173,17 @@ def _ground_sky(scene, cache):
     # what the map depends on is what the reference's light depends on (the
     # sun direction besides, fixed per shot), keyed the same way
     dome = bool(np.any(np.asarray(scene.sky) > 0))
-    key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface", dome))
     store = cache if cache is not None else {}
+    # hashing the volumes costs ~10 ms: a shot's frames share the same static
+    # records (shot.Shot), so the key is kept for as long as they are the same objects
+    static = (scene.prototypes, scene.instances, scene.meshes)
+    light = (tuple(np.asarray(scene.sun.direction, np.float64)), dome)
+    memo = store.get("groundsky-key")
+    if memo is not None and memo[1] == light and all(a is b for a, b in zip(memo[0], static)):
+        key = memo[2]
+    else:
+        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface", dome))
+        store["groundsky-key"] = (static, light, key)
     if key not in store:
         store[key] = packing.surface_sky_maps(scene)[:3]
     return store[key]
@@ -193,6 +211,10 @@ def settings_of(settings: dict | None) -> dict:
         raise InputError(f"impostor mode {s['mode']!r}: known modes are {', '.join(MODES)}")
     if not (isinstance(s["iterations"], int) and 0 <= s["iterations"] <= 8):
         raise InputError(f"impostor setting iterations={s['iterations']!r}: an integer 0..8")
+    if s["start"] not in STARTS:
+        raise InputError(f"impostor setting start={s['start']!r}: one of {', '.join(STARTS)}")
+    if s["weights"] not in WEIGHTS:
+        raise InputError(f"impostor setting weights={s['weights']!r}: one of {', '.join(WEIGHTS)}")
     if s["views"] not in VIEWS:
         raise InputError(f"impostor setting views={s['views']!r}: one of {', '.join(VIEWS)}")
     if not (isinstance(s["ray_cells"], (int, float)) and 0 <= float(s["ray_cells"]) < math.inf):
@@ -216,9 +238,9 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     shadow_tris = _shadow_casters(tris)
     cam = scene.camera
     W, H = cam.width, cam.height
-    rgb = np.zeros((H, W, 3), np.float32)
-    alpha = np.zeros((H, W), np.float32)
-    depth = np.zeros((H, W), np.float32)
+    rgb = np.empty((H, W, 3), np.float32)      # the kernels write every pixel
+    alpha = np.empty((H, W), np.float32)
+    depth = np.empty((H, W), np.float32)
     stats = {}
     light = (tris, shadow_tris, tri_mesh, mesh_color, np.asarray(scene.sun.direction, np.float64),
              np.asarray(scene.sun.irradiance, np.float64), np.asarray(scene.sky, np.float64),
@@ -243,7 +265,8 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
             store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2]))
         pk = store["blend"][2]
         drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
-        per_ray, views, clamped = viewblend.frame_views(pk, cam, level, s["views"], s["ray_cells"])
+        per_ray, views, clamped = viewblend.frame_views(pk, cam, level, s["views"], s["ray_cells"],
+                                                          s["weights"] == "triangle")
         stats.update(counts)
         stats["per_ray"] = int(per_ray[drawn != 0].sum())
         t_prep = time.perf_counter() - t0
@@ -252,7 +275,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
                        tile_items, pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
                        pk.slot_basis, pk.slot_off, pk.slot_res, (pk.tex, viewblend.HALF), int(s["iterations"]),
-                       per_ray, views,
+                       s["weights"] == "triangle", s["start"] == "nearest", per_ray, views,
                        sun_map, sky_map, *light, clamped)
         stats["clamped"] = int(clamped.sum())
     else:
