@@ -223,3 +223,112 @@ def test_lod_picks_the_coarsest_level_whose_texels_still_cover_a_pixel_or_less()
         assert np.all((texel <= pixel / lod * (1 + 1e-9)) | (level == 0))
         assert np.all((coarser > pixel / lod) | (level == levels - 1))
         assert drawn.sum() > 5
+
+
+def _unit(az, el):
+    a, e = math.radians(az), math.radians(el)
+    return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+
+
+@pytest.mark.parametrize("triangle", [False, True])
+def test_view_weights_reproduce_the_direction_and_triangles_use_three_views(triangle):
+    """Both weightings interpolate linearly: the weighted mean of the chosen
+    nodes' (azimuth, elevation) is the direction's own (a closed form, not the
+    kernel's formula); the triangle weighting uses at most three nodes, is
+    continuous, and equals the bilinear one on the cell's edges."""
+    rng = np.random.default_rng(11)
+    step_a, step_e = 30.0, 20.0
+    for _ in range(400):
+        az, el = rng.uniform(0.0, 359.0), rng.uniform(-89.0, 89.0)
+        i0, j0, i1, j1, *w, clamped = view_nodes(*_unit(az, el), step_a, step_e, 12, 10, -90.0, 90.0, triangle)
+        nodes = [(i0, j0), (i0, j1), (i1, j0), (i1, j1)]
+        # the node's azimuth unwrapped next to az (i1 may be 0 past 330 degrees)
+        node_az = [i0 * step_a if i == i0 else i0 * step_a + step_a for i, _ in nodes]
+        node_el = [-90.0 + j * step_e for _, j in nodes]
+        assert sum(w) == pytest.approx(1.0, abs=1e-12) and min(w) >= -1e-12
+        assert np.dot(w, node_az) == pytest.approx(az, abs=1e-7)
+        assert np.dot(w, node_el) == pytest.approx(el, abs=1e-7)
+        if triangle:
+            assert sum(x > 1e-12 for x in w) <= 3
+        # on a cell edge (elevation on a row) both weightings agree
+        el_row = -90.0 + round((el + 90.0) / step_e) * step_e
+        if abs(el_row) < 89.0:
+            a = view_nodes(*_unit(az, el_row), step_a, step_e, 12, 10, -90.0, 90.0, triangle)
+            b = view_nodes(*_unit(az, el_row), step_a, step_e, 12, 10, -90.0, 90.0, not triangle)
+            wa, wb = {}, {}
+            for (ii, jj), x in zip([(a[0], a[1]), (a[0], a[3]), (a[2], a[1]), (a[2], a[3])], a[4:8]):
+                wa[(ii, jj)] = wa.get((ii, jj), 0.0) + x
+            for (ii, jj), x in zip([(b[0], b[1]), (b[0], b[3]), (b[2], b[1]), (b[2], b[3])], b[4:8]):
+                wb[(ii, jj)] = wb.get((ii, jj), 0.0) + x
+            assert max(abs(wa.get(k, 0.0) - wb.get(k, 0.0)) for k in {*wa, *wb}) < 1e-6
+    # continuity across the cell's diagonal
+    for t in np.linspace(0.05, 0.95, 7):
+        az, el = 60.0 + t * step_a, -10.0 + (1.0 - t) * step_e     # on the diagonal of cell (2, 4)
+        ws = []
+        for eps in (-1e-6, 1e-6):
+            r = view_nodes(*_unit(az + eps, el + eps), step_a, step_e, 12, 10, -90.0, 90.0, True)
+            ws.append(np.asarray(r[4:8]))
+        assert np.abs(ws[0] - ws[1]).max() < 1e-4
+
+
+def _one_tree_shot(tmp_path, eye, settings=None, res=(64, 64)):
+    from test_impostor import _tree_stage
+    stage = _tree_stage(tmp_path, "one", [("oak", np.eye(4))], eye, (0, 0, 5.0), res=res)
+    bake_mod.bake(stage, "0", bake_dir=tmp_path / "bake", out=lambda m: None)
+    return shot_mod.Shot(stage, tmp_path / "bake", mode="blend", say=lambda m: None, delegate_settings=settings)
+
+
+def test_auto_views_go_per_ray_only_for_trees_wider_than_the_threshold(tmp_path):
+    """views=auto: a tree whose angular radius is more than ray_cells grid cells
+    blends per ray; a far one takes one set of views, around its own
+    direction from the eye (the cells checked by azimuth and elevation from
+    the geometry)."""
+    from sylva import viewblend
+    job = _one_tree_shot(tmp_path, (60.0, 35.0, 30.0))
+    job.render(0.0)
+    pk = job.cache["blend"][2]
+    cam = job.last_scene.camera
+    level = np.zeros(len(pk.inst_proto), np.int64)
+    step = pk.proto_grid[0, :2].min()
+    radius, centre = pk.inst_radius[0], pk.inst_centre[0]
+    d = np.linalg.norm(centre - cam.position)
+    angle = math.degrees(math.asin(radius / d))        # the tree's angular radius from this eye
+    per_ray, views, _ = viewblend.frame_views(pk, cam, level, "auto", 0.99 * angle / step, True)
+    assert per_ray[0] == 1
+    per_ray, views, _ = viewblend.frame_views(pk, cam, level, "auto", 1.01 * angle / step, True)
+    assert per_ray[0] == 0
+    # the set is the cell around the direction from the tree's grid centre to the eye (an identity transform)
+    v = cam.position - pk.proto_centre[0]
+    az = math.degrees(math.atan2(v[1], v[0])) % 360.0
+    el = math.degrees(math.asin(v[2] / np.linalg.norm(v)))
+    az_step, el_step, _, n_el = pk.proto_grid[0, :4]
+    w = views[0, 12:16]
+    assert w.sum() == pytest.approx(1.0, abs=1e-9)
+    cells = set()
+    for s, wk in zip(views[0, :4].astype(int), w):
+        if wk > 0:
+            node = [k for k in range(len(pk.node_slot)) if pk.node_slot[k] == s][0] - int(pk.node_off[0])
+            cells.add((node // int(n_el), node % int(n_el)))
+    for i, j in cells:
+        assert abs(((i * az_step - az + 180.0) % 360.0) - 180.0) <= az_step + 1e-9
+        assert abs(-90.0 + j * el_step - el) <= el_step + 1e-9
+
+
+def test_support_box_cull_changes_no_pixel(tmp_path, monkeypatch):
+    """Rays are met with each tree's support box after its sphere, to skip the
+    sphere's empty corners: against the sphere alone (the box made huge) every
+    pixel is the same, and a box too small (a mutation of it) is not."""
+    from sylva import viewblend
+    eye = (24.0, -20.0, 9.0)
+    images = {}
+    real = viewblend._support_local
+    for name, grow in (("box", 0.0), ("sphere", 1e6), ("small", -0.15)):
+        def box(grids, grow=grow):
+            b = real(grids)
+            size = b[3:] - b[:3]
+            return np.concatenate([b[:3] - grow * size, b[3:] + grow * size])
+        monkeypatch.setattr(viewblend, "_support_local", box)
+        job = _one_tree_shot(tmp_path / name, eye, res=(96, 96))
+        images[name] = job.render(0.0)[0]["color"]
+    assert np.abs(images["box"] - images["sphere"]).max() < 1e-6
+    assert np.abs(images["small"] - images["sphere"]).max() > 0.01
