@@ -143,9 +143,9 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     win = proto_window[p_idx] * scale if len(p_idx) else np.zeros(0)
     # rays are culled and binned by the sphere around the density's support
     # (one point beyond its non-zero values): the tiles' window is wider
-    spheres = [_support_sphere(g) for g in protos]
-    s_centre = np.asarray([c for c, _ in spheres], np.float64).reshape(-1, 3)
-    s_radius = np.asarray([r for _, r in spheres], np.float64)
+    support = np.asarray([_support_local(g) for g in protos], np.float64).reshape(-1, 6)
+    s_centre = 0.5 * (support[:, :3] + support[:, 3:])
+    s_radius = 0.5 * np.linalg.norm(support[:, 3:] - support[:, :3], axis=1)
     centre = np.einsum("nij,nj->ni", lin, s_centre[p_idx]) + m[:, :3, 3] if len(p_idx) else np.zeros((0, 3))
     radius = s_radius[p_idx] * scale if len(p_idx) else np.zeros(0)
     w2l = np.linalg.inv(m)[:, :3, :] if len(m) else np.zeros((0, 3, 4))
@@ -153,8 +153,7 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     tree = bvh.build(centre - radius[:, None], centre + radius[:, None]) if len(p_idx) else \
         bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
     return Packed(tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off, node_slot,
-                  slot_basis, slot_off, slot_res, np.asarray([_support_local(g) for g in protos], np.float64).reshape(-1, 6),
-                  p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
+                  slot_basis, slot_off, slot_res, support, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
                   win, boxes, tree)
 
 
@@ -165,13 +164,6 @@ def _support_local(grids) -> np.ndarray:
     box = support_box(grids.density)
     return np.concatenate([np.asarray(grids.origin) + box[:3] * np.asarray(grids.spacing),
                            np.asarray(grids.origin) + box[3:] * np.asarray(grids.spacing)])
-
-
-def _support_sphere(grids) -> tuple[np.ndarray, float]:
-    """Bounding sphere (local centre, radius) of a prototype's density support box."""
-    box = _support_local(grids)
-    lo, hi = box[:3], box[3:]
-    return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
 
 
 def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -205,7 +197,7 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
 def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float, triangle: bool) -> tuple:
     """(per_ray (N,) uint8, views (N, 16), clamped (N,) uint8) for the frame:
     which instances blend the baked views by each ray's own direction and,
-    for the others, their four views from the tree's direction to the eye
+    for the others, their views from the tree's direction to the eye
     (kernels/blend.instance_views). views: "ray" (every tree per ray), "tree"
     (every tree one set) or "auto": per ray where the tree's angular radius
     seen from the eye exceeds `cells` view-grid cells (the smaller of its
@@ -225,9 +217,8 @@ def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float
         angle = np.degrees(np.arcsin(np.clip(packed.inst_radius / np.maximum(dist, 1e-300), 0.0, 1.0)))
         step = packed.proto_grid[packed.inst_proto][:, :2].min(axis=1)
         per_ray = (angle > float(cells) * step).astype(np.uint8)
-    instance_views(np.asarray(cam.position, np.float64), False, packed.inst_proto, packed.inst_w2l, level,
+    instance_views(np.asarray(cam.position, np.float64), packed.inst_proto, packed.inst_w2l, level,
                    packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_off,
                    packed.slot_res, triangle, out, clamped)
     clamped[per_ray != 0] = 0          # those report what their rays met
     return per_ray, out, clamped
-

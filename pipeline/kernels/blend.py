@@ -202,7 +202,7 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
     viewer) of prototype p: (s0, s1, s2, s3, w0, w1, w2, w3, clamped), tile
     slots (-1 where the weight is 0 or the cell was not baked) and bilinear
     weights; clamped when v's elevation is beyond the baked rows or a view
-    with weight was not baked."""
+    with weight was not baked (missing: the latter alone)."""
     g = proto_grid[p]
     n_az, n_el = int(g[2]), int(g[3])
     i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5], triangle)
@@ -212,19 +212,18 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
     s2 = node_slot[base + i1 * n_el + j0] if w2 > 0.0 else -1
     s3 = node_slot[base + i1 * n_el + j1] if w3 > 0.0 else -1
     missing = (w0 > 0.0 and s0 < 0) or (w1 > 0.0 and s1 < 0) or (w2 > 0.0 and s2 < 0) or (w3 > 0.0 and s3 < 0)
-    return s0, s1, s2, s3, w0, w1, w2, w3, clamped or missing
+    return s0, s1, s2, s3, w0, w1, w2, w3, clamped or missing, missing
 
 
 @numba.njit(**NJIT)
-def instance_views(eye, ortho, inst_proto, inst_w2l, inst_level, proto_grid, proto_centre, node_off, node_slot,
+def instance_views(eye, inst_proto, inst_w2l, inst_level, proto_grid, proto_centre, node_off, node_slot,
                    slot_off, slot_res, triangle, views, clamped_out):
     """Each instance's four views from the direction of its centre to the eye
     (one set per tree, as the paper's view texture has), for the frame:
     views (N, 16) float64: slots, level offsets, texels across (as floats)
     and weights, four of each. clamped_out[inst] = 1 where a view fell
-    outside what was baked. Orthographic cameras have no eye: nothing is set."""
-    if ortho:
-        return
+    outside what was baked. Perspective cameras only (an orthographic one has
+    no eye: its rays choose their own views)."""
     for q in range(inst_proto.shape[0]):
         m = inst_w2l[q]
         p = inst_proto[q]
@@ -232,8 +231,8 @@ def instance_views(eye, ortho, inst_proto, inst_w2l, inst_level, proto_grid, pro
         qy = m[1, 0] * eye[0] + m[1, 1] * eye[1] + m[1, 2] * eye[2] + m[1, 3] - proto_centre[p, 1]
         qz = m[2, 0] * eye[0] + m[2, 1] * eye[1] + m[2, 2] * eye[2] + m[2, 3] - proto_centre[p, 2]
         inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
-        s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
-                                                               node_off, node_slot, triangle)
+        s0, s1, s2, s3, w0, w1, w2, w3, clamped, _ = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
+                                                                  node_off, node_slot, triangle)
         if clamped:
             clamped_out[q] = 1
         k = 0
@@ -282,15 +281,14 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     clamped = False
     if per_ray:
         inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
-        s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(-lx * inv, -ly * inv, -lz * inv, p, proto_grid,
-                                                               node_off, node_slot, triangle)
-        if clamped and ((w0 > 0.0 and s0 < 0) or (w1 > 0.0 and s1 < 0) or (w2 > 0.0 and s2 < 0)
-                        or (w3 > 0.0 and s3 < 0)):
+        s0, s1, s2, s3, w0, w1, w2, w3, clamped, missing = choose_views(-lx * inv, -ly * inv, -lz * inv, p,
+                                                                        proto_grid, node_off, node_slot, triangle)
+        if missing:
             # a ray's own direction beyond what was baked (the bake follows
             # the trees' directions from the camera): this tree's direction instead
             inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
-            s0, s1, s2, s3, w0, w1, w2, w3, clamped = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
-                                                                   node_off, node_slot, triangle)
+            s0, s1, s2, s3, w0, w1, w2, w3, clamped, _ = choose_views(qx * inv, qy * inv, qz * inv, p,
+                                                                      proto_grid, node_off, node_slot, triangle)
         o0, r0 = _view_level(s0, level, slot_off, slot_res)
         o1, r1 = _view_level(s1, level, slot_off, slot_res)
         o2, r2 = _view_level(s2, level, slot_off, slot_res)
