@@ -50,15 +50,29 @@ def save_layer_stage(stage: Usd.Stage, path: Path) -> Path:
 
 def define_volume_tree(stage: Usd.Stage, path: str, field_file: str, bounds,
                        gamma: float = 4.0, fmt: str = "auto") -> UsdVol.Volume:
-    """A Volume with SylvaVolumeTreeAPI, whose density and colour fields are
-    SylvaTextureAsset prims reading arrays 'density' and 'color' of field_file."""
+    """A Volume with SylvaVolumeTreeAPI whose density and colour fields read
+    field_file: SylvaTextureAsset prims reading arrays 'density' and 'color'
+    (.vti, .npz), or for a .vdb OpenVDBAsset prims reading grids 'density' and
+    'Cd' through relationships field:density and field:Cd, as Houdini's USD
+    export names them."""
     vol = UsdVol.Volume.Define(stage, path)
     prim = vol.GetPrim()
     prim.ApplyAPI("SylvaVolumeTreeAPI")
     prim.GetAttribute("sylva:gamma").Set(float(gamma))
     lo, hi = bounds
     vol.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
+    openvdb = fmt == "vdb" or (fmt == "auto" and str(field_file).lower().endswith(".vdb"))
     for name, role in (("density", "none"), ("color", "Color")):
+        if openvdb:
+            name = fields.VDB_NAMES.get(name, name)
+            asset = UsdVol.OpenVDBAsset.Define(stage, f"{path}/{name}")
+            asset.CreateFilePathAttr(Sdf.AssetPath(field_file))
+            asset.CreateFieldNameAttr(name)
+            asset.CreateFieldDataTypeAttr("float" if name == "density" else "float3")
+            if role != "none":
+                asset.CreateVectorDataRoleHintAttr(role)
+            vol.CreateFieldRelationship(name, asset.GetPath())
+            continue
         asset = stage.DefinePrim(f"{path}/{name}", "SylvaTextureAsset")
         asset.GetAttribute("filePath").Set(Sdf.AssetPath(field_file))
         asset.GetAttribute("fieldName").Set(name)
@@ -70,24 +84,25 @@ def define_volume_tree(stage: Usd.Stage, path: str, field_file: str, bounds,
     return vol
 
 
-def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float = 4.0) -> Path:
-    """assets/trees/<name>/: <name>.usda (component, payload), <name>.payload.usda, <name>.vti."""
+def write_tree_asset(root: Path, name: str, spec: trees.TreeSpec, gamma: float = 4.0, fmt: str = "vti") -> Path:
+    """assets/trees/<name>/: <name>.usda (component, payload), <name>.payload.usda, <name>.<fmt>."""
     return write_volume_asset(root, name, trees.generate(spec), spec.origin, (spec.spacing,) * 3, gamma,
-                              {"sylva:species": spec.species, "sylva:seed": spec.seed})
+                              {"sylva:species": spec.species, "sylva:seed": spec.seed}, fmt)
 
 
 def write_volume_asset(root: Path, name: str, grids: dict, origin, spacing, gamma: float = 4.0,
-                       info: dict | None = None) -> Path:
+                       info: dict | None = None, fmt: str = "vti") -> Path:
     """<root>/<name>/: <name>.usda (a component with assetInfo and a payload),
-    <name>.payload.usda (the Volume with SylvaVolumeTreeAPI) and <name>.vti
-    (grids 'density' and 'color', values on points from origin by spacing)."""
+    <name>.payload.usda (the Volume with SylvaVolumeTreeAPI) and <name>.<fmt>
+    (vti, npz: arrays 'density' and 'color'; vdb: grids 'density' and 'Cd'; values
+    on points from origin by spacing)."""
     folder = Path(root) / name
-    fields.write_fields(folder / f"{name}.vti", grids, origin, spacing)
+    fields.write_fields(folder / f"{name}.{fmt}", grids, origin, spacing)
     lo = np.asarray(origin, np.float64)
     hi = lo + (np.asarray(grids["density"].shape) - 1) * np.asarray(spacing, np.float64)
 
     payload = new_layer_stage(folder / f"{name}.payload.usda", name)
-    define_volume_tree(payload, f"/{name}/volume", f"./{name}.vti", (lo, hi), gamma)
+    define_volume_tree(payload, f"/{name}/volume", f"./{name}.{fmt}", (lo, hi), gamma)
     payload.WriteFallbackPrimTypes()
     save_layer_stage(payload, folder / f"{name}.payload.usda")
 

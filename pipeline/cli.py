@@ -1,7 +1,7 @@
 """The `sylva` command line.
 
     sylva validate STAGE
-    sylva trees OUT_DIR [--species oak pine ...] [--seed N] [--size N] [--format vti|npz] [--asset]
+    sylva trees OUT_DIR [--species oak pine ...] [--seed N] [--size N] [--format vti|npz|vdb] [--asset]
     sylva plugins
     sylva render STAGE [--frames SPEC] [--method volume] [--camera PRIM] [--res W H] [-o PATTERN]
 
@@ -55,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--size", type=int, default=64, help="grid points per axis (default 64)")
     t.add_argument("--height", type=float, default=10.0, help="tree height in world units")
-    t.add_argument("--format", choices=["vti", "npz"], default="vti")
+    t.add_argument("--format", choices=["vti", "npz", "vdb"], default="vti",
+                   help="field file format (vdb: OpenVDB, grids density and Cd; with --asset, OpenVDBAsset fields)")
     t.add_argument("--asset", action="store_true",
                    help="also write a USD component asset per tree (<name>/<name>.usda)")
     t.set_defaults(func=cmd_trees)
@@ -162,7 +163,7 @@ def cmd_trees(args) -> int:
     for k, name in enumerate(names):
         spec = trees.spec_for(name, seed=args.seed + k, size=args.size, height=args.height)
         if args.asset:
-            path = authoring.write_tree_asset(args.out, name, spec)
+            path = authoring.write_tree_asset(args.out, name, spec, fmt=args.format)
         else:
             path = fields.write_fields(args.out / f"{name}.{args.format}", trees.generate(spec),
                                        spec.origin, (spec.spacing,) * 3)

@@ -19,7 +19,8 @@ import numpy as np
 from . import files
 from .errors import InputError
 
-FORMATS = ("vti", "npz")
+FORMATS = ("vti", "npz", "vdb")
+VDB_NAMES = {"color": "Cd"}          # array name -> grid name in a .vdb
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,9 @@ class Field:
     data: np.ndarray
     origin: tuple[float, float, float]
     spacing: tuple[float, float, float]
+    frame: np.ndarray | None = None      # 4x4 grid frame -> local space (a rotated OpenVDB grid), else None
+    index_lo: tuple[int, int, int] | None = None   # OpenVDB index of data[0, 0, 0]
+    background: tuple[float, ...] = (0.0,)         # OpenVDB: the value outside the active region
 
     @property
     def dims(self) -> tuple[int, int, int]:
@@ -48,7 +52,7 @@ def detect_format(path: str | os.PathLike, fmt: str = "auto") -> str:
         return fmt
     ext = Path(path).suffix.lower().lstrip(".")
     if ext not in FORMATS:
-        raise InputError(f"{path}: cannot tell the field format from the extension; use .vti or .npz")
+        raise InputError(f"{path}: cannot tell the field format from the extension; use .vti, .npz or .vdb")
     return ext
 
 
@@ -116,12 +120,17 @@ def _read_vti(path: Path):
     return grid
 
 
-def read_field(path: str | os.PathLike, name: str, fmt: str = "auto") -> Field:
-    """Read array `name` from a .vti or .npz file; raises InputError naming the file."""
+def read_field(path: str | os.PathLike, name: str, fmt: str = "auto", index: int = 0) -> Field:
+    """Read array `name` from a .vti or .npz file, or the index-th grid `name`
+    of a .vdb file; raises InputError naming the file."""
     path = Path(path)
     fmt = detect_format(path, fmt)
     if not path.is_file():
         raise InputError(f"{path}: field file does not exist")
+    if fmt == "vdb":
+        from . import vdb
+
+        return Field(**vdb.read_field(path, name, index))
     try:
         if fmt == "vti":
             return _grid_from_vtk(_read_vti(path), path, name)
@@ -164,9 +173,14 @@ def _umask() -> int:
 
 def write_fields(path: str | os.PathLike, arrays: dict[str, np.ndarray],
                  origin, spacing, fmt: str = "auto") -> Path:
-    """Write named arrays on one grid to .vti or .npz, under a temporary name then renamed."""
+    """Write named arrays on one grid to .vti, .npz or .vdb, under a temporary name then
+    renamed. In a .vdb the colour grid is called Cd, as Houdini names it."""
     path = Path(path)
     fmt = detect_format(path, fmt)
+    if fmt == "vdb":
+        from . import vdb
+
+        return vdb.write_grids(path, {VDB_NAMES.get(k, k): v for k, v in arrays.items()}, origin, spacing)
     dims = next(iter(arrays.values())).shape[:3]
     path.parent.mkdir(parents=True, exist_ok=True)
     with files.replacing(path, 0o666 & ~_umask()) as tmp:

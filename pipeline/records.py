@@ -28,6 +28,8 @@ class TreeGrids:
     root: str = ""               # prototype root prim (the asset's prim), "" for loose volumes
     asset: str = ""              # asset name (assetInfo), names its bake files
     bake: dict | None = None     # SylvaBakeCacheAPI on the prototype root: atlas, shadow, contentHash
+    frame: np.ndarray | None = None   # 4x4 grid frame -> the Volume's space (a rotated OpenVDB grid);
+    #                                   origin and spacing are in the frame, instances carry it
 
     @property
     def local_box(self) -> tuple[np.ndarray, np.ndarray]:

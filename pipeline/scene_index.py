@@ -216,7 +216,11 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
             model = root if root is not None else (enclosing_model(vol_prim) or vol_prim)
             name = Usd.ModelAPI(model).GetAssetName() or model.GetName()
             protos.append(replace(grids, root=str(model.GetPath()), asset=str(name), bake=_bake_record(model, tc)))
-        return proto_index[key]
+        idx = proto_index[key]
+        # a rotated OpenVDB grid's frame goes into every instance's transform, so
+        # everything downstream sees a grid axis-aligned in its prototype's space
+        frame = protos[idx].frame
+        return idx, (np.eye(4) if frame is None else frame)
 
     it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
     for prim in it:
@@ -228,8 +232,9 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
             it.PruneChildren()
             _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
         elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
-            inst_proto.append(prototype(prim))
-            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)))
+            idx, frame = prototype(prim)
+            inst_proto.append(idx)
+            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)) @ frame)
             inst_paths.append(str(prim.GetPath()))
         elif prim.IsA(UsdGeom.Mesh) and prim.HasAPI("SylvaBillboardAPI"):
             billboards.append(_quad(prim, tc, xf_cache, "billboard", "atlas"))
@@ -277,8 +282,8 @@ def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
             per_proto.append([])
             continue
         root_inv = np.linalg.inv(_matrix(xf_cache.GetLocalToWorldTransform(root)))
-        per_proto.append([(prototype(v, root), root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(v)))
-                          for v in vols])
+        placed = [(prototype(v, root), root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(v))) for v in vols]
+        per_proto.append([(idx, rel @ frame) for (idx, frame), rel in placed])
     indices = inst.GetProtoIndicesAttr().Get(tc) or []
     bad = [i for i in indices if not 0 <= i < len(targets)]
     if bad:

@@ -19,18 +19,24 @@ SHADINGS = ("isotropic", "henyeyGreenstein")     # sylva:shading's allowedTokens
 
 
 @lru_cache(maxsize=64)
-def _load(path: str, name: str, fmt: str, mtime_ns: int) -> fields.Field:
-    return fields.read_field(path, name, fmt)
+def _load(path: str, name: str, fmt: str, index: int, mtime_ns: int) -> fields.Field:
+    return fields.read_field(path, name, fmt, index)
+
+
+FIELD_TYPES = ("SylvaTextureAsset", "OpenVDBAsset")
 
 
 def load_field_asset(asset_prim, time=None) -> tuple[fields.Field, str]:
-    """Read the file of a SylvaTextureAsset prim; errors name the prim and file."""
+    """Read the file of a SylvaTextureAsset or OpenVDBAsset prim; errors name
+    the prim and file. An OpenVDBAsset names its grid by fieldName (default:
+    the prim's name) and, among grids of that name, fieldIndex (default 0)."""
     from pxr import Usd
 
     where = f"{asset_prim.GetPath()}"
-    if asset_prim.GetTypeName() != "SylvaTextureAsset":
-        raise InputError(f"{where}: field target is a {asset_prim.GetTypeName() or 'typeless prim'}, "
-                         "expected SylvaTextureAsset")
+    kind = asset_prim.GetTypeName()
+    if kind not in FIELD_TYPES:
+        raise InputError(f"{where}: field target is a {kind or 'typeless prim'}, "
+                         "expected SylvaTextureAsset or OpenVDBAsset")
     time = Usd.TimeCode.Default() if time is None else time
     attr = asset_prim.GetAttribute("filePath")
     value = attr.Get(time)
@@ -40,12 +46,28 @@ def load_field_asset(asset_prim, time=None) -> tuple[fields.Field, str]:
     if not path or not os.path.isfile(path):
         raise InputError(f"{where}.filePath: field file {value.path!r} not found")
     name = asset_prim.GetAttribute("fieldName").Get(time) or asset_prim.GetName()
-    fmt = asset_prim.GetAttribute("format").Get(time) or "auto"
+    if kind == "OpenVDBAsset":
+        fmt = "vdb"
+        index = asset_prim.GetAttribute("fieldIndex").Get(time)
+        index = 0 if index is None else int(index)
+        if index < 0:
+            raise InputError(f"{where}.fieldIndex: {index} must not be negative")
+    else:
+        fmt = asset_prim.GetAttribute("format").Get(time) or "auto"
+        index = 0
     try:
-        field = _load(path, str(name), str(fmt), os.stat(path).st_mtime_ns)
+        field = _load(path, str(name), str(fmt), index, os.stat(path).st_mtime_ns)
     except InputError as exc:
         raise InputError(f"{where}.filePath: {exc}") from exc
     return field, path
+
+
+def _same_grid_map(a: fields.Field, b: fields.Field) -> bool:
+    fa = np.eye(4) if a.frame is None else a.frame
+    fb = np.eye(4) if b.frame is None else b.frame
+    return (np.allclose(a.spacing, b.spacing, rtol=1e-9) and np.allclose(fa, fb, atol=1e-12)
+            and np.allclose(np.asarray(a.origin) - np.asarray(a.index_lo) * np.asarray(a.spacing),
+                            np.asarray(b.origin) - np.asarray(b.index_lo) * np.asarray(b.spacing), atol=1e-9))
 
 
 def read_tree_grids(volume_prim, time=None) -> TreeGrids:
@@ -68,6 +90,9 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
         raise InputError(f"{where}.field:{dens_rel}: target {field_paths[dens_rel]} does not exist")
     density, dpath = load_field_asset(dprim, time)
     fields.check_values(density, f"{dprim.GetPath()} ({dpath})", components=1)
+    if any(v != 0 for v in density.background):
+        raise InputError(f"{dprim.GetPath()} ({dpath}): density background {density.background[0]:g} fills all "
+                         "space outside the active voxels; a tree's density background must be 0")
     scale = dprim.GetAttribute("densityScale").Get()
     if scale is not None and not (np.isfinite(scale) and scale >= 0):
         raise InputError(f"{dprim.GetPath()}.densityScale: {scale} must be finite and non-negative")
@@ -76,11 +101,22 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
     albedo = np.asarray(get("sylva:albedo") or (1, 1, 1), dtype=np.float32)
     if not (np.all(np.isfinite(albedo)) and np.all(albedo >= 0)):
         raise InputError(f"{where}.sylva:albedo: {tuple(albedo.tolist())} must be finite and non-negative")
+    if col_rel not in field_paths and col_rel == "color" and "Cd" in field_paths:
+        col_rel = "Cd"                   # Houdini's name for a colour field
     if col_rel in field_paths:
         cprim = stage.GetPrimAtPath(field_paths[col_rel])
         if not cprim:
             raise InputError(f"{where}.field:{col_rel}: target {field_paths[col_rel]} does not exist")
         color, cpath = load_field_asset(cprim, time)
+        if color.index_lo is not None and density.index_lo is not None:
+            # two OpenVDB grids: each dense over its own active box; on one index map,
+            # the colour is read over the density's box (its background elsewhere)
+            if not _same_grid_map(color, density):
+                raise InputError(f"{cprim.GetPath()} ({cpath}): colour grid's transform differs from the "
+                                 f"density grid's ({dpath}); they must share one index map")
+            from . import vdb
+
+            color = vdb.window(color, density.index_lo, density.dims)
         fields.check_values(color, f"{cprim.GetPath()} ({cpath})", components=3)
         if color.dims != density.dims:
             raise InputError(f"{cprim.GetPath()} ({cpath}): colour grid {color.dims} differs from "
@@ -101,7 +137,7 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
         raise InputError(f"{where}.sylva:anisotropy: {g} must lie in (-1, 1)")
     return TreeGrids(prim=where, density=np.ascontiguousarray(dens, dtype=np.float32),
                      color=np.ascontiguousarray(col, dtype=np.float32), origin=density.origin,
-                     spacing=density.spacing, gamma=gamma, shading=shading,
+                     spacing=density.spacing, frame=density.frame, gamma=gamma, shading=shading,
                      anisotropy=g, source=tuple(sources))
 
 
