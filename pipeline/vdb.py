@@ -10,18 +10,18 @@ the active region). Memory is therefore the box's voxel count times 4 bytes
 grid costs its whole box (checked against the memory available before it is
 allocated).
 
-Which library does what (both read the OpenVDB stream format without an
-OpenVDB installation; measured on 0.9.0 and 1.4.0):
-- values: xuvdb (`read_vdb`, `write_vdb`): float, double, half and vec3s
-  trees; uncompressed, zip, active-mask and (with the `blosc` package) Blosc
-  value blocks; active tiles are materialised. tinyvdb reads float grids but
-  finds no active voxel in a vec3s grid, and cannot create a file.
-- transforms: tinyvdb's `transform`, which returns an AffineMap's matrix as
-  stored. OpenVDB applies it to row vectors, world = [i j k 1] * M with the
-  translation in the fourth row (openvdb/math/Maps.h, AffineMap::applyMap);
-  xuvdb reads and writes that matrix transposed, so its rotations and offsets
-  are not used here. Grids are written axis-aligned (ScaleTranslateMap),
-  which both libraries and OpenVDB agree on.
+Values are read and written by xuvdb (`read_vdb`, `write_vdb`, pure Python on
+numpy, no OpenVDB installation): float, double, half and vec3s trees;
+uncompressed, zip, active-mask and (with the `blosc` package) Blosc value
+blocks; active tiles are materialised. The file's grid list and each grid's
+transform are read here, from the header and descriptors, without touching a
+voxel. OpenVDB applies an AffineMap's matrix to row vectors, world =
+[i j k 1] * M with the translation in the fourth row (openvdb/math/Maps.h,
+AffineMap::applyMap); xuvdb reads and writes that matrix transposed, so its
+rotations and offsets are not used. Grids are written axis-aligned
+(ScaleTranslateMap), on which OpenVDB, xuvdb and tinyvdb agree. (tinyvdb 0.9,
+the C++ reader, is the tests' second implementation: it cannot create a file,
+reads no voxel of a vec3s grid and no Blosc block here.)
 
 Values sit at integer indices (voxel centres), index -> world as the map says,
 the same convention as Sylva's points (origin + i * spacing). A rotated grid
@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import struct
 import warnings
 from pathlib import Path
 
@@ -50,48 +51,102 @@ def _libraries():
     # xuvdb imports its kernel runtime (quadrants), which announces itself on stdout and stderr
     os.environ.setdefault("ENABLE_QUADRANTS_HEADER_PRINT", "0")
     os.environ.setdefault("QD_LOG_LEVEL", "error")
-    import tinyvdb
     import xuvdb
-    return tinyvdb, xuvdb
+    return xuvdb
 
 
-def grid_list(path: str | os.PathLike) -> list[tuple[str, str]]:
-    """(name, tree type) of every grid in the file, in file order."""
-    path = Path(path)
-    with open(path, "rb") as fh:
-        head = fh.read(8)
-    if len(head) < 8 or int.from_bytes(head, "little") != MAGIC:
-        raise InputError(f"{path}: not an OpenVDB file (no VDB magic number)")
-    tinyvdb, _ = _libraries()
-    try:
-        f = tinyvdb.open(str(path))
-        return [(f.grid_name(i), f.grid_type_name(i)) for i in range(f.grid_count)]
-    except Exception as exc:   # truncated or foreign: one line naming the file
-        raise InputError(f"{path}: cannot read the OpenVDB file (truncated or corrupt?): {exc}") from exc
+class _Reader:
+    """Little-endian reads from an open file, each checked against its end."""
+
+    def __init__(self, fh, path):
+        self.fh, self.path = fh, path
+
+    def take(self, n: int) -> bytes:
+        b = self.fh.read(n)
+        if len(b) != n:
+            raise InputError(f"{self.path}: truncated OpenVDB file")
+        return b
+
+    def u32(self) -> int:
+        return struct.unpack("<I", self.take(4))[0]
+
+    def i64(self) -> int:
+        return struct.unpack("<q", self.take(8))[0]
+
+    def string(self) -> str:
+        n = self.u32()
+        if n > 1 << 20:
+            raise InputError(f"{self.path}: corrupt OpenVDB file (a {n}-byte name)")
+        return self.take(n).decode("utf-8", "replace")
+
+    def skip_metadata(self) -> None:
+        for _ in range(self.u32()):
+            self.string(), self.string()
+            self.fh.seek(self.u32(), os.SEEK_CUR)
 
 
-def _index_map(tgrid, path, name) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """(voxel size, origin, rotation or None): index -> world = rotation @ (i * size) + origin."""
-    t = tgrid.transform
-    kind = t.get("type", "")
-    if kind in ("scale_translate", "uniform_scale_translate", "scale", "uniform_scale", "translation"):
-        size = np.asarray(t.get("voxel_size") or t.get("scale") or (1.0, 1.0, 1.0), np.float64)
-        origin = np.asarray(t.get("translation") or (0.0, 0.0, 0.0), np.float64)
+def _index_map(r: _Reader, name: str):
+    """(voxel size, origin, rotation or None) of the map at the reader: index -> world =
+    rotation @ (i * size) + origin, as OpenVDB's maps define it (math/Maps.h)."""
+    kind = r.string()
+    vec = lambda: np.array(struct.unpack("<3d", r.take(24)))  # noqa: E731
+    if kind in ("ScaleTranslateMap", "UniformScaleTranslateMap"):
+        origin, size = vec(), vec()
         return size, origin, None
-    if kind in ("affine", "unitary"):
-        m = np.asarray(t["matrix"], np.float64)
+    if kind in ("ScaleMap", "UniformScaleMap"):
+        return vec(), np.zeros(3), None
+    if kind == "TranslationMap":
+        return np.ones(3), vec(), None
+    if kind in ("AffineMap", "UnitaryMap"):
+        m = np.frombuffer(r.take(128), "<f8").reshape(4, 4)
         linear = m[:3, :3].T                     # row vectors: world = i @ M[:3, :3] + M[3, :3]
-        origin = m[3, :3].copy()
         size = np.linalg.norm(linear, axis=0)
-        if np.any(size <= 0) or not np.all(np.isfinite(m)):
-            raise InputError(f"{path}: grid {name!r} has a degenerate transform matrix")
+        if not np.all(np.isfinite(m)) or np.any(size <= 0):
+            raise InputError(f"{r.path}: grid {name!r} has a degenerate transform matrix")
         rot = linear / size
         if not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6) or not np.allclose(m[:3, 3], 0, atol=1e-9):
-            raise InputError(f"{path}: grid {name!r} has a sheared or projective transform; Sylva reads "
+            raise InputError(f"{r.path}: grid {name!r} has a sheared or projective transform; Sylva reads "
                              "rotations, scales and offsets only")
-        return size, origin, rot
-    raise InputError(f"{path}: grid {name!r} has a {kind or 'unknown'} transform; Sylva reads linear maps "
+        return size, m[3, :3].copy(), rot
+    raise InputError(f"{r.path}: grid {name!r} has a {kind or 'unnamed'} transform; Sylva reads linear maps "
                      "(scale, translation, affine) only")
+
+
+def grid_list(path: str | os.PathLike) -> list[tuple[str, str, tuple]]:
+    """(name, tree type, (voxel size, origin, rotation or None)) of every grid in
+    the file, in file order: the header, the grid descriptors and each grid's
+    transform, read without decompressing any voxel."""
+    path = Path(path)
+    out = []
+    try:
+        with open(path, "rb") as fh:
+            r = _Reader(fh, path)
+            head = fh.read(8)
+            if len(head) < 8 or int.from_bytes(head, "little") != MAGIC:
+                raise InputError(f"{path}: not an OpenVDB file (no VDB magic number)")
+            version = r.u32()
+            if version < 222:
+                raise InputError(f"{path}: OpenVDB file version {version} predates 222, which Sylva reads")
+            r.take(8)                                   # library version
+            has_offsets = r.take(1)[0]
+            r.take(36)                                  # uuid
+            r.skip_metadata()
+            count = struct.unpack("<i", r.take(4))[0]
+            if not has_offsets and count:
+                raise InputError(f"{path}: an OpenVDB stream without grid offsets; save it as a file")
+            for _ in range(max(0, count)):
+                name = r.string().split("\x1e")[0]
+                tree = r.string()
+                r.string()                              # instance parent
+                grid_pos, _, end_pos = r.i64(), r.i64(), r.i64()
+                fh.seek(grid_pos)
+                r.u32()                                 # compression flags
+                r.skip_metadata()
+                out.append((name, tree, _index_map(r, name)))
+                fh.seek(end_pos)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the OpenVDB file: {exc.strerror or exc}") from exc
+    return out
 
 
 def read_field(path: str | os.PathLike, name: str, index: int = 0) -> dict:
@@ -99,21 +154,17 @@ def read_field(path: str | os.PathLike, name: str, index: int = 0) -> dict:
     arguments of a fields.Field (data, origin, spacing, frame, index_lo, background)."""
     path = Path(path)
     grids = grid_list(path)
-    matches = [i for i, (n, _) in enumerate(grids) if n == name]
+    matches = [i for i, g in enumerate(grids) if g[0] == name]
     if not matches:
-        known = ", ".join(n for n, _ in grids) or "none"
+        known = ", ".join(g[0] for g in grids) or "none"
         raise InputError(f"{path}: no grid named {name!r} (grids: {known})")
     if not 0 <= index < len(matches):
         raise InputError(f"{path}: fieldIndex {index} but the file has {len(matches)} grid(s) named {name!r}")
-    gi = matches[index]
-    tree_type = grids[gi][1]
+    _, tree_type, (size, origin, rot) = grids[matches[index]]
     if tree_type not in SCALAR_TYPES:
         raise InputError(f"{path}: grid {name!r} is a {tree_type}; Sylva reads float, double, half and "
                          "vec3s grids")
-    tinyvdb, xuvdb = _libraries()
-    tfile = tinyvdb.open(str(path))
-    tfile.read_grids()            # the transforms are filled in as the grids are read
-    size, origin, rot = _index_map(tfile.grid(gi), path, name)
+    xuvdb = _libraries()
     try:
         with contextlib.redirect_stdout(None):
             grid = xuvdb.read_vdb(str(path), grid_name=name)[index]
@@ -168,7 +219,7 @@ def write_grids(path: str | os.PathLike, arrays: dict[str, np.ndarray], origin, 
     a grid per array (3 components: vec3s), background 0, written under a temporary name and
     renamed. A voxel is active where `active` is true (default: where the density is non-zero,
     else where any array is), so the file is sparse; the map's translation is origin and the indices start at 0."""
-    _, xuvdb = _libraries()
+    xuvdb = _libraries()
     path = Path(path)
     dims = next(iter(arrays.values())).shape[:3]
     if active is None and "density" in arrays and np.ndim(arrays["density"]) == 3:

@@ -45,7 +45,7 @@ def _rotated_vdb(path, d, c, rot, offset, size):
     lays it out (row vectors, world = [i j k 1] * M, translation in row 4)."""
     from sylva.vdb import _libraries
 
-    _, xuvdb = _libraries()
+    xuvdb = _libraries()
     grids = []
     for name, arr in (("density", d), ("Cd", c)):
         g = xuvdb.VdbGrid.from_dense(arr, voxel_size=(size,) * 3, origin_world=tuple(offset), name=name,
@@ -88,7 +88,7 @@ def test_vdb_renders_as_the_same_field_from_npz(tmp_path):
 def test_blosc_and_zip_compressed_grids_read_the_same(tmp_path):
     from sylva.vdb import _libraries
 
-    _, xuvdb = _libraries()
+    xuvdb = _libraries()
     d, _ = _blob((12, 11, 10))
     d = np.round(d * 4) / 4            # few distinct values: Blosc's byte shuffle shrinks them
     plain = fields.write_fields(tmp_path / "p.vdb", {"density": d}, (0, 0, 0), (SPACING,) * 3)
@@ -230,7 +230,7 @@ def test_bad_vdb_fields_are_named(tmp_path, case, expect):
     elif case == "background":
         from sylva.vdb import _libraries
 
-        _, xuvdb = _libraries()
+        xuvdb = _libraries()
         xuvdb.write_vdb(str(file), [xuvdb.VdbGrid.from_dense(d + 0.5, background=0.5, name="density",
                                                                active=d > 0, leaf_log2=3)])
     elif case == "index":
