@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import os
 import struct
+import uuid
 import warnings
 from pathlib import Path
 
@@ -240,6 +242,11 @@ def write_grids(path: str | os.PathLike, arrays: dict[str, np.ndarray], origin, 
     with files.replacing(path, 0o666 & ~_umask()) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")      # the temporary's name does not end in .vdb
         xuvdb.write_vdb(str(tmp), grids)
+        # the header's file UUID (bytes 21..56) from the content, not at random: the same
+        # grids give the same file, byte for byte (committed samples, caches keyed by hash)
+        data = bytearray(tmp.read_bytes())
+        data[21:57] = str(uuid.UUID(hashlib.sha256(bytes(data[57:])).hexdigest()[:32])).upper().encode()
+        tmp.write_bytes(bytes(data))
     return path
 
 

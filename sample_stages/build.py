@@ -8,6 +8,7 @@ Writes, under OUT_DIR (default: this folder):
   forest.usda            the shot: ground, sun, sky, fly-over camera 1-120 @ 24 fps,
                          RenderSettings (1280x720 EXR: colour, alpha, depth)
   single_tree.usda       one tree, camera orbit at 15 degrees elevation (paper 6.1)
+  single_tree_vdb.usda   the same, its oak an OpenVDB asset (assets/trees/oak_vdb)
   large_forest.usda      the same shot over 128 x 128 = 16,384 trees (layout/large_forest_layout.usdc)
 Any size: build.py --forest N [--name NAME] [OUT_DIR] writes OUT_DIR/forest_N.usda.
 The output is deterministic; tests rebuild it and compare with the committed files.
@@ -113,8 +114,12 @@ def build(out: Path) -> None:
         {n: f"../assets/trees/{n}/{n}.usda" for n in trees.SAMPLE_NAMES},
         positions, rotations, scales, protos,
         method="impostor", lodTarget=1.0, errorBudget=0.05, azimuthStep=30.0, elevationStep=30.0)
+    # the same oak as an OpenVDB asset (OpenVDBAsset fields density and Cd)
+    authoring.write_tree_asset(asset_root, "oak_vdb", trees.spec_for("oak", seed=SEED + trees.SAMPLE_NAMES.index("oak"),
+                                                                      height=TREE_HEIGHT), fmt="vdb")
     _write_shot(out / "forest.usda")
     _write_single_tree(out / "single_tree.usda")
+    _write_single_tree(out / "single_tree_vdb.usda", "oak_vdb")
     write_forest_shot(out, LARGE, "large_forest")
 
 
@@ -149,10 +154,10 @@ def _write_shot(path: Path, layout: str = "./layout/forest_layout.usda", ground:
     return authoring.save_layer_stage(stage, path)
 
 
-def _write_single_tree(path: Path) -> None:
+def _write_single_tree(path: Path, asset: str = "oak") -> None:
     stage = _shot_stage(path, 1, 48)
     tree = stage.DefinePrim("/World/Tree")
-    tree.GetReferences().AddReference("./assets/trees/oak/oak.usda")
+    tree.GetReferences().AddReference(f"./assets/trees/{asset}/{asset}.usda")
     keys = {}
     radius, elev, target = 32.0, math.radians(15.0), (0.0, 0.0, 5.0)
     for f in range(1, 49):
@@ -163,7 +168,7 @@ def _write_single_tree(path: Path) -> None:
     UsdGeom.Scope.Define(stage, "/Cameras")
     authoring.define_camera(stage, "/Cameras/orbit", keys, horizontal_aperture=24.0,
                             vertical_aperture=24.0)
-    authoring.define_render_settings(stage, "/Cameras/orbit", (512, 512), "render/single_tree.####.exr")
+    authoring.define_render_settings(stage, "/Cameras/orbit", (512, 512), f"render/{path.stem}.####.exr")
     authoring.save_layer_stage(stage, path)
 
 

@@ -16,7 +16,7 @@ def test_committed_files_equal_the_builder_output(tmp_path):
     subprocess.run([sys.executable, str(SAMPLES / "build.py"), str(tmp_path)], check=True)
     built = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     committed = sorted(p.relative_to(SAMPLES) for p in SAMPLES.rglob("*")
-                       if p.is_file() and p.suffix in (".usda", ".usdc", ".vti")
+                       if p.is_file() and p.suffix in (".usda", ".usdc", ".vti", ".vdb")
                        and "render" not in p.parts and ".bake." not in p.name)
     assert built == committed
     for rel in built:
@@ -93,3 +93,35 @@ def test_large_forest_is_the_shot_over_128_by_128_trees_and_any_size_can_be_made
                          check=True, capture_output=True, text=True).stdout.strip()
     made = Usd.Stage.Open(out)
     assert len(UsdGeom.PointInstancer(made.GetPrimAtPath("/World/Forest")).GetProtoIndicesAttr().Get()) == 300
+
+
+def test_the_vdb_oak_renders_as_the_vti_oak(tmp_path):
+    """single_tree_vdb.usda's oak is an OpenVDB asset. Its frame, rendered through the
+    CLI (references, payload, OpenVDBAsset fields), is the .vti oak's frame once the
+    .vti field is read as OpenVDB reads any grid: zero beyond its last points (the
+    oak's trunk and crown touch the grid's faces, where a .vti ends the field and a
+    VDB's trilinear sampler falls to the background across one more voxel)."""
+    from pxr import Sdf
+
+    from conftest import run_sylva
+    from sylva import fields, imageio, registry, scene_index
+
+    run_sylva("render", SAMPLES / "single_tree_vdb.usda", "--frames", "7", "--method", "volume", "--res", "48",
+              "48", "-o", tmp_path / "vdb.####.exr", check=0)
+    got = imageio.read_exr(tmp_path / "vdb.0007.exr")[0]
+    vti = SAMPLES / "assets" / "trees" / "oak" / "oak.vti"
+    den, col = fields.read_field(vti, "density"), fields.read_field(vti, "color")
+    padded = fields.write_fields(tmp_path / "oak.npz", {"density": np.pad(den.data, 1),
+                                                        "color": np.pad(col.data, ((1, 1),) * 3 + ((0, 0),))},
+                                 tuple(np.asarray(den.origin) - den.spacing), den.spacing)
+    stage = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    for name in ("density", "color"):
+        stage.GetPrimAtPath(f"/World/Tree/volume/{name}").GetAttribute("filePath").Set(Sdf.AssetPath(str(padded)))
+    delegate = registry.load("volume", "delegate")
+    delegate._light_cache.clear()
+    want = delegate.render(scene_index.read_scene(stage, 7, resolution=(48, 48)), {})
+    assert got["A"].max() > 0.5
+    assert np.abs(got["A"] - want["alpha"]).max() <= 1e-6
+    for i, key in enumerate("RGB"):
+        assert np.abs(got[key] - want["color"][..., i]).max() <= 1e-6, key
