@@ -35,6 +35,9 @@ def _frame_options() -> argparse.ArgumentParser:
     return p
 
 
+DEEP_SAMPLES = 32      # sylva render --deep: samples a deep pixel holds at most
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sylva", description="Sylva: volumetric forests in USD "
                                      "pipelines, rendered by multi-projection 3D textures.")
@@ -129,6 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "impostorMode says otherwise); paper: the paper's per-frame view textures")
     r.add_argument("--write-emit", action="store_true",
                    help="also write what `sylva emit` writes (frame layers, view atlases, clips) per frame")
+    r.add_argument("--deep", nargs="?", type=int, const=DEEP_SAMPLES, default=0, metavar="K",
+                   help="also write a deep EXR per product (<name>.deep.exr): each pixel's depth-sorted "
+                        f"samples, at most K (default {DEEP_SAMPLES}); one camera ray a pixel")
     r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",
                    help="a render delegate setting (repeatable), e.g. -s light_step=0.5 -s sky_stride=2 "
                         "for the volume delegate; see `sylva plugins` and the README")

@@ -120,6 +120,81 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
     return _write_image(path, spec, pixels)
 
 
+DEEP_CHANNELS = ("R", "G", "B", "A", "Z", "ZBack")
+
+
+def write_deep_exr(path, count: np.ndarray, samples: np.ndarray, metadata: dict | None = None,
+                   standard: dict | None = None) -> Path:
+    """A deep scanline EXR (OpenImageIO's deep API): per pixel count[y, x] samples,
+    taken in order from samples (N, 6: premultiplied R G B, A, Z, ZBack; camera
+    depth, front to back), float channels R G B A Z ZBack; written under a
+    temporary name and renamed."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    h, w = count.shape
+    counts = np.ascontiguousarray(count, np.int64).ravel()
+    if int(counts.sum()) != len(samples):
+        raise ValueError(f"{path}: {len(samples)} deep samples for counts summing to {int(counts.sum())}")
+    spec = oiio.ImageSpec(w, h, len(DEEP_CHANNELS), oiio.FLOAT)
+    spec.channelnames = DEEP_CHANNELS
+    spec.deep = True
+    spec.alpha_channel = 3
+    spec.z_channel = 4
+    spec.attribute("compression", "zips")         # deep scanlines take ZIPS, RLE or none
+    for key, value in (metadata or {}).items():
+        spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
+    for key, (type_name, value) in (standard or {}).items():
+        spec.attribute(key, oiio.TypeDesc(type_name), value)
+    dd = oiio.DeepData()
+    dd.init(h * w, len(DEEP_CHANNELS), [oiio.FLOAT] * len(DEEP_CHANNELS), list(DEEP_CHANNELS))
+    values = np.asarray(samples, np.float64).tolist()
+    set_n, set_v = dd.set_samples, dd.set_deep_value
+    k = 0
+    for pixel in np.flatnonzero(counts).tolist():
+        n = int(counts[pixel])
+        set_n(pixel, n)
+        for j in range(n):
+            row = values[k + j]
+            for c in range(6):
+                set_v(pixel, c, j, row[c])
+        k += n
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with files.replacing(path) as tmp:
+            out = oiio.ImageOutput.create(str(tmp))
+            if out is None or not out.open(str(tmp), spec):
+                raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
+            ok = out.write_deep_image(dd)
+            out.close()
+            if not ok:
+                raise InputError(f"{path}: writing failed: {oiio.geterror()}")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write output: {exc.strerror or exc}") from exc
+    return path
+
+
+def read_deep_exr(path) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """(count (H, W), samples (N, channels) in pixel order, channel names) of a deep EXR."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: cannot read image: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        if not spec.deep:
+            raise InputError(f"{path}: not a deep image")
+        dd = inp.read_native_deep_image()
+    finally:
+        inp.close()
+    names = tuple(spec.channelnames)
+    count = np.array([dd.samples(p) for p in range(dd.pixels)], np.int64)
+    rows = [[dd.deep_value(p, c, j) for c in range(len(names))] for p in np.flatnonzero(count).tolist()
+            for j in range(int(count[p]))]
+    return count.reshape(spec.height, spec.width), np.asarray(rows, np.float32).reshape(-1, len(names)), names
+
+
 def read_exr(path) -> tuple[dict, dict]:
     """(channels by name as (H, W) float32, header attributes) of an EXR."""
     pixels, names, attrs = read_exr_pixels(path)

@@ -104,6 +104,9 @@ def plan(args):
     checks.folder(getattr(args, "emit_dir", None), "--emit-dir")
     if getattr(args, "scheduler", None):
         checks.scheduler_address(args.scheduler)
+    deep = int(getattr(args, "deep", 0) or 0)
+    if not 0 <= deep <= 4096:
+        raise InputError(f"--deep {deep}: from 1 to 4096 samples a pixel")
     stage = scene_index.open_stage(args.stage)
     frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
@@ -112,6 +115,11 @@ def plan(args):
                          "use --method impostor or --method volume")
     delegate = registry.load(method, "delegate")
     args.delegate_settings = checks.delegate_settings(getattr(args, "delegate_setting", None), delegate, method)
+    if deep and int(args.delegate_settings.get("subsamples", 1)) != 1:
+        raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s subsamples="
+                         f"{args.delegate_settings['subsamples']} must be 1")
+    if deep and method == "impostor" and args.delegate_settings.get("depth_sort") is False:
+        raise InputError("--deep: texels must be composited by their own depth (not -s depth_sort=false)")
     if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
@@ -143,6 +151,12 @@ def plan(args):
     return stage, frames, method, out_dir
 
 
+def deep_name(path: Path) -> Path:
+    """The deep EXR beside a product: render/forest.0001.exr -> render/forest.0001.deep.exr."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.deep{path.suffix or '.exr'}")
+
+
 def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     """Render the frames here; returns the files written.
 
@@ -158,6 +172,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
         job = open_shot(args, out_dir, bake_dir, settings=settings)
+    deep = int(getattr(args, "deep", 0) or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written, said = [], set()
@@ -165,7 +180,7 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
         for n, frame in enumerate(frames):
             timings = {}
             if job is not None:
-                aovs, timings = job.render(frame, lambda f, n=n: progress(n + f))
+                aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
                 timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
                 scene = job.last_scene
             else:
@@ -173,7 +188,8 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                 scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
                                                settings=args.settings)
                 timings["scene_seconds"] = time.perf_counter() - t0
-                aovs = delegate.render(scene, dict(settings), lambda f, n=n: progress(n + f))
+                kw = {"deep": deep} if deep else {}
+                aovs = delegate.render(scene, dict(settings), lambda f, n=n: progress(n + f), **kw)
             stats = aovs.get("stats", {})
             timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
             meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
@@ -199,6 +215,10 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                 if "color" in vars_:
                     imageio.write_png(path.with_suffix(".png"), aovs["color"])
                 written.append(path)
+                if deep:
+                    deep_path = deep_name(path)
+                    imageio.write_deep_exr(deep_path, *aovs["deep"], {**meta, "deepSamples": deep}, standard)
+                    written.append(deep_path)
     finally:
         progress.close()
     return written

@@ -110,8 +110,9 @@ class Shot:
     def mode_of(self, scene) -> str:
         return self.mode or forest_mode(scene)
 
-    def render(self, frame: float, progress=None) -> tuple[dict, dict]:
-        """(AOVs, timings in seconds) of one frame."""
+    def render(self, frame: float, progress=None, deep: int = 0) -> tuple[dict, dict]:
+        """(AOVs, timings in seconds) of one frame; deep > 0: also its deep samples (at most
+        `deep` a pixel, see the impostor delegate)."""
         from . import emit as emit_mod
 
         timings = {}
@@ -160,7 +161,7 @@ class Shot:
         frame_scene = replace(scene, billboards=billboards, shadow_cards=self._card_records, textures=textures,
                               bakes=bakes)
         aovs = self.delegate.render(frame_scene, {**self.delegate_settings, "mode": mode, "lod": lod}, progress,
-                                    cache=self.cache)
+                                    cache=self.cache, deep=deep)
         stats = aovs.get("stats", {})
         inside = stats.get("inside", inside)
         if inside:

@@ -45,6 +45,7 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
+from .deep import deep_add, deep_close
 from .impostor import finish_pixel
 from .shadowmap import lookup_map
 
@@ -403,7 +404,7 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                    proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
                    tex, iterations, triangle, plane_nearest, inst_per_ray, inst_views, sun_map, sky_map,
                    tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
-                   rgb, alpha, depth, clamped_out):
+                   rgb, alpha, depth, clamped_out, deep_cap, deep_s, deep_n):
     """Render the trees by per-pixel view blending over meshes and sky into
     rgb (H, W, 3), alpha, depth (camera depth, +inf where nothing is hit).
 
@@ -505,6 +506,10 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                     cr += w * pend[done, 1]
                     cg += w * pend[done, 2]
                     cb += w * pend[done, 3]
+                    if deep_cap > 0:
+                        zl = pend[done, 0] * cos_f
+                        deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * pend[done, 1], ts * pend[done, 2],
+                                 ts * pend[done, 3], pend[done, 4])
                     za += T * pend[done, 4] * pend[done, 0] * cos_f
                     zw += T * pend[done, 4]
                     T *= 1.0 - pend[done, 4]
@@ -518,6 +523,9 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
             pr, pg, pb, pa, pd = finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f,
                                               tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
                                               bg_rad, sun_map, sky_map)
+            if deep_cap > 0:
+                deep_close(deep_s, deep_n, row, col, deep_cap, T, cr, cg, cb, pr, pg, pb, tri, t_surf * cos_f, far,
+                           bg_rad)
             rgb[row, col, 0] = pr
             rgb[row, col, 1] = pg
             rgb[row, col, 2] = pb

@@ -19,6 +19,7 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
 from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
+from .deep import deep_add, deep_close
 from .shadowmap import lookup_map, sky_map_value
 from .texture import lerp2, sample, texel
 
@@ -136,7 +137,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                      sky_map,
                      tex, tex_off, tex_w, tex_h, tex_ch,
                      tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
-                     rgb, alpha, depth):
+                     rgb, alpha, depth, deep_cap, deep_s, deep_n):
     """Render billboards over meshes and sky into rgb (H, W, 3), alpha, depth.
 
     sun_map: the deep shadow map of the shadow cards (facing the sun) for sun
@@ -211,12 +212,19 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 cr += w * lc[L, 0]
                 cg += w * lc[L, 1]
                 cb += w * lc[L, 2]
+                if deep_cap > 0:
+                    zl = lt[L] * cos_f
+                    deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * lc[L, 0], ts * lc[L, 1], ts * lc[L, 2],
+                             lc[L, 3])
                 za += T * lc[L, 3] * lt[L] * cos_f
                 zw += T * lc[L, 3]
                 T *= 1.0 - lc[L, 3]
             pr, pg, pb, pa, pd = finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f,
                                               tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
                                               bg_rad, sun_map, sky_map)
+            if deep_cap > 0:
+                deep_close(deep_s, deep_n, row, col, deep_cap, T, cr, cg, cb, pr, pg, pb, tri, t_surf * cos_f, far,
+                           bg_rad)
             rgb[row, col, 0] = pr
             rgb[row, col, 1] = pg
             rgb[row, col, 2] = pb

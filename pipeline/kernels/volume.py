@@ -38,6 +38,7 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates, ray_box, ray_box_rcp, reciprocal
 from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
+from .deep import deep_add
 from .grid import block_exit, cell_empty, cell_inside, gather, gather2, gather4, grid_ray
 from .shadowmap import sky_map_value
 
@@ -370,7 +371,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                   gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off, nch,
                   node_lo, node_hi, left, right, start, count, items,
                   tris, tri_mesh, mesh_color, tri_group, groups, sky_map, sun_dir, sun_irr, sky_rad, bg_rad,
-                  rgb, alpha, depth, tile_samples):
+                  rgb, alpha, depth, tile_samples, deep_cap, deep_s, deep_n):
     """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into rgb
     (rows, W, 3), alpha and camera depth (rows, W), in TILE x TILE tiles; the
     samples taken per tile go to tile_samples (tile_count(rows, W) long).
@@ -394,6 +395,8 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
     `light` (nch values a point: the sun's optical depth, then the dome's
     visibility moments, see light_grids) and the surfaces' sky visibility maps
     (tri_group, groups, sky_map: see sky_map_value).
+    deep_cap > 0 (one ray a pixel): every segment, the surface and the sky are
+    also kept as deep samples in deep_s / deep_n (rows like rgb; deep.py).
     """
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     rows = rgb.shape[0]
@@ -515,6 +518,10 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                     T, lr, lg, lb, za, zw, nseg = composite(
                                         T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
                                         seg_tau, lr, lg, lb, za, zw)
+                                    if deep_cap > 0:
+                                        a = 1.0 - math.exp(-tau)
+                                        deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f,
+                                                 (t + half) * cos_f, a * e_r, a * e_g, a * e_b, a)
                                 k += 1
                             continue
                         # each tree's share of the segment [t - dt/2, t + dt/2] is
@@ -569,6 +576,10 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             T, lr, lg, lb, za, zw, nseg = composite(
                                 T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
                                 seg_T, seg_tau, lr, lg, lb, za, zw)
+                            if deep_cap > 0:
+                                a = (1.0 - math.exp(-tau)) * inv
+                                deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f, (t + half) * cos_f,
+                                         a * s_r, a * s_g, a * s_b, a * tau)
                         k += 1
                     if depth_mode == 1:
                         # opacity reaches half its final value inside the first segment
@@ -589,6 +600,9 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         za += T * t_surf * cos_f
                         zw += T
                         acc_a += 1.0
+                        if deep_cap > 0:
+                            deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
+                                     0.0, 0.0, 0.0, 1.0)
                     elif tri >= 0:
                         nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
                         samples += shade_surface(
@@ -603,11 +617,18 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         za += T * t_surf * cos_f
                         zw += T
                         acc_a += 1.0
+                        if deep_cap > 0:
+                            deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
+                                     surf[0], surf[1], surf[2], 1.0)
                     else:
                         lr += T * bg_rad[0]
                         lg += T * bg_rad[1]
                         lb += T * bg_rad[2]
                         acc_a += 1.0 - T
+                        if deep_cap > 0 and (bg_rad[0] != 0.0 or bg_rad[1] != 0.0 or bg_rad[2] != 0.0):
+                            # the sky: light with no opacity, behind everything
+                            deep_add(deep_s, deep_n, r, colx, deep_cap, far, far, bg_rad[0], bg_rad[1], bg_rad[2],
+                                     0.0)
                     acc_r += lr
                     acc_g += lg
                     acc_b += lb

@@ -224,9 +224,14 @@ def settings_of(settings: dict | None) -> dict:
     return s
 
 
-def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None) -> dict:
-    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W)."""
+def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None, deep: int = 0) -> dict:
+    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W); with deep > 0
+    also "deep": (count (H, W) int32, samples (N, 6) float32: r g b a z zback, pixel by
+    pixel in row order, front to back, at most `deep` a pixel: the texels, then the
+    surface or the sky)."""
     s = settings_of(settings)
+    if deep and s["mode"] == "paper" and not s["depth_sort"]:
+        raise InputError("--deep: texels must be composited by their own depth (depth_sort=True)")
     t0 = time.perf_counter()
     # every instance has shadow cards in an emitted frame, even when its billboard is culled
     if len(scene.instances) and not scene.shadow_cards:
@@ -245,6 +250,9 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     light = (tris, shadow_tris, tri_mesh, mesh_color, np.asarray(scene.sun.direction, np.float64),
              np.asarray(scene.sun.irradiance, np.float64), np.asarray(scene.sky, np.float64),
              np.asarray(scene.sky, np.float64), rgb, alpha, depth)
+    cap = max(1, int(deep))
+    deep_s = np.zeros((H, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
+    deep_n = np.zeros((H, W) if deep else (1, 1), np.int32)
     camera = (cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
               cam.h_offset, cam.v_offset, cam.near, cam.far, W, H)
     if s["mode"] == "blend":
@@ -276,7 +284,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
                        tile_items, pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
                        pk.slot_basis, pk.slot_off, pk.slot_res, (pk.tex, viewblend.HALF), int(s["iterations"]),
                        s["weights"] == "triangle", s["start"] == "nearest", per_ray, views,
-                       sun_map, sky_map, *light, clamped)
+                       sun_map, sky_map, *light, clamped, int(deep), deep_s, deep_n)
         stats["clamped"] = int(clamped.sum())
     else:
         paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
@@ -286,9 +294,12 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()
         render_impostors(*camera, bool(s["depth_sort"]), *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
-                         sun_map, sky_map, *tex_args, *light)
+                         sun_map, sky_map, *tex_args, *light, int(deep), deep_s, deep_n)
         stats["billboards"] = len(scene.billboards)
     if progress is not None:
         progress(1.0)
     stats.update({"prepare_seconds": t_prep, "render_seconds": time.perf_counter() - t1})
-    return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats}
+    extra = {}
+    if deep:
+        extra["deep"] = (deep_n, deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
+    return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats, **extra}

@@ -119,9 +119,14 @@ def _kernel_args(forest, meshes: bool):
             forest.light_off, forest.nch, *forest.bvh, tris, tri_mesh, mesh_color, tri_group, groups, sky_map)
 
 
-def render(scene, settings: dict | None = None, progress=None) -> dict:
-    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W) camera depth."""
+def render(scene, settings: dict | None = None, progress=None, deep: int = 0) -> dict:
+    """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W) camera depth;
+    with deep > 0 also "deep": (count (H, W) int32, samples (N, 6) float32: r g b a z zback,
+    pixel by pixel in row order, front to back, at most `deep` a pixel)."""
     s = _settings(settings)
+    if deep and int(s["subsamples"]) != 1:
+        raise InputError(f"--deep: a deep pixel holds one camera ray's samples; subsamples "
+                         f"{s['subsamples']} must be 1")
     t_start = time.perf_counter()
     forest = prepare(scene, s)
     t_light = time.perf_counter() - t_start
@@ -132,10 +137,14 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
     depth = np.zeros((H, W), np.float32)
     samples = 0
     args = _kernel_args(forest, True)
+    cap = max(1, int(deep))
+    deep_counts, deep_parts = [], []
     t0 = time.perf_counter()
     for r0 in range(0, H, ROWS_PER_CHUNK):
         r1 = min(H, r0 + ROWS_PER_CHUNK)
         tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
+        deep_s = np.zeros((r1 - r0, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
+        deep_n = np.zeros((r1 - r0, W) if deep else (1, 1), np.int32)
         render_volume(
             cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
             cam.v_offset, cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
@@ -143,12 +152,16 @@ def render(scene, settings: dict | None = None, progress=None) -> dict:
             float(s["min_transmittance"]), 0, 0.0, *args,
             np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
             np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64),
-            rgb[r0:r1], alpha[r0:r1], depth[r0:r1], tile_samples)
+            rgb[r0:r1], alpha[r0:r1], depth[r0:r1], tile_samples, int(deep), deep_s, deep_n)
         samples += int(tile_samples.sum())
+        if deep:
+            deep_counts.append(deep_n)
+            deep_parts.append(deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
         if progress is not None:
             progress(r1 / H)
     t_render = time.perf_counter() - t0
-    return {"color": rgb, "alpha": alpha, "depth": depth,
+    extra = {"deep": (np.concatenate(deep_counts), np.concatenate(deep_parts))} if deep else {}
+    return {"color": rgb, "alpha": alpha, "depth": depth, **extra,
             "stats": {"light_seconds": t_light, "render_seconds": t_render,
                       "samples": samples, "light_samples": forest.light_samples,
                       "sky_seconds": forest.sky_seconds,
@@ -178,5 +191,6 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
         float(s["min_transmittance"]), 1, float(depth_origin),
         *_kernel_args(forest, False),
         np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
-        np.asarray(scene.sky, np.float64), np.asarray(background, np.float64), rgb, alpha, depth, samples)
+        np.asarray(scene.sky, np.float64), np.asarray(background, np.float64), rgb, alpha, depth, samples,
+        0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32))
     return {"color": rgb, "alpha": alpha, "depth": depth, "samples": int(samples.sum())}

@@ -1,0 +1,60 @@
+"""Deep pixels: what a ray composites, kept as depth-sorted samples.
+
+A deep sample holds premultiplied colour (r, g, b), alpha and a front and back
+camera depth (OpenEXR's Z and ZBack): a volume segment spans its stretch of
+the ray, a billboard texel or a surface is a point (Z = ZBack). The renderers
+push samples front to back as they composite them; a sample is merged into the
+one before it ("over": the earlier one in front) when the two touch and the
+earlier is still thinner than MERGE_ALPHA, or when the pixel already holds its
+`cap` samples. Merging is exact for the flattened pixel (over is associative),
+so flattening the deep pixel gives the flat pixel; within a merged volume
+sample a compositor assumes the opacity spread as in a uniform medium.
+
+samples: (rows, W, cap, 6) float32, r g b a z zback; count: (rows, W) int32.
+"""
+from __future__ import annotations
+
+import numba
+
+from . import NJIT
+
+MERGE_ALPHA = 0.05     # a volume sample grows until it is this opaque (up to ~60 over an opaque ray)
+
+
+@numba.njit(inline="always", **NJIT)
+def deep_add(samples, count, row, col, cap, z0, z1, r, g, b, a):
+    """Append one sample behind the pixel's others, or merge it into the last."""
+    n = count[row, col]
+    if n > 0:
+        j = n - 1
+        pa = samples[row, col, j, 3]
+        touching = z0 <= samples[row, col, j, 5] * (1.0 + 1e-6) + 1e-9
+        if n >= cap or (touching and pa < MERGE_ALPHA and z1 > z0):
+            k = 1.0 - pa
+            samples[row, col, j, 0] += k * r
+            samples[row, col, j, 1] += k * g
+            samples[row, col, j, 2] += k * b
+            samples[row, col, j, 3] = pa + k * a
+            samples[row, col, j, 5] = max(samples[row, col, j, 5], z1)
+            return
+    samples[row, col, n, 0] = r
+    samples[row, col, n, 1] = g
+    samples[row, col, n, 2] = b
+    samples[row, col, n, 3] = a
+    samples[row, col, n, 4] = z0
+    samples[row, col, n, 5] = z1
+    count[row, col] = n + 1
+
+
+@numba.njit(inline="always", **NJIT)
+def deep_close(samples, count, row, col, cap, T, cr, cg, cb, pr, pg, pb, tri, z_surf, far, bg):
+    """The sample that closes an impostor pixel, after its texels (colour cr, cg, cb and
+    transmittance T so far; pr, pg, pb the finished pixel): the surface (opaque; black
+    when the trees hide it, else its colour recovered as (p - c) / T), or the sky, light
+    with no opacity at the far plane."""
+    if tri >= 0 and T < 1e-5:
+        deep_add(samples, count, row, col, cap, z_surf, z_surf, 0.0, 0.0, 0.0, 1.0)
+    elif tri >= 0:
+        deep_add(samples, count, row, col, cap, z_surf, z_surf, (pr - cr) / T, (pg - cg) / T, (pb - cb) / T, 1.0)
+    elif bg[0] != 0.0 or bg[1] != 0.0 or bg[2] != 0.0:
+        deep_add(samples, count, row, col, cap, far, far, bg[0], bg[1], bg[2], 0.0)
