@@ -140,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "for the volume delegate; see `sylva plugins` and the README")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
+    r.add_argument("--chunk", default="auto", metavar="N",
+                   help="with --scheduler: consecutive frames a task renders (default auto: about two "
+                        "chunks a worker)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_render)
     return parser

@@ -1,19 +1,40 @@
-"""`sylva render --scheduler tcp://HOST:8786`: frames as tasks on a Dask cluster.
+"""`sylva render --scheduler tcp://HOST:8786`: a shot as tasks on a Dask cluster.
 
-The client checks the arguments, bakes each tree asset as one task (impostors),
-then submits one task per frame; a frame task emits its frame and renders it,
-exactly as a local `sylva render --frames F` would (bakes are current by then,
-so it only verifies them; clips are stitched under a lock). Workers need sylva
-installed and the stage, bake and output folders at the same paths.
+What the client does, in order (the farm contract, README "The farm"):
+1. Checks everything a local render checks (render.plan) before submitting.
+2. Impostors: one bake task per tree asset, keyed `sylva-bake-<asset>-<content
+   hash>` (the hash of everything the bake depends on, bakecache): clients
+   rendering the same shot at once share a bake in flight, and a bake that is
+   current is only verified. All bakes finish before any frame task starts, so
+   no frame task bakes.
+3. Frames: one task per chunk of `--chunk` consecutive frames, each a local
+   `render_frames` on its worker, so the worker's shot (bakes, cards, shadow
+   maps) or light pass stays loaded over the chunk's frames. Chunk keys name
+   the stage and frames (`sylva-frames-<stage>-<first>-<last>-<hash>`).
+4. A lost worker (killed, out of memory): Dask gives its chunk to another
+   worker, and the nanny restarts the process. Every file is written under a
+   temporary name and renamed, so a killed chunk leaves no half-written frame;
+   its temporaries are removed by the next write into that folder (their
+   process is gone). A chunk rendered twice writes the same bytes.
+5. A task that fails on bad input (an animated value gone wrong at frame 40,
+   a field file a worker cannot read) stops the shot: the other chunks are
+   cancelled, the frames already written stay, and the input's own one-line
+   message is the error (InputError crosses the wire as itself).
+Workers need sylva installed and the stage, bake and output folders at the
+same paths (a shared filesystem).
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
+import math
 import os
 import sys
 from pathlib import Path
 
 from .errors import InputError
+
+CHUNKS_PER_WORKER = 2        # --chunk auto: frames split in about this many chunks per worker
 
 
 def _absolute(args) -> dict:
@@ -35,12 +56,53 @@ def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
     return f"{asset}: " + ("baked" if results and results[0].baked else "up to date")
 
 
-def _frame_task(argd: dict, frame: float) -> list[str]:
+def _chunk_task(argd: dict, frames: list[float]) -> list[str]:
     from . import render
 
-    args = argparse.Namespace(**{**argd, "frames": f"{frame:g}"})
+    args = argparse.Namespace(**{**argd, "frames": ",".join(f"{f:g}" for f in frames)})
     stage, frames, method, out_dir = render.plan(args)
     return [str(p) for p in render.render_frames(args, stage, frames, method, out_dir)]
+
+
+def chunks(frames: list[float], size: int) -> list[list[float]]:
+    """Consecutive frames in chunks of `size` (the last may be shorter)."""
+    return [frames[i:i + size] for i in range(0, len(frames), size)]
+
+
+def chunk_size(spec, n_frames: int, n_workers: int) -> int:
+    """--chunk: a whole number of frames, or auto: about CHUNKS_PER_WORKER
+    chunks a worker (each chunk pays its shot's setup once; more, smaller
+    chunks balance the load and lose less to a lost worker)."""
+    if spec in (None, "auto"):
+        return max(1, math.ceil(n_frames / (CHUNKS_PER_WORKER * max(1, n_workers))))
+    try:
+        size = int(spec)
+    except (TypeError, ValueError):
+        size = 0
+    if size < 1 or str(spec).strip() != str(size):
+        raise InputError(f"--chunk {spec}: a whole number of frames (at least 1), or auto")
+    return size
+
+
+def bake_keys(argd: dict, frames_spec: str) -> dict[str, str]:
+    """asset -> the Dask key of its bake task: the asset and the content hash of
+    its bake inputs, as the bake itself computes them."""
+    from . import bake, registry, scene_index
+
+    stage = scene_index.open_stage(argd["stage"])
+    frames = bake.frames_of(stage, frames_spec)
+    scene, grid, demands = bake.analyse(stage, frames, camera=argd["camera"], resolution=argd["res"],
+                                        settings=argd["settings"])
+    plugin = registry.load("bake", "stage")
+    context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=Path(argd["bake_dir"]), force=False,
+                                 max_resolution=256)
+    return {d.asset: f"sylva-bake-{d.asset}-{plugin.plan(context, d)[2][:24]}" for d in demands}
+
+
+def _chunk_key(argd: dict, frames: list[float]) -> str:
+    what = repr(sorted((k, repr(v)) for k, v in argd.items())).encode()
+    return (f"sylva-frames-{Path(argd['stage']).stem}-{frames[0]:g}-{frames[-1]:g}-"
+            f"{hashlib.sha256(what).hexdigest()[:16]}")
 
 
 def render(args, frames, method, out_dir: Path) -> list[Path]:
@@ -56,23 +118,31 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
     argd = _absolute(args)
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     with client:
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        size = chunk_size(getattr(args, "chunk", None), len(frames), n_workers)
         if method == "impostor":
             from . import bake, scene_index
 
             stage = scene_index.open_stage(args.stage)
-            assets = sorted({g.asset for g in scene_index.read_scene(
-                stage, frames[0], camera=args.camera, resolution=args.res, settings=args.settings).prototypes})
-            bake_dir = argd.get("bake_dir") or str(out_dir / "bake")
-            argd["bake_dir"] = bake_dir
+            argd["bake_dir"] = argd.get("bake_dir") or str(out_dir / "bake")
             path_frames = bake.frames_of(stage, None)
             spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
-            for fut in as_completed([client.submit(_bake_task, argd, spec, a, bake_dir, pure=False)
-                                     for a in assets]):
+            keys = bake_keys(argd, spec)
+            bakes = [client.submit(_bake_task, argd, spec, a, argd["bake_dir"], key=k, pure=False)
+                     for a, k in sorted(keys.items())]
+            for fut in as_completed(bakes):
                 say(f"bake: {fut.result()}")
-        futures = [client.submit(_frame_task, argd, f, pure=False) for f in frames]
-        written = []
-        for n, fut in enumerate(as_completed(futures), 1):
-            written.extend(Path(p) for p in fut.result())
-            if not args.quiet:
-                print(f"ALF_PROGRESS {int(100 * n / len(futures))}%", file=sys.stderr, flush=True)
+        todo = chunks(list(frames), size)
+        futures = [client.submit(_chunk_task, argd, c, key=_chunk_key(argd, c), pure=False) for c in todo]
+        written, done = [], 0
+        try:
+            for fut in as_completed(futures):
+                paths = fut.result()
+                written.extend(Path(p) for p in paths)
+                done += len(todo[futures.index(fut)])
+                if not args.quiet:
+                    print(f"ALF_PROGRESS {int(100 * done / len(frames))}%", file=sys.stderr, flush=True)
+        except BaseException:
+            client.cancel(futures)       # the frames already written stay
+            raise
     return sorted(written)

@@ -37,3 +37,124 @@ def test_unreachable_scheduler_is_an_input_error(tmp_path):
     proc = run_sylva("render", SAMPLES / "single_tree.usda", "--res", "8", "8", "-q", "--method", "volume",
                      "--scheduler", "tcp://127.0.0.1:1", "-o", tmp_path / "f.####.exr")
     assert proc.returncode == 2 and "cannot reach the Dask scheduler" in proc.stderr
+
+
+# -- the farm, real and faulty ------------------------------------------------------------------------------------
+import os  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+from pxr import Sdf, Usd  # noqa: E402
+
+FOREST_ARGS = ["--frames", "41:64", "--res", "160", "90", "-q"]
+FAST_LIGHT = ["-s", "sky_directions=16"]      # the reference's light pass in seconds, not a minute
+
+
+def _frames(folder):
+    return sorted(folder.glob("f.*.exr"))
+
+
+def _pixels(path):
+    return imageio.read_exr_pixels(path)[0]
+
+
+@pytest.fixture
+def nanny_cluster():
+    """Two worker processes behind nannies, which restart a worker that dies."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=40) as c:
+        yield c.scheduler_address
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["impostor", "volume"])
+def test_a_shot_survives_a_worker_killed_mid_shot(nanny_cluster, tmp_path, method):
+    """24 frames in chunks of 2; one worker process gets SIGKILL once the first frame is
+    written. The shot completes, every frame equals the undisturbed local render bit for
+    bit, nothing is left half-written, and the bake is not done again."""
+    from distributed import Client
+
+    extra = ["--method", method, *(FAST_LIGHT if method == "volume" else [])]
+    out = tmp_path / "farm"
+    cmd = [sys.executable, "-m", "sylva", "render", str(SAMPLES / "forest.usda"), *FOREST_ARGS, *extra,
+           "--chunk", "2", "--scheduler", nanny_cluster, "-o", str(out / "f.####.exr")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 600
+    while not _frames(out) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the shot ended before a worker could be killed: " + proc.stderr.read()
+    with Client(nanny_cluster) as c:
+        pids = c.run(os.getpid)
+    victim = sorted(pids.values())[0]
+    os.kill(victim, signal.SIGKILL)
+    killed_at = time.time()
+    stdout, stderr = proc.communicate(timeout=900)
+    assert proc.returncode == 0, stderr
+    with Client(nanny_cluster) as c:        # the nanny brought a worker back
+        assert len(c.scheduler_info()["workers"]) == 2 and victim not in c.run(os.getpid).values()
+    run_sylva("render", SAMPLES / "forest.usda", *FOREST_ARGS, *extra, "-o", tmp_path / "local" / "f.####.exr",
+              check=0)
+    farm, local = _frames(out), _frames(tmp_path / "local")
+    assert [p.name for p in farm] == [p.name for p in local] and len(farm) == 24
+    for a, b in zip(farm, local):
+        assert np.array_equal(_pixels(a), _pixels(b)), a.name
+    assert not [p for p in out.rglob("*") if ".sylva-" in p.name]      # no temporary left behind
+    if method == "impostor":
+        atlases = list((out / "bake").rglob("*.atlas.exr"))
+        assert atlases and max(p.stat().st_mtime for p in atlases) < killed_at
+
+
+def test_a_chunk_failing_on_bad_input_stops_the_shot_with_its_message(cluster, tmp_path, sample_copy):
+    """The sun's intensity turns negative at frame 50, which only the task rendering
+    frame 50 reads: the shot stops with that one line, the frames before stay."""
+    layer = Sdf.Layer.FindOrOpen(str(sample_copy / "forest.usda"))
+    stage = Usd.Stage.Open(layer)
+    sun = next(p for p in stage.Traverse() if p.GetTypeName() == "DistantLight")
+    attr = sun.GetAttribute("inputs:intensity")
+    for t, v in ((1.0, 1.0), (49.0, 1.0), (50.0, -1.0)):
+        attr.Set(v, t)
+    layer.Save()
+    out = tmp_path / "out"
+    proc = run_sylva("render", sample_copy / "forest.usda", *FOREST_ARGS, "--method", "volume", *FAST_LIGHT,
+                     "--chunk", "3", "--scheduler", cluster, "-o", out / "f.####.exr")
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Sun.inputs:intensity: -1.0 must be finite and non-negative" in lines[0], proc.stderr
+    kept = _frames(out)
+    assert all(int(p.name.split(".")[1]) < 50 for p in kept)
+    for p in kept:                       # whole frames only
+        assert _pixels(p).shape == (90, 160, 5)
+
+
+def test_bake_keys_follow_what_the_bake_depends_on(sample_copy, tmp_path):
+    from sylva import cluster as cluster_mod
+
+    argd = {"stage": str(sample_copy / "forest.usda"), "camera": None, "res": (160, 90), "settings": None,
+            "bake_dir": str(tmp_path / "bake")}
+    a = cluster_mod.bake_keys(argd, "1:120")
+    assert a == cluster_mod.bake_keys(dict(argd), "1:120") and len(a) == 8
+    payload = sample_copy / "assets" / "trees" / "oak" / "oak.payload.usda"
+    payload.write_text(payload.read_text().replace("float sylva:gamma = 4", "float sylva:gamma = 5"))
+    b = cluster_mod.bake_keys(argd, "1:120")
+    assert {k for k in a if a[k] != b[k]} == {"oak"}
+
+
+@pytest.mark.parametrize("value", ["0", "x", "2.5"])
+def test_bad_chunk_is_an_input_error_before_any_work(tmp_path, value):
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "--res", "8", "8", "-q", "--chunk", value,
+                     "--scheduler", "tcp://127.0.0.1:1", "-o", tmp_path / "f.####.exr")
+    assert proc.returncode == 2 and f"--chunk {value}" in proc.stderr
+    assert not list(tmp_path.iterdir())
+
+
+def test_chunks_split_a_shot_into_consecutive_frames():
+    from sylva import cluster as cluster_mod
+
+    frames = [float(f) for f in range(41, 65)]
+    assert cluster_mod.chunks(frames, 5)[-1] == [61.0, 62.0, 63.0, 64.0]
+    assert sum(cluster_mod.chunks(frames, 5), []) == frames
+    assert cluster_mod.chunk_size("auto", 24, 2) == 6 and cluster_mod.chunk_size("auto", 3, 8) == 1
