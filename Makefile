@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.sylva-installed
 
-.PHONY: render test test-fast sample schemas bench bench-scale clean
+.PHONY: render test test-fast sample schemas bench bench-scale bench-farm clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -36,6 +36,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bake.py
 	$(BIN)/python benchmarks/emit.py
 	$(BIN)/python benchmarks/forest.py
+	$(BIN)/python benchmarks/update_readme.py
+
+# The same shot here and on a local Dask cluster of 1 and 2 workers.
+bench-farm: $(STAMP)
+	$(BIN)/python benchmarks/farm.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Cost against forest size (long: a bake per forest, the reference's light pass grows with trees).

@@ -67,6 +67,32 @@ forests of N trees: the impostor takes {s['impostor_time_ratio']:.2f}x the time 
 """
 
 
+F_START, F_END = "<!-- farm:start -->", "<!-- farm:end -->"
+
+
+def farm() -> str:
+    """The table of benchmarks/results/farm.json (the same shot here and on a Dask cluster)."""
+    f = json.loads((ROOT / "benchmarks" / "results" / "farm.json").read_text())
+    rows = []
+    for method, runs in f["methods"].items():
+        for r in runs:
+            where = "here, one process" if r["where"] == "local" else (
+                f"{r['workers']} worker(s), {r['numba_threads']} thread(s) each, chunks of {r['chunk']}"
+                + (" (auto)" if r.get("chunk_option") == "auto" else ""))
+            rows.append(f"| {'impostor' if method == 'impostor' else 'reference'} | {where} | {r['seconds']:.1f} s | "
+                        f"{r['frames_per_minute']:.1f} | {r['ratio_to_local']:.2f}x |")
+    best = f.get("fastest_chunk_2_workers")
+    return f"""
+`benchmarks/farm.py`: frames {f['frames']} of the sample forest at {f['resolution'][0]}x{f['resolution'][1]}, the whole
+command timed, on this machine's {f['cores']} cores (the workers share them){'' if best is None else
+f"; fastest impostor chunk on 2 workers: {best} frames"}
+
+| method | where | seconds | frames a minute | throughput against here |
+|---|---|---|---|---|
+{chr(10).join(rows)}
+"""
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -137,6 +163,8 @@ def main() -> int:
     text = _replace(text, START, END, figures())
     if A_START in text and (ROOT / "benchmarks" / "results" / "accuracy.json").exists():
         text = _replace(text, A_START, A_END, accuracy())
+    if F_START in text and (ROOT / "benchmarks" / "results" / "farm.json").exists():
+        text = _replace(text, F_START, F_END, farm())
     if S_START in text and (ROOT / "benchmarks" / "results" / "scale.json").exists():
         text = _replace(text, S_START, S_END, scale())
     readme.write_text(text)
