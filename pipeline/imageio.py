@@ -14,8 +14,9 @@ from .errors import InputError
 CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
 
 
-def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
-    """Write pixels with spec under a temporary name beside path, then rename."""
+def _write_image(path: Path, spec, pixels) -> Path:
+    """Write pixels (an array, or a DeepData for a deep spec) with spec under a
+    temporary name beside path, then rename."""
     import OpenImageIO as oiio
 
     try:
@@ -24,7 +25,7 @@ def _write_image(path: Path, spec, pixels: np.ndarray) -> Path:
             out = oiio.ImageOutput.create(str(tmp))
             if out is None or not out.open(str(tmp), spec):
                 raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
-            ok = out.write_image(pixels)
+            ok = out.write_deep_image(pixels) if spec.deep else out.write_image(pixels)
             out.close()
             if not ok:
                 raise InputError(f"{path}: writing failed: {oiio.geterror()}")
@@ -159,19 +160,7 @@ def write_deep_exr(path, count: np.ndarray, samples: np.ndarray, metadata: dict 
             for c in range(6):
                 set_v(pixel, c, j, row[c])
         k += n
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with files.replacing(path) as tmp:
-            out = oiio.ImageOutput.create(str(tmp))
-            if out is None or not out.open(str(tmp), spec):
-                raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
-            ok = out.write_deep_image(dd)
-            out.close()
-            if not ok:
-                raise InputError(f"{path}: writing failed: {oiio.geterror()}")
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write output: {exc.strerror or exc}") from exc
-    return path
+    return _write_image(path, spec, dd)
 
 
 def read_deep_exr(path) -> tuple[np.ndarray, np.ndarray, tuple]:
