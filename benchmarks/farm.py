@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     n_frames = len(framespec.parse_frames(args.frames))
     cores = os.cpu_count() or 1
     results = {"frames": args.frames, "n_frames": n_frames, "resolution": list(args.res), "cores": cores,
-               "methods": {}}
+               "methods": {}, "measured": {}}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         bake_dir = tmp / "bake"
@@ -94,6 +94,7 @@ def main(argv=None) -> int:
                 r["frames_per_minute"] = 60 * n_frames / r["seconds"]
                 r["ratio_to_local"] = local / r["seconds"]
             results["methods"][method] = runs
+            results["measured"][method] = time.strftime("%Y-%m-%d %H:%M")
     imp = [r for r in results["methods"].get("impostor", []) if r["workers"] == 2]
     if imp:
         best = max(imp, key=lambda r: r["frames_per_minute"])
@@ -105,6 +106,12 @@ def main(argv=None) -> int:
                          f" {r['ratio_to_local']:.2f}x" for r in runs)
         print(f"{method}: throughput against local: {line}")
     out = Path(args.out)
+    if out.exists():       # a run of some methods keeps the others' last runs (each method's runs are side by side)
+        old = json.loads(out.read_text())
+        if old.get("frames") == results["frames"] and old.get("resolution") == results["resolution"]:
+            results["methods"] = {**old.get("methods", {}), **results["methods"]}
+            results["measured"] = {**old.get("measured", {}), **results["measured"]}
+            results.setdefault("fastest_chunk_2_workers", old.get("fastest_chunk_2_workers"))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = out.with_suffix(".json.tmp")
     tmp_out.write_text(json.dumps(results, indent=1))

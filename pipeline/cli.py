@@ -141,8 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
     r.add_argument("--chunk", default="auto", metavar="N",
-                   help="with --scheduler: consecutive frames a task renders (default auto: about two "
-                        "chunks a worker)")
+                   help="with --scheduler: consecutive frames a task renders (default auto: one chunk "
+                        "a worker)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     r.set_defaults(func=cmd_render)
     return parser

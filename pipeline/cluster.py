@@ -34,7 +34,7 @@ from pathlib import Path
 
 from .errors import InputError
 
-CHUNKS_PER_WORKER = 2        # --chunk auto: frames split in about this many chunks per worker
+CHUNKS_PER_WORKER = 1        # --chunk auto: one chunk a worker, the fastest measured (benchmarks/farm.py)
 
 
 def _absolute(args) -> dict:
@@ -70,9 +70,11 @@ def chunks(frames: list[float], size: int) -> list[list[float]]:
 
 
 def chunk_size(spec, n_frames: int, n_workers: int) -> int:
-    """--chunk: a whole number of frames, or auto: about CHUNKS_PER_WORKER
-    chunks a worker (each chunk pays its shot's setup once; more, smaller
-    chunks balance the load and lose less to a lost worker)."""
+    """--chunk: a whole number of frames, or auto: CHUNKS_PER_WORKER chunks a
+    worker. Each chunk pays its job's setup once (the impostor's packing, bake
+    reads and shadow maps, about 4 s at the sample forest; the reference's light
+    pass once a worker process), so fewer, longer chunks were fastest on the
+    sample; smaller ones balance uneven workers and lose less to a lost one."""
     if spec in (None, "auto"):
         return max(1, math.ceil(n_frames / (CHUNKS_PER_WORKER * max(1, n_workers))))
     try:

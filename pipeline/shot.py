@@ -80,7 +80,9 @@ class Shot:
         self._cards = self._card_records = None
         self.bake_cache: dict = {}     # (asset, content hash) -> viewtex.BakedTree
         self._emit_cache: dict = {}    # the same, for --write-emit in the blend mode
-        self.cache: dict = {}          # the delegate's per-shot cache (shadow maps, card textures, packed tiles)
+        # the delegate's per-shot cache (shadow maps, card textures, packed tiles); the ground's
+        # sky maps are also kept in the bake folder, for the shot's other jobs (farm chunks)
+        self.cache: dict = {"folder": self.bake_dir}
         self.delegate = registry.load("impostor", "delegate")
         self.emit_plugin = registry.load("emit", "stage")
         self.mode = mode

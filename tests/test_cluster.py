@@ -157,4 +157,5 @@ def test_chunks_split_a_shot_into_consecutive_frames():
     frames = [float(f) for f in range(41, 65)]
     assert cluster_mod.chunks(frames, 5)[-1] == [61.0, 62.0, 63.0, 64.0]
     assert sum(cluster_mod.chunks(frames, 5), []) == frames
-    assert cluster_mod.chunk_size("auto", 24, 2) == 6 and cluster_mod.chunk_size("auto", 3, 8) == 1
+    assert cluster_mod.chunk_size("auto", 24, 2) == 12 and cluster_mod.chunk_size("auto", 3, 8) == 1
+    assert cluster_mod.chunk_size("5", 24, 2) == 5

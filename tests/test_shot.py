@@ -109,3 +109,27 @@ def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes
         a = imageio.read_exr(tmp_path / "a" / f"f.{f}.exr")[0]
         b = imageio.read_exr(tmp_path / "b" / f"f.{f}.exr")[0]
         assert all(np.array_equal(a[k], b[k]) for k in "RGBA")
+
+
+def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, monkeypatch):
+    """The ground's sky maps (the longest part of a job's setup) are kept beside the
+    bakes: another job of the shot (a farm chunk) reads them instead of making them
+    again, and a file that does not read back whole is made again."""
+    from sylva import packing
+
+    first = _shot(forest_bake, "blend").render(55)[0]
+    kept = list((forest_bake / "groundsky").glob("*.npz"))
+    assert len(kept) == 1
+
+    def boom(*a, **k):
+        raise AssertionError("the ground's sky maps were made again")
+
+    monkeypatch.setattr(packing, "surface_sky_maps", boom)
+    again = _shot(forest_bake, "blend").render(55)[0]
+    assert np.array_equal(first["color"], again["color"])
+    monkeypatch.undo()
+    kept[0].write_bytes(b"not an npz")
+    healed = _shot(forest_bake, "blend").render(55)[0]
+    assert np.array_equal(first["color"], healed["color"])
+    with np.load(kept[0]) as f:
+        assert f["sky_map"].size > 0

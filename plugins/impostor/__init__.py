@@ -54,10 +54,12 @@ from __future__ import annotations
 import hashlib
 import math
 import time
+import zipfile
+from pathlib import Path
 
 import numpy as np
 
-from sylva import imageio, packing
+from sylva import files, imageio, packing
 from sylva.errors import InputError
 from sylva.kernels import bvh, shadowmap
 from sylva.kernels.impostor import render_impostors
@@ -185,8 +187,45 @@ def _ground_sky(scene, cache):
         key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface", dome))
         store["groundsky-key"] = (static, light, key)
     if key not in store:
-        store[key] = packing.surface_sky_maps(scene)[:3]
+        folder = store.get("folder")        # the shot's bake folder: the map is kept beside the bakes
+        maps = _load_maps(folder, key) if folder else None
+        if maps is None:
+            maps = packing.surface_sky_maps(scene)[:3]
+            if folder:
+                _save_maps(folder, key, maps)
+        store[key] = maps
     return store[key]
+
+
+SKY_MAPS = "groundsky"      # <bake folder>/groundsky/<key>.npz: the ground's sky maps of a forest
+
+
+def _map_file(folder, key: str) -> Path:
+    return Path(folder) / SKY_MAPS / f"{key.split(':', 1)[1]}.npz"
+
+
+def _load_maps(folder, key: str):
+    """The ground's sky maps saved under this key by an earlier job of the same
+    forest (another chunk of the shot, another worker), or None; a file that does
+    not read back whole is left to be made again."""
+    path = _map_file(folder, key)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return f["tri_group"], f["groups"], f["sky_map"]
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+
+
+def _save_maps(folder, key: str, maps) -> None:
+    """Keep the maps for the shot's next jobs (temporary name, then rename);
+    a read-only bake folder (a published bake) just keeps none."""
+    path = _map_file(folder, key)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with files.replacing(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, tri_group=maps[0], groups=maps[1], sky_map=maps[2])
+    except OSError:
+        pass
 
 
 def _shadow_casters(tris):
