@@ -72,7 +72,8 @@ def chunks(frames: list[float], size: int) -> list[list[float]]:
 def chunk_size(spec, n_frames: int, n_workers: int) -> int:
     """--chunk: a whole number of frames, or auto: CHUNKS_PER_WORKER chunks a
     worker. Each chunk pays its job's setup once (the impostor's packing, bake
-    reads and shadow maps, about 4 s at the sample forest; the reference's light
+    reads and shadow maps: about 5 s at the sample forest, 12 s before the ground's
+    sky maps were kept beside the bakes; the reference's light
     pass once a worker process), so fewer, longer chunks were fastest on the
     sample; smaller ones balance uneven workers and lose less to a lost one."""
     if spec in (None, "auto"):
