@@ -9,7 +9,7 @@ impostor also every chunk size of --chunks on 2 workers. Each side is timed as
 the whole command (wall clock), so what a chunk pays once (its shot: bakes,
 cards and shadow maps; the reference's light pass) counts where it is paid.
 Every side starts the same way: the numba kernels compiled and the bake made
-by a warm-up render before any timing, then fresh processes (the local
+(with the ground's sky maps kept beside it) by a warm-up render before any timing, then fresh processes (the local
 command; the cluster's workers restarted before each run), which load the
 cached kernels and read the bake. Workers share the machine's cores: with 2
 workers each runs its kernels on half of them.
