@@ -82,10 +82,11 @@ def farm() -> str:
             rows.append(f"| {'impostor' if method == 'impostor' else 'reference'} | {where} | {r['seconds']:.1f} s | "
                         f"{r['frames_per_minute']:.1f} | {r['ratio_to_local']:.2f}x |")
     best = f.get("fastest_chunk_2_workers")
+    when = "; ".join(f"{m} {t}" for m, t in f.get("measured", {}).items())
     return f"""
 `benchmarks/farm.py`: frames {f['frames']} of the sample forest at {f['resolution'][0]}x{f['resolution'][1]}, the whole
 command timed, on this machine's {f['cores']} cores (the workers share them){'' if best is None else
-f"; fastest impostor chunk on 2 workers: {best} frames"}
+f"; fastest impostor chunk on 2 workers: {best} frames"}{'' if not when else f" (measured {when})"}
 
 | method | where | seconds | frames a minute | throughput against here |
 |---|---|---|---|---|
