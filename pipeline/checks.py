@@ -121,3 +121,16 @@ def delegate_settings(pairs, delegate, method: str) -> dict:
     if validate is not None:
         validate(out)
     return out
+
+
+def chunk(spec) -> int | None:
+    """--chunk: a whole number of frames (at least 1), or auto (None)."""
+    if spec in (None, "auto"):
+        return None
+    try:
+        size = int(spec)
+    except (TypeError, ValueError):
+        size = 0
+    if size < 1 or str(spec).strip() != str(size):
+        raise InputError(f"--chunk {spec}: a whole number of frames (at least 1), or auto")
+    return size

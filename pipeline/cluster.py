@@ -32,6 +32,7 @@ import os
 import sys
 from pathlib import Path
 
+from . import checks
 from .errors import InputError
 
 CHUNKS_PER_WORKER = 1        # --chunk auto: one chunk a worker, the fastest measured (benchmarks/farm.py)
@@ -76,14 +77,9 @@ def chunk_size(spec, n_frames: int, n_workers: int) -> int:
     sky maps were kept beside the bakes; the reference's light
     pass once a worker process), so fewer, longer chunks were fastest on the
     sample; smaller ones balance uneven workers and lose less to a lost one."""
-    if spec in (None, "auto"):
+    size = checks.chunk(spec)
+    if size is None:
         return max(1, math.ceil(n_frames / (CHUNKS_PER_WORKER * max(1, n_workers))))
-    try:
-        size = int(spec)
-    except (TypeError, ValueError):
-        size = 0
-    if size < 1 or str(spec).strip() != str(size):
-        raise InputError(f"--chunk {spec}: a whole number of frames (at least 1), or auto")
     return size
 
 

@@ -104,9 +104,7 @@ def plan(args):
     checks.folder(getattr(args, "emit_dir", None), "--emit-dir")
     if getattr(args, "scheduler", None):
         checks.scheduler_address(args.scheduler)
-        from .cluster import chunk_size
-
-        chunk_size(getattr(args, "chunk", "auto"), 1, 1)     # its syntax, before any work
+        checks.chunk(getattr(args, "chunk", "auto"))
     deep = int(getattr(args, "deep", 0) or 0)
     if not 0 <= deep <= 4096:
         raise InputError(f"--deep {deep}: from 1 to 4096 samples a pixel")
