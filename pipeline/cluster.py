@@ -132,13 +132,13 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
             for fut in as_completed(bakes):
                 say(f"bake: {fut.result()}")
         todo = chunks(list(frames), size)
-        futures = [client.submit(_chunk_task, argd, c, key=_chunk_key(argd, c), pure=False) for c in todo]
+        sizes = {client.submit(_chunk_task, argd, c, key=_chunk_key(argd, c), pure=False): len(c) for c in todo}
+        futures = list(sizes)
         written, done = [], 0
         try:
             for fut in as_completed(futures):
-                paths = fut.result()
-                written.extend(Path(p) for p in paths)
-                done += len(todo[futures.index(fut)])
+                written.extend(Path(p) for p in fut.result())
+                done += sizes[fut]
                 if not args.quiet:
                     print(f"ALF_PROGRESS {int(100 * done / len(frames))}%", file=sys.stderr, flush=True)
         except BaseException:
