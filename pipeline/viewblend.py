@@ -3,7 +3,9 @@ blending (kernels/blend.py), and each frame's per-instance LOD and culling.
 
 Packed once per shot (`pack`): every baked tile of every prototype with its
 mip chain in one flat array of half floats (the BakedTree's float tiles are
-released as they are packed, so nothing is held twice), a table from (prototype, azimuth
+released as they are packed, so nothing is held twice), each level cut to the
+rectangle around its non-zero texels (a tree fills about a fifth of its
+square tile: the rest is zeros, which the kernel knows without storing them), a table from (prototype, azimuth
 cell, elevation cell) to the tile, each tile's basis (rows back, right, up of
 its direction) and the instances' world-to-local transforms, bounding spheres
 and a BVH over them. Per frame (`frame_instances`): which instances are drawn
@@ -26,7 +28,7 @@ from .kernels.warp import halve
 
 @dataclass
 class Packed:
-    tex: np.ndarray            # flat uint16 (half-float bits): every level of every tile, (r, r, 5) interleaved
+    tex: np.ndarray            # flat uint16 (half-float bits): every level of every tile, its rectangle (h, w, 5)
     proto_grid: np.ndarray     # (P, 6) az step, el step, n_az, n_el, lowest and highest baked elevation
     proto_centre: np.ndarray   # (P, 3) the tiles' centre, prototype-local
     proto_window: np.ndarray   # (P,) the tiles' width, prototype-local
@@ -37,6 +39,7 @@ class Packed:
     slot_basis: np.ndarray     # (S, 3, 3) rows back, right, up (prototype-local)
     slot_off: np.ndarray       # (S, L) offset of each level in tex
     slot_res: np.ndarray       # (S, L) texels across each level; 0 past the chain
+    slot_rect: np.ndarray      # (S, L, 4) x0, y0, w, h: the stored rectangle of each level (kernels/blend._footprint)
     proto_box: np.ndarray      # (P, 6) the density's support box, prototype-local (lo xyz, hi xyz)
     inst_proto: np.ndarray     # (N,) prototype per instance
     inst_w2l: np.ndarray       # (N, 3, 4) world to prototype-local
@@ -54,7 +57,7 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
     if reuse is not None:
         return _with_instances(scene, reuse.tex, reuse.proto_grid, reuse.proto_centre, reuse.proto_window,
                                reuse.proto_resolution, reuse.proto_levels, reuse.node_off, reuse.node_slot,
-                               reuse.slot_basis, reuse.slot_off, reuse.slot_res)
+                               reuse.slot_basis, reuse.slot_off, reuse.slot_res, reuse.slot_rect)
     grids, centres, windows, resolutions, n_levels, offsets = [], [], [], [], [], []
     slots = []           # (prototype, node)
     table = []
@@ -84,12 +87,8 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
     depth = max((len(c) for c in sizes), default=1)
     slot_off = np.zeros((len(slots), depth), np.int64)
     slot_res = np.zeros((len(slots), depth), np.int64)
-    total = 0
-    for s, chain in enumerate(sizes):
-        for lev, r in enumerate(chain):
-            slot_off[s, lev], slot_res[s, lev] = total, r
-            total += r * r * 5
-    tex = np.empty(max(total, 1), np.uint16)
+    slot_rect = np.zeros((len(slots), depth, 4), np.int64)
+    parts, total = [], 0
     basis = np.zeros((len(slots), 3, 3))
     for s, (p, node) in enumerate(slots):
         # each tile and its mips move into the packed array as half floats, and
@@ -102,10 +101,16 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
                 smaller = np.empty((r, r, 5), np.float32)
                 halve(level, smaller)
                 level = smaller
-            tex[slot_off[s, lev]:slot_off[s, lev] + r * r * 5] = level.astype(np.float16).view(np.uint16).ravel()
+            bits = level.astype(np.float16).view(np.uint16)
+            x0, y0, w, h = stored_rect(bits)
+            slot_off[s, lev], slot_res[s, lev], slot_rect[s, lev] = total, r, (x0, y0, w, h)
+            parts.append(np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel())
+            total += parts[-1].size
         b.tiles[node] = None          # taken over by the packed array (BakedTree.released)
         b.mips.pop(node, None)
         basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
+    tex = np.concatenate(parts) if parts else np.zeros(1, np.uint16)
+    del parts
     for b in {id(bakes[g.asset]): bakes[g.asset] for g in protos}.values():
         b.released = True
     _trim_heap()
@@ -115,7 +120,23 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
                            np.asarray(centres, np.float64).reshape(-1, 3), np.asarray(windows, np.float64),
                            np.asarray(resolutions, np.int64), np.asarray(n_levels, np.int64),
                            np.asarray(offsets, np.int64), np.concatenate(table) if table else np.zeros(1, np.int32),
-                           basis, slot_off, slot_res)
+                           basis, slot_off, slot_res, slot_rect)
+
+
+def stored_rect(bits: np.ndarray) -> tuple[int, int, int, int]:
+    """(x0, y0, w, h) of the part of an (r, r, 5) tile (half-float bits) that
+    is stored: the box of its texels with any non-zero channel, grown by one
+    texel of zeros on each side within the tile, so that bilinear reads
+    clamped to it equal reads of the whole tile (kernels/blend._footprint).
+    A tile of zeros keeps a 2 x 2 corner of zeros (1 x 1 when r is 1)."""
+    r = bits.shape[0]
+    nonzero = (bits & 0x7FFF).any(axis=2)        # -0.0 is a zero too
+    rows, cols = np.flatnonzero(nonzero.any(axis=1)), np.flatnonzero(nonzero.any(axis=0))
+    if not len(rows):
+        return 0, 0, min(2, r), min(2, r)
+    y0, y1 = max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 1, r - 1)
+    x0, x1 = max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 1, r - 1)
+    return x0, y0, x1 - x0 + 1, y1 - y0 + 1
 
 
 HALF = np.arange(2 ** 16, dtype=np.uint16).view(np.float16).astype(np.float32)   # half bits -> value
@@ -133,7 +154,7 @@ def _trim_heap() -> None:
 
 
 def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off,
-                    node_slot, slot_basis, slot_off, slot_res) -> Packed:
+                    node_slot, slot_basis, slot_off, slot_res, slot_rect) -> Packed:
     protos = scene.prototypes
     inst = scene.instances
     m = inst.to_world
@@ -153,7 +174,7 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     tree = bvh.build(centre - radius[:, None], centre + radius[:, None]) if len(p_idx) else \
         bvh.build(np.full((1, 3), 1e30), np.full((1, 3), 1e30))
     return Packed(tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off, node_slot,
-                  slot_basis, slot_off, slot_res, support, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
+                  slot_basis, slot_off, slot_res, slot_rect, support, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
                   win, boxes, tree)
 
 
@@ -218,7 +239,7 @@ def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float
         step = packed.proto_grid[packed.inst_proto][:, :2].min(axis=1)
         per_ray = (angle > float(cells) * step).astype(np.uint8)
     instance_views(np.asarray(cam.position, np.float64), packed.inst_proto, packed.inst_w2l, level,
-                   packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_off,
-                   packed.slot_res, triangle, out, clamped)
+                   packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_res,
+                   triangle, out, clamped)
     clamped[per_ray != 0] = 0          # those report what their rays met
     return per_ray, out, clamped

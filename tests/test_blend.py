@@ -332,3 +332,51 @@ def test_support_box_cull_changes_no_pixel(tmp_path, monkeypatch):
         images[name] = job.render(0.0)[0]["color"]
     assert np.abs(images["box"] - images["sphere"]).max() < 1e-6
     assert np.abs(images["small"] - images["sphere"]).max() > 0.01
+
+
+def test_stored_rectangle_reads_equal_reads_of_the_whole_tile():
+    """Tiles are stored cut to the box of their non-zero texels plus a ring of
+    zeros: bilinear and nearest reads through the rectangle must equal a
+    brute-force bilinear of the whole tile (numpy, clamped to its edges) at
+    any point, inside, on the ring, beyond it and off the tile."""
+    from sylva import viewblend
+    from sylva.kernels.blend import fetch, plane_sample
+
+    rng = np.random.default_rng(11)
+    r = 24
+    for case in range(4):
+        tile = np.zeros((r, r, 5), np.float32)
+        if case == 0:
+            tile[7:15, 5:19] = rng.uniform(-1, 1, (8, 14, 5))          # interior blob
+        elif case == 1:
+            tile[0:6, 18:24] = rng.uniform(0.1, 1, (6, 6, 5))         # touching two edges
+        elif case == 2:
+            tile[11, 9] = 0.7                                          # one texel
+        bits = tile.astype(np.float16).view(np.uint16)
+        x0, y0, w, h = viewblend.stored_rect(bits)
+        stored = np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel()
+        # the cut never drops a non-zero texel
+        assert np.count_nonzero(bits & 0x7FFF) == np.count_nonzero(bits[y0:y0 + h, x0:x0 + w] & 0x7FFF)
+        full = bits.astype(np.uint16).view(np.float16).astype(np.float64)
+        pad = np.concatenate([np.zeros(7, np.uint16), stored])          # a tile not at offset 0
+        tex = (pad, viewblend.HALF)
+        desc = (7, r, x0, y0, w, h)
+        for _ in range(400):
+            x, y = rng.uniform(-3, r + 2, 2)
+            cx, cy = min(max(x, 0.0), r - 1.0), min(max(y, 0.0), r - 1.0)
+            i, j = min(int(cx), r - 2), min(int(cy), r - 2)
+            fx, fy = cx - i, cy - j
+            want = ((1 - fx) * (1 - fy) * full[j, i] + fx * (1 - fy) * full[j, i + 1]
+                    + (1 - fx) * fy * full[j + 1, i] + fx * fy * full[j + 1, i + 1])
+            np.testing.assert_allclose(fetch(tex, desc, x, y), want, rtol=0, atol=1e-12)
+        # nearest reads on the centre plane of a view straight down the tile's back axis
+        basis = np.eye(3)
+        for _ in range(200):
+            u, v = rng.uniform(-0.6, 0.6, 2)       # plane coordinates, tile width 1
+            a, z = plane_sample(tex, desc, basis, 1.0, 5.0, u, v, -1.0, 0.0, 0.0, True)
+            col, row = (u + 0.5) * r - 0.5, 0.5 * r - 0.5 - v * r
+            if col < -0.5 or row < -0.5 or col > r - 0.5 or row > r - 0.5:
+                assert (a, z) == (0.0, 0.0)
+            else:
+                c, rr = min(int(col + 0.5), r - 1), min(int(row + 0.5), r - 1)
+                assert (a, z) == (full[rr, c, 3], full[rr, c, 4])

@@ -51,17 +51,23 @@ from .shadowmap import lookup_map
 
 
 @numba.njit(inline="always", **NJIT)
-def _footprint(off, r, x, y):
-    """The four texels around (x, y) of an (r, r, 5) tile at off, clamped to
-    its edge texels: (first value, x stride, y stride, bilinear weights)."""
-    x = min(max(x, 0.0), r - 1.0)
-    y = min(max(y, 0.0), r - 1.0)
-    i = min(int(x), r - 2) if r > 1 else 0
-    j = min(int(y), r - 2) if r > 1 else 0
+def _footprint(tile, x, y):
+    """The four texels around (x, y) (texel coordinates of the whole tile) of
+    a tile's stored rectangle, clamped to its edge texels: (first value, x
+    stride, y stride, bilinear weights). tile: (offset, texels across the
+    whole tile, x0, y0, w, h), the rectangle of w x h texels at (x0, y0) that
+    holds every non-zero texel with a ring of zero texels around it (where it
+    does not meet the tile's edge), so clamping to it reads what clamping to
+    the whole tile would."""
+    off, _, x0, y0, w, h = tile
+    x = min(max(x, x0), x0 + w - 1.0)
+    y = min(max(y, y0), y0 + h - 1.0)
+    i = min(int(x), x0 + w - 2) if w > 1 else x0
+    j = min(int(y), y0 + h - 2) if h > 1 else y0
     fx, fy = x - i, y - j
-    sx = 5 if r > 1 else 0
-    sy = r * 5 if r > 1 else 0
-    return (off + (j * r + i) * 5, sx, sy, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy)
+    sx = 5 if w > 1 else 0
+    sy = w * 5 if h > 1 else 0
+    return (off + ((j - y0) * w + (i - x0)) * 5, sx, sy, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy)
 
 
 @numba.njit(inline="always", **NJIT)
@@ -70,13 +76,13 @@ def _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11):
 
 
 @numba.njit(inline="always", **NJIT)
-def fetch(tex, off, r, x, y):
-    """Bilinear read of the five channels of an (r, r, 5) tile at continuous
+def fetch(tex, tile, x, y):
+    """Bilinear read of the five channels of a tile (_footprint) at continuous
     texel coordinates (x right, y down, texel centres at integers), clamped to
     the edge texels; (cr, cg, cb, a, z). tex: (bits, lut), the tiles as half
     floats (uint16 bits) and the 65536 float32 values they stand for."""
     bits, lut = tex
-    b, sx, sy, w00, w10, w01, w11 = _footprint(off, r, x, y)
+    b, sx, sy, w00, w10, w01, w11 = _footprint(tile, x, y)
     c0 = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
     c1 = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
     c2 = _lerp(bits, lut, b + 2, sx, sy, w00, w10, w01, w11)
@@ -86,10 +92,10 @@ def fetch(tex, off, r, x, y):
 
 
 @numba.njit(inline="always", **NJIT)
-def fetch_az(tex, off, r, x, y):
+def fetch_az(tex, tile, x, y):
     """fetch() of the opacity and depth alone: (a, z)."""
     bits, lut = tex
-    b, sx, sy, w00, w10, w01, w11 = _footprint(off, r, x, y)
+    b, sx, sy, w00, w10, w01, w11 = _footprint(tile, x, y)
     b += 3
     a = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
     z = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
@@ -136,13 +142,14 @@ def _project(basis, qx, qy, qz, lx, ly, lz):
 
 
 @numba.njit(inline="always", **NJIT)
-def plane_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, nearest):
+def plane_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, nearest):
     """(opacity, depth) of a baked view where the ray crosses the plane
     through the tree's centre perpendicular to the view, bilinear or from the
     nearest texel; (0, 0) off the tile."""
     bq, bl, rq, rl, uq, ul = _project(basis, qx, qy, qz, lx, ly, lz)
     if bl > -1e-6:
         return 0.0, 0.0
+    r = tile[1]
     lam = -bq / bl
     scale = r / width
     x = (rq + lam * rl) * scale + 0.5 * r - 0.5
@@ -151,13 +158,17 @@ def plane_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, nearest):
         return 0.0, 0.0
     if nearest:
         bits, lut = tex
-        b = off + (min(int(y + 0.5), r - 1) * r + min(int(x + 0.5), r - 1)) * 5 + 3
+        off, _, x0, y0, w, h = tile
+        col, row = min(int(x + 0.5), r - 1) - x0, min(int(y + 0.5), r - 1) - y0
+        if col < 0 or row < 0 or col >= w or row >= h:
+            return 0.0, 0.0         # outside the stored rectangle: an empty texel
+        b = off + (row * w + col) * 5 + 3
         return lut[bits[b]], lut[bits[b + 1]]
-    return fetch_az(tex, off, r, x, y)
+    return fetch_az(tex, tile, x, y)
 
 
 @numba.njit(inline="always", **NJIT)
-def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
+def view_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
     """One baked view's sample along the local ray q + lam * l (q relative to
     the tree's centre): (lam, cr, cg, cb, a), starting where the ray is at
     depth z0 behind the plane (the four views' estimate) and moved `iterations`
@@ -166,6 +177,7 @@ def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, z0, iteration
     if bl > -1e-6:
         return 0.0, 0.0, 0.0, 0.0, 0.0      # the ray does not travel into this view's tile
     # depth behind the plane at lam: -(bq + lam * bl) = Z  =>  lam = -(bq + Z) / bl
+    r = tile[1]
     lam = -(bq + z0) / bl
     scale = r / width
     x = (rq + lam * rl) * scale + 0.5 * r - 0.5
@@ -173,7 +185,7 @@ def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, z0, iteration
     for _ in range(iterations):
         if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
             return lam, 0.0, 0.0, 0.0, 0.0
-        a, z = fetch_az(tex, off, r, x, y)
+        a, z = fetch_az(tex, tile, x, y)
         if a <= 1e-6:
             break              # nothing of the tree here: no depth to move to
         lam = -(bq + z) / bl
@@ -181,20 +193,31 @@ def view_sample(tex, off, r, basis, width, qx, qy, qz, lx, ly, lz, z0, iteration
         y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
     if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
         return lam, 0.0, 0.0, 0.0, 0.0
-    cr, cg, cb, a, z = fetch(tex, off, r, x, y)
+    cr, cg, cb, a, z = fetch(tex, tile, x, y)
     return lam, cr, cg, cb, a
 
 
 @numba.njit(inline="always", **NJIT)
-def _view_level(s, level, slot_off, slot_res):
-    """(offset, texels across) of slot s's tile at mip level `level`, or its
-    coarsest level when its chain is shorter; (0, 0) for no slot."""
+def _view_level(s, level, slot_res):
+    """Slot s's mip level `level`, or its coarsest level when its chain is
+    shorter; 0 for no slot."""
     if s < 0:
-        return 0, 0
+        return 0
     lev = min(level, slot_res.shape[1] - 1)
     while slot_res[s, lev] <= 0:
         lev -= 1
-    return slot_off[s, lev], slot_res[s, lev]
+    return lev
+
+
+@numba.njit(inline="always", **NJIT)
+def _tile(s, lev, slots):
+    """The tile descriptor (_footprint) of slot s at level lev; slots:
+    (slot_off, slot_res, slot_rect) of the packed tiles."""
+    slot_off, slot_res, slot_rect = slots
+    if s < 0:
+        return 0, 0, 0, 0, 0, 0
+    rect = slot_rect[s, lev]
+    return slot_off[s, lev], slot_res[s, lev], rect[0], rect[1], rect[2], rect[3]
 
 
 @numba.njit(inline="always", **NJIT)
@@ -218,11 +241,11 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
 
 @numba.njit(**NJIT)
 def instance_views(eye, inst_proto, inst_w2l, inst_level, proto_grid, proto_centre, node_off, node_slot,
-                   slot_off, slot_res, triangle, views, clamped_out):
+                   slot_res, triangle, views, clamped_out):
     """Each instance's four views from the direction of its centre to the eye
     (one set per tree, as the paper's view texture has), for the frame:
-    views (N, 16) float64: slots, level offsets, texels across (as floats)
-    and weights, four of each. clamped_out[inst] = 1 where a view fell
+    views (N, 16) float64: slots, mip levels, texels across (as floats) and
+    weights, four of each. clamped_out[inst] = 1 where a view fell
     outside what was baked. Perspective cameras only (an orthographic one has
     no eye: its rays choose their own views)."""
     for q in range(inst_proto.shape[0]):
@@ -238,33 +261,33 @@ def instance_views(eye, inst_proto, inst_w2l, inst_level, proto_grid, proto_cent
             clamped_out[q] = 1
         k = 0
         for s, w in ((s0, w0), (s1, w1), (s2, w2), (s3, w3)):
-            off, res = _view_level(s, inst_level[q], slot_off, slot_res)
-            views[q, k], views[q, 4 + k], views[q, 8 + k] = s, off, res
+            lev = _view_level(s, inst_level[q], slot_res)
+            views[q, k], views[q, 4 + k], views[q, 8 + k] = s, lev, slot_res[s, lev] if s >= 0 else 0
             views[q, 12 + k] = w
             k += 1
 
 
 @numba.njit(inline="always", **NJIT)
-def _plane_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz, nearest):
+def _plane_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, nearest):
     """One view's share of step 1: (w a z, w a) where the ray crosses its plane."""
     if s < 0:
         return 0.0, 0.0
-    pa, pz = plane_sample(tex, off, r, slot_basis[s], width, qx, qy, qz, lx, ly, lz, nearest)
+    pa, pz = plane_sample(tex, tile, slot_basis[s], width, qx, qy, qz, lx, ly, lz, nearest)
     return w * pa * pz, w * pa
 
 
 @numba.njit(inline="always", **NJIT)
-def _view_part(tex, s, off, r, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
+def _view_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
     """One view's share of step 2: (w, w cr, w cg, w cb, w a, w a lam)."""
     if s < 0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    lam, sr, sg, sb, sa = view_sample(tex, off, r, slot_basis[s], width, qx, qy, qz, lx, ly, lz, z0, iterations)
+    lam, sr, sg, sb, sa = view_sample(tex, tile, slot_basis[s], width, qx, qy, qz, lx, ly, lz, z0, iterations)
     return w, w * sr, w * sg, w * sb, w * sa, w * sa * lam
 
 
 @numba.njit(inline="always", **NJIT)
 def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, proto_window, proto_grid, node_off,
-               node_slot, slot_basis, slot_off, slot_res, tex, iterations, triangle, plane_nearest,
+               node_slot, slot_basis, slots, tex, iterations, triangle, plane_nearest,
                per_ray, views):
     """The blended layer of instance inst (prototype p) on the world ray:
     (t, cr, cg, cb, a, clamped); a = 0 when the ray meets nothing of it.
@@ -290,36 +313,35 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
             inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
             s0, s1, s2, s3, w0, w1, w2, w3, clamped, _ = choose_views(qx * inv, qy * inv, qz * inv, p,
                                                                       proto_grid, node_off, node_slot, triangle)
-        o0, r0 = _view_level(s0, level, slot_off, slot_res)
-        o1, r1 = _view_level(s1, level, slot_off, slot_res)
-        o2, r2 = _view_level(s2, level, slot_off, slot_res)
-        o3, r3 = _view_level(s3, level, slot_off, slot_res)
+        slot_res = slots[1]
+        k0, k1 = _view_level(s0, level, slot_res), _view_level(s1, level, slot_res)
+        k2, k3 = _view_level(s2, level, slot_res), _view_level(s3, level, slot_res)
     else:
         v = views[inst]
         s0, s1, s2, s3 = int(v[0]), int(v[1]), int(v[2]), int(v[3])
-        o0, o1, o2, o3 = int(v[4]), int(v[5]), int(v[6]), int(v[7])
-        r0, r1, r2, r3 = int(v[8]), int(v[9]), int(v[10]), int(v[11])
+        k0, k1, k2, k3 = int(v[4]), int(v[5]), int(v[6]), int(v[7])
         w0, w1, w2, w3 = v[12], v[13], v[14], v[15]
+    t0, t1, t2, t3 = _tile(s0, k0, slots), _tile(s1, k1, slots), _tile(s2, k2, slots), _tile(s3, k3, slots)
     width = proto_window[p]
     # 1. where the ray crosses each view's centre plane: is the tree there, and
     #    at what depth (opacity-weighted over the views: the start of step 2)
-    za, aa = _plane_part(tex, s0, o0, r0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
-    a1, b1 = _plane_part(tex, s1, o1, r1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
-    a2, b2 = _plane_part(tex, s2, o2, r2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
-    a3, b3 = _plane_part(tex, s3, o3, r3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    za, aa = _plane_part(tex, s0, t0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    a1, b1 = _plane_part(tex, s1, t1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    a2, b2 = _plane_part(tex, s2, t2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
+    a3, b3 = _plane_part(tex, s3, t3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
     za += a1 + a2 + a3
     aa += b1 + b2 + b3
     if aa <= 1e-6:
         return 0.0, 0.0, 0.0, 0.0, 0.0, clamped     # no view sees the tree on this ray's plane crossings
     z0 = za / aa
     # 2. each view from that depth, corrected by its own depth, then read
-    wsum, cr, cg, cb, a, t_acc = _view_part(tex, s0, o0, r0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+    wsum, cr, cg, cb, a, t_acc = _view_part(tex, s0, t0, w0, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
                                             iterations)
-    e0, e1, e2, e3, e4, e5 = _view_part(tex, s1, o1, r1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+    e0, e1, e2, e3, e4, e5 = _view_part(tex, s1, t1, w1, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
                                         iterations)
-    f0, f1, f2, f3, f4, f5 = _view_part(tex, s2, o2, r2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+    f0, f1, f2, f3, f4, f5 = _view_part(tex, s2, t2, w2, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
                                         iterations)
-    g0, g1, g2, g3, g4, g5 = _view_part(tex, s3, o3, r3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+    g0, g1, g2, g3, g4, g5 = _view_part(tex, s3, t3, w3, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
                                         iterations)
     wsum += e0 + f0 + g0
     cr += e1 + f1 + g1
@@ -401,7 +423,7 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 @numba.njit(**NJIT_PARALLEL)
 def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
                    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
-                   proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slot_off, slot_res,
+                   proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slots,
                    tex, iterations, triangle, plane_nearest, inst_per_ray, inst_views, sun_map, sky_map,
                    tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
                    rgb, alpha, depth, clamped_out, deep_cap, deep_s, deep_n):
@@ -480,7 +502,7 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                     q = order[h]
                     t, lr, lg, lb, la, clamped = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
                                                             inst_w2l, proto_centre, proto_window, proto_grid,
-                                                            node_off, node_slot, slot_basis, slot_off, slot_res,
+                                                            node_off, node_slot, slot_basis, slots,
                                                             tex, iterations, triangle, plane_nearest,
                                                             ortho or inst_per_ray[q] != 0,
                                                             inst_views)

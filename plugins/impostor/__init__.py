@@ -321,7 +321,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
         render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
                        tile_items, pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
-                       pk.slot_basis, pk.slot_off, pk.slot_res, (pk.tex, viewblend.HALF), int(s["iterations"]),
+                       pk.slot_basis, (pk.slot_off, pk.slot_res, pk.slot_rect), (pk.tex, viewblend.HALF), int(s["iterations"]),
                        s["weights"] == "triangle", s["start"] == "nearest", per_ray, views,
                        sun_map, sky_map, *light, clamped, int(deep), deep_s, deep_n)
         stats["clamped"] = int(clamped.sum())
