@@ -40,13 +40,13 @@ def open_with_bake(stage_path, bake_dir: Path):
     return stage
 
 
-def load_bakes(scene, cache: dict, prepare=None) -> dict:
+def load_bakes(scene, cache: dict, each_tile=None) -> dict:
     """BakedTree per asset of the scene, from the bake records; errors name the asset.
 
     A bake is checked (format, inputs, file hashes) when it is read into the
     cache; later frames use what was read and checked. Bakes are read on every
-    core (OpenImageIO and hashlib release the GIL). prepare(tree), if given,
-    runs on each tree as soon as it is read (before the next is read)."""
+    core (OpenImageIO and hashlib release the GIL). each_tile: see
+    viewtex.load_bake (what is kept of each tile, made as it is read)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from .bakecache import BakePaths, trusted
@@ -63,10 +63,7 @@ def load_bakes(scene, cache: dict, prepare=None) -> dict:
         ok, why = trusted(paths, g.bake["contentHash"])
         if not ok:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
-        tree = viewtex.load_bake(paths.atlas, paths.shadow, paths.sky)
-        if prepare is not None:
-            prepare(tree)
-        return tree
+        return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky, each_tile=each_tile)
 
     if todo:
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:

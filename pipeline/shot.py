@@ -25,19 +25,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from . import registry, scene_index
+from . import registry, scene_index, viewblend
 from .errors import InputError
 
 MODES = ("paper", "blend")
 DEFAULT_MODE = "blend"
-
-
-def _to_half(tree) -> None:
-    """Keep a bake's tiles as half floats (what the blend mode packs)."""
-    import numpy as np
-
-    for node, tile in tree.tiles.items():
-        tree.tiles[node] = tile.astype(np.float16)
 
 
 def forest_mode(scene) -> str:
@@ -123,9 +115,10 @@ class Shot:
         timings["scene_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         mode = self.mode_of(scene)
-        # the blend mode packs the tiles as half floats: each bake is narrowed as soon as it
-        # is read, so the float tiles of every bake are never in memory at once
-        bakes = emit_mod.load_bakes(scene, self.bake_cache, prepare=_to_half if mode == "blend" else None)
+        # the blend mode keeps each tile as its stored levels (half floats, cut to what is not
+        # zero), made as the tile is read: the float tiles of the bakes are never in memory at once
+        bakes = emit_mod.load_bakes(scene, self.bake_cache,
+                                    each_tile=viewblend.tile_levels if mode == "blend" else None)
         lod = float(self.lod_target if self.lod_target is not None else scene.forest.get("lodTarget") or 1.0)
         if self._cards is None:
             self._cards = self.emit_plugin.card_quads(scene, bakes)

@@ -58,7 +58,7 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
         return _with_instances(scene, reuse.tex, reuse.proto_grid, reuse.proto_centre, reuse.proto_window,
                                reuse.proto_resolution, reuse.proto_levels, reuse.node_off, reuse.node_slot,
                                reuse.slot_basis, reuse.slot_off, reuse.slot_res, reuse.slot_rect)
-    grids, centres, windows, resolutions, n_levels, offsets = [], [], [], [], [], []
+    grids, centres, windows, resolutions, offsets = [], [], [], [], []
     slots = []           # (prototype, node)
     table = []
     for p, g in enumerate(protos):
@@ -76,51 +76,62 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
             slots.append((p, node))
         offsets.append(sum(len(t) for t in table))
         table.append(block)
-    # the mip chain of a tile: halvings while even and at least 16 (viewtex.mip_chain)
-    def chain_sizes(r):
-        sizes = [r]
-        while sizes[-1] >= 16 and sizes[-1] % 2 == 0:
-            sizes.append(sizes[-1] // 2)
-        return sizes
-
-    sizes = [chain_sizes(bakes[protos[p].asset].tiles[node].shape[0]) for p, node in slots]
-    depth = max((len(c) for c in sizes), default=1)
+    # each tile's stored levels: made as the bake was read (the shot's bakes) or
+    # here, the bake's float tile let go at once, so no tile is held twice
+    levels = []
+    for p, node in slots:
+        b = bakes[protos[p].asset]
+        if node not in b.cut:
+            b.cut[node] = tile_levels(b.tiles[node])
+            b.tiles[node] = None          # taken over by the packed array (BakedTree.released)
+            b.mips.pop(node, None)
+        levels.append(b.cut[node])
+    depth = max((len(c) for c in levels), default=1)
     slot_off = np.zeros((len(slots), depth), np.int64)
     slot_res = np.zeros((len(slots), depth), np.int64)
     slot_rect = np.zeros((len(slots), depth, 4), np.int64)
-    parts, total = [], 0
+    total = 0
+    for s, chain in enumerate(levels):
+        for lev, (bits, rect, r) in enumerate(chain):
+            slot_off[s, lev], slot_res[s, lev], slot_rect[s, lev] = total, r, rect
+            total += bits.size
+    tex = np.empty(max(total, 1), np.uint16)
     basis = np.zeros((len(slots), 3, 3))
     for s, (p, node) in enumerate(slots):
-        # each tile and its mips move into the packed array as half floats, and
-        # the bake's float copy is let go at once: packing never holds every
-        # tile twice, and the blend mode keeps half the bytes
         b = bakes[protos[p].asset]
-        level = np.ascontiguousarray(b.tiles[node], np.float32)
-        for lev, r in enumerate(sizes[s]):
-            if lev:
-                smaller = np.empty((r, r, 5), np.float32)
-                halve(level, smaller)
-                level = smaller
-            bits = level.astype(np.float16).view(np.uint16)
-            x0, y0, w, h = stored_rect(bits)
-            slot_off[s, lev], slot_res[s, lev], slot_rect[s, lev] = total, r, (x0, y0, w, h)
-            parts.append(np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel())
-            total += parts[-1].size
-        b.tiles[node] = None          # taken over by the packed array (BakedTree.released)
-        b.mips.pop(node, None)
+        for lev, (bits, _, _) in enumerate(b.cut.pop(node)):
+            tex[slot_off[s, lev]:slot_off[s, lev] + bits.size] = bits
         basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
-    tex = np.concatenate(parts) if parts else np.zeros(1, np.uint16)
-    del parts
+    n_levels = [max((len(levels[s]) for s, (q, _) in enumerate(slots) if q == p), default=1)
+                for p in range(len(protos))]
+    del levels
     for b in {id(bakes[g.asset]): bakes[g.asset] for g in protos}.values():
         b.released = True
     _trim_heap()
-    for p in range(len(protos)):
-        n_levels.append(max((len(sizes[s]) for s, (q, _) in enumerate(slots) if q == p), default=1))
     return _with_instances(scene, tex, np.asarray(grids, np.float64).reshape(-1, 6),
                            np.asarray(centres, np.float64).reshape(-1, 3), np.asarray(windows, np.float64),
                            np.asarray(resolutions, np.int64), np.asarray(n_levels, np.int64),
                            np.asarray(offsets, np.int64), np.concatenate(table) if table else np.zeros(1, np.int32),
                            basis, slot_off, slot_res, slot_rect)
+
+
+def tile_levels(tile: np.ndarray) -> list:
+    """What the blend mode keeps of an (r, r, 5) tile: its level 0 as half
+    floats and its mip chain made from that (halvings while even and at least
+    16, as viewtex.mip_chain), each level cut to stored_rect: a list of
+    (flat uint16 bits, (x0, y0, w, h), r) per level."""
+    level = np.asarray(tile).astype(np.float16).astype(np.float32)
+    out = []
+    while True:
+        r = level.shape[0]
+        bits = level.astype(np.float16).view(np.uint16)
+        x0, y0, w, h = stored_rect(bits)
+        out.append((np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), r))
+        if not (r >= 16 and r % 2 == 0):
+            return out
+        smaller = np.empty((r // 2, r // 2, 5), np.float32)
+        halve(np.ascontiguousarray(level), smaller)
+        level = smaller
 
 
 def stored_rect(bits: np.ndarray) -> tuple[int, int, int, int]:

@@ -75,6 +75,7 @@ class BakedTree:
     mips: dict = field(default_factory=dict)   # (i, j) -> mip chain, made on first use
     views: dict = field(default_factory=dict)  # emit's synthesised view textures by key, oldest first
     released: bool = False                     # the blend mode packed the tiles and let them go
+    cut: dict = field(default_factory=dict)    # (i, j) -> the blend mode's stored levels (viewblend.tile_levels)
 
     def remember_view(self, key, value, budget: int | None = None) -> None:
         """Keep a synthesised view texture for later frames (at most budget
@@ -112,8 +113,12 @@ def mip_chain(tile: np.ndarray) -> list[np.ndarray]:
     return levels
 
 
-def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
-    """Read the atlas, shadow and sky-shadow EXRs written by the bake stage."""
+def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None) -> BakedTree:
+    """Read the atlas, shadow and sky-shadow EXRs written by the bake stage.
+
+    each_tile(tile), if given, makes what is kept of each tile (in `cut`, the
+    float tiles released) as it is cut from the atlas, so the atlas is never
+    held twice in floats (the blend mode keeps its stored levels)."""
     sky = Path(sky) if sky else Path(atlas).with_name(Path(atlas).name.replace(".atlas.exr", ".sky.exr"))
     pixels, names, attrs = imageio.read_exr_pixels(atlas)
     try:
@@ -127,10 +132,15 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
     stack = imageio.rgbaz(pixels, names)
     if stack is None:
         raise InputError(f"{atlas}: a Sylva bake atlas needs channels R G B A Z, not {' '.join(names)}")
-    tiles = {}
+    tiles, cut = {}, {}
     for k, node in enumerate(cells):
         r, c = divmod(k, cols)
-        tiles[node] = np.ascontiguousarray(stack[r * res:(r + 1) * res, c * res:(c + 1) * res])
+        tile = stack[r * res:(r + 1) * res, c * res:(c + 1) * res]
+        if each_tile is None:
+            tiles[node] = np.ascontiguousarray(tile)
+        else:
+            tiles[node], cut[node] = None, each_tile(tile)
+    del pixels, stack
     sch, sattrs = imageio.read_exr(shadow)
     suns = np.asarray(json.loads(sattrs["sylva:suns"]), np.float64).reshape(-1, 3)
     bases = np.asarray(json.loads(sattrs["sylva:bases"]), np.float64).reshape(-1, 3, 3)
@@ -140,9 +150,11 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None) -> BakedTree:
                        ((k // s_cols) + 1) * res / h] for k in range(len(suns))], np.float64)
     kch, kattrs = imageio.read_exr(sky)
     sky_basis = np.asarray(json.loads(kattrs["sylva:basis"]), np.float64)
-    return BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
+    tree = BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
                      np.ascontiguousarray(sch["A"]), suns, bases, rects, np.ascontiguousarray(kch["A"]), sky_basis,
                      str(attrs["sylva:contentHash"]), Path(atlas), Path(shadow), Path(sky))
+    tree.cut, tree.released = cut, each_tile is not None
+    return tree
 
 
 def choose_views(bake: BakedTree, az: float, el: float):
