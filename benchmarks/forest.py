@@ -83,6 +83,21 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
     print(json.dumps(report))
 
 
+def warm_child(modes: list[str], bake_dir: Path) -> None:
+    """Compile every kernel the measured children run into numba's cache, in a
+    process of its own: each measured child then loads them the same way, and
+    no child's time or peak RSS includes a compilation (an edited kernel
+    source would otherwise be compiled by whichever child comes first)."""
+    import sylva  # noqa: F401
+    from sylva import registry, scene_index, shot
+
+    delegate = registry.load("volume", "delegate")
+    delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
+    for mode in modes:
+        shot.Shot(STAGE, bake_dir, mode=mode, resolution=(8, 8), say=lambda m: None).render(1.0)
+    print(json.dumps({"warmed": modes}))
+
+
 def bake_child(bake_dir: Path) -> None:
     import sylva  # noqa: F401
     from sylva import bake, registry, scene_index
@@ -184,6 +199,9 @@ def main() -> int:
     if args.child == "bake":
         bake_child(args.bake_dir)
         return 0
+    if args.child == "warm":
+        warm_child(args.modes.split(","), args.bake_dir)
+        return 0
     if args.child:
         child(args.child, [float(f) for f in args.frames.split(",")], args.out, args.bake_dir, args.lod)
         return 0
@@ -194,6 +212,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
         bake = run_child("--child", "bake", "--bake-dir", out / "bake")
+        run_child("--child", "warm", "--modes", ",".join(modes), "--bake-dir", out / "bake")
         measured = {name: measure_run(name, frames, out, out / "bake", settings) for name, frames in runs.items()}
     summary = {name: summarise(run) for name, run in measured.items()}
     combined = {}
