@@ -23,7 +23,6 @@ import numpy as np
 from . import viewtex
 from .demand import frustum_visible
 from .kernels import bvh
-from .kernels.warp import halve
 
 
 @dataclass
@@ -81,11 +80,12 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
     levels = []
     for p, node in slots:
         b = bakes[protos[p].asset]
-        if node not in b.cut:
-            b.cut[node] = tile_levels(b.tiles[node])
+        if node in b.cut:
+            levels.append(b.cut.pop(node))
+        else:
+            levels.append(tile_levels(b.tiles[node]))
             b.tiles[node] = None          # taken over by the packed array (BakedTree.released)
             b.mips.pop(node, None)
-        levels.append(b.cut[node])
     depth = max((len(c) for c in levels), default=1)
     slot_off = np.zeros((len(slots), depth), np.int64)
     slot_res = np.zeros((len(slots), depth), np.int64)
@@ -99,7 +99,7 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
     basis = np.zeros((len(slots), 3, 3))
     for s, (p, node) in enumerate(slots):
         b = bakes[protos[p].asset]
-        for lev, (bits, _, _) in enumerate(b.cut.pop(node)):
+        for lev, (bits, _, _) in enumerate(levels[s]):
             tex[slot_off[s, lev]:slot_off[s, lev] + bits.size] = bits
         basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
     n_levels = [max((len(levels[s]) for s, (q, _) in enumerate(slots) if q == p), default=1)
@@ -117,21 +117,14 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
 
 def tile_levels(tile: np.ndarray) -> list:
     """What the blend mode keeps of an (r, r, 5) tile: its level 0 as half
-    floats and its mip chain made from that (halvings while even and at least
-    16, as viewtex.mip_chain), each level cut to stored_rect: a list of
-    (flat uint16 bits, (x0, y0, w, h), r) per level."""
-    level = np.asarray(tile).astype(np.float16).astype(np.float32)
+    floats and the mip chain made from that (viewtex.mip_chain), each level
+    cut to stored_rect: a list of (flat uint16 bits, (x0, y0, w, h), r) per level."""
     out = []
-    while True:
-        r = level.shape[0]
+    for level in viewtex.mip_chain(np.asarray(tile).astype(np.float16).astype(np.float32)):
         bits = level.astype(np.float16).view(np.uint16)
         x0, y0, w, h = stored_rect(bits)
-        out.append((np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), r))
-        if not (r >= 16 and r % 2 == 0):
-            return out
-        smaller = np.empty((r // 2, r // 2, 5), np.float32)
-        halve(np.ascontiguousarray(level), smaller)
-        level = smaller
+        out.append((np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), level.shape[0]))
+    return out
 
 
 def stored_rect(bits: np.ndarray) -> tuple[int, int, int, int]:
