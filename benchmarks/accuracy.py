@@ -39,7 +39,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sylva import authoring, fields, registry, scene_index  # noqa: E402
+from sylva import registry  # noqa: E402
+from sylva.scene import authoring, fields, scene_index
 
 SUN = np.array([0.55, -0.35, 0.76])          # towards the sun (normalised below)
 E_SUN = np.array([3.0, 2.9, 2.7])            # irradiance

@@ -38,7 +38,9 @@ def bake_all(context, demands, plugin):
 
 def main() -> int:
     import sylva  # noqa: F401
-    from sylva import bake, registry, scene_index
+    from sylva import registry
+    from sylva.jobs import bake
+    from sylva.scene import scene_index
 
     plugin = registry.load("bake", "stage")
     stage = scene_index.open_stage(STAGE)

@@ -23,7 +23,7 @@ STAGE = ROOT / "sample_stages" / "forest.usda"
 
 def main() -> int:
     import sylva  # noqa: F401
-    from sylva import bake, emit
+    from sylva.jobs import bake, emit
 
     frames = "1:120x7"
     with tempfile.TemporaryDirectory() as tmp:

@@ -52,8 +52,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from distributed import Client, LocalCluster
 
-    from sylva import framespec
-    from sylva.cluster import chunk_size
+    from sylva.io import framespec
+    from sylva.jobs.cluster import chunk_size
 
     n_frames = len(framespec.parse_frames(args.frames))
     cores = os.cpu_count() or 1

@@ -39,7 +39,7 @@ STAGE = ROOT / "sample_stages" / "forest.usda"
 
 def _frames(spec: str) -> list[float]:
     import sylva  # noqa: F401
-    from sylva import framespec
+    from sylva.io import framespec
 
     return framespec.parse_frames(spec)
 
@@ -47,7 +47,10 @@ def _frames(spec: str) -> list[float]:
 def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: float) -> None:
     """Render the frames with one method; print one JSON line of timings."""
     import sylva  # noqa: F401
-    from sylva import imageio, registry, scene_index, shot
+    from sylva import registry
+    from sylva.io import imageio
+    from sylva.jobs import shot
+    from sylva.scene import scene_index
 
     report = {"method": method, "frames": {}}
     if method == "volume":
@@ -89,7 +92,9 @@ def warm_child(modes: list[str], bake_dir: Path) -> None:
     no child's time or peak RSS includes a compilation (an edited kernel
     source would otherwise be compiled by whichever child comes first)."""
     import sylva  # noqa: F401
-    from sylva import registry, scene_index, shot
+    from sylva import registry
+    from sylva.jobs import shot
+    from sylva.scene import scene_index
 
     delegate = registry.load("volume", "delegate")
     delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
@@ -100,7 +105,9 @@ def warm_child(modes: list[str], bake_dir: Path) -> None:
 
 def bake_child(bake_dir: Path) -> None:
     import sylva  # noqa: F401
-    from sylva import bake, registry, scene_index
+    from sylva import registry
+    from sylva.jobs import bake
+    from sylva.scene import scene_index
 
     delegate = registry.load("volume", "delegate")      # the bake's kernels are the reference's: warm them
     delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
@@ -120,7 +127,7 @@ def run_child(*argv):
 
 
 def rgb(path: Path) -> np.ndarray:
-    from sylva import imageio
+    from sylva.io import imageio
 
     ch = imageio.read_exr(path)[0]
     return np.stack([ch[c] for c in "RGB"], -1)
@@ -128,7 +135,7 @@ def rgb(path: Path) -> np.ndarray:
 
 def measure_run(name, frames, out, bake_dir, settings):
     """One run's rows per setting: {setting: {"rows": [...], "once_seconds", "peak_rss_mb"}}."""
-    from sylva import metrics
+    from sylva.tools import metrics
 
     run_dir = out / name
     run_dir.mkdir()
@@ -228,7 +235,7 @@ def main() -> int:
     res = ROOT / "benchmarks" / "results"
     res.mkdir(parents=True, exist_ok=True)
     (res / "forest.json").write_text(json.dumps(result, indent=2) + "\n")
-    from sylva.compare import chart
+    from sylva.jobs.compare import chart
 
     sweeps = {f"{key} ({name})": measured[name][key]["rows"] for name in runs for key in measured[name]
               if key != "volume"}

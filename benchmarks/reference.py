@@ -19,7 +19,8 @@ import numba
 import numpy as np
 
 import sylva  # noqa: F401
-from sylva import registry, scene_index
+from sylva import registry
+from sylva.scene import scene_index
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = 180e6

@@ -53,7 +53,9 @@ def make_forest(folder: Path, n: int) -> Path:
 
 def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> None:
     import sylva  # noqa: F401
-    from sylva import bake, registry, scene_index, shot
+    from sylva import registry
+    from sylva.jobs import bake, shot
+    from sylva.scene import scene_index
 
     report = {"kind": kind, "frames": {}}
     # JIT warm-up on the single-tree sample (the same kernels and types): a warm-up

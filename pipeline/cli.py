@@ -15,7 +15,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from .errors import InputError, SylvaError
+from sylva.errors import InputError, SylvaError
 
 
 def _frame_options() -> argparse.ArgumentParser:
@@ -41,7 +41,7 @@ DEEP_SAMPLES = 32      # sylva render --deep: samples a deep pixel holds at most
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sylva", description="Sylva: volumetric forests in USD "
                                      "pipelines, rendered by multi-projection 3D textures.")
-    from . import __version__
+    from sylva import __version__
 
     parser.add_argument("--version", action="version", version=f"sylva {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_validate)
 
     t = sub.add_parser("trees", help="generate procedural tree volumes")
-    from .trees import SPECIES
+    from sylva.scene.trees import SPECIES
 
     t.add_argument("out", type=Path, help="output folder")
     t.add_argument("--species", nargs="+", default=["all"], choices=[*SPECIES, "all"])
@@ -149,7 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_validate(args) -> int:
-    from . import scene_index, validation
+    from sylva.scene import scene_index
+    from sylva.tools import validation
 
     stage = scene_index.open_stage(args.stage, strict=False)
     problems = validation.validate(stage)
@@ -161,7 +162,9 @@ def cmd_validate(args) -> int:
 
 
 def cmd_trees(args) -> int:
-    from . import authoring, checks, fields, files, trees
+    from sylva.io import files
+    from sylva.scene import authoring, fields, trees
+    from sylva.tools import checks
 
     names = list(trees.SPECIES) if "all" in args.species else args.species
     if not 8 <= args.size <= trees.MAX_SIZE:
@@ -181,7 +184,7 @@ def cmd_trees(args) -> int:
 
 
 def cmd_bake(args) -> int:
-    from . import bake
+    from sylva.jobs import bake
 
     if args.output:
         raise InputError("bake writes under --bake-dir, not -o")
@@ -192,7 +195,7 @@ def cmd_bake(args) -> int:
 
 
 def cmd_emit(args) -> int:
-    from . import emit
+    from sylva.jobs import emit
 
     if args.output:
         raise InputError("emit writes under --emit-dir, not -o")
@@ -202,7 +205,7 @@ def cmd_emit(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from . import compare
+    from sylva.jobs import compare
 
     try:
         lods = [float(x) for x in args.lod_targets.split(",") if x.strip()]
@@ -218,7 +221,7 @@ def cmd_compare(args) -> int:
 
 
 def cmd_preview(args) -> int:
-    from . import preview
+    from sylva.jobs import preview
 
     preview.preview(args.stage, args.frame, camera=args.camera, resolution=args.res, settings=args.settings,
                     screenshot=args.screenshot, view=args.view, impostors=args.impostors, bake_dir=args.bake_dir,
@@ -227,7 +230,7 @@ def cmd_preview(args) -> int:
 
 
 def cmd_import_mesh(args) -> int:
-    from . import meshimport
+    from sylva.scene import meshimport
 
     meshimport.import_mesh(args.mesh, args.output, voxel=args.voxel, leaf_density=args.leaf_density,
                            wood_density=args.wood_density, texture=args.texture, name=args.name,
@@ -237,18 +240,18 @@ def cmd_import_mesh(args) -> int:
 
 
 def cmd_plugins(args) -> int:
-    from . import registry
+    from sylva import registry
 
     print(registry.describe())
     return 0
 
 
 def cmd_render(args) -> int:
-    from . import render
+    from sylva.jobs import render
 
     stage, frames, method, out_dir = render.plan(args)
     if args.scheduler:
-        from . import cluster
+        from sylva.jobs import cluster
 
         written = cluster.render(args, frames, method, out_dir)
     else:

@@ -27,7 +27,7 @@ import importlib
 import sys
 from dataclasses import dataclass
 
-from .errors import InputError
+from sylva.errors import InputError
 
 CONTRACTS = {"stage": "run", "delegate": "render", "validator": "validate"}
 
@@ -43,8 +43,9 @@ class PluginInfo:
 
 
 def _plug_plugins():
-    import sylva  # noqa: F401  (registers the built-in plugInfo folders)
     from pxr import Plug
+
+    import sylva  # noqa: F401  (registers the built-in plugInfo folders)
 
     return Plug.Registry().GetAllPlugins()
 

@@ -23,7 +23,7 @@ import numpy as np
 
 import sylva  # noqa: F401  (registers the schemas before any stage is made)
 from pxr import Usd, UsdGeom
-from sylva import authoring, trees
+from sylva.scene import authoring, trees
 
 SEED = 1999
 LARGE = 128 * 128      # large_forest.usda: the scale benchmark's largest forest

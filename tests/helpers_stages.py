@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Usd, UsdGeom
 
-from sylva import authoring, fields
+from sylva.scene import authoring, fields
 
 
 def box_asset(tmp: Path, name="box", n=9, spacing=0.25, value=1.0, color=(0.5, 0.5, 0.5), density=None):

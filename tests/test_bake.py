@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom
 
-from sylva import authoring, bakecache, demand, imageio, registry, scene_index
+from sylva import registry
+from sylva.io import bakecache, imageio
+from sylva.method import demand
+from sylva.scene import authoring, scene_index
 from sylva.plugins import bake as bake_plugin
 from helpers_stages import box_asset, stage_with_volumes
 from conftest import SAMPLES, run_sylva
@@ -56,7 +59,7 @@ def _ortho_reference(stage, scene, res, node_dir, meshes):
 
 @pytest.mark.parametrize("sky", [False, True])
 def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path, sky):
-    from sylva import fields, trees
+    from sylva.scene import fields, trees
 
     g = trees.generate(trees.TreeSpec("maple", 4, (20, 20, 20), 5.0))
     path = fields.write_fields(tmp_path / "maple.npz", g, (0, 0, 0), (0.25,) * 3)
@@ -105,7 +108,7 @@ def test_depth_of_a_uniform_slab_is_where_opacity_reaches_half_its_final_value(t
 
 def test_low_camera_bakes_nothing_above_its_cell_plus_margin():
     stage = scene_index.open_stage(SAMPLES / "single_tree.usda")      # orbit at 15 degrees
-    from sylva import bake
+    from sylva.jobs import bake
 
     scene, grid, demands = bake.analyse(stage, [float(f) for f in range(1, 49)])
     nodes = demands[0].nodes
@@ -161,7 +164,7 @@ def test_changed_volume_rebakes_only_its_tree(sample_copy, tmp_path):
     stage, bake_dir = sample_copy / "forest.usda", tmp_path / "bake"
     run_sylva("bake", stage, "--frames", "55", "--bake-dir", bake_dir, "--max-resolution", "16",
               "--azimuth-step", "90", "--elevation-step", "90", check=0)
-    from sylva import fields
+    from sylva.scene import fields
     f = sample_copy / "assets/trees/pine/pine.vti"
     d, c = fields.read_field(f, "density"), fields.read_field(f, "color")
     fields.write_fields(f, {"density": d.data * 1.1, "color": c.data}, d.origin, d.spacing)
@@ -245,7 +248,7 @@ def quick_bake(tmp_path_factory):
 
 
 def _field(s, scale_density=1.0, scale_color=1.0):
-    from sylva import fields
+    from sylva.scene import fields
 
     f = s / "assets/trees/oak/oak.vti"
     d, c = fields.read_field(f, "density"), fields.read_field(f, "color")
@@ -297,7 +300,7 @@ def test_a_change_of_any_hashed_input_rebakes_and_then_the_bake_is_current(quick
                                     "code"])
 def test_settings_format_version_and_code_are_part_of_the_bake_key(tmp_path, monkeypatch, change):
     stage = scene_index.open_stage(SAMPLES / "single_tree.usda")
-    from sylva import bake as bake_mod
+    from sylva.jobs import bake as bake_mod
 
     scene, grid, demands = bake_mod.analyse(stage, [1.0], az_step=90, el_step=90)
     ctx = bake_plugin.BakeContext(scene=scene, grid=grid, bake_dir=tmp_path / "bake", max_resolution=16)

@@ -7,7 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sylva import bake as bake_mod, fields, imageio, metrics, shot as shot_mod
+from sylva.io import imageio
+from sylva.jobs import bake as bake_mod, shot as shot_mod
+from sylva.scene import fields
+from sylva.tools import metrics
 from sylva.kernels.blend import bin_spheres, view_nodes
 from sylva.kernels.camera import camera_ray
 from helpers_stages import stage_with_volumes
@@ -201,7 +204,8 @@ def test_lod_picks_the_coarsest_level_whose_texels_still_cover_a_pixel_or_less()
     mip level a texel spans at most 1 / lod screen pixels at the tree's
     distance, and the next coarser level would span more (or there is none)."""
     from types import SimpleNamespace
-    from sylva import records, viewblend
+    from sylva.method import viewblend
+    from sylva.scene import records
     rng = np.random.default_rng(5)
     n = 40
     res, levels, window = 224, 5, 12.0
@@ -283,7 +287,7 @@ def test_auto_views_go_per_ray_only_for_trees_wider_than_the_threshold(tmp_path)
     blends per ray; a far one takes one set of views, around its own
     direction from the eye (the cells checked by azimuth and elevation from
     the geometry)."""
-    from sylva import viewblend
+    from sylva.method import viewblend
     job = _one_tree_shot(tmp_path, (60.0, 35.0, 30.0))
     job.render(0.0)
     pk = job.cache["blend"][2]
@@ -318,7 +322,7 @@ def test_support_box_cull_changes_no_pixel(tmp_path, monkeypatch):
     """Rays are met with each tree's support box after its sphere, to skip the
     sphere's empty corners: against the sphere alone (the box made huge) every
     pixel is the same, and a box too small (a mutation of it) is not."""
-    from sylva import viewblend
+    from sylva.method import viewblend
     eye = (24.0, -20.0, 9.0)
     images = {}
     real = viewblend._support_local
@@ -339,7 +343,7 @@ def test_stored_rectangle_reads_equal_reads_of_the_whole_tile():
     zeros: bilinear and nearest reads through the rectangle must equal a
     brute-force bilinear of the whole tile (numpy, clamped to its edges) at
     any point, inside, on the ring, beyond it and off the tile."""
-    from sylva import viewblend
+    from sylva.method import viewblend
     from sylva.kernels.blend import fetch, plane_sample
 
     rng = np.random.default_rng(11)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sylva import imageio
+from sylva.io import imageio
 from conftest import SAMPLES, run_sylva
 
 
@@ -131,7 +131,7 @@ def test_a_chunk_failing_on_bad_input_stops_the_shot_with_its_message(cluster, t
 
 
 def test_bake_keys_follow_what_the_bake_depends_on(sample_copy, tmp_path):
-    from sylva import cluster as cluster_mod
+    from sylva.jobs import cluster as cluster_mod
 
     argd = {"stage": str(sample_copy / "forest.usda"), "camera": None, "res": (160, 90), "settings": None,
             "bake_dir": str(tmp_path / "bake")}
@@ -152,7 +152,7 @@ def test_bad_chunk_is_an_input_error_before_any_work(tmp_path, value):
 
 
 def test_chunks_split_a_shot_into_consecutive_frames():
-    from sylva import cluster as cluster_mod
+    from sylva.jobs import cluster as cluster_mod
 
     frames = [float(f) for f in range(41, 65)]
     assert cluster_mod.chunks(frames, 5)[-1] == [61.0, 62.0, 63.0, 64.0]

@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from sylva import demand, records
+from sylva.method import demand
+from sylva.scene import records
 
 
 def test_direction_angles_and_cells():

@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
 
-from sylva import bake as bake_mod, emit as emit_mod, scene_index, validation, viewtex
+from sylva.jobs import bake as bake_mod, emit as emit_mod
+from sylva.method import viewtex
+from sylva.scene import scene_index
+from sylva.tools import validation
 from sylva.kernels.warp import resolve
 from sylva.plugins import emit as emit_plugin
 from conftest import SAMPLES, run_sylva
@@ -178,14 +181,14 @@ def test_chunks_emitted_apart_stitch_into_one_clip_set(tmp_path):
     layer.Save()
     run_sylva("emit", stage_path, "--frames", "1", "--bake-dir", bake_dir, "--emit-dir", emit_dir, check=0)
     layer.Reload()
-    assert layer.customLayerData["sylva:topologyKey"] == emit_mod.topology_key(scene_index.read_scene(stage, 1))
+    assert layer.customLayerData["sylva:topologyKey"] == emit_plugin.topology_key(scene_index.read_scene(stage, 1))
 
 
 def test_view_textures_are_reused_across_frames_and_do_not_depend_on_order(tmp_path):
     """A view texture depends only on its bin (made at the bin's centre), so a
     later frame takes it from the cache, and a frame emitted alone equals the
     same frame emitted after others, bit for bit."""
-    from sylva import imageio
+    from sylva.io import imageio
     stage_path = SAMPLES / "single_tree.usda"
     bake_dir = tmp_path / "bake"
     run_sylva("bake", stage_path, "--frames", "1:3", "--bake-dir", bake_dir, "--max-resolution", 32, check=0)
@@ -269,7 +272,7 @@ def test_a_view_cache_smaller_than_a_frame_never_drops_what_the_frame_reads(tmp_
     every remembered texture evicts another, including ones the frame reuses and
     has still to read (frame 3 of `sylva render --frames 1:3` once failed so).
     The frames must still equal the same frames emitted without any reuse."""
-    from sylva import imageio
+    from sylva.io import imageio
     stage_path = SAMPLES / "forest.usda"
     bake_dir = tmp_path / "bake"
     run_sylva("bake", stage_path, "--frames", "41:43", "--bake-dir", bake_dir, "--max-resolution", 32, check=0)

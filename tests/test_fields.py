@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sylva import fields
+from sylva.scene import fields
 from sylva.errors import InputError
 
 

@@ -1,7 +1,7 @@
 """Frame specs follow usdrecord's grammar; output patterns take #### and $F."""
 import pytest
 
-from sylva import framespec
+from sylva.io import framespec
 from sylva.errors import InputError
 
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sylva import imageio
+from sylva.io import imageio
 from sylva.errors import InputError
 
 

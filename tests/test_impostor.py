@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 from pxr import Gf
 
-from sylva import imageio, metrics, records, registry
+from sylva import registry
+from sylva.io import imageio
+from sylva.scene import records
+from sylva.tools import metrics
 from helpers_stages import stage_with_volumes
 from conftest import SAMPLES, run_sylva
 
@@ -145,7 +148,8 @@ def test_depth_compositing_beats_billboard_sorting_for_interpenetrating_trees(tm
                         (1.2, 0.7, 4.5))
     imp, ref = _render_both(tmp_path, stage, "--frames", "0", impostor=("--impostor-mode", "paper", "--write-emit"))
     # the same emitted frame, composited by whole billboards instead of texel depth
-    from sylva import emit as emit_mod, scene_index
+    from sylva.jobs import emit as emit_mod
+    from sylva.scene import scene_index
     st = emit_mod.open_with_bake(stage, tmp_path / "impostor" / "bake")
     st.GetSessionLayer().subLayerPaths.insert(0, str(tmp_path / "impostor" / "emit" / "two.emit.usda"))
     scene = scene_index.read_scene(st, 0)

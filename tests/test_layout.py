@@ -2,6 +2,7 @@
 inside a function, read with ast) has no cycles, and no module imports another
 module's private (underscore) names."""
 import ast
+import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -97,4 +98,23 @@ def test_no_module_imports_anothers_private_names():
 def test_the_graph_sees_imports_inside_functions():
     # guard the guard: a function-level import (render -> shot) is an edge
     edges, _ = _graph()
-    assert "sylva.shot" in edges["sylva.render"] and "sylva.kernels.volume" in edges["sylva.plugins.volume"]
+    assert "sylva.jobs.shot" in edges["sylva.jobs.render"] and "sylva.kernels.volume" in edges["sylva.plugins.volume"]
+
+
+def _readme_layout() -> str:
+    text = (REPO / "README.md").read_text()
+    section = text.split("\n## Layout\n", 1)[1].split("\n## ", 1)[0]
+    return section.split("```", 2)[1]
+
+
+def test_readme_layout_names_every_package_folder():
+    named, top = set(), None
+    for line in _readme_layout().splitlines():
+        if m := re.match(r"^([a-z_.]+)/\s", line):
+            top = m.group(1)
+        elif (m := re.match(r"^  ([a-z_]+)/\s", line)) and top in ("pipeline", "plugins"):
+            named.add(f"{top}/{m.group(1)}")
+    folders = {f"{top}/{p.name}" for top in ("pipeline", "plugins") for p in (REPO / top).iterdir()
+               if p.is_dir() and (p / "__init__.py").is_file()}
+    assert not folders - named, f"package folders the README's layout does not name: {sorted(folders - named)}"
+    assert not named - folders, f"the README's layout names folders that are not there: {sorted(named - folders)}"

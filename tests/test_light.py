@@ -9,7 +9,8 @@ import pytest
 from pxr import Gf, Usd, UsdLux
 from scipy import integrate
 
-from sylva import registry, scene_index
+from sylva import registry
+from sylva.scene import scene_index
 from sylva.kernels.volume import phase
 from helpers_stages import box_asset, stage_with_volumes
 

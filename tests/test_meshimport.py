@@ -4,7 +4,7 @@ import pytest
 import pyvista as pv
 from pxr import Usd, UsdGeom, Vt, Gf
 
-from sylva import meshimport, scene_index
+from sylva.scene import meshimport, scene_index
 from conftest import run_sylva
 
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sylva import metrics
+from sylva.tools import metrics
 
 
 def test_identical_images():

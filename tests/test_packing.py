@@ -1,7 +1,7 @@
 """Packing: occupancy is conservative, light points cover every sample's corners."""
 import numpy as np
 
-from sylva import packing
+from sylva.method import packing
 from sylva.kernels.grid import BLOCK
 
 

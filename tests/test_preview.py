@@ -3,7 +3,7 @@ where the shot camera puts them, as the reference render sees them."""
 import numpy as np
 from pxr import Gf
 
-from sylva import imageio
+from sylva.io import imageio
 from helpers_stages import box_asset, stage_with_volumes
 from conftest import SAMPLES, run_sylva
 

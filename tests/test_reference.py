@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from pxr import Gf
 
-from sylva import registry, scene_index
+from sylva import registry
+from sylva.scene import scene_index
 from helpers_stages import box_asset, stage_with_volumes
 
 volume = registry.load("volume", "delegate")
@@ -46,11 +47,11 @@ def test_uniform_box_lit_from_behind_the_camera_has_closed_form_brightness(tmp_p
 def _ramp_value(tmp_path, n, step, shadows="grid"):
     ramp = np.broadcast_to(np.linspace(0.2, 1.8, n, dtype=np.float32)[None, None, :], (n, n, n)).copy()
     spacing = 2.0 / (n - 1)
-    from sylva import fields
+    from sylva.scene import fields
     path = fields.write_fields(tmp_path / f"ramp{n}.npz", {"density": ramp, "color": np.ones((n, n, n, 3), np.float32)},
                                (0, 0, 0), (spacing,) * 3)
     stage = stage_with_volumes(tmp_path, [], eye=(1, 1, 60), target=(1, 1, 0), sun=(0, 0, 1), res=(9, 9))
-    from sylva import authoring
+    from sylva.scene import authoring
     authoring.define_volume_tree(stage, "/World/Ramp", str(path), (np.zeros(3), np.full(3, 2.0)), 0.5)
     return _render(stage, step=step, light_step=step, sun_shadows=shadows)["color"][4, 4, 0]
 
@@ -100,7 +101,7 @@ def test_two_instances_render_as_two_copies(tmp_path):
 
 
 def test_rotating_tree_camera_and_sun_together_leaves_the_image(tmp_path):
-    from sylva import trees, fields
+    from sylva.scene import trees, fields
     spec = trees.TreeSpec("oak", 2, (24, 24, 24), 6.0)
     g = trees.generate(spec)
     path = fields.write_fields(tmp_path / "oak.npz", g, (0, 0, 0), (0.25,) * 3)   # 0.25 = 6/23 approx.

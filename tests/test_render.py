@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from sylva import imageio
+from sylva.io import imageio
 from conftest import SAMPLES, run_sylva
 
 
@@ -165,7 +165,8 @@ def test_a_whole_shot_of_consecutive_frames_renders_at_full_resolution(tmp_path)
 
 
 def test_delegate_settings_from_the_command_line_reach_the_delegate(tmp_path):
-    from sylva import registry, scene_index
+    from sylva import registry
+    from sylva.scene import scene_index
 
     run_sylva("render", SAMPLES / "single_tree.usda", "--method", "volume", "--res", "40", "24", "-q",
               "-s", "light_step=0.5", "-s", "sun_shadows=grid", "-o", tmp_path / "s.exr", check=0)

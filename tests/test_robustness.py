@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd
 
-from sylva import files, imageio
+from sylva.io import files, imageio
 from conftest import SAMPLES, run_sylva
 
 ST = "single_tree.usda"
@@ -143,7 +143,7 @@ def test_product_names_may_not_climb_out_of_the_current_folder(sample_copy):
 @pytest.mark.parametrize("case", ["outside", "below"])
 def test_legal_but_odd_inputs_render_with_a_note_on_stderr_and_in_the_header(sample_copy, case):
     if case == "below":       # the sun 20 degrees below the horizon, lighting from underneath
-        from sylva import authoring
+        from sylva.scene import authoring
 
         _set(sample_copy / ST, "/Lights/Sun", "xformOp:transform", authoring.sun_rotation(40.0, -20.0))
         frames, needle = "1", "degrees below the horizon"

@@ -104,7 +104,9 @@ def test_the_vdb_oak_renders_as_the_vti_oak(tmp_path):
     from pxr import Sdf
 
     from conftest import run_sylva
-    from sylva import fields, imageio, registry, scene_index
+    from sylva import registry
+    from sylva.io import imageio
+    from sylva.scene import fields, scene_index
 
     run_sylva("render", SAMPLES / "single_tree_vdb.usda", "--frames", "7", "--method", "volume", "--res", "48",
               "48", "-o", tmp_path / "vdb.####.exr", check=0)

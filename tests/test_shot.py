@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd
 
-from sylva import bake as bake_mod, emit as emit_mod, imageio, registry, scene_index, shot as shot_mod
+from sylva import registry
+from sylva.io import imageio
+from sylva.jobs import bake as bake_mod, emit as emit_mod, shot as shot_mod
+from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
 
 RES = (160, 90)
@@ -115,7 +118,7 @@ def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, 
     """The ground's sky maps (the longest part of a job's setup) are kept beside the
     bakes: another job of the shot (a farm chunk) reads them instead of making them
     again, and a file that does not read back whole is made again."""
-    from sylva import packing
+    from sylva.method import packing
 
     first = _shot(forest_bake, "blend").render(55)[0]
     kept = list((forest_bake / "groundsky").glob("*.npz"))

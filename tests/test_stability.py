@@ -5,7 +5,9 @@ import math
 
 import numpy as np
 
-from sylva import fields, imageio, metrics, trees
+from sylva.io import imageio
+from sylva.scene import fields, trees
+from sylva.tools import metrics
 from helpers_stages import stage_with_volumes
 from conftest import run_sylva
 
@@ -95,7 +97,7 @@ def test_camera_inside_the_tree_falls_back_to_culling_with_a_note(tmp_path):
 
 def test_a_stage_without_trees_renders_with_both_methods(tmp_path):
     from pxr import Usd, UsdGeom
-    from sylva import authoring
+    from sylva.scene import authoring
 
     stage = Usd.Stage.CreateNew(str(tmp_path / "bare.usda"))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sylva import trees
+from sylva.scene import trees
 from conftest import run_sylva
 
 
@@ -50,7 +50,7 @@ def test_any_size_including_non_cubic(dims):
 
 def test_trees_command_writes_loadable_files(tmp_path):
     run_sylva("trees", tmp_path, "--species", "birch", "pine", "--size", "24", "--seed", "5", check=0)
-    from sylva import fields
+    from sylva.scene import fields
 
     f = fields.read_field(tmp_path / "birch.vti", "density")
     assert f.dims == (24, 24, 24) and f.data.max() > 0

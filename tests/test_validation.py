@@ -2,7 +2,7 @@
 import numpy as np
 from pxr import Usd
 
-from sylva import fields
+from sylva.scene import fields
 from sylva.plugins import validate as sylva_checks
 from conftest import SAMPLES, run_sylva
 

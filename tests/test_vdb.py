@@ -10,7 +10,9 @@ from pxr import Gf, Usd, UsdVol
 
 from conftest import run_sylva
 from helpers_stages import stage_with_volumes
-from sylva import fields, registry, scene_index, vdb
+from sylva import registry
+from sylva.io import vdb
+from sylva.scene import fields, scene_index
 from sylva.errors import InputError
 
 SPACING = 0.25
@@ -43,7 +45,7 @@ def _rotated_vdb(path, d, c, rot, offset, size):
     """A VDB whose AffineMap is `rot` scaled by `size` and offset: written by
     xuvdb, whose matrix is the transpose of OpenVDB's, then stored as OpenVDB
     lays it out (row vectors, world = [i j k 1] * M, translation in row 4)."""
-    from sylva.vdb import _libraries
+    from sylva.io.vdb import _libraries
 
     xuvdb = _libraries()
     grids = []
@@ -86,7 +88,7 @@ def test_vdb_renders_as_the_same_field_from_npz(tmp_path):
 
 
 def test_blosc_and_zip_compressed_grids_read_the_same(tmp_path):
-    from sylva.vdb import _libraries
+    from sylva.io.vdb import _libraries
 
     xuvdb = _libraries()
     d, _ = _blob((12, 11, 10))
@@ -228,7 +230,7 @@ def test_bad_vdb_fields_are_named(tmp_path, case, expect):
     elif case in ("nan", "negative"):
         d[3, 3, 3] = np.nan if case == "nan" else -1.0
     elif case == "background":
-        from sylva.vdb import _libraries
+        from sylva.io.vdb import _libraries
 
         xuvdb = _libraries()
         xuvdb.write_vdb(str(file), [xuvdb.VdbGrid.from_dense(d + 0.5, background=0.5, name="density",

@@ -7,7 +7,6 @@ import numba
 
 from . import NJIT
 
-
 TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
 
 

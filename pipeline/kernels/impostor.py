@@ -18,7 +18,14 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates
-from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
+from .camera import (
+    TILE,
+    camera_ray,
+    facing_normal,
+    intersect_meshes,
+    tile_count,
+    tile_pixel,
+)
 from .deep import deep_add, deep_close
 from .shadowmap import lookup_map, sky_map_value
 from .texture import lerp2, sample, texel

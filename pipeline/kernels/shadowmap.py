@@ -27,7 +27,6 @@ from numba import prange
 from . import NJIT, NJIT_PARALLEL
 from .texture import sample
 
-
 BANDS = 16     # rows of the map are rasterised in bands, one thread a band
 
 

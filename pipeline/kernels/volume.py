@@ -37,9 +37,24 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates, ray_box, ray_box_rcp, reciprocal
-from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_count, tile_pixel
+from .camera import (
+    TILE,
+    camera_ray,
+    facing_normal,
+    intersect_meshes,
+    tile_count,
+    tile_pixel,
+)
 from .deep import deep_add
-from .grid import block_exit, cell_empty, cell_inside, gather, gather2, gather4, grid_ray
+from .grid import (
+    block_exit,
+    cell_empty,
+    cell_inside,
+    gather,
+    gather2,
+    gather4,
+    grid_ray,
+)
 from .shadowmap import sky_map_value
 
 MAX_HITS = 64

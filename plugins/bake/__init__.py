@@ -9,7 +9,7 @@ bake layer with SylvaBakeCacheAPI. A bake whose content hash matches does
 nothing.
 
 ========  ===========================================================
-task      one prototype's demand (sylva.demand.PrototypeDemand)
+task      one prototype's demand (sylva.method.demand.PrototypeDemand)
 context   BakeContext: the scene, grid, folders, settings, force
 returns   BakeResult: paths, whether it baked, why, seconds, tiles
 ========  ===========================================================
@@ -28,10 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sylva import bakecache, imageio, records
 from sylva.errors import InputError
-from sylva.demand import Grid, PrototypeDemand
+from sylva.io import bakecache, imageio
+from sylva.method.demand import Grid, PrototypeDemand
 from sylva.plugins import volume
+from sylva.scene import records
 
 
 @dataclass

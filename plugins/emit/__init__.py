@@ -36,8 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sylva import imageio, records, viewtex
-from sylva.demand import sphere_visible, direction_angles
+from sylva.io import imageio
+from sylva.method import viewtex
+from sylva.method.demand import direction_angles, sphere_visible
+from sylva.scene import records
+
+from .clips import ROOT, stitch, topology_key  # noqa: F401  (the stage's clip set, for the emit job)
 
 SHARE_DEGREES = 1.0
 FORMAT_VERSION = 1
@@ -77,7 +81,7 @@ class FrameResult:
 
 
 def frame_paths(context: EmitContext, frame: float) -> tuple[Path, Path]:
-    from sylva.framespec import expand
+    from sylva.io.framespec import expand
 
     d = Path(context.emit_dir)
     return d / expand(f"{context.stem}.emit.####.usda", frame), d / expand(f"{context.stem}.views.####.exr", frame)
@@ -175,7 +179,7 @@ def emit_hash(context: EmitContext, frame: float) -> str:
 
 
 def is_current(layer_path: Path, atlas_path: Path, digest: str) -> bool:
-    from sylva.bakecache import open_layer, sha256_file
+    from sylva.io.bakecache import open_layer, sha256_file
 
     layer = open_layer(layer_path) if atlas_path.is_file() else None
     if layer is None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sylva.emit import ROOT   # the clip set's prim: frame layers and the stitch agree on it
+from .clips import ROOT  # the clip set's prim: frame layers and the stitch agree on it
 
 
 def _material(stage, path: str, texture: str, frame):
@@ -101,7 +101,7 @@ def write(context, frame, layer_path, atlas_path, quads, digest, atlas_written=l
     the atlas's hash is taken."""
     from pxr import Gf, Sdf, Usd, UsdGeom
 
-    from sylva.bakecache import export_layer, sha256_file
+    from sylva.io.bakecache import export_layer, sha256_file
 
     scene = context.scene
     stage = Usd.Stage.CreateInMemory()

@@ -59,10 +59,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sylva import files, imageio, packing
 from sylva.errors import InputError
+from sylva.io import files, imageio
 from sylva.kernels import bvh, shadowmap
 from sylva.kernels.impostor import render_impostors
+from sylva.method import packing
 
 
 def _pack_quads(quads, tex_index, with_tree=True):
@@ -295,8 +296,8 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     camera = (cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
               cam.h_offset, cam.v_offset, cam.near, cam.far, W, H)
     if s["mode"] == "blend":
-        from sylva import viewblend
         from sylva.kernels.blend import bin_spheres, render_blended
+        from sylva.method import viewblend
 
         missing = [g.asset for g in scene.prototypes if g.asset not in scene.bakes]
         if missing:

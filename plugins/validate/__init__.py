@@ -20,9 +20,9 @@ Example::
 """
 from __future__ import annotations
 
-from sylva import scene_index
 from sylva.errors import InputError
-from sylva.validation import Problem
+from sylva.scene import scene_index
+from sylva.tools.validation import Problem
 
 NAME = "sylva-stage"
 
@@ -153,7 +153,8 @@ def check_names(stage) -> list[Problem]:
     product names (no '..')."""
     from pxr import Usd, UsdRender
 
-    from sylva import checks, files
+    from sylva.io import files
+    from sylva.tools import checks
 
     out, seen = [], set()
     for vol in scene_index.find_volume_trees(stage.GetPseudoRoot()):

@@ -29,7 +29,8 @@ sun_shadows         exact    exact: a shadow ray to the sun from every camera
 
 Example::
 
-    from sylva import registry, scene_index
+    from sylva import registry
+    from sylva.scene import scene_index
     scene = scene_index.read_scene(scene_index.open_stage("forest.usda"), 1)
     aovs = registry.load("volume", "delegate").render(scene, {"step": 0.5})
     aovs["color"].shape    # (720, 1280, 3) linear radiance
@@ -40,10 +41,10 @@ import time
 
 import numpy as np
 
-from sylva import packing
 from sylva.errors import InputError
 from sylva.kernels.camera import tile_count
 from sylva.kernels.volume import render_volume
+from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,

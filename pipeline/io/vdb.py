@@ -41,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import files
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import files
 
 SCALAR_TYPES = {"Tree_float_5_4_3": 1, "Tree_double_5_4_3": 1, "Tree_float_5_4_3_HalfFloat": 1,
                 "Tree_vec3s_5_4_3": 3, "Tree_vec3s_5_4_3_HalfFloat": 3}

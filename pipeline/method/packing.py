@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import bvh
-from .kernels.grid import BLOCK
-from .kernels.volume import light_grids, surface_sky
-from .records import Scene
+from sylva.kernels import bvh
+from sylva.kernels.grid import BLOCK
+from sylva.kernels.volume import light_grids, surface_sky
+from sylva.scene.records import Scene
 
 
 @dataclass

@@ -11,7 +11,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-
 @dataclass(frozen=True)
 class TreeGrids:
     """A volume-tree prototype: density and colour on one grid, plus shading."""

@@ -18,9 +18,12 @@ import os
 from contextlib import contextmanager
 from pathlib import Path
 
-from . import demand as demand_mod
-from . import checks, files, framespec, registry, scene_index
-from .errors import InputError
+from sylva import registry
+from sylva.errors import InputError
+from sylva.io import files, framespec
+from sylva.method import demand as demand_mod
+from sylva.scene import scene_index
+from sylva.tools import checks
 
 
 @contextmanager
@@ -113,7 +116,7 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
         verb = f"baked ({result.reason})" if result.baked else result.reason
         out(f"{d.asset}: {verb}: {result.tiles} tiles of {result.resolution}^2, "
             f"{result.atlas_bytes / 1e6:.2f} MB, {result.seconds:.2f} s -> {result.paths.atlas}")
-    from . import bakecache
+    from sylva.io import bakecache
 
     # every prototype of the stage, whichever assets this task baked: concurrent
     # per-asset tasks all write the same overlay

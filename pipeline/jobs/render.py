@@ -13,8 +13,12 @@ import sys
 import time
 from pathlib import Path
 
-from . import checks, files, framespec, imageio, registry, scene_index
-from .errors import InputError
+from sylva import registry
+from sylva.errors import InputError
+from sylva.io import files, framespec, imageio
+from sylva.scene import scene_index
+from sylva.tools import checks
+
 
 class Progress:
     def __init__(self, total: int, label: str, quiet: bool = False):
@@ -65,7 +69,7 @@ def _say(message: str) -> None:
 def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
     """Bake over the stage's whole camera path (so chunks of one shot share the
     bake) when stale. Returns (bake folder, seconds)."""
-    from . import bake as bake_mod
+    from sylva.jobs import bake as bake_mod
 
     bake_dir = Path(args.bake_dir) if getattr(args, "bake_dir", None) else out_dir / "bake"
     stage = scene_index.open_stage(args.stage)
@@ -80,7 +84,7 @@ def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
 def open_shot(args, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None):
     """The in-memory impostor render job of these arguments (shot.Shot);
     settings: more impostor delegate settings (-s)."""
-    from .shot import Shot
+    from sylva.jobs.shot import Shot
 
     emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
     return Shot(args.stage, bake_dir, emit_dir=emit_dir, camera=args.camera, resolution=args.res,
@@ -132,7 +136,7 @@ def plan(args):
         for g in first.prototypes:
             files.check_name(g.asset, f"{g.root} assetInfo name")
         if getattr(args, "impostor_mode", None) is None:
-            from .shot import forest_mode
+            from sylva.jobs.shot import forest_mode
 
             forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
     outputs = _outputs(args, first)

@@ -17,7 +17,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import InputError
+from sylva.errors import InputError
 
 _HOST = re.sub(r"[^A-Za-z0-9_]", "_", socket.gethostname())[:40] or "host"
 _TEMP = re.compile(r"^\..*\.sylva-(?P<host>[A-Za-z0-9_]+)-(?P<pid>\d+)-[a-z0-9]{8}(\.[^.]+)?$")

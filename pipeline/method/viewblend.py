@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import viewtex
-from .demand import frustum_visible
-from .kernels import bvh
+from sylva.kernels import bvh
+from sylva.method import viewtex
+from sylva.method.demand import frustum_visible
 
 
 @dataclass
@@ -184,7 +184,7 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
 
 def _support_local(grids) -> np.ndarray:
     """A prototype's density support box, local: (lo xyz, hi xyz)."""
-    from .packing import support_box
+    from sylva.method.packing import support_box
 
     box = support_box(grids.density)
     return np.concatenate([np.asarray(grids.origin) + box[:3] * np.asarray(grids.spacing),
@@ -228,7 +228,7 @@ def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float
     seen from the eye exceeds `cells` view-grid cells (the smaller of its
     azimuth and elevation steps), where one direction per tree would be off
     by more than that across its silhouette; one set for the rest."""
-    from .kernels.blend import instance_views
+    from sylva.kernels.blend import instance_views
 
     n = len(packed.inst_proto)
     out = np.zeros((n, 16))

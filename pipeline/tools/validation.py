@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from . import registry
+from sylva import registry
 
 
 @dataclass(frozen=True)

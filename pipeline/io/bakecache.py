@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import files
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import files
 
 FORMAT_VERSION = 3     # 3: UsdLux light units, the dome integrated over directions, exact sun shadows
 
@@ -64,7 +64,7 @@ def code_hash() -> str:
             return Path(importlib.util.find_spec(name).origin).resolve()
 
         sources = sorted(source("sylva.kernels").parent.glob("*.py")) + [
-            source(n) for n in ("sylva.packing", "sylva.plugins.volume", "sylva.plugins.bake")]
+            source(n) for n in ("sylva.method.packing", "sylva.plugins.volume", "sylva.plugins.bake")]
         h = hashlib.sha256()
         for f in sources:
             h.update(f.name.encode())

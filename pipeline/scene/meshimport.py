@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import files
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import files
 
 BARK = (0.30, 0.22, 0.14)
 LEAF = (0.20, 0.38, 0.10)
@@ -82,7 +82,7 @@ def _from_pyvista(mesh, where: str) -> Triangles:
 def _from_usd(path: Path) -> Triangles:
     from pxr import Usd, UsdGeom
 
-    from . import scene_index
+    from sylva.scene import scene_index
 
     stage = scene_index.open_stage(path)
     parts = []
@@ -327,7 +327,8 @@ def _fill(corners, colors, origin, h, dims, sub: int = 4):
 def import_mesh(mesh_path, out_dir, *, voxel=None, leaf_density=1.0, wood_density=3.0, texture=None, name=None,
                 gamma: float = 4.0, say=print) -> Path:
     """Voxelise a mesh file into the tree asset <out_dir>/<name>/<name>.usda; returns its path."""
-    from . import authoring, checks
+    from sylva.scene import authoring
+    from sylva.tools import checks
 
     mesh_path = Path(mesh_path)
     name = files.check_name(name or mesh_path.stem, "--name")

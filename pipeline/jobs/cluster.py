@@ -32,8 +32,8 @@ import os
 import sys
 from pathlib import Path
 
-from . import checks
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.tools import checks
 
 CHUNKS_PER_WORKER = 1        # --chunk auto: one chunk a worker, the fastest measured (benchmarks/farm.py)
 
@@ -50,7 +50,7 @@ def _absolute(args) -> dict:
 
 
 def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
-    from . import bake
+    from sylva.jobs import bake
 
     results = bake.bake(argd["stage"], frames_spec, assets=[asset], bake_dir=bake_dir, camera=argd["camera"],
                         resolution=argd["res"], settings=argd["settings"], out=lambda m: None)
@@ -58,7 +58,7 @@ def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
 
 
 def _chunk_task(argd: dict, frames: list[float]) -> list[str]:
-    from . import render
+    from sylva.jobs import render
 
     args = argparse.Namespace(**{**argd, "frames": ",".join(f"{f:g}" for f in frames)})
     stage, frames, method, out_dir = render.plan(args)
@@ -86,7 +86,9 @@ def chunk_size(spec, n_frames: int, n_workers: int) -> int:
 def bake_keys(argd: dict, frames_spec: str) -> dict[str, str]:
     """asset -> the Dask key of its bake task: the asset and the content hash of
     its bake inputs, as the bake itself computes them."""
-    from . import bake, registry, scene_index
+    from sylva import registry
+    from sylva.jobs import bake
+    from sylva.scene import scene_index
 
     stage = scene_index.open_stage(argd["stage"])
     frames = bake.frames_of(stage, frames_spec)
@@ -120,7 +122,8 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
         n_workers = len(client.scheduler_info().get("workers", {}))
         size = chunk_size(getattr(args, "chunk", None), len(frames), n_workers)
         if method == "impostor":
-            from . import bake, scene_index
+            from sylva.jobs import bake
+            from sylva.scene import scene_index
 
             stage = scene_index.open_stage(args.stage)
             argd["bake_dir"] = argd.get("bake_dir") or str(out_dir / "bake")

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import files
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import files
 
 CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
 

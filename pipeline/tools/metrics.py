@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .imageio import to_display
+from sylva.io.imageio import to_display
 
 
 def _display(rgb: np.ndarray) -> np.ndarray:

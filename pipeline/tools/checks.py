@@ -6,8 +6,8 @@ import math
 import re
 from pathlib import Path
 
-from . import files
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import files
 
 MAX_SIDE = 32768                  # pixels per side of a frame
 FILM_BYTES_PER_PIXEL = 160        # film, AOV planes, EXR and PNG buffers, the kernels' per-pixel arrays

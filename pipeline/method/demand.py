@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .records import Scene  # noqa: F401
+from sylva.scene.records import Scene  # noqa: F401
 
 SUN_TOLERANCE_DEG = 1.0   # instances whose own-frame suns agree this well share a shadow texture
 

@@ -6,16 +6,20 @@ Nothing downstream of this module imports pxr. Field files are loaded once per
 from __future__ import annotations
 
 import math
-
 import os
 from dataclasses import replace
 
 import numpy as np
 
-from . import records
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.scene import records
+
 # the scene index reads trees through these (re-exported for the validators)
-from .volume_trees import find_volume_trees, load_field_asset, read_tree_grids  # noqa: F401
+from sylva.scene.volume_trees import (  # noqa: F401
+    find_volume_trees,
+    load_field_asset,
+    read_tree_grids,
+)
 
 
 def open_stage(path: str | os.PathLike, load_payloads: bool = True, strict: bool = True):

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import imageio
-from .errors import InputError
-from .kernels.warp import halve, reduce_blend, resolve, splat
+from sylva.errors import InputError
+from sylva.io import imageio
+from sylva.kernels.warp import halve, reduce_blend, resolve, splat
 
 
 def rot_y(deg: float) -> np.ndarray:

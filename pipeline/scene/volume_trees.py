@@ -11,9 +11,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import fields
-from .errors import InputError
-from .records import TreeGrids
+from sylva.errors import InputError
+from sylva.scene import fields
+from sylva.scene.records import TreeGrids
 
 SHADINGS = ("isotropic", "henyeyGreenstein")     # sylva:shading's allowedTokens
 
@@ -114,7 +114,7 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
             if not _same_grid_map(color, density):
                 raise InputError(f"{cprim.GetPath()} ({cpath}): colour grid's transform differs from the "
                                  f"density grid's ({dpath}); they must share one index map")
-            from . import vdb
+            from sylva.io import vdb
 
             color = vdb.window(color, density.index_lo, density.dims)
         fields.check_values(color, f"{cprim.GetPath()} ({cpath})", components=3)

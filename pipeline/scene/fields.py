@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import files
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import files
 
 FORMATS = ("vti", "npz", "vdb")
 VDB_NAMES = {"color": "Cd"}          # array name -> grid name in a .vdb
@@ -80,7 +80,11 @@ def _read_vti(path: Path):
     allocates it, and VTK's own error output is caught and summarised in one
     line naming the file."""
     import pyvista as pv
-    from vtkmodules.vtkCommonCore import vtkLogger, vtkOutputWindow, vtkStringOutputWindow
+    from vtkmodules.vtkCommonCore import (
+        vtkLogger,
+        vtkOutputWindow,
+        vtkStringOutputWindow,
+    )
 
     with open(path, "rb") as fh:
         head = fh.read(1 << 16)
@@ -128,7 +132,7 @@ def read_field(path: str | os.PathLike, name: str, fmt: str = "auto", index: int
     if not path.is_file():
         raise InputError(f"{path}: field file does not exist")
     if fmt == "vdb":
-        from . import vdb
+        from sylva.io import vdb
 
         return Field(**vdb.read_field(path, name, index))
     try:
@@ -178,7 +182,7 @@ def write_fields(path: str | os.PathLike, arrays: dict[str, np.ndarray],
     path = Path(path)
     fmt = detect_format(path, fmt)
     if fmt == "vdb":
-        from . import vdb
+        from sylva.io import vdb
 
         return vdb.write_grids(path, {VDB_NAMES.get(k, k): v for k, v in arrays.items()}, origin, spacing)
     dims = next(iter(arrays.values())).shape[:3]

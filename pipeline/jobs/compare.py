@@ -20,9 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import bake as bake_mod
-from . import checks, files, framespec, imageio, metrics, registry, scene_index
-from .errors import InputError
+from sylva import registry
+from sylva.errors import InputError
+from sylva.io import files, framespec, imageio
+from sylva.jobs import bake as bake_mod
+from sylva.scene import scene_index
+from sylva.tools import checks, metrics
 
 
 def chart(reference_rows, sweeps: dict, path: Path, title: str) -> Path:
@@ -91,7 +94,7 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
                   out=lambda m: out(f"bake: {m}"))
     bake_seconds = time.perf_counter() - t0
     sweeps = {}
-    from .shot import Shot
+    from sylva.jobs.shot import Shot
 
     def shot(mode, lod):   # the in-memory render job, as `sylva render` runs it
         return Shot(stage_path, out_dir / "bake", emit_dir=out_dir / "emit", camera=camera, resolution=resolution,

@@ -25,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checks, framespec, scene_index
-from .errors import InputError
+from sylva.errors import InputError
+from sylva.io import framespec
+from sylva.scene import scene_index
+from sylva.tools import checks
 
 
 def _rgba(grids) -> np.ndarray:
@@ -102,8 +104,8 @@ def _look_through(plotter, cam):
 
 def _impostor_quads(stage_path, frame, bake_dir, emit_dir, camera, resolution, settings):
     """Billboards and shadow cards of the frame, as `sylva emit` writes them."""
-    from . import bake as bake_mod
-    from . import emit as emit_mod
+    from sylva.jobs import bake as bake_mod
+    from sylva.jobs import emit as emit_mod
 
     stage = scene_index.open_stage(stage_path)
     path_frames = bake_mod.frames_of(stage, None)
@@ -121,7 +123,7 @@ def _impostor_quads(stage_path, frame, bake_dir, emit_dir, camera, resolution, s
 def _textured_quad(quad, textures: dict, exposure: np.ndarray):
     import pyvista as pv
 
-    from . import imageio
+    from sylva.io import imageio
 
     c, r, u = quad.centre, quad.right, quad.up
     pts = np.array([c - r + u, c + r + u, c + r - u, c - r - u])      # top left, clockwise
@@ -239,7 +241,7 @@ def preview(stage_path, frame=None, *, camera=None, resolution=None, settings=No
         plotter.add_slider_widget(at, [stage.GetStartTimeCode(), stage.GetEndTimeCode()], value=frame,
                                   title="frame", fmt="%.0f")
     if screenshot:
-        from . import imageio
+        from sylva.io import imageio
 
         img = plotter.screenshot(None, return_img=True)[..., :3]
         imageio.write_png_pixels(screenshot, img)

@@ -25,8 +25,10 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from . import registry, scene_index, viewblend
-from .errors import InputError
+from sylva import registry
+from sylva.errors import InputError
+from sylva.method import viewblend
+from sylva.scene import scene_index
 
 MODES = ("paper", "blend")
 DEFAULT_MODE = "blend"
@@ -53,7 +55,7 @@ class Shot:
     def __init__(self, stage_path, bake_dir: Path, *, emit_dir: Path | None = None, camera=None, resolution=None,
                  settings=None, lod_target=None, mode=None, write_emit=False, say=print, stage=None,
                  delegate_settings: dict | None = None):
-        from . import emit as emit_mod
+        from sylva.jobs import emit as emit_mod
 
         if lod_target is not None and not lod_target > 0:
             raise InputError(f"--lod-target {lod_target}: must be positive (texels per screen pixel)")
@@ -65,8 +67,11 @@ class Shot:
         self.write_emit, self.say = write_emit, say
         t0 = time.perf_counter()
         self.stage = stage if stage is not None else emit_mod.open_with_bake(stage_path, self.bake_dir)
+        self.delegate = registry.load("impostor", "delegate")
+        self.emit_plugin = registry.load("emit", "stage")
         # emitted prims (a shot that sublayers its emit clips) are replaced from memory, not read
-        self.varying = {p for p in scene_index.time_varying_prims(self.stage) if not p.startswith(emit_mod.ROOT)}
+        self.varying = {p for p in scene_index.time_varying_prims(self.stage)
+                        if not p.startswith(self.emit_plugin.ROOT)}
         self.last_scene = None         # the scene of the frame rendered last
         self._static = None            # the scene of the first frame, whose static part later frames share
         self._cards = self._card_records = None
@@ -75,8 +80,6 @@ class Shot:
         # the delegate's per-shot cache (shadow maps, card textures, packed tiles); the ground's
         # sky maps are also kept in the bake folder, for the shot's other jobs (farm chunks)
         self.cache: dict = {"folder": self.bake_dir}
-        self.delegate = registry.load("impostor", "delegate")
-        self.emit_plugin = registry.load("emit", "stage")
         self.mode = mode
         self.delegate_settings = dict(delegate_settings or {})
         self.delegate.settings_of(self.delegate_settings)     # unknown or bad settings fail before any frame
@@ -107,7 +110,7 @@ class Shot:
     def render(self, frame: float, progress=None, deep: int = 0) -> tuple[dict, dict]:
         """(AOVs, timings in seconds) of one frame; deep > 0: also its deep samples (at most
         `deep` a pixel, see the impostor delegate)."""
-        from . import emit as emit_mod
+        from sylva.jobs import emit as emit_mod
 
         timings = {}
         t0 = time.perf_counter()

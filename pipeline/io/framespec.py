@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 import re
 
-from .errors import InputError
+from sylva.errors import InputError
 
 _PATTERN = re.compile(r"#+|\$F(\d*)")
 

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Kind, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdVol, Vt
 
-from . import fields, files, trees
+from sylva.io import files
+from sylva.scene import fields, trees
 
 RENDER_SETTINGS = "/Render/Settings"
 

@@ -1,0 +1,2 @@
+"""Checks and measures: input checks, stage validation, image metrics.
+"""
