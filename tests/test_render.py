@@ -197,6 +197,19 @@ def test_bad_delegate_settings_stop_before_any_work(tmp_path, pair, message):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("delegate,setting", [("volume", "light_stpe"), ("impostor", "iteration")])
+def test_a_delegate_called_directly_refuses_a_setting_it_does_not_know(delegate, setting):
+    """Settings reach a delegate from other callers than the CLI (the bake, compare, a
+    studio's own script): a misspelt one is an error naming it, not a silent default."""
+    from sylva import registry
+    from sylva.errors import InputError
+    from sylva.scene import scene_index
+
+    scene = scene_index.read_scene(scene_index.open_stage(SAMPLES / "single_tree.usda"), 1, resolution=(8, 8))
+    with pytest.raises(InputError, match=f"unknown setting.*{setting}"):
+        registry.load(delegate, "delegate").render(scene, {setting: 1})
+
+
 def test_standard_exr_attributes_put_the_world_where_the_pixels_show_it(tmp_path):
     """worldToCamera, worldToNDC, framesPerSecond and timeCode as OpenEXR
     defines them (read back with the OpenEXR library, not OpenImageIO): the

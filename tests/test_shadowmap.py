@@ -3,7 +3,7 @@ import numpy as np
 
 from sylva.kernels import bvh, shadowmap
 from sylva.kernels.bvh import STACK
-from sylva.kernels.impostor import card_transmittance
+from sylva.kernels.impostor import Quads, Textures, card_transmittance
 
 
 def _cards(rng, n, sun):
@@ -34,8 +34,8 @@ def _exact(p, skip, sun, cards, tex_args):
     lo, hi = np.minimum.reduce(corners) - 1e-4, np.maximum.reduce(corners) + 1e-4
     tree = bvh.build(lo, hi)
     hits, stack = np.empty(64, np.int32), np.empty(STACK, np.int32)
-    return card_transmittance(*p, *sun, skip, centre, right, up, normal, rect, tex_id, inst, *tex_args,
-                              *tree[:2], *tree[2:], hits, stack)
+    return card_transmittance(*p, *sun, skip, Quads(centre, right, up, normal, rect, tex_id, inst), Textures(*tex_args),
+                              tree, hits, stack)
 
 
 def test_the_map_matches_the_exact_card_walk():

@@ -7,6 +7,14 @@ Fast-math: only the flags that keep inf and NaN semantics (the kernels use
 inf for "no depth" and 1e30 for "unbounded"): contraction into FMA,
 reassociation (vectorised reductions), reciprocal approximations of
 divisions by the same value, and no signed zeros. No 'nnan'/'ninf'.
+
+Arguments come grouped in named tuples (camera.Camera, grid.Grids, bvh.Bvh,
+...). Two rules of numba's parallel loops (prange) for them, measured with
+numba 0.68: a loop may read the arrays of a tuple it captures, but what it
+writes must go to arrays bound to plain names before the loop (a write
+through a captured tuple is lost); and it cannot capture a tuple nested in a
+tuple (a compile error), so such tuples (the shadow maps) stay arguments of
+their own.
 """
 import hashlib
 import os

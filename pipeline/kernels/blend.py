@@ -38,6 +38,7 @@ prototype's local units unless said (world units on the camera ray).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
@@ -45,9 +46,18 @@ from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
 from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
-from .deep import deep_add, deep_close
+from .deep import deep_add
 from .impostor import finish_pixel
 from .shadowmap import lookup_map
+
+# render_blended's arguments, grouped (numba passes a named tuple as one value):
+# per instance its prototype, world-to-local 3x4, bounding sphere, mip level, and
+# the views it is drawn with (per_ray != 0: each ray's own; else views: instance_views)
+Instances = namedtuple("Instances", "proto w2l centre radius level per_ray views")
+# per prototype its density support box (local lo, hi), view grid, centre, window,
+# and where its views' tiles are (node_slot from node_off, slot_basis)
+Prototypes = namedtuple("Prototypes", "box grid centre window node_slot node_off slot_basis")
+BlendOptions = namedtuple("BlendOptions", "iterations triangle plane_nearest")
 
 
 @numba.njit(inline="always", **NJIT)
@@ -421,14 +431,15 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 
 
 @numba.njit(**NJIT_PARALLEL)
-def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
-                   inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, tile_off, tile_items,
-                   proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis, slots,
-                   tex, iterations, triangle, plane_nearest, inst_per_ray, inst_views, sun_map, sky_map,
-                   tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
-                   rgb, alpha, depth, clamped_out, deep_cap, deep_s, deep_n):
-    """Render the trees by per-pixel view blending over meshes and sky into
-    rgb (H, W, 3), alpha, depth (camera depth, +inf where nothing is hit).
+def render_blended(camera, instances, bins, prototypes, slots, tex, options, ground, sun_map, sky_map, lights, film,
+                   clamped_out):
+    """Render the trees by per-pixel view blending over the ground (impostor.Ground)
+    and sky into the film's rgb (H, W, 3), alpha, depth (camera depth, +inf where
+    nothing is hit). camera: camera.Camera; instances: Instances; bins: the
+    frame's instances per screen tile (tile_off, tile_items: bin_spheres);
+    prototypes: Prototypes; slots, tex: the packed view tiles ((slot_off,
+    slot_res, slot_rect), (texels, half-float table)); options: BlendOptions;
+    sun_map, sky_map: as render_impostors takes them; lights: camera.Lights.
 
     Instances (world units): bounding sphere centre and radius, world-to-local
     3x4, mip level (0 = the baked resolution); tile_off / tile_items: the
@@ -442,6 +453,13 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
     so rays stop at the first opaque trees. clamped_out[inst] is set to 1
     when a view of it fell outside what was baked.
     """
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views = instances
+    tile_off, tile_items = bins
+    proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
+    iterations, triangle, plane_nearest = options
+    tris = ground.tris
+    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for tile in prange(tile_count(height, width)):
         first, last = tile_off[tile], tile_off[tile + 1]
@@ -542,14 +560,5 @@ def render_blended(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, f
                     npend -= done
                 if T < 1e-5:
                     break
-            pr, pg, pb, pa, pd = finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f,
-                                              tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
-                                              bg_rad, sun_map, sky_map)
-            if deep_cap > 0:
-                deep_close(deep_s, deep_n, row, col, deep_cap, T, cr, cg, cb, pr, pg, pb, tri, t_surf * cos_f, far,
-                           bg_rad)
-            rgb[row, col, 0] = pr
-            rgb[row, col, 1] = pg
-            rgb[row, col, 2] = pb
-            alpha[row, col] = pa
-            depth[row, col] = pd
+            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map,
+                         sky_map, lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)

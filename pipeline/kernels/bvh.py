@@ -3,21 +3,25 @@ numpy and traversed in numba. Used for tree instances: the cost of a ray grows
 with the boxes it can hit, not with every tree in the forest."""
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numba
 import numpy as np
 
 from . import NJIT
 
 LEAF_SIZE = 2
-STACK = 64
+STACK = 64             # traversal stack: a median-split tree of n boxes is about log2(n) deep
+
+# the tree as kernels take it: inner nodes have count 0 and children left/right,
+# leaves list items[start:start + count]
+Bvh = namedtuple("Bvh", "node_lo node_hi left right start count items")
 
 
 def build(lo: np.ndarray, hi: np.ndarray):
-    """Boxes (n, 3) lo/hi -> (node_lo, node_hi, left, right, start, count, items).
-
-    Inner nodes have count 0 and children left/right; leaves list
-    items[start:start + count]. Median split on the widest axis of centres.
-    """
+    """Boxes (n, 3) lo/hi -> Bvh. Median split on the widest axis of centres, so
+    the depth is about log2(n / LEAF_SIZE); a deeper tree than the traversal
+    stack holds is an error here, never nodes silently left out of a query."""
     n = len(lo)
     items = np.arange(n, dtype=np.int32)
     node_lo, node_hi, left, right, start, count = [], [], [], [], [], []
@@ -40,9 +44,15 @@ def build(lo: np.ndarray, hi: np.ndarray):
         return idx
 
     node(0, n)
-    return (np.asarray(node_lo, np.float64).reshape(-1, 3), np.asarray(node_hi, np.float64).reshape(-1, 3),
-            np.asarray(left, np.int32), np.asarray(right, np.int32), np.asarray(start, np.int32),
-            np.asarray(count, np.int32), items)
+    depth, level = 0, [0]
+    while level:                  # breadth first: the stack holds at most depth + 1 nodes
+        level = [c for nd in level for c in (left[nd], right[nd]) if c >= 0]
+        depth += 1
+    if depth + 1 > STACK:
+        raise ValueError(f"bvh: {n} boxes make a tree {depth} deep; the traversal stack holds {STACK - 1}")
+    return Bvh(np.asarray(node_lo, np.float64).reshape(-1, 3), np.asarray(node_hi, np.float64).reshape(-1, 3),
+               np.asarray(left, np.int32), np.asarray(right, np.int32), np.asarray(start, np.int32),
+               np.asarray(count, np.int32), items)
 
 
 @numba.njit(inline="always", **NJIT)
@@ -73,10 +83,11 @@ def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
 
 
 @numba.njit(inline="always", **NJIT)
-def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right, start, count,
-               items, out, stack):
+def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, bvh, out, stack):
     """Write into `out` the items whose box the ray meets in [tmin, tmax]; return how many.
-    `stack` is scratch space of STACK int32 (allocated once per thread by the caller)."""
+    `out` holds every item (hit_buffer), `stack` is scratch space of STACK int32 (both
+    allocated once per thread by the caller)."""
+    node_lo, node_hi, left, right, start, count, items = bvh
     stack[0] = 0
     sp = 1
     found = 0
@@ -99,3 +110,9 @@ def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, node_lo, node_hi, left, right
                 stack[sp + 1] = right[nd]
                 sp += 2
     return found
+
+
+@numba.njit(inline="always", **NJIT)
+def hit_buffer(bvh):
+    """Scratch for candidates(): room for every item, so no query is ever cut short."""
+    return np.empty(max(1, bvh.items.shape[0]), np.int32)

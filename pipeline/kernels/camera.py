@@ -2,12 +2,31 @@
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 
 from . import NJIT
 
 TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
+
+# What every render kernel takes, grouped (numba passes a named tuple as one value):
+# the camera (camera_ray's parameters, clipping depths, image size in pixels),
+Camera = namedtuple("Camera", "to_world ortho focal h_ap v_ap h_off v_off near far width height")
+# the lights (the sun's direction and irradiance on a plane facing it, the dome's
+# radiance, what rays that escape see), and the film the kernel writes (colour,
+# alpha, camera depth; deep samples when deep_cap > 0, see deep.py)
+Lights = namedtuple("Lights", "sun_dir sun_irradiance sky_radiance background")
+Film = namedtuple("Film", "rgb alpha depth deep_cap deep_s deep_n")
+
+
+def camera_of(cam, width: int, height: int) -> Camera:
+    """The kernels' Camera from a scene record's camera (records.Camera)."""
+    import numpy as np
+
+    return Camera(np.ascontiguousarray(cam.to_world, np.float64), bool(cam.orthographic), float(cam.focal_length),
+                  float(cam.h_aperture), float(cam.v_aperture), float(cam.h_offset), float(cam.v_offset),
+                  float(cam.near), float(cam.far), int(width), int(height))
 
 
 @numba.njit(inline="always", **NJIT)

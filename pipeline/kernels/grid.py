@@ -10,6 +10,7 @@ same in world and local space.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 
@@ -17,6 +18,13 @@ from . import NJIT
 
 BLOCK_SHIFT = 2
 BLOCK = 1 << BLOCK_SHIFT     # occupancy block edge, in cells
+
+# the trees' density placed in the world, as kernels take it: every prototype's
+# points from proto_off[p] (dims, box in grid coordinates, origin, 1 / spacing,
+# gamma), its occupancy blocks from occ_off[p] (occ_dims), and per instance its
+# prototype and world-to-local matrix
+Grids = namedtuple("Grids", "density proto_off proto_dims proto_box origin inv_spacing gamma occ occ_off "
+                            "occ_dims inst_proto w2l")
 
 
 @numba.njit(inline="always", **NJIT)

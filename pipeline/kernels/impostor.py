@@ -11,13 +11,14 @@ depth without a joint bake. Distances are world units.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
 from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
-from .bvh import STACK, candidates
+from .bvh import STACK, candidates, hit_buffer
 from .camera import (
     TILE,
     camera_ray,
@@ -30,7 +31,16 @@ from .deep import deep_add, deep_close
 from .shadowmap import lookup_map, sky_map_value
 from .texture import lerp2, sample, texel
 
-MAX_LAYERS = 64
+# The impostor kernels' arguments, grouped (numba passes a named tuple as one value):
+# quads (billboards or cards): centre + s right + t up, s, t in [-1, 1], their normal,
+# texture rectangle (u0, v0, u1, v1), texture and instance
+Quads = namedtuple("Quads", "centre right up normal rect tex instance")
+# textures: flat float32 data, each from off[k], width x height texels of channels values
+Textures = namedtuple("Textures", "data off width height channels")
+# what lies under the trees: the meshes (shadow_tris: those that can shadow a surface) and
+# their albedo. The trees' deep shadow map from the sun and the surfaces' sky maps stay
+# arguments of their own: a parallel loop cannot take a tuple nested in a tuple.
+Ground = namedtuple("Ground", "tris shadow_tris tri_mesh mesh_color")
 
 
 @numba.njit(inline="always", **NJIT)
@@ -56,14 +66,13 @@ def quad_hit(ox, oy, oz, dx, dy, dz, q, centre, right, up, normal):
 
 
 @numba.njit(**NJIT)
-def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, centre, right, up, normal, rect, tex_id,
-                       instance, tex, tex_off, tex_w, tex_h, tex_ch, node_lo, node_hi, left, right_c,
-                       start, count, items, hits, stack):
-    """Product of (1 - card opacity) over the shadow cards the ray crosses: the
-    exact walk over the cards (a BVH), the reference the deep shadow maps the
-    renderer reads (shadowmap.py) are tested against."""
-    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, 1e30, node_lo, node_hi, left, right_c, start, count,
-                   items, hits, stack)
+def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, cards, textures, tree, hits, stack):
+    """Product of (1 - card opacity) over the shadow cards (Quads, in the BVH
+    tree) the ray crosses: the exact walk over the cards, the reference the deep
+    shadow maps the renderer reads (shadowmap.py) are tested against."""
+    centre, right, up, normal, rect, tex_id, instance = cards
+    tex, tex_off, tex_w, tex_h, tex_ch = textures
+    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, 1e30, tree, hits, stack)
     T = 1.0
     for h in range(n):
         q = hits[h]
@@ -79,9 +88,7 @@ def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, centre, right, up,
 
 
 @numba.njit(inline="always", **NJIT)
-def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
-                 sun_map,
-                 sky_map):
+def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, lights):
     """Radiance (r, g, b) of the surface a camera ray meets at t_surf (triangle
     tri): Lambert (albedo / pi) under the sun's irradiance through the trees'
     shadow cards (a deep shadow map, shadowmap.py) and the meshes, plus the
@@ -89,6 +96,8 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mes
     the tri_group, groups and values of shadowmap.sky_map_value); shadow_tris
     are the meshes that can shadow it (the caller leaves out what cannot:
     meshes that all lie in one plane). Shared by both impostor kernels."""
+    tris, shadow_tris, tri_mesh, mesh_color = ground
+    sun_dir, sun_rad, sky_rad, _ = lights
     nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
     px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
     ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
@@ -108,20 +117,23 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mes
 
 
 @numba.njit(inline="always", **NJIT)
-def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, tris, shadow_tris, tri_mesh,
-                 mesh_color, sun_dir, sun_rad, sky_rad, bg_rad, sun_map, sky_map):
+def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map, sky_map,
+                 lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col):
     """Close a pixel after its trees (colour cr, cg, cb and transmittance T so
     far; za / zw the opacity-weighted depth): the surface at t_surf (shaded by
-    shade_ground unless the trees in front hide it) or the sky behind.
-    Returns the pixel's (r, g, b, alpha, depth). Shared by both impostor kernels."""
+    shade_ground unless the trees in front hide it) or the sky behind, written
+    to the film's arrays at (row, col) with its deep samples. Shared by both
+    impostor kernels. The film comes as its arrays, not as the Film tuple: see
+    kernels/__init__ on writes in parallel loops."""
+    bg_rad = lights[3]
+    r0, g0, b0 = cr, cg, cb            # the trees' light alone, for the deep samples
     a_out = 1.0 - T
     if tri >= 0 and T < 1e-5:
         za += T * t_surf * cos_f        # the trees in front hide the surface: no shadow rays for it
         zw += T
         a_out = 1.0
     elif tri >= 0:
-        sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, tri_mesh, mesh_color,
-                                  sun_dir, sun_rad, sky_rad, sun_map, sky_map)
+        sr, sg, sb = shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, lights)
         cr += T * sr
         cg += T * sg
         cb += T * sb
@@ -132,38 +144,44 @@ def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos
         cr += T * bg_rad[0]
         cg += T * bg_rad[1]
         cb += T * bg_rad[2]
-    return cr, cg, cb, a_out, za / zw if zw > 0.0 else np.inf
+    if deep_cap > 0:
+        deep_close(deep_s, deep_n, row, col, deep_cap, T, r0, g0, b0, cr, cg, cb, tri, t_surf * cos_f, far, bg_rad)
+    rgb[row, col, 0] = cr
+    rgb[row, col, 1] = cg
+    rgb[row, col, 2] = cb
+    alpha[row, col] = a_out
+    depth[row, col] = za / zw if zw > 0.0 else np.inf
 
 
 @numba.njit(**NJIT_PARALLEL)
-def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
-                     depth_sort,
-                     bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance, bb_dscale,
-                     bb_lo, bb_hi, bb_left, bb_rightc, bb_start, bb_count, bb_items,
-                     sun_map,
-                     sky_map,
-                     tex, tex_off, tex_w, tex_h, tex_ch,
-                     tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad, bg_rad,
-                     rgb, alpha, depth, deep_cap, deep_s, deep_n):
-    """Render billboards over meshes and sky into rgb (H, W, 3), alpha, depth.
-
-    sun_map: the deep shadow map of the shadow cards (facing the sun) for sun
-    rays; sky_map: that of the sky cards (facing up) for the sky seen straight up
-    from a surface (shadowmap.py).
+def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, ground, sun_map, sky_map, lights,
+                     film):
+    """Render billboards (Quads, in the BVH tree; bb_dscale: world units of a
+    texel's depth Z) over the ground (Ground) and sky into the film's rgb
+    (H, W, 3), alpha and depth. camera: camera.Camera; textures: Textures;
+    lights: camera.Lights. sun_map: the deep shadow map of the shadow cards
+    (facing the sun) for sun rays; sky_map: the surfaces' sky visibility
+    (shadowmap.py).
 
     depth_sort=True composites every texel at its own depth (depth-aware);
     False sorts whole billboards by the distance of their quads (the plain
     back-to-front ordering, kept for comparison).
     """
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance = billboards
+    tex, tex_off, tex_w, tex_h, tex_ch = textures
+    tris = ground.tris
+    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for tile in prange(tile_count(height, width)):
-        hits = np.empty(MAX_LAYERS, np.int32)
-        linst = np.empty(MAX_LAYERS, np.int64)
+        hits = hit_buffer(tree)
+        layers = hits.shape[0]        # a ray meets each billboard at most once
+        linst = np.empty(layers, np.int64)
         stack = np.empty(STACK, np.int32)
-        lt = np.empty(MAX_LAYERS)
-        lkey = np.empty(MAX_LAYERS)
-        lc = np.empty((MAX_LAYERS, 4))
-        order = np.empty(MAX_LAYERS, np.int64)
+        lt = np.empty(layers)
+        lkey = np.empty(layers)
+        lc = np.empty((layers, 4))
+        order = np.empty(layers, np.int64)
         for pix in range(TILE * TILE):
             row, col = tile_pixel(tile, pix, width)
             if row >= height or col >= width:
@@ -173,8 +191,7 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
             cos_f = dx * fwdx + dy * fwdy + dz * fwdz
             t_near, t_far = near / cos_f, far / cos_f
             t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-            n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bb_lo, bb_hi, bb_left, bb_rightc,
-                           bb_start, bb_count, bb_items, hits, stack)
+            n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, tree, hits, stack)
             nl = 0
             for h in range(n):
                 q = hits[h]
@@ -226,14 +243,5 @@ def render_impostors(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near,
                 za += T * lc[L, 3] * lt[L] * cos_f
                 zw += T * lc[L, 3]
                 T *= 1.0 - lc[L, 3]
-            pr, pg, pb, pa, pd = finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f,
-                                              tris, shadow_tris, tri_mesh, mesh_color, sun_dir, sun_rad, sky_rad,
-                                              bg_rad, sun_map, sky_map)
-            if deep_cap > 0:
-                deep_close(deep_s, deep_n, row, col, deep_cap, T, cr, cg, cb, pr, pg, pb, tri, t_surf * cos_f, far,
-                           bg_rad)
-            rgb[row, col, 0] = pr
-            rgb[row, col, 1] = pg
-            rgb[row, col, 2] = pb
-            alpha[row, col] = pa
-            depth[row, col] = pd
+            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map,
+                         sky_map, lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)

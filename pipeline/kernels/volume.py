@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import math
 
+from collections import namedtuple
+
 import numba
 import numpy as np
 from numba import prange
 
 from . import NJIT, NJIT_PARALLEL
-from .bvh import STACK, candidates, ray_box, ray_box_rcp, reciprocal
+from .bvh import STACK, candidates, hit_buffer, ray_box, ray_box_rcp, reciprocal
 from .camera import (
     TILE,
     camera_ray,
@@ -57,10 +59,14 @@ from .grid import (
 )
 from .shadowmap import sky_map_value
 
-MAX_HITS = 64
 TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
-MAX_STEPS = 16384
-HG = 14                # per hit: grid origin, direction, gamma |d|, phase, 1 / direction, g d
+HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, gamma |d|, phase, 1 / direction, g d
+
+# render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
+March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
+                            "depth_origin segments")
+Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
+Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
 
 @numba.njit(inline="always", **NJIT)
@@ -113,16 +119,16 @@ def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t
 
 
 @numba.njit(inline="always", **NJIT)
-def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, density, proto_off, proto_dims, proto_box, origin,
-              inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start,
-              count, items, hits, stack):
+def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, grids, bvh, hits, stack):
     """Optical depth along the world ray o + t d, 0 < t < t_max, through every
     tree the BVH says it meets: each tree's overlap marched like a shadow ray
     of the light pass (steps of at most dt, exact at its box's faces), so a
     surface's shadow integrates the same field as a voxel's. Stops past
-    TAU_OPAQUE when skip. Returns (tau, samples)."""
-    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, t_max, node_lo, node_hi, left, right, start, count, items,
-                   hits, stack)
+    TAU_OPAQUE when skip. grids: the trees' density (grid.Grids); bvh: their
+    boxes. Returns (tau, samples)."""
+    density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, \
+        inst_proto, w2l = grids
+    n = candidates(ox, oy, oz, dx, dy, dz, 0.0, t_max, bvh, hits, stack)
     tau = 0.0
     samples = 0
     for h in range(n):
@@ -144,8 +150,7 @@ def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, density, proto_off, proto
 
 
 @numba.njit(**NJIT_PARALLEL)
-def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip,
-                density, proto_off, proto_dims, proto_box, gamma, occ, occ_off, occ_dims, inst_proto,
+def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip, grids,
                 cast_items, cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out):
     """Per instance, per listed voxel point (points[pts_off[p]:][:pts_count[p]],
     flat indices of prototype p's grid): shadow rays along every direction of
@@ -169,7 +174,9 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip,
     shadow instance i along direction c (itself included). Entry e carries
     cast_m[e] (3x4), i's grid coordinates to the caster's, and cast_d[e] = (the
     direction in the caster's grid coordinates, |direction in its local space|,
-    the direction's reciprocals). Returns the number of trilinear samples."""
+    the direction's reciprocals). grids: the trees' density (grid.Grids). Returns
+    the number of trilinear samples."""
+    density, proto_off, proto_dims, proto_box, _, _, gamma, occ, occ_off, occ_dims, inst_proto, _ = grids
     n_inst = inst_proto.shape[0]
     ndir = dirs.shape[0]
     total = np.zeros(n_inst, np.int64)
@@ -233,9 +240,7 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip,
 
 
 @numba.njit(**NJIT_PARALLEL)
-def surface_sky(centres, normals, dirs, light_dt, skip, density, proto_off, proto_dims, proto_box, origin,
-                inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start,
-                count, items, tris, out):
+def surface_sky(centres, normals, dirs, light_dt, skip, grids, bvh, tris, out):
     """Cosine-weighted visibility of the dome from surface points: out[n] =
     (1/pi) int_hemisphere T(w) cos dw, estimated by the mean transmittance over
     dirs (K directions cosine-distributed about +Z, rotated to each point's
@@ -243,7 +248,7 @@ def surface_sky(centres, normals, dirs, light_dt, skip, density, proto_off, prot
     m = centres.shape[0]
     total = np.zeros(m, np.int64)
     for q in prange(m):
-        hits = np.empty(MAX_HITS, np.int32)
+        hits = hit_buffer(bvh)
         stack = np.empty(STACK, np.int32)
         nx_, ny_, nz_ = normals[q, 0], normals[q, 1], normals[q, 2]
         # an orthonormal frame about the normal (Duff et al. 2017)
@@ -262,9 +267,7 @@ def surface_sky(centres, normals, dirs, light_dt, skip, density, proto_off, prot
             _, hit = intersect_meshes(ox, oy, oz, dx, dy, dz, eps, 1e30, tris)
             if hit >= 0:
                 continue
-            tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, density, proto_off, proto_dims,
-                                proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l,
-                                node_lo, node_hi, left, right, start, count, items, hits, stack)
+            tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
             total[q] += ns
             acc += math.exp(-tau)
         out[q] = acc / dirs.shape[0]
@@ -284,13 +287,12 @@ def phase(shading, g, cos_theta):
 
 @numba.njit(**NJIT)
 def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, light_dt, skip,
-                  density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
-                  occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                  hits, stack, tris, tri_group, groups, sky_map, out):
+                  grids, bvh, hits, stack, surfaces, out):
     """Lambert surface (albedo / pi) under the sun's irradiance, shadowed by the
     meshes and by the trees' optical depth integrated along the shadow ray, and
     under the dome's radiance times the surface's precomputed cosine-weighted
     sky visibility (sky_map). Writes rgb into out; returns samples."""
+    tris, _, _, tri_group, groups, sky_map = surfaces
     eps = 1e-4
     ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
     ndl = nx_ * sun_dir[0] + ny_ * sun_dir[1] + nz_ * sun_dir[2]
@@ -299,10 +301,8 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_
     if ndl > 0.0:
         th, hit = intersect_meshes(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], eps, 1e30, tris)
         if hit < 0:
-            tau, ns = world_tau(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt, skip, density,
-                                proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
-                                occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count, items,
-                                hits, stack)
+            tau, ns = world_tau(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids,
+                                bvh, hits, stack)
             t_sun = math.exp(-tau)
             samples += ns
     v_sky = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
@@ -357,11 +357,13 @@ def composite(T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, se
     zw, nseg)."""
     a = 1.0 - math.exp(-tau)
     w = T * a
-    if depth_mode == 1 and nseg < MAX_STEPS:
-        seg_t[nseg] = t - half
-        seg_T[nseg] = T
-        seg_tau[nseg] = tau
-        nseg += 1
+    if depth_mode == 1 and T > 0.5:
+        # the half-opacity depth lies where T is still above 1/2: later segments are never read
+        if nseg < seg_t.shape[0]:
+            seg_t[nseg] = t - half
+            seg_T[nseg] = T
+            seg_tau[nseg] = tau
+        nseg += 1       # counted beyond the buffer too: the caller reports an overflow
     return (T * (1.0 - a), lr + w * e_r, lg + w * e_g, lb + w * e_b, za + w * t * cos_f, zw + w, nseg)
 
 
@@ -380,16 +382,18 @@ def sort_hits(n, inst, t0, t1, g):
 
 
 @numba.njit(**NJIT_PARALLEL)
-def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height,
-                  row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin,
-                  density, rgba, light, proto_off, proto_npts, proto_dims, proto_box, origin, inv_spacing,
-                  gamma, shading, aniso, occ, occ_off, occ_dims, inst_proto, w2l, light_off, nch,
-                  node_lo, node_hi, left, right, start, count, items,
-                  tris, tri_mesh, mesh_color, tri_group, groups, sky_map, sun_dir, sun_irr, sky_rad, bg_rad,
-                  rgb, alpha, depth, tile_samples, deep_cap, deep_s, deep_n):
-    """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into rgb
-    (rows, W, 3), alpha and camera depth (rows, W), in TILE x TILE tiles; the
-    samples taken per tile go to tile_samples (tile_count(rows, W) long).
+def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile_samples):
+    """Render image rows row0 .. row0 + len(rgb) of the volume-tree stage into the
+    film's rgb (rows, W, 3), alpha and camera depth (rows, W), in TILE x TILE
+    tiles; the samples taken per tile go to tile_samples (tile_count(rows, W) long),
+    and a ray that needed more depth segments than march.segments holds sets the
+    first one to -1 (the caller raises).
+
+    camera (camera.Camera), march (March: rows, subsamples, steps, stopping,
+    depth), grids (grid.Grids: the trees' density in the world), looks (Looks:
+    colour, the light per voxel, phase), bvh (bvh.Bvh: the trees' boxes),
+    surfaces (Surfaces: meshes and their sky maps), lights (camera.Lights),
+    film (camera.Film).
 
     Camera rays through ss x ss sub-pixel centres; every tree along a ray is
     marched together at world step dt so overlapping instances composite
@@ -413,20 +417,29 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
     deep_cap > 0 (one ray a pixel): every segment, the surface and the sky are
     also kept as deep samples in deep_s / deep_n (rows like rgb; deep.py).
     """
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments = march
+    _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
+    rgba, light, light_off, nch, shading, aniso = looks
+    tris, tri_mesh, mesh_color, _, _, _ = surfaces
+    sun_dir, sun_irr, sky_rad, bg_rad = lights
+    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     rows = rgb.shape[0]
     for tile in prange(tile_count(rows, width)):
-        hits = np.empty(MAX_HITS, np.int32)
+        hits = hit_buffer(bvh)
         stack = np.empty(STACK, np.int32)
-        hinst = np.empty(MAX_HITS, np.int32)
-        ht0 = np.empty(MAX_HITS)
-        ht1 = np.empty(MAX_HITS)
-        hg = np.empty((MAX_HITS, HG))
+        capacity = hits.shape[0]         # a ray meets each tree at most once
+        hinst = np.empty(capacity, np.int32)
+        ht0 = np.empty(capacity)
+        ht1 = np.empty(capacity)
+        hg = np.empty((capacity, HIT_VALUES))
         surf = np.empty(3)
-        seg_t = np.empty(MAX_STEPS)
-        seg_T = np.empty(MAX_STEPS)
-        seg_tau = np.empty(MAX_STEPS)
+        seg_t = np.empty(max(1, segments))
+        seg_T = np.empty(max(1, segments))
+        seg_tau = np.empty(max(1, segments))
         samples = 0
+        overflow = False
         for pix in range(TILE * TILE):
             r, colx = tile_pixel(tile, pix, width)
             if r >= rows or colx >= width:
@@ -443,8 +456,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                     # clipping planes are camera depths; t is distance along the ray
                     t_near, t_far = near / cos_f, far / cos_f
                     t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-                    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, node_lo, node_hi, left,
-                                   right, start, count, items, hits, stack)
+                    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
                     nh = 0
                     tstart, tstop = 1e30, -1e30
                     for h in range(n):
@@ -520,11 +532,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                                 samples += 1
                                 if rho > 0.0 and T > exact_t:
                                     tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
-                                                          sun_dir[1], sun_dir[2], 1e30, light_dt, skip, density,
-                                                          proto_off, proto_dims, proto_box, origin, inv_spacing,
-                                                          gamma, occ, occ_off, occ_dims, inst_proto, w2l,
-                                                          node_lo, node_hi, left, right, start, count, items,
-                                                          hits, stack)
+                                    sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
                                     ts = ph * math.exp(-tau_s)
                                     samples += ns
                                 e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
@@ -568,10 +576,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                             samples += 1
                             if rho > 0.0 and T > exact_t:
                                 tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
-                                                      sun_dir[1], sun_dir[2], 1e30, light_dt, skip, density,
-                                                      proto_off, proto_dims, proto_box, origin, inv_spacing, gamma,
-                                                      occ, occ_off, occ_dims, inst_proto, w2l, node_lo, node_hi,
-                                                      left, right, start, count, items, hits, stack)
+                                    sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
                                 ts = hg[h, 7] * math.exp(-tau_s)
                                 samples += ns
                             e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
@@ -601,8 +606,10 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         # whose end transmittance is at or below T*; exponential in it
                         target = 1.0 - 0.5 * (1.0 - T)
                         zhalf = 0.0
+                        if nseg > seg_t.shape[0]:
+                            overflow = True
                         if T < 1.0:
-                            for q in range(nseg):
+                            for q in range(min(nseg, seg_t.shape[0])):
                                 t_after = seg_T[q] * math.exp(-seg_tau[q])
                                 if t_after <= target:
                                     x = dt * math.log(seg_T[q] / target) / seg_tau[q]
@@ -623,9 +630,7 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
                         samples += shade_surface(
                             ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
                             mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, light_dt, skip,
-                            density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off,
-                            occ_dims, inst_proto, w2l, node_lo, node_hi, left, right, start, count,
-                            items, hits, stack, tris, tri_group, groups, sky_map, surf)
+                            grids, bvh, hits, stack, surfaces, surf)
                         lr += T * surf[0]
                         lg += T * surf[1]
                         lb += T * surf[2]
@@ -656,4 +661,4 @@ def render_volume(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, fa
             rgb[r, colx, 2] = acc_b * inv_n
             alpha[r, colx] = acc_a * inv_n
             depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
-        tile_samples[tile] = samples
+        tile_samples[tile] = -1 if overflow else samples

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sylva.kernels import bvh
-from sylva.kernels.grid import BLOCK
+from sylva.kernels.grid import BLOCK, Grids
 from sylva.kernels.volume import light_grids, surface_sky
 from sylva.scene.records import Scene
 
@@ -123,6 +123,13 @@ def _world_boxes(scene: Scene, boxes):
         w = _box_corners(g.origin, g.spacing, boxes[p], m)
         lo.append(w.min(0)), hi.append(w.max(0))
     return np.asarray(lo).reshape(-1, 3), np.asarray(hi).reshape(-1, 3)
+
+
+def grids(forest: Forest) -> Grids:
+    """The forest's density placed in the world, as the kernels take it."""
+    return Grids(forest.density, forest.proto_off, forest.proto_dims, forest.proto_box, forest.origin,
+                 forest.inv_spacing, forest.gamma, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto,
+                 forest.w2l)
 
 
 def pack(scene: Scene) -> Forest:
@@ -352,9 +359,7 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
             items, c_off, c_cnt = casters(forest, dirs)
             cast_m, cast_d = caster_transforms(forest, dirs, items, c_off, c_cnt)
             samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), sky, nch, light_dt, skip,
-                                   forest.density, forest.proto_off, forest.proto_dims, forest.proto_box,
-                                   forest.gamma, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto,
-                                   items, c_off, c_cnt, cast_m, cast_d, g2w, tris, light_off, out)
+                                   grids(forest), items, c_off, c_cnt, cast_m, cast_d, g2w, tris, light_off, out)
         if sky_directions and sky_stride > 1:
             for i, p in enumerate(forest.inst_proto):
                 _upsample_sky(out, int(light_off[i]), nch, forest.proto_dims[p], needed[p], int(sky_stride))
@@ -464,10 +469,8 @@ def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions:
     c = np.ascontiguousarray(np.concatenate(centres), np.float64)
     nrm = np.ascontiguousarray(np.concatenate(normals), np.float64)
     out = np.ones(len(c), np.float32)
-    samples = surface_sky(c, nrm, cosine_directions(int(directions)), light_dt, skip, forest.density,
-                          forest.proto_off, forest.proto_dims, forest.proto_box, forest.origin, forest.inv_spacing,
-                          forest.gamma, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
-                          *forest.bvh, tris, out)
+    samples = surface_sky(c, nrm, cosine_directions(int(directions)), light_dt, skip, grids(forest), forest.bvh,
+                          tris, out)
     forest.tri_group, forest.groups, forest.sky_map = tri_group, np.array(rows, np.float64), out
     forest.sky_seconds = time.perf_counter() - t0
     forest.light_samples += int(samples)

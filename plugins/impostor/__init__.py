@@ -62,7 +62,8 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.io import files, imageio
 from sylva.kernels import bvh, shadowmap
-from sylva.kernels.impostor import render_impostors
+from sylva.kernels.camera import Film, Lights, camera_of
+from sylva.kernels.impostor import Ground, Quads, Textures, render_impostors
 from sylva.method import packing
 
 
@@ -287,16 +288,16 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     alpha = np.empty((H, W), np.float32)
     depth = np.empty((H, W), np.float32)
     stats = {}
-    light = (tris, shadow_tris, tri_mesh, mesh_color, np.asarray(scene.sun.direction, np.float64),
-             np.asarray(scene.sun.irradiance, np.float64), np.asarray(scene.sky, np.float64),
-             np.asarray(scene.sky, np.float64), rgb, alpha, depth)
+    ground = Ground(tris, shadow_tris, tri_mesh, mesh_color)
+    lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
+                    np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64))
     cap = max(1, int(deep))
     deep_s = np.zeros((H, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
     deep_n = np.zeros((H, W) if deep else (1, 1), np.int32)
-    camera = (cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture,
-              cam.h_offset, cam.v_offset, cam.near, cam.far, W, H)
+    film = Film(rgb, alpha, depth, int(deep), deep_s, deep_n)
+    camera = camera_of(cam, W, H)
     if s["mode"] == "blend":
-        from sylva.kernels.blend import bin_spheres, render_blended
+        from sylva.kernels.blend import BlendOptions, Instances, Prototypes, bin_spheres, render_blended
         from sylva.method import viewblend
 
         missing = [g.asset for g in scene.prototypes if g.asset not in scene.bakes]
@@ -320,11 +321,14 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()
         tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
-        render_blended(*camera, pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, tile_off,
-                       tile_items, pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot, pk.node_off,
-                       pk.slot_basis, (pk.slot_off, pk.slot_res, pk.slot_rect), (pk.tex, viewblend.HALF), int(s["iterations"]),
-                       s["weights"] == "triangle", s["start"] == "nearest", per_ray, views,
-                       sun_map, sky_map, *light, clamped, int(deep), deep_s, deep_n)
+        render_blended(camera, Instances(pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, per_ray,
+                                         views),
+                       (tile_off, tile_items),
+                       Prototypes(pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot,
+                                  pk.node_off, pk.slot_basis),
+                       (pk.slot_off, pk.slot_res, pk.slot_rect), (pk.tex, viewblend.HALF),
+                       BlendOptions(int(s["iterations"]), s["weights"] == "triangle", s["start"] == "nearest"),
+                       ground, sun_map, sky_map, lights, film, clamped)
         stats["clamped"] = int(clamped.sum())
     else:
         paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
@@ -333,8 +337,8 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         bb, bb_dscale, bb_tree = _pack_quads(scene.billboards, tex_index)
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()
-        render_impostors(*camera, bool(s["depth_sort"]), *bb, bb_dscale, *bb_tree[:2], *bb_tree[2:],
-                         sun_map, sky_map, *tex_args, *light, int(deep), deep_s, deep_n)
+        render_impostors(camera, bool(s["depth_sort"]), Quads(*bb), bb_dscale, bb_tree, Textures(*tex_args), ground,
+                         sun_map, sky_map, lights, film)
         stats["billboards"] = len(scene.billboards)
     if progress is not None:
         progress(1.0)

@@ -37,13 +37,14 @@ Example::
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from sylva.errors import InputError
-from sylva.kernels.camera import tile_count
-from sylva.kernels.volume import render_volume
+from sylva.kernels.camera import Camera, Film, Lights, camera_of, tile_count
+from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
@@ -54,11 +55,10 @@ _light_cache: dict[str, tuple] = {}
 
 
 def _settings(given: dict | None) -> dict:
-    s = dict(DEFAULTS)
-    for key, value in (given or {}).items():
-        if key not in DEFAULTS:
-            continue
-        s[key] = value
+    unknown = sorted(set(given or {}) - set(DEFAULTS))
+    if unknown:
+        raise InputError(f"volume delegate: unknown setting(s) {', '.join(unknown)}; known: {', '.join(DEFAULTS)}")
+    s = {**DEFAULTS, **(given or {})}
     if not (s["step"] > 0 and s["light_step"] > 0):
         raise InputError(f"volume delegate: step {s['step']} and light_step {s['light_step']} must be positive")
     if int(s["subsamples"]) < 1:
@@ -106,18 +106,35 @@ def _exact_t(s) -> float:
     return {"exact": -1.0, "grid": 2.0}.get(s["sun_shadows"], float(s["exact_above"]))
 
 
-def _kernel_args(forest, meshes: bool):
-    """The forest's arrays in render_volume's order, from density to the sky maps."""
+def _groups(forest, meshes: bool):
+    """The forest as render_volume takes it: (grids, looks, bvh, surfaces)."""
     if meshes:
-        tris, tri_mesh, mesh_color = forest.tris, forest.tri_mesh, forest.mesh_color
-        tri_group, groups, sky_map = forest.tri_group, forest.groups, forest.sky_map
+        surfaces = Surfaces(forest.tris, forest.tri_mesh, forest.mesh_color, forest.tri_group, forest.groups,
+                            forest.sky_map)
     else:
-        tris, tri_mesh, mesh_color = np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3))
-        tri_group, groups, sky_map = np.zeros(0, np.int64), np.zeros((1, 15)), np.ones(1, np.float32)
-    return (forest.density, forest.rgba, forest.light, forest.proto_off, forest.proto_npts,
-            forest.proto_dims, forest.proto_box, forest.origin, forest.inv_spacing, forest.gamma, forest.shading,
-            forest.aniso, forest.occ, forest.occ_off, forest.occ_dims, forest.inst_proto, forest.w2l,
-            forest.light_off, forest.nch, *forest.bvh, tris, tri_mesh, mesh_color, tri_group, groups, sky_map)
+        surfaces = Surfaces(np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3)), np.zeros(0, np.int64),
+                            np.zeros((1, 15)), np.ones(1, np.float32))
+    return (packing.grids(forest), Looks(forest.rgba, forest.light, forest.light_off, forest.nch, forest.shading,
+                                    forest.aniso), forest.bvh, surfaces)
+
+
+def _march(s, forest, row0: int, depth_mode: int, depth_origin: float) -> March:
+    """How render_volume marches: for the half-opacity depth (depth_mode 1) room for
+    every segment a ray can take through the trees' bounding box (no line crosses
+    a box for longer than its diagonal), so no depth is cut short."""
+    dt = s["step"] * forest.min_spacing
+    segments = 0
+    if depth_mode == 1:
+        diagonal = float(np.linalg.norm(forest.bvh.node_hi[0] - forest.bvh.node_lo[0]))
+        segments = int(math.ceil(diagonal / dt)) + 2
+    return March(int(row0), int(s["subsamples"]), dt, s["light_step"] * forest.min_spacing, bool(s["skip_empty"]),
+                 _exact_t(s), float(s["min_transmittance"]), int(depth_mode), float(depth_origin), segments)
+
+
+def _samples(tile_samples) -> int:
+    if (tile_samples < 0).any():
+        raise RuntimeError("volume delegate: a ray needed more depth segments than were made room for")
+    return int(tile_samples.sum())
 
 
 def render(scene, settings: dict | None = None, progress=None, deep: int = 0) -> dict:
@@ -137,7 +154,10 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0) ->
     alpha = np.zeros((H, W), np.float32)
     depth = np.zeros((H, W), np.float32)
     samples = 0
-    args = _kernel_args(forest, True)
+    grids, looks, tree, surfaces = _groups(forest, True)
+    camera = camera_of(cam, W, H)
+    lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
+                    np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64))
     cap = max(1, int(deep))
     deep_counts, deep_parts = [], []
     t0 = time.perf_counter()
@@ -146,15 +166,9 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0) ->
         tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
         deep_s = np.zeros((r1 - r0, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
         deep_n = np.zeros((r1 - r0, W) if deep else (1, 1), np.int32)
-        render_volume(
-            cam.to_world, cam.orthographic, cam.focal_length, cam.h_aperture, cam.v_aperture, cam.h_offset,
-            cam.v_offset, cam.near, cam.far, W, H, r0, int(s["subsamples"]), s["step"] * forest.min_spacing,
-            s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), _exact_t(s),
-            float(s["min_transmittance"]), 0, 0.0, *args,
-            np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
-            np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64),
-            rgb[r0:r1], alpha[r0:r1], depth[r0:r1], tile_samples, int(deep), deep_s, deep_n)
-        samples += int(tile_samples.sum())
+        render_volume(camera, _march(s, forest, r0, 0, 0.0), grids, looks, tree, surfaces, lights,
+                      Film(rgb[r0:r1], alpha[r0:r1], depth[r0:r1], int(deep), deep_s, deep_n), tile_samples)
+        samples += _samples(tile_samples)
         if deep:
             deep_counts.append(deep_n)
             deep_parts.append(deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
@@ -185,13 +199,12 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     alpha = np.zeros((resolution, resolution), np.float32)
     depth = np.zeros((resolution, resolution), np.float32)
     samples = np.zeros(tile_count(resolution, resolution), np.int64)
-    render_volume(
-        np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
-        0.0, 1e30, resolution, resolution, 0, 1, s["step"] * forest.min_spacing,
-        s["light_step"] * forest.min_spacing, bool(s["skip_empty"]), _exact_t(s),
-        float(s["min_transmittance"]), 1, float(depth_origin),
-        *_kernel_args(forest, False),
-        np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
-        np.asarray(scene.sky, np.float64), np.asarray(background, np.float64), rgb, alpha, depth, samples,
-        0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32))
-    return {"color": rgb, "alpha": alpha, "depth": depth, "samples": int(samples.sum())}
+    s = {**s, "subsamples": 1}
+    camera = Camera(np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
+                    0.0, 1e30, int(resolution), int(resolution))
+    lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
+                    np.asarray(scene.sky, np.float64), np.asarray(background, np.float64))
+    render_volume(camera, _march(s, forest, 0, 1, depth_origin), *_groups(forest, False), lights,
+                  Film(rgb, alpha, depth, 0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32)),
+                  samples)
+    return {"color": rgb, "alpha": alpha, "depth": depth, "samples": _samples(samples)}
