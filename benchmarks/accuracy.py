@@ -176,7 +176,6 @@ def sylva_stage(folder: Path, name, vol, term, res):
 def render_sylva(stage, settings):
     scene = scene_index.read_scene(stage, 1)
     delegate = registry.load("volume", "delegate")
-    delegate._light_cache.clear()
     t0 = time.perf_counter()
     aovs = delegate.render(scene, settings)
     return aovs, time.perf_counter() - t0

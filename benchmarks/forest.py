@@ -57,16 +57,16 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
         delegate = registry.load("volume", "delegate")
         stage = scene_index.open_stage(STAGE)
         delegate.render(scene_index.read_scene(stage, frames[0], resolution=(8, 8)), {})   # JIT warm-up
-        delegate._light_cache.clear()      # the warm-up computed this forest's light: measure it afresh
+        light: dict = {}          # the job's cache: the warm-up's light is not in it, so it is measured afresh
         t0 = time.perf_counter()
         stage = scene_index.open_stage(STAGE)
-        delegate.prepare(scene_index.read_scene(stage, frames[0]))     # the fixed sun's light, once per forest
+        delegate.prepare(scene_index.read_scene(stage, frames[0]), cache=light)   # the fixed sun's light, once
         report["once_seconds"] = time.perf_counter() - t0
         for f in frames:
             t0 = time.perf_counter()
             scene = scene_index.read_scene(stage, f)
             t1 = time.perf_counter()
-            aovs = delegate.render(scene, {})
+            aovs = delegate.render(scene, {}, cache=light)
             t2 = time.perf_counter()
             report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1}
             imageio.write_exr(out / f"{method}.{int(f):04d}.exr", aovs, ("color",))

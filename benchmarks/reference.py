@@ -55,7 +55,6 @@ def render(stage_file, frame, res=None):
     volume = registry.load("volume", "delegate")
     stage = scene_index.open_stage(ROOT / stage_file)
     scene = scene_index.read_scene(stage, frame, resolution=res)
-    volume._light_cache.clear()
     t0 = time.perf_counter()
     out = volume.render(scene, {})
     wall = time.perf_counter() - t0

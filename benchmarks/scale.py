@@ -72,17 +72,17 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
         delegate = registry.load("volume", "delegate")
         st = scene_index.open_stage(stage)
         delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
-        delegate._light_cache.clear()
+        light: dict = {}          # the job's cache: the light pass once, then every frame reuses it
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         t0 = time.perf_counter()
-        delegate.prepare(scene_index.read_scene(st, frames[0], resolution=res))
+        delegate.prepare(scene_index.read_scene(st, frames[0], resolution=res), cache=light)
         report["light_seconds"] = time.perf_counter() - t0
         report["light_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss0
         for f in frames:
             t0 = time.perf_counter()
             scene = scene_index.read_scene(st, f, resolution=res)
             t1 = time.perf_counter()
-            aovs = delegate.render(scene, {})
+            aovs = delegate.render(scene, {}, cache=light)
             t2 = time.perf_counter()
             report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1,
                                         "samples": int(aovs.get("stats", {}).get("samples", 0))}

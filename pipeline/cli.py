@@ -249,13 +249,14 @@ def cmd_plugins(args) -> int:
 def cmd_render(args) -> int:
     from sylva.jobs import render
 
-    stage, frames, method, out_dir = render.plan(args)
-    if args.scheduler:
+    job = render.RenderJob.of(args)
+    stage, frames, method, out_dir = render.plan(job)
+    if job.scheduler:
         from sylva.jobs import cluster
 
-        written = cluster.render(args, frames, method, out_dir)
+        written = cluster.render(job, frames, method, out_dir)
     else:
-        written = render.render_frames(args, stage, frames, method, out_dir)
+        written = render.render_frames(job, stage, frames, method, out_dir)
     for path in written:
         print(path)
     return 0

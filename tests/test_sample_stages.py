@@ -121,7 +121,6 @@ def test_the_vdb_oak_renders_as_the_vti_oak(tmp_path):
     for name in ("density", "color"):
         stage.GetPrimAtPath(f"/World/Tree/volume/{name}").GetAttribute("filePath").Set(Sdf.AssetPath(str(padded)))
     delegate = registry.load("volume", "delegate")
-    delegate._light_cache.clear()
     want = delegate.render(scene_index.read_scene(stage, 7, resolution=(48, 48)), {})
     assert got["A"].max() > 0.5
     assert np.abs(got["A"] - want["alpha"]).max() <= 1e-6

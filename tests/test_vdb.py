@@ -32,7 +32,6 @@ def _blob(shape=(18, 16, 14), seed=3):
 def _render(stage):
     scene = scene_index.read_scene(stage, 1)
     delegate = registry.load("volume", "delegate")
-    delegate._light_cache.clear()
     return delegate.render(scene, {"subsamples": 1})
 
 

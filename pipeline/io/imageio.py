@@ -238,37 +238,41 @@ def write_png_pixels(path, pixels: np.ndarray) -> Path:
     return _write_image(Path(path), spec, pixels)
 
 
-# Textures handed from the stage that wrote them to the renderer in the same
-# process, keyed by file and modification time so a rewritten file is re-read.
-_TEXTURES: dict = {}
-_TEXTURE_BYTES = 256 * 2 ** 20   # keep at most this much (a few frames' atlases); the oldest go first
-
-
 def texture_key(path) -> tuple:
     """What identifies a file as written: (absolute path, mtime in ns, size)."""
     st = os.stat(path)
     return (os.path.abspath(path), st.st_mtime_ns, st.st_size)
 
 
-def remember_texture(path, data: np.ndarray) -> None:
-    """Keep what was just written to `path` (as the file holds it) for texture()."""
-    data = np.ascontiguousarray(data, np.float32)
-    while _TEXTURES and sum(v.nbytes for v in _TEXTURES.values()) + data.nbytes > _TEXTURE_BYTES:
-        _TEXTURES.pop(next(iter(_TEXTURES)))
-    _TEXTURES[texture_key(path)] = data
+def read_texture(path) -> np.ndarray:
+    """A Sylva texture file as (H, W, C) float32: C = 5 (R G B A Z) or 1 (A)."""
+    pixels, names, _ = read_exr_pixels(path)
+    data = rgbaz(pixels, names)
+    if data is None and "A" in names:
+        data = pixels[:, :, names.index("A")][..., None]
+    elif data is None:
+        raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
+    return np.ascontiguousarray(data, np.float32)
 
 
-def texture(path) -> np.ndarray:
-    """A Sylva texture as (H, W, C) float32: C = 5 (R G B A Z) or 1 (A)."""
-    key = texture_key(path)
-    if key not in _TEXTURES:
-        pixels, names, _ = read_exr_pixels(path)
-        data = rgbaz(pixels, names)
-        if data is None and "A" in names:
-            data = pixels[:, :, names.index("A")][..., None]
-        elif data is None:
-            raise InputError(f"{path}: a Sylva texture needs channels R G B A Z or A")
-        remember_texture(path, data)
-        return _TEXTURES[key]
-    _TEXTURES[key] = _TEXTURES.pop(key)   # most recently used last
-    return _TEXTURES[key]
+class TextureCache:
+    """Texture files read for a job, kept up to `budget` bytes (the least recently
+    used go first), keyed by the file as written (texture_key), so a rewritten
+    file is read again. Owned by whoever renders many frames (a delegate's
+    per-shot cache), not by the process."""
+
+    BUDGET = 256 * 2 ** 20        # a few frames' view atlases
+
+    def __init__(self, budget: int = BUDGET):
+        self.budget, self._items = int(budget), {}
+
+    def get(self, path) -> np.ndarray:
+        key = texture_key(path)
+        if key in self._items:
+            self._items[key] = self._items.pop(key)      # most recently used last
+            return self._items[key]
+        data = read_texture(path)
+        while self._items and sum(v.nbytes for v in self._items.values()) + data.nbytes > self.budget:
+            self._items.pop(next(iter(self._items)))
+        self._items[key] = data
+        return data

@@ -25,7 +25,7 @@ same paths (a shared filesystem).
 """
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import hashlib
 import math
 import os
@@ -39,8 +39,8 @@ CHUNKS_PER_WORKER = 1        # --chunk auto: one chunk a worker, the fastest mea
 
 
 def _absolute(args) -> dict:
-    d = dict(vars(args))
-    d.pop("func", None)
+    """The job as a chunk task gets it: paths absolute, no scheduler of its own, quiet."""
+    d = dataclasses.asdict(args)
     for key in ("stage", "output", "bake_dir", "emit_dir"):
         if d.get(key):
             d[key] = os.path.abspath(str(d[key]))
@@ -60,7 +60,7 @@ def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
 def _chunk_task(argd: dict, frames: list[float]) -> list[str]:
     from sylva.jobs import render
 
-    args = argparse.Namespace(**{**argd, "frames": ",".join(f"{f:g}" for f in frames)})
+    args = render.RenderJob.of({**argd, "frames": ",".join(f"{f:g}" for f in frames)})
     stage, frames, method, out_dir = render.plan(args)
     return [str(p) for p in render.render_frames(args, stage, frames, method, out_dir)]
 
@@ -107,6 +107,7 @@ def _chunk_key(argd: dict, frames: list[float]) -> str:
 
 
 def render(args, frames, method, out_dir: Path) -> list[Path]:
+    """args: render.RenderJob."""
     from distributed import Client, as_completed
 
     try:

@@ -8,9 +8,11 @@ header) plus a PNG preview beside it. Progress is a bar on a terminal and
 """
 from __future__ import annotations
 
+import inspect
 import os
 import sys
 import time
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from sylva import registry
@@ -18,6 +20,48 @@ from sylva.errors import InputError
 from sylva.io import files, framespec, imageio
 from sylva.scene import scene_index
 from sylva.tools import checks
+
+
+@dataclass
+class RenderJob:
+    """What `sylva render` is asked to do, typed: the CLI's options by name
+    (scripts, benchmarks and the farm's chunk tasks build one directly).
+    frames: usdrecord's grammar (None: the stage's start frame); res: (W, H);
+    output: a file pattern with #### or $F4; settings: a UsdRenderSettings
+    prim; method: a delegate plugin (None: the forest's); delegate_setting:
+    KEY=VALUE strings as -s takes them; chunk: with a scheduler, frames a task
+    (a whole number or "auto")."""
+    stage: str
+    frames: str | None = None
+    camera: str | None = None
+    res: tuple[int, int] | None = None
+    output: str | None = None
+    settings: str | None = None
+    method: str | None = None
+    bake_dir: str | None = None
+    emit_dir: str | None = None
+    lod_target: float | None = None
+    impostor_mode: str | None = None
+    write_emit: bool = False
+    deep: int = 0
+    delegate_setting: list = field(default_factory=list)
+    scheduler: str | None = None
+    chunk: object = "auto"
+    quiet: bool = False
+    delegate_settings: dict | None = None      # the -s settings as checked by plan()
+
+    @classmethod
+    def of(cls, options) -> "RenderJob":
+        """From parsed CLI options (an argparse Namespace) or a dict of them; other names are left out."""
+        given = options if isinstance(options, dict) else vars(options)
+        job = cls(**{f.name: given[f.name] for f in fields(cls) if f.name in given})
+        for name in ("stage", "output", "bake_dir", "emit_dir"):
+            value = getattr(job, name)
+            if value is not None:
+                setattr(job, name, str(value))
+        if job.res is not None:
+            job.res = tuple(int(v) for v in job.res)
+        return job
 
 
 class Progress:
@@ -45,7 +89,7 @@ class Progress:
             self.bar.close()
 
 
-def _outputs(args, scene) -> list[tuple[str, tuple[str, ...]]]:
+def _outputs(args: RenderJob, scene) -> list[tuple[str, tuple[str, ...]]]:
     """(file pattern, render vars) per product: -o replaces them all with one file."""
     default = ("color", "alpha", "depth")
     if args.output or not scene.products:
@@ -66,12 +110,12 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
+def bake_impostors(args: RenderJob, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
     """Bake over the stage's whole camera path (so chunks of one shot share the
     bake) when stale. Returns (bake folder, seconds)."""
     from sylva.jobs import bake as bake_mod
 
-    bake_dir = Path(args.bake_dir) if getattr(args, "bake_dir", None) else out_dir / "bake"
+    bake_dir = Path(args.bake_dir) if args.bake_dir else out_dir / "bake"
     stage = scene_index.open_stage(args.stage)
     path_frames = bake_mod.frames_of(stage, None)
     demand_spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
@@ -81,35 +125,35 @@ def bake_impostors(args, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
     return bake_dir, time.perf_counter() - t0
 
 
-def open_shot(args, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None):
+def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None):
     """The in-memory impostor render job of these arguments (shot.Shot);
     settings: more impostor delegate settings (-s)."""
     from sylva.jobs.shot import Shot
 
-    emit_dir = Path(args.emit_dir) if getattr(args, "emit_dir", None) else out_dir / "emit"
+    emit_dir = Path(args.emit_dir) if args.emit_dir else out_dir / "emit"
     return Shot(args.stage, bake_dir, emit_dir=emit_dir, camera=args.camera, resolution=args.res,
-                settings=args.settings, lod_target=getattr(args, "lod_target", None),
-                mode=getattr(args, "impostor_mode", None), write_emit=bool(getattr(args, "write_emit", False)),
+                settings=args.settings, lod_target=args.lod_target,
+                mode=args.impostor_mode, write_emit=bool(args.write_emit),
                 say=say, delegate_settings=settings)
 
 
-def plan(args):
+def plan(args: RenderJob):
     """Check the arguments against the stage before any work: (stage, frames,
     method, output folder). Options first, then the stage, its first frame's
     scene and every frame's camera, the render products and the output folder."""
-    frames_spec = getattr(args, "frames", None)
+    frames_spec = args.frames
     requested = framespec.parse_frames(frames_spec) if frames_spec is not None else None
     checks.resolution(args.res)
-    if getattr(args, "lod_target", None) is not None:
+    if args.lod_target is not None:
         checks.positive(args.lod_target, "--lod-target", "texels per screen pixel")
     if args.output:
         checks.output_pattern(args.output, "-o")
-    checks.folder(getattr(args, "bake_dir", None), "--bake-dir")
-    checks.folder(getattr(args, "emit_dir", None), "--emit-dir")
-    if getattr(args, "scheduler", None):
+    checks.folder(args.bake_dir, "--bake-dir")
+    checks.folder(args.emit_dir, "--emit-dir")
+    if args.scheduler:
         checks.scheduler_address(args.scheduler)
-        checks.chunk(getattr(args, "chunk", "auto"))
-    deep = int(getattr(args, "deep", 0) or 0)
+        checks.chunk(args.chunk)
+    deep = int(args.deep or 0)
     if not 0 <= deep <= 4096:
         raise InputError(f"--deep {deep}: from 1 to 4096 samples a pixel")
     stage = scene_index.open_stage(args.stage)
@@ -119,7 +163,7 @@ def plan(args):
         raise InputError("--method auto is not available yet: it needs the impostor error model; "
                          "use --method impostor or --method volume")
     delegate = registry.load(method, "delegate")
-    args.delegate_settings = checks.delegate_settings(getattr(args, "delegate_setting", None), delegate, method)
+    args.delegate_settings = checks.delegate_settings(args.delegate_setting, delegate, method)
     if deep and int(args.delegate_settings.get("subsamples", 1)) != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s subsamples="
                          f"{args.delegate_settings['subsamples']} must be 1")
@@ -135,7 +179,7 @@ def plan(args):
     if method == "impostor":
         for g in first.prototypes:
             files.check_name(g.asset, f"{g.root} assetInfo name")
-        if getattr(args, "impostor_mode", None) is None:
+        if args.impostor_mode is None:
             from sylva.jobs.shot import forest_mode
 
             forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
@@ -162,7 +206,7 @@ def deep_name(path: Path) -> Path:
     return path.with_name(f"{path.stem}.deep{path.suffix or '.exr'}")
 
 
-def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
+def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]:
     """Render the frames here; returns the files written.
 
     With impostors: bake once, then frame by frame the emit's records go to
@@ -170,14 +214,15 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
     the shadow maps are read and built once); per frame nothing is written but
     the frame's products, unless --write-emit."""
     delegate = registry.load(method, "delegate")
-    settings = getattr(args, "delegate_settings", None)
+    settings = args.delegate_settings
     if settings is None:
-        settings = checks.delegate_settings(getattr(args, "delegate_setting", None), delegate, method)
+        settings = checks.delegate_settings(args.delegate_setting, delegate, method)
     bake_seconds, job = 0.0, None
+    delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
         job = open_shot(args, out_dir, bake_dir, settings=settings)
-    deep = int(getattr(args, "deep", 0) or 0)
+    deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written, said = [], set()
@@ -194,6 +239,8 @@ def render_frames(args, stage, frames, method, out_dir) -> list[Path]:
                                                settings=args.settings)
                 timings["scene_seconds"] = time.perf_counter() - t0
                 kw = {"deep": deep} if deep else {}
+                if "cache" in inspect.signature(delegate.render).parameters:
+                    kw["cache"] = delegate_cache
                 aovs = delegate.render(scene, dict(settings), lambda f, n=n: progress(n + f), **kw)
             stats = aovs.get("stats", {})
             timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})

@@ -359,16 +359,13 @@ def run(context: EmitContext, task: float) -> FrameResult:
     Path(context.emit_dir).mkdir(parents=True, exist_ok=True)
     from . import layer as frame_layer
 
-    # OpenImageIO compresses and writes the atlas, and numpy widens it for the
-    # renderer, without the GIL while the frame layer is authored; the layer is
-    # saved only once the atlas is on disk (it records the atlas's hash), so a
-    # failed write leaves neither
-    with ThreadPoolExecutor(max_workers=2) as io:
+    # OpenImageIO compresses and writes the atlas without the GIL while the frame
+    # layer is authored; the layer is saved only once the atlas is on disk (it
+    # records the atlas's hash), so a failed write leaves neither
+    with ThreadPoolExecutor(max_workers=1) as io:
         written = io.submit(imageio.write_exr_pixels, atlas_path, made.atlas, "RGBAZ",
                             {"frame": frame, "textures": made.textures}, half=True)
-        widened = io.submit(made.atlas.astype, np.float32)
         frame_layer.write(context, frame, layer_path, atlas_path, made.quads, digest, atlas_written=written.result)
-    imageio.remember_texture(atlas_path, widened.result())
     stats = made.stats
     return FrameResult(frame, layer_path, atlas_path, True,
                        visible=sum(q.visible for q in made.quads if q.kind == "billboard"),

@@ -40,9 +40,10 @@ ray_cells   0.5      blend, views auto: that threshold, in cells of the bake's
 lod         1.0      blend: texels per screen pixel (the forest's lodTarget)
 ==========  =======  ============================================================
 
-`cache` (a dict the caller keeps for a shot) holds what frames share: the
-cards' deep shadow maps and textures, and the blend mode's packed tiles;
-without one, a module-level cache keyed by the card files as written.
+`cache` (a dict the caller keeps for a shot, jobs/shot.py) holds what frames
+share: the cards' deep shadow maps, texture files read (a budget of
+imageio.TextureCache.BUDGET), and the blend mode's packed tiles. Without one
+a frame builds all of it for itself: nothing is kept between calls.
 
 Example::
 
@@ -53,6 +54,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import time
 import zipfile
 from pathlib import Path
@@ -106,21 +108,17 @@ def _map_texel(cards, tex_w) -> float:
     return max(texel, extent / math.sqrt(MAP_TEXELS))
 
 
-_MAPS: dict = {}     # without a caller's cache: the last frames' deep shadow maps, keyed by the card files
-
-
-def _shadow_map(direction, cards, card_textures, tex_args, cache=None):
-    """The cards' deep shadow map, cached by everything it depends on (cards,
-    their textures, the direction). In the caller's cache a texture is known by
-    its name (the shot's textures do not change under it); in the module's, by
-    the file as written (path, mtime, size)."""
+def _shadow_map(direction, cards, card_textures, tex_args, cache):
+    """The cards' deep shadow map, kept in the caller's cache by everything it
+    depends on (cards, their textures, the direction); a texture file is known
+    as written (path, mtime, size), a texture in memory by its name."""
     h = hashlib.sha256(np.asarray(direction, np.float64).tobytes())
     for a in cards[:5] + cards[6:]:
         h.update(np.ascontiguousarray(a).tobytes())
     for p in card_textures:
-        h.update(repr(p if cache is not None else imageio.texture_key(p)).encode())
+        h.update(repr(imageio.texture_key(p) if os.path.isfile(p) else p).encode())
     key = "map:" + h.hexdigest()
-    store = _MAPS if cache is None else cache
+    store = cache
     if key not in store:
         maps = [k for k in store if isinstance(k, str) and k.startswith("map:")]
         for k in maps[:max(0, len(maps) - 3)]:      # keep the last few (animated cards make new ones)
@@ -137,8 +135,11 @@ VIEWS = ("auto", "ray", "tree")
 MODES = ("paper", "blend")
 
 
-def _texture(scene, name):
-    return scene.textures[name] if name in scene.textures else imageio.texture(name)
+def _texture(scene, name, cache: dict):
+    """A texture of the scene: from memory (the shot's records) or read from its file."""
+    if name in scene.textures:
+        return scene.textures[name]
+    return cache.setdefault("textures", imageio.TextureCache()).get(name)
 
 
 def _pack_textures(arrays):
@@ -155,9 +156,9 @@ def _card_maps(scene, cache):
     """The sun cards' deep shadow map of the scene."""
     paths = sorted({q.texture for q in scene.shadow_cards})
     key = "cards:" + "|".join(paths)
-    store = cache if cache is not None else {}
+    store = cache
     if key not in store:
-        store[key] = _pack_textures([_texture(scene, p) for p in paths])
+        store[key] = _pack_textures([_texture(scene, p, cache) for p in paths])
     tex_args = store[key]
     tex_index = {p: i for i, p in enumerate(paths)}
     # cards facing the sun shadow sun rays; cards facing up (sky cards) the sky
@@ -177,7 +178,7 @@ def _ground_sky(scene, cache):
     # what the map depends on is what the reference's light depends on (the
     # sun direction besides, fixed per shot), keyed the same way
     dome = bool(np.any(np.asarray(scene.sky) > 0))
-    store = cache if cache is not None else {}
+    store = cache
     # hashing the volumes costs ~10 ms: a shot's frames share the same static
     # records (shot.Shot), so the key is kept for as long as they are the same objects
     static = (scene.prototypes, scene.instances, scene.meshes)
@@ -278,6 +279,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     if len(scene.instances) and not scene.shadow_cards:
         raise InputError("impostor delegate: the scene has trees but no emitted billboards "
                          "(run `sylva emit`, or `sylva render`, which runs it)")
+    cache = {} if cache is None else cache
     sun_map = _card_maps(scene, cache)
     sky_map = _ground_sky(scene, cache)
     tris, tri_mesh, mesh_color = packing.mesh_arrays(scene)
@@ -303,7 +305,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         missing = [g.asset for g in scene.prototypes if g.asset not in scene.bakes]
         if missing:
             raise InputError(f"impostor delegate (blend): no bake in memory for {missing[0]!r}")
-        store = cache if cache is not None else {}
+        store = cache
         tiles_key = tuple((g.asset, scene.bakes[g.asset].content_hash) for g in scene.prototypes)
         h = hashlib.sha256(np.ascontiguousarray(scene.instances.to_world).tobytes())
         h.update(np.ascontiguousarray(scene.instances.prototype).tobytes())
@@ -333,7 +335,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     else:
         paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})
         tex_index = {p: i for i, p in enumerate(paths)}
-        tex_args = _pack_textures([_texture(scene, p) for p in paths])
+        tex_args = _pack_textures([_texture(scene, p, cache) for p in paths])
         bb, bb_dscale, bb_tree = _pack_quads(scene.billboards, tex_index)
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()

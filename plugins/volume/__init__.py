@@ -8,7 +8,8 @@ optical depth to the sun from shadow rays through the whole forest, so trees
 shadow each other, and the dome's visibility over sky_directions directions
 through the forest and the meshes; per surface an exact shadow ray to the sun
 and a map of its cosine-weighted sky visibility. The light is computed once per
-forest and sun and reused for every frame.
+forest and sun and reused for every frame of a job that passes its `cache`
+(render(..., cache=d) with the same dict d each frame: what `sylva render` does).
 
 ==================  =======  ====================================================
 setting             default  meaning
@@ -51,7 +52,6 @@ DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
             "surface_step": 2.0, "sun_shadows": "hybrid", "exact_above": 0.01}
 ROWS_PER_CHUNK = 16
-_light_cache: dict[str, tuple] = {}
 
 
 def _settings(given: dict | None) -> dict:
@@ -75,10 +75,14 @@ def _settings(given: dict | None) -> dict:
     return s
 
 
-def prepare(scene, settings: dict | None = None) -> packing.Forest:
+def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> packing.Forest:
     """Pack the scene and attach the light: per voxel (the sun, the dome) and
-    per surface (the dome's visibility maps), cached per forest and sun."""
+    per surface (the dome's visibility maps). cache: a dict the caller keeps for
+    a job (a shot's frames); the light of the last forest and sun stays in it,
+    so later frames of the same forest skip the light pass. Without one the
+    light is computed for this call alone."""
     s = _settings(settings)
+    store = {} if cache is None else cache
     forest = packing.pack(scene)
     packing.attach_meshes(forest, scene)
     dome = bool(np.any(np.asarray(scene.sky) > 0))
@@ -86,19 +90,21 @@ def prepare(scene, settings: dict | None = None) -> packing.Forest:
            float(s["surface_step"])) if dome else ()
     sky = sky + (s["sun_shadows"],)
     key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
-    if key not in _light_cache:
+    light = store.get("light")
+    if light is None or light[0] != key:
         light_dt = s["light_step"] * forest.min_spacing
         packing.compute_light(forest, scene.sun.direction, light_dt, bool(s["skip_empty"]),
                               sky[0] if dome else 0, sky[1] if dome else 1, sun=s["sun_shadows"] != "exact")
         if dome and len(forest.tris):
             packing.compute_surface_sky(forest, light_dt, bool(s["skip_empty"]), sky[2],
                                         sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
-        _light_cache.clear()   # one forest at a time: the light of 128 trees is large
-        _light_cache[key] = (forest.light, forest.light_off, forest.nch, forest.light_seconds, forest.light_samples,
-                             forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds)
+        # one forest at a time: the light of 128 trees is large
+        store["light"] = (key, (forest.light, forest.light_off, forest.nch, forest.light_seconds,
+                                forest.light_samples, forest.tri_group, forest.groups, forest.sky_map,
+                                forest.sky_seconds))
     else:
         (forest.light, forest.light_off, forest.nch, _, forest.light_samples, forest.tri_group, forest.groups,
-         forest.sky_map, _) = _light_cache[key]
+         forest.sky_map, _) = light[1]
     return forest
 
 
@@ -137,16 +143,17 @@ def _samples(tile_samples) -> int:
     return int(tile_samples.sum())
 
 
-def render(scene, settings: dict | None = None, progress=None, deep: int = 0) -> dict:
+def render(scene, settings: dict | None = None, progress=None, deep: int = 0, cache: dict | None = None) -> dict:
     """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W) camera depth;
     with deep > 0 also "deep": (count (H, W) int32, samples (N, 6) float32: r g b a z zback,
-    pixel by pixel in row order, front to back, at most `deep` a pixel)."""
+    pixel by pixel in row order, front to back, at most `deep` a pixel). cache: see
+    prepare (the light, kept across a job's frames)."""
     s = _settings(settings)
     if deep and int(s["subsamples"]) != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; subsamples "
                          f"{s['subsamples']} must be 1")
     t_start = time.perf_counter()
-    forest = prepare(scene, s)
+    forest = prepare(scene, s, cache)
     t_light = time.perf_counter() - t_start
     cam = scene.camera
     W, H = cam.width, cam.height
