@@ -250,7 +250,7 @@ def cmd_render(args) -> int:
     from sylva.jobs import render
 
     job = render.RenderJob.of(args)
-    stage, frames, method, out_dir = render.plan(job)
+    stage, frames, method, out_dir = render.check_job(job)
     if job.scheduler:
         from sylva.jobs import cluster
 

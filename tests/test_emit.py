@@ -212,7 +212,7 @@ def test_culling_inside_and_sharing(tmp_path, sample_copy):
     stage = emit_mod.open_with_bake(stage_path, bake_dir)
     scene = scene_index.read_scene(stage, 55)
     ctx = emit_plugin.EmitContext(scene=scene, bakes=emit_mod.load_bakes(scene, {}), emit_dir=emit_dir, stem="x")
-    entries, textures, stats = emit_plugin.plan(ctx)
+    entries, textures, stats = emit_plugin.frame_needs(ctx)
     assert stats["culled"] > 50                              # frame 55 looks down on part of the forest
     cam = scene.camera
     for entry, m in zip(entries, scene.instances.to_world):
@@ -224,13 +224,13 @@ def test_culling_inside_and_sharing(tmp_path, sample_copy):
                                     "to_world": _look(np.array([0.0, -4000.0, 1500.0]), np.zeros(3))})
     import dataclasses
     far_scene = dataclasses.replace(scene, camera=far)
-    e2, t2, s2 = emit_plugin.plan(dataclasses.replace(ctx, scene=far_scene))
+    e2, t2, s2 = emit_plugin.frame_needs(dataclasses.replace(ctx, scene=far_scene))
     assert len(t2) < sum(e is not None for e in e2)
     # a camera inside a tree: that instance is culled with a note, the rest still emit
     m0 = scene.instances.to_world[0]
     inside = scene.camera.__class__(**{**scene.camera.__dict__, "to_world": _look(m0[:3, 3] + [0, 0, 5.0],
                                                                                   m0[:3, 3] + [0, 30, 5.0])})
-    e3, t3, s3 = emit_plugin.plan(dataclasses.replace(ctx, scene=dataclasses.replace(scene, camera=inside)))
+    e3, t3, s3 = emit_plugin.frame_needs(dataclasses.replace(ctx, scene=dataclasses.replace(scene, camera=inside)))
     assert s3["inside"] >= 1 and e3[0] is None
 
 
@@ -260,7 +260,7 @@ def test_lod_target_scales_the_texture_resolution(tmp_path, sample_copy):
     sizes = {}
     for lod in (1.0, 0.25):
         ctx = emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=emit_dir, stem="x", lod_target=lod)
-        _, textures, _ = emit_plugin.plan(ctx)
+        _, textures, _ = emit_plugin.frame_needs(ctx)
         sizes[lod] = sum(v[3] ** 2 for v in textures.values())
     assert sizes[0.25] < 0.5 * sizes[1.0]
     bad = run_sylva("emit", stage_path, "--bake-dir", bake_dir, "--emit-dir", emit_dir, "--lod-target", "0")

@@ -1,7 +1,7 @@
 """`sylva render --scheduler tcp://HOST:8786`: a shot as tasks on a Dask cluster.
 
 What the client does, in order (the farm contract, README "The farm"):
-1. Checks everything a local render checks (render.plan) before submitting.
+1. Checks everything a local render checks (render.check_job) before submitting.
 2. Impostors: one bake task per tree asset, keyed `sylva-bake-<asset>-<content
    hash>` (the hash of everything the bake depends on, bakecache): clients
    rendering the same shot at once share a bake in flight, and a bake that is
@@ -61,7 +61,7 @@ def _chunk_task(argd: dict, frames: list[float]) -> list[str]:
     from sylva.jobs import render
 
     args = render.RenderJob.of({**argd, "frames": ",".join(f"{f:g}" for f in frames)})
-    stage, frames, method, out_dir = render.plan(args)
+    stage, frames, method, out_dir = render.check_job(args)
     return [str(p) for p in render.render_frames(args, stage, frames, method, out_dir)]
 
 
@@ -97,7 +97,7 @@ def bake_keys(argd: dict, frames_spec: str) -> dict[str, str]:
     plugin = registry.load("bake", "stage")
     context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=Path(argd["bake_dir"]), force=False,
                                  max_resolution=256)
-    return {d.asset: f"sylva-bake-{d.asset}-{plugin.plan(context, d)[2][:24]}" for d in demands}
+    return {d.asset: f"sylva-bake-{d.asset}-{plugin.bake_inputs(context, d)[2][:24]}" for d in demands}
 
 
 def _chunk_key(argd: dict, frames: list[float]) -> str:

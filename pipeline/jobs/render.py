@@ -48,7 +48,7 @@ class RenderJob:
     scheduler: str | None = None
     chunk: object = "auto"
     quiet: bool = False
-    delegate_settings: dict | None = None      # the -s settings as checked by plan()
+    delegate_settings: dict | None = None      # the -s settings as checked by check_job()
 
     @classmethod
     def of(cls, options) -> "RenderJob":
@@ -137,7 +137,7 @@ def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings
                 say=say, delegate_settings=settings)
 
 
-def plan(args: RenderJob):
+def check_job(args: RenderJob):
     """Check the arguments against the stage before any work: (stage, frames,
     method, output folder). Options first, then the stage, its first frame's
     scene and every frame's camera, the render products and the output folder."""

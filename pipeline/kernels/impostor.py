@@ -176,11 +176,11 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
     for tile in prange(tile_count(height, width)):
         hits = hit_buffer(tree)
         layers = hits.shape[0]        # a ray meets each billboard at most once
-        linst = np.empty(layers, np.int64)
+        layer_inst = np.empty(layers, np.int64)
         stack = np.empty(STACK, np.int32)
-        lt = np.empty(layers)
-        lkey = np.empty(layers)
-        lc = np.empty((layers, 4))
+        layer_t = np.empty(layers)
+        layer_key = np.empty(layers)
+        layer_rgba = np.empty((layers, 4))
         order = np.empty(layers, np.int64)
         for pix in range(TILE * TILE):
             row, col = tile_pixel(tile, pix, width)
@@ -208,19 +208,19 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
                 tt = t + z * bb_dscale[q] / max(dn, 1e-3)
                 if tt >= t_surf or tt < t_near:
                     continue
-                lt[nl] = tt
-                lkey[nl] = tt if depth_sort else t
+                layer_t[nl] = tt
+                layer_key[nl] = tt if depth_sort else t
                 for c in range(3):
-                    lc[nl, c] = lerp2(tex, b + c, sx, sy, fx, fy)
-                lc[nl, 3] = min(a, 1.0)
-                linst[nl] = bb_instance[q]
+                    layer_rgba[nl, c] = lerp2(tex, b + c, sx, sy, fx, fy)
+                layer_rgba[nl, 3] = min(a, 1.0)
+                layer_inst[nl] = bb_instance[q]
                 nl += 1
             # insertion sort by key (few layers)
             for i in range(nl):
                 order[i] = i
             for i in range(1, nl):
                 j = i
-                while j > 0 and lkey[order[j - 1]] > lkey[order[j]]:
+                while j > 0 and layer_key[order[j - 1]] > layer_key[order[j]]:
                     order[j - 1], order[j] = order[j], order[j - 1]
                     j -= 1
             T = 1.0
@@ -229,19 +229,19 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
                 L = order[i]
                 if T < 1e-5:
                     break
-                px, py, pz = ox + lt[L] * dx, oy + lt[L] * dy, oz + lt[L] * dz
+                px, py, pz = ox + layer_t[L] * dx, oy + layer_t[L] * dy, oz + layer_t[L] * dz
                 # other trees' shadows on this texel; its own is baked in
-                ts = lookup_map(px, py, pz, linst[L], sun_map)
+                ts = lookup_map(px, py, pz, layer_inst[L], sun_map)
                 w = T * ts
-                cr += w * lc[L, 0]
-                cg += w * lc[L, 1]
-                cb += w * lc[L, 2]
+                cr += w * layer_rgba[L, 0]
+                cg += w * layer_rgba[L, 1]
+                cb += w * layer_rgba[L, 2]
                 if deep_cap > 0:
-                    zl = lt[L] * cos_f
-                    deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * lc[L, 0], ts * lc[L, 1], ts * lc[L, 2],
-                             lc[L, 3])
-                za += T * lc[L, 3] * lt[L] * cos_f
-                zw += T * lc[L, 3]
-                T *= 1.0 - lc[L, 3]
+                    zl = layer_t[L] * cos_f
+                    deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * layer_rgba[L, 0], ts * layer_rgba[L, 1], ts * layer_rgba[L, 2],
+                             layer_rgba[L, 3])
+                za += T * layer_rgba[L, 3] * layer_t[L] * cos_f
+                zw += T * layer_rgba[L, 3]
+                T *= 1.0 - layer_rgba[L, 3]
             finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map,
                          sky_map, lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)

@@ -430,10 +430,10 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
         hits = hit_buffer(bvh)
         stack = np.empty(STACK, np.int32)
         capacity = hits.shape[0]         # a ray meets each tree at most once
-        hinst = np.empty(capacity, np.int32)
-        ht0 = np.empty(capacity)
-        ht1 = np.empty(capacity)
-        hg = np.empty((capacity, HIT_VALUES))
+        hit_inst = np.empty(capacity, np.int32)
+        hit_t0 = np.empty(capacity)
+        hit_t1 = np.empty(capacity)
+        hit_ray = np.empty((capacity, HIT_VALUES))
         surf = np.empty(3)
         seg_t = np.empty(max(1, segments))
         seg_T = np.empty(max(1, segments))
@@ -470,19 +470,19 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                              t_near, t_surf)
                         if t0 >= t1:
                             continue
-                        hinst[nh] = inst
-                        ht0[nh], ht1[nh] = t0, t1
-                        hg[nh, 0], hg[nh, 1], hg[nh, 2] = g0x, g0y, g0z
-                        hg[nh, 3], hg[nh, 4], hg[nh, 5] = gdx, gdy, gdz
-                        hg[nh, 6] = gamma[p] * dlen
-                        hg[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
-                        hg[nh, 8], hg[nh, 9], hg[nh, 10] = igx, igy, igz
+                        hit_inst[nh] = inst
+                        hit_t0[nh], hit_t1[nh] = t0, t1
+                        hit_ray[nh, 0], hit_ray[nh, 1], hit_ray[nh, 2] = g0x, g0y, g0z
+                        hit_ray[nh, 3], hit_ray[nh, 4], hit_ray[nh, 5] = gdx, gdy, gdz
+                        hit_ray[nh, 6] = gamma[p] * dlen
+                        hit_ray[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
+                        hit_ray[nh, 8], hit_ray[nh, 9], hit_ray[nh, 10] = igx, igy, igz
                         ga = aniso[p] if shading[p] == 1 else 0.0
-                        hg[nh, 11], hg[nh, 12], hg[nh, 13] = ga * dx, ga * dy, ga * dz
+                        hit_ray[nh, 11], hit_ray[nh, 12], hit_ray[nh, 13] = ga * dx, ga * dy, ga * dz
                         tstart = min(tstart, t0)
                         tstop = max(tstop, t1)
                         nh += 1
-                    sort_hits(nh, hinst, ht0, ht1, hg)
+                    sort_hits(nh, hit_inst, hit_t0, hit_t1, hit_ray)
                     T = 1.0
                     lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
                     k = 0
@@ -496,25 +496,25 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                         t = tstart + (k + 0.5) * dt
                         if t - half >= tstop or T < min_transmittance:
                             break
-                        while hi < nh and ht0[hi] < t + half:
+                        while hi < nh and hit_t0[hi] < t + half:
                             hi += 1
-                        while lo < hi and ht1[lo] <= t - half:
+                        while lo < hi and hit_t1[lo] <= t - half:
                             lo += 1
                         lim = -1e30
                         if hi - lo == 1:
-                            lim = min(ht1[lo], ht0[hi]) if hi < nh else ht1[lo]
-                        if t + half <= lim and t - half >= ht0[lo]:
+                            lim = min(hit_t1[lo], hit_t0[hi]) if hi < nh else hit_t1[lo]
+                        if t + half <= lim and t - half >= hit_t0[lo]:
                             # the common case: segments wholly inside one tree and
                             # no other; the same sums as below, with the tree's
                             # constants held and no window to keep
                             h = lo
-                            inst = hinst[h]
+                            inst = hit_inst[h]
                             p = inst_proto[inst]
                             nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
                             o_off, by, bz = occ_off[p], occ_dims[p, 1], occ_dims[p, 2]
                             base, l_off = proto_off[p], light_off[inst]
-                            g0x, g0y, g0z, gdx, gdy, gdz = hg[h, 0], hg[h, 1], hg[h, 2], hg[h, 3], hg[h, 4], hg[h, 5]
-                            g_len, ph = hg[h, 6], hg[h, 7]
+                            g0x, g0y, g0z, gdx, gdy, gdz = hit_ray[h, 0], hit_ray[h, 1], hit_ray[h, 2], hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5]
+                            g_len, ph = hit_ray[h, 6], hit_ray[h, 7]
                             while T >= min_transmittance:
                                 t = tstart + (k + 0.5) * dt
                                 if t + half > lim:
@@ -523,10 +523,10 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                 x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
                                 rho, cr, cg, cb, ts, vs = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
                                                                       bz, rgba, base, light, l_off, nch, ph,
-                                                                      hg[h, 11], hg[h, 12], hg[h, 13])
+                                                                      hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
                                 if rho < 0.0:
-                                    next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hg[h, 8],
-                                                                      hg[h, 9], hg[h, 10]))
+                                    next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hit_ray[h, 8],
+                                                                      hit_ray[h, 9], hit_ray[h, 10]))
                                     k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
                                     continue
                                 samples += 1
@@ -551,36 +551,36 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                         # integrated exactly by the midpoint rule on its own overlap
                         tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
                         all_empty = True
-                        next_t = ht0[hi] if hi < nh else tstop
+                        next_t = hit_t0[hi] if hi < nh else tstop
                         for h in range(lo, hi):
-                            a0 = max(t - half, ht0[h])
-                            a1 = min(t + half, ht1[h])
+                            a0 = max(t - half, hit_t0[h])
+                            a1 = min(t + half, hit_t1[h])
                             if a1 <= a0:
                                 continue    # left already
                             tm = 0.5 * (a0 + a1)
-                            inst = hinst[h]
+                            inst = hit_inst[h]
                             p = inst_proto[inst]
-                            x = hg[h, 0] + tm * hg[h, 3]
-                            y = hg[h, 1] + tm * hg[h, 4]
-                            z = hg[h, 2] + tm * hg[h, 5]
+                            x = hit_ray[h, 0] + tm * hit_ray[h, 3]
+                            y = hit_ray[h, 1] + tm * hit_ray[h, 4]
+                            z = hit_ray[h, 2] + tm * hit_ray[h, 5]
                             rho, cr, cg, cb, ts, vs = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
                                                                   proto_dims[p, 2], skip, occ, occ_off[p],
                                                                   occ_dims[p, 1], occ_dims[p, 2], rgba,
                                                                   proto_off[p], light, light_off[inst], nch,
-                                                                  hg[h, 7], hg[h, 11], hg[h, 12], hg[h, 13])
+                                                                  hit_ray[h, 7], hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
                             if rho < 0.0:
-                                next_t = min(next_t, tm + block_exit(x, y, z, hg[h, 3], hg[h, 4], hg[h, 5],
-                                                                         hg[h, 8], hg[h, 9], hg[h, 10]))
+                                next_t = min(next_t, tm + block_exit(x, y, z, hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5],
+                                                                         hit_ray[h, 8], hit_ray[h, 9], hit_ray[h, 10]))
                                 continue
                             all_empty = False
                             samples += 1
                             if rho > 0.0 and T > exact_t:
                                 tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
                                     sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
-                                ts = hg[h, 7] * math.exp(-tau_s)
+                                ts = hit_ray[h, 7] * math.exp(-tau_s)
                                 samples += ns
                             e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
-                            tj = rho * hg[h, 6] * (a1 - a0)
+                            tj = rho * hit_ray[h, 6] * (a1 - a0)
                             s_r += tj * e_r
                             s_g += tj * e_g
                             s_b += tj * e_b

@@ -105,7 +105,7 @@ def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
     return demand.resolution(radius, context.supersample, hi=context.max_resolution, min_texel=min(grids.spacing))
 
 
-def plan(context: BakeContext, demand: PrototypeDemand):
+def bake_inputs(context: BakeContext, demand: PrototypeDemand):
     """(paths, per-input hashes, content hash, resolution, sun in own frame)."""
     grids = context.scene.prototypes[demand.prototype]
     res = resolution_for(context, demand)
@@ -119,7 +119,7 @@ def plan(context: BakeContext, demand: PrototypeDemand):
 
 def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     """Bake one prototype unless a trusted bake of the same inputs exists."""
-    paths, hashes, digest, res, sun_local = plan(context, task)
+    paths, hashes, digest, res, sun_local = bake_inputs(context, task)
     ok, why = bakecache.trusted(paths, digest)
     if ok and not context.force:
         return BakeResult(task.asset, paths, False, "up to date", resolution=res, tiles=len(task.nodes),
@@ -205,7 +205,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
 def check_published(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     """A bake in a folder this process cannot write (a published, read-only
     bake): used when current, else an InputError saying so."""
-    paths, _, digest, res, _ = plan(context, task)
+    paths, _, digest, res, _ = bake_inputs(context, task)
     ok, why = bakecache.trusted(paths, digest)
     if not ok:
         raise InputError(f"{paths.folder}: read-only, and its bake of {task.asset} is stale ({why}); "

@@ -104,7 +104,7 @@ def _bin(value: float, origin: float, bake_step: float, want: float) -> tuple[in
     return round((value - origin) / width), width
 
 
-def plan(context: EmitContext):
+def frame_needs(context: EmitContext):
     """Per instance: what the frame needs. Returns (entries, textures, stats)."""
     scene = context.scene
     cam = scene.camera
@@ -299,7 +299,7 @@ def make(context: EmitContext, frame: float, atlas: str, cards: list | None = No
     """The frame's quads and view atlas (`atlas` names it in the billboards).
     cards: card_quads() of this scene when the caller holds them already."""
     t0 = time.perf_counter()
-    entries, textures, stats = plan(context)
+    entries, textures, stats = frame_needs(context)
     # a texture depends only on its key (the bin centre's direction): the ones
     # earlier frames made are reused (consecutive frames see most trees alike)
     def cached(key):
