@@ -136,3 +136,25 @@ def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, 
     assert np.array_equal(first["color"], healed["color"])
     with np.load(kept[0]) as f:
         assert f["sky_map"].size > 0
+
+
+@pytest.mark.parametrize("method", ["impostor", "volume"])
+def test_a_render_job_opens_its_stage_once(tmp_path, monkeypatch, method):
+    """`sylva render` of several frames opens the stage once (the checks, the bake and
+    the shot share it), counted at USD's own Usd.Stage.Open."""
+    from sylva.jobs import render
+
+    opened = []
+    real_open = Usd.Stage.Open
+
+    def counting_open(*args, **kw):
+        opened.append(str(args[0]) if args else "")
+        return real_open(*args, **kw)
+
+    monkeypatch.setattr(Usd.Stage, "Open", counting_open)
+    job = render.RenderJob(stage=str(SAMPLES / "single_tree.usda"), frames="1,2", res=(24, 16), method=method,
+                           output=str(tmp_path / "f.####.exr"), quiet=True)
+    stage, frames, method, out_dir = render.check_job(job)
+    written = render.render_frames(job, stage, frames, method, out_dir)
+    assert len(written) == 2 and all(p.is_file() for p in written)
+    assert [p for p in opened if p.endswith("single_tree.usda")] == [str(SAMPLES / "single_tree.usda")], opened

@@ -80,14 +80,15 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
 
 def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,
          camera=None, resolution=None, settings=None, az_step=None, el_step=None, max_resolution=256,
-         out=print):
+         out=print, stage=None):
     """Bake (or explain) the stage's prototypes; returns the bake results.
-    Every input is checked before anything is written."""
+    Every input is checked before anything is written. stage: the stage of
+    stage_path already open (a render job's), read instead of opening it again."""
     checks.folder(bake_dir, "--bake-dir")
     if not (isinstance(max_resolution, int) and 8 <= max_resolution <= 8192):
         raise InputError(f"--max-resolution {max_resolution}: a tile size from 8 to 8192 texels")
     checks.resolution(resolution)
-    stage = scene_index.open_stage(stage_path)
+    stage = stage if stage is not None else scene_index.open_stage(stage_path)
     frames = frames_of(stage, frames_spec)
     scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution,
                                           settings=settings, az_step=az_step, el_step=el_step)

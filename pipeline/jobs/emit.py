@@ -28,13 +28,16 @@ def default_emit_dir(stage_path) -> Path:
     return Path(stage_path).resolve().parent / "emit"
 
 
-def open_with_bake(stage_path, bake_dir: Path):
-    """The stage with the bake overlay in its session layer; InputError if unbaked."""
+def open_with_bake(stage_path, bake_dir: Path, stage=None):
+    """The stage with the bake overlay in its session layer; InputError if unbaked.
+    stage: the stage of stage_path already open (a render job's), given the
+    overlay instead of a second stage being opened."""
     overlay = bake_mod.overlay_path(stage_path, bake_dir)
     if not overlay.is_file():
         raise InputError(f"{stage_path}: no bake in {bake_dir} (run `sylva bake {stage_path}` first)")
-    stage = scene_index.open_stage(stage_path)
-    stage.GetSessionLayer().subLayerPaths.append(str(overlay))
+    stage = stage if stage is not None else scene_index.open_stage(stage_path)
+    if str(overlay) not in stage.GetSessionLayer().subLayerPaths:
+        stage.GetSessionLayer().subLayerPaths.append(str(overlay))
     return stage
 
 

@@ -110,31 +110,34 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def bake_impostors(args: RenderJob, frames, out_dir: Path, say=_say) -> tuple[Path, float]:
+def bake_impostors(args: RenderJob, frames, out_dir: Path, say=_say, stage=None) -> tuple[Path, float]:
     """Bake over the stage's whole camera path (so chunks of one shot share the
-    bake) when stale. Returns (bake folder, seconds)."""
+    bake) when stale. stage: the job's open stage. Returns (bake folder, seconds)."""
     from sylva.jobs import bake as bake_mod
 
     bake_dir = Path(args.bake_dir) if args.bake_dir else out_dir / "bake"
-    stage = scene_index.open_stage(args.stage)
+    stage = stage if stage is not None else scene_index.open_stage(args.stage)
     path_frames = bake_mod.frames_of(stage, None)
     demand_spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
     t0 = time.perf_counter()
     bake_mod.bake(args.stage, demand_spec, bake_dir=bake_dir, camera=args.camera, resolution=args.res,
-                  settings=args.settings, out=lambda m: say(f"bake: {m}"))
+                  settings=args.settings, out=lambda m: say(f"bake: {m}"), stage=stage)
     return bake_dir, time.perf_counter() - t0
 
 
-def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None):
+def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None, stage=None):
     """The in-memory impostor render job of these arguments (shot.Shot);
-    settings: more impostor delegate settings (-s)."""
+    settings: more impostor delegate settings (-s); stage: the job's open stage
+    (it gets the bake overlay in its session layer)."""
+    from sylva.jobs import emit as emit_mod
     from sylva.jobs.shot import Shot
 
     emit_dir = Path(args.emit_dir) if args.emit_dir else out_dir / "emit"
     return Shot(args.stage, bake_dir, emit_dir=emit_dir, camera=args.camera, resolution=args.res,
                 settings=args.settings, lod_target=args.lod_target,
                 mode=args.impostor_mode, write_emit=bool(args.write_emit),
-                say=say, delegate_settings=settings)
+                say=say, delegate_settings=settings,
+                stage=emit_mod.open_with_bake(args.stage, bake_dir, stage) if stage is not None else None)
 
 
 def check_job(args: RenderJob):
@@ -220,8 +223,8 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     bake_seconds, job = 0.0, None
     delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
     if method == "impostor":
-        bake_dir, bake_seconds = bake_impostors(args, frames, out_dir)
-        job = open_shot(args, out_dir, bake_dir, settings=settings)
+        bake_dir, bake_seconds = bake_impostors(args, frames, out_dir, stage=stage)
+        job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage)   # the stage is opened once
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
