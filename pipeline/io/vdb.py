@@ -27,6 +27,8 @@ Values sit at integer indices (voxel centres), index -> world as the map says,
 the same convention as Sylva's points (origin + i * spacing). A rotated grid
 keeps its rotation as the Field's `frame` (grid frame -> the Volume's local
 space), which the scene index folds into every instance's transform.
+
+The method in the project's words: docs/method.md, section 8.
 """
 from __future__ import annotations
 

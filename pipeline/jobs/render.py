@@ -5,6 +5,8 @@ their vars) drive the render; --res, --camera and -o override them. Each
 product is written as EXR (R G B A Z, with method, settings and timings in the
 header) plus a PNG preview beside it. Progress is a bar on a terminal and
 `ALF_PROGRESS n%` lines otherwise (farm managers parse those).
+
+The method in the project's words: docs/method.md, section 6.
 """
 from __future__ import annotations
 

@@ -18,6 +18,8 @@ Modes (`sylva:forest:impostorMode`, `--impostor-mode`):
 Nothing per frame is written unless `write_emit` is set, which writes exactly
 what `sylva emit` writes (frame layers, view atlases, value clips), for
 usdview and other renderers.
+
+The method in the project's words: docs/method.md, section 6.
 """
 from __future__ import annotations
 

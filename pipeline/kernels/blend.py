@@ -34,6 +34,8 @@ from the viewer); tiles are (r, r, 5) interleaved: premultiplied colour,
 opacity, depth, held as half floats (decoded through a table).
 Angles are radians inside the kernel, lengths the
 prototype's local units unless said (world units on the camera ray).
+
+The method in the project's words: docs/method.md, section 3 (the blend mode) and 6a.
 """
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""Camera rays and triangle meshes (numba, no pxr). Distances in world units."""
+"""Camera rays and triangle meshes (numba, no pxr). Distances in world units.
+
+The method in the project's words: docs/method.md, section 6a.
+"""
 from __future__ import annotations
 
 import math

@@ -11,6 +11,8 @@ so flattening the deep pixel gives the flat pixel; within a merged volume
 sample a compositor assumes the opacity spread as in a uniform medium.
 
 samples: (rows, W, cap, 6) float32, r g b a z zback; count: (rows, W) int32.
+
+The method in the project's words: docs/method.md, section 7.
 """
 from __future__ import annotations
 

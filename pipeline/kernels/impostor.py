@@ -7,6 +7,8 @@ premultiplied colour, opacity and depth Z in units of the billboard's
 half-width (positive away from the camera): a texel's point lies Z * half-width
 behind the quad along its normal, so trees that interpenetrate composite by
 depth without a joint bake. Distances are world units.
+
+The method in the project's words: docs/method.md, section 5.
 """
 from __future__ import annotations
 

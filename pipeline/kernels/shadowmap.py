@@ -15,6 +15,8 @@ delegate builds the map once and reuses it.
 Layout: texel (i, j) of an (na, nb) grid owns entries off[i * nb + j] ..
 off[i * nb + j + 1] of ent_h, ent_t, ent_inst. Light space: a = p . e1,
 b = p . e2, h = p . d (d towards the light).
+
+The method in the project's words: docs/method.md, section 5 (shadow cards).
 """
 from __future__ import annotations
 

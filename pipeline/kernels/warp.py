@@ -14,6 +14,8 @@ points reach average them. Every texel is splatted, empty ones too, so a
 target texel that no point reached is *missing* (count 0), which an empty
 texel is not: hole filling touches only the missing ones.
 Channels: 0-2 premultiplied colour, 3 opacity, 4 depth.
+
+The method in the project's words: docs/method.md, section 3 (the paper mode's view textures).
 """
 from __future__ import annotations
 

@@ -8,6 +8,8 @@ i0..i0+1 x j0..j0+1 (paper 3.2); one cell of margin each way covers the
 camera's motion between the sampled times. The finest texel any frame needs is
 P_s = D_t / D_s (paper 4) with D_s the camera's focal length in pixels,
 divided by the forest's LOD target and the instance's scale.
+
+The method in the project's words: docs/method.md, section 2 (the bake's demand).
 """
 from __future__ import annotations
 

@@ -4,6 +4,8 @@ The light (per voxel point of every instance: the optical depth to the sun and
 the dome's visibility through the forest and meshes; per surface: its sky
 visibility map) depends only on the trees, the meshes and the fixed sun, not on
 the camera, so it is computed once and reused for every frame of the forest.
+
+The method in the project's words: docs/method.md, section 1 (the reference's light) and 6a.
 """
 from __future__ import annotations
 

@@ -13,6 +13,8 @@ and a BVH over them. Per frame (`frame_instances`): which instances are drawn
 whose texels are still no larger than 1 / lodTarget screen pixels at the
 tree's distance (paper 4: P' = P / P_s). Angles in degrees, lengths in
 world units unless said.
+
+The method in the project's words: docs/method.md, section 3 (the blend mode).
 """
 from __future__ import annotations
 

@@ -6,6 +6,8 @@ texture for one view direction: the four surrounding fixed views are warped by
 the paper's t00..t11 into the view, splatted at `supersample` times the LOD
 resolution, hole-filled, blended with the corrected bilinear weights and
 reduced. Angles are degrees; lengths are the prototype's local units.
+
+The method in the project's words: docs/method.md, section 3 (the paper mode's view textures).
 """
 from __future__ import annotations
 

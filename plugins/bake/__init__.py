@@ -18,6 +18,8 @@ Tile basis for the node at azimuth a, elevation e (own frame): back
 v = (cos e cos a, cos e sin a, sin e), right (-sin a, cos a, 0), up v x right;
 the tile spans the bounding sphere's diameter, centred on it; Z is the signed
 distance from the plane through the sphere's centre (positive away from the viewer).
+
+The method in the project's words: docs/method.md, section 2.
 """
 from __future__ import annotations
 

@@ -23,6 +23,8 @@ a view outside the baked elevations is clamped to the nearest baked cell (one
 warning per prototype); instances behind the camera or outside the frustum are
 culled; an instance the camera is inside of is culled with a note (an impostor
 cannot stand for it; the volume method can).
+
+The method in the project's words: docs/method.md, sections 3 and 4.
 """
 from __future__ import annotations
 

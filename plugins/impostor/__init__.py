@@ -49,6 +49,8 @@ Example::
 
     scene = scene_index.read_scene(stage_with_emit_layers, 1)
     aovs = registry.load("impostor", "delegate").render(scene)
+
+The method in the project's words: docs/method.md, sections 3 and 5.
 """
 from __future__ import annotations
 
