@@ -14,7 +14,10 @@ numba 0.68: a loop may read the arrays of a tuple it captures, but what it
 writes must go to arrays bound to plain names before the loop (a write
 through a captured tuple is lost); and it cannot capture a tuple nested in a
 tuple (a compile error), so such tuples (the shadow maps) stay arguments of
-their own.
+their own. Reading through a captured tuple also cost the blend kernel 6%
+(0.823 against 0.773 s for three 1280x720 frames): the impostor kernels bind
+the tuples' arrays to plain names before the loop and build the small tuples
+their helpers take inside it.
 """
 import hashlib
 import os

@@ -460,7 +460,8 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
     tile_off, tile_items = bins
     proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
     iterations, triangle, plane_nearest = options
-    tris = ground.tris
+    tris, g_shadow, g_mesh, g_color = ground
+    l_sun, l_rad, l_sky, l_bg = lights
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for tile in prange(tile_count(height, width)):
@@ -562,5 +563,6 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                     npend -= done
                 if T < 1e-5:
                     break
-            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map,
-                         sky_map, lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)
+            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
+                         (tris, g_shadow, g_mesh, g_color), sun_map,
+                         sky_map, (l_sun, l_rad, l_sky, l_bg), rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)

@@ -172,7 +172,8 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance = billboards
     tex, tex_off, tex_w, tex_h, tex_ch = textures
-    tris = ground.tris
+    tris, g_shadow, g_mesh, g_color = ground
+    l_sun, l_rad, l_sky, l_bg = lights
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for tile in prange(tile_count(height, width)):
@@ -245,5 +246,6 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
                 za += T * layer_rgba[L, 3] * layer_t[L] * cos_f
                 zw += T * layer_rgba[L, 3]
                 T *= 1.0 - layer_rgba[L, 3]
-            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map,
-                         sky_map, lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)
+            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
+                         (tris, g_shadow, g_mesh, g_color), sun_map,
+                         sky_map, (l_sun, l_rad, l_sky, l_bg), rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)
