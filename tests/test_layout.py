@@ -118,3 +118,14 @@ def test_readme_layout_names_every_package_folder():
                if p.is_dir() and (p / "__init__.py").is_file()}
     assert not folders - named, f"package folders the README's layout does not name: {sorted(folders - named)}"
     assert not named - folders, f"the README's layout names folders that are not there: {sorted(named - folders)}"
+
+
+def test_pyproject_lists_every_package_folder():
+    """A package folder pyproject.toml does not list is left out of a real
+    (non-editable) install: the list must be the folders, no more, no less."""
+    import tomllib
+
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join([pkg, *f.parent.relative_to(root).parts]) for pkg, root in PACKAGES.items()
+             for f in root.rglob("__init__.py") if "__pycache__" not in f.parts}
+    assert listed == found, f"pyproject lacks {sorted(found - listed)}; lists missing {sorted(listed - found)}"
