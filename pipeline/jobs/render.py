@@ -224,6 +224,7 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
         settings = checks.delegate_settings(args.delegate_setting, delegate, method)
     bake_seconds, job = 0.0, None
     delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
+    keeps_cache = "cache" in inspect.signature(delegate.render).parameters   # a studio delegate may not take one
     if method == "impostor":
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir, stage=stage)
         job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage)   # the stage is opened once
@@ -244,7 +245,7 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
                                                settings=args.settings)
                 timings["scene_seconds"] = time.perf_counter() - t0
                 kw = {"deep": deep} if deep else {}
-                if "cache" in inspect.signature(delegate.render).parameters:
+                if keeps_cache:
                     kw["cache"] = delegate_cache
                 aovs = delegate.render(scene, dict(settings), lambda f, n=n: progress(n + f), **kw)
             stats = aovs.get("stats", {})
