@@ -228,6 +228,33 @@ def render_mitsuba(name, vol, term, res, spp, seed, variant):
     return img, time.perf_counter() - t0
 
 
+def mitsuba_cached(cache, name, vol, term, res, spp, seed, variant):
+    """render_mitsuba(), its image kept in the folder cache (None: no cache) under
+    a hash of everything it depends on: the volume's arrays, the term, the film,
+    the seed, Mitsuba's version and this file's source."""
+    if cache is None:
+        return render_mitsuba(name, vol, term, res, spp, seed, variant)
+    import hashlib
+
+    import mitsuba as mi
+
+    h = hashlib.sha256(Path(__file__).read_bytes())
+    d, c, gamma, shading, g = vol
+    for a in (d, c):
+        h.update(np.ascontiguousarray(a, np.float32).tobytes())
+    h.update(repr((gamma, shading, g, term, res, spp, seed, variant, mi.__version__)).encode())
+    path = Path(cache) / f"{name}-{term}-{seed}-{h.hexdigest()[:16]}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return z["img"], float(z["seconds"])
+    img, seconds = render_mitsuba(name, vol, term, res, spp, seed, variant)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, img=img, seconds=seconds)
+    tmp.replace(path)
+    return img, seconds
+
+
 def compare(s, a, b, mask):
     """Systematic relative RMSE (Mitsuba's noise removed) and mean ratio over mask."""
     m = 0.5 * (a + b)
@@ -250,6 +277,9 @@ def main(argv=None) -> int:
                          "LLVM 14/15 fail to compile its kernels)")
     ap.add_argument("--settings", default="{}", help="volume delegate settings, JSON")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "accuracy.json"))
+    ap.add_argument("--mitsuba-cache", default=None, metavar="DIR",
+                    help="keep Mitsuba's images here and reuse them while nothing they depend on changes "
+                         "(its seconds are then those of the run that made them)")
     args = ap.parse_args(argv)
     import mitsuba as mi
 
@@ -264,8 +294,8 @@ def main(argv=None) -> int:
             for key in ("sun", "dome", "ground"):        # the dome render holds the ground's dome term too
                 stage = sylva_stage(Path(tmp), name, vol, key, args.res)
                 aovs, t_s = render_sylva(stage, settings)
-                a_img, ta = render_mitsuba(name, vol, key, args.res, args.spp, 1, variant)
-                b_img, tb = render_mitsuba(name, vol, key, args.res, args.spp, 2, variant)
+                a_img, ta = mitsuba_cached(args.mitsuba_cache, name, vol, key, args.res, args.spp, 1, variant)
+                b_img, tb = mitsuba_cached(args.mitsuba_cache, name, vol, key, args.res, args.spp, 2, variant)
                 renders[key] = (aovs["color"].astype(np.float64), a_img, b_img, aovs["alpha"], t_s, ta + tb)
             no_tree = renders["sun"][3] < 1e-4               # rays that meet no density
             masks = {"sun": ("sun", renders["sun"][3] > 0.05), "dome": ("dome", renders["sun"][3] > 0.05),

@@ -206,3 +206,64 @@ def test_boxes_the_step_does_not_divide_have_exact_opacity(tmp_path):
     for step in (0.37, 0.5, 1.3):
         assert _render(one, step=step)["alpha"][4, 4] == pytest.approx(1 - math.exp(-gamma * 2.0), abs=2e-6)
         assert _render(two, step=step)["alpha"][4, 4] == pytest.approx(1 - math.exp(-gamma * 4.0), abs=2e-6)
+
+
+# --- shadow rays: the exact integral of the trilinear field -------------------
+
+def _brute_tau(density, g0, gd, t0, t1, n=200_000):
+    """Optical depth along g0 + t gd by a fine midpoint rule over scipy's own
+    trilinear interpolation (independent of the kernel's cell walk)."""
+    from scipy.interpolate import RegularGridInterpolator
+    f = RegularGridInterpolator([np.arange(s, dtype=float) for s in density.shape], density.astype(float),
+                                method="linear")
+    t = t0 + (np.arange(n) + 0.5) * (t1 - t0) / n
+    pts = np.clip(g0[None, :] + t[:, None] * gd[None, :], 0, np.array(density.shape) - 1)
+    return f(pts).sum() * (t1 - t0) / n
+
+
+@pytest.mark.parametrize("skip", [False, True])
+def test_shadow_ray_integrates_the_trilinear_field_exactly(skip):
+    """light_step 0: the cell walk gives the trilinear field's integral along
+    any segment, with rays along axes, through edges and corners, starting and
+    ending inside cells and on faces, and through empty blocks."""
+    from sylva.kernels.volume import TAU_OPAQUE, march_density
+    from sylva.method.packing import occupancy
+    rng = np.random.default_rng(7)
+    n = (13, 9, 11)
+    d = (rng.random(n) ** 3 * 4).astype(np.float32)
+    d[:, :, :5] = 0.0                                     # a band of empty occupancy blocks
+    occ = occupancy(d)
+    hi = np.array(n, float) - 1
+    cases = [(np.array([0.0, 4.0, 5.0]), np.array([1.0, 0.0, 0.0]), 0.0, 12.0),       # along x, on lattice lines
+             (np.array([0.0, 0.0, 0.0]), np.array([1.0, 1.0, 1.0]), 0.0, 8.0),        # the cells' diagonal
+             (np.array([3.0, 2.0, 1.0]), np.array([0.0, 0.0, 1.0]), 0.0, 9.0)]        # along z on a corner line
+    for _ in range(40):
+        a, b = rng.random(3) * hi, rng.random(3) * hi
+        gd = b - a
+        cases.append((a, gd, 0.0, 1.0))
+        s0, s1 = sorted(rng.random(2))
+        cases.append((a, gd, s0, s1))
+    for g0, gd, t0, t1 in cases:
+        want = _brute_tau(d, g0, gd, t0, t1) * 1.7
+        got, cells = march_density(d.ravel(), 0, n[0], n[1], n[2], *g0, *gd, t0, t1, 0.0, skip,
+                                   occ.ravel(), 0, occ.shape[1], occ.shape[2], 1.7, 0.0)
+        assert cells > 0 or want == 0
+        if skip and want > TAU_OPAQUE:
+            assert got > TAU_OPAQUE, (g0, gd, t0, t1)      # stopped once no light gets through
+        else:
+            assert got == pytest.approx(want, rel=2e-5, abs=1e-7), (g0, gd, t0, t1)
+
+
+def test_shadow_ray_steps_converge_to_the_exact_integral():
+    """A stepped shadow ray (light_step > 0) approaches the exact one as O(dt^2)."""
+    from sylva.kernels.volume import march_density
+    rng = np.random.default_rng(3)
+    n = (10, 10, 10)
+    d = (rng.random(n) * 3).astype(np.float32)
+    occ = np.zeros(1, np.float32)
+    g0, gd = np.array([0.2, 0.3, 0.1]), np.array([8.6, 7.1, 8.6])
+    exact, _ = march_density(d.ravel(), 0, *n, *g0, *gd, 0.0, 1.0, 0.0, False, occ, 0, 1, 1, 1.0, 0.0)
+    assert exact == pytest.approx(_brute_tau(d, g0, gd, 0.0, 1.0), rel=2e-5)
+    errs = [abs(march_density(d.ravel(), 0, *n, *g0, *gd, 0.0, 1.0, dt, False, occ, 0, 1, 1, 1.0, 0.0)[0] - exact)
+            for dt in (0.02, 0.01)]
+    assert errs[1] < errs[0] and errs[0] < 0.02 * exact

@@ -64,7 +64,7 @@ HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, ga
 
 # render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
 March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
-                            "depth_origin segments")
+                            "depth_origin segments sky_dirs sky_tris exact_sky_t")
 Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
@@ -72,16 +72,116 @@ Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky
 @numba.njit(inline="always", **NJIT)
 def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off,
                   by, bz, g_len, tau_before):
-    """Optical depth of one grid along g0 + t gd over [t0, t1] (t0 < t1): equal
-    segments of at most dt, sampled at their midpoints; g_len converts a
-    density to extinction per unit t (gamma |d_local|). Returns (tau, samples).
+    """Optical depth of one grid along g0 + t gd over [t0, t1] (t0 < t1, the
+    segment inside the grid's box); g_len converts a density to extinction per
+    unit t (gamma |d_local|). Returns (tau, cells or samples taken).
 
-    With skip, a sample whose cell lies in an empty occupancy block is not
-    taken (its value is exactly 0: the block's occupancy bounds every corner
-    of its cells), and the march stops once tau_before plus the optical depth
-    passes TAU_OPAQUE. The block index comes from the cell index the sample
-    computes anyway, so skipping costs one L1 read a step: shadow rays are
-    short (~20 samples) and jumping whole blocks cost more than it saved."""
+    dt <= 0 (the default, light_step 0): exact. The ray is walked cell by cell
+    (3D DDA); inside a cell the trilinear density along the ray is a cubic in
+    t, which Simpson's rule integrates exactly from its values at the cell's
+    entry, middle and exit (the exit value is the next cell's entry: the field
+    is continuous across faces). dt > 0: equal segments of at most dt sampled
+    at their midpoints (error O(dt^2); kept to show convergence to the exact
+    integral).
+
+    With skip, a cell in an empty occupancy block adds exactly 0 (the block's
+    occupancy bounds every corner of its cells, so the field is 0 on its
+    faces too), and the walk stops once tau_before plus the optical depth
+    passes TAU_OPAQUE."""
+    if dt > 0.0:
+        return _march_steps(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ,
+                            occ_off, by, bz, g_len, tau_before)
+    stop = (TAU_OPAQUE - tau_before) / g_len if skip else 1e300
+    im, jm, km = nx - 2, ny - 2, nz - 2
+    syz = ny * nz
+    # the cell of the segment's first point, nudged inside so a start on a face picks the cell ahead
+    tn = t0 + 1e-7 * (t1 - t0)
+    i = max(0, min(int(gx0 + tn * gdx), im))
+    j = max(0, min(int(gy0 + tn * gdy), jm))
+    k = max(0, min(int(gz0 + tn * gdz), km))
+    # ray parameter of the next face crossing per axis, and its increment
+    if gdx > 0.0:
+        sx, ix_t, tx = 1, 1.0 / gdx, (i + 1 - gx0) / gdx
+    elif gdx < 0.0:
+        sx, ix_t, tx = -1, -1.0 / gdx, (i - gx0) / gdx
+    else:
+        sx, ix_t, tx = 0, 0.0, 1e300
+    if gdy > 0.0:
+        sy, iy_t, ty = 1, 1.0 / gdy, (j + 1 - gy0) / gdy
+    elif gdy < 0.0:
+        sy, iy_t, ty = -1, -1.0 / gdy, (j - gy0) / gdy
+    else:
+        sy, iy_t, ty = 0, 0.0, 1e300
+    if gdz > 0.0:
+        sz, iz_t, tz = 1, 1.0 / gdz, (k + 1 - gz0) / gdz
+    elif gdz < 0.0:
+        sz, iz_t, tz = -1, -1.0 / gdz, (k - gz0) / gdz
+    else:
+        sz, iz_t, tz = 0, 0.0, 1e300
+    acc = 0.0
+    cells = 0
+    ta = t0
+    fa = -1.0          # the field at ta, not yet known
+    while ta < t1:
+        tb = min(tx, ty, tz, t1)
+        if tb > ta:
+            if skip and cell_empty(occ, occ_off, by, bz, i, j, k):
+                fa = 0.0
+            else:
+                b = base + (i * ny + j) * nz + k
+                d000, d001 = density[b], density[b + 1]
+                d010, d011 = density[b + nz], density[b + nz + 1]
+                d100, d101 = density[b + syz], density[b + syz + 1]
+                d110, d111 = density[b + syz + nz], density[b + syz + nz + 1]
+                if fa < 0.0:
+                    fa = _trilinear(d000, d001, d010, d011, d100, d101, d110, d111,
+                                    gx0 + ta * gdx - i, gy0 + ta * gdy - j, gz0 + ta * gdz - k)
+                tm = 0.5 * (ta + tb)
+                fm = _trilinear(d000, d001, d010, d011, d100, d101, d110, d111,
+                                gx0 + tm * gdx - i, gy0 + tm * gdy - j, gz0 + tm * gdz - k)
+                fb = _trilinear(d000, d001, d010, d011, d100, d101, d110, d111,
+                                gx0 + tb * gdx - i, gy0 + tb * gdy - j, gz0 + tb * gdz - k)
+                acc += (tb - ta) * (fa + 4.0 * fm + fb) * (1.0 / 6.0)
+                fa = fb
+                cells += 1
+                if acc > stop:
+                    break   # exp(-tau) < 1e-6: no light gets through
+            ta = tb
+        # step into the next cell across the nearest face
+        if tx <= ty and tx <= tz:
+            i += sx
+            tx += ix_t
+            if i < 0 or i > im:
+                break
+        elif ty <= tz:
+            j += sy
+            ty += iy_t
+            if j < 0 or j > jm:
+                break
+        else:
+            k += sz
+            tz += iz_t
+            if k < 0 or k > km:
+                break
+    return g_len * acc, cells
+
+
+@numba.njit(inline="always", **NJIT)
+def _trilinear(d000, d001, d010, d011, d100, d101, d110, d111, fx, fy, fz):
+    """The trilinear value inside a cell of corners d_ijk at fractions (fx, fy, fz)."""
+    c00 = d000 + (d001 - d000) * fz
+    c01 = d010 + (d011 - d010) * fz
+    c10 = d100 + (d101 - d100) * fz
+    c11 = d110 + (d111 - d110) * fz
+    c0 = c00 + (c01 - c00) * fy
+    c1 = c10 + (c11 - c10) * fy
+    return c0 + (c1 - c0) * fx
+
+
+@numba.njit(inline="always", **NJIT)
+def _march_steps(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off,
+                 by, bz, g_len, tau_before):
+    """march_density() in equal steps of at most dt, sampled at their midpoints."""
     nseg = max(1, int(math.ceil((t1 - t0) / dt)))
     h_dt = (t1 - t0) / nseg
     g = g_len * h_dt
@@ -285,6 +385,30 @@ def phase(shading, g, cos_theta):
     return 1.0 / (4.0 * math.pi)
 
 
+@numba.njit(inline="always", **NJIT)
+def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, tris, light_dt, skip, grids, bvh, hits, stack):
+    """The dome's light scattered towards the camera at world point p, per unit
+    dome radiance: (4 pi / K) sum_c phase(d . w_c) T(p, w_c) over the K
+    directions w_c of equal solid angle (dirs), T the transmittance along w_c
+    through every tree (world_tau) and 0 where a mesh blocks it; d the camera
+    ray's direction. Isotropic: the mean transmittance. Returns (value, samples)."""
+    acc = 0.0
+    samples = 0
+    for c in range(dirs.shape[0]):
+        wx, wy, wz = dirs[c, 0], dirs[c, 1], dirs[c, 2]
+        if tris.shape[0] > 0:
+            _, hit = intersect_meshes(px, py, pz, wx, wy, wz, 0.0, 1e30, tris)
+            if hit >= 0:
+                continue
+        tau, ns = world_tau(px, py, pz, wx, wy, wz, 1e30, light_dt, skip, grids, bvh, hits, stack)
+        samples += ns
+        tr = math.exp(-tau)
+        if shading == 1:
+            tr *= 4.0 * math.pi * phase(shading, g, dx * wx + dy * wy + dz * wz)
+        acc += tr
+    return acc / dirs.shape[0], samples
+
+
 @numba.njit(**NJIT)
 def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, light_dt, skip,
                   grids, bvh, hits, stack, surfaces, out):
@@ -408,8 +532,11 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     opacity reaches half of the pixel's final opacity, minus depth_origin
     (0 where the pixel stays empty); volumes only, meshes ignored.
     exact_t: a camera sample with density seen through more than this
-    transmittance casts its own shadow ray to the sun (steps of light_dt);
-    the others interpolate the per-voxel optical depth (exact_t > 1: all). Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
+    transmittance casts its own shadow ray to the sun (steps of light_dt, 0:
+    exact); the others interpolate the per-voxel optical depth (exact_t > 1:
+    all). Likewise exact_sky_t: such a sample sums the dome over sky_dirs
+    itself (dome_seen, hidden by sky_tris: the meshes, drawn or not); the
+    others interpolate the per-voxel visibility. Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
     on a plane facing it) and the dome's radiance sky_rad; the per-voxel light
     `light` (nch values a point: the sun's optical depth, then the dome's
     visibility moments, see light_grids) and the surfaces' sky visibility maps
@@ -418,7 +545,8 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     also kept as deep samples in deep_s / deep_n (rows like rgb; deep.py).
     """
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments = march
+    row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
+        sky_tris, exact_sky_t = march
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
     tris, tri_mesh, mesh_color, _, _, _ = surfaces
@@ -535,6 +663,11 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                     sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
                                     ts = ph * math.exp(-tau_s)
                                     samples += ns
+                                if rho > 0.0 and T > exact_sky_t:
+                                    vs, ns = dome_seen(ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz,
+                                                       shading[p], aniso[p], sky_dirs, sky_tris, light_dt, skip, grids,
+                                                       bvh, hits, stack)
+                                    samples += ns
                                 e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
                                 tau = rho * g_len * dt
                                 if tau > 0.0:
@@ -578,6 +711,10 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                 tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
                                     sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
                                 ts = hit_ray[h, 7] * math.exp(-tau_s)
+                                samples += ns
+                            if rho > 0.0 and T > exact_sky_t:
+                                vs, ns = dome_seen(ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p],
+                                                   aniso[p], sky_dirs, sky_tris, light_dt, skip, grids, bvh, hits, stack)
                                 samples += ns
                             e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
                             tj = rho * hit_ray[h, 6] * (a1 - a0)

@@ -406,7 +406,7 @@ def trees_extent(forest: Forest) -> float:
 SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many of its largest extents
 
 
-def surface_sky_maps(scene: Scene, light_step: float = 1.0, skip: bool = True, directions: int = 64,
+def surface_sky_maps(scene: Scene, light_step: float = 0.0, skip: bool = True, directions: int = 64,
                      step: float = 2.0):
     """(tri_group, groups, values, seconds) of the scene's surfaces under its
     dome (compute_surface_sky), steps in voxels of the finest tree: what both

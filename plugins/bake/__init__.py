@@ -42,7 +42,7 @@ class BakeContext:
     scene: records.Scene
     grid: Grid
     bake_dir: Path
-    settings: dict = field(default_factory=lambda: {"step": 0.5, "light_step": 1.0})
+    settings: dict = field(default_factory=lambda: {"step": 0.5, "light_step": 0.0})
     supersample: float = 2.0
     max_resolution: int = 256
     force: bool = False

@@ -15,7 +15,8 @@ forest and sun and reused for every frame of a job that passes its `cache`
 setting             default  meaning
 ==================  =======  ====================================================
 step                0.5      camera-ray step, in voxels of the finest instance
-light_step          1.0      shadow-ray step, in voxels
+light_step          0        shadow-ray step, in voxels; 0: exact (the trilinear
+                             field integrated cell by cell)
 subsamples          1        sub-pixel rays per axis (2 gives 4 rays a pixel)
 skip_empty          True     skip empty 4^3 occupancy blocks (changes no pixel)
 min_transmittance   1e-5     stop a ray once this little light gets through
@@ -23,9 +24,14 @@ sky_directions      64       dome directions per voxel (equal solid angles)
 sky_stride          1        dome light on every n-th voxel point, interpolated
 surface_directions  64       dome directions per surface texel (cosine-weighted)
 surface_step        2.0      surface sky-map texel, in voxels of the finest tree
-sun_shadows         exact    exact: a shadow ray to the sun from every camera
+sun_shadows         hybrid   exact: a shadow ray to the sun from every camera
                              sample; grid: the per-voxel optical depth,
-                             interpolated (faster, darker near lit edges)
+                             interpolated (faster, darker near lit edges);
+                             hybrid: exact where the camera sees more than
+                             exact_above of the light, grid elsewhere
+sky_shadows         hybrid   the same choice for the dome: exact sums the
+                             sky_directions from every camera sample
+exact_above         0.01     hybrid's camera-transmittance threshold
 ==================  =======  ====================================================
 
 Example::
@@ -48,9 +54,9 @@ from sylva.kernels.camera import Camera, Film, Lights, camera_of, tile_count
 from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 
-DEFAULTS = {"step": 0.5, "light_step": 1.0, "subsamples": 1, "skip_empty": True,
+DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "exact_above": 0.01}
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "exact_above": 0.01}
 ROWS_PER_CHUNK = 16
 
 
@@ -59,8 +65,10 @@ def _settings(given: dict | None) -> dict:
     if unknown:
         raise InputError(f"volume delegate: unknown setting(s) {', '.join(unknown)}; known: {', '.join(DEFAULTS)}")
     s = {**DEFAULTS, **(given or {})}
-    if not (s["step"] > 0 and s["light_step"] > 0):
-        raise InputError(f"volume delegate: step {s['step']} and light_step {s['light_step']} must be positive")
+    if not s["step"] > 0:
+        raise InputError(f"volume delegate: step {s['step']} must be positive")
+    if not s["light_step"] >= 0:
+        raise InputError(f"volume delegate: light_step {s['light_step']} must be 0 (exact) or positive")
     if int(s["subsamples"]) < 1:
         raise InputError(f"volume delegate: subsamples {s['subsamples']} must be at least 1")
     if not 0 <= s["min_transmittance"] < 1:
@@ -68,8 +76,9 @@ def _settings(given: dict | None) -> dict:
     for key in ("sky_directions", "sky_stride", "surface_directions"):
         if int(s[key]) != s[key] or int(s[key]) < 1:
             raise InputError(f"volume delegate: {key} {s[key]} must be a whole number of at least 1")
-    if s["sun_shadows"] not in ("exact", "grid", "hybrid"):
-        raise InputError(f"volume delegate: sun_shadows {s['sun_shadows']!r} must be exact, hybrid or grid")
+    for key in ("sun_shadows", "sky_shadows"):
+        if s[key] not in ("exact", "grid", "hybrid"):
+            raise InputError(f"volume delegate: {key} {s[key]!r} must be exact, hybrid or grid")
     if not s["surface_step"] > 0:
         raise InputError(f"volume delegate: surface_step {s['surface_step']} must be positive")
     return s
@@ -85,16 +94,17 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> p
     store = {} if cache is None else cache
     forest = packing.pack(scene)
     packing.attach_meshes(forest, scene)
-    dome = bool(np.any(np.asarray(scene.sky) > 0))
+    dome = _has_dome(scene)
     sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["surface_directions"]),
            float(s["surface_step"])) if dome else ()
-    sky = sky + (s["sun_shadows"],)
+    sky = sky + (s["sun_shadows"], s["sky_shadows"])
     key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
     light = store.get("light")
     if light is None or light[0] != key:
         light_dt = s["light_step"] * forest.min_spacing
         packing.compute_light(forest, scene.sun.direction, light_dt, bool(s["skip_empty"]),
-                              sky[0] if dome else 0, sky[1] if dome else 1, sun=s["sun_shadows"] != "exact")
+                              sky[0] if dome and s["sky_shadows"] != "exact" else 0, sky[1] if dome else 1,
+                              sun=s["sun_shadows"] != "exact")
         if dome and len(forest.tris):
             packing.compute_surface_sky(forest, light_dt, bool(s["skip_empty"]), sky[2],
                                         sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
@@ -108,8 +118,14 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> p
     return forest
 
 
-def _exact_t(s) -> float:
-    return {"exact": -1.0, "grid": 2.0}.get(s["sun_shadows"], float(s["exact_above"]))
+def _has_dome(scene) -> bool:
+    return bool(np.any(np.asarray(scene.sky) > 0))
+
+
+def _exact_t(s, key: str) -> float:
+    """The camera transmittance above which a sample traces its own light rays
+    (sun_shadows / sky_shadows: exact everywhere, hybrid above exact_above, grid never)."""
+    return {"exact": -1.0, "grid": 2.0}.get(s[key], float(s["exact_above"]))
 
 
 def _groups(forest, meshes: bool):
@@ -124,7 +140,7 @@ def _groups(forest, meshes: bool):
                                     forest.aniso), forest.bvh, surfaces)
 
 
-def _march(s, forest, row0: int, depth_mode: int, depth_origin: float) -> March:
+def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: float) -> March:
     """How render_volume marches: for the half-opacity depth (depth_mode 1) room for
     every segment a ray can take through the trees' bounding box (no line crosses
     a box for longer than its diagonal), so no depth is cut short."""
@@ -133,8 +149,11 @@ def _march(s, forest, row0: int, depth_mode: int, depth_origin: float) -> March:
     if depth_mode == 1:
         diagonal = float(np.linalg.norm(forest.bvh.node_hi[0] - forest.bvh.node_lo[0]))
         segments = int(math.ceil(diagonal / dt)) + 2
+    sky_dirs = packing.sphere_directions(int(s["sky_directions"])) if dome else np.zeros((1, 3))
     return March(int(row0), int(s["subsamples"]), dt, s["light_step"] * forest.min_spacing, bool(s["skip_empty"]),
-                 _exact_t(s), float(s["min_transmittance"]), int(depth_mode), float(depth_origin), segments)
+                 _exact_t(s, "sun_shadows"), float(s["min_transmittance"]), int(depth_mode), float(depth_origin),
+                 segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
+                 _exact_t(s, "sky_shadows") if dome else 2.0)
 
 
 def _samples(tile_samples) -> int:
@@ -173,7 +192,7 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
         tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
         deep_s = np.zeros((r1 - r0, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
         deep_n = np.zeros((r1 - r0, W) if deep else (1, 1), np.int32)
-        render_volume(camera, _march(s, forest, r0, 0, 0.0), grids, looks, tree, surfaces, lights,
+        render_volume(camera, _march(s, forest, _has_dome(scene), r0, 0, 0.0), grids, looks, tree, surfaces, lights,
                       Film(rgb[r0:r1], alpha[r0:r1], depth[r0:r1], int(deep), deep_s, deep_n), tile_samples)
         samples += _samples(tile_samples)
         if deep:
@@ -211,7 +230,7 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
                     0.0, 1e30, int(resolution), int(resolution))
     lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
                     np.asarray(scene.sky, np.float64), np.asarray(background, np.float64))
-    render_volume(camera, _march(s, forest, 0, 1, depth_origin), *_groups(forest, False), lights,
+    render_volume(camera, _march(s, forest, _has_dome(scene), 0, 1, depth_origin), *_groups(forest, False), lights,
                   Film(rgb, alpha, depth, 0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32)),
                   samples)
     return {"color": rgb, "alpha": alpha, "depth": depth, "samples": _samples(samples)}
