@@ -267,3 +267,37 @@ def test_shadow_ray_steps_converge_to_the_exact_integral():
     errs = [abs(march_density(d.ravel(), 0, *n, *g0, *gd, 0.0, 1.0, dt, False, occ, 0, 1, 1, 1.0, 0.0)[0] - exact)
             for dt in (0.02, 0.01)]
     assert errs[1] < errs[0] and errs[0] < 0.02 * exact
+
+
+def test_dome_sums_turned_per_sample_average_to_the_integral(tmp_path):
+    # a blob of random dense cells under the dome, over the ground: its sky is
+    # blocked in a pattern that few fixed directions sample with a bias; the
+    # same few directions turned at random per camera sample must average, over
+    # a pixel's samples, to the integral (brute force: 1024 directions)
+    rng = np.random.default_rng(3)
+    d = (rng.random((20, 20, 20)) > 0.6).astype(np.float32) * 0.75
+    d[0] = d[-1] = d[:, 0] = d[:, -1] = d[:, :, 0] = d[:, :, -1] = 0
+    path, dims = box_asset(tmp_path, name="blob", density=d, color=(0.8, 0.8, 0.8), spacing=0.25)
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(10.0, -7.5, 6.25), target=(2.5, 2.5, 2.5),
+                               sun_intensity=0.0, sky=(1.0, 1.0, 1.0), ground=True, res=(24, 24), focal=50.0,
+                               aperture=8.0)
+
+    def dome(k, rotate):
+        out = _render(stage, sky_shadows="exact", sky_directions=k, sky_rotate=rotate, subsamples=2)
+        return out["color"][..., 0].astype(np.float64), out["alpha"]
+
+    brute, alpha = dome(1024, False)
+    m = alpha > 0.2
+    assert m.sum() > 200
+    mean = brute[m].mean()
+    fixed, _ = dome(8, False)
+    turned, _ = dome(8, True)
+    bias_fixed = abs((fixed[m] - brute[m]).mean()) / mean
+    bias = abs((turned[m] - brute[m]).mean()) / mean
+    rmse_fixed = np.sqrt(((fixed[m] - brute[m]) ** 2).mean()) / mean
+    rmse = np.sqrt(((turned[m] - brute[m]) ** 2).mean()) / mean
+    assert bias_fixed > 0.005                        # the scene does defeat 8 fixed directions
+    assert bias < 0.003 and bias < 0.25 * bias_fixed
+    assert rmse < 0.6 * rmse_fixed
+    again, _ = dome(8, True)
+    np.testing.assert_array_equal(again, turned)     # the same on every run

@@ -64,7 +64,7 @@ HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, ga
 
 # render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
 March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
-                            "depth_origin segments sky_dirs sky_tris exact_sky_t")
+                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate")
 Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
@@ -218,7 +218,9 @@ def _march_steps(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1
     return g * acc, samples
 
 
-@numba.njit(inline="always", **NJIT)
+# world_tau and dome_seen are compiled apart, not inlined: inlined at their
+# call sites in render_volume they made its compile several times longer.
+@numba.njit(**NJIT)
 def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, grids, bvh, hits, stack):
     """Optical depth along the world ray o + t d, 0 < t < t_max, through every
     tree the BVH says it meets: each tree's overlap marched like a shadow ray
@@ -386,16 +388,64 @@ def phase(shading, g, cos_theta):
 
 
 @numba.njit(inline="always", **NJIT)
-def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, tris, light_dt, skip, grids, bvh, hits, stack):
+def _unit3(seed):
+    """Three numbers in [0, 1) from an integer seed (splitmix64, three rounds)."""
+    z = np.uint64(seed)
+    out0, out1, out2 = 0.0, 0.0, 0.0
+    for j in range(3):
+        z = z + np.uint64(0x9E3779B97F4A7C15)
+        m = z
+        m = (m ^ (m >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        m = (m ^ (m >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        m = m ^ (m >> np.uint64(31))
+        u = float(m >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+        if j == 0:
+            out0 = u
+        elif j == 1:
+            out1 = u
+        else:
+            out2 = u
+    return out0, out1, out2
+
+
+@numba.njit(inline="always", **NJIT)
+def sky_seed(rotate, row, col, ray, step):
+    """dome_seen's seed for a camera sample (pixel, sub-pixel ray, step along
+    it), the same on every run; -1 when the directions are not to be turned."""
+    if not rotate:
+        return -1
+    h = ((row * 1000003 + col) * 1009 + ray) * 1048573 + step
+    return h & 0x3FFFFFFFFFFFFFFF
+
+
+@numba.njit(**NJIT)
+def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, tris, light_dt, skip, grids, bvh, hits, stack):
     """The dome's light scattered towards the camera at world point p, per unit
     dome radiance: (4 pi / K) sum_c phase(d . w_c) T(p, w_c) over the K
-    directions w_c of equal solid angle (dirs), T the transmittance along w_c
-    through every tree (world_tau) and 0 where a mesh blocks it; d the camera
-    ray's direction. Isotropic: the mean transmittance. Returns (value, samples)."""
+    directions w_c of equal solid angle (dirs) turned by a random rotation drawn
+    from seed (seed < 0: not turned), T the transmittance along w_c through
+    every tree (world_tau) and 0 where a mesh blocks it; d the camera ray's
+    direction. Isotropic: the mean transmittance. A rotated equal-area set
+    averages to the integral over rotations, so each sample's quadrature error
+    is noise that the samples along a ray and a pixel's rays average out,
+    instead of the same bias at every sample. Returns (value, samples)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    if seed >= 0:
+        # a uniformly random unit quaternion (Shoemake) and its rotation matrix
+        u1, u2, u3 = _unit3(seed)
+        a, b = math.sqrt(1.0 - u1), math.sqrt(u1)
+        qx, qy = a * math.sin(2.0 * math.pi * u2), a * math.cos(2.0 * math.pi * u2)
+        qz, qw = b * math.sin(2.0 * math.pi * u3), b * math.cos(2.0 * math.pi * u3)
+        r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qz * qw), 2.0 * (qx * qz + qy * qw)
+        r10, r11, r12 = 2.0 * (qx * qy + qz * qw), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qx * qw)
+        r20, r21, r22 = 2.0 * (qx * qz - qy * qw), 2.0 * (qy * qz + qx * qw), 1.0 - 2.0 * (qx * qx + qy * qy)
     acc = 0.0
     samples = 0
     for c in range(dirs.shape[0]):
-        wx, wy, wz = dirs[c, 0], dirs[c, 1], dirs[c, 2]
+        vx, vy, vz = dirs[c, 0], dirs[c, 1], dirs[c, 2]
+        wx = r00 * vx + r01 * vy + r02 * vz
+        wy = r10 * vx + r11 * vy + r12 * vz
+        wz = r20 * vx + r21 * vy + r22 * vz
         if tris.shape[0] > 0:
             _, hit = intersect_meshes(px, py, pz, wx, wy, wz, 0.0, 1e30, tris)
             if hit >= 0:
@@ -535,8 +585,9 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     transmittance casts its own shadow ray to the sun (steps of light_dt, 0:
     exact); the others interpolate the per-voxel optical depth (exact_t > 1:
     all). Likewise exact_sky_t: such a sample sums the dome over sky_dirs
-    itself (dome_seen, hidden by sky_tris: the meshes, drawn or not); the
-    others interpolate the per-voxel visibility. Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
+    itself (dome_seen, hidden by sky_tris: the meshes, drawn or not), the
+    directions turned at random per sample when sky_rotate; the others
+    interpolate the per-voxel visibility. Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
     on a plane facing it) and the dome's radiance sky_rad; the per-voxel light
     `light` (nch values a point: the sun's optical depth, then the dome's
     visibility moments, see light_grids) and the surfaces' sky visibility maps
@@ -546,7 +597,7 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     """
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t = march
+        sky_tris, exact_sky_t, sky_rotate = march
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
     tris, tri_mesh, mesh_color, _, _, _ = surfaces
@@ -665,8 +716,9 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                     samples += ns
                                 if rho > 0.0 and T > exact_sky_t:
                                     vs, ns = dome_seen(ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz,
-                                                       shading[p], aniso[p], sky_dirs, sky_tris, light_dt, skip, grids,
-                                                       bvh, hits, stack)
+                                                       shading[p], aniso[p], sky_dirs,
+                                                       sky_seed(sky_rotate, row, colx, sy * ss + sx, k),
+                                                       sky_tris, light_dt, skip, grids, bvh, hits, stack)
                                     samples += ns
                                 e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
                                 tau = rho * g_len * dt
@@ -714,7 +766,9 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                 samples += ns
                             if rho > 0.0 and T > exact_sky_t:
                                 vs, ns = dome_seen(ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p],
-                                                   aniso[p], sky_dirs, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                                                   aniso[p], sky_dirs,
+                                                   sky_seed(sky_rotate, row, colx, sy * ss + sx, k * 64 + h),
+                                                   sky_tris, light_dt, skip, grids, bvh, hits, stack)
                                 samples += ns
                             e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
                             tj = rho * hit_ray[h, 6] * (a1 - a0)

@@ -42,7 +42,9 @@ class BakeContext:
     scene: records.Scene
     grid: Grid
     bake_dir: Path
-    settings: dict = field(default_factory=lambda: {"step": 0.5, "light_step": 0.0})
+    # the dome from the per-voxel lattice (sky_shadows grid): each bake view would
+    # otherwise trace sky_directions shadow rays from each of its samples
+    settings: dict = field(default_factory=lambda: {"step": 0.5, "light_step": 0.0, "sky_shadows": "grid"})
     supersample: float = 2.0
     max_resolution: int = 256
     force: bool = False

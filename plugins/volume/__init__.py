@@ -31,6 +31,9 @@ sun_shadows         hybrid   exact: a shadow ray to the sun from every camera
                              exact_above of the light, grid elsewhere
 sky_shadows         hybrid   the same choice for the dome: exact sums the
                              sky_directions from every camera sample
+sky_rotate          True     exact dome sums turn their directions at random
+                             per camera sample (the same on every run), so
+                             the sum's error averages out over a pixel
 exact_above         0.01     hybrid's camera-transmittance threshold
 ==================  =======  ====================================================
 
@@ -56,7 +59,8 @@ from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "exact_above": 0.01}
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True,
+            "exact_above": 0.01}
 ROWS_PER_CHUNK = 16
 
 
@@ -79,6 +83,8 @@ def _settings(given: dict | None) -> dict:
     for key in ("sun_shadows", "sky_shadows"):
         if s[key] not in ("exact", "grid", "hybrid"):
             raise InputError(f"volume delegate: {key} {s[key]!r} must be exact, hybrid or grid")
+    if not isinstance(s["sky_rotate"], (bool, np.bool_)):
+        raise InputError(f"volume delegate: sky_rotate {s['sky_rotate']!r} must be true or false")
     if not s["surface_step"] > 0:
         raise InputError(f"volume delegate: surface_step {s['surface_step']} must be positive")
     return s
@@ -153,7 +159,7 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
     return March(int(row0), int(s["subsamples"]), dt, s["light_step"] * forest.min_spacing, bool(s["skip_empty"]),
                  _exact_t(s, "sun_shadows"), float(s["min_transmittance"]), int(depth_mode), float(depth_origin),
                  segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
-                 _exact_t(s, "sky_shadows") if dome else 2.0)
+                 _exact_t(s, "sky_shadows") if dome else 2.0, bool(s["sky_rotate"]))
 
 
 def _samples(tile_samples) -> int:
