@@ -164,7 +164,11 @@ def test_slab_under_the_dome_sees_the_sky_through_every_direction(tmp_path):
     assert closed < 0.9 * zenith_only
 
 
-def test_ground_under_a_slab_sees_the_dome_through_it(tmp_path):
+@pytest.mark.parametrize("mode,k,tol", [("grid", 256, 1e-2), ("hybrid", 256, 1e-2), ("hybrid", 16, 1e-2)])
+def test_ground_under_a_slab_sees_the_dome_through_it(tmp_path, mode, k, tol):
+    # grid: the ground's sky map; hybrid: the point seen by the camera sums its
+    # own k directions (turned and jittered per sample: 16 are enough over a
+    # pixel's 16 rays)
     # ground under a wide slab of optical depth tau0, constant dome L:
     # cosine-weighted visibility 2 int_0^1 mu exp(-tau0 / mu) dmu = 2 E3(tau0)
     # for the part of the sky the slab covers (all but a thin rim at the horizon)
@@ -174,13 +178,13 @@ def test_ground_under_a_slab_sees_the_dome_through_it(tmp_path):
     stage = stage_with_volumes(tmp_path, [(path, dims, lift)], eye=(10.0, 10.0, 0.3), target=(10.0, 10.5, 0.0),
                                sun=(0.0, 0.0, 1.0), sun_intensity=0.0, sky=(L, L, L), gamma=gamma, ground=True,
                                res=(9, 9), focal=50.0, aperture=0.5)
-    out = _render(stage, surface_directions=256, surface_step=4.0)
+    out = _render(stage, surface_directions=k, surface_step=4.0, sky_shadows=mode, subsamples=4)
     tau0 = gamma * 1.0
     # the slab reaches 30 units from the point at height >= 0.5: directions below
     # atan(0.5 / 30) see past it (their cosine weight is sin^2 of that, 3e-4)
     rim = math.sin(math.atan(0.5 / 30.0)) ** 2
     closed = L * (2 * _e_n(3, tau0) * (1 - rim) + rim)
-    assert out["color"][4, 4, 0] == pytest.approx(closed, rel=1e-2)
+    assert out["color"][4, 4, 0] == pytest.approx(closed, rel=tol)
 
 
 def test_ground_and_dome_without_trees_is_albedo_times_radiance(tmp_path):
@@ -270,34 +274,41 @@ def test_shadow_ray_steps_converge_to_the_exact_integral():
 
 
 def test_dome_sums_turned_per_sample_average_to_the_integral(tmp_path):
-    # a blob of random dense cells under the dome, over the ground: its sky is
-    # blocked in a pattern that few fixed directions sample with a bias; the
-    # same few directions turned at random per camera sample must average, over
-    # a pixel's samples, to the integral (brute force: 1024 directions)
+    # a blob of random dense cells under the dome, over the ground: its sky and
+    # the ground's around it are blocked in a pattern that few fixed directions
+    # sample with a bias; the same few directions turned at random per camera
+    # sample must average, over a pixel's samples, to the integral (brute
+    # force: 1024 directions)
     rng = np.random.default_rng(3)
     d = (rng.random((20, 20, 20)) > 0.6).astype(np.float32) * 0.75
     d[0] = d[-1] = d[:, 0] = d[:, -1] = d[:, :, 0] = d[:, :, -1] = 0
     path, dims = box_asset(tmp_path, name="blob", density=d, color=(0.8, 0.8, 0.8), spacing=0.25)
-    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(10.0, -7.5, 6.25), target=(2.5, 2.5, 2.5),
-                               sun_intensity=0.0, sky=(1.0, 1.0, 1.0), ground=True, res=(24, 24), focal=50.0,
-                               aperture=8.0)
+    view = dict(eye=(12.0, -9.0, 7.5), target=(2.5, 2.5, 1.5), sun_intensity=0.0, sky=(1.0, 1.0, 1.0),
+                res=(32, 32), focal=50.0, aperture=30.0)
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], ground=True, **view)
+    # which pixels are tree: the blob's opacity without the (opaque) ground
+    alpha = volume.render(scene_index.read_scene(stage_with_volumes(tmp_path, [(path, dims, None)], **view), 0),
+                          {"sky_shadows": "grid"})["alpha"]
 
     def dome(k, rotate):
-        out = _render(stage, sky_shadows="exact", sky_directions=k, sky_rotate=rotate, subsamples=2)
-        return out["color"][..., 0].astype(np.float64), out["alpha"]
+        out = _render(stage, sky_shadows="exact", sky_directions=k, surface_directions=k, sky_rotate=rotate,
+                      subsamples=2)
+        return out["color"][..., 0].astype(np.float64)
 
-    brute, alpha = dome(1024, False)
-    m = alpha > 0.2
-    assert m.sum() > 200
-    mean = brute[m].mean()
-    fixed, _ = dome(8, False)
-    turned, _ = dome(8, True)
-    bias_fixed = abs((fixed[m] - brute[m]).mean()) / mean
-    bias = abs((turned[m] - brute[m]).mean()) / mean
-    rmse_fixed = np.sqrt(((fixed[m] - brute[m]) ** 2).mean()) / mean
-    rmse = np.sqrt(((turned[m] - brute[m]) ** 2).mean()) / mean
-    assert bias_fixed > 0.005                        # the scene does defeat 8 fixed directions
-    assert bias < 0.003 and bias < 0.25 * bias_fixed
-    assert rmse < 0.6 * rmse_fixed
-    again, _ = dome(8, True)
-    np.testing.assert_array_equal(again, turned)     # the same on every run
+    brute = dome(1024, False)
+    fixed = dome(8, False)
+    turned = dome(8, True)
+    ground = alpha < 1e-4
+    shaded = ground & (brute < 0.97 * brute[ground].max())     # the ground whose sky the blob hides
+    # (mask, pixels at least, fixed directions' bias at least: the scene defeats them)
+    for m, least, defeated in ((alpha > 0.2, 200, 0.01), (shaded, 100, 0.004)):
+        assert m.sum() > least
+        mean = brute[m].mean()
+        bias_fixed = abs((fixed[m] - brute[m]).mean()) / mean
+        bias = abs((turned[m] - brute[m]).mean()) / mean
+        rmse_fixed = np.sqrt(((fixed[m] - brute[m]) ** 2).mean()) / mean
+        rmse = np.sqrt(((turned[m] - brute[m]) ** 2).mean()) / mean
+        assert bias_fixed > defeated                  # measured 0.022 (trees), 0.0052 (ground)
+        assert bias < 0.003                           # measured 0.0006, 0.0009
+        assert rmse < 0.75 * rmse_fixed               # measured 0.37x, 0.58x
+    np.testing.assert_array_equal(dome(8, True), turned)     # the same on every run

@@ -64,7 +64,7 @@ HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, ga
 
 # render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
 March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
-                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate")
+                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k")
 Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
@@ -460,12 +460,53 @@ def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, tris, light_dt, sk
 
 
 @numba.njit(**NJIT)
+def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, tris, light_dt, skip, grids, bvh, hits, stack):
+    """One surface point's cosine-weighted dome visibility, (1/pi) int T cos dw,
+    as the mean transmittance over k directions about the normal: a Fibonacci
+    disc lifted to the hemisphere (Malley), turned about the normal by a random
+    angle and its radii jittered within their rings by one random fraction
+    (from seed; seed < 0: neither), so each direction is uniform over its ring's
+    share of the cosine-weighted hemisphere and the mean averages to the
+    integral. Through the trees (world_tau) and the meshes (tris).
+    Returns (visibility, samples)."""
+    sg = 1.0 if nz_ >= 0.0 else -1.0
+    a = -1.0 / (sg + nz_)
+    b = nx_ * ny_ * a
+    tx, ty, tz = 1.0 + sg * nx_ * nx_ * a, sg * b, -sg * nx_
+    bx_, by_, bz_ = b, sg + ny_ * ny_ * a, -ny_
+    u0, phi0 = 0.5, 0.0
+    if seed >= 0:
+        u0, u1, _ = _unit3(seed)
+        phi0 = 2.0 * math.pi * u1
+    golden = math.pi * (3.0 - math.sqrt(5.0))
+    acc = 0.0
+    samples = 0
+    for c in range(k):
+        r = math.sqrt((c + u0) / k)
+        phi = (c + 0.5) * golden + phi0
+        lx, ly, lz = r * math.cos(phi), r * math.sin(phi), math.sqrt(max(0.0, 1.0 - r * r))
+        dx = lx * tx + ly * bx_ + lz * nx_
+        dy = lx * ty + ly * by_ + lz * ny_
+        dz = lx * tz + ly * bz_ + lz * nz_
+        if tris.shape[0] > 0:
+            _, hit = intersect_meshes(ox, oy, oz, dx, dy, dz, 1e-4, 1e30, tris)
+            if hit >= 0:
+                continue
+        tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
+        samples += ns
+        acc += math.exp(-tau)
+    return acc / k, samples
+
+
+@numba.njit(**NJIT)
 def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, light_dt, skip,
-                  grids, bvh, hits, stack, surfaces, out):
+                  grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, out):
     """Lambert surface (albedo / pi) under the sun's irradiance, shadowed by the
     meshes and by the trees' optical depth integrated along the shadow ray, and
-    under the dome's radiance times the surface's precomputed cosine-weighted
-    sky visibility (sky_map). Writes rgb into out; returns samples."""
+    under the dome's radiance times the surface's cosine-weighted sky
+    visibility: where the surface has a sky map, summed here over sky_k
+    directions (surface_sky_seen, seeded by sky_seed_) when sky_k > 0, else
+    read from the map (bilinear). Writes rgb into out; returns samples."""
     tris, _, _, tri_group, groups, sky_map = surfaces
     eps = 1e-4
     ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
@@ -479,7 +520,12 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_
                                 bvh, hits, stack)
             t_sun = math.exp(-tau)
             samples += ns
-    v_sky = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
+    if sky_k > 0 and tri_group[tri] >= 0 and (sky_rad[0] > 0.0 or sky_rad[1] > 0.0 or sky_rad[2] > 0.0):
+        v_sky, ns = surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, sky_k, sky_seed_, tris, light_dt, skip, grids,
+                                     bvh, hits, stack)
+        samples += ns
+    else:
+        v_sky = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
     for c in range(3):
         out[c] = albedo[c] * (sun_irr[c] * max(ndl, 0.0) * t_sun / math.pi + sky_rad[c] * v_sky)
     return samples
@@ -587,7 +633,9 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     all). Likewise exact_sky_t: such a sample sums the dome over sky_dirs
     itself (dome_seen, hidden by sky_tris: the meshes, drawn or not), the
     directions turned at random per sample when sky_rotate; the others
-    interpolate the per-voxel visibility. Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
+    interpolate the per-voxel visibility. A surface seen through more than
+    exact_sky_t sums its sky over sky_surface_k cosine-distributed directions
+    (0: reads its sky map). Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,
     on a plane facing it) and the dome's radiance sky_rad; the per-voxel light
     `light` (nch values a point: the sun's optical depth, then the dome's
     visibility moments, see light_grids) and the surfaces' sky visibility maps
@@ -597,7 +645,7 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     """
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t, sky_rotate = march
+        sky_tris, exact_sky_t, sky_rotate, sky_surface_k = march
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
     tris, tri_mesh, mesh_color, _, _, _ = surfaces
@@ -821,7 +869,8 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                         samples += shade_surface(
                             ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
                             mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, light_dt, skip,
-                            grids, bvh, hits, stack, surfaces, surf)
+                            grids, bvh, hits, stack, surfaces, sky_surface_k if T > exact_sky_t else 0,
+                            sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), surf)
                         lr += T * surf[0]
                         lg += T * surf[1]
                         lb += T * surf[2]

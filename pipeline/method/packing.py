@@ -326,12 +326,13 @@ def _upsample_sky(light: np.ndarray, base: int, nch: int, dims, needed: np.ndarr
 
 
 def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True, sky_directions: int = 0,
-                  sky_stride: int = 1, sun: bool = True) -> None:
+                  sky_stride: int = 1, sun: bool = True, sky_dt: float | None = None) -> None:
     """Fill forest.light: per instance and needed voxel point, the optical
     depth to the sun (unless not sun: the camera samples then cast their own
     shadow rays) and (sky_directions > 0) the dome's visibility moments
     from that many directions, computed on every sky_stride-th point per axis
-    and interpolated between (the dome's light varies slowly)."""
+    and interpolated between (the dome's light varies slowly). Shadow rays
+    march steps of light_dt (0: exact), the dome's of sky_dt (default light_dt)."""
     forest.nch = 5 if (sky_directions and np.any(forest.shading == 1)) else 2
     nch = forest.nch
     needed = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
@@ -349,18 +350,20 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
             a, b = _grid_to_world(forest, i)
             g2w[i, :, :3], g2w[i, :, 3] = a, b
         tris = forest.tris if forest.tris is not None else np.zeros((0, 3, 3))
-        passes = [(np.asarray(to_sun, np.float64).reshape(1, 3) / np.linalg.norm(to_sun), False, needed)] if sun else []
+        passes = [(np.asarray(to_sun, np.float64).reshape(1, 3) / np.linalg.norm(to_sun), False, needed,
+                   light_dt)] if sun else []
         if sky_directions:
             passes.append((sphere_directions(int(sky_directions)), True,
                            needed if sky_stride == 1 else
-                           [_coarse_points(d, n, int(sky_stride)) for d, n in zip(forest.proto_dims, needed)]))
-        for dirs, sky, pts in passes:
+                           [_coarse_points(d, n, int(sky_stride)) for d, n in zip(forest.proto_dims, needed)],
+                           light_dt if sky_dt is None else sky_dt))
+        for dirs, sky, pts, dt in passes:
             off = np.concatenate([[0], np.cumsum([len(n) for n in pts])[:-1]]).astype(np.int64)
             cnt = np.array([len(n) for n in pts], np.int64)
             flat = np.concatenate(pts) if pts else np.zeros(1, np.int64)
             items, c_off, c_cnt = casters(forest, dirs)
             cast_m, cast_d = caster_transforms(forest, dirs, items, c_off, c_cnt)
-            samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), sky, nch, light_dt, skip,
+            samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), sky, nch, dt, skip,
                                    grids(forest), items, c_off, c_cnt, cast_m, cast_d, g2w, tris, light_off, out)
         if sky_directions and sky_stride > 1:
             for i, p in enumerate(forest.inst_proto):
@@ -406,7 +409,7 @@ def trees_extent(forest: Forest) -> float:
 SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many of its largest extents
 
 
-def surface_sky_maps(scene: Scene, light_step: float = 0.0, skip: bool = True, directions: int = 64,
+def surface_sky_maps(scene: Scene, light_step: float = 1.0, skip: bool = True, directions: int = 64,
                      step: float = 2.0):
     """(tri_group, groups, values, seconds) of the scene's surfaces under its
     dome (compute_surface_sky), steps in voxels of the finest tree: what both

@@ -20,9 +20,15 @@ light_step          0        shadow-ray step, in voxels; 0: exact (the trilinear
 subsamples          1        sub-pixel rays per axis (2 gives 4 rays a pixel)
 skip_empty          True     skip empty 4^3 occupancy blocks (changes no pixel)
 min_transmittance   1e-5     stop a ray once this little light gets through
+sky_light_step      1        shadow-ray step of the stored dome light (per voxel,
+                             surface sky maps), in voxels; 0: exact. With
+                             hybrid it serves only what is seen through less
+                             than exact_above; 0 made the sample forest's
+                             light pass 2.3x longer
 sky_directions      64       dome directions per voxel (equal solid angles)
 sky_stride          1        dome light on every n-th voxel point, interpolated
-surface_directions  64       dome directions per surface texel (cosine-weighted)
+surface_directions  64       dome directions per surface texel and per exact
+                             surface sample (cosine-weighted)
 surface_step        2.0      surface sky-map texel, in voxels of the finest tree
 sun_shadows         hybrid   exact: a shadow ray to the sun from every camera
                              sample; grid: the per-voxel optical depth,
@@ -30,7 +36,10 @@ sun_shadows         hybrid   exact: a shadow ray to the sun from every camera
                              hybrid: exact where the camera sees more than
                              exact_above of the light, grid elsewhere
 sky_shadows         hybrid   the same choice for the dome: exact sums the
-                             sky_directions from every camera sample
+                             sky_directions from every tree sample and the
+                             surface_directions from every surface point
+                             near the trees; grid reads the per-voxel light
+                             and the surfaces' sky maps
 sky_rotate          True     exact dome sums turn their directions at random
                              per camera sample (the same on every run), so
                              the sum's error averages out over a pixel
@@ -59,7 +68,7 @@ from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True,
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True, "sky_light_step": 1.0,
             "exact_above": 0.01}
 ROWS_PER_CHUNK = 16
 
@@ -71,8 +80,9 @@ def _settings(given: dict | None) -> dict:
     s = {**DEFAULTS, **(given or {})}
     if not s["step"] > 0:
         raise InputError(f"volume delegate: step {s['step']} must be positive")
-    if not s["light_step"] >= 0:
-        raise InputError(f"volume delegate: light_step {s['light_step']} must be 0 (exact) or positive")
+    for key in ("light_step", "sky_light_step"):
+        if not s[key] >= 0:
+            raise InputError(f"volume delegate: {key} {s[key]} must be 0 (exact) or positive")
     if int(s["subsamples"]) < 1:
         raise InputError(f"volume delegate: subsamples {s['subsamples']} must be at least 1")
     if not 0 <= s["min_transmittance"] < 1:
@@ -103,16 +113,16 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> p
     dome = _has_dome(scene)
     sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["surface_directions"]),
            float(s["surface_step"])) if dome else ()
-    sky = sky + (s["sun_shadows"], s["sky_shadows"])
+    sky = sky + (s["sun_shadows"], s["sky_shadows"], float(s["sky_light_step"]))
     key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
     light = store.get("light")
     if light is None or light[0] != key:
         light_dt = s["light_step"] * forest.min_spacing
         packing.compute_light(forest, scene.sun.direction, light_dt, bool(s["skip_empty"]),
                               sky[0] if dome and s["sky_shadows"] != "exact" else 0, sky[1] if dome else 1,
-                              sun=s["sun_shadows"] != "exact")
+                              sun=s["sun_shadows"] != "exact", sky_dt=s["sky_light_step"] * forest.min_spacing)
         if dome and len(forest.tris):
-            packing.compute_surface_sky(forest, light_dt, bool(s["skip_empty"]), sky[2],
+            packing.compute_surface_sky(forest, s["sky_light_step"] * forest.min_spacing, bool(s["skip_empty"]), sky[2],
                                         sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
         # one forest at a time: the light of 128 trees is large
         store["light"] = (key, (forest.light, forest.light_off, forest.nch, forest.light_seconds,
@@ -159,7 +169,8 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
     return March(int(row0), int(s["subsamples"]), dt, s["light_step"] * forest.min_spacing, bool(s["skip_empty"]),
                  _exact_t(s, "sun_shadows"), float(s["min_transmittance"]), int(depth_mode), float(depth_origin),
                  segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
-                 _exact_t(s, "sky_shadows") if dome else 2.0, bool(s["sky_rotate"]))
+                 _exact_t(s, "sky_shadows") if dome else 2.0, bool(s["sky_rotate"]),
+                 int(s["surface_directions"]) if dome and s["sky_shadows"] != "grid" else 0)
 
 
 def _samples(tile_samples) -> int:
