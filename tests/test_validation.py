@@ -1,6 +1,6 @@
 """`sylva validate`: clean sample, and bad input named by prim and file, exit 2."""
 import numpy as np
-from pxr import Usd
+from pxr import Sdf, Usd
 
 from sylva.scene import fields
 from sylva.plugins import validate as sylva_checks
@@ -97,3 +97,16 @@ def test_bad_light_camera_and_name_values_are_reported_by_prim(sample_copy):
     assert f"{product.GetPath()}.productName: '../../up.####.exr'" in out
     assert "/World/Forest/Prototypes/pine assetInfo name: '../pine'" in out
     assert "5 error(s)" in out
+
+
+def test_a_textured_dome_is_refused_by_prim_and_attribute(sample_copy):
+    # the dome is a constant radiance: an image in its place must not be ignored
+    shot = Usd.Stage.Open(str(sample_copy / "forest.usda"))
+    shot.GetPrimAtPath("/Lights/Sky").CreateAttribute("inputs:texture:file", Sdf.ValueTypeNames.Asset).Set(
+        Sdf.AssetPath("sky.exr"))
+    shot.Save()
+    proc = run_sylva("validate", sample_copy / "forest.usda", check=2)
+    assert "/Lights/Sky.inputs:texture:file: 'sky.exr': textured domes are not supported yet" in proc.stdout
+    proc = run_sylva("render", sample_copy / "forest.usda", "--frames", "1", "--method", "volume", check=2)
+    assert "/Lights/Sky.inputs:texture:file" in proc.stderr and "Traceback" not in proc.stderr
+    assert not list(sample_copy.rglob("*.exr"))       # nothing rendered

@@ -154,6 +154,17 @@ def sun_irradiance(light, time) -> np.ndarray:
     return e * 2.0 * math.pi * (1.0 - math.cos(math.radians(min(angle, 360.0)) / 2.0))
 
 
+def dome_radiance(light, time) -> np.ndarray:
+    """A DomeLight's radiance, the same from every direction (emission). An
+    authored inputs:texture:file is an InputError: a constant colour in its
+    place would light the scene wrongly and say nothing."""
+    tex = light.GetTextureFileAttr().Get(time)
+    if tex is not None and tex.path:
+        raise InputError(f"{light.GetPrim().GetPath()}.inputs:texture:file: {tex.path!r}: textured domes are not "
+                         f"supported yet; the dome is a constant radiance (inputs:color, intensity, exposure)")
+    return emission(light, time)
+
+
 def _lights(stage, time, xf_cache):
     from pxr import UsdGeom, UsdLux
 
@@ -168,7 +179,7 @@ def _lights(stage, time, xf_cache):
     sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun),
                       irradiance=sun_irradiance(UsdLux.DistantLight(suns[0]), time))
     domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight)]
-    sky = emission(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)   # radiance, every direction
+    sky = dome_radiance(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)   # radiance, every direction
     return sun, sky
 
 

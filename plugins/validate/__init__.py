@@ -136,7 +136,7 @@ def check_light_and_camera_values(stage) -> list[Problem]:
                 if prim.IsA(UsdLux.DistantLight):
                     scene_index.sun_irradiance(UsdLux.DistantLight(prim), tc)
                 elif prim.IsA(UsdLux.DomeLight):
-                    scene_index.emission(UsdLux.DomeLight(prim), tc)
+                    scene_index.dome_radiance(UsdLux.DomeLight(prim), tc)
                 elif prim.IsA(UsdGeom.Camera):
                     clip = UsdGeom.Camera(prim).GetClippingRangeAttr().Get(tc)
                     if clip is not None and not (0 <= clip[0] < clip[1]):
