@@ -70,6 +70,17 @@ Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky
 
 
 @numba.njit(inline="always", **NJIT)
+def _dda_axis(cell, g0, gd):
+    """One axis of a grid walk from cell index `cell` along g0 + t gd: (step
+    sign, t between face crossings, t of the next crossing); a still axis never crosses."""
+    if gd > 0.0:
+        return 1, 1.0 / gd, (cell + 1 - g0) / gd
+    if gd < 0.0:
+        return -1, -1.0 / gd, (cell - g0) / gd
+    return 0, 0.0, 1e300
+
+
+@numba.njit(inline="always", **NJIT)
 def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off,
                   by, bz, g_len, tau_before):
     """Optical depth of one grid along g0 + t gd over [t0, t1] (t0 < t1, the
@@ -99,25 +110,10 @@ def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t
     i = max(0, min(int(gx0 + tn * gdx), im))
     j = max(0, min(int(gy0 + tn * gdy), jm))
     k = max(0, min(int(gz0 + tn * gdz), km))
-    # ray parameter of the next face crossing per axis, and its increment
-    if gdx > 0.0:
-        sx, ix_t, tx = 1, 1.0 / gdx, (i + 1 - gx0) / gdx
-    elif gdx < 0.0:
-        sx, ix_t, tx = -1, -1.0 / gdx, (i - gx0) / gdx
-    else:
-        sx, ix_t, tx = 0, 0.0, 1e300
-    if gdy > 0.0:
-        sy, iy_t, ty = 1, 1.0 / gdy, (j + 1 - gy0) / gdy
-    elif gdy < 0.0:
-        sy, iy_t, ty = -1, -1.0 / gdy, (j - gy0) / gdy
-    else:
-        sy, iy_t, ty = 0, 0.0, 1e300
-    if gdz > 0.0:
-        sz, iz_t, tz = 1, 1.0 / gdz, (k + 1 - gz0) / gdz
-    elif gdz < 0.0:
-        sz, iz_t, tz = -1, -1.0 / gdz, (k - gz0) / gdz
-    else:
-        sz, iz_t, tz = 0, 0.0, 1e300
+    # per axis: the step's sign, the ray parameter between crossings, the next crossing
+    sx, ix_t, tx = _dda_axis(i, gx0, gdx)
+    sy, iy_t, ty = _dda_axis(j, gy0, gdy)
+    sz, iz_t, tz = _dda_axis(k, gz0, gdz)
     acc = 0.0
     cells = 0
     ta = t0
