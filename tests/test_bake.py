@@ -40,7 +40,7 @@ def _demand(scene, nodes, texel):
     return d
 
 
-def _ortho_reference(stage, scene, res, node_dir, meshes):
+def _ortho_reference(stage, scene, res, node_dir, meshes, settings):
     centre, radius = scene.prototypes[0].bounding_sphere
     basis = bake_plugin.tile_basis(*node_dir)
     cam = UsdGeom.Camera.Define(stage, "/Ortho")
@@ -54,7 +54,7 @@ def _ortho_reference(stage, scene, res, node_dir, meshes):
     ref_scene = scene_index.read_scene(stage, 0, camera="/Ortho", resolution=(res, res))
     if not meshes:
         ref_scene = dataclasses.replace(ref_scene, meshes=())
-    return volume.render(ref_scene, {})
+    return volume.render(ref_scene, settings)
 
 
 @pytest.mark.parametrize("sky", [False, True])
@@ -70,11 +70,13 @@ def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path, sky):
     scene = scene_index.read_scene(stage, 0)
     node = (2, 4)                                    # azimuth 60, elevation +30
     d = _demand(scene, [node], texel=0.1)
-    result = bake_plugin.run(_context(scene, tmp_path), d)
+    ctx = _context(scene, tmp_path)
+    result = bake_plugin.run(ctx, d)
     res = result.resolution
     tile, attrs = _atlas_tile(result.paths.atlas, 0, res)
-    # the reference: the same tree on a stage with an orthographic camera on that direction
-    ref = _ortho_reference(stage, scene, res, (60.0, 30.0), meshes=sky)
+    # the reference with the bake's settings: the same tree on a stage with an
+    # orthographic camera on that direction
+    ref = _ortho_reference(stage, scene, res, (60.0, 30.0), meshes=sky, settings=ctx.settings)
     rgb = np.stack([tile["R"], tile["G"], tile["B"]], -1)
     assert tile["A"].max() > 0.5
     if not sky:
