@@ -35,11 +35,15 @@ sun_shadows         hybrid   exact: a shadow ray to the sun from every camera
                              interpolated (faster, darker near lit edges);
                              hybrid: exact where the camera sees more than
                              exact_above of the light, grid elsewhere
-sky_shadows         hybrid   the same choice for the dome: exact sums the
+sky_shadows         grid     the same choice for the dome: exact sums the
                              sky_directions from every tree sample and the
                              surface_directions from every surface point
                              near the trees; grid reads the per-voxel light
-                             and the surfaces' sky maps
+                             and the surfaces' sky maps. hybrid is within 1%
+                             of Mitsuba 3 (benchmarks/accuracy.py) but sums 64
+                             shadow rays a visible sample: on the sample
+                             forest at 1280x720 its camera pass ran past 10
+                             minutes where grid's took 16 s
 sky_rotate          True     exact dome sums turn their directions at random
                              per camera sample (the same on every run), so
                              the sum's error averages out over a pixel
@@ -68,7 +72,7 @@ from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True, "sky_light_step": 1.0,
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "grid", "sky_rotate": True, "sky_light_step": 1.0,
             "exact_above": 0.01}
 ROWS_PER_CHUNK = 16
 
