@@ -25,12 +25,13 @@ def accuracy() -> str:
         secs = sum(r[t]["sylva_seconds"] for t in ("sun", "dome", "ground"))
         msecs = sum(r[t]["mitsuba_seconds"] for t in ("sun", "dome", "ground"))
         rows.append(f"| {name} | {cells} | {r['ground_over_volume']:.4f} | {secs:.1f} s / {msecs:.0f} s |")
+    mitsuba_min = sum(r[t]["mitsuba_seconds"] for r in a["volumes"].values() for t in ("sun", "dome", "ground")) / 60
     given = json.dumps({k: v for k, v in a["settings"].items() if k != "subsamples"})
     return f"""
 `benchmarks/accuracy.py` (Mitsuba {a['mitsuba']} `{a['variant']}`, {a['res']}x{a['res']}, {a['spp']} spp twice;
 Sylva with {a['settings']}): systematic relative RMSE beyond Mitsuba's own noise (mean ratio Sylva / Mitsuba).
 Made by `.venv/bin/python benchmarks/accuracy.py --res {a['res']} --spp {a['spp']} --settings '{given}'`
-(about an hour of Mitsuba on 2 cores; `--mitsuba-cache DIR` keeps its images for the next run).
+({mitsuba_min:.0f} min of Mitsuba in that run; `--mitsuba-cache DIR` keeps its images for the next run).
 
 | volume | sun on the trees | dome on the trees | ground under the sun | ground under the dome | ground / volume | seconds, Sylva / Mitsuba |
 |---|---|---|---|---|---|---|
