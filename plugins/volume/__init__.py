@@ -72,8 +72,8 @@ from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "grid", "sky_rotate": True, "sky_light_step": 1.0,
-            "exact_above": 0.01}
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "grid", "sky_rotate": True,
+            "sky_light_step": 1.0, "exact_above": 0.01}
 ROWS_PER_CHUNK = 16
 
 
