@@ -42,8 +42,9 @@ sky_shadows         grid     the same choice for the dome: exact sums the
                              and the surfaces' sky maps. hybrid is within 1%
                              of Mitsuba 3 (benchmarks/accuracy.py) but sums 64
                              shadow rays a visible sample: on the sample
-                             forest at 1280x720 its camera pass ran past 10
-                             minutes where grid's took 16 s
+                             forest at 1280x720 its camera pass ran past 9
+                             minutes where grid's took 37 s (one loaded
+                             machine)
 sky_rotate          True     exact dome sums turn their directions at random
                              per camera sample (the same on every run), so
                              the sum's error averages out over a pixel
