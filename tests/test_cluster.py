@@ -49,7 +49,8 @@ import time  # noqa: E402
 from pxr import Sdf, Usd  # noqa: E402
 
 FOREST_ARGS = ["--frames", "41:64", "--res", "160", "90", "-q"]
-FAST_LIGHT = ["-s", "sky_directions=16"]      # the reference's light pass in seconds, not a minute
+# the reference's light pass in seconds, not minutes: these tests are about the farm, not the light
+FAST_LIGHT = ["-s", "sky_directions=16", "-s", "light_step=1"]
 
 
 def _frames(folder):
