@@ -291,7 +291,7 @@ def test_dome_sums_turned_per_sample_average_to_the_integral(tmp_path):
                           {"sky_shadows": "grid"})["alpha"]
 
     def dome(k, rotate):
-        out = _render(stage, sky_shadows="exact", sky_directions=k, surface_directions=k, sky_rotate=rotate,
+        out = _render(stage, sky_shadows="exact", sky_exact_directions=k, surface_directions=k, sky_rotate=rotate,
                       subsamples=2)
         return out["color"][..., 0].astype(np.float64)
 
@@ -312,3 +312,34 @@ def test_dome_sums_turned_per_sample_average_to_the_integral(tmp_path):
         assert bias < 0.003                           # measured 0.0006, 0.0009
         assert rmse < 0.75 * rmse_fixed               # measured 0.37x, 0.58x
     np.testing.assert_array_equal(dome(8, True), turned)     # the same on every run
+
+
+def test_hybrid_dome_threshold_is_its_own(tmp_path):
+    # sky_exact_above decides which samples sum their own dome, apart from the
+    # sun's exact_above: never (above 1) is the stored light everywhere, -1 is
+    # every sample (= exact); and sky_exact_directions, not the stored light's
+    # sky_directions, is what such a sample sums
+    rng = np.random.default_rng(5)
+    d = (rng.random((12, 12, 12)) > 0.5).astype(np.float32)
+    d[0] = d[-1] = d[:, 0] = d[:, -1] = d[:, :, 0] = d[:, :, -1] = 0
+    path, dims = box_asset(tmp_path, name="blob", density=d, spacing=0.25)
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(8.0, -6.0, 5.0), target=(1.5, 1.5, 1.5),
+                               sun=(0.3, 0.2, 1.0), sky=(0.5, 0.5, 0.5), ground=True, res=(16, 16), focal=50.0,
+                               aperture=20.0)
+    sun_exact = dict(sun_shadows="hybrid", exact_above=0.01)
+    grid = _render(stage, sky_shadows="grid", **sun_exact)["color"]
+    exact = _render(stage, sky_shadows="exact", sky_exact_directions=16, **sun_exact)["color"]
+    never = _render(stage, sky_shadows="hybrid", sky_exact_above=2.0, sky_exact_directions=16, **sun_exact)["color"]
+    always = _render(stage, sky_shadows="hybrid", sky_exact_above=-1.0, sky_exact_directions=16, **sun_exact)["color"]
+    np.testing.assert_array_equal(never, grid)
+    np.testing.assert_array_equal(always, exact)
+    assert np.abs(exact - grid).max() > 1e-3          # the two are told apart
+    more = _render(stage, sky_shadows="exact", sky_exact_directions=64, sky_directions=16, **sun_exact)["color"]
+    assert np.abs(more - exact).max() > 1e-4
+    # grid and hybrid store the same light: a job switching between them keeps it
+    cache = {}
+    scene = scene_index.read_scene(stage, 0)
+    volume.render(scene, {"sky_shadows": "grid"}, cache=cache)
+    stored = cache["light"][1][0]
+    volume.render(scene, {"sky_shadows": "hybrid", "sun_shadows": "grid"}, cache=cache)
+    assert cache["light"][1][0] is stored

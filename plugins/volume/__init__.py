@@ -11,45 +11,54 @@ and a map of its cosine-weighted sky visibility. The light is computed once per
 forest and sun and reused for every frame of a job that passes its `cache`
 (render(..., cache=d) with the same dict d each frame: what `sylva render` does).
 
-==================  =======  ====================================================
-setting             default  meaning
-==================  =======  ====================================================
-step                0.5      camera-ray step, in voxels of the finest instance
-light_step          0        shadow-ray step, in voxels; 0: exact (the trilinear
-                             field integrated cell by cell)
-subsamples          1        sub-pixel rays per axis (2 gives 4 rays a pixel)
-skip_empty          True     skip empty 4^3 occupancy blocks (changes no pixel)
-min_transmittance   1e-5     stop a ray once this little light gets through
-sky_light_step      1        shadow-ray step of the stored dome light (per voxel,
-                             surface sky maps), in voxels; 0: exact. With
-                             hybrid it serves only what is seen through less
-                             than exact_above; 0 made the sample forest's
-                             light pass 2.3x longer
-sky_directions      64       dome directions per voxel (equal solid angles)
-sky_stride          1        dome light on every n-th voxel point, interpolated
-surface_directions  64       dome directions per surface texel and per exact
-                             surface sample (cosine-weighted)
-surface_step        2.0      surface sky-map texel, in voxels of the finest tree
-sun_shadows         hybrid   exact: a shadow ray to the sun from every camera
-                             sample; grid: the per-voxel optical depth,
-                             interpolated (faster, darker near lit edges);
-                             hybrid: exact where the camera sees more than
-                             exact_above of the light, grid elsewhere
-sky_shadows         grid     the same choice for the dome: exact sums the
-                             sky_directions from every tree sample and the
-                             surface_directions from every surface point
-                             near the trees; grid reads the per-voxel light
-                             and the surfaces' sky maps. hybrid is within 1%
-                             of Mitsuba 3 (benchmarks/accuracy.py) but sums 64
-                             shadow rays a visible sample: on the sample
-                             forest at 1280x720 its camera pass ran past 9
-                             minutes where grid's took 37 s (one loaded
-                             machine)
-sky_rotate          True     exact dome sums turn their directions at random
-                             per camera sample (the same on every run), so
-                             the sum's error averages out over a pixel
-exact_above         0.01     hybrid's camera-transmittance threshold
-==================  =======  ====================================================
+====================  =======  ====================================================
+setting               default  meaning
+====================  =======  ====================================================
+step                  0.5      camera-ray step, in voxels of the finest instance
+light_step            0        shadow-ray step, in voxels; 0: exact (the trilinear
+                               field integrated cell by cell)
+subsamples            1        sub-pixel rays per axis (2 gives 4 rays a pixel)
+skip_empty            True     skip empty 4^3 occupancy blocks (changes no pixel)
+min_transmittance     1e-5     stop a ray once this little light gets through
+sky_light_step        1        shadow-ray step of the stored dome light (per voxel,
+                               surface sky maps), in voxels; 0: exact. With
+                               hybrid it serves only what is seen through less
+                               than sky_exact_above; 0 made the sample forest's
+                               light pass 2.3x longer
+sky_directions        64       dome directions per voxel (equal solid angles)
+sky_stride            1        dome light on every n-th voxel point, interpolated
+surface_directions    64       dome directions per surface texel and per exact
+                               surface sample (cosine-weighted)
+surface_step          2.0      surface sky-map texel, in voxels of the finest tree
+sun_shadows           hybrid   exact: a shadow ray to the sun from every camera
+                               sample; grid: the per-voxel optical depth,
+                               interpolated (faster, darker near lit edges);
+                               hybrid: exact where the camera sees more than
+                               exact_above of the light, grid elsewhere
+sky_shadows           grid     the same choice for the dome: exact sums the
+                               sky_directions from every tree sample and the
+                               surface_directions from every surface point
+                               near the trees; grid reads the per-voxel light
+                               and the surfaces' sky maps. hybrid is within 1%
+                               of Mitsuba 3 (benchmarks/accuracy.py) but sums
+                               sky_exact_directions shadow rays a sample seen
+                               through more than sky_exact_above: on frame 1 of
+                               the sample forest at 640x360 its camera pass took
+                               191 s where grid's took 4.7 s (16 directions
+                               above 0.1: 45 s), for an image that differs from
+                               grid's by 0.8% RMSE and 0.01% in the mean
+sky_rotate            True     exact dome sums turn their directions at random
+                               per camera sample (the same on every run), so
+                               the sum's error averages out over a pixel
+exact_above           0.01     sun_shadows hybrid: the camera-transmittance
+                               threshold
+sky_exact_above       0.01     sky_shadows hybrid: the same for the dome's sums
+sky_exact_directions  64       directions of a camera sample's own dome sum
+                               (equal solid angles, turned per sample); 16 at
+                               sky_exact_above 0.1 is within 1.01% of Mitsuba 3
+                               on every volume of benchmarks/accuracy.py at a
+                               quarter of the default hybrid's camera time
+====================  =======  ====================================================
 
 Example::
 
@@ -74,7 +83,7 @@ from sylva.method import packing
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
             "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "grid", "sky_rotate": True,
-            "sky_light_step": 1.0, "exact_above": 0.01}
+            "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.01, "sky_exact_directions": 64}
 ROWS_PER_CHUNK = 16
 
 
@@ -92,7 +101,7 @@ def _settings(given: dict | None) -> dict:
         raise InputError(f"volume delegate: subsamples {s['subsamples']} must be at least 1")
     if not 0 <= s["min_transmittance"] < 1:
         raise InputError(f"volume delegate: min_transmittance {s['min_transmittance']} must be in [0, 1)")
-    for key in ("sky_directions", "sky_stride", "surface_directions"):
+    for key in ("sky_directions", "sky_stride", "surface_directions", "sky_exact_directions"):
         if int(s[key]) != s[key] or int(s[key]) < 1:
             raise InputError(f"volume delegate: {key} {s[key]} must be a whole number of at least 1")
     for key in ("sun_shadows", "sky_shadows"):
@@ -118,7 +127,9 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> p
     dome = _has_dome(scene)
     sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["surface_directions"]),
            float(s["surface_step"])) if dome else ()
-    sky = sky + (s["sun_shadows"], s["sky_shadows"], float(s["sky_light_step"]))
+    # what the stored light depends on: grid and hybrid store the same light
+    stored = {key: "exact" if s[key] == "exact" else "stored" for key in ("sun_shadows", "sky_shadows")}
+    sky = sky + (stored["sun_shadows"], stored["sky_shadows"], float(s["sky_light_step"]))
     key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
     light = store.get("light")
     if light is None or light[0] != key:
@@ -146,7 +157,8 @@ def _has_dome(scene) -> bool:
 def _exact_t(s, key: str) -> float:
     """The camera transmittance above which a sample traces its own light rays
     (sun_shadows / sky_shadows: exact everywhere, hybrid above exact_above, grid never)."""
-    return {"exact": -1.0, "grid": 2.0}.get(s[key], float(s["exact_above"]))
+    threshold = s["exact_above" if key == "sun_shadows" else "sky_exact_above"]
+    return {"exact": -1.0, "grid": 2.0}.get(s[key], float(threshold))
 
 
 def _groups(forest, meshes: bool):
@@ -170,7 +182,7 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
     if depth_mode == 1:
         diagonal = float(np.linalg.norm(forest.bvh.node_hi[0] - forest.bvh.node_lo[0]))
         segments = int(math.ceil(diagonal / dt)) + 2
-    sky_dirs = packing.sphere_directions(int(s["sky_directions"])) if dome else np.zeros((1, 3))
+    sky_dirs = packing.sphere_directions(int(s["sky_exact_directions"])) if dome else np.zeros((1, 3))
     return March(int(row0), int(s["subsamples"]), dt, s["light_step"] * forest.min_spacing, bool(s["skip_empty"]),
                  _exact_t(s, "sun_shadows"), float(s["min_transmittance"]), int(depth_mode), float(depth_origin),
                  segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
