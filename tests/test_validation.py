@@ -99,14 +99,14 @@ def test_bad_light_camera_and_name_values_are_reported_by_prim(sample_copy):
     assert "5 error(s)" in out
 
 
-def test_a_textured_dome_is_refused_by_prim_and_attribute(sample_copy):
-    # the dome is a constant radiance: an image in its place must not be ignored
+def test_a_dome_texture_that_is_not_there_is_refused_by_prim_and_attribute(sample_copy):
+    # a texture the dome cannot read must not be lit as its constant colour
     shot = Usd.Stage.Open(str(sample_copy / "forest.usda"))
     shot.GetPrimAtPath("/Lights/Sky").CreateAttribute("inputs:texture:file", Sdf.ValueTypeNames.Asset).Set(
         Sdf.AssetPath("sky.exr"))
     shot.Save()
     proc = run_sylva("validate", sample_copy / "forest.usda", check=2)
-    assert "/Lights/Sky.inputs:texture:file: 'sky.exr': textured domes are not supported yet" in proc.stdout
+    assert "/Lights/Sky.inputs:texture:file: 'sky.exr' not found" in proc.stdout
     proc = run_sylva("render", sample_copy / "forest.usda", "--frames", "1", "--method", "volume", check=2)
     assert "/Lights/Sky.inputs:texture:file" in proc.stderr and "Traceback" not in proc.stderr
     assert not list(sample_copy.rglob("*.exr"))       # nothing rendered

@@ -74,10 +74,12 @@ def code_hash() -> str:
 
 
 def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, resolution, settings,
-                 sun_variants=()) -> dict[str, str]:
-    """A hash per input of one prototype's bake, by name."""
+                 sun_variants=(), dome_key: str = "") -> dict[str, str]:
+    """A hash per input of one prototype's bake, by name (dome_key: a textured
+    dome's, in the prototype's frame; a constant dome is its sky_radiance)."""
     f64 = lambda *v: np.asarray(v, np.float64)  # noqa: E731
-    return {
+    extra = {"dome": sha256_bytes(dome_key.encode())} if dome_key else {}
+    return {**extra,
         "density": sha256_bytes(grids.density, f64(*grids.origin, *grids.spacing)),
         "color": sha256_bytes(grids.color),
         "gamma": sha256_bytes(f64(grids.gamma)),

@@ -461,7 +461,8 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
     proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
     iterations, triangle, plane_nearest = options
     tris, g_shadow, g_mesh, g_color = ground
-    l_sun, l_rad, l_sky, l_bg = lights
+    l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
+    l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for tile in prange(tile_count(height, width)):
@@ -565,4 +566,5 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                     break
             finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
                          (tris, g_shadow, g_mesh, g_color), sun_map,
-                         sky_map, (l_sun, l_rad, l_sky, l_bg), rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)
+                         sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env), rgb, alpha, depth, deep_cap,
+                         deep_s, deep_n, row, col)

@@ -17,9 +17,12 @@ TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
 # the camera (camera_ray's parameters, clipping depths, image size in pixels),
 Camera = namedtuple("Camera", "to_world ortho focal h_ap v_ap h_off v_off near far width height")
 # the lights (the sun's direction and irradiance on a plane facing it, the dome's
-# radiance, what rays that escape see), and the film the kernel writes (colour,
-# alpha, camera depth; deep samples when deep_cap > 0, see deep.py)
-Lights = namedtuple("Lights", "sun_dir sun_irradiance sky_radiance background")
+# radiance, what rays that escape see; a textured dome: env_on, whether escaping
+# rays see its map (env_seen), its frame and its map as seen and filtered for the
+# camera samples' and the surfaces' sums, dome.lights), and the film the kernel
+# writes (colour, alpha, camera depth; deep samples when deep_cap > 0, see deep.py)
+Lights = namedtuple("Lights", "sun_dir sun_irradiance sky_radiance background env_on env_seen env_frame env_bg "
+                              "env_sky env_surf")
 Film = namedtuple("Film", "rgb alpha depth deep_cap deep_s deep_n")
 
 

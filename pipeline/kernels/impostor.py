@@ -30,6 +30,7 @@ from .camera import (
     tile_pixel,
 )
 from .deep import deep_add, deep_close
+from .dome import latlong_rgb
 from .shadowmap import lookup_map, sky_map_value
 from .texture import lerp2, sample, texel
 
@@ -99,7 +100,7 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, 
     are the meshes that can shadow it (the caller leaves out what cannot:
     meshes that all lie in one plane). Shared by both impostor kernels."""
     tris, shadow_tris, tri_mesh, mesh_color = ground
-    sun_dir, sun_rad, sky_rad, _ = lights
+    sun_dir, sun_rad, sky_rad = lights[0], lights[1], lights[2]
     nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
     px, py, pz = ox + t_surf * dx + 1e-4 * nx, oy + t_surf * dy + 1e-4 * ny, oz + t_surf * dz + 1e-4 * nz
     ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
@@ -110,12 +111,12 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, 
             t_sun = lookup_map(px, py, pz, -1, sun_map)
     # the dome through the trees and meshes: the surfaces' sky visibility map,
     # made once per forest from the volumes as the reference makes it
-    v_sky = sky_map_value(px, py, pz, tri, sky_map[0], sky_map[1], sky_map[2])
+    v_r, v_g, v_b = sky_map_value(px, py, pz, tri, sky_map[0], sky_map[1], sky_map[2])
     alb = mesh_color[tri_mesh[tri]]
     e = max(ndl, 0.0) * t_sun / math.pi     # Lambert: albedo / pi times the irradiance
-    return (alb[0] * (sun_rad[0] * e + sky_rad[0] * v_sky),
-            alb[1] * (sun_rad[1] * e + sky_rad[1] * v_sky),
-            alb[2] * (sun_rad[2] * e + sky_rad[2] * v_sky))
+    return (alb[0] * (sun_rad[0] * e + sky_rad[0] * v_r),
+            alb[1] * (sun_rad[1] * e + sky_rad[1] * v_g),
+            alb[2] * (sun_rad[2] * e + sky_rad[2] * v_b))
 
 
 @numba.njit(inline="always", **NJIT)
@@ -127,7 +128,9 @@ def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos
     to the film's arrays at (row, col) with its deep samples. Shared by both
     impostor kernels. The film comes as its arrays, not as the Film tuple: see
     kernels/__init__ on writes in parallel loops."""
-    bg_rad = lights[3]
+    bg_rad = (lights[3][0], lights[3][1], lights[3][2])
+    if lights[4]:          # a textured dome, seen
+        bg_rad = latlong_rgb(lights[6], lights[5], dx, dy, dz)
     r0, g0, b0 = cr, cg, cb            # the trees' light alone, for the deep samples
     a_out = 1.0 - T
     if tri >= 0 and T < 1e-5:
@@ -173,7 +176,8 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
     bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance = billboards
     tex, tex_off, tex_w, tex_h, tex_ch = textures
     tris, g_shadow, g_mesh, g_color = ground
-    l_sun, l_rad, l_sky, l_bg = lights
+    l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
+    l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for tile in prange(tile_count(height, width)):
@@ -248,4 +252,5 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
                 T *= 1.0 - layer_rgba[L, 3]
             finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
                          (tris, g_shadow, g_mesh, g_color), sun_map,
-                         sky_map, (l_sun, l_rad, l_sky, l_bg), rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col)
+                         sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env), rgb, alpha, depth, deep_cap,
+                         deep_s, deep_n, row, col)

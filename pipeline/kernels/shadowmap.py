@@ -185,10 +185,16 @@ def lookup_map(px, py, pz, skip, m):
 @numba.njit(inline="always", **NJIT)
 def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
     """Bilinear lookup of the surface sky visibility of triangle tri's plane
-    group at p (1 where the triangle has no map: nothing but the dome above)."""
+    group at p (1 where the triangle has no map: nothing but the dome above):
+    (r, g, b), from sky_map (texels, C): C = 1 one value for all three, C = 3
+    a textured dome's light per colour. A surface beyond every map sees the
+    whole dome: 1 (C = 1) or the map's last row, the unshadowed light (C = 3)."""
     gi = tri_group[tri]
     if gi < 0:
-        return 1.0
+        if sky_map.shape[1] == 3:
+            n = sky_map.shape[0] - 1
+            return sky_map[n, 0], sky_map[n, 1], sky_map[n, 2]
+        return 1.0, 1.0, 1.0
     g = groups[gi]
     rx, ry, rz = px - g[0], py - g[1], pz - g[2]
     u = (rx * g[3] + ry * g[4] + rz * g[5] - g[9]) / g[11]
@@ -200,6 +206,15 @@ def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
     j = min(int(v), max(nv - 2, 0))
     fu, fv = u - i, v - j
     i1, j1 = min(i + 1, nu - 1), min(j + 1, nv - 1)
-    a = sky_map[off + i * nv + j] * (1 - fv) + sky_map[off + i * nv + j1] * fv
-    b = sky_map[off + i1 * nv + j] * (1 - fv) + sky_map[off + i1 * nv + j1] * fv
-    return a * (1 - fu) + b * fu
+    t00, t01, t10, t11 = off + i * nv + j, off + i * nv + j1, off + i1 * nv + j, off + i1 * nv + j1
+    a = sky_map[t00, 0] * (1 - fv) + sky_map[t01, 0] * fv
+    b = sky_map[t10, 0] * (1 - fv) + sky_map[t11, 0] * fv
+    r = a * (1 - fu) + b * fu
+    if sky_map.shape[1] == 1:
+        return r, r, r
+    a = sky_map[t00, 1] * (1 - fv) + sky_map[t01, 1] * fv
+    b = sky_map[t10, 1] * (1 - fv) + sky_map[t11, 1] * fv
+    g = a * (1 - fu) + b * fu
+    a = sky_map[t00, 2] * (1 - fv) + sky_map[t01, 2] * fv
+    b = sky_map[t10, 2] * (1 - fv) + sky_map[t11, 2] * fv
+    return r, g, a * (1 - fu) + b * fu

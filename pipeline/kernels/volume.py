@@ -48,6 +48,7 @@ from .camera import (
     tile_pixel,
 )
 from .deep import deep_add
+from .dome import latlong_rgb
 from .grid import (
     block_exit,
     cell_empty,
@@ -248,7 +249,7 @@ def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, grids, bvh, hits, stack):
 
 
 @numba.njit(**NJIT_PARALLEL)
-def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip, grids,
+def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, skip, grids,
                 cast_items, cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out):
     """Per instance, per listed voxel point (points[pts_off[p]:][:pts_count[p]],
     flat indices of prototype p's grid): shadow rays along every direction of
@@ -267,6 +268,10 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip, grid
     (the dome's light seen through a phase of asymmetry g is L (s0 + g s1 . d)
     to first order in spherical harmonics; exactly L s0 when isotropic). A
     direction that meets a mesh (g2w: instance grid -> world, 3x4) is dark.
+    A textured dome (nch 4, or 13 with HG): each direction's transmittance is
+    weighted by its radiance dir_rad[c] (rgb, the map filtered to the
+    directions' spacing), so channels 1..3 hold the dome's light s0 per colour
+    and 4..12 its first moments (colour-major: 4 + 3 colour + axis).
 
     cast_items[cast_off[i, c]:][:cast_count[i, c]] lists the instances that can
     shadow instance i along direction c (itself included). Entry e carries
@@ -288,6 +293,8 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip, grid
             jj = float((flat // nz) % ny)
             kk = float(flat % nz)
             s0, s1x, s1y, s1z = 0.0, 0.0, 0.0, 0.0
+            t_r, t_g, t_b = 0.0, 0.0, 0.0
+            m_rx, m_ry, m_rz, m_gx, m_gy, m_gz, m_bx, m_by, m_bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             for c in range(ndir):
                 if sky and tris.shape[0] > 0:
                     wx = g[0, 0] * ii + g[0, 1] * jj + g[0, 2] * kk + g[0, 3]
@@ -323,12 +330,43 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip, grid
                     out[light_off[i] + nch * flat] = tau
                     continue
                 tr = math.exp(-tau)
+                if nch == 4 or nch == 13:
+                    lr, lg, lb = tr * dir_rad[c, 0], tr * dir_rad[c, 1], tr * dir_rad[c, 2]
+                    t_r += lr
+                    t_g += lg
+                    t_b += lb
+                    if nch == 13:
+                        m_rx += lr * dirs[c, 0]
+                        m_ry += lr * dirs[c, 1]
+                        m_rz += lr * dirs[c, 2]
+                        m_gx += lg * dirs[c, 0]
+                        m_gy += lg * dirs[c, 1]
+                        m_gz += lg * dirs[c, 2]
+                        m_bx += lb * dirs[c, 0]
+                        m_by += lb * dirs[c, 1]
+                        m_bz += lb * dirs[c, 2]
+                    continue
                 s0 += tr
                 s1x += tr * dirs[c, 0]
                 s1y += tr * dirs[c, 1]
                 s1z += tr * dirs[c, 2]
             if sky:
                 b = light_off[i] + nch * flat
+                if nch == 4 or nch == 13:
+                    out[b + 1] = t_r / ndir
+                    out[b + 2] = t_g / ndir
+                    out[b + 3] = t_b / ndir
+                    if nch == 13:
+                        out[b + 4] = 3.0 * m_rx / ndir
+                        out[b + 5] = 3.0 * m_ry / ndir
+                        out[b + 6] = 3.0 * m_rz / ndir
+                        out[b + 7] = 3.0 * m_gx / ndir
+                        out[b + 8] = 3.0 * m_gy / ndir
+                        out[b + 9] = 3.0 * m_gz / ndir
+                        out[b + 10] = 3.0 * m_bx / ndir
+                        out[b + 11] = 3.0 * m_by / ndir
+                        out[b + 12] = 3.0 * m_bz / ndir
+                    continue
                 out[b + 1] = s0 / ndir
                 if nch == 5:
                     out[b + 2] = 3.0 * s1x / ndir
@@ -338,11 +376,14 @@ def light_grids(points, pts_off, pts_count, dirs, sky, nch, light_dt, skip, grid
 
 
 @numba.njit(**NJIT_PARALLEL)
-def surface_sky(centres, normals, dirs, light_dt, skip, grids, bvh, tris, out):
-    """Cosine-weighted visibility of the dome from surface points: out[n] =
+def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out):
+    """Cosine-weighted visibility of the dome from surface points: out[n, 0] =
     (1/pi) int_hemisphere T(w) cos dw, estimated by the mean transmittance over
     dirs (K directions cosine-distributed about +Z, rotated to each point's
-    normal) through the trees and meshes. Returns samples taken."""
+    normal) through the trees and meshes. With a textured dome (env_on) out[n]
+    is rgb, each direction weighted by the map's radiance there (env_map, the
+    map filtered to K directions; env_frame: world -> map). Returns samples
+    taken."""
     m = centres.shape[0]
     total = np.zeros(m, np.int64)
     for q in prange(m):
@@ -357,7 +398,7 @@ def surface_sky(centres, normals, dirs, light_dt, skip, grids, bvh, tris, out):
         bx_, by_, bz_ = b, sg + ny_ * ny_ * a, -ny_
         eps = 1e-4
         ox, oy, oz = centres[q, 0] + eps * nx_, centres[q, 1] + eps * ny_, centres[q, 2] + eps * nz_
-        acc = 0.0
+        acc, acc_g, acc_b = 0.0, 0.0, 0.0
         for c in range(dirs.shape[0]):
             dx = dirs[c, 0] * tx + dirs[c, 1] * bx_ + dirs[c, 2] * nx_
             dy = dirs[c, 0] * ty + dirs[c, 1] * by_ + dirs[c, 2] * ny_
@@ -367,8 +408,18 @@ def surface_sky(centres, normals, dirs, light_dt, skip, grids, bvh, tris, out):
                 continue
             tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
             total[q] += ns
-            acc += math.exp(-tau)
-        out[q] = acc / dirs.shape[0]
+            tr = math.exp(-tau)
+            if env_on:
+                lr, lg, lb = latlong_rgb(env_map, env_frame, dx, dy, dz)
+                acc += tr * lr
+                acc_g += tr * lg
+                acc_b += tr * lb
+            else:
+                acc += tr
+        out[q, 0] = acc / dirs.shape[0]
+        if env_on:
+            out[q, 1] = acc_g / dirs.shape[0]
+            out[q, 2] = acc_b / dirs.shape[0]
     return total.sum()
 
 
@@ -415,7 +466,8 @@ def sky_seed(rotate, row, col, ray, step):
 
 
 @numba.njit(**NJIT)
-def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, tris, light_dt, skip, grids, bvh, hits, stack):
+def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, env_on, env_frame, env_map, tris, light_dt, skip, grids,
+              bvh, hits, stack):
     """The dome's light scattered towards the camera at world point p, per unit
     dome radiance: (4 pi / K) sum_c phase(d . w_c) T(p, w_c) over the K
     directions w_c of equal solid angle (dirs) turned by a random rotation drawn
@@ -424,7 +476,9 @@ def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, tris, light_dt, sk
     direction. Isotropic: the mean transmittance. A rotated equal-area set
     averages to the integral over rotations, so each sample's quadrature error
     is noise that the samples along a ray and a pixel's rays average out,
-    instead of the same bias at every sample. Returns (value, samples)."""
+    instead of the same bias at every sample. A textured dome (env_on): each
+    direction weighted by the map's radiance (env_map filtered to K
+    directions), so the value is light, per colour. Returns (r, g, b, samples)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     if seed >= 0:
         # a uniformly random unit quaternion (Shoemake) and its rotation matrix
@@ -435,7 +489,7 @@ def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, tris, light_dt, sk
         r00, r01, r02 = 1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qz * qw), 2.0 * (qx * qz + qy * qw)
         r10, r11, r12 = 2.0 * (qx * qy + qz * qw), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qx * qw)
         r20, r21, r22 = 2.0 * (qx * qz - qy * qw), 2.0 * (qy * qz + qx * qw), 1.0 - 2.0 * (qx * qx + qy * qy)
-    acc = 0.0
+    acc, acc_g, acc_b = 0.0, 0.0, 0.0
     samples = 0
     for c in range(dirs.shape[0]):
         vx, vy, vz = dirs[c, 0], dirs[c, 1], dirs[c, 2]
@@ -451,20 +505,31 @@ def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, tris, light_dt, sk
         tr = math.exp(-tau)
         if shading == 1:
             tr *= 4.0 * math.pi * phase(shading, g, dx * wx + dy * wy + dz * wz)
-        acc += tr
-    return acc / dirs.shape[0], samples
+        if env_on:
+            lr, lg, lb = latlong_rgb(env_map, env_frame, wx, wy, wz)
+            acc += tr * lr
+            acc_g += tr * lg
+            acc_b += tr * lb
+        else:
+            acc += tr
+    k = dirs.shape[0]
+    if env_on:
+        return acc / k, acc_g / k, acc_b / k, samples
+    return acc / k, acc / k, acc / k, samples
 
 
 @numba.njit(**NJIT)
-def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, tris, light_dt, skip, grids, bvh, hits, stack):
+def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, env_on, env_frame, env_map, tris, light_dt, skip, grids, bvh,
+                     hits, stack):
     """One surface point's cosine-weighted dome visibility, (1/pi) int T cos dw,
     as the mean transmittance over k directions about the normal: a Fibonacci
     disc lifted to the hemisphere (Malley), turned about the normal by a random
     angle and its radii jittered within their rings by one random fraction
     (from seed; seed < 0: neither), so each direction is uniform over its ring's
     share of the cosine-weighted hemisphere and the mean averages to the
-    integral. Through the trees (world_tau) and the meshes (tris).
-    Returns (visibility, samples)."""
+    integral. Through the trees (world_tau) and the meshes (tris). A textured
+    dome (env_on) weights each direction by the map's radiance (env_map).
+    Returns (r, g, b, samples)."""
     sg = 1.0 if nz_ >= 0.0 else -1.0
     a = -1.0 / (sg + nz_)
     b = nx_ * ny_ * a
@@ -475,7 +540,7 @@ def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, tris, light_dt, skip, g
         u0, u1, _ = _unit3(seed)
         phi0 = 2.0 * math.pi * u1
     golden = math.pi * (3.0 - math.sqrt(5.0))
-    acc = 0.0
+    acc, acc_g, acc_b = 0.0, 0.0, 0.0
     samples = 0
     for c in range(k):
         r = math.sqrt((c + u0) / k)
@@ -490,13 +555,22 @@ def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, tris, light_dt, skip, g
                 continue
         tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
         samples += ns
-        acc += math.exp(-tau)
-    return acc / k, samples
+        tr = math.exp(-tau)
+        if env_on:
+            lr, lg, lb = latlong_rgb(env_map, env_frame, dx, dy, dz)
+            acc += tr * lr
+            acc_g += tr * lg
+            acc_b += tr * lb
+        else:
+            acc += tr
+    if env_on:
+        return acc / k, acc_g / k, acc_b / k, samples
+    return acc / k, acc / k, acc / k, samples
 
 
 @numba.njit(**NJIT)
-def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, light_dt, skip,
-                  grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, out):
+def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, env_on, env_frame, env_map,
+                  light_dt, skip, grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, out):
     """Lambert surface (albedo / pi) under the sun's irradiance, shadowed by the
     meshes and by the trees' optical depth integrated along the shadow ray, and
     under the dome's radiance times the surface's cosine-weighted sky
@@ -517,13 +591,15 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_
             t_sun = math.exp(-tau)
             samples += ns
     if sky_k > 0 and tri_group[tri] >= 0 and (sky_rad[0] > 0.0 or sky_rad[1] > 0.0 or sky_rad[2] > 0.0):
-        v_sky, ns = surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, sky_k, sky_seed_, tris, light_dt, skip, grids,
-                                     bvh, hits, stack)
+        v_r, v_g, v_b, ns = surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, sky_k, sky_seed_, env_on, env_frame, env_map,
+                                             tris, light_dt, skip, grids, bvh, hits, stack)
         samples += ns
     else:
-        v_sky = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
-    for c in range(3):
-        out[c] = albedo[c] * (sun_irr[c] * max(ndl, 0.0) * t_sun / math.pi + sky_rad[c] * v_sky)
+        v_r, v_g, v_b = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
+    e_sun = max(ndl, 0.0) * t_sun / math.pi
+    out[0] = albedo[0] * (sun_irr[0] * e_sun + sky_rad[0] * v_r)
+    out[1] = albedo[1] * (sun_irr[1] * e_sun + sky_rad[1] * v_g)
+    out[2] = albedo[2] * (sun_irr[2] * e_sun + sky_rad[2] * v_b)
     return samples
 
 
@@ -531,19 +607,37 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_
 def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light, l_off, nch, ph, gdx, gdy, gdz):
     """One camera-ray sample of a tree at grid point (x, y, z), which lies in
     the grid's box: (density, albedo r, g, b, phase * transmittance to the
-    sun, dome visibility), or density -1 when the point's occupancy block is
+    sun, dome visibility r g b), or density -1 when the point's occupancy block is
     empty (skip). ph: the sun's phase value; (gdx, gdy, gdz) = g d, the
     asymmetry times the camera ray's direction, for the dome's first-order
     term."""
     i, j, kk, fx, fy, fz = cell_inside(nx, ny, nz, x, y, z)
     if skip and cell_empty(occ, o_off, by, bz, i, j, kk):
-        return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     q = (i * ny + j) * nz + kk
     rho, cr, cg, cb = gather4(rgba, 4 * (base + q), nz, ny * nz, fx, fy, fz)
     if rho <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     if nch == 2:
         tau, vs = gather2(light, l_off + 2 * q, nz, ny * nz, fx, fy, fz)
+    elif nch == 4 or nch == 13:
+        # a textured dome: its light per colour (+ first moments per colour)
+        b = l_off + nch * q
+        tau = gather(light, b, nch, 0, nz, ny * nz, fx, fy, fz)
+        v_r = gather(light, b, nch, 1, nz, ny * nz, fx, fy, fz)
+        v_g = gather(light, b, nch, 2, nz, ny * nz, fx, fy, fz)
+        v_b = gather(light, b, nch, 3, nz, ny * nz, fx, fy, fz)
+        if nch == 13 and (gdx != 0.0 or gdy != 0.0 or gdz != 0.0):
+            v_r = max(0.0, v_r + gdx * gather(light, b, nch, 4, nz, ny * nz, fx, fy, fz)
+                      + gdy * gather(light, b, nch, 5, nz, ny * nz, fx, fy, fz)
+                      + gdz * gather(light, b, nch, 6, nz, ny * nz, fx, fy, fz))
+            v_g = max(0.0, v_g + gdx * gather(light, b, nch, 7, nz, ny * nz, fx, fy, fz)
+                      + gdy * gather(light, b, nch, 8, nz, ny * nz, fx, fy, fz)
+                      + gdz * gather(light, b, nch, 9, nz, ny * nz, fx, fy, fz))
+            v_b = max(0.0, v_b + gdx * gather(light, b, nch, 10, nz, ny * nz, fx, fy, fz)
+                      + gdy * gather(light, b, nch, 11, nz, ny * nz, fx, fy, fz)
+                      + gdz * gather(light, b, nch, 12, nz, ny * nz, fx, fy, fz))
+        return rho, cr, cg, cb, ph * math.exp(-tau), v_r, v_g, v_b
     else:
         b = l_off + nch * q
         tau = gather(light, b, nch, 0, nz, ny * nz, fx, fy, fz)
@@ -553,15 +647,16 @@ def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light
                    + gdy * gather(light, b, nch, 3, nz, ny * nz, fx, fy, fz)
                    + gdz * gather(light, b, nch, 4, nz, ny * nz, fx, fy, fz))
             vs = max(vs, 0.0)
-    return rho, cr, cg, cb, ph * math.exp(-tau), vs
+    return rho, cr, cg, cb, ph * math.exp(-tau), vs, vs, vs
 
 
 @numba.njit(inline="always", **NJIT)
-def scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad):
+def scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad):
     """Light scattered towards the camera per unit optical depth: the albedo
-    times (phase * sun irradiance * transmittance + dome radiance * visibility)."""
-    return (cr * (sun_irr[0] * ts + sky_rad[0] * vs), cg * (sun_irr[1] * ts + sky_rad[1] * vs),
-            cb * (sun_irr[2] * ts + sky_rad[2] * vs))
+    times (phase * sun irradiance * transmittance + dome radiance * visibility)
+    (a textured dome: sky_rad is 1, the visibility its light)."""
+    return (cr * (sun_irr[0] * ts + sky_rad[0] * v_r), cg * (sun_irr[1] * ts + sky_rad[1] * v_g),
+            cb * (sun_irr[2] * ts + sky_rad[2] * v_b))
 
 
 @numba.njit(inline="always", **NJIT)
@@ -645,7 +740,7 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
     tris, tri_mesh, mesh_color, _, _, _ = surfaces
-    sun_dir, sun_irr, sky_rad, bg_rad = lights
+    sun_dir, sun_irr, sky_rad, bg_rad, env_on, env_seen, env_frame, env_bg, env_sky, env_surf = lights
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     rows = rgb.shape[0]
@@ -744,7 +839,7 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                     break
                                 tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
                                 x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
-                                rho, cr, cg, cb, ts, vs = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
+                                rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
                                                                       bz, rgba, base, light, l_off, nch, ph,
                                                                       hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
                                 if rho < 0.0:
@@ -759,12 +854,12 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                     ts = ph * math.exp(-tau_s)
                                     samples += ns
                                 if rho > 0.0 and T > exact_sky_t:
-                                    vs, ns = dome_seen(ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz,
-                                                       shading[p], aniso[p], sky_dirs,
-                                                       sky_seed(sky_rotate, row, colx, sy * ss + sx, k),
-                                                       sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                                    v_r, v_g, v_b, ns = dome_seen(
+                                        ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                                        sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k), env_on,
+                                        env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
                                     samples += ns
-                                e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
+                                e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
                                 tau = rho * g_len * dt
                                 if tau > 0.0:
                                     T, lr, lg, lb, za, zw, nseg = composite(
@@ -792,7 +887,7 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                             x = hit_ray[h, 0] + tm * hit_ray[h, 3]
                             y = hit_ray[h, 1] + tm * hit_ray[h, 4]
                             z = hit_ray[h, 2] + tm * hit_ray[h, 5]
-                            rho, cr, cg, cb, ts, vs = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
+                            rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
                                                                   proto_dims[p, 2], skip, occ, occ_off[p],
                                                                   occ_dims[p, 1], occ_dims[p, 2], rgba,
                                                                   proto_off[p], light, light_off[inst], nch,
@@ -809,12 +904,12 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                                 ts = hit_ray[h, 7] * math.exp(-tau_s)
                                 samples += ns
                             if rho > 0.0 and T > exact_sky_t:
-                                vs, ns = dome_seen(ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p],
-                                                   aniso[p], sky_dirs,
-                                                   sky_seed(sky_rotate, row, colx, sy * ss + sx, k * 64 + h),
-                                                   sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                                v_r, v_g, v_b, ns = dome_seen(
+                                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                                    sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k * 64 + h), env_on,
+                                    env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
                                 samples += ns
-                            e_r, e_g, e_b = scattered(cr, cg, cb, ts, vs, sun_irr, sky_rad)
+                            e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
                             tj = rho * hit_ray[h, 6] * (a1 - a0)
                             s_r += tj * e_r
                             s_g += tj * e_g
@@ -864,7 +959,8 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                         nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
                         samples += shade_surface(
                             ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
-                            mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, light_dt, skip,
+                            mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, env_on, env_frame, env_surf,
+                            light_dt, skip,
                             grids, bvh, hits, stack, surfaces, sky_surface_k if T > exact_sky_t else 0,
                             sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), surf)
                         lr += T * surf[0]
@@ -877,14 +973,16 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                             deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
                                      surf[0], surf[1], surf[2], 1.0)
                     else:
-                        lr += T * bg_rad[0]
-                        lg += T * bg_rad[1]
-                        lb += T * bg_rad[2]
+                        b_r, b_g, b_b = bg_rad[0], bg_rad[1], bg_rad[2]
+                        if env_seen:
+                            b_r, b_g, b_b = latlong_rgb(env_bg, env_frame, dx, dy, dz)
+                        lr += T * b_r
+                        lg += T * b_g
+                        lb += T * b_b
                         acc_a += 1.0 - T
-                        if deep_cap > 0 and (bg_rad[0] != 0.0 or bg_rad[1] != 0.0 or bg_rad[2] != 0.0):
+                        if deep_cap > 0 and (b_r != 0.0 or b_g != 0.0 or b_b != 0.0):
                             # the sky: light with no opacity, behind everything
-                            deep_add(deep_s, deep_n, r, colx, deep_cap, far, far, bg_rad[0], bg_rad[1], bg_rad[2],
-                                     0.0)
+                            deep_add(deep_s, deep_n, r, colx, deep_cap, far, far, b_r, b_g, b_b, 0.0)
                     acc_r += lr
                     acc_g += lg
                     acc_b += lb

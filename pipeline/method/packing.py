@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sylva.kernels import bvh
+from sylva.kernels import dome as dome_kernels
 from sylva.kernels.grid import BLOCK, Grids
 from sylva.kernels.volume import light_grids, surface_sky
 from sylva.scene.records import Scene
@@ -53,7 +54,8 @@ class Forest:
     mesh_color: np.ndarray = None
     tri_group: np.ndarray = None  # per triangle its sky map's plane group, -1: none
     groups: np.ndarray = None     # (g, 15) per plane group: origin, u, v, u0, v0, step, nu, nv, offset
-    sky_map: np.ndarray = None    # flat float32 cosine-weighted dome visibility of the surfaces
+    sky_map: np.ndarray = None    # (texels, 1) float32 cosine-weighted dome visibility of the surfaces; (texels, 3) light of a textured dome
+    dome: object = None           # records.Dome of a textured dome, else None
     sky_seconds: float = 0.0
 
 
@@ -263,6 +265,8 @@ def light_key(scene: Scene, light_step: float, skip: bool, sky: tuple = ()) -> s
     h.update(np.asarray(scene.sun.direction, np.float64).tobytes())
     h.update(np.float64(light_step).tobytes()), h.update(bytes([skip]))
     h.update(repr(tuple(sky)).encode())
+    if sky and scene.dome is not None:
+        h.update(scene.dome.key.encode())
     if sky:
         for m in scene.meshes:
             h.update(np.ascontiguousarray(m.triangles, np.float64).tobytes())
@@ -284,7 +288,8 @@ def attach_meshes(forest: Forest, scene: Scene) -> None:
     forest.tris, forest.tri_mesh, forest.mesh_color = mesh_arrays(scene)
     forest.tri_group = np.full(len(forest.tris), -1, np.int64)
     forest.groups = np.zeros((1, 15))
-    forest.sky_map = np.ones(1, np.float32)
+    forest.sky_map = np.ones((1, 1), np.float32)
+    forest.dome = scene.dome
 
 
 def _coarse_points(dims, needed: np.ndarray, stride: int) -> np.ndarray:
@@ -333,7 +338,9 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
     from that many directions, computed on every sky_stride-th point per axis
     and interpolated between (the dome's light varies slowly). Shadow rays
     march steps of light_dt (0: exact), the dome's of sky_dt (default light_dt)."""
-    forest.nch = 5 if (sky_directions and np.any(forest.shading == 1)) else 2
+    aniso = bool(sky_directions and np.any(forest.shading == 1))
+    textured = bool(sky_directions and forest.dome is not None)
+    forest.nch = (13 if aniso else 4) if textured else (5 if aniso else 2)
     nch = forest.nch
     needed = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
               for o, dims in zip(forest.proto_off, forest.proto_dims)]
@@ -352,6 +359,9 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
         tris = forest.tris if forest.tris is not None else np.zeros((0, 3, 3))
         passes = [(np.asarray(to_sun, np.float64).reshape(1, 3) / np.linalg.norm(to_sun), False, needed,
                    light_dt)] if sun else []
+        dir_rad = np.zeros((1, 3))
+        if textured:
+            dir_rad = dome_kernels.radiance_at(forest.dome, int(sky_directions), sphere_directions(int(sky_directions)))
         if sky_directions:
             passes.append((sphere_directions(int(sky_directions)), True,
                            needed if sky_stride == 1 else
@@ -363,7 +373,7 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
             flat = np.concatenate(pts) if pts else np.zeros(1, np.int64)
             items, c_off, c_cnt = casters(forest, dirs)
             cast_m, cast_d = caster_transforms(forest, dirs, items, c_off, c_cnt)
-            samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), sky, nch, dt, skip,
+            samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), dir_rad, sky, nch, dt, skip,
                                    grids(forest), items, c_off, c_cnt, cast_m, cast_d, g2w, tris, light_off, out)
         if sky_directions and sky_stride > 1:
             for i, p in enumerate(forest.inst_proto):
@@ -416,7 +426,7 @@ def surface_sky_maps(scene: Scene, light_step: float = 1.0, skip: bool = True, d
     render delegates read for the ground's sky."""
     forest = pack(scene)
     attach_meshes(forest, scene)
-    if len(forest.tris) and len(forest.inst_proto) and np.any(np.asarray(scene.sky) > 0):
+    if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and np.any(np.asarray(scene.sky) > 0):
         compute_surface_sky(forest, light_step * forest.min_spacing, skip, directions, step * forest.min_spacing,
                             SKY_REACH * trees_extent(forest))
     return forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds
@@ -432,7 +442,8 @@ def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions:
     t0 = time.perf_counter()
     tris = forest.tris
     group, planes = _plane_groups(tris, forest.tri_mesh)
-    if not len(forest.inst_proto) or not planes:
+    textured = forest.dome is not None
+    if not planes or not (len(forest.inst_proto) or textured):
         forest.sky_seconds = 0.0
         return
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
@@ -453,13 +464,21 @@ def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions:
         v = np.cross(n, u)
         pts = tris[members].reshape(-1, 3) - o
         side = (box - o) @ n
-        if not side.min() <= 0.0 <= side.max():
-            continue                                              # the plane misses the reach box
         uv = np.stack([pts @ u, pts @ v], 1)
         buv = np.stack([(box - o) @ u, (box - o) @ v], 1)
         a0 = np.maximum(uv.min(0), buv.min(0))
         a1 = np.minimum(uv.max(0), buv.max(0))
-        if np.any(a1 < a0):
+        if not side.min() <= 0.0 <= side.max() or np.any(a1 < a0):
+            # beyond the trees' reach: unshadowed by them. A textured dome's light
+            # still depends on which way the plane faces: one texel at its middle
+            if not textured:
+                continue
+            mid = uv.mean(0)
+            centres.append((o + mid[0] * u + mid[1] * v)[None])
+            normals.append(n[None])
+            tri_group[members] = len(rows)
+            rows.append(np.concatenate([o, u, v, [mid[0], mid[1], 1.0, 1, 1, offset]]))
+            offset += 1
             continue
         nu, nv = (np.ceil((a1 - a0) / step).astype(int) + 1)
         uu, vv = np.meshgrid(a0[0] + np.arange(nu) * step, a0[1] + np.arange(nv) * step, indexing="ij")
@@ -471,11 +490,16 @@ def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions:
     if not rows:
         forest.sky_seconds = time.perf_counter() - t0
         return
+    if textured:
+        # the last texel: the light from straight up over everything, for a triangle without a map
+        centres.append(np.array([[0.0, 0.0, 1e7]]))
+        normals.append(np.array([[0.0, 0.0, 1.0]]))
     c = np.ascontiguousarray(np.concatenate(centres), np.float64)
     nrm = np.ascontiguousarray(np.concatenate(normals), np.float64)
-    out = np.ones(len(c), np.float32)
-    samples = surface_sky(c, nrm, cosine_directions(int(directions)), light_dt, skip, grids(forest), forest.bvh,
-                          tris, out)
+    out = np.ones((len(c), 3 if textured else 1), np.float32)
+    env_frame, env_map = dome_kernels.arrays(forest.dome, int(directions))
+    samples = surface_sky(c, nrm, cosine_directions(int(directions)), textured, env_frame, env_map, light_dt, skip,
+                          grids(forest), forest.bvh, tris, out)
     forest.tri_group, forest.groups, forest.sky_map = tri_group, np.array(rows, np.float64), out
     forest.sky_seconds = time.perf_counter() - t0
     forest.light_samples += int(samples)

@@ -73,6 +73,14 @@ class Sun:
 
 
 @dataclass(frozen=True)
+class Dome:
+    """A DomeLight's texture: radiance in every direction (UsdLux units)."""
+    texture: np.ndarray           # (H, W, 3) float32 lat-long radiance (emission applied), kernels/dome.py
+    frame: np.ndarray             # (3, 3) world direction -> the map's frame (+Y its pole)
+    key: str                      # sha256 of the file's pixels, the emission and the frame
+
+
+@dataclass(frozen=True)
 class Mesh:
     path: str
     triangles: np.ndarray         # (n, 3, 3) world-space vertices
@@ -121,7 +129,7 @@ class Scene:
     time: float
     camera: Camera
     sun: Sun
-    sky: np.ndarray               # rgb radiance of the sky dome (background, ambient)
+    sky: np.ndarray               # rgb radiance of the sky dome (background, ambient); textured: its mean
     meshes: tuple[Mesh, ...]
     prototypes: tuple             # TreeGrids, shared between instances
     instances: Instances
@@ -133,4 +141,5 @@ class Scene:
     shadow_cards: tuple = ()      # Quad per instance
     textures: dict = field(default_factory=dict)   # texture name -> (H, W, C) float32 held in memory (else a file)
     bakes: dict = field(default_factory=dict)      # asset -> viewtex.BakedTree, for the blend impostor mode
+    dome: Dome | None = None      # a textured dome (sky is then its mean over the sphere)
     notes: tuple = ()             # legal but odd inputs and the fallback taken (stderr and the EXR header)

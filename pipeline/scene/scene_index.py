@@ -5,6 +5,7 @@ Nothing downstream of this module imports pxr. Field files are loaded once per
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 from dataclasses import replace
@@ -12,6 +13,8 @@ from dataclasses import replace
 import numpy as np
 
 from sylva.errors import InputError
+from sylva.io import imageio
+from sylva.kernels import dome as dome_kernels
 from sylva.scene import records
 
 # the scene index reads trees through these (re-exported for the validators)
@@ -154,15 +157,66 @@ def sun_irradiance(light, time) -> np.ndarray:
     return e * 2.0 * math.pi * (1.0 - math.cos(math.radians(min(angle, 360.0)) / 2.0))
 
 
-def dome_radiance(light, time) -> np.ndarray:
-    """A DomeLight's radiance, the same from every direction (emission). An
-    authored inputs:texture:file is an InputError: a constant colour in its
-    place would light the scene wrongly and say nothing."""
+_DOME_TEXTURES: dict = {}       # the last texture read: (file key) -> pixels, so a shot reads it once
+DOME_TEXTURE_ROWS = 1024        # a taller map is averaged down to this (the light sums filter far coarser)
+
+
+def dome_radiance(light, time, xf_cache=None):
+    """A DomeLight's radiance: (rgb, None) for a constant colour, or (its mean
+    over the sphere, records.Dome) with an inputs:texture:file, a lat-long map
+    (inputs:texture:format automatic or latlong) read with OpenImageIO, times
+    the emission. The map's pole is the light's +Y (DomeLight, and DomeLight_1
+    with poleAxis Y) or its +Z (poleAxis Z, or scene on a Z-up stage), turned by
+    the light's world transform."""
+    from pxr import UsdGeom, UsdLux
+
+    rgb = emission(light, time)
+    prim = light.GetPrim()
+    where = prim.GetPath()
     tex = light.GetTextureFileAttr().Get(time)
-    if tex is not None and tex.path:
-        raise InputError(f"{light.GetPrim().GetPath()}.inputs:texture:file: {tex.path!r}: textured domes are not "
-                         f"supported yet; the dome is a constant radiance (inputs:color, intensity, exposure)")
-    return emission(light, time)
+    if tex is None or not tex.path:
+        return rgb, None
+    fmt = light.GetTextureFormatAttr().Get(time) or UsdLux.Tokens.automatic
+    if fmt not in (UsdLux.Tokens.automatic, UsdLux.Tokens.latlong):
+        raise InputError(f"{where}.inputs:texture:format: {fmt!r}: only latlong (or automatic with a 2:1 "
+                         f"lat-long map) is read")
+    path = tex.resolvedPath or ""
+    if not path or not os.path.isfile(path):
+        raise InputError(f"{where}.inputs:texture:file: {tex.path!r} not found")
+    key_file = imageio.texture_key(path)
+    img = _DOME_TEXTURES.get(key_file)
+    if img is None:
+        pixels, names, _ = imageio.read_exr_pixels(path)
+        if pixels.shape[1] != 2 * pixels.shape[0] or pixels.shape[0] < 2:
+            raise InputError(f"{where}.inputs:texture:file: {tex.path!r} is {pixels.shape[1]}x{pixels.shape[0]}: "
+                             f"a lat-long map is twice as wide as tall")
+        img = pixels[..., :3] if pixels.shape[2] >= 3 else np.repeat(pixels[..., :1], 3, axis=2)
+        if not (np.all(np.isfinite(img)) and np.all(img >= 0)):
+            raise InputError(f"{where}.inputs:texture:file: {tex.path!r} has negative or non-finite pixels")
+        f = max(1, img.shape[0] // DOME_TEXTURE_ROWS)
+        if f > 1:
+            h, w = img.shape[0] // f, img.shape[1] // f
+            img = img[:h * f, :w * f].reshape(h, f, w, f, 3).mean((1, 3))
+        img = np.ascontiguousarray(img, np.float32)
+        _DOME_TEXTURES.clear()
+        _DOME_TEXTURES[key_file] = img
+    # the pole: +Y of the light, or +Z (a quarter turn about X takes +Y to +Z)
+    pole_z = False
+    if prim.IsA(UsdLux.DomeLight_1):
+        axis = UsdLux.DomeLight_1(prim).GetPoleAxisAttr().Get(time) or "scene"
+        pole_z = axis == "Z" or (axis == "scene" and UsdGeom.GetStageUpAxis(prim.GetStage()) == UsdGeom.Tokens.z)
+    align = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]) if pole_z else np.eye(3)
+    cache = xf_cache or UsdGeom.XformCache(time)
+    m = _matrix(cache.GetLocalToWorldTransform(prim))[:3, :3]
+    u, _, vt = np.linalg.svd(m)                       # the rotation of the light's transform (scale dropped)
+    rot = u @ vt
+    if not (np.all(np.isfinite(rot)) and abs(np.linalg.det(rot)) > 0.5):
+        raise InputError(f"{where}: its transform gives no orientation (singular or non-finite)")
+    frame = np.ascontiguousarray(align.T @ rot.T)
+    radiance = np.ascontiguousarray(img * rgb.astype(np.float32), np.float32)
+    h = hashlib.sha256(img.tobytes())
+    h.update(np.asarray(rgb, np.float64).tobytes()), h.update(np.round(frame, 12).tobytes())
+    return dome_kernels.mean_radiance(radiance), records.Dome(radiance, frame, h.hexdigest())
 
 
 def _lights(stage, time, xf_cache):
@@ -178,9 +232,9 @@ def _lights(stage, time, xf_cache):
         raise InputError(f"{suns[0].GetPath()}: its transform gives no direction (singular or non-finite)")
     sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun),
                       irradiance=sun_irradiance(UsdLux.DistantLight(suns[0]), time))
-    domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight)]
-    sky = dome_radiance(UsdLux.DomeLight(domes[0]), time) if domes else np.zeros(3)   # radiance, every direction
-    return sun, sky
+    domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight) or p.IsA(UsdLux.DomeLight_1)]
+    sky, dome = dome_radiance(UsdLux.DomeLight(domes[0]), time, xf_cache) if domes else (np.zeros(3), None)
+    return sun, sky, dome
 
 
 def _mesh_record(prim, time, xf_cache):
@@ -218,7 +272,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     settings_prim = render_settings_prim(stage, settings)
     cam = _camera(stage, tc, camera, settings_prim, resolution)
     xf_cache = UsdGeom.XformCache(tc)
-    sun, sky = _lights(stage, tc, xf_cache)
+    sun, sky, dome = _lights(stage, tc, xf_cache)
     meshes, protos, proto_index, billboards, cards = [], [], {}, [], []
     inst_proto, inst_xf, inst_paths = [], [], []
 
@@ -274,7 +328,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     instances = records.Instances(
         prototype=np.asarray(inst_proto, dtype=np.int32),
         to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4), paths=tuple(inst_paths))
-    return records.Scene(time=float(time), camera=cam, sun=sun, sky=sky, meshes=tuple(meshes),
+    return records.Scene(time=float(time), camera=cam, sun=sun, sky=sky, dome=dome, meshes=tuple(meshes),
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",

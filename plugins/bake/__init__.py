@@ -23,6 +23,8 @@ The method in the project's words: docs/method.md, section 2.
 """
 from __future__ import annotations
 
+import hashlib
+
 import math
 import time
 from dataclasses import dataclass, field
@@ -99,8 +101,23 @@ def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> recor
     ground = records.Mesh(path="/bake/ground", triangles=quad, color=np.zeros(3))
     return records.Scene(
         time=scene.time, camera=scene.camera, sun=records.Sun(np.asarray(sun_local, np.float64), scene.sun.irradiance),
-        sky=scene.sky, meshes=(ground,), prototypes=(g,),
+        sky=scene.sky, dome=local_dome(scene, p), meshes=(ground,), prototypes=(g,),
         instances=records.Instances(np.zeros(1, np.int32), np.eye(4)[None], (g.prim,)))
+
+
+def local_dome(scene: records.Scene, p: int):
+    """A textured dome turned into prototype p's own frame, as its first
+    instance sees it (instances turned otherwise see it turned with them, as
+    they see the sun at its mean local direction); None without a texture."""
+    dome = scene.dome
+    if dome is None:
+        return None
+    first = np.flatnonzero(np.asarray(scene.instances.prototype) == p)
+    m = np.asarray(scene.instances.to_world[first[0]], np.float64)[:3, :3] if len(first) else np.eye(3)
+    u, _, vt = np.linalg.svd(m)
+    frame = np.ascontiguousarray(np.asarray(dome.frame, np.float64) @ (u @ vt))
+    key = hashlib.sha256((dome.key + repr(np.round(frame, 12).tolist())).encode()).hexdigest()
+    return records.Dome(dome.texture, frame, key)
 
 
 def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
@@ -114,9 +131,10 @@ def bake_inputs(context: BakeContext, demand: PrototypeDemand):
     grids = context.scene.prototypes[demand.prototype]
     res = resolution_for(context, demand)
     sun_local = demand.sun_local if demand.sun_local is not None else context.scene.sun.direction
+    dome = local_dome(context.scene, demand.prototype)
     hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.irradiance, context.scene.sky,
                                     context.grid, demand.nodes, res, context.settings,
-                                    _variants(demand, sun_local))
+                                    _variants(demand, sun_local), dome.key if dome is not None else "")
     paths = bakecache.BakePaths(Path(context.bake_dir) / demand.asset, demand.asset)
     return paths, hashes, bakecache.content_hash(hashes), res, sun_local
 

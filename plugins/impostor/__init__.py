@@ -66,7 +66,8 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.io import files, imageio
 from sylva.kernels import bvh, shadowmap
-from sylva.kernels.camera import Film, Lights, camera_of
+from sylva.kernels import dome as dome_kernels
+from sylva.kernels.camera import Film, camera_of
 from sylva.kernels.impostor import Ground, Quads, Textures, render_impostors
 from sylva.method import packing
 
@@ -184,12 +185,13 @@ def _ground_sky(scene, cache):
     # hashing the volumes costs ~10 ms: a shot's frames share the same static
     # records (shot.Shot), so the key is kept for as long as they are the same objects
     static = (scene.prototypes, scene.instances, scene.meshes)
-    light = (tuple(np.asarray(scene.sun.direction, np.float64)), dome)
+    light = (tuple(np.asarray(scene.sun.direction, np.float64)), dome, scene.dome.key if scene.dome else None)
     memo = store.get("groundsky-key")
     if memo is not None and memo[1] == light and all(a is b for a, b in zip(memo[0], static)):
         key = memo[2]
     else:
-        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface", dome))
+        # (maps of one value a texel, or rgb under a textured dome: "surface-rgb" names the layout)
+        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface-rgb", dome))
         store["groundsky-key"] = (static, light, key)
     if key not in store:
         folder = store.get("folder")        # the shot's bake folder: the map is kept beside the bakes
@@ -293,8 +295,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     depth = np.empty((H, W), np.float32)
     stats = {}
     ground = Ground(tris, shadow_tris, tri_mesh, mesh_color)
-    lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
-                    np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64))
+    lights = dome_kernels.lights(scene)
     cap = max(1, int(deep))
     deep_s = np.zeros((H, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
     deep_n = np.zeros((H, W) if deep else (1, 1), np.int32)

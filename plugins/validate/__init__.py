@@ -135,7 +135,7 @@ def check_light_and_camera_values(stage) -> list[Problem]:
             try:
                 if prim.IsA(UsdLux.DistantLight):
                     scene_index.sun_irradiance(UsdLux.DistantLight(prim), tc)
-                elif prim.IsA(UsdLux.DomeLight):
+                elif prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
                     scene_index.dome_radiance(UsdLux.DomeLight(prim), tc)
                 elif prim.IsA(UsdGeom.Camera):
                     clip = UsdGeom.Camera(prim).GetClippingRangeAttr().Get(tc)

@@ -76,7 +76,8 @@ import time
 import numpy as np
 
 from sylva.errors import InputError
-from sylva.kernels.camera import Camera, Film, Lights, camera_of, tile_count
+from sylva.kernels import dome as dome_kernels
+from sylva.kernels.camera import Camera, Film, camera_of, tile_count
 from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 
@@ -168,7 +169,7 @@ def _groups(forest, meshes: bool):
                             forest.sky_map)
     else:
         surfaces = Surfaces(np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3)), np.zeros(0, np.int64),
-                            np.zeros((1, 15)), np.ones(1, np.float32))
+                            np.zeros((1, 15)), np.ones((1, 1), np.float32))
     return (packing.grids(forest), Looks(forest.rgba, forest.light, forest.light_off, forest.nch, forest.shading,
                                     forest.aniso), forest.bvh, surfaces)
 
@@ -216,8 +217,7 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
     samples = 0
     grids, looks, tree, surfaces = _groups(forest, True)
     camera = camera_of(cam, W, H)
-    lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
-                    np.asarray(scene.sky, np.float64), np.asarray(scene.sky, np.float64))
+    lights = dome_kernels.lights(scene, None, int(s["sky_exact_directions"]), int(s["surface_directions"]))
     cap = max(1, int(deep))
     deep_counts, deep_parts = [], []
     t0 = time.perf_counter()
@@ -262,8 +262,7 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     s = {**s, "subsamples": 1}
     camera = Camera(np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
                     0.0, 1e30, int(resolution), int(resolution))
-    lights = Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
-                    np.asarray(scene.sky, np.float64), np.asarray(background, np.float64))
+    lights = dome_kernels.lights(scene, background, int(s["sky_exact_directions"]), int(s["surface_directions"]))
     render_volume(camera, _march(s, forest, _has_dome(scene), 0, 1, depth_origin), *_groups(forest, False), lights,
                   Film(rgb, alpha, depth, 0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32)),
                   samples)
