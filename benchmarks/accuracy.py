@@ -12,6 +12,11 @@ sun irradiance, constant dome, Lambertian ground), term by term:
   dome     trees under the dome alone, over the ground   (tree pixels)
   ground   the ground under the sun, the tree's shadow   (ground pixels)
   gdome    the ground under the dome, under the tree     (ground pixels)
+  tdome    trees under a textured dome (a lat-long map whose radiance varies
+           with direction and colour: Sylva reads it through a DomeLight_1
+           texture, pole +Z; Mitsuba as an envmap sampled in its own layout),
+           over the ground                                 (tree pixels)
+  gtdome   the ground under the textured dome              (ground pixels)
 
 Mitsuba renders each term twice with independent seeds (halves A and B); the
 systematic error is what remains of Sylva's RMSE against (A + B) / 2 once
@@ -45,6 +50,13 @@ from sylva.scene import authoring, fields, scene_index
 SUN = np.array([0.55, -0.35, 0.76])          # towards the sun (normalised below)
 E_SUN = np.array([3.0, 2.9, 2.7])            # irradiance
 L_DOME = np.array([0.45, 0.55, 0.75])        # radiance
+
+
+def sky_texture(x, y, z):
+    """The textured dome's radiance towards world direction (x, y, z), z up:
+    brighter and bluer overhead, warmer towards +x, a little green towards -y."""
+    return np.stack([L_DOME[0] * (1 + 0.6 * z + 0.3 * x), L_DOME[1] * (1 + 0.5 * z - 0.3 * y),
+                     L_DOME[2] * (1 + 0.7 * z)], axis=-1)
 GROUND = np.array([0.5, 0.5, 0.5])           # albedo
 SPACING = 0.1
 VERTEX = False
@@ -163,7 +175,22 @@ def sylva_stage(folder: Path, name, vol, term, res):
     sun.CreateColorAttr(Gf.Vec3f(*E_SUN))
     to_sun = SUN / np.linalg.norm(SUN)
     sun.AddTransformOp().Set(authoring.look_at((0, 0, 0), -to_sun).SetTranslateOnly(Gf.Vec3d(0, 0, 0)))
-    if not lit:
+    if term == "tdome":
+        # the OpenEXR lat-long layout, pole on +Z: map (x, y, z) is world (x, -z, y)
+        h = 256
+        lat = np.pi / 2 - np.pi * np.arange(h) / (h - 1)
+        lon = np.pi - 2 * np.pi * np.arange(2 * h) / (2 * h - 1)
+        la, lo = np.meshgrid(lat, lon, indexing="ij")
+        mx, my, mz = np.cos(la) * np.sin(lo), np.sin(la), np.cos(la) * np.cos(lo)
+        from sylva.io import imageio
+
+        tex = imageio.write_exr_pixels(folder / "sky.exr", np.ascontiguousarray(sky_texture(mx, -mz, my), np.float32),
+                                       ("R", "G", "B"))
+        dome = UsdLux.DomeLight_1.Define(stage, "/Sky")
+        dome.CreateTextureFileAttr(str(tex))
+        dome.CreateTextureFormatAttr("latlong")
+        dome.CreatePoleAxisAttr("Z")
+    elif not lit:
         dome = UsdLux.DomeLight.Define(stage, "/Sky")
         dome.CreateColorAttr(Gf.Vec3f(*L_DOME))
     eye, target, focal, ap = _camera(d.shape, lift)
@@ -218,6 +245,15 @@ def render_mitsuba(name, vol, term, res, spp, seed, variant):
         to_sun = SUN / np.linalg.norm(SUN)
         scene["sun"] = {"type": "directional", "direction": (-to_sun).tolist(),
                         "irradiance": {"type": "rgb", "value": E_SUN.tolist()}}
+    elif term == "tdome":
+        # Mitsuba's envmap: pixel (i, j) looks along (sin t sin p, cos t, -sin t cos p), t = pi (i + 0.5) / H,
+        # p = 2 pi (j + 0.5) / W (its to_world left the identity: these are world directions)
+        h = 256
+        t = np.pi * (np.arange(h) + 0.5) / h
+        ph = 2 * np.pi * (np.arange(2 * h) + 0.5) / (2 * h)
+        tt, pp = np.meshgrid(t, ph, indexing="ij")
+        img = sky_texture(np.sin(tt) * np.sin(pp), np.cos(tt), -np.sin(tt) * np.cos(pp))
+        scene["dome"] = {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(img, np.float32)), "scale": 1.0}
     else:
         scene["dome"] = {"type": "constant", "radiance": {"type": "rgb", "value": L_DOME.tolist()}}
     if term != "sun":
@@ -231,14 +267,17 @@ def render_mitsuba(name, vol, term, res, spp, seed, variant):
 def mitsuba_cached(cache, name, vol, term, res, spp, seed, variant):
     """render_mitsuba(), its image kept in the folder cache (None: no cache) under
     a hash of everything it depends on: the volume's arrays, the term, the film,
-    the seed, Mitsuba's version and this file's source."""
+    the seed, Mitsuba's version and the source of what makes the image
+    (render_mitsuba, the sky and the camera, the model's constants)."""
     if cache is None:
         return render_mitsuba(name, vol, term, res, spp, seed, variant)
     import hashlib
+    import inspect
 
     import mitsuba as mi
 
-    h = hashlib.sha256(Path(__file__).read_bytes())
+    h = hashlib.sha256("".join(inspect.getsource(f) for f in (render_mitsuba, sky_texture, _camera)).encode())
+    h.update(repr([a.tolist() for a in (SUN, E_SUN, L_DOME, GROUND)] + [SPACING, VERTEX]).encode())
     d, c, gamma, shading, g = vol
     for a in (d, c):
         h.update(np.ascontiguousarray(a, np.float32).tobytes())
@@ -291,7 +330,7 @@ def main(argv=None) -> int:
         for name in args.volumes.split(","):
             vol = vols[name]
             renders = {}
-            for key in ("sun", "dome", "ground"):        # the dome render holds the ground's dome term too
+            for key in ("sun", "dome", "ground", "tdome"):     # a dome render holds the ground's dome term too
                 stage = sylva_stage(Path(tmp), name, vol, key, args.res)
                 aovs, t_s = render_sylva(stage, settings)
                 a_img, ta = mitsuba_cached(args.mitsuba_cache, name, vol, key, args.res, args.spp, 1, variant)
@@ -299,7 +338,8 @@ def main(argv=None) -> int:
                 renders[key] = (aovs["color"].astype(np.float64), a_img, b_img, aovs["alpha"], t_s, ta + tb)
             no_tree = renders["sun"][3] < 1e-4               # rays that meet no density
             masks = {"sun": ("sun", renders["sun"][3] > 0.05), "dome": ("dome", renders["sun"][3] > 0.05),
-                     "ground": ("ground", no_tree), "gdome": ("dome", no_tree)}
+                     "ground": ("ground", no_tree), "gdome": ("dome", no_tree),
+                     "tdome": ("tdome", renders["sun"][3] > 0.05), "gtdome": ("tdome", no_tree)}
             row = {}
             for term, (key, mask) in masks.items():
                 s_img, a_img, b_img, _, t_s, t_m = renders[key]

@@ -20,12 +20,19 @@ def accuracy() -> str:
     a = json.loads((ROOT / "benchmarks" / "results" / "accuracy.json").read_text())
     rows = []
     for name, r in a["volumes"].items():
-        cells = " | ".join(f"{100 * r[t]['rel_rmse']:.2f}% ({r[t]['mean_ratio']:.3f})"
-                           for t in ("sun", "dome", "ground", "gdome"))
-        secs = sum(r[t]["sylva_seconds"] for t in ("sun", "dome", "ground"))
-        msecs = sum(r[t]["mitsuba_seconds"] for t in ("sun", "dome", "ground"))
+        terms = [t for t in ("sun", "dome", "ground", "gdome", "tdome", "gtdome") if t in r]
+        cells = " | ".join(f"{100 * r[t]['rel_rmse']:.2f}% ({r[t]['mean_ratio']:.3f})" for t in terms)
+        renders = [t for t in ("sun", "dome", "ground", "tdome") if t in r]
+        secs = sum(r[t]["sylva_seconds"] for t in renders)
+        msecs = sum(r[t]["mitsuba_seconds"] for t in renders)
         rows.append(f"| {name} | {cells} | {r['ground_over_volume']:.4f} | {secs:.1f} s / {msecs:.0f} s |")
-    mitsuba_min = sum(r[t]["mitsuba_seconds"] for r in a["volumes"].values() for t in ("sun", "dome", "ground")) / 60
+    mitsuba_min = sum(r[t]["mitsuba_seconds"] for r in a["volumes"].values()
+                      for t in ("sun", "dome", "ground", "tdome") if t in r) / 60
+    textured = all("tdome" in r for r in a["volumes"].values())
+    head = ("| volume | sun on the trees | dome on the trees | ground under the sun | ground under the dome | "
+            + ("textured dome on the trees | ground under the textured dome | " if textured else "")
+            + "ground / volume | seconds, Sylva / Mitsuba |")
+    rule = "|---" * (head.count("|") - 1) + "|"
     given = json.dumps({k: v for k, v in a["settings"].items() if k != "subsamples"})
     return f"""
 `benchmarks/accuracy.py` (Mitsuba {a['mitsuba']} `{a['variant']}`, {a['res']}x{a['res']}, {a['spp']} spp twice;
@@ -33,8 +40,8 @@ Sylva with {a['settings']}): systematic relative RMSE beyond Mitsuba's own noise
 Made by `.venv/bin/python benchmarks/accuracy.py --res {a['res']} --spp {a['spp']} --settings '{given}'`
 ({mitsuba_min:.0f} min of Mitsuba in that run; `--mitsuba-cache DIR` keeps its images for the next run).
 
-| volume | sun on the trees | dome on the trees | ground under the sun | ground under the dome | ground / volume | seconds, Sylva / Mitsuba |
-|---|---|---|---|---|---|---|
+{head}
+{rule}
 {chr(10).join(rows)}
 
 ![Sylva | Mitsuba 3 | 4x difference, sun + dome, per volume](benchmarks/results/accuracy.png)
