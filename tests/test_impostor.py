@@ -141,6 +141,41 @@ def test_one_tree_at_a_baked_direction_matches_the_reference(tmp_path):
     assert m["mean_abs"] < 0.008 and m["flip"] < 0.035, m
 
 
+@pytest.mark.parametrize("turn", [0.0, 90.0])
+def test_one_tree_under_a_textured_dome_matches_the_reference(tmp_path, turn):
+    # a dome whose light varies strongly with direction and colour (pole +Z):
+    # the bake sees it in the tree's own frame (turned with the instance), the
+    # ground's sky maps carry its colour, the sky behind is the map
+    from pxr import Sdf, Usd, UsdLux
+
+    h = 64
+    lat = np.pi / 2 - np.pi * np.arange(h) / (h - 1)
+    lon = np.pi - 2 * np.pi * np.arange(2 * h) / (2 * h - 1)
+    la, lo = np.meshgrid(lat, lon, indexing="ij")
+    mx, my, mz = np.cos(la) * np.sin(lo), np.sin(la), np.cos(la) * np.cos(lo)
+    wx, wy, wz = mx, -mz, my                            # pole +Z: map (x, y, z) is world (x, -z, y)
+    sky = np.stack([0.4 + 0.35 * wx, 0.5 + 0.2 * wz, 0.6 - 0.3 * wy], -1).astype(np.float32)
+    imageio.write_exr_pixels(tmp_path / "sky.exr", np.clip(sky, 0.05, None), ("R", "G", "B"))
+    c, sn = np.cos(np.radians(turn)), np.sin(np.radians(turn))
+    rot = np.array([[c, -sn, 0, 0], [sn, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    d = 40.0
+    eye = rot[:3, :3] @ np.array([d * np.cos(np.radians(30)), 0.0, 5.0 + d * np.sin(np.radians(30))])
+    path = _tree_stage(tmp_path, "one", [("oak", rot)], tuple(eye), (0, 0, 5.0))
+    stage = Usd.Stage.Open(str(path))
+    dome = stage.GetPrimAtPath("/Sky")
+    dome.SetTypeName("DomeLight_1")
+    UsdLux.DomeLight_1(dome).CreateTextureFileAttr(Sdf.AssetPath(str(tmp_path / "sky.exr")))
+    UsdLux.DomeLight_1(dome).CreatePoleAxisAttr("Z")
+    stage.Save()
+    imp, ref = _render_both(tmp_path, path, "--frames", "0")
+    m = metrics.compare(imp, ref)
+    print("one tree under a textured dome", turn, m)
+    assert m["mean_abs"] < 0.008 and m["flip"] < 0.035, m
+    # the sky behind (no tree, no ground): the same map in both
+    sky_px = ref.sum(-1) > 0
+    assert np.abs(imp - ref).max(-1)[sky_px].mean() < 0.01
+
+
 def test_depth_compositing_beats_billboard_sorting_for_interpenetrating_trees(tmp_path):
     shift = np.eye(4)
     shift[:3, 3] = (2.5, 1.5, 0.0)

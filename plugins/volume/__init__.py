@@ -3,7 +3,8 @@
 Ray-marches every volume-tree instance in world space along perspective
 camera rays, all trees on a ray marched together so overlapping instances
 composite correctly, over the stage's meshes and sky. Light in UsdLux units
-(the sun's irradiance, the dome's radiance; docs/method.md): per voxel the
+(the sun's irradiance, the dome's radiance, constant or a lat-long map;
+docs/method.md): per voxel the
 optical depth to the sun from shadow rays through the whole forest, so trees
 shadow each other, and the dome's visibility over sky_directions directions
 through the forest and the meshes; per surface an exact shadow ray to the sun
