@@ -375,6 +375,17 @@ def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, s
     return total.sum()
 
 
+@numba.njit(inline="always", **NJIT)
+def _sky_add(acc, acc_g, acc_b, tr, env_on, env_frame, env_map, wx, wy, wz):
+    """A dome sum's accumulators after one more direction w seen with
+    transmittance tr: tr itself (one value for all colours), or with a textured
+    dome (env_on) tr times the map's radiance along w, per colour."""
+    if env_on:
+        lr, lg, lb = latlong_rgb(env_map, env_frame, wx, wy, wz)
+        return acc + tr * lr, acc_g + tr * lg, acc_b + tr * lb
+    return acc + tr, acc_g, acc_b
+
+
 @numba.njit(**NJIT_PARALLEL)
 def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out):
     """Cosine-weighted visibility of the dome from surface points: out[n, 0] =
@@ -408,14 +419,7 @@ def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, sk
                 continue
             tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
             total[q] += ns
-            tr = math.exp(-tau)
-            if env_on:
-                lr, lg, lb = latlong_rgb(env_map, env_frame, dx, dy, dz)
-                acc += tr * lr
-                acc_g += tr * lg
-                acc_b += tr * lb
-            else:
-                acc += tr
+            acc, acc_g, acc_b = _sky_add(acc, acc_g, acc_b, math.exp(-tau), env_on, env_frame, env_map, dx, dy, dz)
         out[q, 0] = acc / dirs.shape[0]
         if env_on:
             out[q, 1] = acc_g / dirs.shape[0]
@@ -505,13 +509,7 @@ def dome_seen(px, py, pz, dx, dy, dz, shading, g, dirs, seed, env_on, env_frame,
         tr = math.exp(-tau)
         if shading == 1:
             tr *= 4.0 * math.pi * phase(shading, g, dx * wx + dy * wy + dz * wz)
-        if env_on:
-            lr, lg, lb = latlong_rgb(env_map, env_frame, wx, wy, wz)
-            acc += tr * lr
-            acc_g += tr * lg
-            acc_b += tr * lb
-        else:
-            acc += tr
+        acc, acc_g, acc_b = _sky_add(acc, acc_g, acc_b, tr, env_on, env_frame, env_map, wx, wy, wz)
     k = dirs.shape[0]
     if env_on:
         return acc / k, acc_g / k, acc_b / k, samples
@@ -555,14 +553,7 @@ def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, env_on, env_frame, env_
                 continue
         tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
         samples += ns
-        tr = math.exp(-tau)
-        if env_on:
-            lr, lg, lb = latlong_rgb(env_map, env_frame, dx, dy, dz)
-            acc += tr * lr
-            acc_g += tr * lg
-            acc_b += tr * lb
-        else:
-            acc += tr
+        acc, acc_g, acc_b = _sky_add(acc, acc_g, acc_b, math.exp(-tau), env_on, env_frame, env_map, dx, dy, dz)
     if env_on:
         return acc / k, acc_g / k, acc_b / k, samples
     return acc / k, acc / k, acc / k, samples
