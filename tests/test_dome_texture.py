@@ -67,6 +67,8 @@ def test_the_sky_behind_is_the_map_in_each_rays_direction(tmp_path, pole, spin):
                                res=(24, 24), aperture=60.0, focal=20.0)
     _texture(stage, path, pole, spin)
     scene = scene_index.read_scene(stage, 0)
+    # a pole off the stage's up axis (a DomeLight's +Y on this Z-up stage) is legal but noted
+    assert any("pole 90 degrees" in n for n in scene.notes) == (pole is None)
     out = volume.render(scene)["color"]
     d = _ray_dirs(scene)                         # world directions
     if pole is None:

@@ -321,6 +321,12 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
         notes.append(f"frame {time:g} lies outside the stage's time range {stage.GetStartTimeCode():g}-"
                      f"{stage.GetEndTimeCode():g}: animated values hold at their nearest sample")
     up = 2 if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else 1
+    if dome is not None and dome.frame[1, up] < 0.999:
+        # the map's pole (its +Y) in the world: frame is world -> map, so row 1
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(dome.frame[1, up])))))
+        notes.append(f"the dome's texture has its pole {tilt:.0f} degrees from the stage's up axis (UsdLux: "
+                     "a DomeLight's pole is its +Y; DomeLight_1 poleAxis \"scene\" follows the stage): "
+                     "rendered as authored")
     if sun.direction[up] < 0 and np.any(sun.irradiance > 0):
         notes.append(f"the sun is {math.degrees(math.asin(min(1.0, -sun.direction[up]))):.1f} degrees below "
                      "the horizon: rendered as authored (the ground gets no sun, the trees only the sun "
