@@ -82,7 +82,7 @@ def filtered(img: np.ndarray, k: int) -> np.ndarray:
     cap = math.acos(max(-1.0, 1.0 - 0.5 / k))           # half-angle of a cap of pi / k
     h = int(min(img.shape[0], max(8, math.ceil(2 * math.pi / cap))))
     src_h = min(img.shape[0], 128)                      # the source, averaged down first
-    src = _shrink(img, src_h)
+    src = shrink(img, src_h)
     d_src, sa = directions(*src.shape[:2])
     d_src, w_src = d_src.reshape(-1, 3), (src * sa[..., None]).reshape(-1, 3)
     sa = sa.reshape(-1)
@@ -96,7 +96,7 @@ def filtered(img: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-def _shrink(img: np.ndarray, h: int) -> np.ndarray:
+def shrink(img: np.ndarray, h: int) -> np.ndarray:
     """The map averaged down to about h rows (whole-pixel blocks; the same map
     when it is no taller)."""
     f = max(1, img.shape[0] // h)

@@ -157,7 +157,7 @@ def sun_irradiance(light, time) -> np.ndarray:
     return e * 2.0 * math.pi * (1.0 - math.cos(math.radians(min(angle, 360.0)) / 2.0))
 
 
-_DOME_TEXTURES: dict = {}       # the last texture read: (file key) -> pixels, so a shot reads it once
+_DOME_TEXTURES: dict = {}       # the last texture read: (file key) -> (pixels, their sha256), read once a shot
 DOME_TEXTURE_ROWS = 1024        # a taller map is averaged down to this (the light sums filter far coarser)
 
 
@@ -184,7 +184,7 @@ def dome_radiance(light, time, xf_cache=None):
     if not path or not os.path.isfile(path):
         raise InputError(f"{where}.inputs:texture:file: {tex.path!r} not found")
     key_file = imageio.texture_key(path)
-    img = _DOME_TEXTURES.get(key_file)
+    img, digest = _DOME_TEXTURES.get(key_file, (None, ""))
     if img is None:
         pixels, names, _ = imageio.read_exr_pixels(path)
         if pixels.shape[1] != 2 * pixels.shape[0] or pixels.shape[0] < 2:
@@ -193,13 +193,10 @@ def dome_radiance(light, time, xf_cache=None):
         img = pixels[..., :3] if pixels.shape[2] >= 3 else np.repeat(pixels[..., :1], 3, axis=2)
         if not (np.all(np.isfinite(img)) and np.all(img >= 0)):
             raise InputError(f"{where}.inputs:texture:file: {tex.path!r} has negative or non-finite pixels")
-        f = max(1, img.shape[0] // DOME_TEXTURE_ROWS)
-        if f > 1:
-            h, w = img.shape[0] // f, img.shape[1] // f
-            img = img[:h * f, :w * f].reshape(h, f, w, f, 3).mean((1, 3))
-        img = np.ascontiguousarray(img, np.float32)
+        img = dome_kernels.shrink(img, DOME_TEXTURE_ROWS)
+        digest = hashlib.sha256(img.tobytes()).hexdigest()
         _DOME_TEXTURES.clear()
-        _DOME_TEXTURES[key_file] = img
+        _DOME_TEXTURES[key_file] = (img, digest)
     # the pole: +Y of the light, or +Z (a quarter turn about X takes +Y to +Z)
     pole_z = False
     if prim.IsA(UsdLux.DomeLight_1):
@@ -214,7 +211,7 @@ def dome_radiance(light, time, xf_cache=None):
         raise InputError(f"{where}: its transform gives no orientation (singular or non-finite)")
     frame = np.ascontiguousarray(align.T @ rot.T)
     radiance = np.ascontiguousarray(img * rgb.astype(np.float32), np.float32)
-    h = hashlib.sha256(img.tobytes())
+    h = hashlib.sha256(digest.encode())          # the pixels hashed once, when read
     h.update(np.asarray(rgb, np.float64).tobytes()), h.update(np.round(frame, 12).tobytes())
     return dome_kernels.mean_radiance(radiance), records.Dome(radiance, frame, h.hexdigest())
 
