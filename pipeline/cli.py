@@ -80,6 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the stage)")
     e.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the stage)")
     e.add_argument("--lod-target", type=float, help="texels per screen pixel (default: the forest's lodTarget)")
+    e.add_argument("--warp", choices=["splat", "gather"], default="splat",
+                   help="how four baked views become a view texture: splat (the paper's forward warp, the "
+                        "default) or gather (per texel a ray met with each view by its depth)")
+    e.add_argument("--supersample", type=int, default=0,
+                   help="texture texels per LOD texel across (default 0: 2 for splat, 1 for gather)")
+    e.add_argument("--iterations", type=int, default=1, help="gather: parallax corrections per view (default 1)")
+    e.add_argument("--view-error", type=float, default=0.25,
+                   help="texels of parallax a view may be off the texture it shares (default 0.25)")
     e.set_defaults(func=cmd_emit)
 
     c = sub.add_parser("compare", parents=[_frame_options()],
@@ -196,11 +204,13 @@ def cmd_bake(args) -> int:
 
 def cmd_emit(args) -> int:
     from sylva.jobs import emit
+    from sylva.method import viewtex
 
     if args.output:
         raise InputError("emit writes under --emit-dir, not -o")
     emit.emit(args.stage, args.frames, bake_dir=args.bake_dir, emit_dir=args.emit_dir, camera=args.camera,
-              resolution=args.res, settings=args.settings, lod_target=args.lod_target)
+              resolution=args.res, settings=args.settings, lod_target=args.lod_target,
+              synthesis=viewtex.Synthesis(args.warp, args.supersample, args.iterations, args.view_error).check(cli=True))
     return 0
 
 

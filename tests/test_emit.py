@@ -355,3 +355,52 @@ def test_warp_moves_each_texel_by_its_depth_to_the_analytic_position_off_the_gri
     assert np.abs(got - want).max() < 1.0, (got, want)
     spread = np.sqrt((alpha * ((rows - got[0]) ** 2 + (cols - got[1]) ** 2)).sum() / alpha.sum())
     assert spread < 2.6, spread
+
+
+def _plane_bake(normal, offset, res=64, step=30.0):
+    """A bake of an opaque tilted disc (the plane normal . P = offset, |P| <
+    0.95) coloured by a smooth function of the tree-frame point, each tile made
+    from the documented tile convention alone (see _point_bake): (bake, view),
+    view(az, el, n) the exact texture of any direction and the points it sees."""
+    def colour(P):
+        return np.stack([0.5 + 0.4 * np.sin(3 * P[..., 0] + 1), 0.5 + 0.4 * np.cos(2 * P[..., 1] - P[..., 2]),
+                         0.4 + 0.3 * np.sin(2 * P[..., 2])], -1)
+
+    def view(az, el, n):
+        back, right, up = _basis(az, el)
+        c = (np.arange(n) + 0.5) / n * 2.0 - 1.0
+        u, v = np.meshgrid(c, -c)                    # row 0 at the top
+        q = u[..., None] * right + v[..., None] * up
+        lam = (q @ normal - offset) / (normal @ back)  # the ray q - lam back meets the plane
+        P = q - lam[..., None] * back
+        disc = np.linalg.norm(P, axis=-1) < 0.95
+        tile = np.zeros((n, n, 5), np.float32)
+        tile[..., :3], tile[..., 3], tile[..., 4] = colour(P) * disc[..., None], disc, lam * disc
+        return tile, P
+
+    tiles = {(i, j): view(i * step, -90 + j * step, res)[0] for i in range(int(360 / step))
+             for j in range(int(180 / step) + 1)}
+    z = np.zeros((res, res), np.float32)
+    bake = viewtex.BakedTree("plane", step, step, res, 2.0, np.zeros(3), tiles, z, np.zeros((1, 3)),
+                             np.eye(3)[None], np.array([[0, 0, 1, 1.0]]), z, np.eye(3), "", None, None, None)
+    return bake, view
+
+
+@pytest.mark.parametrize("az,el", [(45.0, 15.0), (52.0, 8.0), (35.0, 25.0)])
+def test_gather_warp_sees_a_tilted_plane_where_it_is_between_the_baked_views(az, el):
+    # the plane's depth in a view changes across the tile by up to 0.8 of its
+    # half-width: an unmoved (or wrongly moved) read lands on other points
+    normal = np.array([0.97, 0.26, 0.54])
+    normal /= np.linalg.norm(normal)
+    bake, view = _plane_bake(normal, 0.1)
+    want, P = view(az, el, 64)
+    core = np.linalg.norm(P, axis=-1) < 0.75          # away from the disc's rim
+    errors = {}
+    for it in (0, 1, 2):
+        tex, pairs, _ = viewtex.synthesize(bake, az, el, 64, supersample=1, warp="gather", iterations=it)
+        assert len(pairs) == 4
+        np.testing.assert_allclose(tex[core][:, 3], 1.0, atol=1e-5)      # no holes, no ghosts
+        errors[it] = (np.abs(tex[core][:, :3] - want[core][:, :3]).max(), np.abs(tex[core][:, 4] - want[core][:, 4]).max())
+    # measured: colour 0.0048 / 0.0027 / 0.0011 and depth 0.014 / 0.011 / 0.003 (iterations 1, the three views)
+    assert errors[1][0] < 0.01 and errors[1][1] < 0.03, errors
+    assert errors[2][1] < 0.01 and errors[2][1] < errors[0][1] / 4, errors

@@ -7,6 +7,7 @@ from pxr import Sdf, Usd
 from sylva import registry
 from sylva.io import imageio
 from sylva.jobs import bake as bake_mod, emit as emit_mod, shot as shot_mod
+from sylva.method import viewtex
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
 
@@ -25,16 +26,20 @@ def _shot(bake_dir, mode, **kw):
     return shot_mod.Shot(SAMPLES / "forest.usda", bake_dir, mode=mode, resolution=RES, say=lambda m: None, **kw)
 
 
-def test_records_in_memory_render_as_the_written_layers_read_back(forest_bake, tmp_path):
+GATHER = {"warp": "gather", "view_error": 1.0, "iterations": 2}
+
+
+@pytest.mark.parametrize("synthesis", [{}, GATHER], ids=["splat", "gather"])
+def test_records_in_memory_render_as_the_written_layers_read_back(forest_bake, tmp_path, synthesis):
     """The paper mode in memory against the files `sylva emit` writes, read back
     through USD (clips and all) into the same delegate: the same pixels."""
     emit_dir = tmp_path / "emit"
     emit_mod.emit(SAMPLES / "forest.usda", "20,55", bake_dir=forest_bake, emit_dir=emit_dir, resolution=RES,
-                  out=lambda m: None)
+                  out=lambda m: None, synthesis=viewtex.Synthesis(**synthesis))
     stage = emit_mod.open_with_bake(SAMPLES / "forest.usda", forest_bake)
     stage.GetSessionLayer().subLayerPaths.insert(0, str(emit_dir / "forest.emit.usda"))
     delegate = registry.load("impostor", "delegate")
-    job = _shot(forest_bake, "paper")
+    job = _shot(forest_bake, "paper", delegate_settings=synthesis)
     for f in (20.0, 55.0):
         from_files = delegate.render(scene_index.read_scene(stage, f, resolution=RES))
         in_memory, _ = job.render(f)
@@ -46,15 +51,18 @@ def test_records_in_memory_render_as_the_written_layers_read_back(forest_bake, t
     assert sorted(p.name for p in emit_dir.iterdir()) == before      # in memory: nothing written
 
 
-@pytest.mark.parametrize("mode", ["blend", "paper"])
-def test_a_frame_after_others_equals_the_frame_alone(forest_bake, mode):
+@pytest.mark.parametrize("mode,settings", [("blend", {}), ("paper", {}), ("paper", GATHER)],
+                         ids=["blend", "paper", "paper-gather"])
+def test_a_frame_after_others_equals_the_frame_alone(forest_bake, mode, settings):
     """What a shot keeps (static scene, bakes, shadow maps, packed tiles, view
     textures) changes no pixel: frame 57 after 41 and 56 equals 57 alone."""
-    job = _shot(forest_bake, mode)
+    job = _shot(forest_bake, mode, delegate_settings=settings)
     for f in (41.0, 56.0):
         job.render(f)
-    later, _ = job.render(57.0)
-    alone, _ = _shot(forest_bake, mode).render(57.0)
+    later, timings = job.render(57.0)
+    if settings:
+        assert timings["view_textures_reused"] > 0, "no texture was reused: the case is not exercised"
+    alone, _ = _shot(forest_bake, mode, delegate_settings=settings).render(57.0)
     for aov in ("color", "alpha", "depth"):
         assert np.array_equal(later[aov], alone[aov]), aov
 

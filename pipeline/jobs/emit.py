@@ -75,11 +75,14 @@ def load_bakes(scene, cache: dict, each_tile=None) -> dict:
 
 
 def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=None, resolution=None,
-         settings=None, out=print, bake_cache=None, lod_target=None, supersample=None, stage=None):
+         settings=None, out=print, bake_cache=None, lod_target=None, synthesis=None, stage=None):
     """Emit the frames of frames_spec; returns (frame results, the clips layer).
 
     stage: the stage already open with this bake's overlay (open_with_bake),
-    to be read instead of opening it again (a render of many frames keeps one)."""
+    to be read instead of opening it again (a render of many frames keeps one);
+    synthesis: how view textures are made (viewtex.Synthesis, checked here;
+    None: the paper's splat)."""
+    synthesis = viewtex.Synthesis() if synthesis is None else synthesis.check()
     checks.folder(bake_dir, "--bake-dir")
     checks.folder(emit_dir, "--emit-dir")
     checks.resolution(resolution)
@@ -95,9 +98,8 @@ def emit(stage_path, frames_spec=None, *, bake_dir=None, emit_dir=None, camera=N
     results, warned = [], set()
     for frame in frames:
         scene = scene_index.read_scene(stage, frame, camera=camera, resolution=resolution, settings=settings)
-        extra = {} if supersample is None else {"supersample": int(supersample)}
-        context = plugin.EmitContext(scene=scene, bakes=load_bakes(scene, cache), emit_dir=emit_dir, stem=stem, **extra,
-                                     lod_target=lod_target)
+        context = plugin.EmitContext(scene=scene, bakes=load_bakes(scene, cache), emit_dir=emit_dir, stem=stem,
+                                     synthesis=synthesis, lod_target=lod_target)
         result = plugin.run(context, frame)
         for w in context.warnings:
             if w.split(":")[0] not in warned:

@@ -84,7 +84,8 @@ class Shot:
         self.cache: dict = {"folder": self.bake_dir}
         self.mode = mode
         self.delegate_settings = dict(delegate_settings or {})
-        self.delegate.settings_of(self.delegate_settings)     # unknown or bad settings fail before any frame
+        checked = self.delegate.settings_of(self.delegate_settings)   # unknown or bad settings fail before any frame
+        self.synthesis = self.delegate.synthesis(checked)             # the paper mode's view textures
         self.lod_target = lod_target
         self.open_seconds = time.perf_counter() - t0
 
@@ -141,7 +142,7 @@ class Shot:
             # blend mode packs and releases its own, so the writer keeps a cache of its own
             emit_mod.emit(self.stage_path, f"{frame:g}", bake_dir=self.bake_dir, emit_dir=self.emit_dir,
                           camera=self.camera, resolution=self.resolution, settings=self.settings,
-                          out=lambda m: self.say(f"emit: {m}"), lod_target=self.lod_target,
+                          out=lambda m: self.say(f"emit: {m}"), lod_target=self.lod_target, synthesis=self.synthesis,
                           bake_cache=self.bake_cache if mode == "paper" else self._emit_cache, stage=self.stage)
         timings["write_emit_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -149,10 +150,13 @@ class Shot:
         if mode == "paper":
             name = f"memory:{Path(self.stage_path).stem}.views.{frame:g}"
             context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
-                                                   stem=Path(self.stage_path).stem, lod_target=self.lod_target)
+                                                   stem=Path(self.stage_path).stem, lod_target=self.lod_target,
+                                                   synthesis=self.synthesis)
             made = self.emit_plugin.make(context, frame, name, cards=self._cards)
             billboards, _, atlas = made.records(name)
             inside = made.stats["inside"]
+            timings.update(view_textures=made.textures, view_textures_reused=made.stats["reused"],
+                           view_texels=made.texels)
             textures.update(atlas)
             for w in context.warnings:
                 self.say(f"emit: warning: {w}")

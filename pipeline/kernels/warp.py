@@ -149,3 +149,100 @@ def halve(src, out):
             out[i, j, 2] = 0.25 * c2
             out[i, j, 3] = 0.25 * a
             out[i, j, 4] = za / a if a > 0 else 0.0
+
+
+# The gather (inverse) warp: per texel of the target view, an orthographic ray
+# into the tree, met with each fixed view's tile by its depth (the blend mode's
+# parallax correction, kernels/blend.view_sample, on float tiles). m is the
+# 3x3 change of frame S^T F: rows the fixed view's back, right, up axes, columns
+# the target's; a target point at depth lam behind its plane, right xr, up yu,
+# has fixed-view coordinates m @ (-lam, xr, yu), depth -(m @ ...)[0].
+
+
+@numba.njit(inline="always", **NJIT)
+def _src_xy(m, xr, yu, lam, r, width):
+    sr = -lam * m[1, 0] + xr * m[1, 1] + yu * m[1, 2]
+    su = -lam * m[2, 0] + xr * m[2, 1] + yu * m[2, 2]
+    return (sr / width + 0.5) * r - 0.5, (0.5 - su / width) * r - 0.5
+
+
+@numba.njit(inline="always", **NJIT)
+def _corners(src, x, y):
+    r = src.shape[0]
+    xf, yf = math.floor(x), math.floor(y)
+    fx, fy = x - xf, y - yf
+    c0, r0 = min(max(int(xf), 0), r - 1), min(max(int(yf), 0), r - 1)
+    c1, r1 = min(max(int(xf) + 1, 0), r - 1), min(max(int(yf) + 1, 0), r - 1)
+    return r0, r1, c0, c1, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+
+
+@numba.njit(inline="always", **NJIT)
+def _fetch_az(src, x, y):
+    """Bilinear opacity and opacity-weighted depth of tile src at texel (x col, y row)."""
+    r0, r1, c0, c1, w00, w10, w01, w11 = _corners(src, x, y)
+    a = w00 * src[r0, c0, 3] + w10 * src[r0, c1, 3] + w01 * src[r1, c0, 3] + w11 * src[r1, c1, 3]
+    az = (w00 * src[r0, c0, 3] * src[r0, c0, 4] + w10 * src[r0, c1, 3] * src[r0, c1, 4]
+          + w01 * src[r1, c0, 3] * src[r1, c0, 4] + w11 * src[r1, c1, 3] * src[r1, c1, 4])
+    return a, az / a if a > 1e-12 else 0.0
+
+
+@numba.njit(inline="always", **NJIT)
+def _outside(x, y, r):
+    return x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5
+
+
+@numba.njit(**NJIT)
+def gather_start(src, m, width, w, start):
+    """Add to start (n, n, 2) this view's (w a lam, w a) where each target ray
+    crosses the view's centre plane, lam the depth its tile holds there."""
+    n, r = start.shape[0], src.shape[0]
+    if m[0, 0] <= 1e-6:
+        return
+    for row in range(n):
+        yu = width * (0.5 - (row + 0.5) / n)
+        for col in range(n):
+            xr = width * ((col + 0.5) / n - 0.5)
+            off = xr * m[0, 1] + yu * m[0, 2]
+            x, y = _src_xy(m, xr, yu, off / m[0, 0], r, width)
+            if _outside(x, y, r):
+                continue
+            a, z = _fetch_az(src, x, y)
+            if a > 1e-6:
+                start[row, col, 0] += w * a * (z + off) / m[0, 0]
+                start[row, col, 1] += w * a
+
+
+@numba.njit(**NJIT)
+def gather(src, m, width, iterations, w, start, acc):
+    """Add this view's sample of every target ray, weighted by w, to acc
+    (n, n, 5): w colour, w opacity, w opacity * depth. Each ray starts at the
+    depth of start (gather_start's estimate; its own view's plane where none)
+    and moves `iterations` times to the depth the tile holds where it points."""
+    n, r = acc.shape[0], src.shape[0]
+    if m[0, 0] <= 1e-6:
+        return
+    for row in range(n):
+        yu = width * (0.5 - (row + 0.5) / n)
+        for col in range(n):
+            xr = width * ((col + 0.5) / n - 0.5)
+            off = xr * m[0, 1] + yu * m[0, 2]
+            lam = start[row, col, 0] / start[row, col, 1] if start[row, col, 1] > 0 else off / m[0, 0]
+            x, y = _src_xy(m, xr, yu, lam, r, width)
+            out = False
+            for _ in range(iterations):
+                if _outside(x, y, r):
+                    out = True
+                    break
+                a, z = _fetch_az(src, x, y)
+                if a <= 1e-6:
+                    break
+                lam = (z + off) / m[0, 0]
+                x, y = _src_xy(m, xr, yu, lam, r, width)
+            if out or _outside(x, y, r):
+                continue
+            r0, r1, c0, c1, w00, w10, w01, w11 = _corners(src, x, y)
+            for ch in range(4):
+                acc[row, col, ch] += w * (w00 * src[r0, c0, ch] + w10 * src[r0, c1, ch] + w01 * src[r1, c0, ch]
+                                          + w11 * src[r1, c1, ch])
+            a = w00 * src[r0, c0, 3] + w10 * src[r0, c1, 3] + w01 * src[r1, c0, 3] + w11 * src[r1, c1, 3]
+            acc[row, col, 4] += w * a * lam

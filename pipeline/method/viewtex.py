@@ -20,7 +20,7 @@ import numpy as np
 
 from sylva.errors import InputError
 from sylva.io import imageio
-from sylva.kernels.warp import halve, reduce_blend, resolve, splat
+from sylva.kernels.warp import gather, gather_start, halve, reduce_blend, resolve, splat
 
 
 def rot_y(deg: float) -> np.ndarray:
@@ -193,13 +193,71 @@ def _node_dir(bake: BakedTree, node) -> tuple[float, float]:
     return node[0] * bake.az_step, -90.0 + node[1] * bake.el_step
 
 
-def synthesize(bake: BakedTree, az: float, el: float, resolution: int, supersample: int = 2):
+WARPS = ("splat", "gather")
+
+
+@dataclass(frozen=True)
+class Synthesis:
+    """How the paper mode makes view textures. warp: splat (the paper's forward
+    warp: every texel of the four fixed views splatted at its depth, holes
+    filled) or gather (per target texel a ray met with each view's tile by its
+    depth, `iterations` parallax corrections, as the blend mode's rays do);
+    supersample: target texels per LOD texel across (0: the warp's own, 2 for
+    splat, 1 for gather, whose source is the mip level of the target's texel);
+    view_error: the parallax, in texels of the texture, that a view may be off
+    the texture it uses (one made for a nearby direction: another instance's
+    or an earlier frame's), which sets the bins of view direction that share
+    one texture (emit.frame_needs)."""
+    warp: str = "splat"
+    supersample: int = 0
+    iterations: int = 1
+    view_error: float = 0.25
+
+    @property
+    def samples(self) -> int:
+        return int(self.supersample) or (2 if self.warp == "splat" else 1)
+
+    def check(self, cli: bool = False) -> "Synthesis":
+        """self, or InputError naming the setting (the emit's option with cli)."""
+        def name(key, value):
+            return f"--{key.replace('_', '-')} {value!r}" if cli else f"impostor setting {key}={value!r}"
+
+        if self.warp not in WARPS:
+            raise InputError(f"{name('warp', self.warp)}: one of {', '.join(WARPS)}")
+        if not (isinstance(self.supersample, int) and 0 <= self.supersample <= 4):
+            raise InputError(f"{name('supersample', self.supersample)}: an integer 0..4 (0: the warp's own)")
+        if not (isinstance(self.iterations, int) and 0 <= self.iterations <= 8):
+            raise InputError(f"{name('iterations', self.iterations)}: an integer 0..8")
+        if not (isinstance(self.view_error, (int, float)) and 0 < float(self.view_error) <= 64):
+            raise InputError(f"{name('view_error', self.view_error)}: texels of parallax, above 0 and at most 64")
+        return self
+
+
+def synthesize(bake: BakedTree, az: float, el: float, resolution: int, supersample: int = 2, warp: str = "splat",
+               iterations: int = 1):
     """(texture (n, n, 5): premultiplied rgb, opacity, depth; the views used; clamped).
 
     Supersampling past the baked resolution adds nothing, so it drops to 1 there."""
     pairs, clamped = choose_views(bake, az, el)
     supersample = max(1, min(int(supersample), bake.resolution // max(int(resolution), 1)))
     n = int(resolution) * int(supersample)
+    out = np.zeros((int(resolution), int(resolution), 5), np.float32)
+    if warp == "gather":
+        frame = view_frame(az, el)
+        changes = [view_frame(*_node_dir(bake, node)).T @ frame for node, _ in pairs]
+        start = np.zeros((n, n, 2))
+        for (node, w), m in zip(pairs, changes):
+            gather_start(bake.mip(node, n), m, bake.window, w, start)
+        acc = np.zeros((n, n, 5))
+        for (node, w), m in zip(pairs, changes):
+            gather(bake.mip(node, n), m, bake.window, int(iterations), w, start, acc)
+        full = acc.astype(np.float32)
+        a = acc[..., 3]
+        full[..., 4] = np.where(a > 0, acc[..., 4] / np.where(a > 0, a, 1.0), 0.0)
+        if supersample == 1:
+            return full, pairs, clamped
+        reduce_blend(full[None], np.ones(1), int(supersample), out)
+        return out, pairs, clamped
     warped = np.zeros((len(pairs), n, n, 5), np.float32)
     weights = np.zeros(len(pairs))
     for k, (node, w) in enumerate(pairs):
@@ -210,6 +268,5 @@ def synthesize(bake: BakedTree, az: float, el: float, resolution: int, supersamp
         splat(bake.mip(node, n), t, bake.window, acc, count)
         resolve(acc, count, warped[k])
         weights[k] = w
-    out = np.zeros((int(resolution), int(resolution), 5), np.float32)
     reduce_blend(warped, weights, int(supersample), out)
     return out, pairs, clamped

@@ -3,10 +3,12 @@
 Per instance the camera can see: the view direction in the instance's own
 frame picks four baked views, warped and blended into a view texture at the
 LOD resolution P' = P / P_s (P_s = D_t / D_s, times the forest's lodTarget),
-clamped to the baked resolution. Instances of one prototype share one texture
+clamped to the baked resolution. Instances of one prototype, and consecutive frames, share one texture
 when their resolutions agree after rounding up to a multiple of 8 and their
-view directions fall in the same bin of max(SHARE_DEGREES, one texel's angle
-1/P' radians) in azimuth and elevation.
+view directions fall in the same bin of max(SHARE_DEGREES, 4 e / P' radians)
+in azimuth and elevation, e the synthesis's view_error: a view within half a
+bin of the bin's centre sees the texture's texels at the tree's edge depth
+(half the window) moved by at most P' * (2 e / P') / 2 = e texels.
 
 Outputs, per frame F under the emit folder:
   <stem>.views.F.exr   the frame's view textures (R G B premultiplied, A, Z in
@@ -55,7 +57,7 @@ class EmitContext:
     bakes: dict                   # asset -> viewtex.BakedTree
     emit_dir: Path
     stem: str
-    supersample: int = 2
+    synthesis: viewtex.Synthesis = field(default_factory=viewtex.Synthesis)   # warp, supersample, view_error
     lod_target: float | None = None   # texels per screen pixel; None: the forest's lodTarget
     warnings: list = field(default_factory=list)
 
@@ -135,10 +137,11 @@ def frame_needs(context: EmitContext):
             continue
         az, el = direction_angles(local_eye - c_local)
         res = _lod_resolution(bake, bake.window * float(np.linalg.norm(lin, axis=0).max()), dist, cam, lod)
-        # a view change under one texel's angle is invisible at this resolution:
-        # views share the texture made at their bin's centre (bins subdivide the
-        # bake grid, so a baked direction is a centre and gets its tile exactly)
-        step = max(SHARE_DEGREES, math.degrees(1.0 / res))
+        # a view change whose parallax stays under view_error texels is taken as
+        # invisible at this resolution: views share the texture made at their
+        # bin's centre (bins subdivide the bake grid, so a baked direction is a
+        # centre and gets its tile exactly)
+        step = max(SHARE_DEGREES, math.degrees(4.0 * float(context.synthesis.view_error) / res))
         b_az, w_az = _bin(az % 360.0, 0.0, bake.az_step, step)
         b_az %= max(1, round(360.0 / w_az))
         b_el, w_el = _bin(el, -90.0, bake.el_step, step)
@@ -174,9 +177,9 @@ def emit_hash(context: EmitContext, frame: float) -> str:
     for arr in (scene.camera.to_world, scene.instances.to_world, scene.instances.prototype,
                 np.asarray([scene.camera.focal_length, scene.camera.h_aperture, scene.camera.v_aperture,
                             scene.camera.width, scene.camera.height, float(scene.camera.orthographic), frame,
-                            context.lod, context.supersample, FORMAT_VERSION],
-                           np.float64)):
+                            context.lod, FORMAT_VERSION], np.float64)):
         h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(repr(context.synthesis).encode())
     return h.hexdigest()
 
 
@@ -305,7 +308,7 @@ def make(context: EmitContext, frame: float, atlas: str, cards: list | None = No
     # a texture depends only on its key (the bin centre's direction): the ones
     # earlier frames made are reused (consecutive frames see most trees alike)
     def cached(key):
-        return key, context.supersample
+        return key, context.synthesis
 
     todo = {key: v for key, v in textures.items() if cached(key) not in context.bakes[v[0]].views}
     for asset, az, el, res in todo.values():   # mips first: the threads below only read
@@ -313,7 +316,9 @@ def make(context: EmitContext, frame: float, atlas: str, cards: list | None = No
             context.bakes[asset].mip(node, res)
     # the warp kernels release the GIL: synthesise textures on every core
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, context.supersample)
+        syn = context.synthesis
+        jobs = {key: pool.submit(viewtex.synthesize, context.bakes[asset], az, el, res, syn.samples, syn.warp,
+                                 syn.iterations)
                 for key, (asset, az, el, res) in todo.items()}
     # every texture this frame uses is taken (reused or made) before any is
     # remembered: remembering evicts the oldest, which may be one still to read

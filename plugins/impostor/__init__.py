@@ -24,7 +24,18 @@ setting     default  meaning
 mode        paper    paper (billboards with view textures) or blend
 depth_sort  True     paper: composite texels by their own depth; False sorts
                      whole billboards by quad distance (plain billboard sorting)
-iterations  1        blend: parallax corrections by the baked depth per view
+iterations  1        blend, and paper with warp gather: parallax corrections
+                     by the baked depth per view
+warp        splat    paper: how the four baked views become the view
+                     texture: splat (the paper's forward warp, holes filled)
+                     or gather (per texel a ray met with each view's tile by
+                     its depth, as the blend mode's rays are)
+supersample 0        paper: texture texels per LOD texel across; 0: the
+                     warp's own (2 for splat, 1 for gather)
+view_error  0.25     paper: the parallax, in texture texels, a view may be off
+                     the texture it shares with other instances and earlier
+                     frames (sets the bins of view direction; larger: more
+                     reuse, more error and popping)
 weights     triangle blend: the views around a direction: three, barycentric
                      in the half of the direction-grid cell (triangle), or
                      the cell's four corners, bilinear (bilinear)
@@ -131,7 +142,7 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache):
 
 
 SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0, "views": "auto", "ray_cells": 0.5,
-            "weights": "triangle", "start": "nearest"}
+            "weights": "triangle", "start": "nearest", "warp": "splat", "supersample": 0, "view_error": 0.25}
 STARTS = ("nearest", "bilinear")
 WEIGHTS = ("bilinear", "triangle")
 VIEWS = ("auto", "ray", "tree")
@@ -267,7 +278,16 @@ def settings_of(settings: dict | None) -> dict:
         raise InputError(f"impostor setting ray_cells={s['ray_cells']!r}: view-grid cells, finite and >= 0")
     if not (float(s["lod"]) > 0 and math.isfinite(float(s["lod"]))):
         raise InputError(f"impostor setting lod={s['lod']!r}: texels per pixel, positive and finite")
+    synthesis(s)
     return s
+
+
+def synthesis(settings: dict):
+    """The paper mode's view-texture synthesis (viewtex.Synthesis) from checked or default settings."""
+    from sylva.method.viewtex import Synthesis
+
+    s = {**SETTINGS, **settings}
+    return Synthesis(s["warp"], s["supersample"], s["iterations"], s["view_error"]).check()
 
 
 def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None, deep: int = 0) -> dict:
