@@ -1,7 +1,7 @@
 """The sample forest at 1280x720: each impostor mode against the reference, in one run.
 
     .venv/bin/python benchmarks/forest.py [--spread 1,20,40,55,70,80,100,120] [--shot 41:64]
-                                          [--modes blend,paper] [--lods 1]
+                                          [--modes blend,paper,paper-gather,paper-reuse] [--lods 1]
 
 Two runs of frames of sample_stages/forest.usda: frames spread over the shot,
 and a real shot of consecutive frames. Every (method, run) renders in its own
@@ -16,6 +16,12 @@ scene included). Per frame: seconds per phase, FLIP / PSNR / SSIM against the
 reference frame of the same run, and on the consecutive run the popping: the
 mean absolute change from the frame before, impostor minus reference (0 when
 the impostor changes exactly as the reference does).
+
+Modes (VARIANTS): `blend` (the default, per-pixel view blending), `paper`
+(the paper's per-frame view textures: the forward splat, textures shared by
+views within view_error 0.25 texel of parallax), `paper-gather` (the same with
+the gather warp) and `paper-reuse` (the splat with view_error 2 texels: more
+textures shared between instances and taken from earlier frames).
 
 Writes benchmarks/results/forest.json and the speed/accuracy chart forest.png;
 the last line states speedup, FLIP and popping per mode.
@@ -35,6 +41,15 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGE = ROOT / "sample_stages" / "forest.usda"
+# variant -> (impostor mode, impostor delegate settings)
+VARIANTS = {"blend": ("blend", {}), "paper": ("paper", {}), "paper-gather": ("paper", {"warp": "gather"}),
+            "paper-reuse": ("paper", {"view_error": 2.0})}
+
+
+def _variant(name: str):
+    if name not in VARIANTS:
+        raise SystemExit(f"--modes: {name!r} is not one of {', '.join(VARIANTS)}")
+    return VARIANTS[name]
 
 
 def _frames(spec: str) -> list[float]:
@@ -71,10 +86,11 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
             report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1}
             imageio.write_exr(out / f"{method}.{int(f):04d}.exr", aovs, ("color",))
     else:
-        mode = method
-        shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, resolution=(8, 8), say=lambda m: None).render(frames[0])
+        mode, settings = _variant(method)
+        shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, resolution=(8, 8), say=lambda m: None,
+                  delegate_settings=settings).render(frames[0])
         t0 = time.perf_counter()
-        job = shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, say=lambda m: None)
+        job = shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, say=lambda m: None, delegate_settings=settings)
         job.render(frames[0])
         report["once_seconds"] = time.perf_counter() - t0
         for f in frames:
@@ -98,8 +114,10 @@ def warm_child(modes: list[str], bake_dir: Path) -> None:
 
     delegate = registry.load("volume", "delegate")
     delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
-    for mode in modes:
-        shot.Shot(STAGE, bake_dir, mode=mode, resolution=(8, 8), say=lambda m: None).render(1.0)
+    for name in modes:
+        mode, settings = _variant(name)
+        shot.Shot(STAGE, bake_dir, mode=mode, resolution=(8, 8), say=lambda m: None,
+                  delegate_settings=settings).render(1.0)
     print(json.dumps({"warmed": modes}))
 
 
@@ -161,7 +179,8 @@ def measure_run(name, frames, out, bake_dir, settings):
             rows.append(row)
             previous = (f, img)
         result[f"{mode}-{lod:g}"] = {"once_seconds": imp["once_seconds"], "peak_rss_mb": imp["peak_rss_mb"],
-                                     "rows": rows}
+                                     "variant": mode, "impostor_mode": VARIANTS[mode][0],
+                                     "settings": VARIANTS[mode][1], "lod": lod, "rows": rows}
     return result
 
 
@@ -185,7 +204,13 @@ def summarise(run: dict) -> dict:
                                             "render_seconds", "write_emit_seconds")},
                     "popping": float(np.mean(pops)) if pops else None,
                     "popping_abs": float(np.mean(np.abs(pops))) if pops else None,
-                    "once_seconds": s["once_seconds"], "peak_rss_mb": s["peak_rss_mb"]}
+                    "once_seconds": s["once_seconds"], "peak_rss_mb": s["peak_rss_mb"],
+                    "variant": s["variant"], "impostor_mode": s["impostor_mode"], "settings": s["settings"],
+                    "lod": s["lod"]}
+        if "view_textures" in rows[0]:
+            made = [r["view_textures"] - r["view_textures_reused"] for r in rows]
+            out[key].update(mean_view_textures=float(np.mean([r["view_textures"] for r in rows])),
+                            mean_view_textures_made=float(np.mean(made)))
     out["volume"] = {"mean_seconds": float(np.mean([r["seconds"] for r in ref_rows])),
                      "once_seconds": run["volume"]["once_seconds"], "peak_rss_mb": run["volume"]["peak_rss_mb"]}
     return out
@@ -195,7 +220,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--spread", default="1,20,40,55,70,80,100,120")
     ap.add_argument("--shot", default="41:64")
-    ap.add_argument("--modes", default="blend,paper")
+    ap.add_argument("--modes", default="blend,paper,paper-gather,paper-reuse")
     ap.add_argument("--lods", default="1")
     ap.add_argument("--child")
     ap.add_argument("--frames")
@@ -213,6 +238,8 @@ def main() -> int:
         child(args.child, [float(f) for f in args.frames.split(",")], args.out, args.bake_dir, args.lod)
         return 0
     modes = [m for m in args.modes.split(",") if m]
+    for m in modes:
+        _variant(m)
     lods = [float(x) for x in args.lods.split(",") if x]
     settings = [(m, lod) for m in modes for lod in lods]
     runs = {"spread": _frames(args.spread), "shot": _frames(args.shot)}

@@ -111,6 +111,12 @@ def _replace(text: str, start: str, end: str, body: str) -> str:
     return head + start + body + end + tail
 
 
+def _settings(summary: dict) -> str:
+    """A variant's impostor settings as `-s` options, e.g. ` (-s warp=gather)`."""
+    s = summary.get("settings") or {}
+    return " (" + " ".join(f"-s {k}={v}" for k, v in s.items()) + ")" if s else ""
+
+
 def figures() -> str:
     load = lambda name: json.loads((ROOT / "benchmarks" / "results" / f"{name}.json").read_text())  # noqa: E731
     f, b, e, r = load("forest"), load("bake"), load("emit"), load("reference")
@@ -122,11 +128,14 @@ def figures() -> str:
     for k in keys:
         a, c = f["summary"]["spread"][k], f["summary"]["shot"][k]
         ph = c["mean_phase_seconds"]
-        rows.append(f"| impostor `{k.split('-')[0]}` (LOD target {k.split('-')[1]}) | {a['speedup']:.1f}x / "
+        name, lod = k.rsplit("-", 1)
+        made = (f"; view textures made {c['mean_view_textures_made']:.0f} of {c['mean_view_textures']:.0f} a frame"
+                if "mean_view_textures" in c else "")
+        rows.append(f"| impostor `{name}`{_settings(c)} (LOD target {lod}) | {a['speedup']:.1f}x / "
                     f"{c['speedup']:.1f}x | {a['mean_flip']:.3f} / {c['mean_flip']:.3f} (max {a['max_flip']:.3f}) | "
                     f"{c['popping']:+.4f} | {a['mean_seconds']:.2f} / {c['mean_seconds']:.2f} s (scene "
                     f"{ph['scene_seconds'] * 1000:.0f} ms, synthesis {ph['synthesis_seconds'] * 1000:.0f} ms, render "
-                    f"{(ph['render_seconds'] + ph['prepare_seconds']) * 1000:.0f} ms) | {c['once_seconds']:.1f} s | "
+                    f"{(ph['render_seconds'] + ph['prepare_seconds']) * 1000:.0f} ms{made}) | {c['once_seconds']:.1f} s | "
                     f"{c['peak_rss_mb']:.0f} MB |")
     va, vc = f["summary"]["spread"]["volume"], f["summary"]["shot"]["volume"]
     per_frame = {k: ", ".join(f"{x['flip']:.3f}" for x in f["measured"]["spread"][k]["rows"]) for k in keys}
