@@ -323,3 +323,49 @@ def test_settings_format_version_and_code_are_part_of_the_bake_key(tmp_path, mon
         want = "inputs changed"
     result = bake_plugin.run(ctx, demands[0])
     assert result.baked and result.reason == want, result.reason
+
+
+def test_a_moving_tree_asks_for_the_directions_of_every_frame(tmp_path):
+    """A tree that turns half a turn between frames 1 and 2 (an animated
+    instancer or transform): the bake asks for the directions the camera sees
+    it from in its own frame at frame 2 too, found here from the stage's
+    values alone (pxr), and the render of frame 2 meets no unbaked view."""
+    from pxr import Sdf
+
+    from sylva.jobs import bake, shot
+
+    path = tmp_path / "turning.usda"
+    layer = Sdf.Layer.CreateNew(str(path))
+    layer.subLayerPaths.append(str(SAMPLES / "single_tree.usda"))
+    layer.Save()
+    stage = Usd.Stage.Open(str(path))
+    tree = UsdGeom.Xformable(stage.GetPrimAtPath("/World/Tree"))
+    op = tree.AddRotateZOp(opSuffix="turn")
+    op.Set(0.0, 1.0)
+    op.Set(180.0, 2.0)
+    stage.GetRootLayer().Save()
+
+    def cells(t):        # the four nodes around the camera's direction in the tree's frame at time t
+        eye = np.asarray(UsdGeom.Xformable(stage.GetPrimAtPath("/Cameras/orbit"))
+                         .ComputeLocalToWorldTransform(t).ExtractTranslation())
+        m = np.asarray(tree.ComputeLocalToWorldTransform(t)).T
+        centre = 0.5 * sum(np.asarray(b) for b in (
+            UsdGeom.Boundable(stage.GetPrimAtPath("/World/Tree")).ComputeLocalBound(t, "default").GetRange()
+            .GetMin(), UsdGeom.Boundable(stage.GetPrimAtPath("/World/Tree")).ComputeLocalBound(t, "default")
+            .GetRange().GetMax()))
+        v = (np.linalg.inv(m) @ np.append(eye, 1.0))[:3] - centre
+        az = math.degrees(math.atan2(v[1], v[0])) % 360.0
+        el = math.degrees(math.asin(v[2] / np.linalg.norm(v)))
+        i, j = int(az // 30), int((el + 90) // 30)
+        return {(i % 12, j), ((i + 1) % 12, j), (i % 12, j + 1), ((i + 1) % 12, j + 1)}
+
+    scene, grid, demands = bake.analyse(scene_index.open_stage(path), [1.0, 2.0])
+    assert cells(1.0) <= demands[0].nodes and cells(2.0) <= demands[0].nodes
+    # the case is exercised: frame 1's tree alone asks for none of frame 2's directions
+    still = demand.analyse(scene, scene_index.read_cameras(scene_index.open_stage(path), [1.0, 2.0]), grid)
+    assert not cells(2.0) & still[0].nodes
+    bake.bake(path, "1:2", bake_dir=tmp_path / "bake", resolution=(96, 96), max_resolution=32, out=lambda m: None)
+    job = shot.Shot(path, tmp_path / "bake", mode="blend", resolution=(96, 96), say=lambda m: None)
+    for f in (1.0, 2.0):
+        aovs, _ = job.render(f)
+        assert aovs["stats"]["clamped"] == 0 and aovs["alpha"].max() > 0.5, f

@@ -74,8 +74,21 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
     times = scene_index.camera_sample_times(stage, frames, camera, settings)
     cameras = scene_index.read_cameras(stage, times, camera=camera, resolution=resolution, settings=settings)
     lod = float(scene.forest.get("lodTarget") or 1.0)
-    demands = demand_mod.analyse(scene, cameras, grid, lod_target=lod)
+    # a forest whose trees move (an animated instancer, swaying or scrolling trees)
+    # asks for the directions of every frame's instances, not only the first's
+    moving = scene_index.time_varying_prims(stage) - _camera_prims(stage, scene.camera.path)
+    instances = [scene_index.read_instances(stage, t, scene.prototypes) for t in times] if moving else None
+    demands = demand_mod.analyse(scene, cameras, grid, lod_target=lod, instances=instances)
     return scene, grid, demands
+
+
+def _camera_prims(stage, camera_path: str) -> set[str]:
+    """The camera prim and its ancestors: what moves the camera, not the trees."""
+    out, prim = set(), stage.GetPrimAtPath(camera_path)
+    while prim and not prim.IsPseudoRoot():
+        out.add(str(prim.GetPath()))
+        prim = prim.GetParent()
+    return out
 
 
 def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,

@@ -123,28 +123,11 @@ def sphere_visible(cam, centre: np.ndarray, radius: float) -> bool:
 NEAR_RADII = 2.0   # closer than this many bounding radii, a tree is too close for an impostor
 
 
-def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: int = 1) -> list[PrototypeDemand]:
-    """Demand per prototype of the scene's trees seen by each camera record.
-
-    Trees nearer than NEAR_RADII bounding radii (the paper's blur case, left to
-    volume rendering) add directions but do not drive the texel size."""
-    out = [PrototypeDemand(p, g.asset or g.prim) for p, g in enumerate(first.prototypes)]
-    sun_sum = [np.zeros(3) for _ in out]
-    sun_dirs: list[list[np.ndarray]] = [[] for _ in out]
-    for p, m in zip(first.instances.prototype, first.instances.to_world):
-        local = np.linalg.inv(m)[:3, :3] @ first.sun.direction
-        local /= np.linalg.norm(local)
-        sun_dirs[p].append(local)
-        sun_sum[p] += local
-        out[p].instances += 1
-    for d, s, dirs in zip(out, sun_sum, sun_dirs):
-        if dirs:
-            d.sun_local = s / np.linalg.norm(s)
-            d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
-            d.sun_variants = sun_variants(dirs)
-    # per instance, once: bounding sphere in the world, scale, world-to-local
-    mats = np.asarray(first.instances.to_world, np.float64).reshape(-1, 4, 4)
-    spheres = [first.prototypes[p].bounding_sphere for p in first.instances.prototype]
+def _placed(first: Scene, instances):
+    """Per instance of `instances`, once: (prototype, world-to-local, scale,
+    bounding sphere centre and radius in the world, centre in the own frame)."""
+    mats = np.asarray(instances.to_world, np.float64).reshape(-1, 4, 4)
+    spheres = [first.prototypes[p].bounding_sphere for p in instances.prototype]
     c_local = np.array([c for c, _ in spheres], np.float64).reshape(-1, 3)
     r_local = np.array([r for _, r in spheres], np.float64)
     col_norms = np.linalg.norm(mats[:, :3, :3], axis=1)
@@ -152,7 +135,38 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
     radii = r_local * (col_norms.max(axis=1) if len(mats) else np.zeros(0))
     centres = np.einsum("nij,nj->ni", mats[:, :3, :3], c_local) + mats[:, :3, 3]
     w2l = np.linalg.inv(mats) if len(mats) else mats
-    for cam in cameras:
+    return np.asarray(instances.prototype), w2l, scales, centres, radii, c_local
+
+
+def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: int = 1,
+            instances=None) -> list[PrototypeDemand]:
+    """Demand per prototype of the scene's trees seen by each camera record.
+
+    instances: the trees at each camera's time (records.Instances, one per
+    camera) for a forest whose trees move; None: the first scene's throughout.
+    Trees nearer than NEAR_RADII bounding radii (the paper's blur case, left to
+    volume rendering) add directions but do not drive the texel size."""
+    out = [PrototypeDemand(p, g.asset or g.prim) for p, g in enumerate(first.prototypes)]
+    per_camera = [first.instances] * len(cameras) if instances is None else list(instances)
+    sets = {id(i): i for i in [first.instances, *per_camera]}
+    sun_sum = [np.zeros(3) for _ in out]
+    sun_dirs: list[list[np.ndarray]] = [[] for _ in out]
+    for k, inst in enumerate(sets.values()):
+        for p, m in zip(inst.prototype, inst.to_world):
+            local = np.linalg.inv(m)[:3, :3] @ first.sun.direction
+            local /= np.linalg.norm(local)
+            sun_dirs[p].append(local)
+            sun_sum[p] += local
+            if k == 0:                       # the first frame's count
+                out[p].instances += 1
+    for d, s, dirs in zip(out, sun_sum, sun_dirs):
+        if dirs:
+            d.sun_local = s / np.linalg.norm(s)
+            d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
+            d.sun_variants = sun_variants(dirs)
+    placed = {key: _placed(first, inst) for key, inst in sets.items()}
+    for cam, inst in zip(cameras, per_camera):
+        protos, w2l, scales, centres, radii, c_local = placed[id(inst)]
         # D_s of paper 4: the distance to the screen in pixels (orthographic:
         # a texel per pixel of the window, at any distance)
         focal_px = cam.focal_length / cam.h_aperture * cam.width
@@ -161,7 +175,7 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
         dists = np.linalg.norm(eye - centres[visible], axis=1)
         local_eyes = np.einsum("nij,j->ni", w2l[visible, :3, :3], eye) + w2l[visible, :3, 3]
         for n, dist, local_eye in zip(visible, dists, local_eyes):
-            d = out[first.instances.prototype[n]]
+            d = out[protos[n]]
             radius = float(radii[n])
             dist = float(dist)
             d.visible_instances.add(int(n))

@@ -454,6 +454,44 @@ def forest_method(stage) -> str:
     return "impostor"
 
 
+def read_instances(stage, time: float, prototypes) -> records.Instances:
+    """The tree instances at `time` alone, no grid read: for a forest whose
+    instancer or trees move. prototypes: the scene's (read_scene at another
+    time), whose indices and grid frames the instances take; a tree that is
+    not among them is an error naming it."""
+    from pxr import Usd, UsdGeom
+
+    tc = Usd.TimeCode(time)
+    xf_cache = UsdGeom.XformCache(tc)
+    known = {g.prim: (k, np.eye(4) if g.frame is None else g.frame) for k, g in enumerate(prototypes)}
+    inst_proto, inst_xf, inst_paths = [], [], []
+
+    def prototype(vol_prim, root=None):
+        key = str(vol_prim.GetPath())
+        if key not in known:
+            raise InputError(f"{key}: a tree at time {time:g} that the first frame does not have (a forest "
+                             "may move its trees, not add prototypes)")
+        return known[key]
+
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+    for prim in it:
+        img = UsdGeom.Imageable(prim)
+        if img and img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible:
+            it.PruneChildren()
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()
+            _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
+        elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
+            idx, frame = prototype(prim)
+            inst_proto.append(idx)
+            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)) @ frame)
+            inst_paths.append(str(prim.GetPath()))
+    return records.Instances(prototype=np.asarray(inst_proto, dtype=np.int32),
+                             to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4),
+                             paths=tuple(inst_paths))
+
+
 def time_varying_prims(stage) -> set[str]:
     """Paths of the prims with an attribute that may change over time (time
     samples or value clips), payloads loaded: what a renderer of several frames
