@@ -137,15 +137,25 @@ def test_parallax_correction_puts_an_off_centre_cube_where_the_reference_sees_it
     assert errs[2] < errs[0] and errs[1] < errs[0] and errs[2] < 0.010, errs
 
 
+@pytest.mark.parametrize("layout", ["azel", "octahedral"])
 @pytest.mark.parametrize("mode", ["blend", "paper"])
-def test_both_modes_match_the_reference_off_the_baked_directions(tmp_path, mode):
-    """A sample oak seen from between baked directions (azimuth 15, elevation 45):
-    either mode stays close to the volume rendering of the same camera."""
+def test_both_modes_match_the_reference_off_the_baked_directions(tmp_path, mode, layout):
+    """A sample oak seen from between baked directions (azimuth 15, elevation 45
+    on the azel grid; inside a cell of the octahedral one too): either mode,
+    on either bake layout, stays close to the volume rendering of the same camera."""
+    from pxr import Usd
+
     from test_impostor import _tree_stage
     d = 40.0
     a, e = math.radians(15.0), math.radians(45.0)
     eye = (d * math.cos(e) * math.cos(a), d * math.cos(e) * math.sin(a), 5.0 + d * math.sin(e))
     stage = _tree_stage(tmp_path, "one", [("oak", np.eye(4))], eye, (0, 0, 5.0))
+    if layout != "azel":
+        opened = Usd.Stage.Open(str(stage))
+        prim = opened.DefinePrim("/World/ForestSettings")
+        prim.ApplyAPI("SylvaForestAPI")
+        prim.GetAttribute("sylva:forest:bakeLayout").Set(layout)
+        opened.GetRootLayer().Save()
     got = {}
     for method in ("impostor", "volume"):
         run_sylva("render", stage, "--method", method, "--impostor-mode", mode, "--frames", "0", "-q",
@@ -153,8 +163,11 @@ def test_both_modes_match_the_reference_off_the_baked_directions(tmp_path, mode)
         ch = imageio.read_exr(tmp_path / method / "f.0000.exr")[0]
         got[method] = np.stack([ch[c] for c in "RGB"], -1)
     m = metrics.compare(got["impostor"], got["volume"])
-    # measured (2026-12-16): blend FLIP 0.030, paper 0.034
-    print(mode, m)
+    if layout != "azel":     # the bake really is octahedral
+        header = imageio.read_exr(next((tmp_path / "impostor").rglob("*.atlas.exr")))[1]
+        assert header["sylva:layout"] == "octahedral", header.get("sylva:layout")
+    # measured (2026-12-16): blend FLIP 0.030, paper 0.034 (azel)
+    print(mode, layout, m)
     assert m["flip"] < 0.06 and m["mean_abs"] < 0.015, m
 
 
@@ -384,3 +397,75 @@ def test_stored_rectangle_reads_equal_reads_of_the_whole_tile():
             else:
                 c, rr = min(int(col + 0.5), r - 1), min(int(row + 0.5), r - 1)
                 assert (a, z) == (full[rr, c, 3], full[rr, c, 4])
+
+
+def _octa_point(v):
+    """The octahedral map point of unit v (the standard fold of the lower half), written out here."""
+    p = np.asarray(v, np.float64) / np.abs(v).sum()
+    if p[2] < 0:
+        return np.array([(1 - abs(p[1])) * (1 if p[0] >= 0 else -1), (1 - abs(p[0])) * (1 if p[1] >= 0 else -1)])
+    return p[:2]
+
+
+def _octa_dir(u, w):
+    z = 1 - abs(u) - abs(w)
+    if z < 0:
+        u, w = (1 - abs(w)) * (1 if u >= 0 else -1), (1 - abs(u)) * (1 if w >= 0 else -1)
+    v = np.array([u, w, z])
+    return v / np.linalg.norm(v)
+
+
+@pytest.mark.parametrize("triangle", [False, True])
+def test_octahedral_weights_interpolate_the_map_point_and_are_continuous_over_its_fold(triangle):
+    """On the octahedral grid (n = 9) the chosen nodes' map points, weighted,
+    give the direction's own map point; a node direction gets its node alone;
+    and the blended direction moves continuously, across the lower half's
+    fold (where neighbouring map points are far apart) too. The Python grid
+    (demand.Grid, the bake's and the paper mode's) picks the same nodes."""
+    from sylva.method.demand import Grid
+
+    n = 9
+    grid = Grid(layout="octahedral", octa_size=n)
+    node_point = lambda i, j: np.array([2.0 * i / (n - 1) - 1.0, 2.0 * j / (n - 1) - 1.0])  # noqa: E731
+
+    def chosen(v):
+        i0, j0, i1, j1, *w, clamped = view_nodes(*v, 0.0, 0.0, n, n, -90.0, 90.0, triangle, True)
+        assert not clamped
+        return [(i0, j0), (i0, j1), (i1, j0), (i1, j1)], np.asarray(w)
+
+    rng = np.random.default_rng(5)
+    for _ in range(400):
+        v = rng.normal(size=3)
+        v /= np.linalg.norm(v)
+        nodes, w = chosen(v)
+        assert w.sum() == pytest.approx(1.0, abs=1e-12) and w.min() >= -1e-12
+        assert all(0 <= i < n and 0 <= j < n for i, j in nodes)
+        np.testing.assert_allclose(sum(wk * node_point(*nd) for nd, wk in zip(nodes, w)), _octa_point(v), atol=1e-9)
+        if triangle:
+            assert (w > 1e-12).sum() <= 3
+        else:
+            az, el = math.degrees(math.atan2(v[1], v[0])) % 360, math.degrees(math.asin(v[2]))
+            mine = {nd: wk for nd, wk in grid.corners(az, el) if wk > 1e-9}
+            assert mine.keys() == {nd for nd, wk in zip(nodes, w) if wk > 1e-9}
+            assert all(abs(mine[nd] - wk) < 1e-6 for nd, wk in zip(nodes, w) if wk > 1e-9)
+        # a direction 1e-5 rad away blends nearly the same directions
+        u = v + 1e-5 * np.cross(v, rng.normal(size=3))
+        u /= np.linalg.norm(u)
+        blend = lambda x: sum(wk * _octa_dir(*node_point(*nd)) for nd, wk in zip(*chosen(x)))  # noqa: E731
+        assert np.linalg.norm(blend(u) - blend(v)) < 1e-3
+    for i, j in [(4, 4), (0, 0), (2, 7), (8, 3), (5, 1)]:
+        nodes, w = chosen(_octa_dir(*node_point(i, j)))
+        got = {}
+        for nd, wk in zip(nodes, w):
+            got[tuple(node_point(*nd))] = got.get(tuple(node_point(*nd)), 0.0) + wk
+        # at a node on the fold the same direction is also its mirror node: compare by direction
+        weight_at = sum(wk for p, wk in got.items() if np.allclose(_octa_dir(*p), _octa_dir(*node_point(i, j))))
+        assert weight_at == pytest.approx(1.0, abs=1e-9), (i, j, got)
+    # directions straight across the fold (below the equator, either side of the azimuths where
+    # the lower half is cut to fold it out: the map's points there are far apart)
+    for az in (0.0, 90.0, 180.0, 270.0):
+        a = math.radians(az)
+        near = [np.array([math.cos(a + s), math.sin(a + s), -0.3]) for s in (-1e-6, 1e-6)]
+        near = [x / np.linalg.norm(x) for x in near]
+        blends = [sum(wk * _octa_dir(*node_point(*nd)) for nd, wk in zip(*chosen(x))) for x in near]
+        assert np.linalg.norm(blends[0] - blends[1]) < 1e-3

@@ -86,7 +86,8 @@ def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, reso
         "shading": sha256_bytes(grids.shading.encode(), f64(grids.anisotropy)),
         "sun": sha256_bytes(np.round(f64(*sun_local), 9), f64(*sun_radiance), f64(*sky_radiance),
                             np.round(np.asarray(sun_variants, np.float64).reshape(-1), 9)),
-        "grid": sha256_bytes(f64(grid.az_step, grid.el_step)),
+        "grid": sha256_bytes(f64(grid.az_step, grid.el_step), *((b"octahedral", np.int64(grid.octa_size))
+                                                                 if grid.octahedral else ())),
         "cells": sha256_bytes(np.asarray(sorted(nodes), np.int64).reshape(-1, 2)),
         "resolution": sha256_bytes(np.int64(resolution)),
         "march": sha256_bytes(f64(settings["step"], settings["light_step"])),

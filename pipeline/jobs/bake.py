@@ -62,15 +62,16 @@ def overlay_path(stage_path, bake_dir: Path) -> Path:
     return Path(bake_dir) / f"{Path(stage_path).stem}.bake.usda"
 
 
-def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_step=None, el_step=None):
-    """(first-frame scene, grid, demands) for a frame range."""
+def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_step=None, el_step=None,
+            layout=None, octa_size=None):
+    """(first-frame scene, grid, demands) for a frame range. layout,
+    octa_size: the bake's direction grid (None: the forest's bakeLayout and
+    octahedralSize)."""
     scene = scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution, settings=settings)
     grid = demand_mod.Grid(float(az_step or scene.forest.get("azimuthStep") or 30.0),
-                           float(el_step or scene.forest.get("elevationStep") or 30.0))
-    for step, name in ((grid.az_step, "azimuth"), (grid.el_step, "elevation")):
-        if not 0 < step <= 90 or abs(360.0 / grid.az_step - round(360.0 / grid.az_step)) > 1e-9 \
-                or abs(180.0 / grid.el_step - round(180.0 / grid.el_step)) > 1e-9:
-            raise InputError(f"{name} step {step}: must divide 360 (azimuth) and 180 (elevation), at most 90")
+                           float(el_step or scene.forest.get("elevationStep") or 30.0),
+                           str(layout or scene.forest.get("bakeLayout") or "azel"),
+                           octa_size if octa_size is not None else int(scene.forest.get("octahedralSize") or 9)).check()
     times = scene_index.camera_sample_times(stage, frames, camera, settings)
     cameras = scene_index.read_cameras(stage, times, camera=camera, resolution=resolution, settings=settings)
     lod = float(scene.forest.get("lodTarget") or 1.0)
@@ -93,7 +94,7 @@ def _camera_prims(stage, camera_path: str) -> set[str]:
 
 def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,
          camera=None, resolution=None, settings=None, az_step=None, el_step=None, max_resolution=256,
-         out=print, stage=None):
+         out=print, stage=None, layout=None, octa_size=None):
     """Bake (or explain) the stage's prototypes; returns the bake results.
     Every input is checked before anything is written. stage: the stage of
     stage_path already open (a render job's), read instead of opening it again."""
@@ -104,7 +105,8 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
     stage = stage if stage is not None else scene_index.open_stage(stage_path)
     frames = frames_of(stage, frames_spec)
     scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution,
-                                          settings=settings, az_step=az_step, el_step=el_step)
+                                          settings=settings, az_step=az_step, el_step=el_step, layout=layout,
+                                          octa_size=octa_size)
     known = [d.asset for d in demands]
     if assets:
         missing = sorted(set(assets) - set(known))
@@ -118,7 +120,9 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
     context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=bake_dir, force=force,
                                  max_resolution=int(max_resolution))
     if explain:
-        out(f"{stage_path}: frames {frames[0]:g}-{frames[-1]:g}, grid {grid.az_step:g} x {grid.el_step:g} degrees, "
+        shape = (f"octahedral {grid.octa_size} x {grid.octa_size}" if grid.octahedral
+                 else f"{grid.az_step:g} x {grid.el_step:g} degrees")
+        out(f"{stage_path}: frames {frames[0]:g}-{frames[-1]:g}, grid {shape}, "
             f"bake folder {bake_dir}")
         out(demand_mod.describe(demands, grid, lambda d: plugin.resolution_for(context, d)))
         return []

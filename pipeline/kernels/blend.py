@@ -115,25 +115,46 @@ def fetch_az(tex, tile, x, y):
 
 
 @numba.njit(inline="always", **NJIT)
-def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle):
+def octahedral_nodes(vx, vy, vz, n):
+    """The cell of unit direction v on an n x n octahedral grid
+    (method/demand.Grid): (i0, j0, i1, j1, fa, fe), its corner nodes and v's
+    offsets in it as fractions (view_nodes weighs them)."""
+    s = abs(vx) + abs(vy) + abs(vz)
+    x, y, z = vx / s, vy / s, vz / s
+    if z < 0.0:
+        x, y = (1.0 - abs(y)) * (1.0 if x >= 0.0 else -1.0), (1.0 - abs(x)) * (1.0 if y >= 0.0 else -1.0)
+    m = n - 1
+    gs, gt = (x + 1.0) * 0.5 * m, (y + 1.0) * 0.5 * m
+    i0 = min(max(int(math.floor(gs)), 0), m - 1)
+    j0 = min(max(int(math.floor(gt)), 0), m - 1)
+    fa, fe = min(max(gs - i0, 0.0), 1.0), min(max(gt - j0, 0.0), 1.0)
+    return i0, j0, i0 + 1, j0 + 1, fa, fe
+
+
+@numba.njit(inline="always", **NJIT)
+def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle, octahedral=False):
     """The four baked directions around unit direction v (towards the viewer,
     tree frame) and their bilinear weights: (i0, j0, i1, j1, w00, w01, w10,
     w11, clamped). Steps and limits in degrees; the elevation is clamped into
     the baked rows [el_lo, el_hi]; azimuth wraps at 360. triangle: three
     views (barycentric in the half of the cell v falls in; the fourth weight
     0) instead of four bilinear ones."""
-    el = math.degrees(math.asin(min(1.0, max(-1.0, vz))))
-    az = math.degrees(math.atan2(vy, vx)) if abs(vz) < 1.0 - 1e-12 else 0.0
-    if az < 0.0:
-        az += 360.0
-    clamped = el < el_lo - 1e-9 or el > el_hi + 1e-9
-    el = min(max(el, el_lo), el_hi)
-    i0 = min(int(math.floor(az / az_step)), n_az - 1)
-    j0 = min(max(int(math.floor((el + 90.0) / el_step)), 0), n_el - 2)
-    da = min(max(az - i0 * az_step, 0.0), az_step)
-    de = min(max(el - (-90.0 + j0 * el_step), 0.0), el_step)
-    i1 = (i0 + 1) % n_az
-    fa, fe = da / az_step, de / el_step
+    if octahedral:
+        i0, j0, i1, j1, fa, fe = octahedral_nodes(vx, vy, vz, n_az)
+        clamped = False
+    else:
+        el = math.degrees(math.asin(min(1.0, max(-1.0, vz))))
+        az = math.degrees(math.atan2(vy, vx)) if abs(vz) < 1.0 - 1e-12 else 0.0
+        if az < 0.0:
+            az += 360.0
+        clamped = el < el_lo - 1e-9 or el > el_hi + 1e-9
+        el = min(max(el, el_lo), el_hi)
+        i0 = min(int(math.floor(az / az_step)), n_az - 1)
+        j0 = min(max(int(math.floor((el + 90.0) / el_step)), 0), n_el - 2)
+        da = min(max(az - i0 * az_step, 0.0), az_step)
+        de = min(max(el - (-90.0 + j0 * el_step), 0.0), el_step)
+        i1 = (i0 + 1) % n_az
+        fa, fe = da / az_step, de / el_step
     if not triangle:
         return i0, j0, i1, j0 + 1, (1.0 - fa) * (1.0 - fe), (1.0 - fa) * fe, fa * (1.0 - fe), fa * fe, clamped
     # the cell's two triangles (split along its (i1, j0) - (i0, j1) diagonal):
@@ -241,7 +262,8 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
     with weight was not baked (missing: the latter alone)."""
     g = proto_grid[p]
     n_az, n_el = int(g[2]), int(g[3])
-    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5], triangle)
+    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5], triangle,
+                                                         g[6] > 0.0)
     base = node_off[p]
     s0 = node_slot[base + i0 * n_el + j0] if w0 > 0.0 else -1
     s1 = node_slot[base + i0 * n_el + j1] if w1 > 0.0 else -1

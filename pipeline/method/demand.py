@@ -18,34 +18,151 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sylva.errors import InputError
 from sylva.scene.records import Scene  # noqa: F401
 
 SUN_TOLERANCE_DEG = 1.0   # instances whose own-frame suns agree this well share a shadow texture
 
 
+LAYOUTS = ("azel", "octahedral")
+
+
+def octahedral_encode(v) -> tuple[float, float]:
+    """A direction's point (u, w) in [-1, 1]^2 on the octahedral map of the
+    sphere (+z at the centre, -z at the four corners, the lower half folded
+    out over the diagonals)."""
+    x, y, z = (float(c) for c in v)
+    s = abs(x) + abs(y) + abs(z)
+    if s == 0.0:
+        return 0.0, 0.0
+    x, y, z = x / s, y / s, z / s
+    if z < 0.0:
+        x, y = (1.0 - abs(y)) * (1.0 if x >= 0.0 else -1.0), (1.0 - abs(x)) * (1.0 if y >= 0.0 else -1.0)
+    return x, y
+
+
+def octahedral_decode(u: float, w: float) -> np.ndarray:
+    """The unit direction at point (u, w) of the octahedral map."""
+    z = 1.0 - abs(u) - abs(w)
+    if z < 0.0:
+        u, w = (1.0 - abs(w)) * (1.0 if u >= 0.0 else -1.0), (1.0 - abs(u)) * (1.0 if w >= 0.0 else -1.0)
+    v = np.array([u, w, z], np.float64)
+    return v / np.linalg.norm(v)
+
+
 @dataclass(frozen=True)
 class Grid:
+    """The fixed directions of a bake. azel (the paper's): node (i, j) looks
+    from azimuth i * az_step and elevation -90 + j * el_step; octahedral: an
+    octa_size x octa_size grid of nodes over the octahedral map of the sphere,
+    node (i, j) at map point (2 i / (n - 1) - 1, 2 j / (n - 1) - 1), spaced
+    about 180 / (n - 1) degrees apart everywhere (the azel grid crowds its
+    nodes at the poles). Either way a direction blends the four nodes of the
+    cell it falls in, bilinearly in the grid's coordinates."""
     az_step: float = 30.0
     el_step: float = 30.0
+    layout: str = "azel"
+    octa_size: int = 9
+
+    @property
+    def octahedral(self) -> bool:
+        return self.layout == "octahedral"
 
     @property
     def n_az(self) -> int:
+        if self.octahedral:
+            return int(self.octa_size)
         return max(1, int(round(360.0 / self.az_step)))
 
     @property
     def n_el(self) -> int:
+        if self.octahedral:
+            return int(self.octa_size)
         return int(round(180.0 / self.el_step)) + 1
+
+    @property
+    def spacing_deg(self) -> float:
+        """About the angle between neighbouring nodes."""
+        return 180.0 / (self.octa_size - 1) if self.octahedral else min(self.az_step, self.el_step)
 
     def node_direction(self, i: int, j: int) -> tuple[float, float]:
         """(azimuth, elevation) in degrees of node (i, j)."""
+        if self.octahedral:
+            n = self.octa_size - 1
+            return direction_angles(octahedral_decode(2.0 * i / n - 1.0, 2.0 * j / n - 1.0))
         return (i % self.n_az) * self.az_step, -90.0 + j * self.el_step
 
     def cell_of(self, az: float, el: float) -> tuple[int, int, float, float]:
-        """Cell (i0, j0) holding a direction, and the offsets da, de in degrees."""
+        """Cell (i0, j0) holding a direction, and the offsets in it: degrees
+        (azel) or fractions of the cell (octahedral)."""
+        if self.octahedral:
+            n = self.octa_size - 1
+            a, e = math.radians(az), math.radians(el)
+            u, w = octahedral_encode((math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)))
+            s, t = (u + 1.0) / 2.0 * n, (w + 1.0) / 2.0 * n
+            i0, j0 = min(max(int(math.floor(s)), 0), n - 1), min(max(int(math.floor(t)), 0), n - 1)
+            return i0, j0, min(max(s - i0, 0.0), 1.0), min(max(t - j0, 0.0), 1.0)
         a = az % 360.0
         i0 = min(int(a // self.az_step), self.n_az - 1)
         j0 = min(max(int((el + 90.0) // self.el_step), 0), self.n_el - 2)
         return i0, j0, a - i0 * self.az_step, el - (-90.0 + j0 * self.el_step)
+
+    def corners(self, az: float, el: float) -> list:
+        """The four nodes around a direction with their bilinear weights:
+        [((i, j), w), ...] in the order (i0, j0), (i0, j1), (i1, j0), (i1, j1)."""
+        i0, j0, da, de = self.cell_of(az, el)
+        if self.octahedral:
+            fa, fe = da, de
+            i1 = i0 + 1
+        else:
+            fa, fe = min(max(da / self.az_step, 0.0), 1.0), min(max(de / self.el_step, 0.0), 1.0)
+            i1 = (i0 + 1) % self.n_az
+        return [((i0, j0), (1 - fa) * (1 - fe)), ((i0, j0 + 1), (1 - fa) * fe), ((i1, j0), fa * (1 - fe)),
+                ((i1, j0 + 1), fa * fe)]
+
+    def margin_nodes(self, az: float, el: float, margin: int = 1) -> set:
+        """The nodes a direction blends plus `margin` cells around them (the
+        camera's motion between sampled times)."""
+        i0, j0, _, _ = self.cell_of(az, el)
+        if not self.octahedral:
+            return {(i % self.n_az, j) for i in range(i0 - margin, i0 + 2 + margin)
+                    for j in range(max(0, j0 - margin), min(self.n_el - 1, j0 + 1 + margin) + 1)}
+        # around the fold of the map a cell's neighbours lie elsewhere on it: the
+        # cells of directions a margin of cells away, every way round
+        out = {n for n, _ in self.corners(az, el)}
+        a, e = math.radians(az), math.radians(el)
+        v = np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
+        ref = np.array([0.0, 0.0, 1.0]) if abs(v[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        t1 = np.cross(v, ref)
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(v, t1)
+        for step in range(1, margin + 1):
+            ang = math.radians(self.spacing_deg * step)
+            for k in range(16):
+                phi = 2.0 * math.pi * k / 16
+                d = math.cos(ang) * v + math.sin(ang) * (math.cos(phi) * t1 + math.sin(phi) * t2)
+                out.update(n for n, _ in self.corners(*direction_angles(d)))
+        return out
+
+    def header(self) -> dict:
+        """What an atlas header records of the grid."""
+        out = {"grid": [self.az_step, self.el_step]}
+        if self.octahedral:
+            out.update(layout="octahedral", octahedralSize=int(self.octa_size))
+        return out
+
+    def check(self) -> "Grid":
+        if self.layout not in LAYOUTS:
+            raise InputError(f"sylva:forest:bakeLayout {self.layout!r}: one of {', '.join(LAYOUTS)}")
+        if self.octahedral:
+            if not (isinstance(self.octa_size, int) and 3 <= self.octa_size <= 65):
+                raise InputError(f"sylva:forest:octahedralSize {self.octa_size!r}: nodes per side, 3 to 65")
+            return self
+        for step, name in ((self.az_step, "azimuth"), (self.el_step, "elevation")):
+            if not 0 < step <= 90 or abs(360.0 / self.az_step - round(360.0 / self.az_step)) > 1e-9 \
+                    or abs(180.0 / self.el_step - round(180.0 / self.el_step)) > 1e-9:
+                raise InputError(f"{name} step {step}: must divide 360 (azimuth) and 180 (elevation), at most 90")
+        return self
 
 
 def direction_angles(v: np.ndarray) -> tuple[float, float]:
@@ -188,11 +305,7 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
                 d.finest_texel = min(d.finest_texel, texel_world / float(scales[n]))
             else:
                 d.too_close += 1
-            az, el = direction_angles(local_eye - c_local[n])
-            i0, j0, _, _ = grid.cell_of(az, el)
-            for i in range(i0 - margin, i0 + 2 + margin):
-                for j in range(max(0, j0 - margin), min(grid.n_el - 1, j0 + 1 + margin) + 1):
-                    d.nodes.add((i % grid.n_az, j))
+            d.nodes.update(grid.margin_nodes(*direction_angles(local_eye - c_local[n]), margin))
     return out
 
 
@@ -204,7 +317,10 @@ def describe(demands: list[PrototypeDemand], grid: Grid, resolution_of) -> str:
         lines.append(f"{d.asset}: {d.instances} instances, {len(d.visible_instances)} visible in some frame; "
                      f"{len(d.nodes)} of {grid.n_az * grid.n_el} directions; tile {res}x{res} "
                      f"(finest texel {d.finest_texel:.4g} local units, nearest tree {d.nearest_distance:.3g})")
-        els = sorted({j for _, j in d.nodes})
+        els = sorted({j for _, j in d.nodes}) if not grid.octahedral else []
+        if grid.octahedral:
+            lines.append("    directions (azimuth, elevation): " + ", ".join(
+                "({:g}, {:+.1f})".format(*grid.node_direction(i, j)) for i, j in sorted(d.nodes)))
         for j in els:
             azs = sorted(i for i, jj in d.nodes if jj == j)
             lines.append(f"    elevation {grid.node_direction(0, j)[1]:+6.1f}: azimuth "

@@ -30,7 +30,8 @@ from sylva.method.demand import frustum_visible
 @dataclass
 class Packed:
     tex: np.ndarray            # flat uint16 (half-float bits): every level of every tile, its rectangle (h, w, 5)
-    proto_grid: np.ndarray     # (P, 6) az step, el step, n_az, n_el, lowest and highest baked elevation
+    proto_grid: np.ndarray     # (P, 7) az step, el step, n_az, n_el, lowest and highest baked elevation, layout
+    #                            (0 azel, 1 octahedral: n_az = n_el nodes a side, the elevations unused)
     proto_centre: np.ndarray   # (P, 3) the tiles' centre, prototype-local
     proto_window: np.ndarray   # (P,) the tiles' width, prototype-local
     proto_resolution: np.ndarray   # (P,) texels across a level-0 tile
@@ -64,10 +65,14 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
     table = []
     for p, g in enumerate(protos):
         b = bakes[g.asset]
-        n_az, n_el = int(round(360.0 / b.az_step)), int(round(180.0 / b.el_step)) + 1
+        grid = b.grid
+        n_az, n_el = grid.n_az, grid.n_el
         rows = sorted({j for _, j in b.tiles})
-        grids.append((b.az_step, b.el_step, n_az, n_el, -90.0 + rows[0] * b.el_step if rows else -90.0,
-                      -90.0 + rows[-1] * b.el_step if rows else 90.0))
+        if grid.octahedral:
+            grids.append((0.0, 0.0, n_az, n_el, -90.0, 90.0, 1.0))
+        else:
+            grids.append((b.az_step, b.el_step, n_az, n_el, -90.0 + rows[0] * b.el_step if rows else -90.0,
+                          -90.0 + rows[-1] * b.el_step if rows else 90.0, 0.0))
         centres.append(b.centre)
         windows.append(b.window)
         resolutions.append(b.resolution)
@@ -103,14 +108,14 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
         b = bakes[protos[p].asset]
         for lev, (bits, _, _) in enumerate(levels[s]):
             tex[slot_off[s, lev]:slot_off[s, lev] + bits.size] = bits
-        basis[s] = viewtex.view_frame(node[0] * b.az_step, -90.0 + node[1] * b.el_step).T
+        basis[s] = viewtex.view_frame(*b.grid.node_direction(*node)).T
     n_levels = [max((len(levels[s]) for s, (q, _) in enumerate(slots) if q == p), default=1)
                 for p in range(len(protos))]
     del levels
     for b in {id(bakes[g.asset]): bakes[g.asset] for g in protos}.values():
         b.released = True
     _trim_heap()
-    return _with_instances(scene, tex, np.asarray(grids, np.float64).reshape(-1, 6),
+    return _with_instances(scene, tex, np.asarray(grids, np.float64).reshape(-1, 7),
                            np.asarray(centres, np.float64).reshape(-1, 3), np.asarray(windows, np.float64),
                            np.asarray(resolutions, np.int64), np.asarray(n_levels, np.int64),
                            np.asarray(offsets, np.int64), np.concatenate(table) if table else np.zeros(1, np.int32),
@@ -242,7 +247,8 @@ def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float
     else:
         dist = np.linalg.norm(packed.inst_centre - cam.position, axis=1)
         angle = np.degrees(np.arcsin(np.clip(packed.inst_radius / np.maximum(dist, 1e-300), 0.0, 1.0)))
-        step = packed.proto_grid[packed.inst_proto][:, :2].min(axis=1)
+        g = packed.proto_grid[packed.inst_proto]
+        step = np.where(g[:, 6] > 0, 180.0 / np.maximum(g[:, 2] - 1.0, 1.0), g[:, :2].min(axis=1))
         per_ray = (angle > float(cells) * step).astype(np.uint8)
     instance_views(np.asarray(cam.position, np.float64), packed.inst_proto, packed.inst_w2l, level,
                    packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_res,

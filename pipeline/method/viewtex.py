@@ -20,6 +20,7 @@ import numpy as np
 
 from sylva.errors import InputError
 from sylva.io import imageio
+from sylva.method.demand import Grid
 from sylva.kernels.warp import gather, gather_start, halve, reduce_blend, resolve, splat
 
 
@@ -78,6 +79,12 @@ class BakedTree:
     views: dict = field(default_factory=dict)  # emit's synthesised view textures by key, oldest first
     released: bool = False                     # the blend mode packed the tiles and let them go
     cut: dict = field(default_factory=dict)    # (i, j) -> the blend mode's stored levels (viewblend.tile_levels)
+    layout: str = "azel"                       # the direction grid (demand.Grid): azel or octahedral
+    octa_size: int = 9
+
+    @property
+    def grid(self) -> Grid:
+        return Grid(self.az_step, self.el_step, self.layout, self.octa_size)
 
     def remember_view(self, key, value, budget: int | None = None) -> None:
         """Keep a synthesised view texture for later frames (at most budget
@@ -156,6 +163,10 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None
                      np.ascontiguousarray(sch["A"]), suns, bases, rects, np.ascontiguousarray(kch["A"]), sky_basis,
                      str(attrs["sylva:contentHash"]), Path(atlas), Path(shadow), Path(sky))
     tree.cut, tree.released = cut, each_tile is not None
+    tree.layout = str(attrs.get("sylva:layout", "azel"))
+    tree.octa_size = int(attrs.get("sylva:octahedralSize", 9))
+    if tree.layout not in ("azel", "octahedral"):
+        raise InputError(f"{atlas}: unknown direction layout {tree.layout!r} in its header")
     return tree
 
 
@@ -164,6 +175,11 @@ def choose_views(bake: BakedTree, az: float, el: float):
 
     Returns (pairs, clamped): clamped is True when the view lay outside what was
     baked and the nearest baked directions were used instead."""
+    if bake.layout == "octahedral":
+        pairs = [(node, float(w)) for node, w in bake.grid.corners(az, el) if w > 0]
+        if all(node in bake.tiles for node, _ in pairs):
+            return pairs, False
+        return [(_nearest_node(bake, az, el), 1.0)], True
     n_az = int(round(360.0 / bake.az_step))
     n_el = int(round(180.0 / bake.el_step)) + 1
     a = az % 360.0
@@ -183,14 +199,17 @@ def choose_views(bake: BakedTree, az: float, el: float):
             pairs, _ = choose_views(bake, az, e2)
             if pairs and all(n in bake.tiles for n, _ in pairs):
                 return pairs, True
-    # the nearest baked direction alone
-    v = view_frame(a, el)[:, 0]
-    best = max(bake.tiles, key=lambda n: float(view_frame(*_node_dir(bake, n))[:, 0] @ v))
-    return [(best, 1.0)], True
+    return [(_nearest_node(bake, a, el), 1.0)], True
+
+
+def _nearest_node(bake: BakedTree, az: float, el: float):
+    """The baked direction nearest to (az, el)."""
+    v = view_frame(az, el)[:, 0]
+    return max(bake.tiles, key=lambda n: float(view_frame(*_node_dir(bake, n))[:, 0] @ v))
 
 
 def _node_dir(bake: BakedTree, node) -> tuple[float, float]:
-    return node[0] * bake.az_step, -90.0 + node[1] * bake.el_step
+    return bake.grid.node_direction(*node)
 
 
 WARPS = ("splat", "gather")

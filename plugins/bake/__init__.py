@@ -169,7 +169,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         for key in atlas:
             atlas[key][r * res:(r + 1) * res, c * res:(c + 1) * res] = tile[key]
     meta = {"formatVersion": bakecache.FORMAT_VERSION, "contentHash": digest, "asset": task.asset,
-            "grid": [context.grid.az_step, context.grid.el_step],
+            **context.grid.header(),
             "cells": bakecache.header_json([list(n) for n in nodes]), "columns": cols,
             "resolution": res, "window": window, "centre": bakecache.header_json(centre.tolist()),
             "texelSize": window / res, "sunDirection": bakecache.header_json(np.asarray(sun_local).tolist())}
@@ -202,6 +202,8 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         "sylva:bake:atlas": Sdf.AssetPath(f"./{paths.atlas.name}"),
         "sylva:bake:shadow": Sdf.AssetPath(f"./{paths.shadow.name}"),
         "sylva:bake:skyShadow": Sdf.AssetPath(f"./{paths.sky.name}"),
+        "sylva:bake:layout": context.grid.layout,
+        "sylva:bake:octahedralSize": int(context.grid.octa_size),
         "sylva:bake:azimuthStep": float(context.grid.az_step),
         "sylva:bake:elevationStep": float(context.grid.el_step),
         "sylva:bake:azimuthRange": Gf.Vec2f(0.0, 360.0),
@@ -245,5 +247,5 @@ def _variants(demand: PrototypeDemand, sun_local) -> list:
 def _el_range(grid: Grid, nodes) -> tuple[float, float]:
     if not nodes:
         return (0.0, 0.0)
-    els = [grid.node_direction(0, j)[1] for _, j in nodes]
+    els = [grid.node_direction(i, j)[1] for i, j in nodes]
     return (min(els), max(els))
