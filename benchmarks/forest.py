@@ -1,7 +1,8 @@
 """The sample forest at 1280x720: each impostor mode against the reference, in one run.
 
     .venv/bin/python benchmarks/forest.py [--spread 1,20,40,55,70,80,100,120] [--shot 41:64]
-                                          [--modes blend,paper,paper-gather,paper-reuse] [--lods 1]
+                                          [--modes blend,paper,paper-gather,paper-reuse,
+                                                   blend-octahedral,paper-octahedral] [--lods 1]
 
 Two runs of frames of sample_stages/forest.usda: frames spread over the shot,
 and a real shot of consecutive frames. Every (method, run) renders in its own
@@ -21,7 +22,11 @@ Modes (VARIANTS): `blend` (the default, per-pixel view blending), `paper`
 (the paper's per-frame view textures: the forward splat, textures shared by
 views within view_error 0.25 texel of parallax), `paper-gather` (the same with
 the gather warp) and `paper-reuse` (the splat with view_error 2 texels: more
-textures shared between instances and taken from earlier frames).
+textures shared between instances and taken from earlier frames), and
+`blend-octahedral` / `paper-octahedral`: the two modes on a bake of the
+octahedral layout (sylva:forest:bakeLayout, 9 x 9 nodes: about the azel
+30 x 30 grid's count of directions, at the same tile size; each layout's bake
+is made once, apart, its tiles, texels, bytes and seconds reported).
 
 Writes benchmarks/results/forest.json and the speed/accuracy chart forest.png;
 the last line states speedup, FLIP and popping per mode.
@@ -41,9 +46,20 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGE = ROOT / "sample_stages" / "forest.usda"
-# variant -> (impostor mode, impostor delegate settings)
-VARIANTS = {"blend": ("blend", {}), "paper": ("paper", {}), "paper-gather": ("paper", {"warp": "gather"}),
-            "paper-reuse": ("paper", {"view_error": 2.0})}
+# variant -> (impostor mode, impostor delegate settings, bake layout)
+VARIANTS = {"blend": ("blend", {}, "azel"), "paper": ("paper", {}, "azel"),
+            "paper-gather": ("paper", {"warp": "gather"}, "azel"), "paper-reuse": ("paper", {"view_error": 2.0}, "azel"),
+            "blend-octahedral": ("blend", {}, "octahedral"), "paper-octahedral": ("paper", {}, "octahedral")}
+
+
+def layout_stage(root: Path, layout: str) -> Path:
+    """The sample forest with its bake layout set (a layer over it in root), or the sample itself (azel)."""
+    if layout == "azel":
+        return STAGE
+    path = root / f"forest_{layout}.usda"
+    path.write_text(f'#usda 1.0\n(\n    subLayers = [@{STAGE}@]\n)\n\nover "World"\n{{\n    over "Forest"\n    {{\n'
+                    f'        uniform token sylva:forest:bakeLayout = "{layout}"\n    }}\n}}\n')
+    return path
 
 
 def _variant(name: str):
@@ -59,7 +75,7 @@ def _frames(spec: str) -> list[float]:
     return framespec.parse_frames(spec)
 
 
-def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: float) -> None:
+def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: float, stage_path: Path) -> None:
     """Render the frames with one method; print one JSON line of timings."""
     import sylva  # noqa: F401
     from sylva import registry
@@ -86,11 +102,12 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
             report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1}
             imageio.write_exr(out / f"{method}.{int(f):04d}.exr", aovs, ("color",))
     else:
-        mode, settings = _variant(method)
-        shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, resolution=(8, 8), say=lambda m: None,
+        mode, settings, _ = _variant(method)
+        shot.Shot(stage_path, bake_dir, mode=mode, lod_target=lod, resolution=(8, 8), say=lambda m: None,
                   delegate_settings=settings).render(frames[0])
         t0 = time.perf_counter()
-        job = shot.Shot(STAGE, bake_dir, mode=mode, lod_target=lod, say=lambda m: None, delegate_settings=settings)
+        job = shot.Shot(stage_path, bake_dir, mode=mode, lod_target=lod, say=lambda m: None,
+                        delegate_settings=settings)
         job.render(frames[0])
         report["once_seconds"] = time.perf_counter() - t0
         for f in frames:
@@ -102,7 +119,7 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
     print(json.dumps(report))
 
 
-def warm_child(modes: list[str], bake_dir: Path) -> None:
+def warm_child(modes: list[str], bake_dir: Path, stage_path: Path) -> None:
     """Compile every kernel the measured children run into numba's cache, in a
     process of its own: each measured child then loads them the same way, and
     no child's time or peak RSS includes a compilation (an edited kernel
@@ -115,13 +132,13 @@ def warm_child(modes: list[str], bake_dir: Path) -> None:
     delegate = registry.load("volume", "delegate")
     delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
     for name in modes:
-        mode, settings = _variant(name)
-        shot.Shot(STAGE, bake_dir, mode=mode, resolution=(8, 8), say=lambda m: None,
+        mode, settings, _ = _variant(name)
+        shot.Shot(stage_path, bake_dir, mode=mode, resolution=(8, 8), say=lambda m: None,
                   delegate_settings=settings).render(1.0)
     print(json.dumps({"warmed": modes}))
 
 
-def bake_child(bake_dir: Path) -> None:
+def bake_child(bake_dir: Path, stage_path: Path) -> None:
     import sylva  # noqa: F401
     from sylva import registry
     from sylva.jobs import bake
@@ -130,10 +147,11 @@ def bake_child(bake_dir: Path) -> None:
     delegate = registry.load("volume", "delegate")      # the bake's kernels are the reference's: warm them
     delegate.render(scene_index.read_scene(scene_index.open_stage(STAGE), 1.0, resolution=(8, 8)), {})
     t0 = time.perf_counter()
-    bake.bake(STAGE, None, bake_dir=bake_dir, out=lambda m: None)
+    results = bake.bake(stage_path, None, bake_dir=bake_dir, out=lambda m: None)
     seconds = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in bake_dir.rglob("*.exr"))
-    print(json.dumps({"bake_seconds": seconds, "bake_bytes": size,
+    print(json.dumps({"bake_seconds": seconds, "bake_bytes": size, "tiles": sum(r.tiles for r in results),
+                      "texels": sum(r.tiles * r.resolution ** 2 for r in results),
                       "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 
 
@@ -151,19 +169,22 @@ def rgb(path: Path) -> np.ndarray:
     return np.stack([ch[c] for c in "RGB"], -1)
 
 
-def measure_run(name, frames, out, bake_dir, settings):
+def measure_run(name, frames, out, settings):
     """One run's rows per setting: {setting: {"rows": [...], "once_seconds", "peak_rss_mb"}}."""
     from sylva.tools import metrics
 
     run_dir = out / name
     run_dir.mkdir()
     spec = ",".join(f"{f:g}" for f in frames)
-    ref = run_child("--child", "volume", "--frames", spec, "--out", run_dir, "--bake-dir", bake_dir, "--lod", 1)
+    ref = run_child("--child", "volume", "--frames", spec, "--out", run_dir, "--bake-dir", out / "bake-azel",
+                    "--lod", 1)
     result = {"volume": {"once_seconds": ref["once_seconds"], "peak_rss_mb": ref["peak_rss_mb"],
                          "rows": [{"frame": f, **ref["frames"][str(f)]} for f in frames]}}
     refs = {f: rgb(run_dir / f"volume.{int(f):04d}.exr") for f in frames}
     for mode, lod in settings:
-        imp = run_child("--child", mode, "--frames", spec, "--out", run_dir, "--bake-dir", bake_dir, "--lod", lod)
+        layout = VARIANTS[mode][2]
+        imp = run_child("--child", mode, "--frames", spec, "--out", run_dir, "--bake-dir", out / f"bake-{layout}",
+                        "--lod", lod, "--stage", layout_stage(out, layout))
         rows, previous = [], None
         for f in frames:
             img = rgb(run_dir / f"{mode}-{lod:g}.{int(f):04d}.exr")
@@ -180,7 +201,8 @@ def measure_run(name, frames, out, bake_dir, settings):
             previous = (f, img)
         result[f"{mode}-{lod:g}"] = {"once_seconds": imp["once_seconds"], "peak_rss_mb": imp["peak_rss_mb"],
                                      "variant": mode, "impostor_mode": VARIANTS[mode][0],
-                                     "settings": VARIANTS[mode][1], "lod": lod, "rows": rows}
+                                     "settings": VARIANTS[mode][1], "layout": VARIANTS[mode][2], "lod": lod,
+                                     "rows": rows}
     return result
 
 
@@ -206,6 +228,7 @@ def summarise(run: dict) -> dict:
                     "popping_abs": float(np.mean(np.abs(pops))) if pops else None,
                     "once_seconds": s["once_seconds"], "peak_rss_mb": s["peak_rss_mb"],
                     "variant": s["variant"], "impostor_mode": s["impostor_mode"], "settings": s["settings"],
+                    "layout": s["layout"],
                     "lod": s["lod"]}
         if "view_textures" in rows[0]:
             made = [r["view_textures"] - r["view_textures_reused"] for r in rows]
@@ -220,22 +243,23 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--spread", default="1,20,40,55,70,80,100,120")
     ap.add_argument("--shot", default="41:64")
-    ap.add_argument("--modes", default="blend,paper,paper-gather,paper-reuse")
+    ap.add_argument("--modes", default=",".join(VARIANTS))
     ap.add_argument("--lods", default="1")
     ap.add_argument("--child")
     ap.add_argument("--frames")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--bake-dir", type=Path)
     ap.add_argument("--lod", type=float, default=1.0)
+    ap.add_argument("--stage", type=Path, default=STAGE)
     args = ap.parse_args()
     if args.child == "bake":
-        bake_child(args.bake_dir)
+        bake_child(args.bake_dir, args.stage)
         return 0
     if args.child == "warm":
-        warm_child(args.modes.split(","), args.bake_dir)
+        warm_child(args.modes.split(","), args.bake_dir, args.stage)
         return 0
     if args.child:
-        child(args.child, [float(f) for f in args.frames.split(",")], args.out, args.bake_dir, args.lod)
+        child(args.child, [float(f) for f in args.frames.split(",")], args.out, args.bake_dir, args.lod, args.stage)
         return 0
     modes = [m for m in args.modes.split(",") if m]
     for m in modes:
@@ -245,9 +269,17 @@ def main() -> int:
     runs = {"spread": _frames(args.spread), "shot": _frames(args.shot)}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        bake = run_child("--child", "bake", "--bake-dir", out / "bake")
-        run_child("--child", "warm", "--modes", ",".join(modes), "--bake-dir", out / "bake")
-        measured = {name: measure_run(name, frames, out, out / "bake", settings) for name, frames in runs.items()}
+        layouts = ["azel", *sorted({VARIANTS[m][2] for m in modes} - {"azel"})]
+        bakes = {}
+        for layout in layouts:      # one bake per layout (the reference's light kernels are warmed by the first)
+            stage = layout_stage(out, layout)
+            bakes[layout] = run_child("--child", "bake", "--bake-dir", out / f"bake-{layout}", "--stage", stage)
+            group = [m for m in modes if VARIANTS[m][2] == layout]
+            if group:
+                run_child("--child", "warm", "--modes", ",".join(group), "--bake-dir", out / f"bake-{layout}",
+                          "--stage", stage)
+        bake = bakes["azel"]
+        measured = {name: measure_run(name, frames, out, settings) for name, frames in runs.items()}
     summary = {name: summarise(run) for name, run in measured.items()}
     combined = {}
     for key in summary["spread"]:
@@ -257,6 +289,7 @@ def main() -> int:
         combined[key] = {"speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
                          "mean_flip": float(np.mean([r["flip"] for r in rows]))}
     result = {"stage": "sample_stages/forest.usda", "resolution": "1280x720", "runs": runs, "bake": bake,
+              "bakes": bakes,
               "measured": measured, "summary": summary, "combined": combined,
               "target": {"speedup": 30, "flip_over_paper": 0.005}}
     res = ROOT / "benchmarks" / "results"
@@ -268,7 +301,9 @@ def main() -> int:
               if key != "volume"}
     ref_rows = [{"reference_seconds": r["seconds"]} for name in runs for r in measured[name]["volume"]["rows"]]
     chart(ref_rows, sweeps, res / "forest.png", "Sylva: speed against accuracy, sample forest (1280x720, 2 cores)")
-    print(f"bake {bake['bake_seconds']:.1f} s once ({bake['bake_bytes'] / 1e6:.1f} MB)")
+    for layout, bk in bakes.items():
+        print(f"bake ({layout}) {bk['bake_seconds']:.1f} s once, {bk['tiles']} tiles, {bk['texels'] / 1e6:.1f} M texels "
+              f"({bk['bake_bytes'] / 1e6:.1f} MB)")
     for name in runs:
         v = summary[name]["volume"]
         print(f"[{name}] reference: {v['mean_seconds']:.2f} s a frame, light {v['once_seconds']:.1f} s once, "

@@ -140,14 +140,16 @@ def figures() -> str:
     va, vc = f["summary"]["spread"]["volume"], f["summary"]["shot"]["volume"]
     per_frame = {k: ", ".join(f"{x['flip']:.3f}" for x in f["measured"]["spread"][k]["rows"]) for k in keys}
     flips = "; ".join(f"`{k}` {v}" for k, v in per_frame.items())
+    bakes = "; ".join(f"{layout} layout {bk['bake_seconds']:.1f} s, {bk['tiles']} tiles, {bk['texels'] / 1e6:.1f} M "
+                      f"texels, {bk['bake_bytes'] / 1e6:.1f} MB"
+                      for layout, bk in f.get("bakes", {"azel": {"tiles": 0, "texels": 0, **f["bake"]}}).items())
     return f"""
 | `benchmarks/forest.py`: sample forest, 1280x720; spread frames {spread} / shot {shot} | speedup over the reference (spread / shot; target 30x) | mean FLIP against the reference (spread / shot) | popping (shot) | seconds a frame (spread / shot; phases on the shot) | once per shot (bakes, packing, shadow maps, first frame) | peak RSS |
 |---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 | reference (`--method volume`) | 1x | 0 | 0 | {va['mean_seconds']:.2f} / {vc['mean_seconds']:.2f} s | light {vc['once_seconds']:.1f} s | {vc['peak_rss_mb']:.0f} MB |
 
-FLIP per spread frame: {flips}. The bake, once for the shot: {f["bake"]["bake_seconds"]:.1f} s,
-{f["bake"]["bake_bytes"] / 1e6:.1f} MB. Popping is the mean absolute change from the frame
+FLIP per spread frame: {flips}. The bake, once for the shot: {bakes}. Popping is the mean absolute change from the frame
 before, impostor minus reference, over the shot (0: it changes exactly as the reference does).
 
 | `benchmarks/bake.py`: the 8 trees, 30 x 30 degree grid | value |
