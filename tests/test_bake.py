@@ -231,6 +231,31 @@ def test_bad_bake_input(tmp_path):
     assert bad.returncode == 2 and "baobab" in bad.stderr and "known: oak" in bad.stderr
     bad = run_sylva("bake", SAMPLES / "forest.usda", "--azimuth-step", "7", "--bake-dir", tmp_path)
     assert bad.returncode == 2 and "azimuth step 7" in bad.stderr
+    for name, value, said in (("sylva:forest:bakeLayout", "cubemap", "bakeLayout 'cubemap'"),
+                              ("sylva:forest:octahedralSize", 2, "octahedralSize 2")):
+        stage = tmp_path / f"{name.split(':')[-1]}.usda"
+        _forest_attr(stage, name, value, base=SAMPLES / "forest.usda")
+        bad = run_sylva("bake", stage, "--bake-dir", tmp_path / "b")
+        assert bad.returncode == 2 and said in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+        assert not (tmp_path / "b").exists() or not any((tmp_path / "b").rglob("*.exr"))
+
+
+def _forest_attr(file, name, value, base=None):
+    """Set a SylvaForestAPI attribute: on a layer over `base` written to file,
+    or in file itself; on its forest prim, or a settings prim if it has none."""
+    from pxr import Sdf
+
+    if base is not None:
+        layer = Sdf.Layer.CreateNew(str(file))
+        layer.subLayerPaths.append(str(base))
+        layer.Save()
+    stage = Usd.Stage.Open(str(file))
+    prim = next((p for p in stage.Traverse() if p.HasAPI("SylvaForestAPI")), None)
+    if prim is None:
+        prim = stage.DefinePrim("/ForestSettings")
+        prim.ApplyAPI("SylvaForestAPI")
+    prim.GetAttribute(name).Set(value)
+    stage.GetRootLayer().Save()
 
 
 # -- the cache against a change of each input it hashes ----------------------------------------------------------
@@ -276,6 +301,7 @@ _CHANGES = {
     "sun intensity": (lambda s: _attr(s / "single_tree.usda", "/Lights/Sun", "inputs:intensity", 7.0), []),
     "sky": (lambda s: _attr(s / "single_tree.usda", "/Lights/Sky", "inputs:intensity", 0.5), []),
     "grid": (None, ["--azimuth-step", "45"]),
+    "layout": (lambda s: _forest_attr(s / "single_tree.usda", "sylva:forest:bakeLayout", "octahedral"), []),
     "resolution": (None, ["--max-resolution", "24"]),
 }
 

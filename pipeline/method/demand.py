@@ -154,9 +154,9 @@ class Grid:
     def check(self) -> "Grid":
         if self.layout not in LAYOUTS:
             raise InputError(f"sylva:forest:bakeLayout {self.layout!r}: one of {', '.join(LAYOUTS)}")
+        if not (isinstance(self.octa_size, int) and 3 <= self.octa_size <= 65):
+            raise InputError(f"sylva:forest:octahedralSize {self.octa_size!r}: nodes per side, 3 to 65")
         if self.octahedral:
-            if not (isinstance(self.octa_size, int) and 3 <= self.octa_size <= 65):
-                raise InputError(f"sylva:forest:octahedralSize {self.octa_size!r}: nodes per side, 3 to 65")
             return self
         for step, name in ((self.az_step, "azimuth"), (self.el_step, "elevation")):
             if not 0 < step <= 90 or abs(360.0 / self.az_step - round(360.0 / self.az_step)) > 1e-9 \
