@@ -404,3 +404,15 @@ def test_gather_warp_sees_a_tilted_plane_where_it_is_between_the_baked_views(az,
     # measured: colour 0.0048 / 0.0027 / 0.0011 and depth 0.014 / 0.011 / 0.003 (iterations 1, the three views)
     assert errors[1][0] < 0.01 and errors[1][1] < 0.03, errors
     assert errors[2][1] < 0.01 and errors[2][1] < errors[0][1] / 4, errors
+
+
+def test_bad_synthesis_options_stop_before_any_work(tmp_path):
+    for args, said in ((["--view-error", "0"], "--view-error 0.0"), (["--supersample", "9"], "--supersample 9"),
+                       (["--iterations", "-1"], "--iterations -1")):
+        bad = run_sylva("emit", SAMPLES / "forest.usda", "--frames", "1", "--bake-dir", tmp_path / "b",
+                        "--emit-dir", tmp_path / "e", *args)
+        assert bad.returncode == 2 and said in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+        assert not (tmp_path / "b").exists() and not (tmp_path / "e").exists()
+    bad = run_sylva("render", SAMPLES / "forest.usda", "--frames", "1", "-o", tmp_path / "r" / "f.####.exr",
+                    "--impostor-mode", "paper", "-s", "warp=scatter")
+    assert bad.returncode == 2 and "warp='scatter'" in bad.stderr and not (tmp_path / "r").exists(), bad.stderr
