@@ -187,6 +187,14 @@ def _fetch_az(src, x, y):
 
 
 @numba.njit(inline="always", **NJIT)
+def _target(m, width, n, row, col):
+    """Target texel (row, col) of n across: (right, up, m00 * depth of the view's centre plane there)."""
+    yu = width * (0.5 - (row + 0.5) / n)
+    xr = width * ((col + 0.5) / n - 0.5)
+    return xr, yu, xr * m[0, 1] + yu * m[0, 2]
+
+
+@numba.njit(inline="always", **NJIT)
 def _outside(x, y, r):
     return x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5
 
@@ -199,10 +207,8 @@ def gather_start(src, m, width, w, start):
     if m[0, 0] <= 1e-6:
         return
     for row in range(n):
-        yu = width * (0.5 - (row + 0.5) / n)
         for col in range(n):
-            xr = width * ((col + 0.5) / n - 0.5)
-            off = xr * m[0, 1] + yu * m[0, 2]
+            xr, yu, off = _target(m, width, n, row, col)
             x, y = _src_xy(m, xr, yu, off / m[0, 0], r, width)
             if _outside(x, y, r):
                 continue
@@ -222,10 +228,8 @@ def gather(src, m, width, iterations, w, start, acc):
     if m[0, 0] <= 1e-6:
         return
     for row in range(n):
-        yu = width * (0.5 - (row + 0.5) / n)
         for col in range(n):
-            xr = width * ((col + 0.5) / n - 0.5)
-            off = xr * m[0, 1] + yu * m[0, 2]
+            xr, yu, off = _target(m, width, n, row, col)
             lam = start[row, col, 0] / start[row, col, 1] if start[row, col, 1] > 0 else off / m[0, 0]
             x, y = _src_xy(m, xr, yu, lam, r, width)
             out = False

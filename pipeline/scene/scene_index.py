@@ -288,31 +288,19 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
         frame = protos[idx].frame
         return idx, (np.eye(4) if frame is None else frame)
 
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
-    for prim in it:
-        img = UsdGeom.Imageable(prim)
-        if img and img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible:
-            it.PruneChildren()
-            continue
-        if prim.IsA(UsdGeom.PointInstancer):
-            it.PruneChildren()
-            _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
-        elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
-            idx, frame = prototype(prim)
-            inst_proto.append(idx)
-            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)) @ frame)
-            inst_paths.append(str(prim.GetPath()))
-        elif prim.IsA(UsdGeom.Mesh) and prim.HasAPI("SylvaBillboardAPI"):
+    def other(prim, img):
+        if prim.IsA(UsdGeom.Mesh) and prim.HasAPI("SylvaBillboardAPI"):
             billboards.append(_quad(prim, tc, xf_cache, "billboard", "atlas"))
         elif prim.IsA(UsdGeom.Mesh) and prim.HasAPI("SylvaShadowCardAPI"):
             cards.append(_quad(prim, tc, xf_cache, "shadowCard", "texture"))
         elif prim.IsA(UsdGeom.Mesh):
-            purpose = img.ComputePurpose()
-            if purpose in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
-                continue
+            if img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+                return
             rec = _mesh_record(prim, tc, xf_cache)
             if rec is not None:
                 meshes.append(rec)
+
+    _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other)
     notes = []
     if stage.HasAuthoredTimeCodeRange() and not stage.GetStartTimeCode() <= time <= stage.GetEndTimeCode():
         notes.append(f"frame {time:g} lies outside the stage's time range {stage.GetStartTimeCode():g}-"
@@ -338,6 +326,29 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          forest=_forest_settings(stage),
                          billboards=tuple(billboards), shadow_cards=tuple(cards),
                          meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)), notes=tuple(notes))
+
+
+def _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other=None):
+    """The stage's visible prims at tc: tree instances (instancers and loose
+    volume trees) appended to inst_*, every other prim to other(prim, imageable)."""
+    from pxr import Usd, UsdGeom
+
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+    for prim in it:
+        img = UsdGeom.Imageable(prim)
+        if img and img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible:
+            it.PruneChildren()
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()
+            _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
+        elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
+            idx, frame = prototype(prim)
+            inst_proto.append(idx)
+            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)) @ frame)
+            inst_paths.append(str(prim.GetPath()))
+        elif other is not None:
+            other(prim, img)
 
 
 def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
@@ -473,20 +484,7 @@ def read_instances(stage, time: float, prototypes) -> records.Instances:
                              "may move its trees, not add prototypes)")
         return known[key]
 
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
-    for prim in it:
-        img = UsdGeom.Imageable(prim)
-        if img and img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible:
-            it.PruneChildren()
-            continue
-        if prim.IsA(UsdGeom.PointInstancer):
-            it.PruneChildren()
-            _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
-        elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
-            idx, frame = prototype(prim)
-            inst_proto.append(idx)
-            inst_xf.append(_matrix(xf_cache.GetLocalToWorldTransform(prim)) @ frame)
-            inst_paths.append(str(prim.GetPath()))
+    _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths)
     return records.Instances(prototype=np.asarray(inst_proto, dtype=np.int32),
                              to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4),
                              paths=tuple(inst_paths))
