@@ -24,9 +24,10 @@ views within view_error 0.25 texel of parallax), `paper-gather` (the same with
 the gather warp) and `paper-reuse` (the splat with view_error 2 texels: more
 textures shared between instances and taken from earlier frames), and
 `blend-octahedral` / `paper-octahedral`: the two modes on a bake of the
-octahedral layout (sylva:forest:bakeLayout, 9 x 9 nodes: about the azel
-30 x 30 grid's count of directions, at the same tile size; each layout's bake
-is made once, apart, its tiles, texels, bytes and seconds reported).
+octahedral layout (sylva:forest:bakeLayout, OCTAHEDRAL_SIZE = 8 nodes a side:
+the shot's demand then asks for about as many tiles as of the azel 30 x 30
+grid, at the same tile size; each layout's bake is made once, apart, its
+tiles, texels, bytes and seconds reported).
 
 Writes benchmarks/results/forest.json and the speed/accuracy chart forest.png;
 the last line states speedup, FLIP and popping per mode.
@@ -52,13 +53,34 @@ VARIANTS = {"blend": ("blend", {}, "azel"), "paper": ("paper", {}, "azel"),
             "blend-octahedral": ("blend", {}, "octahedral"), "paper-octahedral": ("paper", {}, "octahedral")}
 
 
+# 8 x 8 octahedral nodes: the sample shot's demand asks for 461 tiles of them against 469
+# of the azel 30 x 30 grid, at the same tile size (9 x 9: 530): about equal texel budgets
+OCTAHEDRAL_SIZE = 8
+
+
 def layout_stage(root: Path, layout: str) -> Path:
-    """The sample forest with its bake layout set (a layer over it in root), or the sample itself (azel)."""
+    """The sample forest with its bake layout set (a layer over it in root,
+    with the sample's stage metadata: time range, up axis, render settings),
+    or the sample itself (azel)."""
     if layout == "azel":
         return STAGE
+    from pxr import Sdf
+
     path = root / f"forest_{layout}.usda"
-    path.write_text(f'#usda 1.0\n(\n    subLayers = [@{STAGE}@]\n)\n\nover "World"\n{{\n    over "Forest"\n    {{\n'
-                    f'        uniform token sylva:forest:bakeLayout = "{layout}"\n    }}\n}}\n')
+    src = Sdf.Layer.FindOrOpen(str(STAGE))
+    layer = Sdf.Layer.CreateNew(str(path))
+    for key in ("startTimeCode", "endTimeCode", "framesPerSecond", "timeCodesPerSecond", "upAxis", "metersPerUnit",
+                "renderSettingsPrimPath", "defaultPrim"):
+        if src.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, src.pseudoRoot.GetInfo(key))
+    layer.subLayerPaths.append(str(STAGE))
+    forest = Sdf.CreatePrimInLayer(layer, "/World/Forest")
+    forest.specifier = Sdf.SpecifierOver
+    attr = Sdf.AttributeSpec(forest, "sylva:forest:bakeLayout", Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform)
+    attr.default = layout
+    size = Sdf.AttributeSpec(forest, "sylva:forest:octahedralSize", Sdf.ValueTypeNames.Int)
+    size.default = OCTAHEDRAL_SIZE
+    layer.Save()
     return path
 
 
