@@ -340,6 +340,6 @@ def test_hybrid_dome_threshold_is_its_own(tmp_path):
     cache = {}
     scene = scene_index.read_scene(stage, 0)
     volume.render(scene, {"sky_shadows": "grid"}, cache=cache)
-    stored = cache["light"][1][0]
+    stored = cache["light"][1]                        # the light pool
     volume.render(scene, {"sky_shadows": "hybrid", "sun_shadows": "grid"}, cache=cache)
-    assert cache["light"][1][0] is stored
+    assert cache["light"][1] is stored

@@ -249,12 +249,14 @@ def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, grids, bvh, hits, stack):
 
 
 @numba.njit(**NJIT_PARALLEL)
-def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, skip, grids,
+def light_grids(insts, points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, skip, grids,
                 cast_items, cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out):
-    """Per instance, per listed voxel point (points[pts_off[p]:][:pts_count[p]],
+    """Per instance of insts (row k of cast_off, cast_count, g2w and light_off
+    belongs to instance insts[k]: the light is made for the instances a frame
+    can see, not the whole forest), per listed voxel point (points[pts_off[p]:][:pts_count[p]],
     flat indices of prototype p's grid): shadow rays along every direction of
     dirs through the whole forest. out is flat float32, nch values a point: a
-    point of instance i starts at light_off[i] + nch * point.
+    point of instance insts[k] starts at light_off[k] + nch * point.
 
     sky=False: dirs is the sun alone; its optical depth tau goes to channel 0
     (interpolated as optical depth, which is smooth along the light, not as
@@ -273,20 +275,21 @@ def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, s
     directions' spacing), so channels 1..3 hold the dome's light s0 per colour
     and 4..12 its first moments (colour-major: 4 + 3 colour + axis).
 
-    cast_items[cast_off[i, c]:][:cast_count[i, c]] lists the instances that can
+    cast_items[cast_off[k, c]:][:cast_count[k, c]] lists the instances that can
     shadow instance i along direction c (itself included). Entry e carries
     cast_m[e] (3x4), i's grid coordinates to the caster's, and cast_d[e] = (the
     direction in the caster's grid coordinates, |direction in its local space|,
     the direction's reciprocals). grids: the trees' density (grid.Grids). Returns
     the number of trilinear samples."""
     density, proto_off, proto_dims, proto_box, _, _, gamma, occ, occ_off, occ_dims, inst_proto, _ = grids
-    n_inst = inst_proto.shape[0]
+    n_inst = insts.shape[0]
     ndir = dirs.shape[0]
     total = np.zeros(n_inst, np.int64)
-    for i in prange(n_inst):
+    for k in prange(n_inst):
+        i = insts[k]
         p = inst_proto[i]
         ny, nz = proto_dims[p, 1], proto_dims[p, 2]
-        g = g2w[i]
+        g = g2w[k]
         for q in range(pts_count[p]):
             flat = points[pts_off[p] + q]
             ii = float(flat // (ny * nz))
@@ -304,8 +307,8 @@ def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, s
                     if hit >= 0:
                         continue
                 tau = 0.0
-                e0 = cast_off[i, c]
-                for e in range(e0, e0 + cast_count[i, c]):
+                e0 = cast_off[k, c]
+                for e in range(e0, e0 + cast_count[k, c]):
                     j = cast_items[e]
                     pj = inst_proto[j]
                     m = cast_m[e]
@@ -323,11 +326,11 @@ def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, s
                                               gdz, t0, t1, light_dt, skip, occ, occ_off[pj], occ_dims[pj, 1],
                                               occ_dims[pj, 2], gamma[pj] * dlen, tau)
                     tau += d_tau
-                    total[i] += ns
+                    total[k] += ns
                     if skip and tau > TAU_OPAQUE:
                         break
                 if not sky:
-                    out[light_off[i] + nch * flat] = tau
+                    out[light_off[k] + nch * flat] = tau
                     continue
                 tr = math.exp(-tau)
                 if nch == 4 or nch == 13:
@@ -351,7 +354,7 @@ def light_grids(points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, s
                 s1y += tr * dirs[c, 1]
                 s1z += tr * dirs[c, 2]
             if sky:
-                b = light_off[i] + nch * flat
+                b = light_off[k] + nch * flat
                 if nch == 4 or nch == 13:
                     out[b + 1] = t_r / ndir
                     out[b + 2] = t_g / ndir

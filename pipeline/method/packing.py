@@ -57,6 +57,7 @@ class Forest:
     sky_map: np.ndarray = None    # (texels, 1) float32 cosine-weighted dome visibility of the surfaces; (texels, 3) light of a textured dome
     dome: object = None           # records.Dome of a textured dome, else None
     sky_seconds: float = 0.0
+    made: dict = None             # what the last prepare made (plugins/volume.prepare)
 
 
 def _block_max(a: np.ndarray, axis: int) -> np.ndarray:
@@ -198,22 +199,25 @@ def _spheres(forest: Forest):
     return centres, radii
 
 
-def casters(forest: Forest, dirs: np.ndarray):
-    """Per instance and light direction (rows of dirs), the instances whose
-    bounding sphere meets the instance's sphere swept along the direction."""
+def casters(forest: Forest, dirs: np.ndarray, insts=None):
+    """Per instance of insts (default: all) and light direction (rows of dirs),
+    the instances whose bounding sphere meets the instance's sphere swept along
+    the direction: (items, off, count), row k of off and count for insts[k].
+    Memory grows with the instances listed times the forest, not the forest
+    squared (16,384 trees)."""
     n = len(forest.inst_proto)
+    insts = np.arange(n) if insts is None else np.asarray(insts, np.int64)
     centres, radii = _spheres(forest)
-    items, off, count = [], np.zeros((n, len(dirs)), np.int64), np.zeros((n, len(dirs)), np.int64)
-    rel = centres[None, :, :] - centres[:, None, :]          # [i, j] = c_j - c_i
-    reach = radii[:, None] + radii[None, :]
-    for c, d in enumerate(dirs):
-        along = rel @ d
-        perp = np.linalg.norm(rel - along[..., None] * d, axis=-1)
-        hit = (along > -reach) & (perp < reach)
-        for i in range(n):
-            js = np.flatnonzero(hit[i])
-            off[i, c] = len(items)
-            count[i, c] = len(js)
+    items, off, count = [], np.zeros((len(insts), len(dirs)), np.int64), np.zeros((len(insts), len(dirs)), np.int64)
+    for k, i in enumerate(insts):
+        rel = centres - centres[i]                          # [j] = c_j - c_i
+        reach = radii[i] + radii
+        for c, d in enumerate(dirs):
+            along = rel @ d
+            perp = np.linalg.norm(rel - along[:, None] * d, axis=-1)
+            js = np.flatnonzero((along > -reach) & (perp < reach))
+            off[k, c] = len(items)
+            count[k, c] = len(js)
             items.extend(js.tolist())
     return np.asarray(items or [0], np.int32), off, count
 
@@ -225,18 +229,18 @@ def _grid_to_world(forest: Forest, i: int):
     return a, b
 
 
-def caster_transforms(forest: Forest, dirs: np.ndarray, items, off, count):
-    """Per caster-list entry (instance i, direction c, caster j): the 3x4 map
-    from i's grid coordinates to j's, and the direction in j's grid
+def caster_transforms(forest: Forest, dirs: np.ndarray, items, off, count, insts=None):
+    """Per caster-list entry (instance i = insts[k], direction c, caster j): the
+    3x4 map from i's grid coordinates to j's, and the direction in j's grid
     coordinates with its length in j's local space (the optical depth scale)
     and its reciprocals (1e300 for a zero component) for the slab test."""
-    n = len(forest.inst_proto)
+    insts = np.arange(len(forest.inst_proto)) if insts is None else np.asarray(insts, np.int64)
     m_out = np.zeros((len(items), 3, 4))
     d_out = np.zeros((len(items), 7))
-    for i in range(n):
+    for k, i in enumerate(insts):
         a_i, b_i = _grid_to_world(forest, i)
         for c in range(len(dirs)):
-            e0, e1 = off[i, c], off[i, c] + count[i, c]
+            e0, e1 = off[k, c], off[k, c] + count[k, c]
             if e1 == e0:
                 continue
             js = items[e0:e1]
@@ -330,32 +334,37 @@ def _upsample_sky(light: np.ndarray, base: int, nch: int, dims, needed: np.ndarr
     view[needed, 1:] = vals
 
 
-def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True, sky_directions: int = 0,
-                  sky_stride: int = 1, sun: bool = True, sky_dt: float | None = None) -> None:
-    """Fill forest.light: per instance and needed voxel point, the optical
-    depth to the sun (unless not sun: the camera samples then cast their own
-    shadow rays) and (sky_directions > 0) the dome's visibility moments
-    from that many directions, computed on every sky_stride-th point per axis
-    and interpolated between (the dome's light varies slowly). Shadow rays
-    march steps of light_dt (0: exact), the dome's of sky_dt (default light_dt)."""
+def light_channels(forest: Forest, sky_directions: int) -> int:
+    """Light values a voxel point: the sun's optical depth and the dome's s0 (2);
+    with HG prototypes the dome's first moment too (5); under a textured dome
+    its light per colour (4, or 13 with HG)."""
     aniso = bool(sky_directions and np.any(forest.shading == 1))
     textured = bool(sky_directions and forest.dome is not None)
-    forest.nch = (13 if aniso else 4) if textured else (5 if aniso else 2)
-    nch = forest.nch
+    return (13 if aniso else 4) if textured else (5 if aniso else 2)
+
+
+def light_block(forest: Forest, insts, to_sun: np.ndarray, light_dt: float, skip: bool = True,
+                sky_directions: int = 0, sky_stride: int = 1, sun: bool = True, sky_dt: float | None = None):
+    """The per-voxel light of the instances insts (see compute_light): (flat
+    float32 values, the offset of each instance's block in it, samples). Each
+    instance's light depends on the forest's density alone, not on which other
+    instances have light, so blocks made apart equal the forest's made at once."""
+    insts = np.asarray(insts, np.int64)
+    textured = bool(sky_directions and forest.dome is not None)
+    nch = light_channels(forest, sky_directions)
     needed = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
               for o, dims in zip(forest.proto_off, forest.proto_dims)]
-    per_inst = nch * forest.proto_npts[forest.inst_proto] if len(forest.inst_proto) else np.zeros(0, np.int64)
+    per_inst = nch * forest.proto_npts[forest.inst_proto[insts]] if len(insts) else np.zeros(0, np.int64)
     light_off = np.concatenate([[0], np.cumsum(per_inst)[:-1]]).astype(np.int64) if len(per_inst) else np.zeros(0, np.int64)
     out = np.zeros((max(1, int(per_inst.sum())) // nch, nch), np.float32)
     out[:, 1] = 1.0                                             # tau 0, s0 1: unshadowed
     out = out.ravel()
-    t0 = time.perf_counter()
     samples = 0
-    if len(forest.inst_proto):
-        g2w = np.zeros((len(forest.inst_proto), 3, 4))
-        for i in range(len(forest.inst_proto)):
+    if len(insts):
+        g2w = np.zeros((len(insts), 3, 4))
+        for k, i in enumerate(insts):
             a, b = _grid_to_world(forest, i)
-            g2w[i, :, :3], g2w[i, :, 3] = a, b
+            g2w[k, :, :3], g2w[k, :, 3] = a, b
         tris = forest.tris if forest.tris is not None else np.zeros((0, 3, 3))
         passes = [(np.asarray(to_sun, np.float64).reshape(1, 3) / np.linalg.norm(to_sun), False, needed,
                    light_dt)] if sun else []
@@ -371,16 +380,71 @@ def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: boo
             off = np.concatenate([[0], np.cumsum([len(n) for n in pts])[:-1]]).astype(np.int64)
             cnt = np.array([len(n) for n in pts], np.int64)
             flat = np.concatenate(pts) if pts else np.zeros(1, np.int64)
-            items, c_off, c_cnt = casters(forest, dirs)
-            cast_m, cast_d = caster_transforms(forest, dirs, items, c_off, c_cnt)
-            samples += light_grids(flat, off, cnt, np.ascontiguousarray(dirs), dir_rad, sky, nch, dt, skip,
+            items, c_off, c_cnt = casters(forest, dirs, insts)
+            cast_m, cast_d = caster_transforms(forest, dirs, items, c_off, c_cnt, insts)
+            samples += light_grids(insts, flat, off, cnt, np.ascontiguousarray(dirs), dir_rad, sky, nch, dt, skip,
                                    grids(forest), items, c_off, c_cnt, cast_m, cast_d, g2w, tris, light_off, out)
         if sky_directions and sky_stride > 1:
-            for i, p in enumerate(forest.inst_proto):
-                _upsample_sky(out, int(light_off[i]), nch, forest.proto_dims[p], needed[p], int(sky_stride))
-    forest.light, forest.light_off = out, light_off
+            for k, i in enumerate(insts):
+                p = forest.inst_proto[i]
+                _upsample_sky(out, int(light_off[k]), nch, forest.proto_dims[p], needed[p], int(sky_stride))
+    return out, light_off, int(samples)
+
+
+def compute_light(forest: Forest, to_sun: np.ndarray, light_dt: float, skip: bool = True, sky_directions: int = 0,
+                  sky_stride: int = 1, sun: bool = True, sky_dt: float | None = None) -> None:
+    """Fill forest.light for every instance: per instance and needed voxel point, the optical
+    depth to the sun (unless not sun: the camera samples then cast their own
+    shadow rays) and (sky_directions > 0) the dome's visibility moments
+    from that many directions, computed on every sky_stride-th point per axis
+    and interpolated between (the dome's light varies slowly). Shadow rays
+    march steps of light_dt (0: exact), the dome's of sky_dt (default light_dt).
+    A frame's visible instances alone: LightPool."""
+    t0 = time.perf_counter()
+    forest.nch = light_channels(forest, sky_directions)
+    forest.light, forest.light_off, samples = light_block(
+        forest, np.arange(len(forest.inst_proto)), to_sun, light_dt, skip, sky_directions, sky_stride, sun, sky_dt)
     forest.light_seconds = time.perf_counter() - t0
-    forest.light_samples = int(samples)
+    forest.light_samples = samples
+
+
+class LightPool:
+    """A forest's per-voxel light, made for the instances as frames first see
+    them (kernels.probe.seen_instances): light_off[i] is instance i's block in
+    `light`, -1 while it has none. The arguments are light_block's after insts."""
+
+    def __init__(self, forest: Forest, *light_args):
+        n = len(forest.inst_proto)
+        self.args = light_args
+        self.nch = light_channels(forest, light_args[3] if len(light_args) > 3 else 0)
+        self.light_off = np.full(n, -1, np.int64)
+        self.light = np.zeros(self.nch, np.float32)
+        self.seconds = 0.0
+        self.samples = 0
+
+    def have(self) -> np.ndarray:
+        return self.light_off >= 0
+
+    def add(self, forest: Forest, insts) -> int:
+        """Make the light of insts (those without it); returns how many were made."""
+        insts = np.asarray(insts, np.int64)
+        insts = insts[self.light_off[insts] < 0]
+        if not len(insts):
+            return 0
+        t0 = time.perf_counter()
+        block, offs, samples = light_block(forest, insts, *self.args)
+        self.light_off[insts] = len(self.light) + offs
+        self.light = np.concatenate([self.light, block])
+        self.seconds += time.perf_counter() - t0
+        self.samples += samples
+        return len(insts)
+
+    def attach(self, forest: Forest) -> None:
+        """The pool's light on the forest (instances without light read block 0:
+        the probe guarantees no camera sample does)."""
+        forest.nch = self.nch
+        forest.light, forest.light_off = self.light, np.maximum(self.light_off, 0)
+        forest.light_seconds, forest.light_samples = self.seconds, self.samples
 
 
 def _plane_groups(tris: np.ndarray, tri_mesh: np.ndarray):
@@ -432,74 +496,153 @@ def surface_sky_maps(scene: Scene, light_step: float = 1.0, skip: bool = True, d
     return forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds
 
 
+SKY_TILE = 32      # a surface sky map is made in tiles of this many texels a side, as frames see them
+
+
 def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions: int, step: float,
                         reach: float) -> None:
+    """Sky visibility maps of the meshes, whole (SkyTiles, every tile), on the forest."""
+    tiles = SkyTiles(forest, light_dt, skip, directions, step, reach)
+    tiles.fill_all(forest)
+    tiles.attach(forest)
+    forest.light_samples += tiles.samples
+
+
+class SkyTiles:
     """Sky visibility maps of the meshes: per plane group of each mesh, a grid
     of `step` world units over the part of the plane within `reach` of the
     trees' bounding box (beyond it the trees hide a negligible part of the
     sky: the map is absent and the visibility 1), the cosine-weighted dome
-    visibility of its upper side through the trees and meshes."""
-    t0 = time.perf_counter()
-    tris = forest.tris
-    group, planes = _plane_groups(tris, forest.tri_mesh)
-    textured = forest.dome is not None
-    if not planes or not (len(forest.inst_proto) or textured):
-        forest.sky_seconds = 0.0
-        return
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-    for i, p in enumerate(forest.inst_proto):
-        w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
-        lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
-    lo, hi = lo - reach, hi + reach
-    box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    rows, centres, normals = [], [], []
-    tri_group = np.full(len(tris), -1, np.int64)
-    offset = 0
-    for gi, (_, n, _d) in enumerate(planes):
-        members = np.flatnonzero(group == gi)
-        o = tris[members[0], 0]
-        u = tris[members[0], 1] - o
-        u = u - (u @ n) * n
-        u /= np.linalg.norm(u)
-        v = np.cross(n, u)
-        pts = tris[members].reshape(-1, 3) - o
-        side = (box - o) @ n
-        uv = np.stack([pts @ u, pts @ v], 1)
-        buv = np.stack([(box - o) @ u, (box - o) @ v], 1)
-        a0 = np.maximum(uv.min(0), buv.min(0))
-        a1 = np.minimum(uv.max(0), buv.max(0))
-        if not side.min() <= 0.0 <= side.max() or np.any(a1 < a0):
-            # beyond the trees' reach: unshadowed by them. A textured dome's light
-            # still depends on which way the plane faces: one texel at its middle
-            if not textured:
+    visibility of its upper side through the trees and meshes.
+
+    The texels are made in SKY_TILE x SKY_TILE tiles when asked for (ensure:
+    the tiles around the points a frame's rays hit; fill_all: all), so a frame
+    pays for the ground it sees, not for the forest's whole floor. Texels not
+    made yet hold NaN. Each texel depends on the forest alone, so a map made
+    tile by tile equals the map made at once."""
+
+    def __init__(self, forest: Forest, light_dt: float, skip: bool, directions: int, step: float, reach: float):
+        self.light_dt, self.skip, self.directions = light_dt, skip, int(directions)
+        self.seconds, self.samples = 0.0, 0
+        tris = forest.tris
+        group, planes = _plane_groups(tris, forest.tri_mesh)
+        self.textured = textured = forest.dome is not None
+        self.tri_group = np.full(len(tris), -1, np.int64)
+        self.groups = np.zeros((1, 15))
+        self.sky_map = np.ones((1, 1), np.float32)
+        self.grids = []          # per mapped group: (row, o, u, v, a0, nu, nv, offset, normal, done tiles)
+        self.single = []         # texels made with the first tiles: (index, centre, normal)
+        if not planes or not (len(forest.inst_proto) or textured):
+            return
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for i, p in enumerate(forest.inst_proto):
+            w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
+            lo, hi = np.minimum(lo, w.min(0)), np.maximum(hi, w.max(0))
+        lo, hi = lo - reach, hi + reach
+        box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        rows = []
+        offset = 0
+        for gi, (_, n, _d) in enumerate(planes):
+            members = np.flatnonzero(group == gi)
+            o = tris[members[0], 0]
+            u = tris[members[0], 1] - o
+            u = u - (u @ n) * n
+            u /= np.linalg.norm(u)
+            v = np.cross(n, u)
+            pts = tris[members].reshape(-1, 3) - o
+            side = (box - o) @ n
+            uv = np.stack([pts @ u, pts @ v], 1)
+            buv = np.stack([(box - o) @ u, (box - o) @ v], 1)
+            a0 = np.maximum(uv.min(0), buv.min(0))
+            a1 = np.minimum(uv.max(0), buv.max(0))
+            if not side.min() <= 0.0 <= side.max() or np.any(a1 < a0):
+                # beyond the trees' reach: unshadowed by them. A textured dome's light
+                # still depends on which way the plane faces: one texel at its middle
+                if not textured:
+                    continue
+                mid = uv.mean(0)
+                self.single.append((offset, o + mid[0] * u + mid[1] * v, n))
+                self.tri_group[members] = len(rows)
+                rows.append(np.concatenate([o, u, v, [mid[0], mid[1], 1.0, 1, 1, offset]]))
+                offset += 1
                 continue
-            mid = uv.mean(0)
-            centres.append((o + mid[0] * u + mid[1] * v)[None])
-            normals.append(n[None])
-            tri_group[members] = len(rows)
-            rows.append(np.concatenate([o, u, v, [mid[0], mid[1], 1.0, 1, 1, offset]]))
+            nu, nv = (np.ceil((a1 - a0) / step).astype(int) + 1)
+            done = np.zeros((-(-nu // SKY_TILE), -(-nv // SKY_TILE)), bool)
+            self.grids.append((len(rows), o, u, v, a0, int(nu), int(nv), offset, n, done))
+            self.tri_group[members] = len(rows)
+            rows.append(np.concatenate([o, u, v, [a0[0], a0[1], step, nu, nv, offset]]))
+            offset += nu * nv
+        if not rows:
+            return
+        if textured:
+            # the last texel: the light from straight up over everything, for a triangle without a map
+            self.single.append((offset, np.array([0.0, 0.0, 1e7]), np.array([0.0, 0.0, 1.0])))
             offset += 1
-            continue
-        nu, nv = (np.ceil((a1 - a0) / step).astype(int) + 1)
-        uu, vv = np.meshgrid(a0[0] + np.arange(nu) * step, a0[1] + np.arange(nv) * step, indexing="ij")
-        centres.append(o + uu.reshape(-1, 1) * u + vv.reshape(-1, 1) * v)
-        normals.append(np.broadcast_to(n, (nu * nv, 3)))
-        tri_group[members] = len(rows)
-        rows.append(np.concatenate([o, u, v, [a0[0], a0[1], step, nu, nv, offset]]))
-        offset += nu * nv
-    if not rows:
-        forest.sky_seconds = time.perf_counter() - t0
-        return
-    if textured:
-        # the last texel: the light from straight up over everything, for a triangle without a map
-        centres.append(np.array([[0.0, 0.0, 1e7]]))
-        normals.append(np.array([[0.0, 0.0, 1.0]]))
-    c = np.ascontiguousarray(np.concatenate(centres), np.float64)
-    nrm = np.ascontiguousarray(np.concatenate(normals), np.float64)
-    out = np.ones((len(c), 3 if textured else 1), np.float32)
-    env_frame, env_map = dome_kernels.arrays(forest.dome, int(directions))
-    samples = surface_sky(c, nrm, cosine_directions(int(directions)), textured, env_frame, env_map, light_dt, skip,
-                          grids(forest), forest.bvh, tris, out)
-    forest.tri_group, forest.groups, forest.sky_map = tri_group, np.array(rows, np.float64), out
-    forest.sky_seconds = time.perf_counter() - t0
-    forest.light_samples += int(samples)
+        self.step = step
+        self.groups = np.array(rows, np.float64)
+        self.sky_map = np.full((offset, 3 if textured else 1), np.nan, np.float32)
+
+    def tiles_total(self) -> int:
+        return int(sum(g[-1].size for g in self.grids))
+
+    def tiles_done(self) -> int:
+        return int(sum(g[-1].sum() for g in self.grids))
+
+    def fill_all(self, forest: Forest) -> int:
+        return self._make(forest, [np.ones_like(g[-1]) for g in self.grids])
+
+    def ensure(self, forest: Forest, points: np.ndarray, tri_of: np.ndarray) -> int:
+        """Make the tiles holding the texels a bilinear lookup at each point
+        reads (and the texel beyond, all round), for points on triangles tri_of
+        (-1: on none). Returns the tiles made."""
+        want = []
+        for row, o, u, v, a0, nu, nv, _off, _n, done in self.grids:
+            sel = tri_of >= 0
+            sel[sel] = self.tri_group[tri_of[sel]] == row
+            need = np.zeros_like(done)
+            if sel.any():
+                r = points[sel] - o
+                idx = []
+                for axis, (vec, start, count) in enumerate(((u, a0[0], nu), (v, a0[1], nv))):
+                    f = np.clip((r @ vec - start) / self.step, 0.0, count - 1.0)
+                    i = np.minimum(f.astype(np.int64), max(count - 2, 0))
+                    idx.append((np.maximum(i - 1, 0) // SKY_TILE, np.minimum(i + 2, count - 1) // SKY_TILE))
+                for a in idx[0]:
+                    for b in idx[1]:
+                        need[a, b] = True
+            want.append(need)
+        return self._make(forest, want)
+
+    def _make(self, forest: Forest, want) -> int:
+        t0 = time.perf_counter()
+        centres, normals, where, marks = [], [], [], []
+        if self.single and np.isnan(self.sky_map[self.single[0][0], 0]):
+            for index, c, n in self.single:
+                centres.append(c[None]), normals.append(n[None]), where.append(np.array([index]))
+        for (row, o, u, v, a0, nu, nv, offset, n, done), need in zip(self.grids, want):
+            for a, b in np.argwhere(need & ~done):
+                iu = np.arange(a * SKY_TILE, min((a + 1) * SKY_TILE, nu))
+                iv = np.arange(b * SKY_TILE, min((b + 1) * SKY_TILE, nv))
+                uu, vv = np.meshgrid(a0[0] + iu * self.step, a0[1] + iv * self.step, indexing="ij")
+                centres.append(o + uu.reshape(-1, 1) * u + vv.reshape(-1, 1) * v)
+                normals.append(np.broadcast_to(n, (uu.size, 3)))
+                where.append(offset + (iu[:, None] * nv + iv[None, :]).ravel())
+                marks.append((done, a, b))
+        if not centres:
+            return 0
+        c = np.ascontiguousarray(np.concatenate(centres), np.float64)
+        nrm = np.ascontiguousarray(np.concatenate(normals), np.float64)
+        out = np.ones((len(c), self.sky_map.shape[1]), np.float32)
+        env_frame, env_map = dome_kernels.arrays(forest.dome, self.directions)
+        tris = forest.tris
+        self.samples += int(surface_sky(c, nrm, cosine_directions(self.directions), self.textured, env_frame, env_map,
+                                        self.light_dt, self.skip, grids(forest), forest.bvh, tris, out))
+        self.sky_map[np.concatenate(where)] = out
+        for done, a, b in marks:
+            done[a, b] = True
+        self.seconds += time.perf_counter() - t0
+        return len(marks)
+
+    def attach(self, forest: Forest) -> None:
+        forest.tri_group, forest.groups, forest.sky_map = self.tri_group, self.groups, self.sky_map
+        forest.sky_seconds = self.seconds

@@ -79,6 +79,7 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Camera, Film, camera_of, tile_count
+from sylva.kernels.probe import hidden_depth, seen_instances, surface_hits
 from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 
@@ -116,12 +117,18 @@ def _settings(given: dict | None) -> dict:
     return s
 
 
-def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> packing.Forest:
+def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen: bool = False) -> packing.Forest:
     """Pack the scene and attach the light: per voxel (the sun, the dome) and
     per surface (the dome's visibility maps). cache: a dict the caller keeps for
     a job (a shot's frames); the light of the last forest and sun stays in it,
-    so later frames of the same forest skip the light pass. Without one the
-    light is computed for this call alone."""
+    so later frames of the same forest make only what they add. Without one the
+    light is made for this call alone.
+
+    seen=False: the light of every instance and every surface texel.
+    seen=True (what render does): only what the scene's camera can reach
+    (kernels.probe): the trees its rays can sample, the sky-map tiles around
+    the surface points they hit. A frame then pays for the forest it sees;
+    its pixels are the same."""
     s = _settings(settings)
     store = {} if cache is None else cache
     forest = packing.pack(scene)
@@ -135,20 +142,46 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None) -> p
     key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
     light = store.get("light")
     if light is None or light[0] != key:
-        light_dt = s["light_step"] * forest.min_spacing
-        packing.compute_light(forest, scene.sun.direction, light_dt, bool(s["skip_empty"]),
-                              sky[0] if dome and s["sky_shadows"] != "exact" else 0, sky[1] if dome else 1,
-                              sun=s["sun_shadows"] != "exact", sky_dt=s["sky_light_step"] * forest.min_spacing)
+        # one forest at a time: the light of many trees is large
+        store.pop("light", None)
+        skip = bool(s["skip_empty"])
+        pool = packing.LightPool(forest, scene.sun.direction, s["light_step"] * forest.min_spacing, skip,
+                                 sky[0] if dome and s["sky_shadows"] != "exact" else 0, sky[1] if dome else 1,
+                                 s["sun_shadows"] != "exact", s["sky_light_step"] * forest.min_spacing)
+        tiles = None
         if dome and len(forest.tris):
-            packing.compute_surface_sky(forest, s["sky_light_step"] * forest.min_spacing, bool(s["skip_empty"]), sky[2],
-                                        sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
-        # one forest at a time: the light of 128 trees is large
-        store["light"] = (key, (forest.light, forest.light_off, forest.nch, forest.light_seconds,
-                                forest.light_samples, forest.tri_group, forest.groups, forest.sky_map,
-                                forest.sky_seconds))
+            tiles = packing.SkyTiles(forest, s["sky_light_step"] * forest.min_spacing, skip, sky[2],
+                                     sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
+        light = store["light"] = (key, pool, tiles)
+    _, pool, tiles = light
+    t0 = time.perf_counter()
+    made = 0
+    if seen:
+        cam = scene.camera
+        camera = camera_of(cam, cam.width, cam.height)
+        ss = int(s["subsamples"])
+        have = pool.have()
+        if not have.all():
+            marked = np.zeros(len(have), np.bool_)
+            seen_instances(camera, ss, bool(s["skip_empty"]), hidden_depth(float(s["min_transmittance"])),
+                           forest.tris, packing.grids(forest), forest.bvh, have, marked)
+            made = pool.add(forest, np.flatnonzero(marked))
+        if tiles is not None:
+            n = cam.width * cam.height * ss * ss
+            points, tri_of = np.zeros((n, 3)), np.zeros(n, np.int64)
+            surface_hits(camera, ss, forest.tris, points, tri_of)
+            tiles.ensure(forest, points, tri_of)
     else:
-        (forest.light, forest.light_off, forest.nch, _, forest.light_samples, forest.tri_group, forest.groups,
-         forest.sky_map, _) = light[1]
+        made = pool.add(forest, np.arange(len(forest.inst_proto)))
+        if tiles is not None:
+            tiles.fill_all(forest)
+    pool.attach(forest)
+    if tiles is not None:
+        tiles.attach(forest)
+    forest.light_samples = pool.samples + (tiles.samples if tiles is not None else 0)
+    forest.made = {"instances": made, "lit": int(pool.have().sum()), "seconds": time.perf_counter() - t0,
+                   "tiles": tiles.tiles_done() if tiles is not None else 0,
+                   "tiles_total": tiles.tiles_total() if tiles is not None else 0}
     return forest
 
 
@@ -208,7 +241,7 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; subsamples "
                          f"{s['subsamples']} must be 1")
     t_start = time.perf_counter()
-    forest = prepare(scene, s, cache)
+    forest = prepare(scene, s, cache, seen=True)
     t_light = time.perf_counter() - t_start
     cam = scene.camera
     W, H = cam.width, cam.height
@@ -240,7 +273,9 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
     return {"color": rgb, "alpha": alpha, "depth": depth, **extra,
             "stats": {"light_seconds": t_light, "render_seconds": t_render,
                       "samples": samples, "light_samples": forest.light_samples,
-                      "sky_seconds": forest.sky_seconds,
+                      "sky_seconds": forest.sky_seconds, "lit_instances": forest.made["lit"],
+                      "lit_new": forest.made["instances"], "sky_tiles": forest.made["tiles"],
+                      "sky_tiles_total": forest.made["tiles_total"],
                       "step": s["step"] * forest.min_spacing}}
 
 

@@ -1,0 +1,135 @@
+"""What a frame's camera rays can reach, found before the frame is rendered, so
+the reference makes the per-voxel light of the trees it can see and the sky
+map of the ground it can see, not of the whole forest (a forest of 16,384
+trees seen from inside shows a few hundred).
+
+Both kernels walk exactly the rays render_volume takes (camera_ray through the
+same sub-pixel centres, the same clipping and mesh hits). What they report is a
+superset of what the render reads:
+
+- seen_instances marks every tree a ray enters before the trees in front of it
+  have taken its transmittance below the render's cut-off: the optical depth
+  counted in front of a tree is that of the trees the ray has wholly left
+  before entering it (trees overlapping it count nothing), integrated exactly
+  (march_density), and the cut-off is raised by a wide margin (the render's
+  midpoint sums differ from the exact integral by far less);
+- surface_hits gives every ray's first mesh hit, hidden by trees or not.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from . import NJIT_PARALLEL
+from .bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
+from .camera import camera_ray, intersect_meshes
+from .grid import grid_ray
+from .volume import march_density
+
+
+def hidden_depth(min_transmittance: float) -> float:
+    """Optical depth in front of a tree past which no camera sample reaches it:
+    twice the render's cut-off depth -ln(min_transmittance) plus 4 (inf when
+    the render never stops a ray)."""
+    return 2.0 * -math.log(min_transmittance) + 4.0 if min_transmittance > 0 else math.inf
+
+
+@numba.njit(**NJIT_PARALLEL)
+def seen_instances(camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen):
+    """Set seen[i] for every tree instance i with have[i] False that a camera
+    ray (ss x ss a pixel) can sample (see the module's note); rays whose trees
+    all have have[] set cost one BVH query. Returns the rays that marched."""
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, \
+        inst_proto, w2l = grids
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    marched = np.zeros(height, np.int64)
+    for row in prange(height):
+        hits = hit_buffer(bvh)
+        stack = np.empty(STACK, np.int32)
+        cap = hits.shape[0]
+        h_inst = np.empty(cap, np.int32)
+        h_t0 = np.empty(cap)
+        h_t1 = np.empty(cap)
+        h_tau = np.empty(cap)
+        for colx in range(width):
+            for sy in range(ss):
+                for sx in range(ss):
+                    u = (colx + (sx + 0.5) / ss) / width
+                    v = (row + (sy + 0.5) / ss) / height
+                    ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v)
+                    cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+                    t_near, t_far = near / cos_f, far / cos_f
+                    t_surf, _ = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+                    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
+                    missing = False
+                    for h in range(n):
+                        if not have[hits[h]] and not seen[hits[h]]:
+                            missing = True
+                            break
+                    if not missing:
+                        continue
+                    marched[row] += 1
+                    nh = 0
+                    for h in range(n):
+                        inst = hits[h]
+                        p = inst_proto[inst]
+                        gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                                      ox, oy, oz, dx, dy, dz)
+                        bx = proto_box[p]
+                        t0, t1 = ray_box_rcp(gx0, gy0, gz0, reciprocal(gdx), reciprocal(gdy), reciprocal(gdz),
+                                             bx[0], bx[1], bx[2], bx[3], bx[4], bx[5], t_near, t_surf)
+                        if t0 >= t1:
+                            continue
+                        # insertion by entry
+                        b = nh
+                        while b > 0 and h_t0[b - 1] > t0:
+                            h_inst[b], h_t0[b], h_t1[b] = h_inst[b - 1], h_t0[b - 1], h_t1[b - 1]
+                            b -= 1
+                        h_inst[b], h_t0[b], h_t1[b] = inst, t0, t1
+                        nh += 1
+                    for h in range(nh):
+                        h_tau[h] = -1.0                     # not marched yet
+                    for h in range(nh):
+                        before = 0.0
+                        for j in range(h):
+                            if h_t1[j] <= h_t0[h]:
+                                if h_tau[j] < 0.0:
+                                    inst = h_inst[j]
+                                    p = inst_proto[inst]
+                                    gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                                                  ox, oy, oz, dx, dy, dz)
+                                    tau_j, _ = march_density(density, proto_off[p], proto_dims[p, 0],
+                                                             proto_dims[p, 1], proto_dims[p, 2], gx0, gy0, gz0,
+                                                             gdx, gdy, gdz, h_t0[j], h_t1[j], 0.0, skip, occ,
+                                                             occ_off[p], occ_dims[p, 1], occ_dims[p, 2],
+                                                             gamma[p] * dlen, 0.0)
+                                    h_tau[j] = tau_j
+                                before += h_tau[j]
+                        if before > tau_hidden:
+                            break
+                        seen[h_inst[h]] = True
+    return marched.sum()
+
+
+@numba.njit(**NJIT_PARALLEL)
+def surface_hits(camera, ss, tris, points, tri_of):
+    """Every camera ray's first mesh hit (ss x ss rays a pixel, row by row):
+    points (H * W * ss * ss, 3) world positions, tri_of the triangle (-1: none)."""
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    for row in prange(height):
+        for colx in range(width):
+            for sy in range(ss):
+                for sx in range(ss):
+                    r = ((row * width + colx) * ss + sy) * ss + sx
+                    u = (colx + (sx + 0.5) / ss) / width
+                    v = (row + (sy + 0.5) / ss) / height
+                    ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v)
+                    cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+                    t, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, near / cos_f, far / cos_f, tris)
+                    tri_of[r] = tri
+                    points[r, 0], points[r, 1], points[r, 2] = ox + t * dx, oy + t * dy, oz + t * dz
