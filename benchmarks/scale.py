@@ -11,11 +11,13 @@ temporary folder. Per forest, each in its own child process (its own peak RSS):
 the bake (seconds, bytes; its demand is per prototype and direction, so it
 should not grow with N), the impostor (blend mode) and the reference
 (`--method volume`) frame by frame in memory as `sylva render` runs them,
-after a JIT warm-up on an 8x8 render of the same forest. Once per forest: the
-impostor's job setup with its first frame, and the reference's light pass
-(seconds and RSS). The JIT is warmed on the single-tree sample (a warm-up on
-the forest would pay its light pass twice). Per frame: seconds per phase, trees drawn and culled (the
-impostor's frustum and LOD planning), the reference's samples.
+after a JIT warm-up. Once per forest: the impostor's job setup with its first
+frame. Per frame: seconds per phase, trees drawn and culled (the impostor's
+frustum and LOD planning); for the reference its samples, the light it made
+(the per-voxel light of the trees the frame can newly see, the ground's
+sky-map tiles its rays newly hit: seconds, instances lit, tiles) apart from
+its camera pass. The reference's JIT is warmed on the single-tree sample (a
+warm-up on the forest would make light for it).
 
 Writes benchmarks/results/scale.json and scale.png (log-log seconds a frame
 against trees, both methods); the last line states the impostor's ratio of
@@ -72,20 +74,20 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
         delegate = registry.load("volume", "delegate")
         st = scene_index.open_stage(stage)
         delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
-        light: dict = {}          # the job's cache: the light pass once, then every frame reuses it
-        rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        t0 = time.perf_counter()
-        delegate.prepare(scene_index.read_scene(st, frames[0], resolution=res), cache=light)
-        report["light_seconds"] = time.perf_counter() - t0
-        report["light_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss0
+        light: dict = {}          # the job's cache: each frame makes the light of what it newly sees
         for f in frames:
             t0 = time.perf_counter()
             scene = scene_index.read_scene(st, f, resolution=res)
             t1 = time.perf_counter()
             aovs = delegate.render(scene, {}, cache=light)
             t2 = time.perf_counter()
-            report["frames"][str(f)] = {"seconds": t2 - t0, "scene_seconds": t1 - t0, "render_seconds": t2 - t1,
-                                        "samples": int(aovs.get("stats", {}).get("samples", 0))}
+            stats = aovs.get("stats", {})
+            report["frames"][str(f)] = {
+                "seconds": t2 - t0, "scene_seconds": t1 - t0,
+                "light_seconds": stats["light_seconds"], "camera_seconds": stats["render_seconds"],
+                "samples": int(stats.get("samples", 0)), "lit_instances": stats["lit_instances"],
+                "lit_new": stats["lit_new"], "sky_tiles": stats["sky_tiles"], "sky_tiles_total": stats["sky_tiles_total"]}
+        report["light_seconds"] = sum(v["light_seconds"] for v in report["frames"].values())
     else:
         shot.Shot(stage, bake_dir, mode="blend", resolution=(8, 8), say=lambda m: None).render(frames[0])   # this
         # forest's bakes and packing are per shot: warmed here on the forest, then the job measured is a new one
@@ -184,9 +186,13 @@ def main() -> int:
                     failed.append({"trees": n, "method": "volume", "error": str(exc)[-2000:]})
                     ref = None
             if n in ref_sizes and ref is not None:
-                row["volume"] = {"light_seconds": ref["light_seconds"], "light_rss_mb": ref["light_rss_mb"],
-                                 "peak_rss_mb": ref["peak_rss_mb"], "frames": ref["frames"],
-                                 "mean_seconds": float(np.mean([v["seconds"] for v in ref["frames"].values()]))}
+                # a frame's camera pass (and its scene) apart from the light it made: the
+                # light of what the frames newly see, summed over them, is light_seconds
+                row["volume"] = {"light_seconds": ref["light_seconds"], "peak_rss_mb": ref["peak_rss_mb"],
+                                 "frames": ref["frames"],
+                                 "lit_instances": max(v["lit_instances"] for v in ref["frames"].values()),
+                                 "mean_seconds": float(np.mean([v["scene_seconds"] + v["camera_seconds"]
+                                                                for v in ref["frames"].values()]))}
             forests.append(row)
             _write(res, frames, forests, failed)      # after every forest: a long run interrupted keeps its figures
             print(f"{n} trees: bake {row['bake']['bake_seconds']:.1f} s, impostor {row['impostor']['mean_seconds']:.3f} "

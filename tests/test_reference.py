@@ -167,3 +167,44 @@ def test_sample_forest_frame_is_converged_in_the_step():
     b = volume.render(scene, {"step": 0.25})["color"]
     rel_rmse = np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2))
     assert rel_rmse < 0.005, rel_rmse
+
+
+def _hidden_row(tmp_path):
+    """Five boxes seen from y = -12: A, dense, hides B (half its size, behind it);
+    C, thin (optical depth ~1), shows D behind it; E is far outside the frustum.
+    Ground and dome, so the surfaces' sky map is read too."""
+    dense, dims = box_asset(tmp_path, name="dense", value=50.0)
+    thin, _ = box_asset(tmp_path, name="thin", value=0.5)
+    m = lambda s, t: Gf.Matrix4d(Gf.Vec4d(s, s, s, 1)).SetTranslateOnly(Gf.Vec3d(*t))   # noqa: E731
+    boxes = [(dense, dims, m(1, (0, 0, 0))), (dense, dims, m(0.5, (0.5, 4, 0.5))), (thin, dims, m(1, (3, 0, 0))),
+             (dense, dims, m(1, (3, 4, 0))), (dense, dims, m(1, (-40, 0, 0)))]
+    stage = stage_with_volumes(tmp_path, boxes, eye=(2.5, -12.0, 1.0), target=(2.5, 0.0, 1.0), sun=(0.4, -0.3, 1.0),
+                               sky=(0.3, 0.4, 0.5), ground=True, res=(40, 24), focal=50.0, aperture=30.0)
+    return scene_index.read_scene(stage, 0)
+
+
+def test_a_frame_makes_the_light_of_what_it_can_see_and_renders_as_with_the_whole_forest(tmp_path):
+    """The reference makes the per-voxel light of the trees a frame's rays can reach
+    and the ground's sky-map tiles they hit (kernels/probe), not the whole forest's:
+    the hidden box and the one outside the frustum get none, the one seen through a
+    thin box does, and the frame is bit for bit the frame rendered with the light
+    of every tree and every texel (made first, in the same cache)."""
+    scene = _hidden_row(tmp_path)
+    settings = {"light_step": 1.0}
+    seen = volume.render(scene, settings, cache={})
+    whole = {}
+    volume.prepare(scene, settings, whole, seen=False)
+    pool, tiles = whole["light"][1], whole["light"][2]
+    assert pool.have().all() and tiles.tiles_done() == tiles.tiles_total()
+    full = volume.render(scene, settings, cache=whole)
+    for k in ("color", "alpha", "depth"):
+        assert np.array_equal(seen[k], full[k]), k
+    assert not np.isnan(seen["color"]).any()
+    st = seen["stats"]
+    assert st["lit_instances"] == 3            # A, C and D: not B (hidden), not E (outside)
+    assert 0 < st["sky_tiles"] < st["sky_tiles_total"]
+    # a second frame of the job makes nothing more for the same view
+    cache = {}
+    volume.render(scene, settings, cache=cache)
+    again = volume.render(scene, settings, cache=cache)["stats"]
+    assert again["lit_new"] == 0 and again["sky_tiles"] == st["sky_tiles"]

@@ -123,9 +123,9 @@ def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes
 
 
 def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, monkeypatch):
-    """The ground's sky maps (the longest part of a job's setup) are kept beside the
-    bakes: another job of the shot (a farm chunk) reads them instead of making them
-    again, and a file that does not read back whole is made again."""
+    """The ground's sky-map tiles (the longest part of a job's setup) are kept beside
+    the bakes: another job of the shot (a farm chunk) reads them instead of making
+    them again, and a file that does not read back whole is made again."""
     from sylva.method import packing
 
     first = _shot(forest_bake, "blend").render(55)[0]
@@ -135,7 +135,7 @@ def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, 
     def boom(*a, **k):
         raise AssertionError("the ground's sky maps were made again")
 
-    monkeypatch.setattr(packing, "surface_sky_maps", boom)
+    monkeypatch.setattr(packing, "surface_sky", boom)
     again = _shot(forest_bake, "blend").render(55)[0]
     assert np.array_equal(first["color"], again["color"])
     monkeypatch.undo()
@@ -143,7 +143,7 @@ def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, 
     healed = _shot(forest_bake, "blend").render(55)[0]
     assert np.array_equal(first["color"], healed["color"])
     with np.load(kept[0]) as f:
-        assert f["sky_map"].size > 0
+        assert f["values"].size > 0 and len(f["tiles"]) > 0
 
 
 @pytest.mark.parametrize("method", ["impostor", "volume"])

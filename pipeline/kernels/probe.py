@@ -11,8 +11,9 @@ superset of what the render reads:
   have taken its transmittance below the render's cut-off: the optical depth
   counted in front of a tree is that of the trees the ray has wholly left
   before entering it (trees overlapping it count nothing), integrated exactly
-  (march_density), and the cut-off is raised by a wide margin (the render's
-  midpoint sums differ from the exact integral by far less);
+  (march_density, which stops once a tree alone passes the cut-off), and the
+  cut-off is raised by a wide margin (the render's midpoint sums differ from
+  the exact integral by far less);
 - surface_hits gives every ray's first mesh hit, hidden by trees or not.
 """
 from __future__ import annotations
@@ -27,7 +28,7 @@ from . import NJIT_PARALLEL
 from .bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
 from .camera import camera_ray, intersect_meshes
 from .grid import grid_ray
-from .volume import march_density
+from .volume import TAU_OPAQUE, march_density
 
 
 def hidden_depth(min_transmittance: float) -> float:
@@ -106,7 +107,7 @@ def seen_instances(camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen):
                                                              proto_dims[p, 1], proto_dims[p, 2], gx0, gy0, gz0,
                                                              gdx, gdy, gdz, h_t0[j], h_t1[j], 0.0, skip, occ,
                                                              occ_off[p], occ_dims[p, 1], occ_dims[p, 2],
-                                                             gamma[p] * dlen, 0.0)
+                                                             gamma[p] * dlen, TAU_OPAQUE - tau_hidden)
                                     h_tau[j] = tau_j
                                 before += h_tau[j]
                         if before > tau_hidden:

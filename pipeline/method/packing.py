@@ -483,19 +483,6 @@ def trees_extent(forest: Forest) -> float:
 SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many of its largest extents
 
 
-def surface_sky_maps(scene: Scene, light_step: float = 1.0, skip: bool = True, directions: int = 64,
-                     step: float = 2.0):
-    """(tri_group, groups, values, seconds) of the scene's surfaces under its
-    dome (compute_surface_sky), steps in voxels of the finest tree: what both
-    render delegates read for the ground's sky."""
-    forest = pack(scene)
-    attach_meshes(forest, scene)
-    if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and np.any(np.asarray(scene.sky) > 0):
-        compute_surface_sky(forest, light_step * forest.min_spacing, skip, directions, step * forest.min_spacing,
-                            SKY_REACH * trees_extent(forest))
-    return forest.tri_group, forest.groups, forest.sky_map, forest.sky_seconds
-
-
 SKY_TILE = 32      # a surface sky map is made in tiles of this many texels a side, as frames see them
 
 
@@ -619,10 +606,10 @@ class SkyTiles:
         if self.single and np.isnan(self.sky_map[self.single[0][0], 0]):
             for index, c, n in self.single:
                 centres.append(c[None]), normals.append(n[None]), where.append(np.array([index]))
-        for (row, o, u, v, a0, nu, nv, offset, n, done), need in zip(self.grids, want):
+        for grid, need in zip(self.grids, want):
+            _row, o, u, v, a0, nu, nv, offset, n, done = grid
             for a, b in np.argwhere(need & ~done):
-                iu = np.arange(a * SKY_TILE, min((a + 1) * SKY_TILE, nu))
-                iv = np.arange(b * SKY_TILE, min((b + 1) * SKY_TILE, nv))
+                iu, iv = self._span(grid, a, b)
                 uu, vv = np.meshgrid(a0[0] + iu * self.step, a0[1] + iv * self.step, indexing="ij")
                 centres.append(o + uu.reshape(-1, 1) * u + vv.reshape(-1, 1) * v)
                 normals.append(np.broadcast_to(n, (uu.size, 3)))
@@ -642,6 +629,54 @@ class SkyTiles:
             done[a, b] = True
         self.seconds += time.perf_counter() - t0
         return len(marks)
+
+    @staticmethod
+    def _span(grid, a: int, b: int):
+        """Texel indices along u and v of tile (a, b) of a group's grid."""
+        nu, nv = grid[5], grid[6]
+        return (np.arange(a * SKY_TILE, min((a + 1) * SKY_TILE, nu)),
+                np.arange(b * SKY_TILE, min((b + 1) * SKY_TILE, nv)))
+
+    def _texels(self, grid, a: int, b: int) -> np.ndarray:
+        iu, iv = self._span(grid, a, b)
+        return grid[7] + (iu[:, None] * grid[6] + iv[None, :]).ravel()
+
+    def export(self) -> dict:
+        """The tiles made so far, to keep beside the bakes: (group, tile u, tile v)
+        rows, their texels' values in that order, the single texels' values."""
+        rows, values = [], []
+        for g, grid in enumerate(self.grids):
+            for a, b in np.argwhere(grid[-1]):
+                rows.append((g, a, b))
+                values.append(self.sky_map[self._texels(grid, a, b)])
+        single = np.array([i for i, _, _ in self.single], np.int64)
+        return {"tiles": np.array(rows, np.int64).reshape(-1, 3), "layout": self.groups,
+                "values": np.concatenate(values) if values else np.zeros((0, self.sky_map.shape[1]), np.float32),
+                "single": self.sky_map[single] if len(single) else np.zeros((0, self.sky_map.shape[1]), np.float32)}
+
+    def merge(self, kept: dict) -> bool:
+        """Take the tiles another job made (export's arrays) when they are of this
+        layout; False when they are not (nothing taken)."""
+        tiles, values, single = kept["tiles"], kept["values"], kept["single"]
+        if kept["layout"].shape != self.groups.shape or not np.array_equal(kept["layout"], self.groups) \
+                or values.shape[1:] != self.sky_map.shape[1:] or len(single) not in (0, len(self.single)):
+            return False
+        spans, at = [], 0
+        for g, a, b in tiles:
+            if not (0 <= g < len(self.grids) and 0 <= a < self.grids[g][-1].shape[0]
+                    and 0 <= b < self.grids[g][-1].shape[1]):
+                return False
+            idx = self._texels(self.grids[g], a, b)
+            spans.append((g, a, b, idx, at))
+            at += len(idx)
+        if at != len(values):
+            return False
+        for g, a, b, idx, start in spans:
+            self.sky_map[idx] = values[start:start + len(idx)]
+            self.grids[g][-1][a, b] = True
+        if len(single):
+            self.sky_map[[i for i, _, _ in self.single]] = single
+        return True
 
     def attach(self, forest: Forest) -> None:
         forest.tri_group, forest.groups, forest.sky_map = self.tri_group, self.groups, self.sky_map

@@ -80,6 +80,7 @@ from sylva.kernels import bvh, shadowmap
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Film, camera_of
 from sylva.kernels.impostor import Ground, Quads, Textures, render_impostors
+from sylva.kernels.probe import surface_hits
 from sylva.method import packing
 
 
@@ -186,9 +187,12 @@ def _card_maps(scene, cache):
 
 def _ground_sky(scene, cache):
     """The surfaces' cosine-weighted dome visibility through the trees, made
-    once per forest (not per frame) from the volumes as the reference makes it
-    (packing.surface_sky_maps), so the ground under a crown sees the sky
-    through the leaves in every direction, not only straight up."""
+    from the volumes as the reference makes it (packing.SkyTiles), so the
+    ground under a crown sees the sky through the leaves in every direction,
+    not only straight up: per frame the tiles of the map around the points
+    the camera's rays hit on the ground (kernels.probe.surface_hits, the
+    kernels' own rays), each tile once per forest and sun, kept beside the
+    bakes for the shot's other jobs. (tri_group, groups, values)."""
     # what the map depends on is what the reference's light depends on (the
     # sun direction besides, fixed per shot), keyed the same way
     dome = bool(np.any(np.asarray(scene.sky) > 0))
@@ -202,20 +206,35 @@ def _ground_sky(scene, cache):
         key = memo[2]
     else:
         # (maps of one value a texel, or rgb under a textured dome: "surface-rgb" names the layout)
-        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface-rgb", dome))
+        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface-rgb", dome, packing.SKY_TILE))
         store["groundsky-key"] = (static, light, key)
     if key not in store:
-        folder = store.get("folder")        # the shot's bake folder: the map is kept beside the bakes
-        maps = _load_maps(folder, key) if folder else None
-        if maps is None:
-            maps = packing.surface_sky_maps(scene)[:3]
-            if folder:
-                _save_maps(folder, key, maps)
-        store[key] = maps
-    return store[key]
+        for k in [k for k in store if isinstance(k, str) and k.startswith("groundsky:")]:
+            store.pop(k)                    # one forest's map at a time
+        forest = packing.pack(scene)
+        packing.attach_meshes(forest, scene)
+        tiles = None
+        if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and dome:
+            tiles = packing.SkyTiles(forest, forest.min_spacing, True, 64, 2.0 * forest.min_spacing,
+                                     packing.SKY_REACH * packing.trees_extent(forest))
+            folder = store.get("folder")    # the shot's bake folder: the map is kept beside the bakes
+            kept = _load_maps(folder, key) if folder else None
+            if kept is not None:
+                tiles.merge(kept)
+        store[key] = (forest, tiles)
+    forest, tiles = store[key]
+    if tiles is None:
+        return forest.tri_group, forest.groups, forest.sky_map
+    cam = scene.camera
+    n = cam.width * cam.height
+    points, tri_of = np.zeros((n, 3)), np.zeros(n, np.int64)
+    surface_hits(camera_of(cam, cam.width, cam.height), 1, forest.tris, points, tri_of)
+    if tiles.ensure(forest, points, tri_of) and store.get("folder"):
+        _save_maps(store["folder"], key, tiles.export())
+    return tiles.tri_group, tiles.groups, tiles.sky_map
 
 
-SKY_MAPS = "groundsky"      # <bake folder>/groundsky/<key>.npz: the ground's sky maps of a forest
+SKY_MAPS = "groundsky"      # <bake folder>/groundsky/<key>.npz: the tiles of the ground's sky maps a forest's jobs made
 
 
 def _map_file(folder, key: str) -> Path:
@@ -223,25 +242,25 @@ def _map_file(folder, key: str) -> Path:
 
 
 def _load_maps(folder, key: str):
-    """The ground's sky maps saved under this key by an earlier job of the same
-    forest (another chunk of the shot, another worker), or None; a file that does
-    not read back whole is left to be made again."""
+    """The tiles of the ground's sky maps saved under this key by an earlier job
+    of the same forest (another chunk of the shot, another worker), or None; a
+    file that does not read back whole is left to be made again."""
     path = _map_file(folder, key)
     try:
         with np.load(path, allow_pickle=False) as f:
-            return f["tri_group"], f["groups"], f["sky_map"]
+            return {k: f[k] for k in ("tiles", "layout", "values", "single")}
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
         return None
 
 
-def _save_maps(folder, key: str, maps) -> None:
-    """Keep the maps for the shot's next jobs (temporary name, then rename);
+def _save_maps(folder, key: str, kept: dict) -> None:
+    """Keep the tiles for the shot's next jobs (temporary name, then rename);
     a read-only bake folder (a published bake) just keeps none."""
     path = _map_file(folder, key)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with files.replacing(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, tri_group=maps[0], groups=maps[1], sky_map=maps[2])
+            np.savez(fh, **kept)
     except OSError:
         pass
 
