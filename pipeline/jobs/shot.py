@@ -76,7 +76,7 @@ class Shot:
                         if not p.startswith(self.emit_plugin.ROOT)}
         self.last_scene = None         # the scene of the frame rendered last
         self._static = None            # the scene of the first frame, whose static part later frames share
-        self._cards = self._card_records = None
+        self._cards = self._card_records = self._card_textures = None
         self.bake_cache: dict = {}     # (asset, content hash) -> viewtex.BakedTree
         self._emit_cache: dict = {}    # the same, for --write-emit in the blend mode
         # the delegate's per-shot cache (shadow maps, card textures, packed tiles); the ground's
@@ -130,11 +130,13 @@ class Shot:
             self._cards = self.emit_plugin.card_quads(scene, bakes)
             self._card_records = tuple(q.record() for kind in ("shadow", "sky")
                                        for pair in self._cards for q in pair if q.kind == kind)
-        textures = {}
-        for g in scene.prototypes:
-            b = bakes[g.asset]
-            textures[str(b.shadow_path)] = b.shadow[..., None]
-            textures[str(b.sky_path)] = b.sky_shadow[..., None]
+        # the cards' textures, the same arrays every frame of the same bakes (the delegate
+        # then keeps the cards' shadow map without going over the cards again)
+        kept = {g.asset: bakes[g.asset] for g in scene.prototypes}
+        if self._card_textures is None or any(self._card_textures[0].get(a) is not b for a, b in kept.items()):
+            self._card_textures = (kept, {k: v for b in kept.values() for k, v in (
+                (str(b.shadow_path), b.shadow[..., None]), (str(b.sky_path), b.sky_shadow[..., None]))})
+        textures = dict(self._card_textures[1])
         timings["bake_load_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         if self.write_emit:

@@ -130,7 +130,7 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache):
     h = hashlib.sha256(np.asarray(direction, np.float64).tobytes())
     for a in cards[:5] + cards[6:]:
         h.update(np.ascontiguousarray(a).tobytes())
-    for p in card_textures:
+    for p in sorted(set(card_textures)):       # each card's texture: its index, hashed with the cards
         h.update(repr(imageio.texture_key(p) if os.path.isfile(p) else p).encode())
     key = "map:" + h.hexdigest()
     store = cache
@@ -168,7 +168,14 @@ def _pack_textures(arrays):
 
 
 def _card_maps(scene, cache):
-    """The sun cards' deep shadow map of the scene."""
+    """The sun cards' deep shadow map of the scene. A shot's frames pass the same
+    card records and textures (shot.Shot): then the last map is taken as it is,
+    without going over the cards again (16,384 trees have 32,768 cards)."""
+    sun_t = tuple(np.asarray(scene.sun.direction, np.float64))
+    memo = cache.get("cardmaps-memo")
+    if memo is not None and memo[0] is scene.shadow_cards and memo[1] == sun_t \
+            and all(scene.textures.get(p) is a for p, a in memo[2]):
+        return memo[3]
     paths = sorted({q.texture for q in scene.shadow_cards})
     key = "cards:" + "|".join(paths)
     store = cache
@@ -182,7 +189,9 @@ def _card_maps(scene, cache):
     sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
     sc = _pack_quads(sun_cards, tex_index, with_tree=False)[0]   # read through shadow maps, not a BVH
     # the sky cards stay in the emitted layers; the ground's dome comes from _ground_sky
-    return _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache)
+    maps = _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache)
+    cache["cardmaps-memo"] = (scene.shadow_cards, sun_t, tuple((p, scene.textures.get(p)) for p in paths), maps)
+    return maps
 
 
 def _ground_sky(scene, cache):
