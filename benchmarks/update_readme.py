@@ -58,8 +58,12 @@ def scale() -> str:
     for r in s["forests"]:
         imp, ref = r["impostor"], r.get("volume")
         counts = "; ".join(f"{v.get('drawn', '?')} / {v.get('culled', '?')}" for v in imp["frames"].values())
-        ref_cells = (f"{ref['mean_seconds']:.2f} s | {ref['light_seconds']:.0f} s ({ref['light_rss_mb']:.0f} MB) | "
-                     f"{ref['peak_rss_mb']:.0f} MB") if ref else "not run | not run | -"
+        if ref:
+            lit = "; ".join(f"{v['lit_new']} / {v['sky_tiles']}" for v in ref["frames"].values())
+            ref_cells = (f"{ref['mean_seconds']:.2f} s | {ref['light_seconds']:.0f} s | {lit} | "
+                         f"{ref['peak_rss_mb']:.0f} MB")
+        else:
+            ref_cells = "not run | not run | - | -"
         rows.append(f"| {r['trees']:,} | {r['bake']['bake_seconds']:.0f} s, {r['bake']['bake_bytes'] / 1e6:.1f} MB | "
                     f"{imp['mean_seconds'] * 1000:.0f} ms | {counts} | {imp['once_seconds']:.1f} s | "
                     f"{imp['peak_rss_mb']:.0f} MB | {ref_cells} |")
@@ -70,8 +74,13 @@ forests of N trees: the impostor takes {s['impostor_time_ratio']:.2f}x the time 
 {s['impostor_rss_ratio']:.2f}x the peak RSS at {s['forests'][-1]['trees']:,} trees as at {s['forests'][0]['trees']:,}
 (targets: at most {s['targets']['impostor_time_ratio']:g}x and {s['targets']['impostor_rss_ratio']:g}x).
 
-| trees | bake (once) | impostor a frame | drawn / culled (each frame) | impostor once (job, first frame) | impostor peak RSS | reference a frame | reference light pass (RSS) | reference peak RSS |
-|---|---|---|---|---|---|---|---|---|
+The reference makes the light of what each frame can see (the trees its rays can
+reach, the ground's sky-map tiles they hit), so "trees lit / tiles" counts, frame by
+frame, the trees newly lit and the tiles made so far; its "a frame" is the scene and
+camera pass, its light the sum over the frames.
+
+| trees | bake (once) | impostor a frame | drawn / culled (each frame) | impostor once (job, first frame) | impostor peak RSS | reference a frame | reference light (all frames) | trees lit / tiles (each frame) | reference peak RSS |
+|---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
 ![Seconds a frame against trees, log-log, both methods](benchmarks/results/scale.png)

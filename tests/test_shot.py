@@ -146,6 +146,25 @@ def test_a_later_job_reads_the_ground_sky_maps_an_earlier_one_kept(forest_bake, 
         assert f["values"].size > 0 and len(f["tiles"]) > 0
 
 
+def test_the_ground_sky_tiles_a_frame_makes_are_those_it_reads(forest_bake, tmp_path):
+    """The impostor's ground reads the sky map in tiles made around its rays' ground
+    hits: a frame makes some tiles, not all, shows no texel left unmade (NaN), and
+    is bit for bit the frame rendered with every tile made."""
+    import shutil
+
+    bake = tmp_path / "bake"
+    shutil.copytree(forest_bake, bake, ignore=shutil.ignore_patterns("groundsky"))
+    job = _shot(bake, "blend")
+    first = job.render(55)[0]
+    assert not np.isnan(first["color"]).any()
+    key = next(k for k in job.cache if isinstance(k, str) and k.startswith("groundsky:"))
+    forest, tiles = job.cache[key]
+    assert 0 < tiles.tiles_done() < tiles.tiles_total()
+    tiles.fill_all(forest)
+    again = job.render(55)[0]
+    assert all(np.array_equal(first[k], again[k]) for k in ("color", "alpha", "depth"))
+
+
 @pytest.mark.parametrize("method", ["impostor", "volume"])
 def test_a_render_job_opens_its_stage_once(tmp_path, monkeypatch, method):
     """`sylva render` of several frames opens the stage once (the checks, the bake and

@@ -73,18 +73,17 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
     stage = scene_index.open_stage(stage_path)
     frames = bake_mod.frames_of(stage, frames_spec)
     volume = registry.load("volume", "delegate")
-    t0 = time.perf_counter()
-    light: dict = {}      # the light pass once, shared by every reference frame
-    volume.prepare(scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution,
-                                          settings=settings), cache=light)
-    light_seconds = time.perf_counter() - t0
+    light: dict = {}      # the job's light, each frame making what it newly sees
+    light_seconds = 0.0
     reference = {}
     ref_rows = []
     for f in frames:
         t = time.perf_counter()
         aovs = volume.render(scene_index.read_scene(stage, f, camera=camera, resolution=resolution,
                                                     settings=settings), cache=light)
-        ref_rows.append({"frame": f, "reference_seconds": time.perf_counter() - t})
+        made = aovs["stats"]["light_seconds"]
+        light_seconds += made
+        ref_rows.append({"frame": f, "reference_seconds": time.perf_counter() - t - made})
         reference[f] = _rgb(aovs)
         imageio.write_exr(out_dir / framespec.expand("reference.####.exr", f), aovs, ("color", "alpha", "depth"))
         out(f"reference frame {f:g}: {ref_rows[-1]['reference_seconds']:.2f} s")

@@ -8,9 +8,11 @@ docs/method.md): per voxel the
 optical depth to the sun from shadow rays through the whole forest, so trees
 shadow each other, and the dome's visibility over sky_directions directions
 through the forest and the meshes; per surface an exact shadow ray to the sun
-and a map of its cosine-weighted sky visibility. The light is computed once per
-forest and sun and reused for every frame of a job that passes its `cache`
-(render(..., cache=d) with the same dict d each frame: what `sylva render` does).
+and a map of its cosine-weighted sky visibility. The light is made once per
+forest and sun, for what a frame can see (the trees its rays can reach, the
+sky-map tiles around the ground they hit: kernels/probe.py), and reused by every
+frame of a job that passes its `cache` (render(..., cache=d) with the same dict
+d each frame: what `sylva render` does), each frame making what it newly sees.
 
 ====================  =======  ====================================================
 setting               default  meaning
