@@ -45,7 +45,7 @@ bench-farm: $(STAMP)
 
 # Cost against forest size (long: a bake per forest, the reference's light pass grows with trees).
 bench-scale: $(STAMP)
-	$(BIN)/python benchmarks/scale.py --reference-sizes 128,1024
+	$(BIN)/python benchmarks/scale.py
 	$(BIN)/python benchmarks/update_readme.py
 
 clean:

@@ -63,6 +63,13 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
     # JIT warm-up on the single-tree sample (the same kernels and types): a warm-up
     # on the forest itself would pay its whole light pass, which grows with the trees
     warm = scene_index.open_stage(ROOT / "sample_stages" / "single_tree.usda")
+    if kind == "warm":
+        # a process of its own compiles every kernel into numba's disk cache first, so
+        # no measured process pays the compiler's time or memory (its peak RSS)
+        registry.load("volume", "delegate").render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
+        shot.Shot(stage, bake_dir, mode="blend", resolution=(8, 8), say=lambda m: None).render(frames[0])
+        print(json.dumps(report))
+        return
     if kind == "bake":
         delegate = registry.load("volume", "delegate")     # the bake's kernels are the reference's: warm them
         delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
@@ -154,6 +161,9 @@ def main() -> int:
     ap.add_argument("--child")
     ap.add_argument("--stage", type=Path)
     ap.add_argument("--bake-dir", type=Path)
+    ap.add_argument("--update", action="store_true",
+                    help="measure only --sizes again; keep the other forests of scale.json (same frames and "
+                         "resolution), each row saying when it was measured")
     args = ap.parse_args()
     frames = [float(f) for f in args.frames.split(",")]
     res = tuple(args.res)
@@ -163,13 +173,27 @@ def main() -> int:
     sizes = [int(n) for n in args.sizes.split(",")]
     ref_sizes = set(int(n) for n in (args.reference_sizes or args.sizes).split(","))
     forests, failed = [], []
+    kept = []
+    if args.update:
+        old = json.loads((RESULTS / "scale.json").read_text())
+        if old["frames"] != frames or tuple(old["resolution"]) != res:
+            raise SystemExit(f"--update: scale.json has frames {old['frames']} at {old['resolution']}, "
+                             f"not {frames} at {list(res)}")
+        kept = [r for r in old["forests"] if r["trees"] not in sizes]
+
+    def rows():
+        return sorted(kept + forests, key=lambda r: r["trees"])
+
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for n in sizes:
             stage = make_forest(tmp, n)
             common = ["--stage", stage, "--frames", args.frames, "--res", *res, "--bake-dir", tmp / f"bake_{n}"]
             try:
-                row = {"trees": n, "bake": run_child("--child", "bake", *common)}
+                row = {"trees": n, "measured": time.strftime("%Y-%m-%d %H:%M"),
+                       "bake": run_child("--child", "bake", *common)}
+                if n == sizes[0]:
+                    run_child("--child", "warm", *common)
                 imp = run_child("--child", "impostor", *common)
             except SystemExit as exc:           # recorded, and the forests measured so far kept
                 print(f"{n} trees: failed: {str(exc)[-300:]}", flush=True)
@@ -194,12 +218,12 @@ def main() -> int:
                                  "mean_seconds": float(np.mean([v["scene_seconds"] + v["camera_seconds"]
                                                                 for v in ref["frames"].values()]))}
             forests.append(row)
-            _write(res, frames, forests, failed)      # after every forest: a long run interrupted keeps its figures
+            _write(res, frames, rows(), failed)      # after every forest: a long run interrupted keeps its figures
             print(f"{n} trees: bake {row['bake']['bake_seconds']:.1f} s, impostor {row['impostor']['mean_seconds']:.3f} "
                   f"s a frame ({row['impostor']['peak_rss_mb']:.0f} MB)"
                   + (f", reference {row['volume']['mean_seconds']:.2f} s a frame, light {row['volume']['light_seconds']:.1f} s "
                      f"({row['volume']['peak_rss_mb']:.0f} MB)" if "volume" in row else ""), flush=True)
-    result = _write(res, frames, forests, failed)
+    result = _write(res, frames, rows(), failed)
     print(f"impostor at {result['forests'][-1]['trees']} trees vs {result['forests'][0]['trees']}: "
           f"{result['impostor_time_ratio']:.2f}x the time a frame (target <= 3), {result['impostor_rss_ratio']:.2f}x "
           f"the peak RSS (target <= 2)")

@@ -68,8 +68,15 @@ def scale() -> str:
                     f"{imp['mean_seconds'] * 1000:.0f} ms | {counts} | {imp['once_seconds']:.1f} s | "
                     f"{imp['peak_rss_mb']:.0f} MB | {ref_cells} |")
     frames = ", ".join(f"{f:g}" for f in s["frames"])
+    dated = [r for r in s["forests"] if "measured" in r]
+    measured = ""
+    if dated and len(dated) < len(s["forests"]):      # scale.py --update re-measured some forests
+        measured = " (" + "; ".join(f"{r['trees']:,} trees re-measured {r['measured']}" for r in dated) + \
+            ", the other rows in the run before)"
+    elif dated:
+        measured = f" (measured {min(r['measured'] for r in dated)} to {max(r['measured'] for r in dated)})"
     return f"""
-`benchmarks/scale.py`, {s['resolution'][0]}x{s['resolution'][1]}, frames {frames} of the sample's camera path over
+`benchmarks/scale.py`{measured}, {s['resolution'][0]}x{s['resolution'][1]}, frames {frames} of the sample's camera path over
 forests of N trees: the impostor takes {s['impostor_time_ratio']:.2f}x the time a frame and
 {s['impostor_rss_ratio']:.2f}x the peak RSS at {s['forests'][-1]['trees']:,} trees as at {s['forests'][0]['trees']:,}
 (targets: at most {s['targets']['impostor_time_ratio']:g}x and {s['targets']['impostor_rss_ratio']:g}x).
