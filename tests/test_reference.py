@@ -208,3 +208,36 @@ def test_a_frame_makes_the_light_of_what_it_can_see_and_renders_as_with_the_whol
     volume.render(scene, settings, cache=cache)
     again = volume.render(scene, settings, cache=cache)["stats"]
     assert again["lit_new"] == 0 and again["sky_tiles"] == st["sky_tiles"]
+
+
+def test_the_sky_tiles_made_for_points_hold_every_texel_their_bilinear_reads_touch(tmp_path):
+    """SkyTiles.ensure makes the tiles a bilinear read at each point touches: the four
+    texels around it, found here from the map's own layout row (origin, axes, step),
+    many points at the seams between tiles, are all made (not NaN); tiles far from
+    every point are not."""
+    from sylva.method import packing
+
+    scene = _hidden_row(tmp_path)
+    forest = packing.pack(scene)
+    packing.attach_meshes(forest, scene)
+    tiles = packing.SkyTiles(forest, forest.min_spacing, True, 8, 2 * forest.min_spacing,
+                             packing.SKY_REACH * packing.trees_extent(forest))
+    row = tiles.groups[0]
+    o, u, v = row[0:3], row[3:6], row[6:9]
+    u0, v0, step = row[9:12]
+    nu, nv, off = int(row[12]), int(row[13]), int(row[14])
+    assert nu > 2 * packing.SKY_TILE and nv > 2 * packing.SKY_TILE
+    rng = np.random.default_rng(3)
+    seam = packing.SKY_TILE * rng.integers(1, nu // packing.SKY_TILE, 40) - 1 + rng.random(40) * 2
+    fu = np.concatenate([rng.random(60) * (nu // 3), seam])
+    fv = np.concatenate([rng.random(60) * (nv // 3), seam[::-1] % (nv // 3)])
+    pts = o + (u0 + fu * step)[:, None] * u + (v0 + fv * step)[:, None] * v
+    tiles.ensure(forest, pts, np.zeros(len(pts), np.int64))
+    i, j = np.floor(fu).astype(int), np.floor(fv).astype(int)
+    for di in (0, 1):
+        for dj in (0, 1):
+            texel = off + np.minimum(i + di, nu - 1) * nv + np.minimum(j + dj, nv - 1)
+            assert not np.isnan(tiles.sky_map[texel, 0]).any(), (di, dj)
+    assert tiles.tiles_done() < tiles.tiles_total()
+    made = tiles.sky_map[~np.isnan(tiles.sky_map[:, 0]), 0]
+    assert made.size and (made > 0).all() and (made <= 1 + 1e-6).all()     # visibilities
