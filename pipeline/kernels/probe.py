@@ -14,7 +14,8 @@ superset of what the render reads:
   (march_density, which stops once a tree alone passes the cut-off), and the
   cut-off is raised by a wide margin (the render's midpoint sums differ from
   the exact integral by far less);
-- surface_hits gives every ray's first mesh hit, hidden by trees or not.
+- surface_tiles marks the sky-map tiles around every ray's first mesh hit,
+  hidden by trees or not.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT_PARALLEL
+from . import NJIT, NJIT_PARALLEL
 from .bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
 from .camera import camera_ray, intersect_meshes
 from .grid import grid_ray
@@ -116,21 +117,54 @@ def seen_instances(camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen):
     return marched.sum()
 
 
+@numba.njit(inline="always", **NJIT)
+def _mark_tile(px, py, pz, tri, tri_group, groups, tile_base, tile_nv, tile, need):
+    """Mark the sky-map tiles a bilinear read at p on triangle tri touches (the
+    four texels around it and one more all round, shadowmap.sky_map_value's
+    lookup) in need, flat: tile (a, b) of group g is tile_base[g] + a * tile_nv[g]
+    + b; groups without tiles have tile_base -1."""
+    if tri < 0:
+        return
+    gi = tri_group[tri]
+    if gi < 0 or tile_base[gi] < 0:
+        return
+    g = groups[gi]
+    rx, ry, rz = px - g[0], py - g[1], pz - g[2]
+    nu, nv = int(g[12]), int(g[13])
+    u = min(max((rx * g[3] + ry * g[4] + rz * g[5] - g[9]) / g[11], 0.0), nu - 1.0)
+    v = min(max((rx * g[6] + ry * g[7] + rz * g[8] - g[10]) / g[11], 0.0), nv - 1.0)
+    i = min(int(u), max(nu - 2, 0))
+    j = min(int(v), max(nv - 2, 0))
+    a0, a1 = max(i - 1, 0) // tile, min(i + 2, nu - 1) // tile
+    b0, b1 = max(j - 1, 0) // tile, min(j + 2, nv - 1) // tile
+    for a in range(a0, a1 + 1):
+        for b in range(b0, b1 + 1):
+            need[tile_base[gi] + a * tile_nv[gi] + b] = True
+
+
 @numba.njit(**NJIT_PARALLEL)
-def surface_hits(camera, ss, tris, points, tri_of):
-    """Every camera ray's first mesh hit (ss x ss rays a pixel, row by row):
-    points (H * W * ss * ss, 3) world positions, tri_of the triangle (-1: none)."""
+def mark_tiles(points, tri_of, tri_group, groups, tile_base, tile_nv, tile, need):
+    """_mark_tile for every point (points on triangles tri_of, -1: none)."""
+    for q in prange(points.shape[0]):
+        _mark_tile(points[q, 0], points[q, 1], points[q, 2], tri_of[q], tri_group, groups, tile_base, tile_nv,
+                   tile, need)
+
+
+@numba.njit(**NJIT_PARALLEL)
+def surface_tiles(camera, ss, tris, tri_group, groups, tile_base, tile_nv, tile, need):
+    """mark_tiles at every camera ray's first mesh hit (ss x ss rays a pixel, the
+    render kernels' rays), without keeping the points: a frame's check of its
+    ground tiles costs its rays alone."""
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for row in prange(height):
         for colx in range(width):
             for sy in range(ss):
                 for sx in range(ss):
-                    r = ((row * width + colx) * ss + sy) * ss + sx
                     u = (colx + (sx + 0.5) / ss) / width
                     v = (row + (sy + 0.5) / ss) / height
                     ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v)
                     cos_f = dx * fwdx + dy * fwdy + dz * fwdz
                     t, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, near / cos_f, far / cos_f, tris)
-                    tri_of[r] = tri
-                    points[r, 0], points[r, 1], points[r, 2] = ox + t * dx, oy + t * dy, oz + t * dz
+                    _mark_tile(ox + t * dx, oy + t * dy, oz + t * dz, tri, tri_group, groups, tile_base, tile_nv,
+                               tile, need)

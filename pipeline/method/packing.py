@@ -18,6 +18,7 @@ import numpy as np
 from sylva.kernels import bvh
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.grid import BLOCK, Grids
+from sylva.kernels.probe import mark_tiles, surface_tiles
 from sylva.kernels.volume import light_grids, surface_sky
 from sylva.scene.records import Scene
 
@@ -578,27 +579,42 @@ class SkyTiles:
     def fill_all(self, forest: Forest) -> int:
         return self._make(forest, [np.ones_like(g[-1]) for g in self.grids])
 
+    def _need(self):
+        """(flat need per tile, tile_base per group row, tiles along v per group row)."""
+        base = np.full(len(self.groups), -1, np.int64)
+        nv = np.ones(len(self.groups), np.int64)
+        at = 0
+        for grid in self.grids:
+            base[grid[0]], nv[grid[0]] = at, grid[-1].shape[1]
+            at += grid[-1].size
+        return np.zeros(max(at, 1), np.bool_), base, nv
+
+    def _wanted(self, need) -> list:
+        out, at = [], 0
+        for grid in self.grids:
+            out.append(need[at:at + grid[-1].size].reshape(grid[-1].shape))
+            at += grid[-1].size
+        return out
+
     def ensure(self, forest: Forest, points: np.ndarray, tri_of: np.ndarray) -> int:
         """Make the tiles holding the texels a bilinear lookup at each point
         reads (and the texel beyond, all round), for points on triangles tri_of
         (-1: on none). Returns the tiles made."""
-        want = []
-        for row, o, u, v, a0, nu, nv, _off, _n, done in self.grids:
-            sel = tri_of >= 0
-            sel[sel] = self.tri_group[tri_of[sel]] == row
-            need = np.zeros_like(done)
-            if sel.any():
-                r = points[sel] - o
-                idx = []
-                for axis, (vec, start, count) in enumerate(((u, a0[0], nu), (v, a0[1], nv))):
-                    f = np.clip((r @ vec - start) / self.step, 0.0, count - 1.0)
-                    i = np.minimum(f.astype(np.int64), max(count - 2, 0))
-                    idx.append((np.maximum(i - 1, 0) // SKY_TILE, np.minimum(i + 2, count - 1) // SKY_TILE))
-                for a in idx[0]:
-                    for b in idx[1]:
-                        need[a, b] = True
-            want.append(need)
-        return self._make(forest, want)
+        if not self.grids:
+            return self._make(forest, [])
+        need, base, nv = self._need()
+        mark_tiles(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(tri_of, np.int64),
+                   self.tri_group, self.groups, base, nv, SKY_TILE, need)
+        return self._make(forest, self._wanted(need))
+
+    def ensure_seen(self, forest: Forest, camera, ss: int) -> int:
+        """ensure at the first mesh hit of every camera ray (ss x ss a pixel) of
+        camera (kernels.camera.Camera), without keeping the points."""
+        if not self.grids:
+            return self._make(forest, [])
+        need, base, nv = self._need()
+        surface_tiles(camera, int(ss), forest.tris, self.tri_group, self.groups, base, nv, SKY_TILE, need)
+        return self._make(forest, self._wanted(need))
 
     def _make(self, forest: Forest, want) -> int:
         t0 = time.perf_counter()

@@ -80,7 +80,6 @@ from sylva.kernels import bvh, shadowmap
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Film, camera_of
 from sylva.kernels.impostor import Ground, Quads, Textures, render_impostors
-from sylva.kernels.probe import surface_hits
 from sylva.method import packing
 
 
@@ -199,7 +198,7 @@ def _ground_sky(scene, cache):
     from the volumes as the reference makes it (packing.SkyTiles), so the
     ground under a crown sees the sky through the leaves in every direction,
     not only straight up: per frame the tiles of the map around the points
-    the camera's rays hit on the ground (kernels.probe.surface_hits, the
+    the camera's rays hit on the ground (kernels.probe.surface_tiles, the
     kernels' own rays), each tile once per forest and sun, kept beside the
     bakes for the shot's other jobs. (tri_group, groups, values)."""
     # what the map depends on is what the reference's light depends on (the
@@ -235,10 +234,7 @@ def _ground_sky(scene, cache):
     if tiles is None:
         return forest.tri_group, forest.groups, forest.sky_map
     cam = scene.camera
-    n = cam.width * cam.height
-    points, tri_of = np.zeros((n, 3)), np.zeros(n, np.int64)
-    surface_hits(camera_of(cam, cam.width, cam.height), 1, forest.tris, points, tri_of)
-    if tiles.ensure(forest, points, tri_of) and store.get("folder"):
+    if tiles.ensure_seen(forest, camera_of(cam, cam.width, cam.height), 1) and store.get("folder"):
         _save_maps(store["folder"], key, tiles.export())
     return tiles.tri_group, tiles.groups, tiles.sky_map
 

@@ -81,7 +81,7 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Camera, Film, camera_of, tile_count
-from sylva.kernels.probe import hidden_depth, seen_instances, surface_hits
+from sylva.kernels.probe import hidden_depth, seen_instances
 from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 
@@ -169,10 +169,7 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
                            forest.tris, packing.grids(forest), forest.bvh, have, marked)
             made = pool.add(forest, np.flatnonzero(marked))
         if tiles is not None:
-            n = cam.width * cam.height * ss * ss
-            points, tri_of = np.zeros((n, 3)), np.zeros(n, np.int64)
-            surface_hits(camera, ss, forest.tris, points, tri_of)
-            tiles.ensure(forest, points, tri_of)
+            tiles.ensure_seen(forest, camera, ss)
     else:
         made = pool.add(forest, np.arange(len(forest.inst_proto)))
         if tiles is not None:
