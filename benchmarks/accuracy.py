@@ -3,7 +3,9 @@
 For each test volume (unlike the sample's trees: a dense non-cubic hedge, a
 tall narrow poplar, a sparse bare tree of thin branches, an anisotropic
 Henyey-Greenstein cloud) a stage is authored and rendered by Sylva's reference
-(`--method volume`, 4x4 sub-pixel rays, box-filtered like Mitsuba's film) and
+(`--method volume` at its default settings with 8x8 sub-pixel rays,
+box-filtered like Mitsuba's film: at 4x4 the thin branches' sub-pixel aliasing
+alone left 0.1-0.2% on the bare tree and the poplar, counted as error) and
 the same model is rendered by Mitsuba 3 (volpath, max_depth 2: single
 scattering, the same trilinear density grid, gamma, colour as albedo, phase,
 sun irradiance, constant dome, Lambertian ground), term by term:
@@ -323,7 +325,7 @@ def main(argv=None) -> int:
     import mitsuba as mi
 
     variant = args.variant
-    settings = {"subsamples": 4, **json.loads(args.settings)}
+    settings = {"subsamples": 8, **json.loads(args.settings)}
     vols = volumes()
     results, pictures = {}, []
     with tempfile.TemporaryDirectory() as tmp:

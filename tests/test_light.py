@@ -128,7 +128,7 @@ def test_ground_in_a_slabs_shadow_integrates_the_shadow_ray(tmp_path):
 
 # --- the dome --------------------------------------------------------------------
 
-def _dome_slab(tmp_path, n_z, spacing, **settings):
+def _dome_slab(tmp_path, n_z, spacing, mean=False, **settings):
     gamma, c, L = 1.0, 0.7, 0.5
     n = (int(round(20 / spacing)) + 1, int(round(20 / spacing)) + 1, n_z)
     path, dims = box_asset(tmp_path, name=f"slab{n_z}", density=np.ones(n, np.float32), color=(c, c, c),
@@ -136,7 +136,8 @@ def _dome_slab(tmp_path, n_z, spacing, **settings):
     stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(10.0, 10.0001, 30.0), target=(10.0, 10.0, 0.0),
                                sun=(0.0, 0.0, 1.0), sun_intensity=0.0, sky=(L, L, L), gamma=gamma, res=(9, 9),
                                focal=50.0, aperture=0.5)
-    return _render(stage, **settings)["color"][4, 4, 0]
+    color = _render(stage, **settings)["color"]
+    return float(color[..., 0].mean()) if mean else color[4, 4, 0]
 
 
 def test_slab_under_the_dome_sees_the_sky_through_every_direction(tmp_path):
@@ -151,14 +152,19 @@ def test_slab_under_the_dome_sees_the_sky_through_every_direction(tmp_path):
 
     closed = integrate.quad(lambda z: c * L * s0(z) * sigma * math.exp(-sigma * z), 0.0, H, epsabs=1e-10)[0]
     closed += L * math.exp(-sigma * H)          # the dome behind, through the slab
-    coarse = _dome_slab(tmp_path, 5, 0.25, sky_directions=512)
-    fine = _dome_slab(tmp_path, 9, 0.125, sky_directions=512)
-    # what is left is the interpolation of the dome's light between voxel
-    # points (s0 has an infinite slope at the surface): it shrinks with the grid
+    grid = {"sky_shadows": "grid"}
+    coarse = _dome_slab(tmp_path, 5, 0.25, sky_directions=512, **grid)
+    fine = _dome_slab(tmp_path, 9, 0.125, sky_directions=512, **grid)
+    # what is left of the grid is the interpolation of the dome's light between
+    # voxel points (s0 has an infinite slope at the surface): it shrinks with the grid
     assert abs(coarse / closed - 1) < 0.02      # measured 0.0154 (linear between points)
     assert abs(fine / closed - 1) < 0.006
     assert abs(fine - closed) < 0.45 * abs(coarse - closed)
-    assert _dome_slab(tmp_path, 5, 0.25) == pytest.approx(coarse, rel=5e-3)     # 64 directions suffice
+    assert _dome_slab(tmp_path, 5, 0.25, **grid) == pytest.approx(coarse, rel=5e-3)     # 64 directions suffice
+    # the default (hybrid: the samples the camera sees sum 16 turned directions
+    # themselves) has no interpolation left: on the coarse grid, the image's mean
+    # (every pixel looks straight down; the turned sums' error averages out)
+    assert abs(_dome_slab(tmp_path, 5, 0.25, mean=True) / closed - 1) < 0.004
     # the old model (the zenith's transmittance alone, 1 at the top) is far brighter
     zenith_only = c * L * (1 - math.exp(-sigma * H)) + L * math.exp(-sigma * H)
     assert closed < 0.9 * zenith_only

@@ -38,29 +38,32 @@ sun_shadows           hybrid   exact: a shadow ray to the sun from every camera
                                interpolated (faster, darker near lit edges);
                                hybrid: exact where the camera sees more than
                                exact_above of the light, grid elsewhere
-sky_shadows           grid     the same choice for the dome: exact sums the
-                               sky_directions from every tree sample and the
-                               surface_directions from every surface point
+sky_shadows           hybrid   the same choice for the dome: exact sums the
+                               sky_exact_directions from every tree sample and
+                               the surface_directions from every surface point
                                near the trees; grid reads the per-voxel light
-                               and the surfaces' sky maps. hybrid is within 1%
-                               of Mitsuba 3 (benchmarks/accuracy.py) but sums
-                               sky_exact_directions shadow rays a sample seen
-                               through more than sky_exact_above: on frame 1 of
-                               the sample forest at 640x360 its camera pass took
-                               191 s where grid's took 4.7 s (16 directions
-                               above 0.1: 45 s), for an image that differs from
-                               grid's by 0.8% RMSE and 0.01% in the mean
+                               and the surfaces' sky maps; hybrid sums where the
+                               camera sees more than sky_exact_above and reads
+                               the rest. hybrid is within 1% of Mitsuba 3 on
+                               every volume of benchmarks/accuracy.py, grid
+                               2-3.5% brighter at dense surfaces (the light
+                               interpolated between voxel points). On frame 1
+                               of the sample forest at 640x360 hybrid's camera
+                               pass took 26 s, grid's 2.6 s, for an image 0.36%
+                               apart (mean absolute difference): grid is the
+                               fast preview, -s sky_shadows=grid
 sky_rotate            True     exact dome sums turn their directions at random
                                per camera sample (the same on every run), so
                                the sum's error averages out over a pixel
 exact_above           0.01     sun_shadows hybrid: the camera-transmittance
                                threshold
-sky_exact_above       0.01     sky_shadows hybrid: the same for the dome's sums
-sky_exact_directions  64       directions of a camera sample's own dome sum
-                               (equal solid angles, turned per sample); 16 at
-                               sky_exact_above 0.1 is within 1.01% of Mitsuba 3
-                               on every volume of benchmarks/accuracy.py at a
-                               quarter of the default hybrid's camera time
+sky_exact_above       0.1      sky_shadows hybrid: the same for the dome's sums
+sky_exact_directions  16       directions of a camera sample's own dome sum
+                               (equal solid angles, turned per sample, so the
+                               pixel's samples average the sum's error out);
+                               64 at sky_exact_above 0.01 took about 4x the
+                               camera time (sample forest, frame 1) for
+                               0.05-0.3% closer to Mitsuba 3
 ====================  =======  ====================================================
 
 Example::
@@ -87,8 +90,8 @@ from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "grid", "sky_rotate": True,
-            "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.01, "sky_exact_directions": 64}
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True,
+            "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.1, "sky_exact_directions": 16}
 ROWS_PER_CHUNK = 16
 
 
