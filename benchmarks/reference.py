@@ -1,6 +1,9 @@
 """Reference renderer benchmark: trilinear samples per second on this machine,
 a 64^3 tree at 512x512 and frame 1 of the sample forest at 1280x720, beside
-the machine's own random-fetch rate measured in the same run.
+the machine's own random-fetch rate measured in the same run; and the same
+forest frame with the dome read from the per-voxel grid (`sky_shadows` grid,
+the fast preview) on the same light: its camera seconds and how far its
+image is from the default's.
 
     .venv/bin/python benchmarks/reference.py      (or: make bench)
 
@@ -51,21 +54,24 @@ def random_fetch_rate() -> float:
     return n * threads / (time.perf_counter() - t0)
 
 
-def render(stage_file, frame, res=None):
+def render(stage_file, frame, res=None, settings=None, cache=None, image=False):
     volume = registry.load("volume", "delegate")
     stage = scene_index.open_stage(ROOT / stage_file)
     scene = scene_index.read_scene(stage, frame, resolution=res)
     t0 = time.perf_counter()
-    out = volume.render(scene, {})
+    out = volume.render(scene, settings or {}, cache=cache)
     wall = time.perf_counter() - t0
-    return wall, out["stats"]
+    return (wall, out["stats"], out["color"]) if image else (wall, out["stats"])
 
 
 def main() -> int:
     # warm the JIT caches on a tiny frame so compile time is not measured
     render("sample_stages/single_tree.usda", 1, (16, 16))
     tree_s, tree = render("sample_stages/single_tree.usda", 1, (512, 512))
-    forest_s, forest = render("sample_stages/forest.usda", 1)
+    cache = {}
+    forest_s, forest, color = render("sample_stages/forest.usda", 1, cache=cache, image=True)
+    _, grid, grid_color = render("sample_stages/forest.usda", 1, settings={"sky_shadows": "grid"}, cache=cache,
+                                 image=True)
     samples = forest["samples"] + forest["light_samples"]
     seconds = forest["render_seconds"] + forest["light_seconds"]
     sps = samples / seconds
@@ -82,6 +88,8 @@ def main() -> int:
         "forest_light_seconds": forest["light_seconds"],
         "forest_render_seconds": forest["render_seconds"],
         "forest_samples": samples,
+        "forest_grid_render_seconds": grid["render_seconds"],
+        "forest_grid_mean_abs_difference": float(np.abs(grid_color - color).mean() / color.mean()),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "random_fetch_per_second": fetch,
         "memory_floor_ratio": sps / fetch,

@@ -189,8 +189,18 @@ before, impostor minus reference, over the shot (0: it changes exactly as the re
 | the machine's random 4-byte fetches per second, same run | {r["random_fetch_per_second"] / 1e6:.1f} M (ratio {r["memory_floor_ratio"]:.2f}) |
 | 64^3 tree, 512x512, light included | {r["tree_frame_seconds"]:.2f} s |
 | sample forest frame 1, 1280x720 (light {r["forest_light_seconds"]:.1f} s + camera rays {r["forest_render_seconds"]:.1f} s) | {r["forest_frame_seconds"]:.2f} s |
+{_grid_row(r)}
 | peak RSS | {r["peak_rss_mb"]:.0f} MB |
 """
+
+
+def _grid_row(r) -> str:
+    """The fast preview's row (`sky_shadows` grid on the same frame and light), when measured."""
+    if "forest_grid_render_seconds" not in r:
+        return ""
+    return (f"| the same frame with `-s sky_shadows=grid` (the dome read from the per-voxel grid) | camera rays "
+            f"{r['forest_grid_render_seconds']:.1f} s; its image {100 * r['forest_grid_mean_abs_difference']:.2f}% "
+            f"from the default's (mean absolute difference) |")
 
 
 def main() -> int:
