@@ -33,11 +33,12 @@ def accuracy() -> str:
             + ("textured dome on the trees | ground under the textured dome | " if textured else "")
             + "ground / volume | seconds, Sylva / Mitsuba |")
     rule = "|---" * (head.count("|") - 1) + "|"
-    given = json.dumps({k: v for k, v in a["settings"].items() if k != "subsamples"})
+    given = {k: v for k, v in a["settings"].items() if k != "subsamples"}
+    given = f" --settings '{json.dumps(given)}'" if given else ""
     return f"""
 `benchmarks/accuracy.py` (Mitsuba {a['mitsuba']} `{a['variant']}`, {a['res']}x{a['res']}, {a['spp']} spp twice;
-Sylva with {a['settings']}): systematic relative RMSE beyond Mitsuba's own noise (mean ratio Sylva / Mitsuba).
-Made by `.venv/bin/python benchmarks/accuracy.py --res {a['res']} --spp {a['spp']} --settings '{given}'`
+Sylva's default settings with {a['settings']}): systematic relative RMSE beyond Mitsuba's own noise (mean ratio Sylva / Mitsuba).
+Made by `.venv/bin/python benchmarks/accuracy.py --res {a['res']} --spp {a['spp']}{given}`
 ({mitsuba_min:.0f} min of Mitsuba in that run; `--mitsuba-cache DIR` keeps its images for the next run).
 
 {head}
