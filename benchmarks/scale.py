@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plugins.volume import DEFAULTS as VOLUME_DEFAULTS
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
@@ -213,6 +215,7 @@ def main() -> int:
                 # a frame's camera pass (and its scene) apart from the light it made: the
                 # light of what the frames newly see, summed over them, is light_seconds
                 row["volume"] = {"light_seconds": ref["light_seconds"], "peak_rss_mb": ref["peak_rss_mb"],
+                                 "sky_shadows": VOLUME_DEFAULTS["sky_shadows"],
                                  "frames": ref["frames"],
                                  "lit_instances": max(v["lit_instances"] for v in ref["frames"].values()),
                                  "mean_seconds": float(np.mean([v["scene_seconds"] + v["camera_seconds"]

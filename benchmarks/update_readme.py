@@ -85,7 +85,7 @@ forests of N trees: the impostor takes {s['impostor_time_ratio']:.2f}x the time 
 The reference makes the light of what each frame can see (the trees its rays can
 reach, the ground's sky-map tiles they hit), so "trees lit / tiles" counts, frame by
 frame, the trees newly lit and the tiles made so far; its "a frame" is the scene and
-camera pass, its light the sum over the frames.
+camera pass, its light the sum over the frames. Its dome: `sky_shadows` {_scale_dome(s)}.
 
 | trees | bake (once) | impostor a frame | drawn / culled (each frame) | impostor once (job, first frame) | impostor peak RSS | reference a frame | reference light (all frames) | trees lit / tiles (each frame) | reference peak RSS |
 |---|---|---|---|---|---|---|---|---|---|
@@ -93,6 +93,16 @@ camera pass, its light the sum over the frames.
 
 ![Seconds a frame against trees, log-log, both methods](benchmarks/results/scale.png)
 """
+
+
+def _scale_dome(s) -> str:
+    """How the scale run's reference lit the dome: rows measured before scale.py
+    recorded it were rendered with grid, the default then."""
+    modes = sorted({r["volume"].get("sky_shadows", "grid") for r in s["forests"] if "volume" in r})
+    text = " / ".join(modes)
+    if "grid" in modes:
+        text += " (the fast preview, the default when measured; the default is now hybrid, `make bench-scale` re-measures)"
+    return text
 
 
 F_START, F_END = "<!-- farm:start -->", "<!-- farm:end -->"
