@@ -38,8 +38,6 @@ from pathlib import Path
 
 import numpy as np
 
-from plugins.volume import DEFAULTS as VOLUME_DEFAULTS
-
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 
@@ -154,6 +152,13 @@ def _write(res, frames, forests, failed) -> dict:
     return result
 
 
+def _reference_dome() -> str:
+    """The reference's dome mode (its delegate's default: the run passes no settings)."""
+    from sylva import registry
+
+    return registry.load("volume", "delegate").DEFAULTS["sky_shadows"]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", default="128,1024,4096,16384")
@@ -215,7 +220,7 @@ def main() -> int:
                 # a frame's camera pass (and its scene) apart from the light it made: the
                 # light of what the frames newly see, summed over them, is light_seconds
                 row["volume"] = {"light_seconds": ref["light_seconds"], "peak_rss_mb": ref["peak_rss_mb"],
-                                 "sky_shadows": VOLUME_DEFAULTS["sky_shadows"],
+                                 "sky_shadows": _reference_dome(),
                                  "frames": ref["frames"],
                                  "lit_instances": max(v["lit_instances"] for v in ref["frames"].values()),
                                  "mean_seconds": float(np.mean([v["scene_seconds"] + v["camera_seconds"]
