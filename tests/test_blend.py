@@ -203,13 +203,16 @@ def test_interpenetrating_trees_composite_by_depth_in_blend_mode(tmp_path):
     shift[:3, 3] = (2.5, 1.5, 0.0)
     stage = _tree_stage(tmp_path, "two", [("oak", np.eye(4)), ("maple", shift)], (22.0, -26.0, 9.0),
                         (1.2, 0.7, 4.5))
-    imp, ref = _render_both(tmp_path, stage, "--frames", "0", impostor=("--impostor-mode", "blend"))
+    # the reference with the bake's own dome (the per-voxel grid), so what is left is the compositing
+    imp, ref = _render_both(tmp_path, stage, "--frames", "0", impostor=("--impostor-mode", "blend"),
+                            reference=("-s", "sky_shadows=grid"))
     m = metrics.compare(imp, ref)
-    # measured (2026-12-16): mean_abs 0.0083, FLIP 0.0377 (the paper mode: 0.0106, 0.045); composited
-    # in the order the rays enter the trees' spheres instead of by depth: 0.0091, 0.0432. Deterministic,
-    # so the bounds sit between the two
+    # measured (2026-12-18, against the grid-dome reference): mean_abs 0.00583, FLIP 0.0346; composited
+    # in the order the rays enter the trees' spheres instead of by depth: 0.00600, 0.0374 (against the
+    # default, converged reference: 0.0089, 0.0467 and 0.0091, 0.0493). Deterministic, so the FLIP bound
+    # sits between the two
     print("blend, interpenetrating", m)
-    assert m["mean_abs"] < 0.0088 and m["flip"] < 0.0405, m
+    assert m["mean_abs"] < 0.0060 and m["flip"] < 0.0360, m
 
 
 def test_lod_picks_the_coarsest_level_whose_texels_still_cover_a_pixel_or_less():

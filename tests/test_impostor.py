@@ -121,10 +121,10 @@ def _tree_stage(tmp_path, name, placements, eye, target, res=(96, 96)):
     return tmp_path / f"{name}.usda"
 
 
-def _render_both(tmp_path, stage_path, *extra, impostor=()):
+def _render_both(tmp_path, stage_path, *extra, impostor=(), reference=()):
     for method in ("impostor", "volume"):
         run_sylva("render", stage_path, "--method", method, "-q", "-o", tmp_path / method / "f.####.exr",
-                  *extra, *(impostor if method == "impostor" else ()), check=0)
+                  *extra, *(impostor if method == "impostor" else reference), check=0)
     read = lambda m: np.stack([imageio.read_exr(tmp_path / m / "f.0000.exr")[0][c] for c in "RGB"], -1)  # noqa
     return read("impostor"), read("volume")
 
