@@ -26,9 +26,12 @@ def _stage(tmp_path, name, density, eye, target, sun=(-0.5, -0.4, 0.75), spacing
 
 
 def _both(tmp_path, stage, name):
+    """The impostor and the reference with the bake's own dome (the per-voxel
+    grid): what is left is the method's failure, not the grid's dome bias."""
     got, procs = {}, {}
     for method in ("impostor", "volume"):
-        proc = run_sylva("render", stage, "--method", method, "--frames", "0", "-q",
+        grid = ("-s", "sky_shadows=grid") if method == "volume" else ()
+        proc = run_sylva("render", stage, "--method", method, "--frames", "0", "-q", *grid,
                          "-o", tmp_path / name / method / "f.####.exr")
         assert proc.returncode == 0, proc.stderr
         procs[method] = proc
