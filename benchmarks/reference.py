@@ -54,24 +54,23 @@ def random_fetch_rate() -> float:
     return n * threads / (time.perf_counter() - t0)
 
 
-def render(stage_file, frame, res=None, settings=None, cache=None, image=False):
+def render(stage_file, frame, res=None, settings=None, cache=None):
     volume = registry.load("volume", "delegate")
     stage = scene_index.open_stage(ROOT / stage_file)
     scene = scene_index.read_scene(stage, frame, resolution=res)
     t0 = time.perf_counter()
     out = volume.render(scene, settings or {}, cache=cache)
     wall = time.perf_counter() - t0
-    return (wall, out["stats"], out["color"]) if image else (wall, out["stats"])
+    return wall, out["stats"], out["color"]
 
 
 def main() -> int:
     # warm the JIT caches on a tiny frame so compile time is not measured
     render("sample_stages/single_tree.usda", 1, (16, 16))
-    tree_s, tree = render("sample_stages/single_tree.usda", 1, (512, 512))
+    tree_s, tree, _ = render("sample_stages/single_tree.usda", 1, (512, 512))
     cache = {}
-    forest_s, forest, color = render("sample_stages/forest.usda", 1, cache=cache, image=True)
-    _, grid, grid_color = render("sample_stages/forest.usda", 1, settings={"sky_shadows": "grid"}, cache=cache,
-                                 image=True)
+    forest_s, forest, color = render("sample_stages/forest.usda", 1, cache=cache)
+    _, grid, grid_color = render("sample_stages/forest.usda", 1, settings={"sky_shadows": "grid"}, cache=cache)
     samples = forest["samples"] + forest["light_samples"]
     seconds = forest["render_seconds"] + forest["light_seconds"]
     sps = samples / seconds

@@ -600,20 +600,22 @@ class SkyTiles:
         """Make the tiles holding the texels a bilinear lookup at each point
         reads (and the texel beyond, all round), for points on triangles tri_of
         (-1: on none). Returns the tiles made."""
-        if not self.grids:
-            return self._make(forest, [])
-        need, base, nv = self._need()
-        mark_tiles(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(tri_of, np.int64),
-                   self.tri_group, self.groups, base, nv, SKY_TILE, need)
-        return self._make(forest, self._wanted(need))
+        return self._mark(forest, lambda base, nv, need: mark_tiles(
+            np.ascontiguousarray(points, np.float64), np.ascontiguousarray(tri_of, np.int64), self.tri_group,
+            self.groups, base, nv, SKY_TILE, need))
 
     def ensure_seen(self, forest: Forest, camera, ss: int) -> int:
         """ensure at the first mesh hit of every camera ray (ss x ss a pixel) of
         camera (kernels.camera.Camera), without keeping the points."""
+        return self._mark(forest, lambda base, nv, need: surface_tiles(
+            camera, int(ss), forest.tris, self.tri_group, self.groups, base, nv, SKY_TILE, need))
+
+    def _mark(self, forest: Forest, mark) -> int:
+        """Make the tiles mark(tile_base, tile_nv, need) sets in need (see _need)."""
         if not self.grids:
             return self._make(forest, [])
         need, base, nv = self._need()
-        surface_tiles(camera, int(ss), forest.tris, self.tri_group, self.groups, base, nv, SKY_TILE, need)
+        mark(base, nv, need)
         return self._make(forest, self._wanted(need))
 
     def _make(self, forest: Forest, want) -> int:
