@@ -70,3 +70,13 @@ def test_truncated_exr_is_an_input_error(tmp_path):
     path.write_bytes(data[: len(data) // 3])
     with pytest.raises(InputError, match="f.exr"):
         imageio.read_exr(path)
+
+
+def test_header_whole_numbers_beyond_32_bits_are_kept(tmp_path):
+    # a heavy frame takes billions of samples: an EXR int attribute holds 32 bits, so such a
+    # count is written as a float rather than failing the frame (std::bad_cast in OpenImageIO)
+    path = imageio.write_exr(tmp_path / "f.exr", {"color": np.zeros((2, 2, 3), np.float32)}, ("color",),
+                             {"samples": 5_000_000_123, "small": 7, "flag": True, "x": np.float64(0.25)})
+    _, attrs = imageio.read_exr(path)
+    assert attrs["sylva:samples"] == pytest.approx(5_000_000_123, rel=1e-7)
+    assert attrs["sylva:small"] == 7 and attrs["sylva:flag"] == 1 and attrs["sylva:x"] == 0.25

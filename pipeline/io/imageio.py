@@ -115,10 +115,23 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
         spec.z_channel = names.index("Z")
     spec.attribute("compression", "zip")
     for key, value in (metadata or {}).items():
-        spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
+        spec.attribute(f"sylva:{key}", header_value(value))
     for key, (type_name, value) in (standard or {}).items():
         spec.attribute(key, oiio.TypeDesc(type_name), value)
     return _write_image(path, spec, pixels)
+
+
+def header_value(value):
+    """A metadata value as an EXR header attribute takes it: strings and floats as they
+    are, whole numbers as int when they fit 32 bits (an EXR int attribute) and as float
+    beyond (a heavy frame takes billions of samples), anything else as JSON text."""
+    if isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value) if -2 ** 31 <= int(value) < 2 ** 31 else float(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value)
+    return value if isinstance(value, str) else json.dumps(value)
 
 
 DEEP_CHANNELS = ("R", "G", "B", "A", "Z", "ZBack")
@@ -144,7 +157,7 @@ def write_deep_exr(path, count: np.ndarray, samples: np.ndarray, metadata: dict 
     spec.z_channel = 4
     spec.attribute("compression", "zips")         # deep scanlines take ZIPS, RLE or none
     for key, value in (metadata or {}).items():
-        spec.attribute(f"sylva:{key}", value if isinstance(value, (int, float, str)) else json.dumps(value))
+        spec.attribute(f"sylva:{key}", header_value(value))
     for key, (type_name, value) in (standard or {}).items():
         spec.attribute(key, oiio.TypeDesc(type_name), value)
     dd = oiio.DeepData()
