@@ -23,7 +23,10 @@ Modes (VARIANTS): `blend` (the default, per-pixel view blending), `paper`
 views within view_error 0.25 texel of parallax), `paper-gather` (the same with
 the gather warp) and `paper-reuse` (the splat with view_error 2 texels: more
 textures shared between instances and taken from earlier frames), and
-`blend-octahedral` / `paper-octahedral`: the two modes on a bake of the
+`auto-0.075` / `auto-0.045`: the auto method (method/auto.py) at those error
+budgets, its near trees volume-rendered (the once-per-shot light of the
+trees it draws as volumes made as frames ask for it, so counted in the frame
+that makes it); `blend-octahedral` / `paper-octahedral`: the two modes on a bake of the
 octahedral layout (sylva:forest:bakeLayout, OCTAHEDRAL_SIZE = 8 nodes a side:
 the shot's demand then asks for about as many tiles as of the azel 30 x 30
 grid, at the same tile size; each layout's bake is made once, apart, its
@@ -50,7 +53,24 @@ STAGE = ROOT / "sample_stages" / "forest.usda"
 # variant -> (impostor mode, impostor delegate settings, bake layout)
 VARIANTS = {"blend": ("blend", {}, "azel"), "paper": ("paper", {}, "azel"),
             "paper-gather": ("paper", {"warp": "gather"}, "azel"), "paper-reuse": ("paper", {"view_error": 2.0}, "azel"),
-            "blend-octahedral": ("blend", {}, "octahedral"), "paper-octahedral": ("paper", {}, "octahedral")}
+            "blend-octahedral": ("blend", {}, "octahedral"), "paper-octahedral": ("paper", {}, "octahedral"),
+            # the auto method (blend impostors, near trees volume-rendered) at a default and a quality budget
+            "auto-0.075": ("blend", {}, "azel"), "auto-0.045": ("blend", {}, "azel")}
+
+
+def _budget(name: str):
+    """The error budget of an auto variant (auto-B), else None."""
+    return float(name.split("-", 1)[1]) if name.startswith("auto-") else None
+
+
+def _auto(name: str):
+    """Shot's `auto` argument for a variant: the request of its budget, or None."""
+    budget = _budget(name)
+    if budget is None:
+        return None
+    from sylva.method import auto
+
+    return lambda scene: auto.Request(budget, auto.ErrorModel.load())
 
 
 # 8 x 8 octahedral nodes: the sample shot's demand asks for 461 tiles of them against 469
@@ -126,16 +146,20 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
     else:
         mode, settings, _ = _variant(method)
         shot.Shot(stage_path, bake_dir, mode=mode, lod_target=lod, resolution=(8, 8), say=lambda m: None,
-                  delegate_settings=settings).render(frames[0])
+                  delegate_settings=settings, auto=_auto(method)).render(frames[0])
         t0 = time.perf_counter()
         job = shot.Shot(stage_path, bake_dir, mode=mode, lod_target=lod, say=lambda m: None,
-                        delegate_settings=settings)
+                        delegate_settings=settings, auto=_auto(method))
         job.render(frames[0])
         report["once_seconds"] = time.perf_counter() - t0
         for f in frames:
             t0 = time.perf_counter()
             aovs, timings = job.render(f)
             report["frames"][str(f)] = {"seconds": time.perf_counter() - t0, **timings}
+            if _budget(method) is not None:
+                stats = aovs.get("stats", {})
+                report["frames"][str(f)].update({k: stats[k] for k in ("volume_trees", "auto_predicted",
+                                                                        "auto_reference") if k in stats})
             imageio.write_exr(out / f"{method}-{lod:g}.{int(f):04d}.exr", aovs, ("color",))
     report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps(report))
@@ -156,7 +180,7 @@ def warm_child(modes: list[str], bake_dir: Path, stage_path: Path) -> None:
     for name in modes:
         mode, settings, _ = _variant(name)
         shot.Shot(stage_path, bake_dir, mode=mode, resolution=(8, 8), say=lambda m: None,
-                  delegate_settings=settings).render(1.0)
+                  delegate_settings=settings, auto=_auto(name)).render(1.0)
     print(json.dumps({"warmed": modes}))
 
 
@@ -252,6 +276,10 @@ def summarise(run: dict) -> dict:
                     "variant": s["variant"], "impostor_mode": s["impostor_mode"], "settings": s["settings"],
                     "layout": s["layout"],
                     "lod": s["lod"]}
+        if "volume_trees" in rows[0] or _budget(s["variant"]) is not None:
+            out[key].update(mean_volume_trees=float(np.mean([r.get("volume_trees", 0) for r in rows])),
+                            reference_frames=int(sum(bool(r.get("auto_reference")) for r in rows)),
+                            budget=_budget(s["variant"]))
         if "view_textures" in rows[0]:
             made = [r["view_textures"] - r["view_textures_reused"] for r in rows]
             out[key].update(mean_view_textures=float(np.mean([r["view_textures"] for r in rows])),

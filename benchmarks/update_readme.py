@@ -132,6 +132,79 @@ f"; fastest impostor chunk on 2 workers: {best} frames"}{'' if not when else f" 
 """
 
 
+M_START, M_END = "<!-- errormodel:start -->", "<!-- errormodel:end -->"
+
+
+def error_model() -> str:
+    """The auto method's fitted error model and its held-out predictions (error_model.json)."""
+    e = json.loads((ROOT / "benchmarks" / "results" / "error_model.json").read_text())
+    m, r = e["model"], e["report"]
+    a = ", ".join(f"{v:.4f}" for v in m["a"])
+    cases = "\n".join(
+        f"| {c['distance']:g} | {c['azimuth']:g} | {c['elevation']:g} | {c['share']:.3f} | "
+        + " | ".join(f"{c[f'f{k}']:.3f} ({min(1.0, m['a'][k] + m['b'] * max(c['d'], 1.0) ** -m['p']):.3f})"
+                     for k in range(3)) + f" | {c['volume_f']:.3f} |"
+        for c in e["cases"] if c["held_out"])
+    frames = ", ".join(f"{x['frame']:g}: {x['measured']:.3f} ({x['predicted']:.3f})" for x in e["frames"]
+                       if x["held_out"])
+    return f"""
+`benchmarks/error_model.py`, {r['resolution'][0]}x{r['resolution'][1]}: f(d, k) = a_k + b d^-p with a = ({a}),
+b = {m['b']:.4f}, p = {m['p']:.2f}; the volume part's error over its disc v = {m['v']:.4f}; the other pixels'
+rate g = {m['g']:.4f}; the volume part's cost per screen share {m['volume_cost']:.1f}x the impostor's. Fitted on
+{r['fit_cases']} cases of the oak and the forest frames {', '.join(f'{x:g}' for x in r['fit_frames'])}; held out:
+
+| distance (radii) | azimuth | elevation | screen share | FLIP over the disc, k = 0 (predicted) | k = 1 | k = 2 | volume part |
+|---|---|---|---|---|---|---|---|
+{cases}
+
+Held-out cases: mean absolute error of the prediction {r['held_out_case_abs_error_mean']:.4f} (max
+{r['held_out_case_abs_error_max']:.4f}). Held-out forest frames, measured FLIP of the blend impostor (predicted):
+{frames}; mean absolute error {r['held_out_frame_abs_error_mean']:.4f} (max {r['held_out_frame_abs_error_max']:.4f}).
+"""
+
+
+P_START, P_END = "<!-- papertables:start -->", "<!-- papertables:end -->"
+
+
+def paper_tables() -> str:
+    """The paper's Table 1, Table 2, sections 6.1 and 6.2 beside Sylva's (paper_tables.json)."""
+    t = json.loads((ROOT / "benchmarks" / "results" / "paper_tables.json").read_text())
+    t1 = "\n".join(
+        f"| {n} ({r['view_texture_texels_across']:.0f} texels) | {r['paper_prepass_seconds'] * 1000:.1f} ms | "
+        f"{r['paper_render_seconds'] * 1000:.1f} ms | {r['paper_total_seconds'] * 1000:.1f} ms | "
+        f"{r['blend_total_seconds'] * 1000:.1f} ms | {r['volume_seconds'] * 1000:.1f} ms | "
+        f"**{r['speedup_paper']:.1f}x** / {r['speedup_blend']:.1f}x | {r['paper_speedup']:.1f}x |"
+        for n, r in zip(("Ds", "2Ds", "4Ds"), t["table_1"]))
+    t2 = "\n".join(
+        f"| {r['distance']} | {r['measured_kb']['prepass_four_tiles']:.0f} / {r['measured_kb']['prepass_all_tiles']:.0f}"
+        f" | {r['computed_kb_one_byte_a_channel']['prepass']:.0f} | {r['paper_kb']['prepass']} | "
+        f"{r['measured_kb']['render_view_texture']:.0f} | {r['computed_kb_one_byte_a_channel']['render']:.0f} | "
+        f"{r['paper_kb']['render']} | {r['measured_kb']['volume_grid']:.0f} + light {r['measured_kb']['volume_light']:.0f}"
+        f" | {r['computed_kb_one_byte_a_channel']['volume']:.0f} | {r['paper_kb']['volume']} |" for r in t["table_2"])
+    s61 = ", ".join(f"{r['azimuth']:g}: {r['paper_flip']:.3f} / {r['blend_flip']:.3f} (contrast "
+                    f"{r['paper_contrast_ratio']:.2f} / {r['blend_contrast_ratio']:.2f})" for r in t["section_6_1"])
+    f = t["section_6_2"]
+    return f"""
+`benchmarks/paper_tables.py` ({t['tree']}, {t['resolution'][0]}x{t['resolution'][1]}, median of {t['repeats']};
+Sylva's pre-pass is the paper mode's view-texture synthesis; the volume time is the reference's camera pass, its
+light apart):
+
+| Table 1 | pre-pass | render | total (paper mode) | blend mode | volume rendering | volume / total (paper mode / blend) | the paper's ratio |
+|---|---|---|---|---|---|---|---|
+{t1}
+
+| Table 2 (KB) | pre-pass measured (four tiles / all the tree's) | computed, 1 byte a channel | paper | view texture measured (float) | computed | paper | volume measured (float grid + light) | computed | paper |
+|---|---|---|---|---|---|---|---|---|---|
+{t2}
+
+Section 6.1 (Ds, elevation 15), FLIP against the reference, paper mode / blend, per azimuth: {s61}.
+Section 6.2, the sample forest frame {f['frame']:g} at 1280x720: volume rendering {f['volume_seconds']:.1f} s (its light
+{f['volume_light_seconds']:.1f} s apart), paper mode {f['paper_seconds']:.2f} s ({f['paper_ratio']:.0f}x, FLIP
+{f['paper_flip']:.3f}), blend {f['blend_seconds']:.2f} s ({f['blend_ratio']:.0f}x, FLIP {f['blend_flip']:.3f}); the
+paper: 30.5 s against 90.8 s ({f['paper_reported_ratio']:.1f}x).
+"""
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -158,7 +231,10 @@ def figures() -> str:
         name, lod = k.rsplit("-", 1)
         made = (f"; view textures made {c['mean_view_textures_made']:.0f} of {c['mean_view_textures']:.0f} a frame"
                 if "mean_view_textures" in c else "")
-        rows.append(f"| impostor `{name}`{_settings(c)} (LOD target {lod}) | {a['speedup']:.1f}x / "
+        label = (f"auto, budget {name.split('-', 1)[1]} (LOD target {lod}; volume trees a frame "
+                 f"{a.get('mean_volume_trees', 0):.1f} / {c.get('mean_volume_trees', 0):.1f})"
+                 if name.startswith("auto-") else f"impostor `{name}`{_settings(c)} (LOD target {lod})")
+        rows.append(f"| {label} | {a['speedup']:.1f}x / "
                     f"{c['speedup']:.1f}x | {a['mean_flip']:.3f} / {c['mean_flip']:.3f} (max {a['max_flip']:.3f}) | "
                     f"{c['popping']:+.4f} | {a['mean_seconds']:.2f} / {c['mean_seconds']:.2f} s (scene "
                     f"{ph['scene_seconds'] * 1000:.0f} ms, synthesis {ph['synthesis_seconds'] * 1000:.0f} ms, render "
@@ -196,13 +272,24 @@ before, impostor minus reference, over the shot (0: it changes exactly as the re
 
 | `benchmarks/reference.py` | value |
 |---|---|
-| trilinear density samples per second (camera + light, 2 threads) | {r["samples_per_second"] / 1e6:.1f} M (target 180 M): camera rays {r["camera_samples_per_second"] / 1e6:.1f} M, shadow rays {r["light_samples_per_second"] / 1e6:.1f} M |
+{_ceiling_row(r)}| trilinear density samples per second (camera + light, 2 threads) | {r["samples_per_second"] / 1e6:.1f} M (target 180 M): camera rays {r["camera_samples_per_second"] / 1e6:.1f} M, shadow rays {r["light_samples_per_second"] / 1e6:.1f} M |
 | the machine's random 4-byte fetches per second, same run | {r["random_fetch_per_second"] / 1e6:.1f} M (ratio {r["memory_floor_ratio"]:.2f}) |
 | 64^3 tree, 512x512, light included | {r["tree_frame_seconds"]:.2f} s |
 | sample forest frame 1, 1280x720 (light {r["forest_light_seconds"]:.1f} s + camera rays {r["forest_render_seconds"]:.1f} s) | {r["forest_frame_seconds"]:.2f} s |
 {_grid_row(r)}
 | peak RSS | {r["peak_rss_mb"]:.0f} MB |
 """
+
+
+def _ceiling_row(r) -> str:
+    """The headline: the camera pass against a plain trilinear march on the same rays and grids, when measured."""
+    if "plain_march_samples_per_second" not in r:
+        return ""
+    return (f"| **camera pass, sample forest frame 1: samples per second against a plain one-channel trilinear "
+            f"march over the same rays and grids (the ceiling), same run** | **{r['camera_samples_per_second'] / 1e6:.1f}"
+            f" M against {r['plain_march_samples_per_second'] / 1e6:.1f} M: {r['camera_over_ceiling']:.2f} of the "
+            f"ceiling** (target {r['camera_target_over_ceiling']:.1f}); the light pass apart: "
+            f"{r['light_samples_per_second'] / 1e6:.1f} M samples/s |\n")
 
 
 def _grid_row(r) -> str:
@@ -225,6 +312,10 @@ def main() -> int:
         text = _replace(text, A_START, A_END, accuracy())
     if F_START in text and (ROOT / "benchmarks" / "results" / "farm.json").exists():
         text = _replace(text, F_START, F_END, farm())
+    if M_START in text and (ROOT / "benchmarks" / "results" / "error_model.json").exists():
+        text = _replace(text, M_START, M_END, error_model())
+    if P_START in text and (ROOT / "benchmarks" / "results" / "paper_tables.json").exists():
+        text = _replace(text, P_START, P_END, paper_tables())
     if S_START in text and (ROOT / "benchmarks" / "results" / "scale.json").exists():
         text = _replace(text, S_START, S_END, scale())
     readme.write_text(text)

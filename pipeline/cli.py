@@ -94,6 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="chart time against error: impostors at several LOD targets versus the reference")
     c.add_argument("--lod-targets", default="1,0.5,0.25", help="texels per screen pixel, comma-separated")
     c.add_argument("--impostor-modes", default="blend,paper", help="impostor modes to chart, comma-separated")
+    c.add_argument("--error-budgets", default="0.075,0.045",
+                   help="budgets of the auto method to chart (predicted mean FLIP a frame), comma-separated; "
+                        "empty: none")
     c.set_defaults(func=cmd_compare)
 
     pv_ = sub.add_parser("preview", help="look at the stage in 3D: tree volumes, ground, sun, camera path")
@@ -130,7 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", parents=[_frame_options()], help="render frames of a stage to EXR")
     r.add_argument("--method", default=None,
                    help="render delegate: impostor (fast, the default unless the forest says "
-                        "otherwise), volume (the reference), or any delegate plugin")
+                        "otherwise), volume (the reference), auto (per tree and frame the cheapest of "
+                        "the two that keeps the frame within the error budget), or any delegate plugin")
+    r.add_argument("--error-budget", type=float, default=None, metavar="FLIP",
+                   help="auto: the predicted mean FLIP a frame may have against the reference (default: the "
+                        "forest's errorBudget; 0: the reference, inf: the cheapest impostors)")
     r.add_argument("--bake-dir", type=Path, help="bake folder (default: bake/ beside the output)")
     r.add_argument("--emit-dir", type=Path, help="emit folder (default: emit/ beside the output)")
     r.add_argument("--lod-target", type=float,
@@ -225,8 +232,12 @@ def cmd_compare(args) -> int:
     unknown = [m for m in modes if m not in ("blend", "paper")]
     if unknown or not modes:
         raise InputError(f"--impostor-modes {args.impostor_modes!r}: known modes are blend, paper")
+    try:
+        budgets = [float(x) for x in args.error_budgets.split(",") if x.strip()] if args.error_budgets else []
+    except ValueError as exc:
+        raise InputError(f"--error-budgets {args.error_budgets!r}: {exc}") from exc
     compare.compare(args.stage, args.frames, lod_targets=lods, out_dir=args.output, camera=args.camera,
-                    resolution=args.res, settings=args.settings, modes=modes)
+                    resolution=args.res, settings=args.settings, modes=modes, budgets=budgets)
     return 0
 
 

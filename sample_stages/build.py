@@ -97,7 +97,7 @@ def write_forest_shot(out: Path, n: int, name: str) -> Path:
         out / "layout" / f"{name}_layout.usdc",
         {t: f"../assets/trees/{t}/{t}.usda" for t in trees.SAMPLE_NAMES},
         positions, rotations, scales, protos,
-        method="impostor", lodTarget=1.0, errorBudget=0.05, azimuthStep=30.0, elevationStep=30.0)
+        method="impostor", lodTarget=1.0, errorBudget=0.075, azimuthStep=30.0, elevationStep=30.0)
     half = (int(math.ceil(math.sqrt(n))) * SPACING) / 2 + 20.0
     return _write_shot(out / f"{name}.usda", f"./layout/{name}_layout.usdc", ground=max(200.0, half))
 
@@ -113,7 +113,7 @@ def build(out: Path) -> None:
         out / "layout" / "forest_layout.usda",
         {n: f"../assets/trees/{n}/{n}.usda" for n in trees.SAMPLE_NAMES},
         positions, rotations, scales, protos,
-        method="impostor", lodTarget=1.0, errorBudget=0.05, azimuthStep=30.0, elevationStep=30.0)
+        method="impostor", lodTarget=1.0, errorBudget=0.075, azimuthStep=30.0, elevationStep=30.0)
     # the same oak as an OpenVDB asset (OpenVDBAsset fields density and Cd)
     authoring.write_tree_asset(asset_root, "oak_vdb", trees.spec_for("oak", seed=SEED + trees.SAMPLE_NAMES.index("oak"),
                                                                       height=TREE_HEIGHT), fmt="vdb")

@@ -122,7 +122,7 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
     with client:
         n_workers = len(client.scheduler_info().get("workers", {}))
         size = chunk_size(getattr(args, "chunk", None), len(frames), n_workers)
-        if method == "impostor":
+        if method in ("impostor", "auto"):
             from sylva.jobs import bake
             from sylva.scene import scene_index
 

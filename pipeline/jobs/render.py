@@ -20,6 +20,7 @@ from pathlib import Path
 from sylva import registry
 from sylva.errors import InputError
 from sylva.io import files, framespec, imageio
+from sylva.method import auto
 from sylva.scene import scene_index
 from sylva.tools import checks
 
@@ -44,6 +45,7 @@ class RenderJob:
     emit_dir: str | None = None
     lod_target: float | None = None
     impostor_mode: str | None = None
+    error_budget: float | None = None
     write_emit: bool = False
     deep: int = 0
     delegate_setting: list = field(default_factory=list)
@@ -127,7 +129,8 @@ def bake_impostors(args: RenderJob, frames, out_dir: Path, say=_say, stage=None)
     return bake_dir, time.perf_counter() - t0
 
 
-def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None, stage=None):
+def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None, stage=None,
+              auto: bool = False):
     """The in-memory impostor render job of these arguments (shot.Shot);
     settings: more impostor delegate settings (-s); stage: the job's open stage
     (it gets the bake overlay in its session layer)."""
@@ -139,6 +142,7 @@ def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings
                 settings=args.settings, lod_target=args.lod_target,
                 mode=args.impostor_mode, write_emit=bool(args.write_emit),
                 say=say, delegate_settings=settings,
+                auto=(lambda scene: auto_request(args, scene)) if auto else None,
                 stage=emit_mod.open_with_bake(args.stage, bake_dir, stage) if stage is not None else None)
 
 
@@ -164,10 +168,13 @@ def check_job(args: RenderJob):
     stage = scene_index.open_stage(args.stage)
     frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
+    if args.error_budget is not None:
+        auto.check_budget(args.error_budget, "--error-budget")
     if method == "auto":
-        raise InputError("--method auto is not available yet: it needs the impostor error model; "
-                         "use --method impostor or --method volume")
-    delegate = registry.load(method, "delegate")
+        auto.ErrorModel.load()
+        if args.impostor_mode == "paper":
+            raise InputError("--method auto draws its impostors in the blend mode: not --impostor-mode paper")
+    delegate = registry.load(_delegate_of(method), "delegate")
     args.delegate_settings = checks.delegate_settings(args.delegate_setting, delegate, method)
     if deep and int(args.delegate_settings.get("subsamples", 1)) != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s subsamples="
@@ -181,10 +188,12 @@ def check_job(args: RenderJob):
     scene_index.read_cameras(stage, frames[1:], camera=args.camera, resolution=args.res, settings=args.settings)
     if args.res is None:      # the stage's own resolution, checked as --res is
         checks.resolution((first.camera.width, first.camera.height), f"{first.settings_path or 'the stage'}.resolution")
-    if method == "impostor":
+    if method == "auto":
+        auto.check_budget(first.forest.get("errorBudget", auto.DEFAULT_BUDGET), "sylva:forest:errorBudget")
+    if method in ("impostor", "auto"):
         for g in first.prototypes:
             files.check_name(g.asset, f"{g.root} assetInfo name")
-        if args.impostor_mode is None:
+        if args.impostor_mode is None and method == "impostor":
             from sylva.jobs.shot import forest_mode
 
             forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
@@ -205,6 +214,19 @@ def check_job(args: RenderJob):
     return stage, frames, method, out_dir
 
 
+def _delegate_of(method: str) -> str:
+    """The delegate plugin a method renders through: auto is the impostor delegate choosing forms."""
+    return "impostor" if method == "auto" else method
+
+
+def auto_request(args: RenderJob, scene):
+    """The auto method's per-shot request (method/auto.Request): the budget
+    (--error-budget, else the forest's errorBudget) and the fitted error model."""
+    budget = args.error_budget if args.error_budget is not None else scene.forest.get("errorBudget",
+                                                                                       auto.DEFAULT_BUDGET)
+    return auto.Request(auto.check_budget(budget, "sylva:forest:errorBudget"), auto.ErrorModel.load())
+
+
 def deep_name(path: Path) -> Path:
     """The deep EXR beside a product: render/forest.0001.exr -> render/forest.0001.deep.exr."""
     path = Path(path)
@@ -218,16 +240,17 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     the impostor delegate in memory (shot.Shot: the static scene, the bakes and
     the shadow maps are read and built once); per frame nothing is written but
     the frame's products, unless --write-emit."""
-    delegate = registry.load(method, "delegate")
+    delegate = registry.load(_delegate_of(method), "delegate")
     settings = args.delegate_settings
     if settings is None:
         settings = checks.delegate_settings(args.delegate_setting, delegate, method)
     bake_seconds, job = 0.0, None
     delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
     keeps_cache = "cache" in inspect.signature(delegate.render).parameters   # a studio delegate may not take one
-    if method == "impostor":
+    if method in ("impostor", "auto"):
         bake_dir, bake_seconds = bake_impostors(args, frames, out_dir, stage=stage)
-        job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage)   # the stage is opened once
+        job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage,   # the stage is opened once
+                        auto=method == "auto")
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
@@ -259,6 +282,8 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
                 meta["delegateSettings"] = settings
             if job is not None:
                 meta["impostorMode"] = job.mode_of(scene)
+            if method == "auto":
+                meta["auto"] = {k: v for k, v in stats.items() if k.startswith("auto_")}
             notes = list(scene.notes) + list(aovs.get("notes", ()))
             if notes:
                 meta["notes"] = notes

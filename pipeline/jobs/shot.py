@@ -52,11 +52,12 @@ class Shot:
     `sylva render` takes them; lod_target: texels per pixel (None: the
     forest's); mode: paper or blend (None: the forest's impostorMode);
     delegate_settings: more settings for the impostor delegate (e.g.
-    iterations), checked there."""
+    iterations), checked there; auto: the auto method, a function of the
+    first frame's scene giving its request (method/auto.Request)."""
 
     def __init__(self, stage_path, bake_dir: Path, *, emit_dir: Path | None = None, camera=None, resolution=None,
                  settings=None, lod_target=None, mode=None, write_emit=False, say=print, stage=None,
-                 delegate_settings: dict | None = None):
+                 delegate_settings: dict | None = None, auto=None):
         from sylva.jobs import emit as emit_mod
 
         if lod_target is not None and not lod_target > 0:
@@ -87,6 +88,9 @@ class Shot:
         checked = self.delegate.settings_of(self.delegate_settings)   # unknown or bad settings fail before any frame
         self.synthesis = self.delegate.synthesis(checked)             # the paper mode's view textures
         self.lod_target = lod_target
+        # the auto method: a function of the first frame's scene giving its request (method/auto.Request),
+        # which keeps the forms of the frame before across the shot
+        self._auto_of, self.auto = auto, None
         self.open_seconds = time.perf_counter() - t0
 
     def camera_only(self, camera_path: str) -> bool:
@@ -108,6 +112,8 @@ class Shot:
         return scene
 
     def mode_of(self, scene) -> str:
+        if self._auto_of is not None:
+            return "blend"         # the auto method draws its impostors in the blend mode
         return self.mode or forest_mode(scene)
 
     def render(self, frame: float, progress=None, deep: int = 0) -> tuple[dict, dict]:
@@ -166,8 +172,13 @@ class Shot:
         self.last_scene = scene            # what the caller writes in the frame's header
         frame_scene = replace(scene, billboards=billboards, shadow_cards=self._card_records, textures=textures,
                               bakes=bakes)
+        extra = {}
+        if self._auto_of is not None:
+            if self.auto is None:
+                self.auto = self._auto_of(scene)
+            extra["auto"] = self.auto
         aovs = self.delegate.render(frame_scene, {**self.delegate_settings, "mode": mode, "lod": lod}, progress,
-                                    cache=self.cache, deep=deep)
+                                    cache=self.cache, deep=deep, **extra)
         stats = aovs.get("stats", {})
         inside = stats.get("inside", inside)
         if inside:

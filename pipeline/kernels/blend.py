@@ -456,7 +456,7 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
 
 @numba.njit(**NJIT_PARALLEL)
 def render_blended(camera, instances, bins, prototypes, slots, tex, options, ground, sun_map, sky_map, lights, film,
-                   clamped_out):
+                   clamped_out, layers):
     """Render the trees by per-pixel view blending over the ground (impostor.Ground)
     and sky into the film's rgb (H, W, 3), alpha, depth (camera depth, +inf where
     nothing is hit). camera: camera.Camera; instances: Instances; bins: the
@@ -476,6 +476,12 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
     layers are composited as soon as no later tree can come in front of them,
     so rays stop at the first opaque trees. clamped_out[inst] is set to 1
     when a view of it fell outside what was baked.
+
+    layers: what another pass drew into the same pixels, composited with the
+    trees by depth (the auto method's volume-rendered trees): (offsets (H W + 1)
+    int64, samples (N, 6) float32: premultiplied r g b, alpha, camera depth of
+    the front and the back, front to back per pixel in row order, lit already:
+    no card shadows on them). Empty offsets: none.
     """
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views = instances
@@ -487,12 +493,18 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
     l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    lay_off, lay_s = layers
+    lay_on = lay_off.shape[0] > 0
+    lay_cap = 0
+    if lay_on:
+        for q in range(lay_off.shape[0] - 1):
+            lay_cap = max(lay_cap, lay_off[q + 1] - lay_off[q])
     for tile in prange(tile_count(height, width)):
         first, last = tile_off[tile], tile_off[tile + 1]
         cap = max(1, last - first)
         h_t0 = np.empty(cap)
         order = np.empty(cap, np.int64)
-        pend = np.empty((cap, 6))      # t, r, g, b, a, instance
+        pend = np.empty((cap + lay_cap, 7))      # t, r, g, b, a, instance (-1: a layer, lit), t at the back
         for pix in range(TILE * TILE):
             row, col = tile_pixel(tile, pix, width)
             if row >= height or col >= width:
@@ -541,6 +553,16 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
             T = 1.0
             cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
             npend = 0
+            if lay_on:      # the other pass's samples, sorted already, in front of the surface
+                pq = row * width + col
+                for j in range(lay_off[pq], lay_off[pq + 1]):
+                    t_a, t_b = lay_s[j, 4] / cos_f, lay_s[j, 5] / cos_f
+                    if lay_s[j, 3] <= 0.0 or t_a >= t_surf or t_b < t_near:
+                        continue
+                    pend[npend, 0], pend[npend, 1], pend[npend, 2] = t_a, lay_s[j, 0], lay_s[j, 1]
+                    pend[npend, 3], pend[npend, 4], pend[npend, 5] = lay_s[j, 2], lay_s[j, 3], -1.0
+                    pend[npend, 6] = t_b
+                    npend += 1
             for h in range(nh + 1):
                 if h < nh:
                     q = order[h]
@@ -558,7 +580,7 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                             pend[j] = pend[j - 1]
                             j -= 1
                         pend[j, 0], pend[j, 1], pend[j, 2], pend[j, 3], pend[j, 4] = t, lr, lg, lb, la
-                        pend[j, 5] = q
+                        pend[j, 5], pend[j, 6] = q, t
                         npend += 1
                     nxt = h_t0[h + 1] if h + 1 < nh else np.inf
                 else:
@@ -566,17 +588,18 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                 # layers in front of every tree still to come are final
                 done = 0
                 while done < npend and pend[done, 0] <= nxt and T >= 1e-5:
-                    px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
-                    ts = lookup_map(px, py, pz, int(pend[done, 5]), sun_map)
+                    ts = 1.0
+                    if pend[done, 5] >= 0.0:
+                        px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
+                        ts = lookup_map(px, py, pz, int(pend[done, 5]), sun_map)
                     w = T * ts
                     cr += w * pend[done, 1]
                     cg += w * pend[done, 2]
                     cb += w * pend[done, 3]
                     if deep_cap > 0:
-                        zl = pend[done, 0] * cos_f
-                        deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * pend[done, 1], ts * pend[done, 2],
-                                 ts * pend[done, 3], pend[done, 4])
-                    za += T * pend[done, 4] * pend[done, 0] * cos_f
+                        deep_add(deep_s, deep_n, row, col, deep_cap, pend[done, 0] * cos_f, pend[done, 6] * cos_f,
+                                 ts * pend[done, 1], ts * pend[done, 2], ts * pend[done, 3], pend[done, 4])
+                    za += T * pend[done, 4] * 0.5 * (pend[done, 0] + pend[done, 6]) * cos_f
                     zw += T * pend[done, 4]
                     T *= 1.0 - pend[done, 4]
                     done += 1

@@ -65,7 +65,7 @@ HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, ga
 
 # render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
 March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
-                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k")
+                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k drawn")
 Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
@@ -727,10 +727,13 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     (tri_group, groups, sky_map: see sky_map_value).
     deep_cap > 0 (one ray a pixel): every segment, the surface and the sky are
     also kept as deep samples in deep_s / deep_n (rows like rgb; deep.py).
+    drawn: per instance 1 where camera rays draw it (empty: all); the others
+    still shadow and hide the light (the auto method draws them as impostors).
     """
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t, sky_rotate, sky_surface_k = march
+        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn = march
+    masked = drawn.shape[0] > 0
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
     tris, tri_mesh, mesh_color, _, _, _ = surfaces
@@ -773,6 +776,8 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
                     tstart, tstop = 1e30, -1e30
                     for h in range(n):
                         inst = hits[h]
+                        if masked and drawn[inst] == 0:
+                            continue        # not drawn by this pass (another form draws it); still casts light
                         p = inst_proto[inst]
                         g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
                                                                       ox, oy, oz, dx, dy, dz)

@@ -173,13 +173,7 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     scale = np.linalg.norm(lin, axis=1).max(axis=1)            # largest axis scale per instance
     p_idx = np.asarray(inst.prototype, np.int64)
     win = proto_window[p_idx] * scale if len(p_idx) else np.zeros(0)
-    # rays are culled and binned by the sphere around the density's support
-    # (one point beyond its non-zero values): the tiles' window is wider
-    support = np.asarray([_support_local(g) for g in protos], np.float64).reshape(-1, 6)
-    s_centre = 0.5 * (support[:, :3] + support[:, 3:])
-    s_radius = 0.5 * np.linalg.norm(support[:, 3:] - support[:, :3], axis=1)
-    centre = np.einsum("nij,nj->ni", lin, s_centre[p_idx]) + m[:, :3, 3] if len(p_idx) else np.zeros((0, 3))
-    radius = s_radius[p_idx] * scale if len(p_idx) else np.zeros(0)
+    support, centre, radius = instance_spheres(scene)
     w2l = np.linalg.inv(m)[:, :3, :] if len(m) else np.zeros((0, 3, 4))
     boxes = np.array([np.stack(protos[p].local_box) for p in p_idx]).reshape(-1, 2, 3)
     tree = bvh.build(centre - radius[:, None], centre + radius[:, None]) if len(p_idx) else \
@@ -187,6 +181,24 @@ def _with_instances(scene, tex, proto_grid, proto_centre, proto_window, proto_re
     return Packed(tex, proto_grid, proto_centre, proto_window, proto_resolution, proto_levels, node_off, node_slot,
                   slot_basis, slot_off, slot_res, slot_rect, support, p_idx.astype(np.int64), np.ascontiguousarray(w2l), centre, radius,
                   win, boxes, tree)
+
+
+def instance_spheres(scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(each prototype's density support box, local (P, 6); each instance's
+    bounding sphere centre (N, 3) and radius (N,), world): rays are culled and
+    binned by the sphere around the density's support (one point beyond its
+    non-zero values), and the auto method's error model measures distance in
+    its radii."""
+    m = scene.instances.to_world
+    lin = m[:, :3, :3]
+    scale = np.linalg.norm(lin, axis=1).max(axis=1)            # largest axis scale per instance
+    p_idx = np.asarray(scene.instances.prototype, np.int64)
+    support = np.asarray([_support_local(g) for g in scene.prototypes], np.float64).reshape(-1, 6)
+    s_centre = 0.5 * (support[:, :3] + support[:, 3:])
+    s_radius = 0.5 * np.linalg.norm(support[:, 3:] - support[:, :3], axis=1)
+    centre = np.einsum("nij,nj->ni", lin, s_centre[p_idx]) + m[:, :3, 3] if len(p_idx) else np.zeros((0, 3))
+    radius = s_radius[p_idx] * scale if len(p_idx) else np.zeros(0)
+    return support, centre, radius
 
 
 def _support_local(grids) -> np.ndarray:
@@ -198,6 +210,14 @@ def _support_local(grids) -> np.ndarray:
                            np.asarray(grids.origin) + box[3:] * np.asarray(grids.spacing)])
 
 
+def visibility(packed: Packed, cam) -> tuple[np.ndarray, np.ndarray]:
+    """(in the view frustum, the camera inside the tree's grid box) per instance."""
+    visible = frustum_visible(cam, packed.inst_centre, packed.inst_radius)
+    local_eye = np.einsum("nij,j->ni", packed.inst_w2l[:, :, :3], cam.position) + packed.inst_w2l[:, :, 3]
+    inside = np.all((local_eye >= packed.inst_local_box[:, 0]) & (local_eye <= packed.inst_local_box[:, 1]), axis=1)
+    return visible, inside & (not cam.orthographic)
+
+
 def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """(drawn (N,) uint8, mip level (N,) int64, counts) for this camera.
 
@@ -207,18 +227,15 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
     n = len(packed.inst_proto)
     if not n:
         return np.zeros(0, np.uint8), np.zeros(0, np.int64), {"culled": 0, "inside": 0, "drawn": 0}
-    visible = frustum_visible(cam, packed.inst_centre, packed.inst_radius)
+    visible, inside = visibility(packed, cam)
     eye = cam.position
-    local_eye = np.einsum("nij,j->ni", packed.inst_w2l[:, :, :3], eye) + packed.inst_w2l[:, :, 3]
-    inside = np.all((local_eye >= packed.inst_local_box[:, 0]) & (local_eye <= packed.inst_local_box[:, 1]), axis=1)
-    inside &= not cam.orthographic
     drawn = visible & ~inside
     if cam.orthographic:
         pixel = np.full(n, cam.h_aperture / cam.width)
     else:
         dist = np.linalg.norm(packed.inst_centre - eye, axis=1)
         pixel = np.maximum(dist, 1e-6) / (cam.focal_length / cam.h_aperture * cam.width)
-    want = np.maximum(packed.inst_window / pixel * float(lod), 1.0)         # texels across the tile
+    want = np.maximum(packed.inst_window / pixel * np.asarray(lod, np.float64), 1.0)   # texels across the tile
     res = packed.proto_resolution[packed.inst_proto].astype(np.float64)
     level = np.floor(np.log2(np.maximum(res / want, 1.0))).astype(np.int64)
     level = np.minimum(level, packed.proto_levels[packed.inst_proto] - 1)

@@ -314,12 +314,22 @@ def synthesis(settings: dict):
     return Synthesis(s["warp"], s["supersample"], s["iterations"], s["view_error"]).check()
 
 
-def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None, deep: int = 0) -> dict:
+def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None, deep: int = 0,
+           auto=None) -> dict:
     """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W); with deep > 0
     also "deep": (count (H, W) int32, samples (N, 6) float32: r g b a z zback, pixel by
     pixel in row order, front to back, at most `deep` a pixel: the texels, then the
-    surface or the sky)."""
+    surface or the sky).
+
+    auto (blend mode; the auto method, method/auto.Request): per instance and
+    frame its form (method/auto.Forms): whether it is drawn, how many mip levels
+    coarser than the LOD target asks, or volume-rendered by the reference
+    kernel instead, its samples composited with the texels by depth in the same
+    pixels, over the same ground; a frame whose budget only the reference meets
+    is the reference's (plugins/volume render)."""
     s = settings_of(settings)
+    if auto is not None and s["mode"] != "blend":
+        raise InputError("--method auto draws its impostors in the blend mode (not --impostor-mode paper)")
     if deep and s["mode"] == "paper" and not s["depth_sort"]:
         raise InputError("--deep: texels must be composited by their own depth (depth_sort=True)")
     t0 = time.perf_counter()
@@ -363,6 +373,32 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
             store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2]))
         pk = store["blend"][2]
         drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
+        layers = (np.zeros(0, np.int64), np.zeros((0, 6), np.float32))
+        if auto is not None:
+            from sylva import registry
+            from sylva.method import auto as method_auto
+
+            volume = registry.load("volume", "delegate")
+            visible, inside = viewblend.visibility(pk, cam)
+            steps = pk.proto_grid[pk.inst_proto][:, :2]
+            offset = method_auto.view_offset(pk.inst_w2l, pk.inst_centre, cam.position, steps)
+            offset[pk.proto_grid[pk.inst_proto][:, 6] > 0] = 0.25     # octahedral: a mean offset
+            forms = auto.choose(cam, pk.inst_centre, pk.inst_radius, visible, inside, offset)
+            stats.update(forms.counts())
+            if forms.reference:
+                aovs = volume.render(scene, {}, progress, deep=deep, cache=cache.setdefault("auto-reference", {}))
+                aovs["stats"] = {**aovs.get("stats", {}), **stats}
+                return aovs
+            drawn = drawn & forms.impostor
+            # k levels coarser: the level the LOD target over 2^k asks for (as --lod-target makes it)
+            level = viewblend.frame_instances(pk, cam, s["lod"] * 0.5 ** forms.coarser)[1]
+            counts["drawn"] = int(drawn.sum())
+            counts["inside"] = int((visible & inside & ~forms.volume).sum())    # the volume form draws those
+            if forms.volume.any():
+                off, samples, vstats = volume.render_layers(scene, forms.volume, forms.volume_settings,
+                                                            cache.setdefault("auto-volume", {}))
+                layers = (off, samples)
+                stats.update(vstats)
         per_ray, views, clamped = viewblend.frame_views(pk, cam, level, s["views"], s["ray_cells"],
                                                           s["weights"] == "triangle")
         stats.update(counts)
@@ -377,7 +413,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
                                   pk.node_off, pk.slot_basis),
                        (pk.slot_off, pk.slot_res, pk.slot_rect), (pk.tex, viewblend.HALF),
                        BlendOptions(int(s["iterations"]), s["weights"] == "triangle", s["start"] == "nearest"),
-                       ground, sun_map, sky_map, lights, film, clamped)
+                       ground, sun_map, sky_map, lights, film, clamped, layers)
         stats["clamped"] = int(clamped.sum())
     else:
         paths = sorted({q.texture for q in (*scene.billboards, *scene.shadow_cards)})

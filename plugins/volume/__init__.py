@@ -122,7 +122,8 @@ def _settings(given: dict | None) -> dict:
     return s
 
 
-def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen: bool = False) -> packing.Forest:
+def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen: bool = False,
+            only: np.ndarray | None = None) -> packing.Forest:
     """Pack the scene and attach the light: per voxel (the sun, the dome) and
     per surface (the dome's visibility maps). cache: a dict the caller keeps for
     a job (a shot's frames); the light of the last forest and sun stays in it,
@@ -133,7 +134,11 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
     seen=True (what render does): only what the scene's camera can reach
     (kernels.probe): the trees its rays can sample, the sky-map tiles around
     the surface points they hit. A frame then pays for the forest it sees;
-    its pixels are the same."""
+    its pixels are the same.
+
+    only (a bool per instance): the light of these instances alone and no
+    surface maps (render_layers: the trees the camera draws as volumes, over
+    meshes another pass shades)."""
     s = _settings(settings)
     store = {} if cache is None else cache
     forest = packing.pack(scene)
@@ -161,7 +166,10 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
     _, pool, tiles = light
     t0 = time.perf_counter()
     made = 0
-    if seen:
+    if only is not None:
+        made = pool.add(forest, np.flatnonzero(only))
+        tiles = None
+    elif seen:
         cam = scene.camera
         camera = camera_of(cam, cam.width, cam.height)
         ss = int(s["subsamples"])
@@ -210,7 +218,7 @@ def _groups(forest, meshes: bool):
                                     forest.aniso), forest.bvh, surfaces)
 
 
-def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: float) -> March:
+def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: float, drawn=None) -> March:
     """How render_volume marches: for the half-opacity depth (depth_mode 1) room for
     every segment a ray can take through the trees' bounding box (no line crosses
     a box for longer than its diagonal), so no depth is cut short."""
@@ -224,7 +232,8 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
                  _exact_t(s, "sun_shadows"), float(s["min_transmittance"]), int(depth_mode), float(depth_origin),
                  segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
                  _exact_t(s, "sky_shadows") if dome else 2.0, bool(s["sky_rotate"]),
-                 int(s["surface_directions"]) if dome and s["sky_shadows"] != "grid" else 0)
+                 int(s["surface_directions"]) if dome and s["sky_shadows"] != "grid" else 0,
+                 np.zeros(0, np.uint8) if drawn is None else np.ascontiguousarray(drawn, np.uint8))
 
 
 def _samples(tile_samples) -> int:
@@ -279,6 +288,52 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
                       "lit_new": forest.made["instances"], "sky_tiles": forest.made["tiles"],
                       "sky_tiles_total": forest.made["tiles_total"],
                       "step": s["step"] * forest.min_spacing}}
+
+
+LAYER_SAMPLES = 16     # render_layers: deep samples a pixel (beyond, the rest merge into the last)
+
+
+def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache: dict | None = None,
+                  cap: int = LAYER_SAMPLES) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The trees of `drawn` (a bool per instance) volume-rendered as the
+    reference renders them, as each pixel's front-to-back samples for another
+    pass to composite by depth (the auto method, with the impostor pass): no
+    meshes, no sky behind. Every tree still shadows them and hides their dome
+    (the light is the reference's, made for these instances). Returns
+    (offsets (H W + 1) int64, samples (N, 6) float32: premultiplied r g b,
+    alpha, camera depth front and back; see kernels/deep.py), stats."""
+    s = _settings(settings)
+    drawn = np.asarray(drawn, np.bool_)
+    t_start = time.perf_counter()
+    forest = prepare(scene, s, cache, only=drawn)
+    t_light = time.perf_counter() - t_start
+    cam = scene.camera
+    W, H = cam.width, cam.height
+    grids, looks, tree, surfaces = _groups(forest, False)
+    camera = camera_of(cam, W, H)
+    lights = dome_kernels.lights(scene, (0.0, 0.0, 0.0), int(s["sky_exact_directions"]), int(s["surface_directions"]))
+    s = {**s, "subsamples": 1}
+    counts, parts = [], []
+    samples = 0
+    t0 = time.perf_counter()
+    for r0 in range(0, H, ROWS_PER_CHUNK):
+        r1 = min(H, r0 + ROWS_PER_CHUNK)
+        tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
+        deep_s = np.zeros((r1 - r0, W, cap, 6), np.float32)
+        deep_n = np.zeros((r1 - r0, W), np.int32)
+        band = (np.zeros((r1 - r0, W, 3), np.float32), np.zeros((r1 - r0, W), np.float32),
+                np.zeros((r1 - r0, W), np.float32))
+        render_volume(camera, _march(s, forest, _has_dome(scene), r0, 0, 0.0, drawn), grids, looks, tree, surfaces,
+                      lights, Film(*band, int(cap), deep_s, deep_n), tile_samples)
+        samples += _samples(tile_samples)
+        counts.append(deep_n.ravel())
+        parts.append(deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
+    count = np.concatenate(counts)
+    offsets = np.zeros(len(count) + 1, np.int64)
+    np.cumsum(count, out=offsets[1:])
+    stats = {"volume_light_seconds": t_light, "volume_render_seconds": time.perf_counter() - t0,
+             "volume_samples": samples, "volume_trees": int(drawn.sum())}
+    return offsets, np.concatenate(parts) if parts else np.zeros((0, 6), np.float32), stats
 
 
 def render_orthographic(scene, forest, to_world: np.ndarray, window: float, resolution: int,
