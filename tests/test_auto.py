@@ -214,7 +214,7 @@ class _Fixed(auto.Request):
         super().__init__(math.inf, _model())
         self.volume = np.asarray(volume, bool)
 
-    def choose(self, cam, centre, radius, visible, inside):
+    def choose(self, cam, centre, radius, visible, inside, offset=None):
         n = len(self.volume)
         return auto.Forms((~self.volume).astype(np.uint8), np.zeros(n, np.int64), self.volume.copy(), 0.0)
 
@@ -327,9 +327,11 @@ def test_a_tree_switching_form_does_not_pop(tmp_path):
     cams = scene_index.read_cameras(scene_index.open_stage(str(stage)), [1.0, 2.0], resolution=(320, 180))
     model = auto.ErrorModel.load()
     pred = []
-    for cam in cams:
-        share, _, d = auto.footprint(cam, centre[None], np.array([radius]))
-        pred.append(model.g * (1 - share[0]) + share[0] * float(model.tree_error(d, 0)[0]))
+    for cam in cams:      # the frame's predicted error with the tree an impostor at the LOD target
+        one = np.ones(1, bool)
+        share = auto.owned_share(cam, centre[None], np.array([radius]), one)
+        _, _, d = auto.footprint(cam, centre[None], np.array([radius]))
+        pred.append(model.g * (1 - share[0]) + model.crowd * share[0] * float(model.tree_error(d, 0, 0.3)[0]))
     assert pred[1] > pred[0]
     budget = 0.5 * (pred[0] + pred[1])
     res = ("--res", "320", "180", "--frames", "1:2", "--bake-dir", tmp_path / "bake")

@@ -35,8 +35,8 @@ volume) that removes the most predicted error per unit of predicted cost
 finest, the volume part's volume_cost). When even every tree
 as a volume leaves the ground's error over the budget, the whole frame is the
 reference (`reference`; a zero budget). A tree that was a volume in the frame
-before keeps that form unless its impostor's predicted error falls below
-1 / HYSTERESIS of what made it switch, so trees do not flicker between forms.
+before has its impostor's predicted error counted HYSTERESIS times, so a tree
+near the switch does not flicker between forms from frame to frame.
 
 The method in the project's words: docs/method.md, section 9.
 """
@@ -64,7 +64,7 @@ def model_path() -> Path:
     return Path(spec.origin).parent / "error_model.json" if spec and spec.origin else ERROR_MODEL
 LEVELS = 3            # the impostor at 2, 1 or 0 levels coarser than the LOD target
 DEFAULT_BUDGET = 0.075 # sylva:forest:errorBudget's fallback (schemas/schema.usda)
-HYSTERESIS = 1.25     # a volume tree goes back to an impostor only when its error falls this much below
+HYSTERESIS = 1.25     # a volume tree's impostor error is counted this many times (it stays a volume)
 SUB_PIXEL = 0.5       # a tree whose projected radius is below this many pixels may be left out
 
 # states of a tree, cheapest first: not drawn, impostor k = 2, 1, 0 levels coarser, volume
