@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.sylva-installed
 
-.PHONY: render test test-fast sample schemas bench bench-scale bench-farm clean
+.PHONY: render test test-fast sample schemas bench bench-scale bench-farm fit-error-model clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -36,6 +36,13 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bake.py
 	$(BIN)/python benchmarks/emit.py
 	$(BIN)/python benchmarks/forest.py
+	$(BIN)/python benchmarks/paper_tables.py
+	$(BIN)/python benchmarks/update_readme.py
+
+# Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and
+# the forest benchmark's frames (about 30 minutes: the reference's near single-tree views are slow).
+fit-error-model: $(STAMP)
+	$(BIN)/python benchmarks/error_model.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # The same shot here and on a local Dask cluster of 1 and 2 workers.

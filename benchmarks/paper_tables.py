@@ -103,14 +103,14 @@ def main() -> int:
         st = scene_index.open_stage(str(stage))
         light: dict = {}
         volume.render(scene_index.read_scene(st, 1.0, resolution=(8, 8)), {}, cache={})      # warm
-        volume.prepare(scene_index.read_scene(st, 1.0), cache=light)                         # the light, once
+        volume.prepare(scene_index.read_scene(st, 1.0, resolution=RES), cache=light)        # the light, once
         shots = {m: shot_of(stage, m) for m in ("paper", "blend")}
         for m in shots.values():
             m.render(1.0)                                                                    # warm, bakes loaded
         table1, table2 = [], []
         images = {}
         for n, (dist, az, el) in enumerate(cases + views, start=1):
-            scene = scene_index.read_scene(st, float(n))
+            scene = scene_index.read_scene(st, float(n), resolution=RES)
 
             def ref():
                 t0 = time.perf_counter()
@@ -122,6 +122,8 @@ def main() -> int:
                    "volume_seconds": r_t["render_seconds"]}
             for mode, job in shots.items():
                 def imp(job=job):
+                    for baked in job.bake_cache.values():
+                        baked.views.clear()         # the paper's pre-pass runs every frame: no texture kept
                     t0 = time.perf_counter()
                     aovs, timings = job.render(float(n))
                     return {"seconds": time.perf_counter() - t0, **timings, "aovs": aovs}
@@ -189,6 +191,8 @@ def main() -> int:
         for mode in ("paper", "blend"):
             job = Shot(FOREST, tmp / "fbake", mode=mode, say=lambda m: None)
             job.render(args.forest_frame)           # once per shot: bakes, shadow maps
+            for baked in job.bake_cache.values():
+                baked.views.clear()                 # the paper's pre-pass runs every frame: no texture kept
             t0 = time.perf_counter()
             aovs, _ = job.render(args.forest_frame)
             forest_row[f"{mode}_seconds"] = time.perf_counter() - t0

@@ -142,16 +142,18 @@ def error_model() -> str:
     a = ", ".join(f"{v:.4f}" for v in m["a"])
     cases = "\n".join(
         f"| {c['distance']:g} | {c['azimuth']:g} | {c['elevation']:g} | {c['share']:.3f} | "
-        + " | ".join(f"{c[f'f{k}']:.3f} ({min(1.0, m['a'][k] + m['b'] * max(c['d'], 1.0) ** -m['p']):.3f})"
-                     for k in range(3)) + f" | {c['volume_f']:.3f} |"
+        + " | ".join(f"{c[f'f{k}']:.3f} ({c['predicted'][k]:.3f})" for k in range(3)) + f" | {c['volume_f']:.3f} |"
         for c in e["cases"] if c["held_out"])
     frames = ", ".join(f"{x['frame']:g}: {x['measured']:.3f} ({x['predicted']:.3f})" for x in e["frames"]
                        if x["held_out"])
     return f"""
-`benchmarks/error_model.py`, {r['resolution'][0]}x{r['resolution'][1]}: f(d, k) = a_k + b d^-p with a = ({a}),
-b = {m['b']:.4f}, p = {m['p']:.2f}; the volume part's error over its disc v = {m['v']:.4f}; the other pixels'
-rate g = {m['g']:.4f}; the volume part's cost per screen share {m['volume_cost']:.1f}x the impostor's. Fitted on
-{r['fit_cases']} cases of the oak and the forest frames {', '.join(f'{x:g}' for x in r['fit_frames'])}; held out:
+`benchmarks/error_model.py`, {r['resolution'][0]}x{r['resolution'][1]}: f(d, k, w) = a_k + b d^-p + c w with a =
+({a}), b = {m['b']:.4f}, p = {m['p']:.2f}, c = {m['c']:.4f} (w: cells off the nearest baked direction); the
+volume part's error over its disc v = {m['v']:.4f}; the pixels no disc covers g = {m['g']:.4f}; a forest's tree
+pixels err crowd = {m['crowd']:.3f} times a lone tree's; the volume part's cost per screen share
+{m['volume_cost']:.1f}x the impostor's. Fitted on {r['fit_cases']} cases of the oak (k = 0, 1, 2: LOD targets 1,
+0.5, 0.25) and, for crowd, the forest frames {', '.join(f'{x:g}' for x in r['fit_frames'])}; held out (a lone
+tree's prediction in brackets):
 
 | distance (radii) | azimuth | elevation | screen share | FLIP over the disc, k = 0 (predicted) | k = 1 | k = 2 | volume part |
 |---|---|---|---|---|---|---|---|
@@ -160,6 +162,8 @@ rate g = {m['g']:.4f}; the volume part's cost per screen share {m['volume_cost']
 Held-out cases: mean absolute error of the prediction {r['held_out_case_abs_error_mean']:.4f} (max
 {r['held_out_case_abs_error_max']:.4f}). Held-out forest frames, measured FLIP of the blend impostor (predicted):
 {frames}; mean absolute error {r['held_out_frame_abs_error_mean']:.4f} (max {r['held_out_frame_abs_error_max']:.4f}).
+At frame 80 trees stand nearer than two radii, where f extrapolates: the prediction errs high, so such trees
+become volumes sooner.
 """
 
 
