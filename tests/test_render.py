@@ -51,7 +51,7 @@ def test_default_output_follows_the_render_product(tmp_path):
 @pytest.mark.parametrize("args,message", [
     (["--frames", "1:x"], "--frames '1:x': bad frame spec"),
     (["--camera", "/Nope"], "/Nope: camera prim not found"),
-    (["--method", "auto"], "--method auto is not available yet"),
+    (["--method", "auto", "--error-budget", "-1"], "--error-budget"),
     (["--method", "raytrace"], "unknown delegate plugin 'raytrace'; known: impostor, volume"),
     (["--res", "0", "10"], "must be positive"),
     (["--frames", "1,2", "-o", "single.exr"], "need #### or $F4"),
