@@ -135,14 +135,10 @@ def flip_map(test, ref) -> np.ndarray:
 
 def disc_mask(cam, centre, radius) -> np.ndarray:
     """The pixels inside the projected bounding sphere (the model's disc)."""
-    from sylva.method.auto import footprint
+    from sylva.method.auto import footprint, project
 
     W, H = cam.width, cam.height
-    w2c = np.linalg.inv(cam.to_world)
-    p = np.asarray(centre) @ w2c[:3, :3].T + w2c[:3, 3]
-    depth = -p[2]
-    x = (p[0] / depth * cam.focal_length - cam.h_offset) / cam.h_aperture * W + 0.5 * W
-    y = (p[1] / depth * cam.focal_length - cam.v_offset) / cam.h_aperture * W + 0.5 * H
+    x, y, _, _ = project(cam, np.asarray(centre)[None])
     _, r_px, _ = footprint(cam, np.asarray(centre)[None], np.array([radius]))
     cols, rows = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     return (cols - x) ** 2 + ((H - rows) - y) ** 2 <= r_px[0] ** 2      # image rows grow downwards

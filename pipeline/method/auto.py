@@ -133,30 +133,38 @@ def visible_spheres(cam, centre, radius) -> np.ndarray:
     return frustum_visible(cam, np.asarray(centre, np.float64).reshape(-1, 3), np.asarray(radius, np.float64))
 
 
-def footprint(cam, centre: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(share of the screen each bounding sphere's disc covers, its radius in
-    pixels, distance over radius) for a camera record; a sphere around the eye
-    covers the screen."""
+def project(cam, centre) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sphere centres on the image: (x, y in pixels, y up from the bottom edge;
+    distance from the eye; in front of the eye)."""
     centre = np.asarray(centre, np.float64).reshape(-1, 3)
-    radius = np.asarray(radius, np.float64).reshape(-1)
     w2c = np.linalg.inv(cam.to_world)
     p = centre @ w2c[:3, :3].T + w2c[:3, 3]
-    dist = np.linalg.norm(p, axis=1)
-    d = dist / np.maximum(radius, 1e-12)
     W, H = cam.width, cam.height
     if cam.orthographic:
         px = W / cam.h_aperture
         x = (p[:, 0] - cam.h_offset) * px + 0.5 * W
         y = (p[:, 1] - cam.v_offset) * px + 0.5 * H
-        r_px = radius * px
         infront = np.ones(len(p), bool)
     else:
-        f_px = cam.focal_length / cam.h_aperture * W
         depth = np.maximum(-p[:, 2], 1e-9)
         x = (p[:, 0] / depth * cam.focal_length - cam.h_offset) / cam.h_aperture * W + 0.5 * W
         y = (p[:, 1] / depth * cam.focal_length - cam.v_offset) / cam.h_aperture * W + 0.5 * H
-        r_px = f_px * radius / np.sqrt(np.maximum(dist ** 2 - radius ** 2, 1e-18))
         infront = -p[:, 2] > 0
+    return x, y, np.linalg.norm(p, axis=1), infront
+
+
+def footprint(cam, centre: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(share of the screen each bounding sphere's disc covers, its radius in
+    pixels, distance over radius) for a camera record; a sphere around the eye
+    covers the screen."""
+    radius = np.asarray(radius, np.float64).reshape(-1)
+    x, y, dist, infront = project(cam, centre)
+    d = dist / np.maximum(radius, 1e-12)
+    W, H = cam.width, cam.height
+    if cam.orthographic:
+        r_px = radius * (W / cam.h_aperture)
+    else:
+        r_px = cam.focal_length / cam.h_aperture * W * radius / np.sqrt(np.maximum(dist ** 2 - radius ** 2, 1e-18))
     # the disc's square clipped to the screen, times pi / 4
     wx = np.clip(x + r_px, 0, W) - np.clip(x - r_px, 0, W)
     wy = np.clip(y + r_px, 0, H) - np.clip(y - r_px, 0, H)
@@ -180,18 +188,9 @@ def owned_share(cam, centre, radius, visible, columns: int = 160) -> np.ndarray:
     cols = max(1, min(columns, W))
     rows = max(1, int(round(cols * H / W)))
     sx, sy = W / cols, H / rows
-    w2c = np.linalg.inv(cam.to_world)
-    p = centre @ w2c[:3, :3].T + w2c[:3, 3]
-    dist = np.linalg.norm(p, axis=1)
+    x, y_up, dist, _ = project(cam, centre)
+    y = H - y_up                                  # rows grow downwards
     _, r_px, _ = footprint(cam, centre, radius)
-    if cam.orthographic:
-        px = W / cam.h_aperture
-        x = (p[:, 0] - cam.h_offset) * px + 0.5 * W
-        y = 0.5 * H - (p[:, 1] - cam.v_offset) * px
-    else:
-        depth = np.maximum(-p[:, 2], 1e-9)
-        x = (p[:, 0] / depth * cam.focal_length - cam.h_offset) / cam.h_aperture * W + 0.5 * W
-        y = 0.5 * H - (p[:, 1] / depth * cam.focal_length - cam.v_offset) / cam.h_aperture * W
     free = np.ones((rows, cols), bool)
     cx = (np.arange(cols) + 0.5) * sx
     cy = (np.arange(rows) + 0.5) * sy
