@@ -233,12 +233,15 @@ def _shot_render(tmp_path, stage, request):
 
 def _alone(tmp_path, stage, keep: int, method: str):
     """The stage with only tree `keep` (the other's prim deactivated), rendered by `method`."""
-    from pxr import Usd
+    from pxr import Sdf
 
-    s = Usd.Stage.Open(str(stage))
-    s.GetPrimAtPath(f"/World/V{1 - keep}").SetActive(False)
+    # an anonymous copy: Usd.Stage.Open would hand back the registry's layer of
+    # `stage` if anything still held it (the shot rendered before), and the edit
+    # made for one tree would stay in it for the other
+    layer = Sdf.Layer.OpenAsAnonymous(str(stage))
+    layer.GetPrimAtPath(f"/World/V{1 - keep}").active = False
     path = tmp_path / f"alone{keep}{method}.usda"
-    s.GetRootLayer().Export(str(path))
+    layer.Export(str(path))
     folder = _render(tmp_path, path, f"alone{keep}{method}", "--method", method, "--frames", "0")
     rgb, a, _ = _rgb(folder / "f.0000.exr")
     return rgb, a
