@@ -107,6 +107,12 @@ def test_owned_share_counts_overlapping_discs_once():
     total = 640 * 360
     assert owned[0] * total == pytest.approx(math.pi * r_px ** 2, rel=0.03)
     assert owned[1] * total == pytest.approx(math.pi * r_px ** 2 - lens, rel=0.03)
+    # a sphere around the eye (nearer than every disc, but no disc of its own) takes only
+    # what the discs leave: the far disc keeps its whole area, the sphere the rest of the screen
+    around = auto.owned_share(cam, np.vstack([centre[1:], [[0.0, 0.0, -0.5]]]), np.array([radius[1], 1.0]),
+                              np.ones(2, bool), columns=640)
+    assert around[0] * total == pytest.approx(math.pi * r_px ** 2, rel=0.03)
+    assert around.sum() == pytest.approx(1.0)
 
 
 def test_view_offset_is_the_distance_to_the_nearest_baked_direction():

@@ -179,7 +179,8 @@ def owned_share(cam, centre, radius, visible, columns: int = 160) -> np.ndarray:
     """Per instance the share of the screen its disc covers in front of every
     nearer disc: the discs rasterised nearest first on a coarse grid
     (`columns` cells across), each cell counted once, so trees that overlap
-    on screen are not counted twice (a forest's discs overlap a great deal)."""
+    on screen are not counted twice (a forest's discs overlap a great deal).
+    A bounding sphere around the eye (no disc) gets the cells every disc left."""
     centre = np.asarray(centre, np.float64).reshape(-1, 3)
     radius = np.asarray(radius, np.float64).reshape(-1)
     n = len(radius)
@@ -194,10 +195,14 @@ def owned_share(cam, centre, radius, visible, columns: int = 160) -> np.ndarray:
     free = np.ones((rows, cols), bool)
     cx = (np.arange(cols) + 0.5) * sx
     cy = (np.arange(rows) + 0.5) * sy
-    for i in np.argsort(dist):
+    around = ~np.isfinite(r_px)
+    # a sphere around the eye has no disc: it is rasterised after every disc and
+    # takes the cells they leave free, else it would claim the whole screen and
+    # leave the trees it does not hide no share at all
+    for i in np.lexsort((dist, around)):
         if not visible[i]:
             continue
-        if not np.isfinite(r_px[i]):          # around the eye: every cell still free
+        if around[i]:
             out[i] = free.sum()
             free[:] = False
             break
