@@ -23,8 +23,8 @@ Modes (VARIANTS): `blend` (the default, per-pixel view blending), `paper`
 views within view_error 0.25 texel of parallax), `paper-gather` (the same with
 the gather warp) and `paper-reuse` (the splat with view_error 2 texels: more
 textures shared between instances and taken from earlier frames), and
-`auto-0.075` / `auto-0.045`: the auto method (method/auto.py) at those error
-budgets, its near trees volume-rendered (the once-per-shot light of the
+`auto-0.075` / `auto-0.045` / `auto-0.035` / `auto-0.03`: the auto method
+(method/auto.py) at those error budgets, its near trees volume-rendered (the once-per-shot light of the
 trees it draws as volumes made as frames ask for it, so counted in the frame
 that makes it); `blend-octahedral` / `paper-octahedral`: the two modes on a bake of the
 octahedral layout (sylva:forest:bakeLayout, OCTAHEDRAL_SIZE = 8 nodes a side:
@@ -55,7 +55,8 @@ VARIANTS = {"blend": ("blend", {}, "azel"), "paper": ("paper", {}, "azel"),
             "paper-gather": ("paper", {"warp": "gather"}, "azel"), "paper-reuse": ("paper", {"view_error": 2.0}, "azel"),
             "blend-octahedral": ("blend", {}, "octahedral"), "paper-octahedral": ("paper", {}, "octahedral"),
             # the auto method (blend impostors, near trees volume-rendered) at a default and a quality budget
-            "auto-0.075": ("blend", {}, "azel"), "auto-0.045": ("blend", {}, "azel")}
+            "auto-0.075": ("blend", {}, "azel"), "auto-0.045": ("blend", {}, "azel"),
+            "auto-0.035": ("blend", {}, "azel"), "auto-0.03": ("blend", {}, "azel")}
 
 
 def _budget(name: str):
