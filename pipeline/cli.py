@@ -73,6 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--azimuth-step", type=float, help="override the forest's azimuth step (degrees)")
     b.add_argument("--elevation-step", type=float, help="override the forest's elevation step (degrees)")
     b.add_argument("--max-resolution", type=int, default=256, help="largest tile size (default 256)")
+    b.add_argument("--method", choices=["impostor", "auto"],
+                   help="the method the bake is for (default: the forest's sylva:forest:method); auto bakes "
+                        "only the views and texel sizes its impostors can ask for at the error budget")
+    b.add_argument("--error-budget", type=float,
+                   help="auto: the predicted mean FLIP a frame may have (default: the forest's errorBudget)")
     b.set_defaults(func=cmd_bake)
 
     e = sub.add_parser("emit", parents=[_frame_options()],
@@ -205,7 +210,8 @@ def cmd_bake(args) -> int:
         raise InputError("bake writes under --bake-dir, not -o")
     bake.bake(args.stage, args.frames, assets=args.asset, bake_dir=args.bake_dir, force=args.force,
               explain=args.explain, camera=args.camera, resolution=args.res, settings=args.settings,
-              az_step=args.azimuth_step, el_step=args.elevation_step, max_resolution=args.max_resolution)
+              az_step=args.azimuth_step, el_step=args.elevation_step, max_resolution=args.max_resolution,
+              method=args.method, error_budget=args.error_budget)
     return 0
 
 

@@ -414,3 +414,97 @@ def test_the_error_model_predicts_a_tree_case_it_was_not_fitted_on(tmp_path):
     predicted = float(auto.ErrorModel.load().tree_error(d, 0)[0])
     print("held-out tree case: measured", measured, "predicted", predicted)
     assert abs(predicted - measured) < HELD_OUT_CASE_ABS
+
+
+# --- the bake for the auto method ---------------------------------------------------------------------------------
+
+def _explain(tmp_path, stage, *extra):
+    """Per tree of `sylva bake --explain`: (directions, finest texel)."""
+    proc = run_sylva("bake", stage, "--explain", "--bake-dir", tmp_path / "explain", *extra, check=0)
+    out = {}
+    for line in proc.stdout.splitlines():
+        if " directions; tile " in line and not line.startswith(" "):
+            name = line.split(":", 1)[0]
+            dirs = int(line.split(" of ")[0].rsplit(";", 1)[1].strip())
+            out[name] = (dirs, float(line.split("finest texel ")[1].split(" ")[0]))
+    assert out, proc.stdout
+    return out
+
+
+def test_the_auto_bake_holds_what_its_budget_can_ask_for(tmp_path, sample_copy):
+    # an infinite budget draws every tree at a quarter of the LOD target (the cheapest
+    # impostor): its bake asks for no more than the impostor method's at lodTarget 0.25 (less
+    # only where auto draws a volume: the camera in a tree's box); a zero budget makes every
+    # frame the reference's: nothing to bake; the default budget asks for no more than the
+    # impostor method at the forest's LOD target
+    stage = sample_copy / "forest.usda"
+    quarter = tmp_path / "quarter.usda"
+    quarter.write_text(f"""#usda 1.0
+(
+    subLayers = [@{stage}@]
+    startTimeCode = 1
+    endTimeCode = 120
+    upAxis = "Z"
+)
+over "World"
+{{
+    over "Forest"
+    {{
+        float sylva:forest:lodTarget = 0.25
+    }}
+}}
+""")
+    full = _explain(tmp_path, stage, "--method", "impostor")
+    cheap = _explain(tmp_path, quarter, "--method", "impostor")
+    inf = _explain(tmp_path, stage, "--method", "auto", "--error-budget", "inf")
+    zero = _explain(tmp_path, stage, "--method", "auto", "--error-budget", "0")
+    default = _explain(tmp_path, stage, "--method", "auto")
+    assert set(inf) == set(cheap) == set(full) == set(zero) == set(default)
+    for t in full:
+        assert inf[t][0] <= cheap[t][0] and inf[t][1] >= cheap[t][1] * (1 - 1e-3), (t, inf[t], cheap[t])
+        assert default[t][0] <= full[t][0] and default[t][1] >= full[t][1] * (1 - 1e-3), (t, default[t], full[t])
+        assert zero[t][0] == 0
+    # most of what the impostor method asks for, the cheapest impostor asks for too
+    assert sum(d for d, _ in inf.values()) >= 0.9 * sum(d for d, _ in cheap.values())
+    # a bad budget is named before any work
+    proc = run_sylva("bake", stage, "--method", "auto", "--error-budget", "-1", "--bake-dir", tmp_path / "b")
+    assert proc.returncode == 2 and "--error-budget" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_tree_whose_views_were_not_baked_is_drawn_as_a_volume(tmp_path):
+    # the bake was made for a camera on one side; the frame is seen from the other, a quarter
+    # turn away: the impostors' views are not there, so the auto method draws both trees as
+    # volumes, and the frame is the volume delegate's (a black sky: the volume part's dome
+    # mode does not matter)
+    from pxr import Gf
+    from sylva.jobs.render import RenderJob, bake_impostors, check_job, open_shot
+
+    path_a, dims = box_asset(tmp_path, "a", n=9, value=1.2, color=(0.8, 0.3, 0.2))
+    path_b, _ = box_asset(tmp_path, "b", n=9, value=1.2, color=(0.2, 0.5, 0.8))
+    trees = [(path_a, dims, Gf.Matrix4d().SetTranslate(Gf.Vec3d(2.0, 0.0, 0.0))),
+             (path_b, dims, Gf.Matrix4d().SetTranslate(Gf.Vec3d(-2.0, 0.0, 0.0)))]
+    stages = {}
+    for name, eye in (("baked", (14.0, 1.0, 2.0)), ("seen", (1.0, 14.0, 2.0))):
+        (tmp_path / name).mkdir()
+        st = stage_with_volumes(tmp_path, trees, eye=eye, target=(0.0, 0.0, 1.0), sun=(0.0, 0.0, 1.0),
+                                sun_intensity=3.0, res=(96, 96), aperture=24.0, focal=35.0)
+        stages[name] = tmp_path / name / "two.usda"
+        st.GetRootLayer().Export(str(stages[name]))
+    bake_dir = tmp_path / "bake"
+    job = RenderJob(stage=str(stages["baked"]), frames="0", output=str(tmp_path / "x" / "f.####.exr"), method="auto",
+                    bake_dir=str(bake_dir))
+    st, frames, _, out_dir = check_job(job)
+    bake_impostors(job, frames, out_dir, say=lambda m: None, stage=st)
+    seen = RenderJob(stage=str(stages["seen"]), frames="0", output=str(tmp_path / "y" / "f.####.exr"), method="auto",
+                     bake_dir=str(bake_dir))
+    st, frames, _, out_dir = check_job(seen)
+    shot = open_shot(seen, out_dir, bake_dir, say=lambda m: None, stage=st)
+    shot._auto_of = lambda scene: auto.Request(math.inf, _model())
+    aovs, _ = shot.render(0.0)
+    stats = aovs["stats"]
+    assert stats["auto_unbaked"] == 2 and stats["auto_volume"] == 2 and stats["auto_impostor"] == 0, stats
+    ref = _render(tmp_path, stages["seen"], "ref", "--method", "volume", "--frames", "0")
+    rgb, a, _ = _rgb(ref / "f.0000.exr")
+    assert a.max() > 0.5                  # the trees are in the frame
+    assert np.abs(aovs["color"] - rgb).max() < 2e-3

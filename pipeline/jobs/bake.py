@@ -63,10 +63,12 @@ def overlay_path(stage_path, bake_dir: Path) -> Path:
 
 
 def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_step=None, el_step=None,
-            layout=None, octa_size=None):
+            layout=None, octa_size=None, method=None, error_budget=None):
     """(first-frame scene, grid, demands) for a frame range. layout,
     octa_size: the bake's direction grid (None: the forest's bakeLayout and
-    octahedralSize)."""
+    octahedralSize). method: the method the bake is for (None: the forest's);
+    for auto only what its impostors can ask for at the error budget
+    (auto_budget_of; method/auto.plan), else every tree in view."""
     scene = scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution, settings=settings)
     grid = demand_mod.Grid(float(az_step or scene.forest.get("azimuthStep") or 30.0),
                            float(el_step or scene.forest.get("elevationStep") or 30.0),
@@ -79,8 +81,28 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
     # asks for the directions of every frame's instances, not only the first's
     moving = scene_index.time_varying_prims(stage) - _camera_prims(stage, scene.camera.path)
     instances = [scene_index.read_instances(stage, t, scene.prototypes) for t in times] if moving else None
-    demands = demand_mod.analyse(scene, cameras, grid, lod_target=lod, instances=instances)
+    steps, budget = None, auto_budget_of(stage, scene, method, error_budget)
+    if budget is not None:
+        from sylva.method import auto
+
+        steps = auto.plan(scene, cameras, budget, auto.ErrorModel.load(), grid, instances)
+    demands = demand_mod.analyse(scene, cameras, grid, lod_target=lod, instances=instances, impostor_steps=steps)
     return scene, grid, demands
+
+
+def auto_budget_of(stage, scene, method: str | None, error_budget) -> float | None:
+    """The error budget a bake follows: for the auto method (method, else the
+    forest's sylva:forest:method) --error-budget, else the forest's
+    errorBudget; None for any other method (the bake holds every view in sight)."""
+    from sylva.method import auto
+
+    if error_budget is not None:
+        error_budget = auto.check_budget(error_budget, "--error-budget")
+    if (method or scene_index.forest_method(stage)) != "auto":
+        return None
+    if error_budget is not None:
+        return error_budget
+    return auto.check_budget(scene.forest.get("errorBudget", auto.DEFAULT_BUDGET), "sylva:forest:errorBudget")
 
 
 def _camera_prims(stage, camera_path: str) -> set[str]:
@@ -94,10 +116,11 @@ def _camera_prims(stage, camera_path: str) -> set[str]:
 
 def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,
          camera=None, resolution=None, settings=None, az_step=None, el_step=None, max_resolution=256,
-         out=print, stage=None, layout=None, octa_size=None):
+         out=print, stage=None, layout=None, octa_size=None, method=None, error_budget=None):
     """Bake (or explain) the stage's prototypes; returns the bake results.
     Every input is checked before anything is written. stage: the stage of
-    stage_path already open (a render job's), read instead of opening it again."""
+    stage_path already open (a render job's), read instead of opening it again.
+    method, error_budget: the method the bake is for (analyse)."""
     checks.folder(bake_dir, "--bake-dir")
     if not (isinstance(max_resolution, int) and 8 <= max_resolution <= 8192):
         raise InputError(f"--max-resolution {max_resolution}: a tile size from 8 to 8192 texels")
@@ -106,7 +129,7 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
     frames = frames_of(stage, frames_spec)
     scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution,
                                           settings=settings, az_step=az_step, el_step=el_step, layout=layout,
-                                          octa_size=octa_size)
+                                          octa_size=octa_size, method=method, error_budget=error_budget)
     known = [d.asset for d in demands]
     if assets:
         missing = sorted(set(assets) - set(known))

@@ -53,7 +53,8 @@ def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
     from sylva.jobs import bake
 
     results = bake.bake(argd["stage"], frames_spec, assets=[asset], bake_dir=bake_dir, camera=argd["camera"],
-                        resolution=argd["res"], settings=argd["settings"], out=lambda m: None)
+                        resolution=argd["res"], settings=argd["settings"], out=lambda m: None,
+                        method=argd.get("method"), error_budget=argd.get("error_budget"))
     return f"{asset}: " + ("baked" if results and results[0].baked else "up to date")
 
 
@@ -93,7 +94,8 @@ def bake_keys(argd: dict, frames_spec: str) -> dict[str, str]:
     stage = scene_index.open_stage(argd["stage"])
     frames = bake.frames_of(stage, frames_spec)
     scene, grid, demands = bake.analyse(stage, frames, camera=argd["camera"], resolution=argd["res"],
-                                        settings=argd["settings"])
+                                        settings=argd["settings"], method=argd.get("method"),
+                                        error_budget=argd.get("error_budget"))
     plugin = registry.load("bake", "stage")
     context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=Path(argd["bake_dir"]), force=False,
                                  max_resolution=256)

@@ -101,7 +101,7 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
     path_frames = bake_mod.frames_of(stage, None)
     bake_mod.bake(stage_path, ",".join(f"{x:g}" for x in sorted({*path_frames, *frames})),
                   bake_dir=out_dir / "bake", camera=camera, resolution=resolution, settings=settings,
-                  out=lambda m: out(f"bake: {m}"))
+                  out=lambda m: out(f"bake: {m}"), method="impostor")     # the impostor rows need every view
     bake_seconds = time.perf_counter() - t0
     sweeps = {}
     from sylva.jobs.shot import Shot

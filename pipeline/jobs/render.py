@@ -125,7 +125,8 @@ def bake_impostors(args: RenderJob, frames, out_dir: Path, say=_say, stage=None)
     demand_spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
     t0 = time.perf_counter()
     bake_mod.bake(args.stage, demand_spec, bake_dir=bake_dir, camera=args.camera, resolution=args.res,
-                  settings=args.settings, out=lambda m: say(f"bake: {m}"), stage=stage)
+                  settings=args.settings, out=lambda m: say(f"bake: {m}"), stage=stage,
+                  method=args.method, error_budget=args.error_budget)
     return bake_dir, time.perf_counter() - t0
 
 

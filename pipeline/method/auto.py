@@ -329,3 +329,58 @@ def check_budget(value, where: str) -> float:
     if not b >= 0:
         raise InputError(f"{where} {value!r}: the predicted mean FLIP a frame may have, a number >= 0 (inf: any)")
     return b
+
+
+def plan(first, cameras, budget: float, model: ErrorModel, grid, instances=None) -> list[np.ndarray]:
+    """What a bake for the auto method must hold: per camera record of the
+    shot, per instance the finest LOD step any render of the shot can draw it
+    at as an impostor (k levels coarser than the target, 0..LEVELS-1), -1
+    where it is never an impostor (left out, a volume, or the whole frame the
+    reference's). The forms are chosen as a render chooses them, in two
+    ways: the shot in order (the hysteresis carried from frame to frame, as
+    one render of the whole shot) and every frame afresh (a chunk of the shot
+    starting there, as a farm renders it); a frame's tree that either asks
+    to be an impostor is baked. Chunks starting elsewhere can still differ:
+    the delegate draws a tree whose views were not baked as a volume.
+
+    first: the first frame's scene (records.Scene); grid: the bake's
+    direction grid (demand.Grid); instances: per camera the trees at its
+    time (None: the first scene's)."""
+    from dataclasses import replace
+
+    from sylva.method.viewblend import instance_spheres
+
+    per_camera = [first.instances] * len(cameras) if instances is None else list(instances)
+    geometry = {}
+    lo = np.array([g.local_box[0] for g in first.prototypes]).reshape(-1, 3)
+    hi = np.array([g.local_box[1] for g in first.prototypes]).reshape(-1, 3)
+    out, previous = [], None
+    for cam, inst in zip(cameras, per_camera):
+        if id(inst) not in geometry:
+            _, centre, radius = instance_spheres(replace(first, instances=inst))
+            w2l = np.linalg.inv(np.asarray(inst.to_world, np.float64)) if len(radius) else np.zeros((0, 4, 4))
+            proto = np.asarray(inst.prototype, np.int64)
+            geometry[id(inst)] = (centre, radius, w2l, proto)
+        centre, radius, w2l, proto = geometry[id(inst)]
+        n = len(radius)
+        eye = np.asarray(cam.position, np.float64)
+        visible = visible_spheres(cam, centre, radius)
+        local_eye = np.einsum("nij,j->ni", w2l[:, :3, :3], eye) + w2l[:, :3, 3] if n else np.zeros((0, 3))
+        inside = np.all((local_eye >= lo[proto]) & (local_eye <= hi[proto]), axis=1) & (not cam.orthographic)
+        if grid.octahedral:
+            offset = np.full(n, 0.25)           # as the delegate counts it: a mean offset
+        else:
+            offset = view_offset(w2l, centre, eye, np.tile([grid.az_step, grid.el_step], (n, 1)))
+        in_order = choose(model, cam, centre, radius, visible, inside, budget, previous, None, offset)
+        runs = [in_order]
+        if previous is not None:             # a chunk starting at this frame
+            runs.append(choose(model, cam, centre, radius, visible, inside, budget, None, None, offset))
+        previous = in_order.state
+        finest = np.full(n, -1, np.int64)
+        for forms in runs:
+            if forms.reference:
+                continue
+            drawn = forms.impostor != 0
+            finest = np.where(drawn & ((finest < 0) | (forms.coarser < finest)), forms.coarser, finest)
+        out.append(finest)
+    return out

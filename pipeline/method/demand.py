@@ -190,6 +190,7 @@ class PrototypeDemand:
     sun_variants: list = field(default_factory=list)   # distinct suns in the own frame (shadow tiles)
     camera_inside: int = 0                       # instance-frames with the camera inside the tree
     too_close: int = 0                           # instance-frames nearer than NEAR_RADII radii
+    not_impostor: int = 0                        # visible instance-frames the auto method never draws as one
 
     def resolution(self, radius: float, supersample: float = 2.0, lo: int = 16, hi: int = 256,
                    min_texel: float = 0.0) -> int:
@@ -256,13 +257,18 @@ def _placed(first: Scene, instances):
 
 
 def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: int = 1,
-            instances=None) -> list[PrototypeDemand]:
+            instances=None, impostor_steps=None) -> list[PrototypeDemand]:
     """Demand per prototype of the scene's trees seen by each camera record.
 
     instances: the trees at each camera's time (records.Instances, one per
     camera) for a forest whose trees move; None: the first scene's throughout.
     Trees nearer than NEAR_RADII bounding radii (the paper's blur case, left to
-    volume rendering) add directions but do not drive the texel size."""
+    volume rendering) add directions but do not drive the texel size.
+    impostor_steps: for the auto method (auto.plan), per camera per instance
+    the finest LOD step it can be drawn at as an impostor (k: the texel
+    2^k times coarser), -1 where it never is (a volume, or left out): those
+    instance-frames ask for nothing. None: every visible instance at the
+    LOD target."""
     out = [PrototypeDemand(p, g.asset or g.prim) for p, g in enumerate(first.prototypes)]
     per_camera = [first.instances] * len(cameras) if instances is None else list(instances)
     sets = {id(i): i for i in [first.instances, *per_camera]}
@@ -282,7 +288,7 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
             d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
             d.sun_variants = sun_variants(dirs)
     placed = {key: _placed(first, inst) for key, inst in sets.items()}
-    for cam, inst in zip(cameras, per_camera):
+    for c, (cam, inst) in enumerate(zip(cameras, per_camera)):
         protos, w2l, scales, centres, radii, c_local = placed[id(inst)]
         # D_s of paper 4: the distance to the screen in pixels (orthographic:
         # a texel per pixel of the window, at any distance)
@@ -291,17 +297,22 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
         visible = np.flatnonzero(frustum_visible(cam, centres, radii))
         dists = np.linalg.norm(eye - centres[visible], axis=1)
         local_eyes = np.einsum("nij,j->ni", w2l[visible, :3, :3], eye) + w2l[visible, :3, 3]
+        steps = None if impostor_steps is None else impostor_steps[c]
         for n, dist, local_eye in zip(visible, dists, local_eyes):
             d = out[protos[n]]
             radius = float(radii[n])
             dist = float(dist)
             d.visible_instances.add(int(n))
+            k = 0 if steps is None else int(steps[n])
+            if k < 0:
+                d.not_impostor += 1
+                continue
             if dist < radius:
                 d.camera_inside += 1
             d.nearest_distance = min(d.nearest_distance, dist)
             if cam.orthographic or dist >= NEAR_RADII * radius:
                 pixel = cam.h_aperture / cam.width if cam.orthographic else dist / focal_px
-                texel_world = pixel / max(lod_target, 1e-6)
+                texel_world = pixel / max(lod_target * 0.5 ** k, 1e-6)
                 d.finest_texel = min(d.finest_texel, texel_world / float(scales[n]))
             else:
                 d.too_close += 1
@@ -325,6 +336,9 @@ def describe(demands: list[PrototypeDemand], grid: Grid, resolution_of) -> str:
             azs = sorted(i for i, jj in d.nodes if jj == j)
             lines.append(f"    elevation {grid.node_direction(0, j)[1]:+6.1f}: azimuth "
                          + ", ".join(f"{grid.node_direction(i, j)[0]:g}" for i in azs))
+        if d.not_impostor:
+            lines.append(f"    auto: {d.not_impostor} instance-frames in view are never impostors (volumes or "
+                         "left out): they ask for no direction or texel")
         if d.sun_spread_deg > 15.0:
             lines.append(f"    warning: instances' sun directions spread {d.sun_spread_deg:.1f} degrees in the "
                          "tree's frame; one bake lights them all as the mean")

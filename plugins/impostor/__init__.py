@@ -384,7 +384,15 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
             offset = method_auto.view_offset(pk.inst_w2l, pk.inst_centre, cam.position, steps)
             offset[pk.proto_grid[pk.inst_proto][:, 6] > 0] = 0.25     # octahedral: a mean offset
             forms = auto.choose(cam, pk.inst_centre, pk.inst_radius, visible, inside, offset)
+            # a tree whose views the bake does not hold (a bake made for other frames of the
+            # auto method) is drawn as a volume
+            unbaked = (forms.impostor != 0) & viewblend.unbaked_views(pk, cam, s["weights"] == "triangle")
+            if unbaked.any() and not forms.reference:
+                forms.impostor[unbaked], forms.volume[unbaked] = 0, True
+                if forms.state is not None:
+                    forms.state[unbaked] = method_auto.VOLUME
             stats.update(forms.counts())
+            stats["auto_unbaked"] = int(unbaked.sum())
             if forms.reference:
                 aovs = volume.render(scene, {}, progress, deep=deep, cache=cache.setdefault("auto-reference", {}))
                 aovs["stats"] = {**aovs.get("stats", {}), **stats}
