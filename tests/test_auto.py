@@ -508,3 +508,23 @@ def test_a_tree_whose_views_were_not_baked_is_drawn_as_a_volume(tmp_path):
     rgb, a, _ = _rgb(ref / "f.0000.exr")
     assert a.max() > 0.5                  # the trees are in the frame
     assert np.abs(aovs["color"] - rgb).max() < 2e-3
+
+
+def test_a_bake_that_holds_more_serves_the_auto_method(tmp_path):
+    # the impostor method's bake holds every view in sight: the auto method's smaller demand
+    # (here none: a zero budget) is served by it, nothing baked again; the other way round
+    # the auto bake holds too little and the impostor method bakes again
+    stage = _two_boxes(tmp_path)
+    bake_dir = tmp_path / "bake"
+    first = run_sylva("bake", stage, "--bake-dir", bake_dir, "--frames", "0", "--method", "impostor", check=0)
+    assert first.stdout.count(": baked") == 2, first.stdout
+    atlases = sorted(bake_dir.glob("*/*.atlas.exr"))
+    before = [(p.stat().st_mtime_ns, p.read_bytes()) for p in atlases]
+    again = run_sylva("bake", stage, "--bake-dir", bake_dir, "--frames", "0", "--method", "auto",
+                      "--error-budget", "0", check=0)
+    assert again.stdout.count("up to date (its ") == 2, again.stdout
+    assert [(p.stat().st_mtime_ns, p.read_bytes()) for p in atlases] == before
+    other = tmp_path / "bake2"
+    run_sylva("bake", stage, "--bake-dir", other, "--frames", "0", "--method", "auto", "--error-budget", "0", check=0)
+    full = run_sylva("bake", stage, "--bake-dir", other, "--frames", "0", "--method", "impostor", check=0)
+    assert full.stdout.count(": baked") == 2, full.stdout

@@ -126,26 +126,54 @@ def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
     return demand.resolution(radius, context.supersample, hi=context.max_resolution, min_texel=min(grids.spacing))
 
 
-def bake_inputs(context: BakeContext, demand: PrototypeDemand):
-    """(paths, per-input hashes, content hash, resolution, sun in own frame)."""
+def bake_inputs(context: BakeContext, demand: PrototypeDemand, nodes=None, res=None):
+    """(paths, per-input hashes, content hash, resolution, sun in own frame);
+    nodes, res: the views and tile size, if not the demand's."""
     grids = context.scene.prototypes[demand.prototype]
-    res = resolution_for(context, demand)
+    res = resolution_for(context, demand) if res is None else int(res)
     sun_local = demand.sun_local if demand.sun_local is not None else context.scene.sun.direction
     dome = local_dome(context.scene, demand.prototype)
     hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.irradiance, context.scene.sky,
-                                    context.grid, demand.nodes, res, context.settings,
+                                    context.grid, demand.nodes if nodes is None else nodes, res, context.settings,
                                     _variants(demand, sun_local), dome.key if dome is not None else "")
     paths = bakecache.BakePaths(Path(context.bake_dir) / demand.asset, demand.asset)
     return paths, hashes, bakecache.content_hash(hashes), res, sun_local
 
 
+def covering(context: BakeContext, task: PrototypeDemand, paths) -> tuple[int, int] | None:
+    """A trusted bake on disk made from the same inputs but for more: every
+    view the task asks for and more, at its tile size or finer (a bake for
+    the impostor method serves the auto method's smaller demand, and the
+    delegate draws from whatever views are baked). (views, tile size) of it,
+    or None."""
+    record = bakecache.read_layer(paths)
+    if record is None:
+        return None
+    attrs = record["attrs"]
+    try:
+        cells = {(int(c[0]), int(c[1])) for c in (attrs.get("sylva:bake:cells") or [])}
+        held_res = int(attrs.get("sylva:bake:resolution") or 0)
+    except (TypeError, ValueError):
+        return None
+    if not set(task.nodes) <= cells or held_res < resolution_for(context, task):
+        return None
+    _, _, digest, _, _ = bake_inputs(context, task, nodes=cells, res=held_res)
+    return (len(cells), held_res) if bakecache.trusted(paths, digest)[0] else None
+
+
 def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
-    """Bake one prototype unless a trusted bake of the same inputs exists."""
+    """Bake one prototype unless a trusted bake of the same inputs exists, or
+    one that holds more (covering)."""
     paths, hashes, digest, res, sun_local = bake_inputs(context, task)
     ok, why = bakecache.trusted(paths, digest)
     if ok and not context.force:
         return BakeResult(task.asset, paths, False, "up to date", resolution=res, tiles=len(task.nodes),
                           atlas_bytes=paths.atlas.stat().st_size)
+    wider = None if ok or context.force else covering(context, task, paths)
+    if wider is not None:
+        return BakeResult(task.asset, paths, False, f"up to date (its {wider[0]} views at {wider[1]}^2 hold the "
+                                                    f"{len(task.nodes)} asked for)",
+                          resolution=wider[1], tiles=wider[0], atlas_bytes=paths.atlas.stat().st_size)
     reason = "forced" if ok else why
     t0 = time.perf_counter()
     paths.folder.mkdir(parents=True, exist_ok=True)
@@ -231,6 +259,10 @@ def check_published(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     bake): used when current, else an InputError saying so."""
     paths, _, digest, res, _ = bake_inputs(context, task)
     ok, why = bakecache.trusted(paths, digest)
+    wider = None if ok else covering(context, task, paths)
+    if wider is not None and not context.force:
+        return BakeResult(task.asset, paths, False, "up to date (read-only, holds what is asked)", resolution=wider[1],
+                          tiles=wider[0], atlas_bytes=paths.atlas.stat().st_size)
     if not ok:
         raise InputError(f"{paths.folder}: read-only, and its bake of {task.asset} is stale ({why}); "
                          "bake into a writable --bake-dir")
