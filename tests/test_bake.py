@@ -332,13 +332,16 @@ def test_settings_format_version_and_code_are_part_of_the_bake_key(tmp_path, mon
 
     scene, grid, demands = bake_mod.analyse(stage, [1.0], az_step=90, el_step=90)
     ctx = bake_plugin.BakeContext(scene=scene, grid=grid, bake_dir=tmp_path / "bake", max_resolution=16)
+    every = set(demands[0].nodes)
+    if change == "cells":                          # baked first for all directions but one
+        demands[0].nodes = set(sorted(every)[1:])
     assert bake_plugin.run(ctx, demands[0]).baked
     assert not bake_plugin.run(ctx, demands[0]).baked                 # current
     if change == "format":
         monkeypatch.setattr(bakecache, "FORMAT_VERSION", bakecache.FORMAT_VERSION + 1)
         want = "format version differs"
-    elif change == "cells":                                           # the camera path asks for other directions
-        demands[0].nodes = set(sorted(demands[0].nodes)[1:])
+    elif change == "cells":         # the camera path asks for a direction the bake lacks (one that holds
+        demands[0].nodes = every    # more than is asked serves: test_auto)
         want = "inputs changed"
     elif change == "code":                                            # as after an upgrade of the kernels
         monkeypatch.setattr(bakecache, "_CODE_HASH", ["0" * 64])
