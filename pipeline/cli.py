@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="chart time against error: impostors at several LOD targets versus the reference")
     c.add_argument("--lod-targets", default="1,0.5,0.25", help="texels per screen pixel, comma-separated")
     c.add_argument("--impostor-modes", default="blend,paper", help="impostor modes to chart, comma-separated")
-    c.add_argument("--error-budgets", default="0.075,0.045",
+    c.add_argument("--error-budgets", default="0.075,0.035",
                    help="budgets of the auto method to chart (predicted mean FLIP a frame), comma-separated; "
                         "empty: none")
     c.set_defaults(func=cmd_compare)

@@ -136,7 +136,7 @@ def test_compare_charts_time_against_error(tmp_path):
     proc = run_sylva("compare", SAMPLES / "single_tree.usda", "--frames", "1,7", "--res", "48", "48",
                      "--lod-targets", "1,0.25", "-o", tmp_path / "cmp", check=0)
     result = json.loads((tmp_path / "cmp" / "compare.json").read_text())
-    assert set(result["summary"]) == {"blend-1", "blend-0.25", "paper-1", "paper-0.25", "auto-0.075", "auto-0.045"}
+    assert set(result["summary"]) == {"blend-1", "blend-0.25", "paper-1", "paper-0.25", "auto-0.075", "auto-0.035"}
     for rows in result["impostor"].values():
         assert [r["frame"] for r in rows] == [1.0, 7.0]
         assert all(0 <= r["flip"] < 0.2 and r["impostor_seconds"] > 0 for r in rows)

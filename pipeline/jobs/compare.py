@@ -1,6 +1,6 @@
 """`sylva compare`: how much quality do we trade for speed, on this shot?
 
-    sylva compare STAGE [--frames SPEC] [--lod-targets 1,0.5,0.25] [--error-budgets 0.075,0.045]
+    sylva compare STAGE [--frames SPEC] [--lod-targets 1,0.5,0.25] [--error-budgets 0.075,0.035]
                         [-o DIR] [--res W H]
 
 Renders the frames with the reference (volume), with impostors in each
