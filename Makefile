@@ -17,8 +17,11 @@ $(STAMP): pyproject.toml
 render: $(STAMP)
 	$(BIN)/sylva render sample_stages/forest.usda --frames 1
 
+# Two passes: the suite on both cores (pytest-xdist, a file per worker so module fixtures are
+# made once), then the tests marked serial alone (a Dask cluster of two workers, timed recovery).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m serial
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"

@@ -209,6 +209,51 @@ paper: 30.5 s against 90.8 s ({f['paper_reported_ratio']:.1f}x).
 """
 
 
+C_START, C_END = "<!-- compile:start -->", "<!-- compile:end -->"
+
+
+def compile_times() -> str:
+    """The table of benchmarks/results/compile.json (numba's compile time per kernel, empty cache), beside
+    compile_before.json (the same jobs at the commit before the kernels were split, when it is there)."""
+    res = ROOT / "benchmarks" / "results"
+    now = json.loads((res / "compile.json").read_text())
+    before = json.loads((res / "compile_before.json").read_text()) if (res / "compile_before.json").exists() else None
+    old = {k["kernel"]: k for k in before["kernels"]} if before else {}
+    big = [k for k in now["kernels"] if k["exclusive_s"] >= 1.0 or old.get(k["kernel"], {}).get("exclusive_s", 0) >= 1.0]
+    for name, k in old.items():           # kernels that are gone or renamed still show what they cost
+        if k["exclusive_s"] >= 1.0 and name not in {b["kernel"] for b in big}:
+            big.append({"kernel": name, "specialisations": 0, "exclusive_s": 0.0})
+    big.sort(key=lambda k: -max(k["exclusive_s"], old.get(k["kernel"], {}).get("exclusive_s", 0.0)))
+    rows = []
+    for k in big:
+        o = old.get(k["kernel"])
+        was = f"{o['exclusive_s']:.1f} s ({o['specialisations']})" if o else "-"
+        is_ = f"{k['exclusive_s']:.1f} s ({k['specialisations']})" if k["specialisations"] else "-"
+        rows.append(f"| `{k['kernel']}` | {was} | {is_} |")
+    jobs = []
+    for job in now["jobs"]:
+        c, w = now["runs"]["cold"]["jobs"][job], now["runs"]["warm"]["jobs"][job]
+        b = before["runs"]["cold"]["jobs"].get(job) if before else None
+        jobs.append(f"| `{job}` | {b['seconds']:.0f} s ({b['compile_s']:.0f} s compiling) | " if b else f"| `{job}` | - | ")
+        jobs[-1] += f"{c['seconds']:.0f} s ({c['compile_s']:.0f} s compiling) | {w['seconds']:.1f} s |"
+    total_b = f"{before['total_compile_s']:.0f} s" if before else "-"
+    return f"""
+`.venv/bin/python benchmarks/compile.py` runs the jobs below in one process on an empty numba cache, recording
+every compile (numba's `numba:compile` events; a kernel's own time, without the helpers it compiles inside it),
+then again in a fresh process on the cache that run filled. Kernels that compile in 1 s or more, with their
+specialisations in brackets; before: the commit before the parallel loops' bodies became functions of their own:
+
+| kernel | before | now |
+|---|---|---|
+{chr(10).join(rows)}
+| all kernels | {total_b} | {now['total_compile_s']:.0f} s |
+
+| job (see `JOBS` in the script) | empty cache, before | empty cache, now | cache filled, now |
+|---|---|---|---|
+{chr(10).join(jobs)}
+"""
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -322,6 +367,8 @@ def main() -> int:
         text = _replace(text, P_START, P_END, paper_tables())
     if S_START in text and (ROOT / "benchmarks" / "results" / "scale.json").exists():
         text = _replace(text, S_START, S_END, scale())
+    if C_START in text and (ROOT / "benchmarks" / "results" / "compile.json").exists():
+        text = _replace(text, C_START, C_END, compile_times())
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0

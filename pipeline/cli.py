@@ -35,6 +35,7 @@ def _frame_options() -> argparse.ArgumentParser:
     return p
 
 
+COMPILING = ("render", "bake", "emit", "compare", "preview", "import-mesh")   # commands that run kernels
 DEEP_SAMPLES = 32      # sylva render --deep: samples a deep pixel holds at most
 
 
@@ -304,6 +305,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        if args.command in COMPILING and not getattr(args, "quiet", False):
+            from sylva.kernels import announce_compiles
+
+            announce_compiles()      # a first run on a machine says why it waits
         return int(args.func(args) or 0)
     except SylvaError as exc:
         print(f"sylva {args.command}: error: {exc}", file=sys.stderr)

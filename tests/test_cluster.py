@@ -5,6 +5,10 @@ import pytest
 from sylva.io import imageio
 from conftest import SAMPLES, run_sylva
 
+# a cluster of two worker processes takes both cores, and the killed-worker case times its
+# recovery: these run after the rest of the suite, alone (make test's second pass)
+pytestmark = pytest.mark.serial
+
 
 @pytest.fixture(scope="module")
 def cluster():

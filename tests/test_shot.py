@@ -185,3 +185,66 @@ def test_a_render_job_opens_its_stage_once(tmp_path, monkeypatch, method):
     written = render.render_frames(job, stage, frames, method, out_dir)
     assert len(written) == 2 and all(p.is_file() for p in written)
     assert [p for p in opened if p.endswith("single_tree.usda")] == [str(SAMPLES / "single_tree.usda")], opened
+
+
+def test_the_blend_mode_maps_its_levels_from_beside_the_atlas_and_heals_them(forest_bake, tmp_path):
+    """The stored levels kept beside each atlas (viewblend.load_levels) give the
+    pixels of decoding the atlases (a read-only copy of the bake, where nothing
+    can be kept), are mapped and not re-made by the next process, and a
+    truncated, garbage or stale index or array is made again, the frame unchanged."""
+    import os
+    import shutil
+
+    from sylva.method import viewblend
+
+    bake_dir = tmp_path / "bake"
+    shutil.copytree(forest_bake, bake_dir)
+    for f in list(bake_dir.rglob("*.levels.*")):
+        f.unlink()
+    ro = tmp_path / "ro"
+    shutil.copytree(bake_dir, ro)
+    decoded, _ = _shot(ro, "blend").render(55.0)
+    for p in ro.rglob("*"):
+        os.chmod(p, 0o555 if p.is_dir() else 0o444)
+    os.chmod(ro, 0o555)
+    try:
+        if not os.access(ro, os.W_OK):      # as root every folder is writable: the decode is the one above
+            decoded_ro, _ = _shot(ro, "blend").render(55.0)
+            assert np.array_equal(decoded_ro["color"], decoded["color"])
+            assert not list(ro.rglob("*.levels.*"))
+    finally:
+        for p in [ro, *ro.rglob("*")]:
+            os.chmod(p, 0o755 if p.is_dir() else 0o644)
+    first, _ = _shot(bake_dir, "blend").render(55.0)
+    kept = sorted(bake_dir.rglob("*.levels.*"))
+    assert len(kept) == 2 * len(list(bake_dir.glob("*/*.atlas.exr"))) >= 16
+    stamps = {p: p.stat().st_mtime_ns for p in kept}
+    calls = []
+    real = viewtex.load_bake
+    viewtex.load_bake = lambda *a, **k: calls.append(a) or real(*a, **k)
+    try:
+        second, _ = _shot(bake_dir, "blend").render(55.0)
+        assert calls == []                                    # mapped: no atlas decoded
+        assert {p: p.stat().st_mtime_ns for p in kept} == stamps
+        oak_npy, oak_index = viewblend.levels_paths(bake_dir / "oak" / "oak.atlas.exr")
+        pine_npy, pine_index = viewblend.levels_paths(bake_dir / "pine" / "pine.atlas.exr")
+        birch_npy, birch_index = viewblend.levels_paths(bake_dir / "birch" / "birch.atlas.exr")
+        oak_npy.write_bytes(oak_npy.read_bytes()[:1000])      # truncated
+        pine_index.write_text("{garbage")                     # does not parse
+        meta = birch_index.read_text().replace('"atlasSha256":"', '"atlasSha256":"0')   # made from another atlas
+        birch_index.write_text(meta)
+        healed, _ = _shot(bake_dir, "blend").render(55.0)
+        assert sorted(a[0].name for a in calls) == ["birch.atlas.exr", "oak.atlas.exr", "pine.atlas.exr"]
+    finally:
+        viewtex.load_bake = real
+    for aov in ("color", "alpha", "depth"):
+        assert np.array_equal(first[aov], decoded[aov]), aov
+        assert np.array_equal(second[aov], decoded[aov]), aov
+        assert np.array_equal(healed[aov], decoded[aov]), aov
+    calls.clear()
+    viewtex.load_bake = lambda *a, **k: calls.append(a) or real(*a, **k)
+    try:
+        _shot(bake_dir, "blend").render(55.0)
+    finally:
+        viewtex.load_bake = real
+    assert calls == []                                        # healed for good

@@ -50,7 +50,8 @@ def load_bakes(scene, cache: dict, each_tile=None) -> dict:
     viewtex.load_bake (what is kept of each tile, made as it is read)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from sylva.io.bakecache import BakePaths, trusted
+    from sylva.io.bakecache import BakePaths, sha256_file, trusted
+    from sylva.method import viewblend
 
     todo = {}
     for g in scene.prototypes:
@@ -64,6 +65,8 @@ def load_bakes(scene, cache: dict, each_tile=None) -> dict:
         ok, why = trusted(paths, g.bake["contentHash"])
         if not ok:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
+        if each_tile is viewblend.tile_levels:      # the blend mode: its levels mapped from beside the atlas
+            return viewblend.load_levels(paths.atlas, paths.shadow, paths.sky, sha256_file(paths.atlas))
         return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky, each_tile=each_tile)
 
     if todo:

@@ -25,6 +25,7 @@ import shutil
 from pathlib import Path
 
 import numba
+import numba.core.compiler
 
 
 def _cache_dir() -> str:
@@ -36,6 +37,7 @@ def _cache_dir() -> str:
     here = Path(__file__).resolve().parent
     for f in sorted(here.glob("*.py")):
         h.update(f.name.encode()), h.update(f.read_bytes())
+    h.update(os.environ.get("SYLVA_NUMBA_INLINE", "").encode())     # the inlining policy (below)
     base = Path(os.environ.get("NUMBA_CACHE_DIR") or str(here / "__pycache__"))
     mine = base / f"sylva-{h.hexdigest()[:16]}"
     for old in base.glob("sylva-*"):          # caches of earlier sources: never read again
@@ -48,3 +50,69 @@ numba.config.CACHE_DIR = _cache_dir()
 FASTMATH = {"contract", "reassoc", "nsz", "arcp"}
 NJIT = dict(nogil=True, cache=True, fastmath=FASTMATH)
 NJIT_PARALLEL = dict(NJIT, parallel=True)
+# Helpers are inlined into their callers' numba IR (NJIT_INLINE; the
+# environment's SYLVA_NUMBA_INLINE=never makes them calls, for experiments):
+# numba calls are not inlined by LLVM, and the blend kernel with its helpers
+# as calls ran 1.7x slower on one thread.
+#
+# A parallel kernel's loop body may be a function of its own, called from the
+# prange loop (NJIT_TILE: the volume kernel's tiles). numba's parfor passes
+# then see a loop of one call: on the inlined body of render_volume they took
+# 87 of its 138 s of compile (parfor fusion 34 s, parfor lowering 42 s). The body keeps what numba gives a parallel loop's
+# body, numpy's error model (no zero-division checks: with Python's, the split
+# kernel ran 1.1-1.4x slower) and the noalias flag. The blend kernel keeps its
+# body in the loop: split, it compiled in 25 s instead of 256 s but ran
+# 1.5-1.8x slower a frame, and the frame's speed comes first (benchmarks/compile.py).
+_POLICY = os.environ.get("SYLVA_NUMBA_INLINE", "")
+NJIT_INLINE = dict(NJIT, inline="never" if _POLICY == "never" else "always")
+
+
+class _NoAliasCompiler(numba.core.compiler.Compiler):
+    """numba's compiler with its `noalias` flag set, as numba sets it on a
+    parallel loop's body whose alias analysis finds no overlapping arrays. The
+    kernels never pass one array as two arguments that either writes."""
+
+    def define_pipelines(self):
+        self.state.flags.noalias = True
+        return super().define_pipelines()
+
+
+NJIT_TILE = dict(NJIT, error_model="numpy", pipeline_class=_NoAliasCompiler)
+
+COMPILE_SECONDS = 150     # every kernel from an empty cache, on 2 cores (benchmarks/results/compile.json)
+
+
+def announce_compiles(say=None) -> None:
+    """Say on stderr when numba compiles a kernel that its cache lacks: one
+    line the first time (the wait is once per machine and source), then a line
+    per kernel as it is done. Installed once per process; cache hits say nothing."""
+    import sys
+    import time
+
+    from numba.core import event as ev
+
+    if getattr(announce_compiles, "installed", False):
+        return
+    announce_compiles.installed = True
+    say = say or (lambda m: print(m, file=sys.stderr, flush=True))
+    state = {"depth": 0, "n": 0, "t0": 0.0, "first": True}
+
+    class _Listener(ev.Listener):
+        def on_start(self, event):
+            if state["depth"] == 0:
+                if state["first"]:
+                    state["first"] = False
+                    say(f"sylva: compiling the render kernels, once per machine (numba, cached under "
+                        f"{numba.config.CACHE_DIR}): about {COMPILE_SECONDS} s in all")
+                state["t0"] = time.perf_counter()
+            state["depth"] += 1
+
+        def on_end(self, event):
+            state["depth"] -= 1
+            if state["depth"] == 0:
+                state["n"] += 1
+                f = event.data["dispatcher"].py_func
+                name = f"{f.__module__.rsplit('.', 1)[-1]}.{f.__qualname__}"
+                say(f"sylva: compiled {name} ({time.perf_counter() - state['t0']:.0f} s; kernel {state['n']})")
+
+    ev.register("numba:compile", _Listener())

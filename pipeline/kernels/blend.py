@@ -46,7 +46,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_PARALLEL
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL
 from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
 from .deep import deep_add
 from .impostor import finish_pixel
@@ -62,7 +62,7 @@ Prototypes = namedtuple("Prototypes", "box grid centre window node_slot node_off
 BlendOptions = namedtuple("BlendOptions", "iterations triangle plane_nearest")
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _footprint(tile, x, y):
     """The four texels around (x, y) (texel coordinates of the whole tile) of
     a tile's stored rectangle, clamped to its edge texels: (first value, x
@@ -82,12 +82,12 @@ def _footprint(tile, x, y):
     return (off + ((j - y0) * w + (i - x0)) * 5, sx, sy, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11):
     return w00 * lut[bits[b]] + w10 * lut[bits[b + sx]] + w01 * lut[bits[b + sy]] + w11 * lut[bits[b + sy + sx]]
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def fetch(tex, tile, x, y):
     """Bilinear read of the five channels of a tile (_footprint) at continuous
     texel coordinates (x right, y down, texel centres at integers), clamped to
@@ -103,7 +103,7 @@ def fetch(tex, tile, x, y):
     return c0, c1, c2, c3, c4
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def fetch_az(tex, tile, x, y):
     """fetch() of the opacity and depth alone: (a, z)."""
     bits, lut = tex
@@ -114,7 +114,7 @@ def fetch_az(tex, tile, x, y):
     return a, z
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def octahedral_nodes(vx, vy, vz, n):
     """The cell of unit direction v on an n x n octahedral grid
     (method/demand.Grid): (i0, j0, i1, j1, fa, fe), its corner nodes and v's
@@ -131,7 +131,7 @@ def octahedral_nodes(vx, vy, vz, n):
     return i0, j0, i0 + 1, j0 + 1, fa, fe
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle, octahedral=False):
     """The four baked directions around unit direction v (towards the viewer,
     tree frame) and their bilinear weights: (i0, j0, i1, j1, w00, w01, w10,
@@ -165,7 +165,7 @@ def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle,
     return i0, j0, i1, j0 + 1, 0.0, 1.0 - fa, 1.0 - fe, fa + fe - 1.0, clamped
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _project(basis, qx, qy, qz, lx, ly, lz):
     """The ray q + lam * l in a view's frame: (bq, bl, rq, rl, uq, ul), the
     back, right and up coordinates of q and of l."""
@@ -174,7 +174,7 @@ def _project(basis, qx, qy, qz, lx, ly, lz):
             qx * basis[2, 0] + qy * basis[2, 1] + qz * basis[2, 2], lx * basis[2, 0] + ly * basis[2, 1] + lz * basis[2, 2])
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def plane_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, nearest):
     """(opacity, depth) of a baked view where the ray crosses the plane
     through the tree's centre perpendicular to the view, bilinear or from the
@@ -200,7 +200,7 @@ def plane_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, nearest):
     return fetch_az(tex, tile, x, y)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def view_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
     """One baked view's sample along the local ray q + lam * l (q relative to
     the tree's centre): (lam, cr, cg, cb, a), starting where the ray is at
@@ -230,7 +230,7 @@ def view_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations)
     return lam, cr, cg, cb, a
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _view_level(s, level, slot_res):
     """Slot s's mip level `level`, or its coarsest level when its chain is
     shorter; 0 for no slot."""
@@ -242,7 +242,7 @@ def _view_level(s, level, slot_res):
     return lev
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _tile(s, lev, slots):
     """The tile descriptor (_footprint) of slot s at level lev; slots:
     (slot_off, slot_res, slot_rect) of the packed tiles."""
@@ -253,7 +253,7 @@ def _tile(s, lev, slots):
     return slot_off[s, lev], slot_res[s, lev], rect[0], rect[1], rect[2], rect[3]
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
     """The four baked views around unit direction v (tree frame, towards the
     viewer) of prototype p: (s0, s1, s2, s3, w0, w1, w2, w3, clamped), tile
@@ -301,7 +301,7 @@ def instance_views(eye, inst_proto, inst_w2l, inst_level, proto_grid, proto_cent
             k += 1
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _plane_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, nearest):
     """One view's share of step 1: (w a z, w a) where the ray crosses its plane."""
     if s < 0:
@@ -310,7 +310,7 @@ def _plane_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, near
     return w * pa * pz, w * pa
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _view_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
     """One view's share of step 2: (w, w cr, w cg, w cb, w a, w a lam)."""
     if s < 0:
@@ -319,7 +319,7 @@ def _view_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, i
     return w, w * sr, w * sg, w * sb, w * sa, w * sa * lam
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, proto_window, proto_grid, node_off,
                node_slot, slot_basis, slots, tex, iterations, triangle, plane_nearest,
                per_ray, views):

@@ -8,7 +8,7 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from . import NJIT
+from . import NJIT_INLINE
 
 LEAF_SIZE = 2
 STACK = 64             # traversal stack: a median-split tree of n boxes is about log2(n) deep
@@ -55,14 +55,14 @@ def build(lo: np.ndarray, hi: np.ndarray):
                np.asarray(count, np.int32), items)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def reciprocal(d):
     """1 / d, or 1e300 for a (near) zero component: the slab test below then
     still gives the right interval (huge and of one sign outside the slab)."""
     return 1.0 / d if abs(d) > 1e-300 else 1e300
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def ray_box_rcp(ox, oy, oz, ix, iy, iz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
     """Slab test of the ray o + t d against box [lo, hi], given the reciprocals
     of d's components (multiplications only: a BVH traversal tests dozens of
@@ -75,14 +75,14 @@ def ray_box_rcp(ox, oy, oz, ix, iy, iz, lox, loy, loz, hix, hiy, hiz, tmin, tmax
     return max(t0, min(ta, tb)), min(t1, max(ta, tb))
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def ray_box(ox, oy, oz, dx, dy, dz, lox, loy, loz, hix, hiy, hiz, tmin, tmax):
     """ray_box_rcp() given the direction itself."""
     return ray_box_rcp(ox, oy, oz, reciprocal(dx), reciprocal(dy), reciprocal(dz), lox, loy, loz, hix, hiy, hiz,
                        tmin, tmax)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, bvh, out, stack):
     """Write into `out` the items whose box the ray meets in [tmin, tmax]; return how many.
     `out` holds every item (hit_buffer), `stack` is scratch space of STACK int32 (both
@@ -112,7 +112,7 @@ def candidates(ox, oy, oz, dx, dy, dz, tmin, tmax, bvh, out, stack):
     return found
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def hit_buffer(bvh):
     """Scratch for candidates(): room for every item, so no query is ever cut short."""
     return np.empty(max(1, bvh.items.shape[0]), np.int32)

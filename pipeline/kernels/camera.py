@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numba
 
-from . import NJIT
+from . import NJIT_INLINE
 
 TILE = 16              # camera rays are traced in TILE x TILE pixel tiles
 
@@ -35,13 +35,13 @@ def camera_of(cam, width: int, height: int) -> Camera:
                   float(cam.near), float(cam.far), int(width), int(height))
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def tile_count(rows, width):
     """Number of TILE x TILE tiles covering rows x width pixels."""
     return ((rows + TILE - 1) // TILE) * ((width + TILE - 1) // TILE)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def tile_pixel(tile, pix, width):
     """(row, column) of pixel pix (0 .. TILE^2 - 1, row by row) of a tile; square
     tiles keep neighbouring rays on the same data while it is in cache. The
@@ -50,7 +50,7 @@ def tile_pixel(tile, pix, width):
     return (tile // ntx) * TILE + pix // TILE, (tile % ntx) * TILE + pix % TILE
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
     """Ray (origin, unit direction) through image position (u, v) in [0, 1]^2,
     v down: a pinhole at the camera, or parallel rays from an orthographic window."""
@@ -71,7 +71,7 @@ def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
     return ox, oy, oz, dx * inv, dy * inv, dz * inv
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def facing_normal(tris, tri, dx, dy, dz):
     """Unit normal of a triangle, turned to face against the ray direction d."""
     ax, ay, az = tris[tri, 0, 0], tris[tri, 0, 1], tris[tri, 0, 2]
@@ -85,7 +85,7 @@ def facing_normal(tris, tri, dx, dy, dz):
     return nx, ny, nz
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
     """Nearest triangle hit in (tmin, tmax): (t, triangle index) or (tmax, -1)."""
     best, hit = tmax, -1

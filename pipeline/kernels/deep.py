@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import numba
 
-from . import NJIT
+from . import NJIT_INLINE
 
 MERGE_ALPHA = 0.05     # a volume sample grows until it is this opaque (up to ~60 over an opaque ray)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def deep_add(samples, count, row, col, cap, z0, z1, r, g, b, a):
     """Append one sample behind the pixel's others, or merge it into the last."""
     n = count[row, col]
@@ -48,7 +48,7 @@ def deep_add(samples, count, row, col, cap, z0, z1, r, g, b, a):
     count[row, col] = n + 1
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def deep_close(samples, count, row, col, cap, T, cr, cg, cb, pr, pg, pb, tri, z_surf, far, bg):
     """The sample that closes an impostor pixel, after its texels (colour cr, cg, cb and
     transmittance T so far; pr, pg, pb the finished pixel): the surface (opaque; black

@@ -20,10 +20,10 @@ import math
 import numba
 import numpy as np
 
-from . import NJIT
+from . import NJIT_INLINE
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def latlong_rgb(img, frame, wx, wy, wz):
     """Radiance (r, g, b) of map img (H, W, 3) in world direction w."""
     x = frame[0, 0] * wx + frame[0, 1] * wy + frame[0, 2] * wz

@@ -14,7 +14,7 @@ from collections import namedtuple
 
 import numba
 
-from . import NJIT
+from . import NJIT, NJIT_INLINE
 
 BLOCK_SHIFT = 2
 BLOCK = 1 << BLOCK_SHIFT     # occupancy block edge, in cells
@@ -27,7 +27,7 @@ Grids = namedtuple("Grids", "density proto_off proto_dims proto_box origin inv_s
                             "occ_dims inst_proto w2l")
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def cell_inside(nx, ny, nz, x, y, z):
     """Cell (i, j, k) and fractions of a point known to lie in the grid's box
     (a midpoint of a ray segment clipped to it): no bounds test, clamped."""
@@ -37,7 +37,7 @@ def cell_inside(nx, ny, nz, x, y, z):
     return i, j, k, x - i, y - j, z - k
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def gather(flat, base, channels, c, sy, sx, fx, fy, fz):
     """Trilinear value of channel c of an interleaved array (base: corner's first value)."""
     b = base + c
@@ -50,7 +50,7 @@ def gather(flat, base, channels, c, sy, sx, fx, fy, fz):
     return (c00 * (1 - fy) + c01 * fy) * (1 - fx) + (c10 * (1 - fy) + c11 * fy) * fx
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def gather4(flat, base, sy, sx, fx, fy, fz):
     """Trilinear values of all four channels of a 4-interleaved array at once
     (base: the corner's first value; sy, sx: point strides): one weight
@@ -70,7 +70,7 @@ def gather4(flat, base, sy, sx, fx, fy, fz):
     return r0, r1, r2, r3
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def gather2(flat, base, sy, sx, fx, fy, fz):
     """gather4() for a 2-interleaved array."""
     sy *= 2
@@ -86,14 +86,14 @@ def gather2(flat, base, sy, sx, fx, fy, fz):
     return r0, r1
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def cell_empty(occ, occ_off, by, bz, i, j, k):
     """True when the occupancy block of cell (i, j, k) has no density (every
     trilinear sample in the cell is then exactly 0)."""
     return occ[occ_off + ((i >> BLOCK_SHIFT) * by + (j >> BLOCK_SHIFT)) * bz + (k >> BLOCK_SHIFT)] <= 0.0
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def block_exit(x, y, z, gx, gy, gz, igx, igy, igz):
     """Ray parameter (in units of the step of g) at which the point (x, y, z) of
     the grid (x, y, z >= 0) leaves its occupancy block along g; igx, igy, igz
@@ -124,7 +124,7 @@ def local_ray(w2l, inst, ox, oy, oz, dx, dy, dz):
     return lox, loy, loz, ldx, ldy, ldz
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def grid_ray(w2l, inst, p, origin, inv_spacing, ox, oy, oz, dx, dy, dz):
     """The world ray in instance inst's grid coordinates (prototype p), same t:
     (g0x, g0y, g0z, gdx, gdy, gdz, |d_local|)."""

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_PARALLEL
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL
 from .bvh import STACK, candidates, hit_buffer
 from .camera import (
     TILE,
@@ -46,7 +46,7 @@ Textures = namedtuple("Textures", "data off width height channels")
 Ground = namedtuple("Ground", "tris shadow_tris tri_mesh mesh_color")
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def quad_hit(ox, oy, oz, dx, dy, dz, q, centre, right, up, normal):
     """(t, s, u) of the ray against quad q; t < 0 when missed."""
     dn = dx * normal[q, 0] + dy * normal[q, 1] + dz * normal[q, 2]
@@ -90,7 +90,7 @@ def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, cards, textures, t
     return T
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, lights):
     """Radiance (r, g, b) of the surface a camera ray meets at t_surf (triangle
     tri): Lambert (albedo / pi) under the sun's irradiance through the trees'
@@ -119,7 +119,7 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, 
             alb[2] * (sun_rad[2] * e + sky_rad[2] * v_b))
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far, ground, sun_map, sky_map,
                  lights, rgb, alpha, depth, deep_cap, deep_s, deep_n, row, col):
     """Close a pixel after its trees (colour cr, cg, cb and transmittance T so

@@ -25,7 +25,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_PARALLEL
+from . import NJIT_INLINE, NJIT_PARALLEL
 from .bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
 from .camera import camera_ray, intersect_meshes
 from .grid import grid_ray
@@ -117,7 +117,7 @@ def seen_instances(camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen):
     return marched.sum()
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _mark_tile(px, py, pz, tri, tri_group, groups, tile_base, tile_nv, tile, need):
     """Mark the sky-map tiles a bilinear read at p on triangle tri touches (the
     four texels around it and one more all round, shadowmap.sky_map_value's

@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_PARALLEL
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL
 from .texture import sample
 
 BANDS = 16     # rows of the map are rasterised in bands, one thread a band
@@ -138,7 +138,7 @@ def build(direction, centre, right, up, normal, rect, tex_id, instance, tex, tex
     return frame, a0, b0, float(texel), na, nb, off, ent_h, ent_t, ent_inst
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _texel_transmittance(t, h, skip, off, ent_h, ent_t, ent_inst):
     T = 1.0
     for e in range(off[t], off[t + 1]):
@@ -147,7 +147,7 @@ def _texel_transmittance(t, h, skip, off, ent_h, ent_t, ent_inst):
     return T
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def lookup(px, py, pz, skip, frame, a0, b0, texel, na, nb, off, ent_h, ent_t, ent_inst):
     """Transmittance towards the map's light from point p, leaving out the
     cards of instance `skip` (-1: none): bilinear between the four texels
@@ -176,13 +176,13 @@ def lookup(px, py, pz, skip, frame, a0, b0, texel, na, nb, off, ent_h, ent_t, en
     return T
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def lookup_map(px, py, pz, skip, m):
     """lookup() with the map as the tuple build() returns."""
     return lookup(px, py, pz, skip, m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9])
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
     """Bilinear lookup of the surface sky visibility of triangle tri's plane
     group at p (1 where the triangle has no map: nothing but the dome above):

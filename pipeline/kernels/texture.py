@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numba
 
-from . import NJIT
+from . import NJIT_INLINE
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def texel(w, h, ch, off, rect, s, u):
     """Bilinear footprint at quad coordinates (s, u), clamped inside the tile rect:
     (index of the top-left texel's first value, x stride, y stride, fx, fy)."""
@@ -24,13 +24,13 @@ def texel(w, h, ch, off, rect, s, u):
     return off + (j * w + i) * ch, ch if w > 1 else 0, w * ch if h > 1 else 0, x - i, y - j
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def lerp2(tex, b, sx, sy, fx, fy):
     return ((tex[b] * (1 - fx) + tex[b + sx] * fx) * (1 - fy)
             + (tex[b + sy] * (1 - fx) + tex[b + sy + sx] * fx) * fy)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def sample(tex, off, w, h, ch, rect, s, u, c):
     """Bilinear channel c at quad coordinates (s, u), clamped inside the tile rect."""
     b, sx, sy, fx, fy = texel(w, h, ch, off, rect, s, u)

@@ -37,7 +37,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_PARALLEL
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE
 from .bvh import STACK, candidates, hit_buffer, ray_box, ray_box_rcp, reciprocal
 from .camera import (
     TILE,
@@ -70,7 +70,7 @@ Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _dda_axis(cell, g0, gd):
     """One axis of a grid walk from cell index `cell` along g0 + t gd: (step
     sign, t between face crossings, t of the next crossing); a still axis never crosses."""
@@ -81,7 +81,7 @@ def _dda_axis(cell, g0, gd):
     return 0, 0.0, 1e300
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off,
                   by, bz, g_len, tau_before):
     """Optical depth of one grid along g0 + t gd over [t0, t1] (t0 < t1, the
@@ -163,7 +163,7 @@ def march_density(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t
     return g_len * acc, cells
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _trilinear(d000, d001, d010, d011, d100, d101, d110, d111, fx, fy, fz):
     """The trilinear value inside a cell of corners d_ijk at fractions (fx, fy, fz)."""
     c00 = d000 + (d001 - d000) * fz
@@ -175,7 +175,7 @@ def _trilinear(d000, d001, d010, d011, d100, d101, d110, d111, fx, fy, fz):
     return c0 + (c1 - c0) * fx
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _march_steps(density, base, nx, ny, nz, gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, skip, occ, occ_off,
                  by, bz, g_len, tau_before):
     """march_density() in equal steps of at most dt, sampled at their midpoints."""
@@ -378,7 +378,7 @@ def light_grids(insts, points, pts_off, pts_count, dirs, dir_rad, sky, nch, ligh
     return total.sum()
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _sky_add(acc, acc_g, acc_b, tr, env_on, env_frame, env_map, wx, wy, wz):
     """A dome sum's accumulators after one more direction w seen with
     transmittance tr: tr itself (one value for all colours), or with a textured
@@ -430,7 +430,7 @@ def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, sk
     return total.sum()
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def phase(shading, g, cos_theta):
     """Phase function, normalised over the sphere (1/sr): isotropic 1/(4 pi),
     or Henyey-Greenstein of asymmetry g; cos_theta between the light's travel
@@ -441,7 +441,7 @@ def phase(shading, g, cos_theta):
     return 1.0 / (4.0 * math.pi)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _unit3(seed):
     """Three numbers in [0, 1) from an integer seed (splitmix64, three rounds)."""
     z = np.uint64(seed)
@@ -462,7 +462,7 @@ def _unit3(seed):
     return out0, out1, out2
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def sky_seed(rotate, row, col, ray, step):
     """dome_seen's seed for a camera sample (pixel, sub-pixel ray, step along
     it), the same on every run; -1 when the directions are not to be turned."""
@@ -597,7 +597,7 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_
     return samples
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light, l_off, nch, ph, gdx, gdy, gdz):
     """One camera-ray sample of a tree at grid point (x, y, z), which lies in
     the grid's box: (density, albedo r, g, b, phase * transmittance to the
@@ -644,7 +644,7 @@ def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light
     return rho, cr, cg, cb, ph * math.exp(-tau), vs, vs, vs
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad):
     """Light scattered towards the camera per unit optical depth: the albedo
     times (phase * sun irradiance * transmittance + dome radiance * visibility)
@@ -653,7 +653,7 @@ def scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad):
             cb * (sun_irr[2] * ts + sky_rad[2] * v_b))
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def composite(T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T, seg_tau, lr, lg, lb, za, zw):
     """Front to back, one ray segment centred at t of optical depth tau that
     emits (e_r, e_g, e_b) per unit optical depth: its light T (1 - exp(-tau)) e
@@ -672,7 +672,7 @@ def composite(T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, se
     return (T * (1.0 - a), lr + w * e_r, lg + w * e_g, lb + w * e_b, za + w * t * cos_f, zw + w, nseg)
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def sort_hits(n, inst, t0, t1, g):
     """Insertion sort of the first n ray-tree hits by entry t0 (n is small)."""
     for a in range(1, n):
@@ -684,6 +684,276 @@ def sort_hits(n, inst, t0, t1, g):
             for c in range(g.shape[1]):
                 g[b - 1, c], g[b, c] = g[b, c], g[b - 1, c]
             b -= 1
+
+
+@numba.njit(**NJIT_TILE)
+def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film, tile_samples):
+    """One iteration of render_volume's parallel loop (which see): a function of its own,
+    so that numba's parfor passes see a loop of one call (benchmarks/compile.py)."""
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
+        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn = march
+    masked = drawn.shape[0] > 0
+    _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
+    rgba, light, light_off, nch, shading, aniso = looks
+    tris, tri_mesh, mesh_color, _, _, _ = surfaces
+    sun_dir, sun_irr, sky_rad, bg_rad, env_on, env_seen, env_frame, env_bg, env_sky, env_surf = lights
+    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    rows = rgb.shape[0]
+    hits = hit_buffer(bvh)
+    stack = np.empty(STACK, np.int32)
+    capacity = hits.shape[0]         # a ray meets each tree at most once
+    hit_inst = np.empty(capacity, np.int32)
+    hit_t0 = np.empty(capacity)
+    hit_t1 = np.empty(capacity)
+    hit_ray = np.empty((capacity, HIT_VALUES))
+    surf = np.empty(3)
+    seg_t = np.empty(max(1, segments))
+    seg_T = np.empty(max(1, segments))
+    seg_tau = np.empty(max(1, segments))
+    samples = 0
+    overflow = False
+    for pix in range(TILE * TILE):
+        r, colx = tile_pixel(tile, pix, width)
+        if r >= rows or colx >= width:
+            continue
+        row = row0 + r
+        acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for sy in range(ss):
+            for sx in range(ss):
+                u = (colx + (sx + 0.5) / ss) / width
+                v = (row + (sy + 0.5) / ss) / height
+                ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off,
+                                                    v_off, u, v)
+                cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+                # clipping planes are camera depths; t is distance along the ray
+                t_near, t_far = near / cos_f, far / cos_f
+                t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+                n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
+                nh = 0
+                tstart, tstop = 1e30, -1e30
+                for h in range(n):
+                    inst = hits[h]
+                    if masked and drawn[inst] == 0:
+                        continue        # not drawn by this pass (another form draws it); still casts light
+                    p = inst_proto[inst]
+                    g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                                  ox, oy, oz, dx, dy, dz)
+                    bx = proto_box[p]
+                    igx, igy, igz = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
+                    t0, t1 = ray_box_rcp(g0x, g0y, g0z, igx, igy, igz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
+                                         t_near, t_surf)
+                    if t0 >= t1:
+                        continue
+                    hit_inst[nh] = inst
+                    hit_t0[nh], hit_t1[nh] = t0, t1
+                    hit_ray[nh, 0], hit_ray[nh, 1], hit_ray[nh, 2] = g0x, g0y, g0z
+                    hit_ray[nh, 3], hit_ray[nh, 4], hit_ray[nh, 5] = gdx, gdy, gdz
+                    hit_ray[nh, 6] = gamma[p] * dlen
+                    hit_ray[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
+                    hit_ray[nh, 8], hit_ray[nh, 9], hit_ray[nh, 10] = igx, igy, igz
+                    ga = aniso[p] if shading[p] == 1 else 0.0
+                    hit_ray[nh, 11], hit_ray[nh, 12], hit_ray[nh, 13] = ga * dx, ga * dy, ga * dz
+                    tstart = min(tstart, t0)
+                    tstop = max(tstop, t1)
+                    nh += 1
+                sort_hits(nh, hit_inst, hit_t0, hit_t1, hit_ray)
+                T = 1.0
+                lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+                k = 0
+                nseg = 0
+                half = 0.5 * dt
+                # hits sorted by entry: [lo, hi) holds every tree the segment can
+                # overlap (hi: entered; lo: the first not yet left), so a segment
+                # visits the trees around it, not every tree on the ray
+                lo, hi = 0, 0
+                while nh > 0:
+                    t = tstart + (k + 0.5) * dt
+                    if t - half >= tstop or T < min_transmittance:
+                        break
+                    while hi < nh and hit_t0[hi] < t + half:
+                        hi += 1
+                    while lo < hi and hit_t1[lo] <= t - half:
+                        lo += 1
+                    lim = -1e30
+                    if hi - lo == 1:
+                        lim = min(hit_t1[lo], hit_t0[hi]) if hi < nh else hit_t1[lo]
+                    if t + half <= lim and t - half >= hit_t0[lo]:
+                        # the common case: segments wholly inside one tree and
+                        # no other; the same sums as below, with the tree's
+                        # constants held and no window to keep
+                        h = lo
+                        inst = hit_inst[h]
+                        p = inst_proto[inst]
+                        nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
+                        o_off, by, bz = occ_off[p], occ_dims[p, 1], occ_dims[p, 2]
+                        base, l_off = proto_off[p], light_off[inst]
+                        g0x, g0y, g0z, gdx, gdy, gdz = hit_ray[h, 0], hit_ray[h, 1], hit_ray[h, 2], hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5]
+                        g_len, ph = hit_ray[h, 6], hit_ray[h, 7]
+                        while T >= min_transmittance:
+                            t = tstart + (k + 0.5) * dt
+                            if t + half > lim:
+                                break
+                            tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
+                            x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
+                            rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
+                                                                  bz, rgba, base, light, l_off, nch, ph,
+                                                                  hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
+                            if rho < 0.0:
+                                next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hit_ray[h, 8],
+                                                                  hit_ray[h, 9], hit_ray[h, 10]))
+                                k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
+                                continue
+                            samples += 1
+                            if rho > 0.0 and T > exact_t:
+                                tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
+                                sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
+                                ts = ph * math.exp(-tau_s)
+                                samples += ns
+                            if rho > 0.0 and T > exact_sky_t:
+                                v_r, v_g, v_b, ns = dome_seen(
+                                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                                    sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k), env_on,
+                                    env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                                samples += ns
+                            e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
+                            tau = rho * g_len * dt
+                            if tau > 0.0:
+                                T, lr, lg, lb, za, zw, nseg = composite(
+                                    T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
+                                    seg_tau, lr, lg, lb, za, zw)
+                                if deep_cap > 0:
+                                    a = 1.0 - math.exp(-tau)
+                                    deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f,
+                                             (t + half) * cos_f, a * e_r, a * e_g, a * e_b, a)
+                            k += 1
+                        continue
+                    # each tree's share of the segment [t - dt/2, t + dt/2] is
+                    # integrated exactly by the midpoint rule on its own overlap
+                    tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
+                    all_empty = True
+                    next_t = hit_t0[hi] if hi < nh else tstop
+                    for h in range(lo, hi):
+                        a0 = max(t - half, hit_t0[h])
+                        a1 = min(t + half, hit_t1[h])
+                        if a1 <= a0:
+                            continue    # left already
+                        tm = 0.5 * (a0 + a1)
+                        inst = hit_inst[h]
+                        p = inst_proto[inst]
+                        x = hit_ray[h, 0] + tm * hit_ray[h, 3]
+                        y = hit_ray[h, 1] + tm * hit_ray[h, 4]
+                        z = hit_ray[h, 2] + tm * hit_ray[h, 5]
+                        rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
+                                                              proto_dims[p, 2], skip, occ, occ_off[p],
+                                                              occ_dims[p, 1], occ_dims[p, 2], rgba,
+                                                              proto_off[p], light, light_off[inst], nch,
+                                                              hit_ray[h, 7], hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
+                        if rho < 0.0:
+                            next_t = min(next_t, tm + block_exit(x, y, z, hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5],
+                                                                     hit_ray[h, 8], hit_ray[h, 9], hit_ray[h, 10]))
+                            continue
+                        all_empty = False
+                        samples += 1
+                        if rho > 0.0 and T > exact_t:
+                            tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
+                                sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
+                            ts = hit_ray[h, 7] * math.exp(-tau_s)
+                            samples += ns
+                        if rho > 0.0 and T > exact_sky_t:
+                            v_r, v_g, v_b, ns = dome_seen(
+                                ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                                sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k * 64 + h), env_on,
+                                env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                            samples += ns
+                        e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
+                        tj = rho * hit_ray[h, 6] * (a1 - a0)
+                        s_r += tj * e_r
+                        s_g += tj * e_g
+                        s_b += tj * e_b
+                        tau += tj
+                    if all_empty:
+                        if skip:
+                            k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
+                        else:
+                            k += 1
+                        continue
+                    if tau > 0.0:
+                        inv = 1.0 / tau
+                        T, lr, lg, lb, za, zw, nseg = composite(
+                            T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
+                            seg_T, seg_tau, lr, lg, lb, za, zw)
+                        if deep_cap > 0:
+                            a = (1.0 - math.exp(-tau)) * inv
+                            deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f, (t + half) * cos_f,
+                                     a * s_r, a * s_g, a * s_b, a * tau)
+                    k += 1
+                if depth_mode == 1:
+                    # opacity reaches half its final value inside the first segment
+                    # whose end transmittance is at or below T*; exponential in it
+                    target = 1.0 - 0.5 * (1.0 - T)
+                    zhalf = 0.0
+                    if nseg > seg_t.shape[0]:
+                        overflow = True
+                    if T < 1.0:
+                        for q in range(min(nseg, seg_t.shape[0])):
+                            t_after = seg_T[q] * math.exp(-seg_tau[q])
+                            if t_after <= target:
+                                x = dt * math.log(seg_T[q] / target) / seg_tau[q]
+                                zhalf = seg_t[q] + min(max(x, 0.0), dt) - depth_origin
+                                break
+                    za, zw = zhalf, 1.0
+                    tri = -1
+                if tri >= 0 and T < min_transmittance:
+                    # the trees in front hide the surface: no shadow rays for it
+                    za += T * t_surf * cos_f
+                    zw += T
+                    acc_a += 1.0
+                    if deep_cap > 0:
+                        deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
+                                 0.0, 0.0, 0.0, 1.0)
+                elif tri >= 0:
+                    nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
+                    samples += shade_surface(
+                        ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
+                        mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, env_on, env_frame, env_surf,
+                        light_dt, skip,
+                        grids, bvh, hits, stack, surfaces, sky_surface_k if T > exact_sky_t else 0,
+                        sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), surf)
+                    lr += T * surf[0]
+                    lg += T * surf[1]
+                    lb += T * surf[2]
+                    za += T * t_surf * cos_f
+                    zw += T
+                    acc_a += 1.0
+                    if deep_cap > 0:
+                        deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
+                                 surf[0], surf[1], surf[2], 1.0)
+                else:
+                    b_r, b_g, b_b = bg_rad[0], bg_rad[1], bg_rad[2]
+                    if env_seen:
+                        b_r, b_g, b_b = latlong_rgb(env_bg, env_frame, dx, dy, dz)
+                    lr += T * b_r
+                    lg += T * b_g
+                    lb += T * b_b
+                    acc_a += 1.0 - T
+                    if deep_cap > 0 and (b_r != 0.0 or b_g != 0.0 or b_b != 0.0):
+                        # the sky: light with no opacity, behind everything
+                        deep_add(deep_s, deep_n, r, colx, deep_cap, far, far, b_r, b_g, b_b, 0.0)
+                acc_r += lr
+                acc_g += lg
+                acc_b += lb
+                if zw > 0.0:
+                    acc_z += za
+                    acc_zw += zw
+        inv_n = 1.0 / (ss * ss)
+        rgb[r, colx, 0] = acc_r * inv_n
+        rgb[r, colx, 1] = acc_g * inv_n
+        rgb[r, colx, 2] = acc_b * inv_n
+        alpha[r, colx] = acc_a * inv_n
+        depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
+    tile_samples[tile] = -1 if overflow else samples
 
 
 @numba.njit(**NJIT_PARALLEL)
@@ -730,268 +1000,6 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     drawn: per instance 1 where camera rays draw it (empty: all); the others
     still shadow and hide the light (the auto method draws them as impostors).
     """
-    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn = march
-    masked = drawn.shape[0] > 0
-    _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
-    rgba, light, light_off, nch, shading, aniso = looks
-    tris, tri_mesh, mesh_color, _, _, _ = surfaces
-    sun_dir, sun_irr, sky_rad, bg_rad, env_on, env_seen, env_frame, env_bg, env_sky, env_surf = lights
-    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
-    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    rows = rgb.shape[0]
-    for tile in prange(tile_count(rows, width)):
-        hits = hit_buffer(bvh)
-        stack = np.empty(STACK, np.int32)
-        capacity = hits.shape[0]         # a ray meets each tree at most once
-        hit_inst = np.empty(capacity, np.int32)
-        hit_t0 = np.empty(capacity)
-        hit_t1 = np.empty(capacity)
-        hit_ray = np.empty((capacity, HIT_VALUES))
-        surf = np.empty(3)
-        seg_t = np.empty(max(1, segments))
-        seg_T = np.empty(max(1, segments))
-        seg_tau = np.empty(max(1, segments))
-        samples = 0
-        overflow = False
-        for pix in range(TILE * TILE):
-            r, colx = tile_pixel(tile, pix, width)
-            if r >= rows or colx >= width:
-                continue
-            row = row0 + r
-            acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            for sy in range(ss):
-                for sx in range(ss):
-                    u = (colx + (sx + 0.5) / ss) / width
-                    v = (row + (sy + 0.5) / ss) / height
-                    ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off,
-                                                        v_off, u, v)
-                    cos_f = dx * fwdx + dy * fwdy + dz * fwdz
-                    # clipping planes are camera depths; t is distance along the ray
-                    t_near, t_far = near / cos_f, far / cos_f
-                    t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-                    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
-                    nh = 0
-                    tstart, tstop = 1e30, -1e30
-                    for h in range(n):
-                        inst = hits[h]
-                        if masked and drawn[inst] == 0:
-                            continue        # not drawn by this pass (another form draws it); still casts light
-                        p = inst_proto[inst]
-                        g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
-                                                                      ox, oy, oz, dx, dy, dz)
-                        bx = proto_box[p]
-                        igx, igy, igz = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
-                        t0, t1 = ray_box_rcp(g0x, g0y, g0z, igx, igy, igz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
-                                             t_near, t_surf)
-                        if t0 >= t1:
-                            continue
-                        hit_inst[nh] = inst
-                        hit_t0[nh], hit_t1[nh] = t0, t1
-                        hit_ray[nh, 0], hit_ray[nh, 1], hit_ray[nh, 2] = g0x, g0y, g0z
-                        hit_ray[nh, 3], hit_ray[nh, 4], hit_ray[nh, 5] = gdx, gdy, gdz
-                        hit_ray[nh, 6] = gamma[p] * dlen
-                        hit_ray[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
-                        hit_ray[nh, 8], hit_ray[nh, 9], hit_ray[nh, 10] = igx, igy, igz
-                        ga = aniso[p] if shading[p] == 1 else 0.0
-                        hit_ray[nh, 11], hit_ray[nh, 12], hit_ray[nh, 13] = ga * dx, ga * dy, ga * dz
-                        tstart = min(tstart, t0)
-                        tstop = max(tstop, t1)
-                        nh += 1
-                    sort_hits(nh, hit_inst, hit_t0, hit_t1, hit_ray)
-                    T = 1.0
-                    lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
-                    k = 0
-                    nseg = 0
-                    half = 0.5 * dt
-                    # hits sorted by entry: [lo, hi) holds every tree the segment can
-                    # overlap (hi: entered; lo: the first not yet left), so a segment
-                    # visits the trees around it, not every tree on the ray
-                    lo, hi = 0, 0
-                    while nh > 0:
-                        t = tstart + (k + 0.5) * dt
-                        if t - half >= tstop or T < min_transmittance:
-                            break
-                        while hi < nh and hit_t0[hi] < t + half:
-                            hi += 1
-                        while lo < hi and hit_t1[lo] <= t - half:
-                            lo += 1
-                        lim = -1e30
-                        if hi - lo == 1:
-                            lim = min(hit_t1[lo], hit_t0[hi]) if hi < nh else hit_t1[lo]
-                        if t + half <= lim and t - half >= hit_t0[lo]:
-                            # the common case: segments wholly inside one tree and
-                            # no other; the same sums as below, with the tree's
-                            # constants held and no window to keep
-                            h = lo
-                            inst = hit_inst[h]
-                            p = inst_proto[inst]
-                            nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-                            o_off, by, bz = occ_off[p], occ_dims[p, 1], occ_dims[p, 2]
-                            base, l_off = proto_off[p], light_off[inst]
-                            g0x, g0y, g0z, gdx, gdy, gdz = hit_ray[h, 0], hit_ray[h, 1], hit_ray[h, 2], hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5]
-                            g_len, ph = hit_ray[h, 6], hit_ray[h, 7]
-                            while T >= min_transmittance:
-                                t = tstart + (k + 0.5) * dt
-                                if t + half > lim:
-                                    break
-                                tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
-                                x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
-                                rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
-                                                                      bz, rgba, base, light, l_off, nch, ph,
-                                                                      hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
-                                if rho < 0.0:
-                                    next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hit_ray[h, 8],
-                                                                      hit_ray[h, 9], hit_ray[h, 10]))
-                                    k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
-                                    continue
-                                samples += 1
-                                if rho > 0.0 and T > exact_t:
-                                    tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
-                                    sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
-                                    ts = ph * math.exp(-tau_s)
-                                    samples += ns
-                                if rho > 0.0 and T > exact_sky_t:
-                                    v_r, v_g, v_b, ns = dome_seen(
-                                        ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
-                                        sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k), env_on,
-                                        env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
-                                    samples += ns
-                                e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
-                                tau = rho * g_len * dt
-                                if tau > 0.0:
-                                    T, lr, lg, lb, za, zw, nseg = composite(
-                                        T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
-                                        seg_tau, lr, lg, lb, za, zw)
-                                    if deep_cap > 0:
-                                        a = 1.0 - math.exp(-tau)
-                                        deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f,
-                                                 (t + half) * cos_f, a * e_r, a * e_g, a * e_b, a)
-                                k += 1
-                            continue
-                        # each tree's share of the segment [t - dt/2, t + dt/2] is
-                        # integrated exactly by the midpoint rule on its own overlap
-                        tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
-                        all_empty = True
-                        next_t = hit_t0[hi] if hi < nh else tstop
-                        for h in range(lo, hi):
-                            a0 = max(t - half, hit_t0[h])
-                            a1 = min(t + half, hit_t1[h])
-                            if a1 <= a0:
-                                continue    # left already
-                            tm = 0.5 * (a0 + a1)
-                            inst = hit_inst[h]
-                            p = inst_proto[inst]
-                            x = hit_ray[h, 0] + tm * hit_ray[h, 3]
-                            y = hit_ray[h, 1] + tm * hit_ray[h, 4]
-                            z = hit_ray[h, 2] + tm * hit_ray[h, 5]
-                            rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
-                                                                  proto_dims[p, 2], skip, occ, occ_off[p],
-                                                                  occ_dims[p, 1], occ_dims[p, 2], rgba,
-                                                                  proto_off[p], light, light_off[inst], nch,
-                                                                  hit_ray[h, 7], hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
-                            if rho < 0.0:
-                                next_t = min(next_t, tm + block_exit(x, y, z, hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5],
-                                                                         hit_ray[h, 8], hit_ray[h, 9], hit_ray[h, 10]))
-                                continue
-                            all_empty = False
-                            samples += 1
-                            if rho > 0.0 and T > exact_t:
-                                tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
-                                    sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
-                                ts = hit_ray[h, 7] * math.exp(-tau_s)
-                                samples += ns
-                            if rho > 0.0 and T > exact_sky_t:
-                                v_r, v_g, v_b, ns = dome_seen(
-                                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
-                                    sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k * 64 + h), env_on,
-                                    env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
-                                samples += ns
-                            e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
-                            tj = rho * hit_ray[h, 6] * (a1 - a0)
-                            s_r += tj * e_r
-                            s_g += tj * e_g
-                            s_b += tj * e_b
-                            tau += tj
-                        if all_empty:
-                            if skip:
-                                k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
-                            else:
-                                k += 1
-                            continue
-                        if tau > 0.0:
-                            inv = 1.0 / tau
-                            T, lr, lg, lb, za, zw, nseg = composite(
-                                T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
-                                seg_T, seg_tau, lr, lg, lb, za, zw)
-                            if deep_cap > 0:
-                                a = (1.0 - math.exp(-tau)) * inv
-                                deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f, (t + half) * cos_f,
-                                         a * s_r, a * s_g, a * s_b, a * tau)
-                        k += 1
-                    if depth_mode == 1:
-                        # opacity reaches half its final value inside the first segment
-                        # whose end transmittance is at or below T*; exponential in it
-                        target = 1.0 - 0.5 * (1.0 - T)
-                        zhalf = 0.0
-                        if nseg > seg_t.shape[0]:
-                            overflow = True
-                        if T < 1.0:
-                            for q in range(min(nseg, seg_t.shape[0])):
-                                t_after = seg_T[q] * math.exp(-seg_tau[q])
-                                if t_after <= target:
-                                    x = dt * math.log(seg_T[q] / target) / seg_tau[q]
-                                    zhalf = seg_t[q] + min(max(x, 0.0), dt) - depth_origin
-                                    break
-                        za, zw = zhalf, 1.0
-                        tri = -1
-                    if tri >= 0 and T < min_transmittance:
-                        # the trees in front hide the surface: no shadow rays for it
-                        za += T * t_surf * cos_f
-                        zw += T
-                        acc_a += 1.0
-                        if deep_cap > 0:
-                            deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
-                                     0.0, 0.0, 0.0, 1.0)
-                    elif tri >= 0:
-                        nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
-                        samples += shade_surface(
-                            ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
-                            mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, env_on, env_frame, env_surf,
-                            light_dt, skip,
-                            grids, bvh, hits, stack, surfaces, sky_surface_k if T > exact_sky_t else 0,
-                            sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), surf)
-                        lr += T * surf[0]
-                        lg += T * surf[1]
-                        lb += T * surf[2]
-                        za += T * t_surf * cos_f
-                        zw += T
-                        acc_a += 1.0
-                        if deep_cap > 0:
-                            deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
-                                     surf[0], surf[1], surf[2], 1.0)
-                    else:
-                        b_r, b_g, b_b = bg_rad[0], bg_rad[1], bg_rad[2]
-                        if env_seen:
-                            b_r, b_g, b_b = latlong_rgb(env_bg, env_frame, dx, dy, dz)
-                        lr += T * b_r
-                        lg += T * b_g
-                        lb += T * b_b
-                        acc_a += 1.0 - T
-                        if deep_cap > 0 and (b_r != 0.0 or b_g != 0.0 or b_b != 0.0):
-                            # the sky: light with no opacity, behind everything
-                            deep_add(deep_s, deep_n, r, colx, deep_cap, far, far, b_r, b_g, b_b, 0.0)
-                    acc_r += lr
-                    acc_g += lg
-                    acc_b += lb
-                    if zw > 0.0:
-                        acc_z += za
-                        acc_zw += zw
-            inv_n = 1.0 / (ss * ss)
-            rgb[r, colx, 0] = acc_r * inv_n
-            rgb[r, colx, 1] = acc_g * inv_n
-            rgb[r, colx, 2] = acc_b * inv_n
-            alpha[r, colx] = acc_a * inv_n
-            depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
-        tile_samples[tile] = -1 if overflow else samples
+    n = tile_count(film.rgb.shape[0], camera.width)
+    for tile in prange(n):
+        _volume_tile(np.int64(tile), camera, march, grids, looks, bvh, surfaces, lights, film, tile_samples)

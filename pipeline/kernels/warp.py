@@ -23,7 +23,7 @@ import math
 
 import numba
 
-from . import NJIT
+from . import NJIT, NJIT_INLINE
 
 
 @numba.njit(**NJIT)
@@ -159,14 +159,14 @@ def halve(src, out):
 # has fixed-view coordinates m @ (-lam, xr, yu), depth -(m @ ...)[0].
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _src_xy(m, xr, yu, lam, r, width):
     sr = -lam * m[1, 0] + xr * m[1, 1] + yu * m[1, 2]
     su = -lam * m[2, 0] + xr * m[2, 1] + yu * m[2, 2]
     return (sr / width + 0.5) * r - 0.5, (0.5 - su / width) * r - 0.5
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _corners(src, x, y):
     r = src.shape[0]
     xf, yf = math.floor(x), math.floor(y)
@@ -176,7 +176,7 @@ def _corners(src, x, y):
     return r0, r1, c0, c1, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _fetch_az(src, x, y):
     """Bilinear opacity and opacity-weighted depth of tile src at texel (x col, y row)."""
     r0, r1, c0, c1, w00, w10, w01, w11 = _corners(src, x, y)
@@ -186,7 +186,7 @@ def _fetch_az(src, x, y):
     return a, az / a if a > 1e-12 else 0.0
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _target(m, width, n, row, col):
     """Target texel (row, col) of n across: (right, up, m00 * depth of the view's centre plane there)."""
     yu = width * (0.5 - (row + 0.5) / n)
@@ -194,7 +194,7 @@ def _target(m, width, n, row, col):
     return xr, yu, xr * m[0, 1] + yu * m[0, 2]
 
 
-@numba.njit(inline="always", **NJIT)
+@numba.njit(**NJIT_INLINE)
 def _outside(x, y, r):
     return x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5
 

@@ -19,6 +19,7 @@ The method in the project's words: docs/method.md, section 3 (the blend mode).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -132,6 +133,90 @@ def tile_levels(tile: np.ndarray) -> list:
         x0, y0, w, h = stored_rect(bits)
         out.append((np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), level.shape[0]))
     return out
+
+
+LEVELS_VERSION = 1
+
+
+def levels_paths(atlas: Path) -> tuple[Path, Path]:
+    """The blend mode's stored levels kept beside a bake's atlas: (<asset>.levels.npy, its .json index)."""
+    stem = Path(atlas).name.replace(".atlas.exr", "")
+    return Path(atlas).with_name(f"{stem}.levels.npy"), Path(atlas).with_name(f"{stem}.levels.json")
+
+
+def load_levels(atlas: Path, shadow: Path, sky: Path, atlas_sha256: str) -> viewtex.BakedTree:
+    """A bake as the blend mode keeps it (tile_levels of every tile), from the
+    arrays kept beside its atlas when they were made from this atlas (its
+    SHA-256 and content hash, recorded in the index, and the array's own
+    SHA-256), mapped from the file without decoding. Otherwise decoded from
+    the atlas and kept for the next process (best effort: a read-only bake
+    folder is read every time). An index or array that does not parse, or is
+    stale, is made again from the atlas: it never stops a render."""
+    npy, index = levels_paths(atlas)
+    tree = _mapped_levels(atlas, shadow, sky, npy, index, atlas_sha256)
+    if tree is not None:
+        return tree
+    tree = viewtex.load_bake(atlas, shadow, sky, each_tile=tile_levels)
+    try:
+        _save_levels(tree, npy, index, atlas_sha256)
+    except (OSError, TypeError, ValueError):       # not writable here, or a header JSON cannot hold
+        pass
+    return tree
+
+
+def _mapped_levels(atlas, shadow, sky, npy: Path, index: Path, atlas_sha256: str):
+    import json
+
+    from sylva.io.bakecache import sha256_file
+
+    try:
+        meta = json.loads(index.read_text())
+        if (meta.get("version") != LEVELS_VERSION or meta.get("atlasSha256") != atlas_sha256
+                or sha256_file(npy) != meta.get("levelsSha256")):
+            return None
+        bits = np.load(npy, mmap_mode="r")
+        if bits.dtype != np.uint16 or bits.ndim != 1 or bits.shape[0] != meta["texels"]:
+            return None
+        cut = {}
+        for node, chain in zip(meta["cells"], meta["levels"]):
+            cut[tuple(node)] = [(bits[off:off + w * h * 5], (x0, y0, w, h), r) for off, x0, y0, w, h, r in chain]
+        attrs = meta["atlas"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    tiles = dict.fromkeys(cut)
+    return viewtex.bake_of(atlas, attrs, tiles, cut, shadow, sky, released=True)
+
+
+def _save_levels(tree: viewtex.BakedTree, npy: Path, index: Path, atlas_sha256: str) -> None:
+    import json
+
+    import OpenImageIO as oiio
+
+    from sylva.io import files
+    from sylva.io.bakecache import sha256_file
+
+    inp = oiio.ImageInput.open(str(tree.atlas_path))       # the header only: what load_bake parsed
+    if inp is None:
+        return
+    try:
+        attrs = {a.name: a.value for a in inp.spec().extra_attribs if a.name in viewtex.ATLAS_KEYS}
+    finally:
+        inp.close()
+    cells, chains, parts, total = [], [], [], 0
+    for node, chain in tree.cut.items():
+        cells.append(list(node))
+        row = []
+        for bits, (x0, y0, w, h), r in chain:
+            row.append([total, int(x0), int(y0), int(w), int(h), int(r)])
+            parts.append(bits)
+            total += bits.size
+        chains.append(row)
+    with files.replacing(npy) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.concatenate(parts) if parts else np.zeros(0, np.uint16))
+    meta = {"version": LEVELS_VERSION, "atlasSha256": atlas_sha256, "levelsSha256": sha256_file(npy),
+            "contentHash": tree.content_hash, "texels": total, "atlas": attrs, "cells": cells, "levels": chains}
+    files.write_text(index, json.dumps(meta, separators=(",", ":")))
 
 
 def stored_rect(bits: np.ndarray) -> tuple[int, int, int, int]:

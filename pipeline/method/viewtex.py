@@ -128,16 +128,8 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None
     each_tile(tile), if given, makes what is kept of each tile (in `cut`, the
     float tiles released) as it is cut from the atlas, so the atlas is never
     held twice in floats (the blend mode keeps its stored levels)."""
-    sky = Path(sky) if sky else Path(atlas).with_name(Path(atlas).name.replace(".atlas.exr", ".sky.exr"))
     pixels, names, attrs = imageio.read_exr_pixels(atlas)
-    try:
-        cells = [tuple(c) for c in json.loads(attrs["sylva:cells"])]
-        res, cols = int(attrs["sylva:resolution"]), int(attrs["sylva:columns"])
-        az, el = (float(v) for v in json.loads(attrs["sylva:grid"]))
-        window = float(attrs["sylva:window"])
-        centre = np.asarray(json.loads(attrs["sylva:centre"]), np.float64)
-    except (KeyError, ValueError, TypeError) as exc:
-        raise InputError(f"{atlas}: not a Sylva bake atlas (header: {exc})") from exc
+    cells, res, cols = atlas_header(atlas, attrs)[:3]
     stack = imageio.rgbaz(pixels, names)
     if stack is None:
         raise InputError(f"{atlas}: a Sylva bake atlas needs channels R G B A Z, not {' '.join(names)}")
@@ -150,6 +142,33 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None
         else:
             tiles[node], cut[node] = None, each_tile(tile)
     del pixels, stack
+    return bake_of(atlas, attrs, tiles, cut, shadow, sky, released=each_tile is not None)
+
+
+ATLAS_KEYS = ("sylva:cells", "sylva:resolution", "sylva:columns", "sylva:grid", "sylva:window", "sylva:centre",
+              "sylva:asset", "sylva:contentHash", "sylva:layout", "sylva:octahedralSize")
+
+
+def atlas_header(atlas: Path, attrs: dict) -> tuple:
+    """(cells, resolution, columns, (az, el) steps, window, centre) from an atlas's header attributes."""
+    try:
+        cells = [tuple(c) for c in json.loads(attrs["sylva:cells"])]
+        res, cols = int(attrs["sylva:resolution"]), int(attrs["sylva:columns"])
+        az, el = (float(v) for v in json.loads(attrs["sylva:grid"]))
+        window = float(attrs["sylva:window"])
+        centre = np.asarray(json.loads(attrs["sylva:centre"]), np.float64)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise InputError(f"{atlas}: not a Sylva bake atlas (header: {exc})") from exc
+    return cells, res, cols, (az, el), window, centre
+
+
+def bake_of(atlas: Path, attrs: dict, tiles: dict, cut: dict, shadow: Path, sky: Path | None,
+            released: bool) -> BakedTree:
+    """The BakedTree of an atlas's header attributes and tiles (or their stored
+    levels, `cut`), with its shadow and sky-shadow EXRs read."""
+    atlas = Path(atlas)
+    sky = Path(sky) if sky else atlas.with_name(atlas.name.replace(".atlas.exr", ".sky.exr"))
+    _, res, _, (az, el), window, centre = atlas_header(atlas, attrs)
     sch, sattrs = imageio.read_exr(shadow)
     suns = np.asarray(json.loads(sattrs["sylva:suns"]), np.float64).reshape(-1, 3)
     bases = np.asarray(json.loads(sattrs["sylva:bases"]), np.float64).reshape(-1, 3, 3)
@@ -162,7 +181,7 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None
     tree = BakedTree(str(attrs.get("sylva:asset", atlas.stem)), az, el, res, window, centre, tiles,
                      np.ascontiguousarray(sch["A"]), suns, bases, rects, np.ascontiguousarray(kch["A"]), sky_basis,
                      str(attrs["sylva:contentHash"]), Path(atlas), Path(shadow), Path(sky))
-    tree.cut, tree.released = cut, each_tile is not None
+    tree.cut, tree.released = cut, released
     tree.layout = str(attrs.get("sylva:layout", "azel"))
     tree.octa_size = int(attrs.get("sylva:octahedralSize", 9))
     if tree.layout not in ("azel", "octahedral"):
