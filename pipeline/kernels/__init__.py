@@ -52,17 +52,19 @@ NJIT = dict(nogil=True, cache=True, fastmath=FASTMATH)
 NJIT_PARALLEL = dict(NJIT, parallel=True)
 # Helpers are inlined into their callers' numba IR (NJIT_INLINE; the
 # environment's SYLVA_NUMBA_INLINE=never makes them calls, for experiments):
-# numba calls are not inlined by LLVM, and the blend kernel with its helpers
-# as calls ran 1.7x slower on one thread.
+# numba calls are not inlined by LLVM, and the blend kernel with every helper
+# a call ran 2x slower (0.93 against 0.48 s for a 1280x720 forest frame).
 #
 # A parallel kernel's loop body may be a function of its own, called from the
 # prange loop (NJIT_TILE: the volume kernel's tiles). numba's parfor passes
 # then see a loop of one call: on the inlined body of render_volume they took
-# 87 of its 138 s of compile (parfor fusion 34 s, parfor lowering 42 s). The body keeps what numba gives a parallel loop's
-# body, numpy's error model (no zero-division checks: with Python's, the split
-# kernel ran 1.1-1.4x slower) and the noalias flag. The blend kernel keeps its
-# body in the loop: split, it compiled in 25 s instead of 256 s but ran
-# 1.5-1.8x slower a frame, and the frame's speed comes first (benchmarks/compile.py).
+# 87 of its 138 s of compile (parfor fusion 34 s, parfor lowering 42 s). The
+# body keeps what numba gives a parallel loop's body: numpy's error model (no
+# zero-division checks; with Python's the split kernel ran 1.1-1.4x slower)
+# and the noalias flag; its pixels are bit-identical. The blend kernel keeps
+# its body in the loop: split, it compiled in 25 s instead of 256 s but ran
+# 1.5-1.8x slower a frame (1.7x on one thread), and a frame's speed comes
+# first (benchmarks/compile.py; the kernels A/B on frame 55 of the forest).
 _POLICY = os.environ.get("SYLVA_NUMBA_INLINE", "")
 NJIT_INLINE = dict(NJIT, inline="never" if _POLICY == "never" else "always")
 
@@ -79,7 +81,7 @@ class _NoAliasCompiler(numba.core.compiler.Compiler):
 
 NJIT_TILE = dict(NJIT, error_model="numpy", pipeline_class=_NoAliasCompiler)
 
-COMPILE_SECONDS = 150     # every kernel from an empty cache, on 2 cores (benchmarks/results/compile.json)
+COMPILE_SECONDS = 330     # every kernel from an empty cache, on 2 cores (benchmarks/results/compile.json)
 
 
 def announce_compiles(say=None) -> None:
