@@ -40,6 +40,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/emit.py
 	$(BIN)/python benchmarks/forest.py
 	$(BIN)/python benchmarks/paper_tables.py
+	$(BIN)/python benchmarks/compile.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and
