@@ -26,9 +26,10 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
-# Rebuild the committed sample stage and the generated schema files.
+# Rebuild the committed sample stages, then the detailed forest (192^3 trees, not committed).
 sample: $(STAMP)
 	$(BIN)/python sample_stages/build.py
+	$(BIN)/python sample_stages/build.py --detailed
 
 schemas: $(STAMP)
 	cd schemas && ../$(BIN)/python -m pxr.Usd.usdGenSchema schema.usda .
@@ -41,6 +42,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/forest.py
 	$(BIN)/python benchmarks/paper_tables.py
 	$(BIN)/python benchmarks/compile.py
+	$(BIN)/python benchmarks/frontier.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and

@@ -159,6 +159,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",
                    help="a render delegate setting (repeatable), e.g. -s light_step=0.5 -s sky_stride=2 "
                         "for the volume delegate; see `sylva plugins` and the README")
+    r.add_argument("--quality", metavar="PRESET",
+                   help="a preset of the delegate's settings, -s over it. The volume method's: final (its "
+                        "defaults, the converged reference), preview and draft (cheaper light, larger steps, "
+                        "draft at half resolution; their measured FLIP and seconds are in the README)")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
     r.add_argument("--chunk", default="auto", metavar="N",

@@ -12,6 +12,13 @@ Writes, under OUT_DIR (default: this folder):
   large_forest.usda      the same shot over 128 x 128 = 16,384 trees (layout/large_forest_layout.usdc)
 Any size: build.py --forest N [--name NAME] [OUT_DIR] writes OUT_DIR/forest_N.usda.
 The output is deterministic; tests rebuild it and compare with the committed files.
+
+build.py --detailed [--size N] [OUT_DIR] (make sample runs it, about 30 s; not
+committed, it is made from the same seeds) writes
+  assets/trees_detailed/<name>/   the eight sample species on 192^3 grids with a finer
+                         octave of leaf noise (clumps and gaps about 4 voxels wide)
+  layout/detailed_forest_layout.usda   the sample forest's 128 trees over them
+  detailed_forest.usda   the sample shot over that layout
 """
 from __future__ import annotations
 
@@ -26,6 +33,8 @@ from pxr import Usd, UsdGeom
 from sylva.scene import authoring, trees
 
 SEED = 1999
+DETAILED_SIZE = 192    # detailed_forest.usda: grid points per axis of its trees
+DETAILED_LEAF = 48     # ... and the lattice cells of their fine leaf noise (4 voxels at 192)
 LARGE = 128 * 128      # large_forest.usda: the scale benchmark's largest forest
 GRID = (8, 16)
 SPACING = 12.0
@@ -123,6 +132,24 @@ def build(out: Path) -> None:
     write_forest_shot(out, LARGE, "large_forest")
 
 
+def build_detailed(out: Path, size: int = DETAILED_SIZE) -> Path:
+    """detailed_forest.usda: the sample forest's layout and shot over the eight
+    species at size^3 with fine leaf noise (its lattice scaled with the size)."""
+    out = Path(out)
+    root = out / "assets" / "trees_detailed"
+    leaf = max(4, round(DETAILED_LEAF * size / DETAILED_SIZE))
+    for k, name in enumerate(trees.SAMPLE_NAMES):
+        authoring.write_tree_asset(root, name, trees.spec_for(name, seed=SEED + k, size=size, height=TREE_HEIGHT,
+                                                              leaf_detail=leaf))
+    positions, rotations, scales, protos = forest_instances()
+    authoring.write_forest_layout(
+        out / "layout" / "detailed_forest_layout.usda",
+        {n: f"../assets/trees_detailed/{n}/{n}.usda" for n in trees.SAMPLE_NAMES},
+        positions, rotations, scales, protos,
+        method="impostor", lodTarget=1.0, errorBudget=0.075, azimuthStep=30.0, elevationStep=30.0)
+    return _write_shot(out / "detailed_forest.usda", "./layout/detailed_forest_layout.usda")
+
+
 def _shot_stage(path: Path, start: float, end: float, ground: float | None = None) -> Usd.Stage:
     stage = authoring.new_layer_stage(path)
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
@@ -181,7 +208,15 @@ def main(argv) -> int:
     p.add_argument("out", nargs="?", type=Path, default=Path(__file__).resolve().parent)
     p.add_argument("--forest", type=int, metavar="N", help="write only a shot of N trees")
     p.add_argument("--name", help="its file name (default forest_N)")
+    p.add_argument("--detailed", action="store_true", help="write only detailed_forest.usda and its trees")
+    p.add_argument("--size", type=int, default=DETAILED_SIZE,
+                   help=f"--detailed: grid points per axis (default {DETAILED_SIZE})")
     a = p.parse_args(argv)
+    if a.detailed:
+        if not 8 <= a.size <= trees.MAX_SIZE:
+            p.error(f"--size {a.size}: from 8 to {trees.MAX_SIZE}")
+        print(build_detailed(a.out, a.size))
+        return 0
     if a.forest is None:
         build(a.out)
         return 0

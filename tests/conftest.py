@@ -27,5 +27,6 @@ def run_sylva(*args, env=None, cwd=None, check=None):
 def sample_copy(tmp_path):
     """A private copy of sample_stages/ that a test may break."""
     dst = tmp_path / "stages"
-    shutil.copytree(SAMPLES, dst, ignore=shutil.ignore_patterns("render", "*.bake.*", ".sylva-cache"))
+    shutil.copytree(SAMPLES, dst, ignore=shutil.ignore_patterns("render", "*.bake.*", ".sylva-cache", "trees_detailed",
+                                                                  "detailed_forest*"))
     return dst

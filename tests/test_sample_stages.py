@@ -17,7 +17,8 @@ def test_committed_files_equal_the_builder_output(tmp_path):
     built = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     committed = sorted(p.relative_to(SAMPLES) for p in SAMPLES.rglob("*")
                        if p.is_file() and p.suffix in (".usda", ".usdc", ".vti", ".vdb")
-                       and "render" not in p.parts and ".bake." not in p.name)
+                       and "render" not in p.parts and ".bake." not in p.name
+                       and "trees_detailed" not in p.parts and "detailed_forest" not in p.name)   # --detailed
     assert built == committed
     for rel in built:
         assert filecmp.cmp(tmp_path / rel, SAMPLES / rel, shallow=False), f"{rel} differs: run `make sample`"

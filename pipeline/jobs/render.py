@@ -52,6 +52,7 @@ class RenderJob:
     scheduler: str | None = None
     chunk: object = "auto"
     quiet: bool = False
+    quality: str | None = None                 # a delegate's preset of settings (the volume's QUALITY), -s over it
     delegate_settings: dict | None = None      # the -s settings as checked by check_job()
 
     @classmethod
@@ -176,7 +177,7 @@ def check_job(args: RenderJob):
         if args.impostor_mode == "paper":
             raise InputError("--method auto draws its impostors in the blend mode: not --impostor-mode paper")
     delegate = registry.load(_delegate_of(method), "delegate")
-    args.delegate_settings = checks.delegate_settings(args.delegate_setting, delegate, method)
+    args.delegate_settings = job_settings(args, delegate, method)
     if deep and int(args.delegate_settings.get("subsamples", 1)) != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s subsamples="
                          f"{args.delegate_settings['subsamples']} must be 1")
@@ -215,6 +216,26 @@ def check_job(args: RenderJob):
     return stage, frames, method, out_dir
 
 
+def job_settings(args: RenderJob, delegate, method: str) -> dict:
+    """The delegate's settings of a job: its --quality preset (the delegate's
+    QUALITY table), then each -s over it; checked by the delegate."""
+    explicit = checks.delegate_settings(args.delegate_setting, delegate, method)
+    if args.quality is None:
+        return explicit
+    presets = getattr(delegate, "QUALITY", None) or {}
+    if args.quality not in presets:
+        if not presets:
+            raise InputError(f"--quality {args.quality}: the {method} method has no quality presets "
+                             "(the volume method has: see `sylva render --help`)")
+        raise InputError(f"--quality {args.quality}: not a preset of the {method} method; known: "
+                         f"{', '.join(presets)}")
+    merged = {**presets[args.quality], **explicit}
+    validate = getattr(delegate, "settings_of", None) or getattr(delegate, "_settings", None)
+    if validate is not None:
+        validate(merged)
+    return merged
+
+
 def _delegate_of(method: str) -> str:
     """The delegate plugin a method renders through: auto is the impostor delegate choosing forms."""
     return "impostor" if method == "auto" else method
@@ -244,7 +265,7 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     delegate = registry.load(_delegate_of(method), "delegate")
     settings = args.delegate_settings
     if settings is None:
-        settings = checks.delegate_settings(args.delegate_setting, delegate, method)
+        settings = job_settings(args, delegate, method)
     bake_seconds, job = 0.0, None
     delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
     keeps_cache = "cache" in inspect.signature(delegate.render).parameters   # a studio delegate may not take one

@@ -465,10 +465,12 @@ def _unit3(seed):
 @numba.njit(**NJIT_INLINE)
 def sky_seed(rotate, row, col, ray, step):
     """dome_seen's seed for a camera sample (pixel, sub-pixel ray, step along
-    it), the same on every run; -1 when the directions are not to be turned."""
-    if not rotate:
+    it), the same on every run of the same rotate; -1 when the directions are
+    not to be turned (rotate < 0). rotate: the render's seed (0, 1, ...: other
+    seeds give other, equally converged, turnings; the reference's noise floor)."""
+    if rotate < 0:
         return -1
-    h = ((row * 1000003 + col) * 1009 + ray) * 1048573 + step
+    h = ((row * 1000003 + col) * 1009 + ray) * 1048573 + step + rotate * 0x2545F4914F6CDD1D
     return h & 0x3FFFFFFFFFFFFFFF
 
 
@@ -987,7 +989,7 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     exact); the others interpolate the per-voxel optical depth (exact_t > 1:
     all). Likewise exact_sky_t: such a sample sums the dome over sky_dirs
     itself (dome_seen, hidden by sky_tris: the meshes, drawn or not), the
-    directions turned at random per sample when sky_rotate; the others
+    directions turned at random per sample when sky_rotate >= 0 (its seed); the others
     interpolate the per-voxel visibility. A surface seen through more than
     exact_sky_t sums its sky over sky_surface_k cosine-distributed directions
     (0: reads its sky map). Escaping rays see bg_rad. Light: the sun's irradiance sun_irr (per channel,

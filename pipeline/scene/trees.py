@@ -35,6 +35,10 @@ class TreeSpec:
     seed: int = 0
     dims: tuple[int, int, int] = (64, 64, 64)
     height: float = 10.0  # world units (metres in the sample)
+    # a second, finer octave of leaf noise: lattice cells across the grid (0: none). At 48 on a
+    # 192^3 grid the crowns break into clumps and gaps about 4 voxels wide, detail a 64^3 grid
+    # cannot hold (the detailed forest's trees)
+    leaf_detail: int = 0
 
     @property
     def spacing(self) -> float:
@@ -183,6 +187,9 @@ def generate(spec: TreeSpec) -> dict[str, np.ndarray]:
 
     noise = _value_noise(rng, spec.dims, max(4, nz // 6))
     leaf *= np.clip(1.6 * noise - 0.15, 0.0, 1.4)
+    if spec.leaf_detail:
+        fine = _value_noise(rng, spec.dims, int(spec.leaf_detail))
+        leaf *= np.clip(2.2 * fine - 0.55, 0.0, 1.6)
     leaf = np.minimum(leaf, 1.5)
     leaf[leaf < 0.02] = 0.0
     density = np.maximum(wood, 0.0) + leaf
@@ -195,6 +202,7 @@ def generate(spec: TreeSpec) -> dict[str, np.ndarray]:
     return {"density": density.astype(np.float32), "color": color.astype(np.float32)}
 
 
-def spec_for(name: str, seed: int = 0, size: int = 64, height: float = 10.0) -> TreeSpec:
+def spec_for(name: str, seed: int = 0, size: int = 64, height: float = 10.0, leaf_detail: int = 0) -> TreeSpec:
     """A tree of one of the SPECIES, cubic grid of `size` points."""
-    return replace(TreeSpec(), species=name, seed=seed, dims=(size, size, size), height=height)
+    return replace(TreeSpec(), species=name, seed=seed, dims=(size, size, size), height=height,
+                   leaf_detail=int(leaf_detail))

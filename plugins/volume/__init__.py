@@ -55,6 +55,14 @@ sky_shadows           hybrid   the same choice for the dome: exact sums the
 sky_rotate            True     exact dome sums turn their directions at random
                                per camera sample (the same on every run), so
                                the sum's error averages out over a pixel
+resolution_scale      1        render at this fraction of the camera's width and
+                               height, then scale the image up to them (colour
+                               and alpha bilinear, depth nearest): the cheap
+                               volume settings' last rung (0.5: a quarter of the
+                               rays)
+sky_seed              0        which random turning (0, 1, ...): two seeds give
+                               two equally converged renders, whose difference
+                               is the reference's own noise floor
 exact_above           0.01     sun_shadows hybrid: the camera-transmittance
                                threshold
 sky_exact_above       0.1      sky_shadows hybrid: the same for the dome's sums
@@ -90,9 +98,20 @@ from sylva.method import packing
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True,
-            "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.1, "sky_exact_directions": 16}
+            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True, "sky_seed": 0,
+            "resolution_scale": 1.0, "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.1, "sky_exact_directions": 16}
 ROWS_PER_CHUNK = 16
+# `sylva render --method volume --quality NAME`: presets on the measured speed-accuracy frontier
+# (benchmarks/frontier.py; each preset's FLIP against final and its seconds are in the README).
+# final: the defaults, the converged reference. preview: the light read from the per-voxel grids
+# (no exact sun or dome sums) at a voxel a step. draft: the same at two voxels a step, the dome
+# every other voxel from 16 directions, on a quarter of the rays (half the width and height).
+QUALITY = {
+    "final": {},
+    "preview": {"sun_shadows": "grid", "sky_shadows": "grid", "step": 1.0, "light_step": 1.0},
+    "draft": {"sun_shadows": "grid", "sky_shadows": "grid", "step": 2.0, "light_step": 2.0, "sky_stride": 2,
+              "sky_directions": 16, "resolution_scale": 0.5},
+}
 
 
 def _settings(given: dict | None) -> dict:
@@ -117,9 +136,46 @@ def _settings(given: dict | None) -> dict:
             raise InputError(f"volume delegate: {key} {s[key]!r} must be exact, hybrid or grid")
     if not isinstance(s["sky_rotate"], (bool, np.bool_)):
         raise InputError(f"volume delegate: sky_rotate {s['sky_rotate']!r} must be true or false")
+    seed = s["sky_seed"]
+    if (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, float, np.integer, np.floating))
+            or not math.isfinite(seed) or int(seed) != seed or not 0 <= seed < 2 ** 31):
+        raise InputError(f"volume delegate: sky_seed {s['sky_seed']} must be a whole number from 0 to 2^31 - 1")
     if not s["surface_step"] > 0:
         raise InputError(f"volume delegate: surface_step {s['surface_step']} must be positive")
+    if not 0 < s["resolution_scale"] <= 1:
+        raise InputError(f"volume delegate: resolution_scale {s['resolution_scale']} must be in (0, 1]")
     return s
+
+
+def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
+    """The rendered size for resolution_scale: each side rounded, at least 1 pixel."""
+    return max(1, int(round(width * scale))), max(1, int(round(height * scale)))
+
+
+def _axis(n_out: int, n_in: int):
+    """Bilinear taps along one axis, pixel centres aligned: (i0, i1, weight of i1)."""
+    x = (np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5
+    x = np.clip(x, 0.0, n_in - 1)
+    i0 = np.floor(x).astype(np.int64)
+    i1 = np.minimum(i0 + 1, n_in - 1)
+    return i0, i1, (x - i0).astype(np.float32)
+
+
+def upscale(image: np.ndarray, height: int, width: int, nearest: bool = False) -> np.ndarray:
+    """image (h, w) or (h, w, c) resampled to (height, width): bilinear between
+    pixel centres (clamped at the borders), or the nearest pixel (depth, where
+    a blend of a near and a far surface is a depth neither has)."""
+    h, w = image.shape[:2]
+    if (h, w) == (height, width):
+        return image
+    y0, y1, fy = _axis(height, h)
+    x0, x1, fx = _axis(width, w)
+    if nearest:
+        return image[np.where(fy < 0.5, y0, y1)][:, np.where(fx < 0.5, x0, x1)]
+    shape = (-1,) + (1,) * (image.ndim - 1)
+    rows = image[y0] * (1 - fy).reshape(shape) + image[y1] * fy.reshape(shape)
+    shape = (1, -1) + (1,) * (image.ndim - 2)
+    return (rows[:, x0] * (1 - fx).reshape(shape) + rows[:, x1] * fx.reshape(shape)).astype(image.dtype)
 
 
 def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen: bool = False,
@@ -231,7 +287,7 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
     return March(int(row0), int(s["subsamples"]), dt, s["light_step"] * forest.min_spacing, bool(s["skip_empty"]),
                  _exact_t(s, "sun_shadows"), float(s["min_transmittance"]), int(depth_mode), float(depth_origin),
                  segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
-                 _exact_t(s, "sky_shadows") if dome else 2.0, bool(s["sky_rotate"]),
+                 _exact_t(s, "sky_shadows") if dome else 2.0, int(s["sky_seed"]) if s["sky_rotate"] else -1,
                  int(s["surface_directions"]) if dome and s["sky_shadows"] != "grid" else 0,
                  np.zeros(0, np.uint8) if drawn is None else np.ascontiguousarray(drawn, np.uint8))
 
@@ -251,11 +307,14 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
     if deep and int(s["subsamples"]) != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; subsamples "
                          f"{s['subsamples']} must be 1")
+    if deep and s["resolution_scale"] != 1:
+        raise InputError(f"--deep: a deep pixel holds one camera ray's samples; resolution_scale "
+                         f"{s['resolution_scale']} must be 1")
     t_start = time.perf_counter()
     forest = prepare(scene, s, cache, seen=True)
     t_light = time.perf_counter() - t_start
     cam = scene.camera
-    W, H = cam.width, cam.height
+    W, H = scaled_size(cam.width, cam.height, float(s["resolution_scale"]))
     rgb = np.zeros((H, W, 3), np.float32)
     alpha = np.zeros((H, W), np.float32)
     depth = np.zeros((H, W), np.float32)
@@ -279,6 +338,9 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
             deep_parts.append(deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
         if progress is not None:
             progress(r1 / H)
+    if (W, H) != (cam.width, cam.height):
+        rgb, alpha = upscale(rgb, cam.height, cam.width), upscale(alpha, cam.height, cam.width)
+        depth = upscale(depth, cam.height, cam.width, nearest=True)
     t_render = time.perf_counter() - t0
     extra = {"deep": (np.concatenate(deep_counts), np.concatenate(deep_parts))} if deep else {}
     return {"color": rgb, "alpha": alpha, "depth": depth, **extra,

@@ -1,0 +1,66 @@
+"""benchmarks/frontier.py's arithmetic: the frontier, the volume's time at a
+FLIP (log-interpolated) and the headline's speedups, against hand-worked
+numbers; and the overlay a point renders, read back through USD."""
+import importlib.util
+import math
+import sys
+
+import pytest
+from pxr import Usd, UsdRender
+
+from conftest import REPO
+
+spec = importlib.util.spec_from_file_location("frontier", REPO / "benchmarks" / "frontier.py")
+frontier = importlib.util.module_from_spec(spec)
+sys.modules["frontier"] = frontier          # its dataclasses look their module up
+spec.loader.exec_module(frontier)
+
+
+def test_the_frontier_keeps_only_points_nothing_beats_on_both():
+    pts = [(0.01, 100.0, "a"), (0.02, 10.0, "b"), (0.025, 20.0, "c"), (0.03, 5.0, "d"), (0.05, 6.0, "e")]
+    assert [n for _, _, n in frontier.pareto(pts)] == ["a", "b", "d"]
+
+
+def test_the_volume_time_at_a_flip_is_interpolated_in_log_time():
+    front = [(0.01, 100.0, "a"), (0.03, 1.0, "b")]
+    t, beyond = frontier.time_at(0.02, front)                   # halfway in FLIP: the geometric mean
+    assert t == pytest.approx(10.0) and not beyond
+    t, _ = frontier.time_at(0.015, front)
+    assert t == pytest.approx(100.0 ** 0.75 * 1.0 ** 0.25)
+    assert frontier.time_at(0.03, front) == (1.0, False)
+    assert frontier.time_at(0.08, front) == (1.0, True)        # past the cheapest volume: flagged
+    assert frontier.time_at(0.001, front) == (100.0, False)
+
+
+def _point(family, flip, per_frame, shot):
+    return {"family": family, "error": {"mean_flip": flip, "max_flip": flip}, "seconds_a_frame": per_frame,
+            "shot_120_seconds": shot, "forest": {}, "args": [], "settings": {}}
+
+
+def test_the_headline_is_the_best_other_point_against_the_volume_at_its_flip():
+    result = {"shot_keys": ["shot_24_seconds", "shot_120_seconds"], "points": {
+        "volume": _point("volume", 0.005, 200.0, 24000.0),
+        "volume cheap": _point("volume", 0.045, 2.0, 300.0),
+        "blend": _point("impostor", 0.025, 0.5, 150.0),        # volume at 0.025: sqrt(200 * 2) = 20 s a frame
+        "auto": _point("auto", 0.045, 1.0, 200.0)}}            # volume at 0.045: 2 s
+    head = frontier.headline(result)
+    assert head["point"] == "blend"
+    assert head["per_frame_speedup_vs_volume_frontier"] == pytest.approx(20.0 / 0.5)
+    shot_volume = math.sqrt(24000.0 * 300.0)
+    assert head["shot_speedup_vs_volume_frontier"] == pytest.approx(shot_volume / 150.0)
+    assert head["speedup_vs_reference"] == pytest.approx(400.0)
+    assert result["points"]["auto"]["per_frame_speedup_vs_volume_frontier"] == pytest.approx(2.0)
+    assert result["volume_frontier"] == ["volume", "volume cheap"]
+
+
+def test_a_point_renders_an_overlay_that_sets_resolution_and_the_bake_grid(tmp_path):
+    stage = frontier.STAGES["forest"]
+    path = frontier.overlay(tmp_path, stage, {"lodTarget": 0.5, "azimuthStep": 20.0})
+    usd = Usd.Stage.Open(str(path))
+    settings = UsdRender.Settings(usd.GetPrimAtPath(usd.GetMetadata("renderSettingsPrimPath")))
+    assert tuple(settings.GetResolutionAttr().Get()) == (1280, 720)
+    forest = usd.GetPrimAtPath("/World/Forest")
+    assert forest.GetAttribute("sylva:forest:lodTarget").Get() == 0.5
+    assert forest.GetAttribute("sylva:forest:azimuthStep").Get() == 20.0
+    assert forest.GetAttribute("sylva:forest:elevationStep").Get() == 30.0       # untouched
+    assert usd.GetEndTimeCode() == 120 and len(usd.GetPrimAtPath("/World/Forest").GetChildren()) >= 1
