@@ -59,6 +59,8 @@ from pathlib import Path
 
 import numpy as np
 
+import sylva  # noqa: F401  (registers the schemas before pxr is used)
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 CACHE = ROOT / "benchmarks" / ".cache" / "frontier"

@@ -258,6 +258,95 @@ shared 2-core machine). The jobs' cache-filled times include their bakes (eight 
 """
 
 
+FR_START, FR_END = "<!-- frontier:start -->", "<!-- frontier:end -->"
+FH_START, FH_END = "<!-- frontier-headline:start -->", "<!-- frontier-headline:end -->"
+STAGE_ORDER = ("forest", "large", "detailed")
+
+
+def _frontier():
+    path = ROOT / "benchmarks" / "results" / "frontier.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _point_cmd(p: dict) -> str:
+    """How a user asks for a point: its sylva render options and the forest's attributes."""
+    parts = ["--method volume" if p["family"] == "volume" else f"--method {p['family']}"]
+    parts += [f"{k} {v}" for k, v in p["args"]]
+    parts += [f"-s {k}={v}" for k, v in p["settings"].items()]
+    forest = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in p["forest"].items())
+    return "`" + " ".join(parts) + "`" + (f" (forest {forest})" if forest else "")
+
+
+def frontier_headline() -> str:
+    """The README's headline: per stage, the best impostor or auto point against the volume frontier at equal FLIP."""
+    f = _frontier()
+    rows = []
+    for key in STAGE_ORDER:
+        h, r = f["headline"].get(key), f["stages"].get(key)
+        if not h or not r:
+            continue
+        beyond = " (beyond the volume ladder's cheapest point)" if h["beyond_volume_ladder"] else ""
+        rows.append(f"| {r['what']}, {r['resolution']} | {h['point']} | {h['mean_flip']:.3f} | "
+                    f"{h['seconds_a_frame']:.2f} s | **{h['per_frame_speedup_vs_volume_frontier']:.2f}x**{beyond} | "
+                    f"**{h['shot_speedup_vs_volume_frontier']:.2f}x** | {h['speedup_vs_reference']:.0f}x |")
+    return f"""
+Speed is measured on a frontier (`benchmarks/frontier.py`, see The frontier under Benchmarks): for each stage
+the best impostor or auto setting against the fastest volume setting that reaches the same FLIP (the volume
+frontier, log-interpolated between its settings), per frame and for the whole {f['stages'][next(iter(f['stages']))]['shot_frames']}-frame shot end to end (bake,
+light, set-up and every frame). Below 1x the cheap volume is faster at that error. The speedup over the
+converged reference, which the figures used to divide by, is the last column:
+
+| stage | best impostor/auto point | mean FLIP | seconds a frame | a frame, against the volume at equal FLIP | a shot, end to end, the same | against the converged reference |
+|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+"""
+
+
+def frontier() -> str:
+    """Every point of every stage measured by benchmarks/frontier.py, and the --quality presets."""
+    f = _frontier()
+    out = []
+    for key in STAGE_ORDER:
+        r = f["stages"].get(key)
+        if not r:
+            continue
+        n_shot = int(r["shot"][1] - r["shot"][0] + 1)
+        k24, k120 = r["shot_keys"]
+        rows = []
+        for name, p in sorted(r["points"].items(), key=lambda kv: (kv[1]["family"] != "volume",
+                                                                   kv[1]["seconds_a_frame"])):
+            e = p["error"]
+            pop = f"{e['popping']:+.4f}" if e.get("popping") is not None else "-"
+            est = "*" if p["estimated"] else ""
+            on = "yes" if name in r["volume_frontier"] or name in r["other_frontier"] else ""
+            rows.append(f"| {name} | {_point_cmd(p)} | {e['mean_flip']:.4f} / {e['max_flip']:.4f} | {pop} | "
+                        f"{p['seconds_a_frame']:.3f}{est} | {p['bake_seconds']:.0f} | {p[k24]:.0f}{est} | "
+                        f"{p[k120]:.0f}{est} | {p['per_frame_speedup_vs_volume_frontier']:.2f}x / "
+                        f"{p['shot_speedup_vs_volume_frontier']:.2f}x | {p['speedup_vs_reference']:.1f}x | {on} |")
+        frames = ", ".join(f"{x:g}" for x in r["error_frames"])
+        out.append(f"""
+**{r['what']}** (`{r['stage']}`, {r['resolution']}; measured {r['measured']} at {r['commit']}, {r['repeats']} shot
+runs a point). Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
+{', '.join(f'{x:g}' for x in r['noise_frames'])}): FLIP {r['noise_floor']:.4f} (max {r['noise_floor_max']:.4f}).
+\* estimated: slower than {r['shot_limit']:g} s a frame in the error run, so not run as a shot (its error run's frame
+intervals stand in).
+
+| point | as a user asks for it | FLIP mean / max | popping | seconds a frame | bake s | {n_shot} frames end to end, s | {r['shot_frames']} frames end to end, s | against the volume frontier, a frame / a shot | against the converged reference, a frame | on a frontier |
+|---|---|---|---|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+![The frontier, {r['what']}](benchmarks/results/frontier_{key}.png)
+""")
+    q = f["stages"].get("forest", {}).get("points", {})
+    presets = []
+    for name, label in (("volume", "final"), ("volume preview", "preview"), ("volume draft", "draft")):
+        if name in q:
+            presets.append(f"`--quality {label}` FLIP {q[name]['error']['mean_flip']:.3f}, "
+                           f"{q[name]['seconds_a_frame']:.2f} s a frame")
+    quality = ("The volume method's `--quality` presets on the sample forest: " + "; ".join(presets) + ".\n") if presets else ""
+    return "\n" + quality + "".join(out)
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -373,6 +462,11 @@ def main() -> int:
         text = _replace(text, S_START, S_END, scale())
     if C_START in text and (ROOT / "benchmarks" / "results" / "compile.json").exists():
         text = _replace(text, C_START, C_END, compile_times())
+    if _frontier() is not None:
+        if FR_START in text:
+            text = _replace(text, FR_START, FR_END, frontier())
+        if FH_START in text:
+            text = _replace(text, FH_START, FH_END, frontier_headline())
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0
