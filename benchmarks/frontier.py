@@ -235,7 +235,6 @@ def rgb(path: Path) -> np.ndarray:
 # ---------------------------------------------------------------- the reference
 
 def code_hash() -> str:
-    import sylva  # noqa: F401
     from sylva.io import bakecache
 
     return bakecache.code_hash()

@@ -86,7 +86,7 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
     if width <= 0 or height <= 0:
         raise InputError(f"resolution {width}x{height} must be positive")
     if camera_path is None:
-        cams = [p for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+        cams = [p for p in all_prims(stage.GetPseudoRoot()) if p.IsA(UsdGeom.Camera)]
         if not cams:
             raise InputError(f"{stage.GetRootLayer().identifier}: no camera on the stage "
                              "(add a UsdGeomCamera or pass --camera)")
@@ -216,22 +216,91 @@ def dome_radiance(light, time, xf_cache=None):
     return dome_kernels.mean_radiance(radiance), records.Dome(radiance, frame, h.hexdigest())
 
 
+COINCIDENT_DEGREES = 0.25     # DistantLights this close in direction are one sun of their summed irradiance
+
+
+def _luminance(rgb) -> float:
+    return float(np.dot(np.asarray(rgb, np.float64), (0.2126, 0.7152, 0.0722)))
+
+
 def _lights(stage, time, xf_cache):
+    """The stage's light as the renderers take it: (sun, sky, dome, notes).
+
+    Sylva's light model has one sun and one dome. DistantLights that share a
+    direction (within COINCIDENT_DEGREES) are one sun of their summed
+    irradiance, exactly; of the directions, the brightest (first on a tie)
+    is the sun, and each other one is a note, not rendered. Constant
+    DomeLights sum exactly (into a textured dome's map when there is one); a
+    second textured dome is a note. Visible lights of other kinds (sphere,
+    rect, disk, cylinder, mesh lights) are notes. Invisible lights emit
+    nothing."""
     from pxr import UsdGeom, UsdLux
 
-    suns = [p for p in stage.Traverse() if p.IsA(UsdLux.DistantLight)
-            and UsdGeom.Imageable(p).ComputeVisibility(time) != UsdGeom.Tokens.invisible]
+    prims = [p for p in all_prims(stage.GetPseudoRoot())
+             if p.HasAPI(UsdLux.LightAPI) or p.IsA(UsdLux.DistantLight) or p.IsA(UsdLux.DomeLight)
+             or p.IsA(UsdLux.DomeLight_1)]
+    prims = [p for p in prims if UsdGeom.Imageable(p).ComputeVisibility(time) != UsdGeom.Tokens.invisible]
+    suns = [p for p in prims if p.IsA(UsdLux.DistantLight)]
     if not suns:
         raise InputError(f"{stage.GetRootLayer().identifier}: no UsdLuxDistantLight (the sun) on the stage")
-    m = _matrix(xf_cache.GetLocalToWorldTransform(suns[0]))
-    to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])   # the light shines along its -Z
-    if not (np.all(np.isfinite(to_sun)) and np.linalg.norm(to_sun) > 1e-12):
-        raise InputError(f"{suns[0].GetPath()}: its transform gives no direction (singular or non-finite)")
-    sun = records.Sun(direction=to_sun / np.linalg.norm(to_sun),
-                      irradiance=sun_irradiance(UsdLux.DistantLight(suns[0]), time))
-    domes = [p for p in stage.Traverse() if p.IsA(UsdLux.DomeLight) or p.IsA(UsdLux.DomeLight_1)]
-    sky, dome = dome_radiance(UsdLux.DomeLight(domes[0]), time, xf_cache) if domes else (np.zeros(3), None)
-    return sun, sky, dome
+    notes = []
+    groups = []         # [direction, summed irradiance, [paths]] per direction
+    for prim in suns:
+        m = _matrix(xf_cache.GetLocalToWorldTransform(prim))
+        to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])   # the light shines along its -Z
+        if not (np.all(np.isfinite(to_sun)) and np.linalg.norm(to_sun) > 1e-12):
+            raise InputError(f"{prim.GetPath()}: its transform gives no direction (singular or non-finite)")
+        to_sun = to_sun / np.linalg.norm(to_sun)
+        irr = sun_irradiance(UsdLux.DistantLight(prim), time)
+        if groups and not np.any(irr > 0):
+            continue                                   # a light with no emission changes nothing
+        for g in groups:
+            if math.degrees(math.acos(max(-1.0, min(1.0, float(g[0] @ to_sun))))) <= COINCIDENT_DEGREES:
+                g[1] = g[1] + irr
+                g[2].append(str(prim.GetPath()))
+                break
+        else:
+            groups.append([to_sun, irr, [str(prim.GetPath())]])
+    lit = [g for g in groups if np.any(g[1] > 0)] or groups[:1]
+    key = max(lit, key=lambda g: _luminance(g[1]))     # max keeps the first of equals
+    if len(key[2]) > 1:
+        notes.append(f"DistantLights {', '.join(key[2])} share one direction (within {COINCIDENT_DEGREES:g} "
+                     "degrees): rendered as one sun of their summed irradiance")
+    for g in lit:
+        if g is key:
+            continue
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, float(g[0] @ key[0])))))
+        share = _luminance(g[1]) / max(_luminance(key[1]), 1e-30)
+        notes.append(f"DistantLight {', '.join(g[2])} ({angle:.0f} degrees from the sun {key[2][0]}, "
+                     f"{100 * share:.0f}% of its irradiance) is not rendered: Sylva renders one sun, the "
+                     "brightest direction")
+    sun = records.Sun(direction=key[0], irradiance=key[1])
+    domes = [p for p in prims if p.IsA(UsdLux.DomeLight) or p.IsA(UsdLux.DomeLight_1)]
+    sky, dome, constant, kept = np.zeros(3), None, np.zeros(3), None
+    for prim in domes:
+        rgb, tex = dome_radiance(UsdLux.DomeLight(prim), time, xf_cache)
+        if tex is None:
+            constant = constant + rgb
+        elif dome is None:
+            sky, dome, kept = rgb, tex, prim.GetPath()
+        else:
+            notes.append(f"DomeLight {prim.GetPath()} is not rendered: Sylva renders one textured dome "
+                         f"({kept}), with the constant ones added to it")
+    if dome is not None and np.any(constant > 0):
+        radiance = np.ascontiguousarray(dome.texture + constant.astype(np.float32), np.float32)
+        h = hashlib.sha256(dome.key.encode())
+        h.update(np.asarray(constant, np.float64).tobytes())
+        sky, dome = dome_kernels.mean_radiance(radiance), records.Dome(radiance, dome.frame, h.hexdigest())
+    elif dome is None:
+        sky = constant
+    for prim in prims:
+        if prim.IsA(UsdLux.DistantLight) or prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
+            continue
+        light = UsdLux.LightAPI(prim)
+        if np.any(emission(light, time) > 0):
+            notes.append(f"{prim.GetTypeName() or 'light'} {prim.GetPath()} is not rendered: Sylva renders "
+                         "DistantLights and DomeLights")
+    return sun, sky, dome, notes
 
 
 def _mesh_record(prim, time, xf_cache):
@@ -269,12 +338,12 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     settings_prim = render_settings_prim(stage, settings)
     cam = _camera(stage, tc, camera, settings_prim, resolution)
     xf_cache = UsdGeom.XformCache(tc)
-    sun, sky, dome = _lights(stage, tc, xf_cache)
+    sun, sky, dome, light_notes = _lights(stage, tc, xf_cache)
     meshes, protos, proto_index, billboards, cards = [], [], {}, [], []
     inst_proto, inst_xf, inst_paths = [], [], []
 
     def prototype(vol_prim, root=None):
-        key = str(vol_prim.GetPath())
+        key = tree_key(vol_prim)
         if key not in proto_index:
             proto_index[key] = len(protos)
             grids = read_tree_grids(vol_prim, tc)
@@ -301,7 +370,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                 meshes.append(rec)
 
     _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other)
-    notes = []
+    notes = list(light_notes)
     if stage.HasAuthoredTimeCodeRange() and not stage.GetStartTimeCode() <= time <= stage.GetEndTimeCode():
         notes.append(f"frame {time:g} lies outside the stage's time range {stage.GetStartTimeCode():g}-"
                      f"{stage.GetEndTimeCode():g}: animated values hold at their nearest sample")
@@ -328,12 +397,30 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
                          meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)), notes=tuple(notes))
 
 
-def _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other=None):
-    """The stage's visible prims at tc: tree instances (instancers and loose
-    volume trees) appended to inst_*, every other prim to other(prim, imageable)."""
-    from pxr import Usd, UsdGeom
+def tree_key(prim) -> str:
+    """What identifies a volume tree's grids: its path, or inside a native
+    instance (an instance proxy) its path in the instance's prototype, so
+    every instance of an instanceable asset shares one prototype (one read,
+    one bake), as USD shares the prototype itself."""
+    return str(prim.GetPrimInPrototype().GetPath() if prim.IsInstanceProxy() else prim.GetPath())
 
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+
+def all_prims(root):
+    """Every active, loaded, defined prim under root, into native instances
+    (instanceable prims' children are instance proxies: a stage's default
+    traversal stops at the instance)."""
+    from pxr import Usd
+
+    return Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
+
+
+def _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other=None):
+    """The stage's visible prims at tc, into native instances: tree instances
+    (instancers and loose volume trees) appended to inst_*, every other prim
+    to other(prim, imageable)."""
+    from pxr import UsdGeom
+
+    it = iter(all_prims(stage.GetPseudoRoot()))
     for prim in it:
         img = UsdGeom.Imageable(prim)
         if img and img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible:
@@ -351,30 +438,65 @@ def _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other
             other(prim, img)
 
 
+MAX_NESTING = 8     # instancers inside instancers' prototypes, deepest
+
+
+def _instance_xforms(prim, tc, n_prototypes: int):
+    """A PointInstancer's (protoIndices, instance transforms) at tc, checked."""
+    from pxr import UsdGeom
+
+    inst = UsdGeom.PointInstancer(prim)
+    indices = inst.GetProtoIndicesAttr().Get(tc) or []
+    bad = [i for i in indices if not 0 <= i < n_prototypes]
+    if bad:
+        raise InputError(f"{prim.GetPath()}.protoIndices: index {bad[0]} out of range "
+                         f"0..{n_prototypes - 1}")
+    xforms = inst.ComputeInstanceTransformsAtTime(tc, tc)
+    if len(xforms) != len(indices):
+        raise InputError(f"{prim.GetPath()}: positions/orientations/scales do not match protoIndices")
+    return indices, xforms
+
+
+def _placed(root, tc, xf_cache, prototype, depth: int = 0):
+    """The volume trees a PointInstancer prototype draws: (prototype index,
+    the tree grid's matrix in the prototype root's space) each, into native
+    instances and nested instancers (each of their instances times what their
+    own prototypes draw)."""
+    from pxr import UsdGeom
+
+    if depth > MAX_NESTING:
+        raise InputError(f"{root.GetPath()}: PointInstancers nested more than {MAX_NESTING} deep")
+    stage = root.GetStage()
+    root_inv = np.linalg.inv(_matrix(xf_cache.GetLocalToWorldTransform(root)))
+    out = []
+    it = iter(all_prims(root))
+    for prim in it:
+        if prim != root and prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()
+            targets = UsdGeom.PointInstancer(prim).GetPrototypesRel().GetForwardedTargets()
+            inner = [_placed(stage.GetPrimAtPath(t), tc, xf_cache, prototype, depth + 1)
+                     if stage.GetPrimAtPath(t) else [] for t in targets]
+            indices, xforms = _instance_xforms(prim, tc, len(targets))
+            parent = root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(prim))
+            for pi, xf in zip(indices, xforms):
+                m = parent @ _matrix(xf)
+                out.extend((proto, m @ rel) for proto, rel in inner[pi])
+        elif prim.GetTypeName() == "Volume" and prim.HasAPI("SylvaVolumeTreeAPI"):
+            idx, frame = prototype(prim, root)
+            out.append((idx, root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(prim)) @ frame))
+    return out
+
+
 def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
     from pxr import UsdGeom
 
     inst = UsdGeom.PointInstancer(prim)
     targets = inst.GetPrototypesRel().GetForwardedTargets()
     stage = prim.GetStage()
-    per_proto = []   # (prototype index, volume relative to prototype root) per prototype
-    for target in targets:
-        root = stage.GetPrimAtPath(target)
-        vols = find_volume_trees(root) if root else []
-        if not vols:
-            per_proto.append([])
-            continue
-        root_inv = np.linalg.inv(_matrix(xf_cache.GetLocalToWorldTransform(root)))
-        placed = [(prototype(v, root), root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(v))) for v in vols]
-        per_proto.append([(idx, rel @ frame) for (idx, frame), rel in placed])
-    indices = inst.GetProtoIndicesAttr().Get(tc) or []
-    bad = [i for i in indices if not 0 <= i < len(targets)]
-    if bad:
-        raise InputError(f"{prim.GetPath()}.protoIndices: index {bad[0]} out of range "
-                         f"0..{len(targets) - 1}")
-    xforms = inst.ComputeInstanceTransformsAtTime(tc, tc)
-    if len(xforms) != len(indices):
-        raise InputError(f"{prim.GetPath()}: positions/orientations/scales do not match protoIndices")
+    # (prototype index, tree relative to the prototype root) per prototype, nested instancers expanded
+    per_proto = [_placed(stage.GetPrimAtPath(t), tc, xf_cache, prototype) if stage.GetPrimAtPath(t) else []
+                 for t in targets]
+    indices, xforms = _instance_xforms(prim, tc, len(targets))
     parent = _matrix(xf_cache.GetLocalToWorldTransform(prim))
     for i, (pi, xf) in enumerate(zip(indices, xforms)):
         inst_m = parent @ _matrix(xf)
@@ -474,11 +596,14 @@ def read_instances(stage, time: float, prototypes) -> records.Instances:
 
     tc = Usd.TimeCode(time)
     xf_cache = UsdGeom.XformCache(tc)
-    known = {g.prim: (k, np.eye(4) if g.frame is None else g.frame) for k, g in enumerate(prototypes)}
+    known = {}
+    for k, g in enumerate(prototypes):
+        prim = stage.GetPrimAtPath(g.prim)
+        known[tree_key(prim) if prim else g.prim] = (k, np.eye(4) if g.frame is None else g.frame)
     inst_proto, inst_xf, inst_paths = [], [], []
 
     def prototype(vol_prim, root=None):
-        key = str(vol_prim.GetPath())
+        key = tree_key(vol_prim)
         if key not in known:
             raise InputError(f"{key}: a tree at time {time:g} that the first frame does not have (a forest "
                              "may move its trees, not add prototypes)")

@@ -42,10 +42,10 @@ def check_fields(stage) -> list[Problem]:
 
 
 def check_forests(stage) -> list[Problem]:
-    from pxr import Usd, UsdGeom
+    from pxr import UsdGeom
 
     out = []
-    for prim in Usd.PrimRange(stage.GetPseudoRoot()):
+    for prim in scene_index.all_prims(stage.GetPseudoRoot()):
         if not prim.HasAPI("SylvaForestAPI"):
             continue
         inst = UsdGeom.PointInstancer(prim)
@@ -78,9 +78,9 @@ def check_forests(stage) -> list[Problem]:
 
 
 def check_camera_and_sun(stage) -> list[Problem]:
-    from pxr import Usd, UsdGeom, UsdLux
+    from pxr import UsdGeom, UsdLux
 
-    prims = list(Usd.PrimRange(stage.GetPseudoRoot()))
+    prims = list(scene_index.all_prims(stage.GetPseudoRoot()))
     out = []
     if not any(p.IsA(UsdGeom.Camera) for p in prims):
         out.append(_problem("/", "no UsdGeomCamera on the stage: nothing to render from"))
@@ -90,11 +90,11 @@ def check_camera_and_sun(stage) -> list[Problem]:
 
 
 def check_render_settings(stage) -> list[Problem]:
-    from pxr import Usd, UsdGeom, UsdRender
+    from pxr import UsdGeom, UsdRender
 
     out = []
     path = stage.GetMetadata("renderSettingsPrimPath")
-    settings_prims = [p for p in Usd.PrimRange(stage.GetPseudoRoot()) if p.IsA(UsdRender.Settings)]
+    settings_prims = [p for p in scene_index.all_prims(stage.GetPseudoRoot()) if p.IsA(UsdRender.Settings)]
     if path:
         prim = stage.GetPrimAtPath(path)
         if not prim or not prim.IsA(UsdRender.Settings):
@@ -127,7 +127,7 @@ def check_light_and_camera_values(stage) -> list[Problem]:
     from pxr import Usd, UsdGeom, UsdLux
 
     out = []
-    for prim in Usd.PrimRange(stage.GetPseudoRoot()):
+    for prim in scene_index.all_prims(stage.GetPseudoRoot()):
         times = {Usd.TimeCode.Default()}
         for attr in prim.GetAttributes():
             times.update(Usd.TimeCode(t) for t in attr.GetTimeSamples())
@@ -167,7 +167,7 @@ def check_names(stage) -> list[Problem]:
             files.check_name(str(name), f"{model.GetPath()} assetInfo name")
         except InputError as exc:
             out.append(_problem(model.GetPath(), str(exc)))
-    for prim in Usd.PrimRange(stage.GetPseudoRoot()):
+    for prim in scene_index.all_prims(stage.GetPseudoRoot()):
         if prim.IsA(UsdRender.Product):
             name = UsdRender.Product(prim).GetProductNameAttr().Get()
             if name:

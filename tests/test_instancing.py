@@ -1,0 +1,124 @@
+"""Native instancing renders as the stage without it: an instanceable tree
+reference, an instancer whose prototype is an instanceable reference, and
+many instances of one instanceable asset sharing one prototype. Checked
+against the same stage with instancing off (USD composes both to the same
+world), through `sylva render` with both methods."""
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+from pxr import Gf, Usd, UsdGeom
+
+from sylva.scene import scene_index
+from conftest import SAMPLES, run_sylva
+
+
+def _layer_over(path, out, edit):
+    """out: a stage whose root layer sublayers `path`, edited by edit(stage)."""
+    stage = Usd.Stage.CreateNew(str(out))
+    src = Usd.Stage.Open(str(path))
+    stage.GetRootLayer().subLayerPaths.append(str(path))
+    for key in ("startTimeCode", "endTimeCode", "upAxis", "metersPerUnit", "renderSettingsPrimPath"):
+        if src.GetRootLayer().pseudoRoot.HasInfo(key):
+            stage.GetRootLayer().pseudoRoot.SetInfo(key, src.GetRootLayer().pseudoRoot.GetInfo(key))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return out
+
+
+def _pixels(path):
+    return oiio.ImageBuf(str(path)).get_pixels(oiio.FLOAT)
+
+
+def _instanceable(stage):
+    stage.GetPrimAtPath("/World/Tree").SetInstanceable(True)
+
+
+def test_an_instanceable_tree_is_read_as_the_same_tree(tmp_path):
+    plain = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    inst = Usd.Stage.Open(str(_layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda", _instanceable)))
+    assert inst.GetPrimAtPath("/World/Tree").IsInstance()
+    a, b = scene_index.read_scene(plain, 1), scene_index.read_scene(inst, 1)
+    assert len(b.instances.prototype) == len(a.instances.prototype) == 1
+    np.testing.assert_array_equal(a.instances.to_world, b.instances.to_world)
+    np.testing.assert_array_equal(a.prototypes[0].density, b.prototypes[0].density)
+    assert b.prototypes[0].asset == a.prototypes[0].asset == "oak"
+
+
+def test_instances_of_one_instanceable_asset_share_one_prototype(tmp_path):
+    def edit(stage):
+        _instanceable(stage)
+        for k, x in enumerate((12.0, -12.0)):
+            prim = stage.DefinePrim(f"/World/Tree{k}")
+            prim.GetReferences().AddReference(str(SAMPLES / "assets" / "trees" / "oak" / "oak.usda"))
+            prim.SetInstanceable(True)
+            UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(x, 0, 0))
+
+    stage = Usd.Stage.Open(str(_layer_over(SAMPLES / "single_tree.usda", tmp_path / "three.usda", edit)))
+    scene = scene_index.read_scene(stage, 1)
+    assert len(scene.instances.prototype) == 3 and len(scene.prototypes) == 1
+    xs = sorted(float(m[0, 3]) for m in scene.instances.to_world)
+    origin = float(scene_index.read_scene(Usd.Stage.Open(str(SAMPLES / "single_tree.usda")), 1)
+                   .instances.to_world[0][0, 3])
+    np.testing.assert_allclose(xs, sorted([origin - 12.0, origin, origin + 12.0]), atol=1e-9)
+
+
+def _instanced_prototype(stage):
+    """The sample forest's instancer with every prototype an instanceable prim."""
+    inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Forest"))
+    for target in inst.GetPrototypesRel().GetTargets():
+        stage.GetPrimAtPath(target).SetInstanceable(True)
+
+
+def test_instancer_prototypes_that_are_instanceable_read_the_same_forest(tmp_path):
+    plain = scene_index.read_scene(Usd.Stage.Open(str(SAMPLES / "forest.usda")), 1)
+    stage = Usd.Stage.Open(str(_layer_over(SAMPLES / "forest.usda", tmp_path / "f.usda", _instanced_prototype)))
+    assert all(stage.GetPrimAtPath(t).IsInstance()
+               for t in UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Forest")).GetPrototypesRel().GetTargets())
+    scene = scene_index.read_scene(stage, 1)
+    np.testing.assert_array_equal(scene.instances.prototype, plain.instances.prototype)
+    np.testing.assert_allclose(scene.instances.to_world, plain.instances.to_world, atol=1e-12)
+    assert [g.asset for g in scene.prototypes] == [g.asset for g in plain.prototypes]
+
+
+@pytest.mark.parametrize("method", ["volume", "impostor"])
+def test_an_instanceable_tree_renders_the_same_pixels(tmp_path, method):
+    inst = _layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda", _instanceable)
+    common = ["--frames", "1", "--res", 48, 48, "--method", method, "--bake-dir", tmp_path / "bake", "-q"]
+    run_sylva("render", SAMPLES / "single_tree.usda", *common, "-o", tmp_path / "a.####.exr", check=0)
+    run_sylva("render", inst, *common, "-o", tmp_path / "b.####.exr", check=0)
+    a, b = _pixels(tmp_path / "a.0001.exr"), _pixels(tmp_path / "b.0001.exr")
+    assert a[..., 3].max() > 0.5                  # the tree is there
+    np.testing.assert_array_equal(a, b)
+
+
+def _instancer(stage, path, prototypes, positions, indices):
+    inst = UsdGeom.PointInstancer.Define(stage, path)
+    inst.CreatePositionsAttr([Gf.Vec3f(*p) for p in positions])
+    inst.CreateProtoIndicesAttr(indices)
+    inst.CreatePrototypesRel().SetTargets(prototypes)
+    return inst
+
+
+def test_nested_instancers_place_every_tree_where_both_put_it(tmp_path):
+    # groves of trees: an outer instancer whose prototype holds an instancer of oaks
+    oak = str(SAMPLES / "assets" / "trees" / "oak" / "oak.usda")
+    outer, inner = [(0, 0, 0), (100, 0, 0)], [(0, 0, 0), (10, 0, 0), (0, 20, 0)]
+
+    def edit(stage):
+        stage.GetPrimAtPath("/World/Tree").SetActive(False)
+        tree = stage.DefinePrim("/World/Groves/Protos/Grove/Trees/Protos/Oak")
+        tree.GetReferences().AddReference(oak)
+        tree.SetInstanceable(True)
+        _instancer(stage, "/World/Groves/Protos/Grove/Trees", ["/World/Groves/Protos/Grove/Trees/Protos/Oak"],
+                   inner, [0, 0, 0])
+        _instancer(stage, "/World/Groves", ["/World/Groves/Protos/Grove"], outer, [0, 0])
+
+    stage = Usd.Stage.Open(str(_layer_over(SAMPLES / "single_tree.usda", tmp_path / "groves.usda", edit)))
+    scene = scene_index.read_scene(stage, 1)
+    assert len(scene.prototypes) == 1 and len(scene.instances.prototype) == 6
+    plain = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    assert not UsdGeom.Xformable(plain.GetPrimAtPath("/World/Tree")).GetOrderedXformOps()
+    lone = scene_index.read_scene(plain, 1).instances.to_world[0]        # the grid in the asset's frame
+    want = sorted((o[0] + i[0] + lone[0, 3], o[1] + i[1] + lone[1, 3]) for o in outer for i in inner)
+    got = sorted((float(m[0, 3]), float(m[1, 3])) for m in scene.instances.to_world)
+    np.testing.assert_allclose(got, want, atol=1e-6)

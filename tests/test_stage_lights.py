@@ -1,0 +1,130 @@
+"""A studio's lights as Sylva reads them: several DistantLights (one sun of
+their summed irradiance where they share a direction; the brightest direction
+the sun, every other one said), several DomeLights (constant ones summed),
+and the lights it does not render named in a note and the EXR header, never
+silence. Checked against the single light they add up to, and UsdLux's own
+definition of the irradiance."""
+import json
+
+import numpy as np
+import OpenImageIO as oiio
+from pxr import Gf, Usd, UsdGeom, UsdLux
+
+from sylva.scene import scene_index
+from conftest import SAMPLES, run_sylva
+
+SUN = "/Lights/Sun"
+
+
+def _over(tmp_path, name, edit, base="single_tree.usda"):
+    """A layer over a sample stage, edited by edit(stage)."""
+    out = tmp_path / name
+    stage = Usd.Stage.CreateNew(str(out))
+    src = Usd.Stage.Open(str(SAMPLES / base))
+    stage.GetRootLayer().subLayerPaths.append(str(SAMPLES / base))
+    for key in ("startTimeCode", "endTimeCode", "upAxis", "metersPerUnit", "renderSettingsPrimPath"):
+        if src.GetRootLayer().pseudoRoot.HasInfo(key):
+            stage.GetRootLayer().pseudoRoot.SetInfo(key, src.GetRootLayer().pseudoRoot.GetInfo(key))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return out
+
+
+def _copy_sun(stage, path, intensity=None, rotate=None):
+    """A DistantLight like the sample's sun (same transform and attributes), at path."""
+    sun = stage.GetPrimAtPath(SUN)
+    light = UsdLux.DistantLight.Define(stage, path)
+    for attr in sun.GetAttributes():
+        if attr.HasAuthoredValue():
+            light.GetPrim().CreateAttribute(attr.GetName(), attr.GetTypeName()).Set(attr.Get())
+    if intensity is not None:
+        light.GetIntensityAttr().Set(intensity)
+    if rotate is not None:         # turned about world X by its parent (a prim of its own)
+        UsdGeom.Xform.Define(stage, path.rsplit("/", 1)[0]).AddRotateXOp().Set(rotate)
+    return light
+
+
+def _read(path, time=1):
+    return scene_index.read_scene(Usd.Stage.Open(str(path)), time)
+
+
+def test_two_coincident_suns_of_half_intensity_are_the_one_sun(tmp_path):
+    one = _read(SAMPLES / "single_tree.usda")
+    stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
+
+    def edit(stage):
+        UsdLux.DistantLight(stage.GetPrimAtPath(SUN)).GetIntensityAttr().Set(intensity / 2)
+        _copy_sun(stage, "/Lights/Sun2", intensity / 2)
+
+    two = _read(_over(tmp_path, "two.usda", edit))
+    np.testing.assert_allclose(two.sun.irradiance, one.sun.irradiance, rtol=1e-12)
+    np.testing.assert_allclose(two.sun.direction, one.sun.direction, atol=1e-12)
+    assert any("share one direction" in n and "/Lights/Sun2" in n for n in two.notes)
+
+
+def test_the_brightest_direction_is_the_sun_and_the_other_is_said(tmp_path):
+    one = _read(SAMPLES / "single_tree.usda")
+    stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
+
+    def edit(stage):      # the stage's own sun becomes a fill (a third); the key is a new light, turned 60 degrees
+        UsdLux.DistantLight(stage.GetPrimAtPath(SUN)).GetIntensityAttr().Set(intensity / 3)
+        _copy_sun(stage, "/Key/Light", intensity, rotate=60.0)
+
+    scene = _read(_over(tmp_path, "key.usda", edit))
+    c, s_ = np.cos(np.radians(60.0)), np.sin(np.radians(60.0))
+    turned = np.array([[1, 0, 0], [0, c, -s_], [0, s_, c]]) @ one.sun.direction
+    np.testing.assert_allclose(scene.sun.direction, turned, atol=1e-9)
+    np.testing.assert_allclose(scene.sun.irradiance, one.sun.irradiance, rtol=1e-12)
+    fill = [n for n in scene.notes if SUN in n]
+    angle = np.degrees(np.arccos(np.clip(turned @ one.sun.direction, -1, 1)))
+    assert len(fill) == 1 and "not rendered" in fill[0] and "33%" in fill[0] and f"{angle:.0f} degrees" in fill[0]
+
+
+def test_a_zero_intensity_extra_light_changes_nothing_and_says_nothing(tmp_path):
+    one = _read(SAMPLES / "single_tree.usda")
+    scene = _read(_over(tmp_path, "zero.usda", lambda st: _copy_sun(st, "/Off/Light", 0.0, rotate=45.0)))
+    np.testing.assert_array_equal(scene.sun.irradiance, one.sun.irradiance)
+    assert scene.notes == one.notes
+
+
+def test_constant_domes_sum_and_other_light_kinds_are_said(tmp_path):
+    one = _read(SAMPLES / "single_tree.usda")
+    assert np.any(one.sky > 0)
+
+    def edit(stage):
+        extra = UsdLux.DomeLight.Define(stage, "/Lights/Bounce")
+        extra.CreateIntensityAttr(0.25)
+        extra.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
+        UsdLux.SphereLight.Define(stage, "/Lights/Bulb").CreateIntensityAttr(50.0)
+        UsdLux.RectLight.Define(stage, "/Lights/Card").CreateIntensityAttr(0.0)     # off: nothing said
+
+    scene = _read(_over(tmp_path, "domes.usda", edit))
+    np.testing.assert_allclose(scene.sky, np.asarray(one.sky) + 0.25 * np.array([1.0, 0.5, 0.25]), rtol=1e-6)
+    said = [n for n in scene.notes if n not in one.notes]
+    assert len(said) == 1 and "SphereLight /Lights/Bulb is not rendered" in said[0]
+
+
+def test_an_invisible_light_emits_nothing(tmp_path):
+    one = _read(SAMPLES / "single_tree.usda")
+
+    def edit(stage):
+        _copy_sun(stage, "/Lights/Sun2")
+        UsdGeom.Imageable(stage.GetPrimAtPath("/Lights/Sun2")).MakeInvisible()
+
+    scene = _read(_over(tmp_path, "hidden.usda", edit))
+    np.testing.assert_array_equal(scene.sun.irradiance, one.sun.irradiance)
+
+
+def test_the_render_says_which_light_it_leaves_out_and_the_header_keeps_it(tmp_path):
+    stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
+    path = _over(tmp_path, "fill.usda", lambda st: _copy_sun(st, "/Fill/Light", intensity / 3, rotate=60.0))
+    proc = run_sylva("render", path, "--method", "volume", "--res", 16, 16, "-s", "sky_shadows=grid",
+                     "-o", tmp_path / "f.####.exr", check=0)
+    assert "sylva render: note: DistantLight /Fill/Light" in proc.stderr
+    spec = oiio.ImageInput.open(str(tmp_path / "f.0001.exr"))
+    notes = spec.spec().getattribute("sylva:notes")
+    spec.close()
+    assert notes and "/Fill/Light" in (notes if isinstance(notes, str) else json.dumps(notes))
