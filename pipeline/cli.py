@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "impostorMode says otherwise); paper: the paper's per-frame view textures")
     r.add_argument("--write-emit", action="store_true",
                    help="also write what `sylva emit` writes (frame layers, view atlases, clips) per frame")
-    r.add_argument("--deep", nargs="?", type=int, const=DEEP_SAMPLES, default=0, metavar="K",
+    r.add_argument("--deep", nargs="?", type=int, const=DEEP_SAMPLES, default=None, metavar="K",
                    help="also write a deep EXR per product (<name>.deep.exr): each pixel's depth-sorted "
                         f"samples, at most K (default {DEEP_SAMPLES}); one camera ray a pixel")
     r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",
@@ -165,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "draft at half resolution; their measured FLIP and seconds are in the README)")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="render the frames as tasks on a running Dask cluster, e.g. tcp://HOST:8786")
-    r.add_argument("--chunk", default="auto", metavar="N",
+    r.add_argument("--chunk", default=None, metavar="N",
                    help="with --scheduler: consecutive frames a task renders (default auto: one chunk "
                         "a worker)")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress output")
@@ -196,6 +196,8 @@ def cmd_trees(args) -> int:
         raise InputError(f"--size {args.size}: from 8 to {trees.MAX_SIZE} grid points per axis")
     files.check_memory(trees.BYTES_PER_POINT * float(args.size) ** 3, f"--size {args.size}")
     checks.positive(args.height, "--height", "tree height in world units")
+    if not 0 <= args.seed <= 2 ** 32 - 1 - len(names):
+        raise InputError(f"--seed {args.seed}: a whole number from 0 to {2 ** 32 - 1 - len(names)}")
     checks.folder(args.out, "OUT")
     for k, name in enumerate(names):
         spec = trees.spec_for(name, seed=args.seed + k, size=args.size, height=args.height)

@@ -61,6 +61,12 @@ def _one_line_error(proc, *needles):
     (["trees", "t", "--size", "100000"], "--size 100000"),
     (["trees", "t", "--size", "1800"], "GiB"),
     (["trees", "afile"], "afile: is a file"),
+    # settings checked against their domains, NaN and inf included (step=Infinity used to crash the kernel)
+    (["render", ST, "--method", "volume", "-s", "step=Infinity"], "step inf"),
+    (["render", ST, "--method", "volume", "-s", "light_step=Infinity"], "light_step inf"),
+    (["render", ST, "--method", "volume", "-s", "exact_above=NaN"], "exact_above nan"),
+    (["render", ST, "--method", "volume", "-s", "subsamples=2.5"], "subsamples 2.5"),
+    (["render", ST, "--method", "volume", "-s", "sky_directions=100000000"], "sky_directions 100000000"),
 ])
 def test_bad_options_stop_before_any_work(sample_copy, argv, needle):
     (sample_copy / "afile").write_text("not a folder")
@@ -84,6 +90,11 @@ def _set(stage_file: Path, prim: str, attr: str, value, type_name=None):
     stage.GetRootLayer().Save()
 
 
+def _colour_temperature(sample_copy: Path, kelvin: float):
+    _set(sample_copy / ST, "/Lights/Sun", "inputs:enableColorTemperature", True)
+    _set(sample_copy / ST, "/Lights/Sun", "inputs:colorTemperature", kelvin)
+
+
 def _set_asset_name(sample_copy: Path, name: str):
     asset = sample_copy / "assets/trees/oak/oak.usda"
     text = asset.read_text()
@@ -103,6 +114,8 @@ def _set_asset_name(sample_copy: Path, name: str):
      "densityScale: -2"),
     (lambda s: _set(s / ST, "/Render/Settings", "resolution", Gf.Vec2i(100000, 100000)),
      "/Render/Settings.resolution 100000 100000"),
+    (lambda s: _colour_temperature(s, float("nan")), "/Lights/Sun.inputs:colorTemperature: nan"),   # crashed
+    (lambda s: _colour_temperature(s, -1.0), "/Lights/Sun.inputs:colorTemperature: -1"),
 ])
 @pytest.mark.parametrize("method", ["volume", "impostor"])
 def test_bad_values_in_the_stage_name_prim_and_attribute(sample_copy, mutate, needle, method):
@@ -342,3 +355,31 @@ def test_a_scheduler_address_answering_garbage_is_an_input_error(sample_copy):
     finally:
         srv.close()
     _one_line_error(proc, f"--scheduler tcp://127.0.0.1:{port}")
+
+
+def test_a_scheduler_that_accepts_and_never_answers_stops_in_bounded_time(sample_copy):
+    srv = socket.socket()          # accepts every connection, never says a word (it used to hang the job for ever)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(8)
+    port = srv.getsockname()[1]
+    held = []
+
+    def serve():
+        while True:
+            try:
+                held.append(srv.accept()[0])
+            except OSError:
+                return
+
+    threading.Thread(target=serve, daemon=True).start()
+    t0 = time.perf_counter()
+    try:
+        proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", "--scheduler",
+                         f"tcp://127.0.0.1:{port}", cwd=sample_copy, env={"SYLVA_SCHEDULER_TIMEOUT": "3"})
+    finally:
+        srv.close()
+        for c in held:
+            c.close()
+    _one_line_error(proc, f"--scheduler tcp://127.0.0.1:{port}", "no Dask scheduler answered within 8 s")
+    assert time.perf_counter() - t0 < 60
+    assert held                    # it did reach the silent peer

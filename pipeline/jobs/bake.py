@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import math
 import os
 from contextlib import contextmanager
 from pathlib import Path
@@ -70,13 +71,19 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
     for auto only what its impostors can ask for at the error budget
     (auto_budget_of; method/auto.plan), else every tree in view."""
     scene = scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution, settings=settings)
-    grid = demand_mod.Grid(float(az_step or scene.forest.get("azimuthStep") or 30.0),
-                           float(el_step or scene.forest.get("elevationStep") or 30.0),
-                           str(layout or scene.forest.get("bakeLayout") or "azel"),
-                           octa_size if octa_size is not None else int(scene.forest.get("octahedralSize") or 9)).check()
+    def given(option, name, fallback):       # an authored 0 is checked as 0, never taken for "unset"
+        if option is not None:
+            return option
+        value = scene.forest.get(name)
+        return fallback if value is None else value
+
+    grid = demand_mod.Grid(float(given(az_step, "azimuthStep", 30.0)), float(given(el_step, "elevationStep", 30.0)),
+                           str(given(layout, "bakeLayout", "azel")), given(octa_size, "octahedralSize", 9)).check()
     times = scene_index.camera_sample_times(stage, frames, camera, settings)
     cameras = scene_index.read_cameras(stage, times, camera=camera, resolution=resolution, settings=settings)
-    lod = float(scene.forest.get("lodTarget") or 1.0)
+    lod = float(given(None, "lodTarget", 1.0))
+    if not (math.isfinite(lod) and lod > 0):
+        raise InputError(f"sylva:forest:lodTarget {lod:g}: texels per screen pixel, positive and finite")
     # a forest whose trees move (an animated instancer, swaying or scrolling trees)
     # asks for the directions of every frame's instances, not only the first's
     moving = scene_index.time_varying_prims(stage) - _camera_prims(stage, scene.camera.path)

@@ -30,6 +30,7 @@ import hashlib
 import math
 import os
 import sys
+import threading
 from pathlib import Path
 
 from sylva.errors import InputError
@@ -108,12 +109,50 @@ def _chunk_key(argd: dict, frames: list[float]) -> str:
             f"{hashlib.sha256(what).hexdigest()[:16]}")
 
 
+def connect_seconds() -> float:
+    """How long a scheduler may take to answer (SYLVA_SCHEDULER_TIMEOUT, default 15 s)."""
+    text = os.environ.get("SYLVA_SCHEDULER_TIMEOUT", "15")
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and 0 < value <= 3600):
+        raise InputError(f"SYLVA_SCHEDULER_TIMEOUT={text!r}: seconds, above 0 and at most 3600")
+    return value
+
+
+def _connect(client_type, address: str):
+    """A Client of the scheduler at address, or an InputError once connect_seconds()
+    (plus a grace of 5 s) pass without an answer: Dask bounds the TCP connect, not
+    a peer that accepts the connection and then says nothing, which would
+    otherwise hang the job for ever. The attempt runs in a daemon thread, so a
+    silent peer leaves nothing behind when the process exits."""
+    seconds = connect_seconds()
+    box: dict = {}
+
+    def attempt():
+        try:
+            box["client"] = client_type(address, timeout=f"{seconds:g}s")
+        except BaseException as exc:      # handed to the caller's thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=attempt, name="sylva-scheduler-connect", daemon=True)
+    thread.start()
+    thread.join(seconds + 5.0)
+    if thread.is_alive():
+        raise InputError(f"--scheduler {address}: no Dask scheduler answered within {seconds + 5:g} s (something "
+                         "there accepts connections and says nothing; SYLVA_SCHEDULER_TIMEOUT sets the wait)")
+    if "error" in box:
+        raise box["error"]
+    return box["client"]
+
+
 def render(args, frames, method, out_dir: Path) -> list[Path]:
     """args: render.RenderJob."""
     from distributed import Client, as_completed
 
     try:
-        client = Client(args.scheduler, timeout="15s")
+        client = _connect(Client, args.scheduler)
     except (OSError, TimeoutError) as exc:
         raise InputError(f"--scheduler {args.scheduler}: cannot reach the Dask scheduler ({exc})") from exc
     except Exception as exc:   # something answered, not in Dask's protocol (a garbage length is a MemoryError)

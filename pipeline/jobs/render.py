@@ -47,10 +47,10 @@ class RenderJob:
     impostor_mode: str | None = None
     error_budget: float | None = None
     write_emit: bool = False
-    deep: int = 0
+    deep: int | None = None                    # --deep K (None: no deep EXR)
     delegate_setting: list = field(default_factory=list)
     scheduler: str | None = None
-    chunk: object = "auto"
+    chunk: object = None                       # None: auto (one chunk a worker)
     quiet: bool = False
     quality: str | None = None                 # a delegate's preset of settings (the volume's QUALITY), -s over it
     delegate_settings: dict | None = None      # the -s settings as checked by check_job()
@@ -164,9 +164,11 @@ def check_job(args: RenderJob):
     if args.scheduler:
         checks.scheduler_address(args.scheduler)
         checks.chunk(args.chunk)
+    elif args.chunk is not None:
+        raise InputError(f"--chunk {args.chunk}: frames a task on a Dask cluster; give --scheduler too")
+    if args.deep is not None and not 1 <= int(args.deep) <= 4096:
+        raise InputError(f"--deep {args.deep}: from 1 to 4096 samples a pixel (no --deep: no deep EXR)")
     deep = int(args.deep or 0)
-    if not 0 <= deep <= 4096:
-        raise InputError(f"--deep {deep}: from 1 to 4096 samples a pixel")
     stage = scene_index.open_stage(args.stage)
     frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
@@ -188,6 +190,7 @@ def check_job(args: RenderJob):
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
                                    settings=args.settings)
     scene_index.read_cameras(stage, frames[1:], camera=args.camera, resolution=args.res, settings=args.settings)
+    scene_index.check_instances(stage, frames[1:], first.prototypes)
     if args.res is None:      # the stage's own resolution, checked as --res is
         checks.resolution((first.camera.width, first.camera.height), f"{first.settings_path or 'the stage'}.resolution")
     if method == "auto":

@@ -23,6 +23,7 @@ The method in the project's words: docs/method.md, section 6.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -131,7 +132,10 @@ class Shot:
         # zero), made as the tile is read: the float tiles of the bakes are never in memory at once
         bakes = emit_mod.load_bakes(scene, self.bake_cache,
                                     each_tile=viewblend.tile_levels if mode == "blend" else None)
-        lod = float(self.lod_target if self.lod_target is not None else scene.forest.get("lodTarget") or 1.0)
+        authored = scene.forest.get("lodTarget")
+        lod = float(self.lod_target if self.lod_target is not None else 1.0 if authored is None else authored)
+        if not (math.isfinite(lod) and lod > 0):
+            raise InputError(f"sylva:forest:lodTarget {lod:g}: texels per screen pixel, positive and finite")
         if self._cards is None:
             self._cards = self.emit_plugin.card_quads(scene, bakes)
             self._card_records = tuple(q.record() for kind in ("shadow", "sky")

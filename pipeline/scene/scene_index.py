@@ -99,8 +99,14 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
     h_ap, v_ap = float(gf.horizontalAperture), float(gf.verticalAperture)
     if ortho:   # orthographic apertures are in tenths of a world unit
         h_ap, v_ap = h_ap * Gf.Camera.APERTURE_UNIT, v_ap * Gf.Camera.APERTURE_UNIT
-    if gf.focalLength <= 0 or h_ap <= 0 or v_ap <= 0:
-        raise InputError(f"{camera_path}: focalLength and apertures must be positive")
+    if not all(math.isfinite(v) and v > 0 for v in (float(gf.focalLength), h_ap, v_ap)):
+        raise InputError(f"{camera_path}: focalLength and apertures must be positive and finite "
+                         f"(at time {time.GetValue() if not time.IsDefault() else 'default'}: "
+                         f"{float(gf.focalLength):g}, {h_ap:g}, {v_ap:g})")
+    to_world = _matrix(gf.transform)
+    if not (np.all(np.isfinite(to_world)) and abs(np.linalg.det(to_world[:3, :3])) > 1e-12):
+        raise InputError(f"{camera_path}: its transform at time "
+                         f"{time.GetValue() if not time.IsDefault() else 'default'} is singular or not finite")
     # aspectRatioConformPolicy "expandAperture", UsdRender's default
     if h_ap / v_ap > width / height:
         v_ap = h_ap * height / width
@@ -112,7 +118,7 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
         raise InputError(f"{camera_path}.clippingRange: ({near:g}, {far:g}) must be 0 <= near < far "
                          "(far may be inf)")
     return records.Camera(
-        path=camera_path, to_world=_matrix(gf.transform), focal_length=float(gf.focalLength),
+        path=camera_path, to_world=to_world, focal_length=float(gf.focalLength),
         h_aperture=h_ap, v_aperture=v_ap,
         h_offset=float(gf.horizontalApertureOffset) * (Gf.Camera.APERTURE_UNIT if ortho else 1.0),
         v_offset=float(gf.verticalApertureOffset) * (Gf.Camera.APERTURE_UNIT if ortho else 1.0),
@@ -137,7 +143,11 @@ def emission(light, time) -> np.ndarray:
         from pxr import UsdLux
 
         temp = light.GetColorTemperatureAttr().Get(time)
-        color = color * np.asarray(UsdLux.BlackbodyTemperatureAsRgb(float(6500 if temp is None else temp)), np.float64)
+        temp = 6500.0 if temp is None else float(temp)
+        if not (math.isfinite(temp) and temp > 0):
+            raise InputError(f"{where}.inputs:colorTemperature: {temp} must be a positive number of kelvin "
+                             "(UsdLux's blackbody holds it to 1000-10000)")
+        color = color * np.asarray(UsdLux.BlackbodyTemperatureAsRgb(temp), np.float64)
     return color * (1.0 if intensity is None else float(intensity)) * 2.0 ** float(exposure)
 
 
@@ -314,8 +324,13 @@ def _mesh_record(prim, time, xf_cache):
         return None
     pts = np.asarray(points, dtype=np.float64)
     idx = np.asarray(indices)
-    if idx.max() >= len(pts) or np.sum(counts) != len(idx):
-        raise InputError(f"{prim.GetPath()}.faceVertexIndices: indices do not match points/counts")
+    if idx.max() >= len(pts) or idx.min() < 0 or np.sum(counts) != len(idx) or min(counts) < 3:
+        raise InputError(f"{prim.GetPath()}.faceVertexIndices: indices do not match points/counts (an index "
+                         f"outside 0..{len(pts) - 1}, or faces of fewer than 3 vertices, or counts that do not "
+                         "add up to the indices)")
+    if not np.all(np.isfinite(pts)):
+        raise InputError(f"{prim.GetPath()}.points: not finite (NaN or inf) at time "
+                         f"{time.GetValue() if not time.IsDefault() else 'default'}")
     m = _matrix(xf_cache.GetLocalToWorldTransform(prim))
     world = pts @ m[:3, :3].T + m[:3, 3]
     tris, start = [], 0
@@ -454,6 +469,16 @@ def _instance_xforms(prim, tc, n_prototypes: int):
     xforms = inst.ComputeInstanceTransformsAtTime(tc, tc)
     if len(xforms) != len(indices):
         raise InputError(f"{prim.GetPath()}: positions/orientations/scales do not match protoIndices")
+    if len(xforms):
+        m = np.asarray(xforms, np.float64).reshape(-1, 4, 4)
+        det = np.linalg.det(m[:, :3, :3]) if np.all(np.isfinite(m)) else None
+        bad = np.flatnonzero(~np.isfinite(m).all(axis=(1, 2))) if det is None else np.flatnonzero(np.abs(det) < 1e-18)
+        if len(bad):
+            when = tc.GetValue() if not tc.IsDefault() else "default"
+            raise InputError(f"{prim.GetPath()}: instance {int(bad[0])} at time {when} has "
+                             + ("a non-finite position, orientation or scale" if det is None else
+                                "a zero scale (its transform is singular)")
+                             + f" ({len(bad)} instance(s) in all)")
     return indices, xforms
 
 
@@ -613,6 +638,26 @@ def read_instances(stage, time: float, prototypes) -> records.Instances:
     return records.Instances(prototype=np.asarray(inst_proto, dtype=np.int32),
                              to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4),
                              paths=tuple(inst_paths))
+
+
+def check_instances(stage, frames, prototypes) -> None:
+    """Read the tree instances at every frame when an instancer or a tree
+    moves, so a bad value at any one of them (an index past the prototypes, a
+    NaN position, a zero scale) stops the job before its first frame is
+    written. prototypes: the first frame's (read_scene)."""
+    from pxr import UsdGeom, UsdLux
+
+    moving = False
+    for prim in all_prims(stage.GetPseudoRoot()):
+        if (prim.IsA(UsdGeom.PointInstancer) or prim.HasAPI("SylvaVolumeTreeAPI")
+                or prim.IsA(UsdGeom.Xformable)) and any(a.ValueMightBeTimeVarying() for a in prim.GetAttributes()):
+            if prim.IsA(UsdGeom.Camera) or prim.HasAPI(UsdLux.LightAPI):
+                continue
+            moving = True
+            break
+    if moving:
+        for f in frames:
+            read_instances(stage, f, prototypes)
 
 
 def time_varying_prims(stage) -> set[str]:

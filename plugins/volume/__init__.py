@@ -114,36 +114,43 @@ QUALITY = {
 }
 
 
+# each numeric setting's domain: (lowest, highest, lowest allowed itself, whole numbers only)
+DOMAINS = {"step": (0.0, 1e3, False, False), "light_step": (0.0, 1e3, True, False),
+           "subsamples": (1, 16, True, True), "min_transmittance": (0.0, 1.0, True, False),
+           "sky_directions": (1, 4096, True, True), "sky_stride": (1, 64, True, True),
+           "surface_directions": (1, 4096, True, True), "surface_step": (0.0, 1e3, False, False),
+           "sky_light_step": (0.0, 1e3, True, False), "exact_above": (0.0, 1.0, True, False),
+           "sky_exact_above": (0.0, 1.0, True, False), "sky_exact_directions": (1, 4096, True, True),
+           "sky_seed": (0, 2 ** 31 - 1, True, True), "resolution_scale": (0.0, 1.0, False, False)}
+
+
 def _settings(given: dict | None) -> dict:
+    """The settings over DEFAULTS, each checked against its domain (a finite
+    number in DOMAINS' range, whole where it counts something; a choice; a
+    boolean): a bad one is an InputError naming it, before any work."""
     unknown = sorted(set(given or {}) - set(DEFAULTS))
     if unknown:
         raise InputError(f"volume delegate: unknown setting(s) {', '.join(unknown)}; known: {', '.join(DEFAULTS)}")
     s = {**DEFAULTS, **(given or {})}
-    if not s["step"] > 0:
-        raise InputError(f"volume delegate: step {s['step']} must be positive")
-    for key in ("light_step", "sky_light_step"):
-        if not s[key] >= 0:
-            raise InputError(f"volume delegate: {key} {s[key]} must be 0 (exact) or positive")
-    if int(s["subsamples"]) < 1:
-        raise InputError(f"volume delegate: subsamples {s['subsamples']} must be at least 1")
-    if not 0 <= s["min_transmittance"] < 1:
+    for key, (lo, hi, closed, whole) in DOMAINS.items():
+        v = s[key]
+        ok = (not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
+              and math.isfinite(v) and (v >= lo if closed else v > lo) and v <= hi
+              and (not whole or int(v) == v))
+        if not ok:
+            kind = "a whole number" if whole else "a number"
+            low = f"from {lo:g}" if closed else f"above {lo:g}"
+            raise InputError(f"volume delegate: {key} {v!r} must be {kind} {low} to {hi:g}")
+        if whole:
+            s[key] = int(v)
+    if s["min_transmittance"] >= 1:
         raise InputError(f"volume delegate: min_transmittance {s['min_transmittance']} must be in [0, 1)")
-    for key in ("sky_directions", "sky_stride", "surface_directions", "sky_exact_directions"):
-        if int(s[key]) != s[key] or int(s[key]) < 1:
-            raise InputError(f"volume delegate: {key} {s[key]} must be a whole number of at least 1")
     for key in ("sun_shadows", "sky_shadows"):
         if s[key] not in ("exact", "grid", "hybrid"):
             raise InputError(f"volume delegate: {key} {s[key]!r} must be exact, hybrid or grid")
-    if not isinstance(s["sky_rotate"], (bool, np.bool_)):
-        raise InputError(f"volume delegate: sky_rotate {s['sky_rotate']!r} must be true or false")
-    seed = s["sky_seed"]
-    if (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, float, np.integer, np.floating))
-            or not math.isfinite(seed) or int(seed) != seed or not 0 <= seed < 2 ** 31):
-        raise InputError(f"volume delegate: sky_seed {s['sky_seed']} must be a whole number from 0 to 2^31 - 1")
-    if not s["surface_step"] > 0:
-        raise InputError(f"volume delegate: surface_step {s['surface_step']} must be positive")
-    if not 0 < s["resolution_scale"] <= 1:
-        raise InputError(f"volume delegate: resolution_scale {s['resolution_scale']} must be in (0, 1]")
+    for key in ("sky_rotate", "skip_empty"):
+        if not isinstance(s[key], (bool, np.bool_)):
+            raise InputError(f"volume delegate: {key} {s[key]!r} must be true or false")
     return s
 
 
