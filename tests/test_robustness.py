@@ -67,6 +67,10 @@ def _one_line_error(proc, *needles):
     (["render", ST, "--method", "volume", "-s", "exact_above=NaN"], "exact_above nan"),
     (["render", ST, "--method", "volume", "-s", "subsamples=2.5"], "subsamples 2.5"),
     (["render", ST, "--method", "volume", "-s", "sky_directions=100000000"], "sky_directions 100000000"),
+    (["render", ST, "--chunk", "2"], "--chunk 2"),            # without --scheduler it meant nothing, silently
+    (["render", ST, "--chunk", "0"], "--chunk 0"),
+    (["render", ST, "--deep", "0"], "--deep 0"),
+    (["trees", "t", "--seed", "-1"], "--seed -1"),              # a traceback from numpy's generator
 ])
 def test_bad_options_stop_before_any_work(sample_copy, argv, needle):
     (sample_copy / "afile").write_text("not a folder")
@@ -95,6 +99,24 @@ def _colour_temperature(sample_copy: Path, kelvin: float):
     _set(sample_copy / ST, "/Lights/Sun", "inputs:colorTemperature", kelvin)
 
 
+def _ground_indices(sample_copy: Path, value: int):
+    stage = Usd.Stage.Open(str(sample_copy / ST))
+    attr = stage.GetPrimAtPath("/World/Ground").GetAttribute("faceVertexIndices")
+    idx = list(attr.Get())
+    idx[0] = value
+    attr.Set(idx)
+    stage.GetRootLayer().Save()
+
+
+def _camera_sample(sample_copy: Path, time_code: float, value: float):
+    """The orbit camera's transform at one time sample set to value everywhere."""
+    stage = Usd.Stage.Open(str(sample_copy / ST))
+    attr = stage.GetPrimAtPath("/Cameras/orbit").GetAttribute("xformOp:transform")
+    assert attr.GetNumTimeSamples() > 2
+    attr.Set(Gf.Matrix4d(*([value] * 16)), time_code)
+    stage.GetRootLayer().Save()
+
+
 def _set_asset_name(sample_copy: Path, name: str):
     asset = sample_copy / "assets/trees/oak/oak.usda"
     text = asset.read_text()
@@ -116,6 +138,10 @@ def _set_asset_name(sample_copy: Path, name: str):
      "/Render/Settings.resolution 100000 100000"),
     (lambda s: _colour_temperature(s, float("nan")), "/Lights/Sun.inputs:colorTemperature: nan"),   # crashed
     (lambda s: _colour_temperature(s, -1.0), "/Lights/Sun.inputs:colorTemperature: -1"),
+    (lambda s: _set(s / "assets/trees/oak/oak.payload.usda", "/oak/volume", "sylva:gamma", 0.0),
+     "/World/Tree/volume.sylva:gamma: 0.0"),                                                      # a traceback
+    (lambda s: _ground_indices(s, -1), "/World/Ground.faceVertexIndices"),                         # was accepted
+    (lambda s: _camera_sample(s, 2.0, float("nan")), "/Cameras/orbit: its transform at time 2"),  # was exit 0
 ])
 @pytest.mark.parametrize("method", ["volume", "impostor"])
 def test_bad_values_in_the_stage_name_prim_and_attribute(sample_copy, mutate, needle, method):
@@ -124,7 +150,7 @@ def test_bad_values_in_the_stage_name_prim_and_attribute(sample_copy, mutate, ne
     mutate(sample_copy)
     before = _tree(sample_copy)
     res = [] if "resolution" in needle else ["--res", "32", "18"]
-    proc = run_sylva("render", ST, "--method", method, *res, cwd=sample_copy)
+    proc = run_sylva("render", ST, "--method", method, *res, "--frames", "1:2", cwd=sample_copy)
     _one_line_error(proc, needle)
     assert _tree(sample_copy) == before
 
@@ -383,3 +409,80 @@ def test_a_scheduler_that_accepts_and_never_answers_stops_in_bounded_time(sample
     _one_line_error(proc, f"--scheduler tcp://127.0.0.1:{port}", "no Dask scheduler answered within 8 s")
     assert time.perf_counter() - t0 < 60
     assert held                    # it did reach the silent peer
+
+
+def _forest_instancer(sample_copy: Path, edit):
+    stage = Usd.Stage.Open(str(sample_copy / "layout" / "forest_layout.usda"))
+    edit(stage.GetPrimAtPath("/Forest") or [p for p in stage.Traverse() if p.HasAPI("SylvaForestAPI")][0])
+    stage.GetRootLayer().Save()
+
+
+def _nan_position_at(prim, time_code):
+    attr = prim.GetAttribute("positions")
+    pts = list(attr.Get())
+    attr.Set(pts, 1.0)
+    attr.Set(pts, time_code - 1)
+    bad = list(pts)
+    bad[5] = Gf.Vec3f(float("nan"), 0, 0)
+    attr.Set(bad, time_code)
+
+
+def _zero_scale(prim):
+    attr = prim.GetAttribute("scales")
+    s = list(attr.Get())
+    s[3] = Gf.Vec3f(0, 0, 0)
+    attr.Set(s)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda p: _nan_position_at(p, 3.0), "instance 5 at time 3 has a non-finite"),   # a traceback, frames 1-2 left
+    (_zero_scale, "instance 3 at time"),                                            # a traceback
+    (lambda p: p.GetAttribute("sylva:forest:octahedralSize").Set(0), "octahedralSize 0"),   # was taken as 9
+])
+@pytest.mark.parametrize("method", ["volume", "impostor"])
+def test_bad_instancer_values_at_any_frame_stop_before_the_first(sample_copy, edit, needle, method):
+    if "octahedral" in needle and method == "volume":
+        pytest.skip("the bake's grid: the impostor's")
+    _forest_instancer(sample_copy, edit)
+    before = _tree(sample_copy)
+    proc = run_sylva("render", "forest.usda", "--method", method, "--res", "32", "18", "--frames", "1:3",
+                     cwd=sample_copy)
+    _one_line_error(proc, needle)
+    assert _tree(sample_copy) == before
+
+
+def test_an_output_that_is_a_folder_stops_before_the_first_frame(sample_copy):
+    out = sample_copy / "out"
+    (out / "f.0002.deep.exr").mkdir(parents=True)          # frame 2's deep file (it used to write frame 1, then fail)
+    proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", "--frames", "1:2", "--deep",
+                     "-o", out / "f.####.exr", cwd=sample_copy)
+    _one_line_error(proc, "f.0002.deep.exr", "is a folder")
+    assert sorted(p.name for p in out.iterdir()) == ["f.0002.deep.exr"]
+
+
+def test_validate_reads_every_time_sample_of_an_instancer(sample_copy):
+    def edit(prim):
+        attr = prim.GetAttribute("protoIndices")
+        idx = list(attr.Get())
+        attr.Set(idx, 1.0)
+        bad = list(idx)
+        bad[7] = 99
+        attr.Set(bad, 40.0)
+    _forest_instancer(sample_copy, edit)
+    proc = run_sylva("validate", "forest.usda", cwd=sample_copy)
+    assert proc.returncode != 0
+    assert "at time 40" in proc.stdout + proc.stderr and "99" in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("name, content, argv, needle", [
+    ("garbage.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\nproperty float x\n"
+     b"end_header\n" + bytes(range(256)) * 8, [], "garbage.ply: cannot read the mesh"),          # was SIGSEGV
+    ("past.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", [], "past.obj"),                      # was a traceback
+    ("leaf.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["--voxel", "1e-300"], "--voxel 1e-300"),
+])
+def test_a_hostile_mesh_file_is_one_line_and_writes_nothing(tmp_path, name, content, argv, needle):
+    mesh = tmp_path / name
+    mesh.write_bytes(content)
+    proc = run_sylva("import-mesh", mesh, "-o", tmp_path / "assets", *argv)
+    _one_line_error(proc, needle)
+    assert not (tmp_path / "assets").exists()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -154,11 +155,15 @@ def preview(stage_path, frame=None, *, camera=None, resolution=None, settings=No
     if screenshot is not None and Path(screenshot).suffix.lower() != ".png":
         raise InputError(f"--screenshot {screenshot}: a .png file")
     checks.resolution(resolution)
+    if frame is not None and not math.isfinite(float(frame)):
+        raise InputError(f"--frame {frame}: a finite time code")
     stage = scene_index.open_stage(stage_path)
     if frame is None:
         frame = stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0
     frame = float(frame)
     scene = scene_index.read_scene(stage, frame, camera=camera, resolution=resolution, settings=settings)
+    for note in scene.notes:       # e.g. a frame outside the stage's time range, a light it leaves out
+        print(f"sylva preview: note: {note}", file=sys.stderr, flush=True)
     cam = scene.camera
     scale = min(1.0, 1280.0 / cam.width)
     size = (max(16, int(cam.width * scale)), max(16, int(cam.height * scale)))

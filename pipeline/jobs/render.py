@@ -208,6 +208,14 @@ def check_job(args: RenderJob):
             if len(frames) > 1 and not framespec.has_frame_token(pattern):
                 raise InputError(f"render product {pattern}: several frames need #### or $F4 in its name")
     out_dir = Path(framespec.expand(outputs[0][0], frames[0])).resolve().parent
+    for frame in frames:              # every file the job will write, planned before the first is
+        for pattern, vars_ in outputs:
+            path = Path(framespec.expand(pattern, frame))
+            planned = [path] + ([path.with_suffix(".png")] if "color" in vars_ else []) + \
+                ([deep_name(path)] if deep else [])
+            for p in planned:
+                if p.is_dir():
+                    raise InputError(f"{p}: frame {frame:g} writes this file, but it is a folder")
     for pattern, _ in outputs:
         folder = Path(framespec.expand(pattern, frames[0])).resolve().parent
         try:   # fail before any work when the output cannot be written

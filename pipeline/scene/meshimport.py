@@ -66,6 +66,9 @@ def _from_pyvista(mesh, where: str) -> Triangles:
         raise InputError(f"{where}: no faces")
     faces = np.asarray(mesh.faces).reshape(-1, 4)[:, 1:]
     pts = np.asarray(mesh.points, np.float64)
+    if faces.size and (faces.min() < 0 or faces.max() >= len(pts)):
+        raise InputError(f"{where}: a face refers to vertex {int(faces.max()) + 1 if faces.max() >= len(pts) else int(faces.min())}"
+                         f" of {len(pts)}")
     colors = None
     for name in ("RGB", "RGBA", "Colors", "colors", "rgb", "rgba"):
         if name in mesh.point_data:
@@ -135,6 +138,68 @@ def _from_usd(path: Path) -> Triangles:
     return Triangles(np.concatenate([p.corners for p in parts]), colors, None)
 
 
+def _read_pyvista(path: Path) -> Triangles:
+    """A mesh file through pyvista (VTK's readers), in this process."""
+    import pyvista as pv
+
+    try:
+        mesh = pv.read(str(path))
+    except Exception as exc:
+        raise InputError(f"{path}: cannot read the mesh: {str(exc).splitlines()[0][:160]}") from None
+    return _from_pyvista(mesh, str(path))
+
+
+_CHILD = """
+import sys
+import numpy as np
+import sylva
+from sylva.errors import InputError
+from sylva.scene import meshimport
+try:
+    t = meshimport._read_pyvista(meshimport.Path(sys.argv[1]))
+except InputError as exc:
+    print(exc, file=sys.stderr)
+    sys.exit(2)
+arrays = {"corners": t.corners}
+if t.colors is not None:
+    arrays["colors"] = t.colors
+if t.uvs is not None:
+    arrays["uvs"] = t.uvs
+np.savez(sys.argv[2], **arrays)
+"""
+
+
+def _read_isolated(path: Path) -> Triangles:
+    """A mesh file read in a child process: VTK's readers crash on some
+    malformed files (a garbage .ply took the process down with SIGSEGV), and
+    a farm takes a crash for a machine fault; here it is an InputError naming
+    the file."""
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="sylva-mesh-") as tmp:
+        out = Path(tmp) / "mesh.npz"
+        try:
+            proc = subprocess.run([sys.executable, "-c", _CHILD, str(path), str(out)], capture_output=True,
+                                  text=True, timeout=900)
+        except subprocess.TimeoutExpired:
+            raise InputError(f"{path}: cannot read the mesh: its reader took more than 900 s") from None
+        if proc.returncode < 0:
+            name = signal.Signals(-proc.returncode).name if -proc.returncode in signal.valid_signals() else "a signal"
+            raise InputError(f"{path}: cannot read the mesh: the reader crashed on it ({name}); is it a valid "
+                             f"{path.suffix.lstrip('.').upper()} file?")
+        lines = [line for line in proc.stderr.strip().splitlines() if line.strip()]
+        if proc.returncode == 2 and lines:
+            raise InputError(lines[-1])
+        if proc.returncode or not out.exists():
+            raise InputError(f"{path}: cannot read the mesh: {(lines[-1] if lines else 'its reader failed')[:160]}")
+        with np.load(out) as data:
+            return Triangles(data["corners"], data["colors"] if "colors" in data else None,
+                             data["uvs"] if "uvs" in data else None)
+
+
 def read_mesh(path) -> Triangles:
     """The triangles of a mesh file; an InputError naming the file otherwise."""
     path = Path(path)
@@ -144,13 +209,7 @@ def read_mesh(path) -> Triangles:
     if suffix in USD_SUFFIXES:
         tris = _from_usd(path)
     elif suffix in MESH_SUFFIXES:
-        import pyvista as pv
-
-        try:
-            mesh = pv.read(str(path))
-        except Exception as exc:
-            raise InputError(f"{path}: cannot read the mesh: {str(exc).splitlines()[0][:160]}") from None
-        tris = _from_pyvista(mesh, str(path))
+        tris = _read_isolated(path)
     else:
         raise InputError(f"{path}: unknown mesh format; use {', '.join(MESH_SUFFIXES + USD_SUFFIXES)}")
     if not np.all(np.isfinite(tris.corners)):
@@ -248,7 +307,11 @@ def voxelise(tris: Triangles, voxel: float | None = None, *, leaf_density: float
     if not extent > 0:
         raise InputError("the mesh has no extent")
     h = float(voxel) if voxel else extent / 63.0
-    dims = np.ceil((hi - lo) / h - 1e-9).astype(int) + 3             # a point of margin on each side
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        cells = (hi - lo) / h
+    if not (np.all(np.isfinite(cells)) and np.all(cells <= max_points)):
+        raise InputError(f"--voxel {h:g}: more than {max_points} grid points an axis (use a larger --voxel)")
+    dims = np.ceil(cells - 1e-9).astype(int) + 3             # a point of margin on each side
     if np.any(dims > max_points):
         raise InputError(f"--voxel {h:g}: a {dims[0]} x {dims[1]} x {dims[2]} grid; at most {max_points} points "
                          f"an axis (use a larger --voxel)")

@@ -456,7 +456,7 @@ def _walk(stage, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths, other
 MAX_NESTING = 8     # instancers inside instancers' prototypes, deepest
 
 
-def _instance_xforms(prim, tc, n_prototypes: int):
+def instance_transforms(prim, tc, n_prototypes: int):
     """A PointInstancer's (protoIndices, instance transforms) at tc, checked."""
     from pxr import UsdGeom
 
@@ -501,7 +501,7 @@ def _placed(root, tc, xf_cache, prototype, depth: int = 0):
             targets = UsdGeom.PointInstancer(prim).GetPrototypesRel().GetForwardedTargets()
             inner = [_placed(stage.GetPrimAtPath(t), tc, xf_cache, prototype, depth + 1)
                      if stage.GetPrimAtPath(t) else [] for t in targets]
-            indices, xforms = _instance_xforms(prim, tc, len(targets))
+            indices, xforms = instance_transforms(prim, tc, len(targets))
             parent = root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(prim))
             for pi, xf in zip(indices, xforms):
                 m = parent @ _matrix(xf)
@@ -521,7 +521,7 @@ def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
     # (prototype index, tree relative to the prototype root) per prototype, nested instancers expanded
     per_proto = [_placed(stage.GetPrimAtPath(t), tc, xf_cache, prototype) if stage.GetPrimAtPath(t) else []
                  for t in targets]
-    indices, xforms = _instance_xforms(prim, tc, len(targets))
+    indices, xforms = instance_transforms(prim, tc, len(targets))
     parent = _matrix(xf_cache.GetLocalToWorldTransform(prim))
     for i, (pi, xf) in enumerate(zip(indices, xforms)):
         inst_m = parent @ _matrix(xf)

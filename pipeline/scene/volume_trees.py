@@ -126,8 +126,9 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
     else:
         col = np.broadcast_to(albedo, density.dims + (3,))
     gamma = float(get("sylva:gamma") if get("sylva:gamma") is not None else 4.0)
-    if not np.isfinite(gamma) or gamma < 0:
-        raise InputError(f"{where}.sylva:gamma: {gamma} must be finite and non-negative")
+    if not np.isfinite(gamma) or gamma <= 0:
+        raise InputError(f"{where}.sylva:gamma: {gamma} must be finite and positive (at 0 the tree would not "
+                         "be seen: deactivate or hide the prim instead)")
     shading = str(get("sylva:shading") or "isotropic")
     if shading not in SHADINGS:
         raise InputError(f"{where}.sylva:shading: {shading!r} is not a shading Sylva knows; "

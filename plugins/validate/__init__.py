@@ -42,7 +42,8 @@ def check_fields(stage) -> list[Problem]:
 
 
 def check_forests(stage) -> list[Problem]:
-    from pxr import UsdGeom
+    import numpy as np
+    from pxr import Usd, UsdGeom
 
     out = []
     for prim in scene_index.all_prims(stage.GetPseudoRoot()):
@@ -54,20 +55,42 @@ def check_forests(stage) -> list[Problem]:
                                 f"{prim.GetTypeName() or 'typeless prim'}, not a PointInstancer"))
             continue
         protos = inst.GetPrototypesRel().GetTargets()
-        indices = inst.GetProtoIndicesAttr().Get() or []
-        positions = inst.GetPositionsAttr().Get() or []
-        bad = [i for i, v in enumerate(indices) if not 0 <= v < len(protos)]
-        if bad:
-            out.append(_problem(inst.GetProtoIndicesAttr().GetPath(),
-                                f"{len(bad)} indices out of range 0..{len(protos) - 1} "
-                                f"(first: instance {bad[0]} -> {indices[bad[0]]})"))
-        if len(positions) != len(indices):
-            out.append(_problem(inst.GetPositionsAttr().GetPath(),
-                                f"{len(positions)} positions for {len(indices)} protoIndices"))
-        for attr in (inst.GetOrientationsAttr(), inst.GetScalesAttr()):
-            value = attr.Get()
-            if value is not None and len(value) not in (0, len(indices)):
-                out.append(_problem(attr.GetPath(), f"{len(value)} values for {len(indices)} instances"))
+        # at the default time and at every authored sample of the instancer's arrays: what render reads
+        times = {Usd.TimeCode.Default()}
+        for attr in (inst.GetProtoIndicesAttr(), inst.GetPositionsAttr(), inst.GetOrientationsAttr(),
+                     inst.GetScalesAttr()):
+            times.update(Usd.TimeCode(t) for t in attr.GetTimeSamples())
+        said = set()
+        for tc in sorted(times, key=lambda t: (not t.IsDefault(), 0.0 if t.IsDefault() else t.GetValue())):
+            at = "" if tc.IsDefault() else f" at time {tc.GetValue():g}"
+            indices = inst.GetProtoIndicesAttr().Get(tc) or []
+            positions = inst.GetPositionsAttr().Get(tc) or []
+            found = []
+            bad = [i for i, v in enumerate(indices) if not 0 <= v < len(protos)]
+            if bad:
+                found.append((inst.GetProtoIndicesAttr().GetPath(),
+                              f"{len(bad)} indices out of range 0..{len(protos) - 1}{at} "
+                              f"(first: instance {bad[0]} -> {indices[bad[0]]})"))
+            if len(positions) != len(indices):
+                found.append((inst.GetPositionsAttr().GetPath(),
+                              f"{len(positions)} positions for {len(indices)} protoIndices{at}"))
+            elif len(positions) and not np.all(np.isfinite(np.asarray(positions, np.float64))):
+                found.append((inst.GetPositionsAttr().GetPath(), f"a non-finite position{at}"))
+            for attr in (inst.GetOrientationsAttr(), inst.GetScalesAttr()):
+                value = attr.Get(tc)
+                if value is not None and len(value) not in (0, len(indices)):
+                    found.append((attr.GetPath(), f"{len(value)} values for {len(indices)} instances{at}"))
+                elif value is not None and len(value) and not np.all(np.isfinite(np.asarray(value, np.float64))):
+                    found.append((attr.GetPath(), f"a non-finite value{at}"))
+            if len(indices) and len(positions) == len(indices):
+                try:
+                    scene_index.instance_transforms(prim, tc, len(protos))
+                except InputError as exc:
+                    found.append((prim.GetPath(), str(exc).split(": ", 1)[-1]))
+            for where, what in found:
+                if (str(where), what.split(" at time")[0]) not in said:     # the first time a problem shows
+                    said.add((str(where), what.split(" at time")[0]))
+                    out.append(_problem(where, what))
         for target in protos:
             proto = stage.GetPrimAtPath(target)
             if not proto:
