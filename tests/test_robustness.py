@@ -486,3 +486,25 @@ def test_a_hostile_mesh_file_is_one_line_and_writes_nothing(tmp_path, name, cont
     proc = run_sylva("import-mesh", mesh, "-o", tmp_path / "assets", *argv)
     _one_line_error(proc, needle)
     assert not (tmp_path / "assets").exists()
+
+
+def test_an_atlas_that_does_not_decode_heals_whatever_its_recorded_hash_says(baked, tmp_path):
+    # the atlas is garbage, and its bake layer records the garbage's own hash: every check of
+    # records and hashes passes, so only decoding it finds it out (this failed every later run)
+    import hashlib
+
+    d = _copy(baked, tmp_path)
+    atlas, layer = d / "o/bake/oak/oak.atlas.exr", d / "o/bake/oak/oak.bake.usda"
+    old = hashlib.sha256(atlas.read_bytes()).hexdigest()
+    atlas.write_bytes(b"v/1\x01" + b"garbage" * 99)
+    new = hashlib.sha256(atlas.read_bytes()).hexdigest()
+    text = layer.read_text()
+    assert old in text
+    layer.write_text(text.replace(old, new))
+    first = _render(d)
+    assert first.returncode == 0, first.stderr
+    assert "the bake of 'oak' does not decode" in first.stderr and "baking it again" in first.stderr
+    again = _render(d)
+    assert again.returncode == 0 and "does not decode" not in again.stderr
+    for c, v in _frame(d).items():
+        np.testing.assert_allclose(v, _frame(baked)[c], atol=1e-6)

@@ -154,6 +154,14 @@ def read_layer(paths: BakePaths) -> dict | None:
     return {"attrs": attrs, "data": dict(layer.customLayerData)}
 
 
+def discard(paths: BakePaths) -> None:
+    """Make a bake untrusted (its bake layer removed), so the next bake makes it again."""
+    try:
+        paths.layer.unlink()
+    except FileNotFoundError:
+        pass
+
+
 def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
     """(True, '') if the bake on disk is current and intact, else (False, why)."""
     record = read_layer(paths)

@@ -41,6 +41,15 @@ def open_with_bake(stage_path, bake_dir: Path, stage=None):
     return stage
 
 
+class BrokenBake(InputError):
+    """A bake whose records and hashes say it is current, but whose files do
+    not decode: made again by the render job that meets it (render_frames)."""
+
+    def __init__(self, message: str, asset: str, paths, why: str):
+        super().__init__(message)
+        self.asset, self.paths, self.why = asset, paths, why
+
+
 def load_bakes(scene, cache: dict, each_tile=None) -> dict:
     """BakedTree per asset of the scene, from the bake records; errors name the asset.
 
@@ -65,9 +74,14 @@ def load_bakes(scene, cache: dict, each_tile=None) -> dict:
         ok, why = trusted(paths, g.bake["contentHash"])
         if not ok:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
-        if each_tile is viewblend.tile_levels:      # the blend mode: its levels mapped from beside the atlas
-            return viewblend.load_levels(paths.atlas, paths.shadow, paths.sky, sha256_file(paths.atlas))
-        return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky, each_tile=each_tile)
+        try:
+            if each_tile is viewblend.tile_levels:      # the blend mode: its levels mapped from beside the atlas
+                return viewblend.load_levels(paths.atlas, paths.shadow, paths.sky, sha256_file(paths.atlas))
+            return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky, each_tile=each_tile)
+        except (InputError, OSError, ValueError, KeyError, TypeError, RuntimeError) as exc:
+            why = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+            raise BrokenBake(f"{g.root}: the bake of {g.asset!r} does not decode ({why}); run `sylva bake "
+                             f"--force --asset {g.asset}`", g.asset, paths, why) from exc
 
     if todo:
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:

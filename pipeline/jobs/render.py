@@ -287,12 +287,27 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
-    written, said = [], set()
+    from sylva.io import bakecache
+    from sylva.jobs import emit as emit_mod
+
+    written, said, healed = [], set(), False
     try:
         for n, frame in enumerate(frames):
             timings = {}
             if job is not None:
-                aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
+                try:
+                    aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
+                except emit_mod.BrokenBake as exc:
+                    if healed:
+                        raise
+                    healed = True       # a bake that does not decode, whatever its hashes say: made again, once
+                    _say(f"sylva render: note: the bake of {exc.asset!r} does not decode ({exc.why}): baking it "
+                         "again")
+                    bakecache.discard(exc.paths)
+                    bake_dir, more = bake_impostors(args, frames, out_dir, stage=stage)
+                    bake_seconds += more
+                    job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage, auto=method == "auto")
+                    aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
                 timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
                 scene = job.last_scene
             else:
