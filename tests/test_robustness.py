@@ -508,3 +508,18 @@ def test_an_atlas_that_does_not_decode_heals_whatever_its_recorded_hash_says(bak
     assert again.returncode == 0 and "does not decode" not in again.stderr
     for c, v in _frame(d).items():
         np.testing.assert_allclose(v, _frame(baked)[c], atol=1e-6)
+
+
+@pytest.mark.parametrize("name, text, needle", [
+    ("cycle.usda", '#usda 1.0\n(\n    subLayers = [@./cycle.usda@]\n)\ndef "A" (\n    references = @./missing.usda@\n)\n{\n}\n',
+     "does not compose"),
+    ("selfref.usda", '#usda 1.0\ndef "A" (\n    references = @./selfref.usda@</A>\n)\n{\n}\n', "does not compose"),
+    ("garbage.usdc", "PXR-USDC\x00\x01garbage", "cannot open stage"),
+])
+def test_a_stage_that_does_not_compose_is_one_line_without_usd_s_diagnostics(tmp_path, name, text, needle):
+    (tmp_path / name).write_bytes(text.encode("latin-1"))
+    before = _tree(tmp_path)
+    proc = run_sylva("render", tmp_path / name, "--method", "volume", "-o", tmp_path / "out/f.####.exr", cwd=tmp_path)
+    line = _one_line_error(proc, name, needle)
+    assert "Warning:" not in proc.stderr and ".cpp" not in line
+    assert _tree(tmp_path) == before and not (tmp_path / "out").exists()

@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -37,19 +38,63 @@ def open_stage(path: str | os.PathLike, load_payloads: bool = True, strict: bool
     if not os.path.isfile(path):
         raise InputError(f"{path}: stage file does not exist")
     load = Usd.Stage.LoadAll if load_payloads else Usd.Stage.LoadNone
-    try:
-        stage = Usd.Stage.Open(path, load)
-    except Tf.ErrorException as exc:
-        raise InputError(f"{path}: cannot open stage: {str(exc).strip().splitlines()[-1]}") from exc
+    with _usd_diagnostics() as said:
+        try:
+            stage = Usd.Stage.Open(path, load)
+        except Tf.ErrorException as exc:
+            raise InputError(f"{path}: cannot open stage: {_one_line(str(exc).strip().splitlines()[-1])}") from exc
     if stage is None:
         raise InputError(f"{path}: cannot open stage")
-    if strict:
-        errors = stage.GetCompositionErrors()
-        if errors:
-            more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
-            raise InputError(f"{path}: the stage does not compose: "
-                             + "; ".join(str(e).strip() for e in errors[:3]) + more)
+    errors = stage.GetCompositionErrors()
+    if strict and errors:
+        more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
+        raise InputError(f"{path}: the stage does not compose: "
+                         + "; ".join(_one_line(str(e)) for e in errors[:3]) + more)
+    # USD's own lines about the composition errors are what validate reports (or what stopped the
+    # job above); anything else it said is passed on as it was
+    rest = [line for line in said() if "_ReportErrors" not in line]
+    if rest:
+        sys.stderr.write("\n".join(rest) + "\n")
     return stage
+
+
+def _one_line(text: str) -> str:
+    """A USD diagnostic on one line, without its C++ location: "Error in 'f' at line n in
+    file x.cpp : 'what'" becomes "what"."""
+    import re
+
+    text = " ".join(str(text).split())
+    m = re.match(r"^Error in '.*' at line \d+ in file \S+ : '(.*)'$", text)
+    return m.group(1) if m else text
+
+
+class _usd_diagnostics:
+    """Catch what USD writes to the process's stderr (file descriptor 2) while
+    a stage opens: its composition warnings are multi-line diagnostics that a
+    one-line error says better. `with _usd_diagnostics() as said:` then
+    said() is the lines caught."""
+
+    def __enter__(self):
+        import tempfile
+
+        sys.stderr.flush()
+        self._file = tempfile.TemporaryFile(mode="w+b")
+        try:
+            self._saved = os.dup(2)
+            os.dup2(self._file.fileno(), 2)
+        except OSError:                # no descriptor 2 to borrow: let USD print
+            self._saved = None
+        self._lines: list[str] = []
+        return lambda: self._lines
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            os.dup2(self._saved, 2)
+            os.close(self._saved)
+        self._file.seek(0)
+        self._lines = [line for line in self._file.read().decode("utf-8", "replace").splitlines() if line.strip()]
+        self._file.close()
+        return False
 
 
 def _matrix(m) -> np.ndarray:

@@ -46,7 +46,10 @@ def usd_builtin(stage) -> list[Problem]:
 
 def validate(stage) -> list[Problem]:
     """All problems of a stage: USD's validators, then each Sylva validator plugin."""
-    problems = usd_builtin(stage)
+    from sylva.scene.scene_index import _usd_diagnostics
+
+    with _usd_diagnostics():        # USD's validators also print what they report: said once, below
+        problems = usd_builtin(stage)
     for name in registry.names("validator"):
         module = registry.load(name, "validator")
         problems.extend(module.validate(stage))
