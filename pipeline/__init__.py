@@ -28,17 +28,35 @@ def builtin_plugin_paths() -> list[str]:
     return [schemas.plugin_path(), *found]
 
 
+_broken: list = []      # a plug registry that could not be read (a garbage plugInfo.json on the plugin path)
+
+
 def ensure_registered() -> None:
-    """Register the built-in plugInfo folders with Plug, once per process."""
+    """Register the built-in plugInfo folders with Plug, once per process.
+    A plugin file USD cannot read (one of another package's, on
+    PXR_PLUGINPATH_NAME) is a RegistrationError of one line naming it, raised
+    here and by every later call, so the CLI can say it and exit 2."""
     global _registered
     if _registered:
         return
+    if _broken:
+        raise _broken[0]
     try:
-        from pxr import Plug, Usd
+        from pxr import Plug, Tf, Usd
     except ImportError:  # e.g. a launcher that only wants schemas.plugin_path()
         return
-    Plug.Registry().RegisterPlugins(builtin_plugin_paths())
-    if not Usd.SchemaRegistry().FindConcretePrimDefinition("SylvaTextureAsset"):
+    try:
+        Plug.Registry().RegisterPlugins(builtin_plugin_paths())
+        found = Usd.SchemaRegistry().FindConcretePrimDefinition("SylvaTextureAsset")
+    except Tf.ErrorException as exc:
+        import re
+
+        text = " ".join(str(exc).split())
+        m = re.search(r": '(.*)'$", text)
+        _broken.append(RegistrationError(f"USD's plugin registry cannot be read: {m.group(1) if m else text} "
+                                         "(check PXR_PLUGINPATH_NAME)"))
+        raise _broken[0] from None
+    if not found:
         raise RegistrationError(
             "the Sylva schemas are not in USD's schema registry: something used "
             "Usd.SchemaRegistry() before `import sylva`. Import sylva first, or put "
@@ -47,4 +65,8 @@ def ensure_registered() -> None:
     _registered = True
 
 
-ensure_registered()
+try:
+    ensure_registered()
+except RegistrationError:
+    if not _broken:           # the schemas used before sylva: say so to whoever imports it
+        raise

@@ -15,6 +15,7 @@ import sys
 import traceback
 from pathlib import Path
 
+import sylva
 from sylva.errors import InputError, SylvaError
 
 
@@ -310,6 +311,12 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        sylva.ensure_registered()       # a plug registry USD cannot read: one line, exit 2
+    except sylva.RegistrationError as exc:
+        print(f"sylva {args.command}: error: {exc}", file=sys.stderr)
+        signal.signal(signal.SIGTERM, previous)
+        return 2
     try:
         if args.command in COMPILING and not getattr(args, "quiet", False):
             from sylva.kernels import announce_compiles

@@ -523,3 +523,13 @@ def test_a_stage_that_does_not_compose_is_one_line_without_usd_s_diagnostics(tmp
     line = _one_line_error(proc, name, needle)
     assert "Warning:" not in proc.stderr and ".cpp" not in line
     assert _tree(tmp_path) == before and not (tmp_path / "out").exists()
+
+
+def test_a_garbage_plug_info_on_the_plugin_path_is_one_line(sample_copy, tmp_path):
+    (tmp_path / "plug").mkdir()
+    (tmp_path / "plug" / "plugInfo.json").write_text("{ garbage")
+    before = _tree(sample_copy)
+    proc = run_sylva("render", ST, "--method", "volume", "--res", "16", "16", cwd=sample_copy,
+                     env={"PXR_PLUGINPATH_NAME": str(tmp_path / "plug")})
+    _one_line_error(proc, "plugInfo.json", "PXR_PLUGINPATH_NAME")
+    assert _tree(sample_copy) == before
