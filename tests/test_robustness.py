@@ -353,6 +353,23 @@ def test_sigterm_stops_with_a_message_and_leaves_nothing_half_written(sample_cop
         assert chans["R"].shape == (160, 160)
 
 
+def test_sigterm_in_the_light_pass_stops_within_seconds(sample_copy):
+    # the forest's light pass is a minute of kernels; it used to be one call, deaf to SIGTERM until done
+    out = sample_copy / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "sylva", "render", str(sample_copy / "forest.usda"), "--method",
+                             "volume", "--res", "32", "18", "-s", "sky_shadows=grid", "-o", str(out / "f.####.exr")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(20)                     # the stage read, the kernels loaded: inside the light pass
+    assert proc.poll() is None, proc.communicate()[1]
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    waited = time.perf_counter() - t0
+    assert proc.returncode == 143, err
+    assert waited < 4.0, f"SIGTERM took {waited:.1f} s"
+    assert not out.exists() or not list(out.iterdir())
+
+
 # -- the cluster's front door -------------------------------------------------------------------------------------
 
 def test_a_scheduler_address_answering_garbage_is_an_input_error(sample_copy):

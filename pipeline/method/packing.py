@@ -344,6 +344,9 @@ def light_channels(forest: Forest, sky_directions: int) -> int:
     return (13 if aniso else 4) if textured else (5 if aniso else 2)
 
 
+LIGHT_BATCH_SECONDS = 0.5     # LightPool.add: about this long a kernel call
+
+
 def light_block(forest: Forest, insts, to_sun: np.ndarray, light_dt: float, skip: bool = True,
                 sky_directions: int = 0, sky_stride: int = 1, sun: bool = True, sky_dt: float | None = None):
     """The per-voxel light of the instances insts (see compute_light): (flat
@@ -433,11 +436,24 @@ class LightPool:
         if not len(insts):
             return 0
         t0 = time.perf_counter()
-        block, offs, samples = light_block(forest, insts, *self.args)
-        self.light_off[insts] = len(self.light) + offs
-        self.light = np.concatenate([self.light, block])
+        # in batches of about LIGHT_BATCH_SECONDS each (a batch of one, then doubled or halved by
+        # what the last took): between kernel calls Python sees a signal, so SIGTERM stops a long
+        # light pass within about a second. The blocks are the same made apart (light_block)
+        blocks, base, start, size = [], len(self.light), 0, 1
+        while start < len(insts):
+            part = insts[start:start + size]
+            t1 = time.perf_counter()
+            block, offs, samples = light_block(forest, part, *self.args)
+            took = time.perf_counter() - t1
+            self.light_off[part] = base + offs
+            base += len(block)
+            blocks.append(block)
+            self.samples += samples
+            start += len(part)
+            size = size * 2 if took < LIGHT_BATCH_SECONDS / 2 else max(1, size // 2) if took > LIGHT_BATCH_SECONDS * 2 \
+                else size
+        self.light = np.concatenate([self.light, *blocks])
         self.seconds += time.perf_counter() - t0
-        self.samples += samples
         return len(insts)
 
     def attach(self, forest: Forest) -> None:
