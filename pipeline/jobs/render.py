@@ -47,10 +47,10 @@ class RenderJob:
     impostor_mode: str | None = None
     error_budget: float | None = None
     write_emit: bool = False
-    deep: int = 0
+    deep: int | None = None                    # --deep K (None: no deep EXR)
     delegate_setting: list = field(default_factory=list)
     scheduler: str | None = None
-    chunk: object = "auto"
+    chunk: object = None                       # None: auto (one chunk a worker)
     quiet: bool = False
     quality: str | None = None                 # a delegate's preset of settings (the volume's QUALITY), -s over it
     delegate_settings: dict | None = None      # the -s settings as checked by check_job()
@@ -164,9 +164,11 @@ def check_job(args: RenderJob):
     if args.scheduler:
         checks.scheduler_address(args.scheduler)
         checks.chunk(args.chunk)
+    elif args.chunk is not None:
+        raise InputError(f"--chunk {args.chunk}: frames a task on a Dask cluster; give --scheduler too")
+    if args.deep is not None and not 1 <= int(args.deep) <= 4096:
+        raise InputError(f"--deep {args.deep}: from 1 to 4096 samples a pixel (no --deep: no deep EXR)")
     deep = int(args.deep or 0)
-    if not 0 <= deep <= 4096:
-        raise InputError(f"--deep {deep}: from 1 to 4096 samples a pixel")
     stage = scene_index.open_stage(args.stage)
     frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
@@ -188,6 +190,7 @@ def check_job(args: RenderJob):
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
                                    settings=args.settings)
     scene_index.read_cameras(stage, frames[1:], camera=args.camera, resolution=args.res, settings=args.settings)
+    scene_index.check_instances(stage, frames[1:], first.prototypes)
     if args.res is None:      # the stage's own resolution, checked as --res is
         checks.resolution((first.camera.width, first.camera.height), f"{first.settings_path or 'the stage'}.resolution")
     if method == "auto":
@@ -205,6 +208,14 @@ def check_job(args: RenderJob):
             if len(frames) > 1 and not framespec.has_frame_token(pattern):
                 raise InputError(f"render product {pattern}: several frames need #### or $F4 in its name")
     out_dir = Path(framespec.expand(outputs[0][0], frames[0])).resolve().parent
+    for frame in frames:              # every file the job will write, planned before the first is
+        for pattern, vars_ in outputs:
+            path = Path(framespec.expand(pattern, frame))
+            planned = [path] + ([path.with_suffix(".png")] if "color" in vars_ else []) + \
+                ([deep_name(path)] if deep else [])
+            for p in planned:
+                if p.is_dir():
+                    raise InputError(f"{p}: frame {frame:g} writes this file, but it is a folder")
     for pattern, _ in outputs:
         folder = Path(framespec.expand(pattern, frames[0])).resolve().parent
         try:   # fail before any work when the output cannot be written
@@ -276,12 +287,27 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
-    written, said = [], set()
+    from sylva.io import bakecache
+    from sylva.jobs import emit as emit_mod
+
+    written, said, healed = [], set(), False
     try:
         for n, frame in enumerate(frames):
             timings = {}
             if job is not None:
-                aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
+                try:
+                    aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
+                except emit_mod.BrokenBake as exc:
+                    if healed:
+                        raise
+                    healed = True       # a bake that does not decode, whatever its hashes say: made again, once
+                    _say(f"sylva render: note: the bake of {exc.asset!r} does not decode ({exc.why}): baking it "
+                         "again")
+                    bakecache.discard(exc.paths)
+                    bake_dir, more = bake_impostors(args, frames, out_dir, stage=stage)
+                    bake_seconds += more
+                    job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage, auto=method == "auto")
+                    aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
                 timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
                 scene = job.last_scene
             else:
