@@ -153,6 +153,8 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
 
     try:
         client = _connect(Client, args.scheduler)
+    except InputError:
+        raise
     except (OSError, TimeoutError) as exc:
         raise InputError(f"--scheduler {args.scheduler}: cannot reach the Dask scheduler ({exc})") from exc
     except Exception as exc:   # something answered, not in Dask's protocol (a garbage length is a MemoryError)

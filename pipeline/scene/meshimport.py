@@ -310,7 +310,8 @@ def voxelise(tris: Triangles, voxel: float | None = None, *, leaf_density: float
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
         cells = (hi - lo) / h
     if not (np.all(np.isfinite(cells)) and np.all(cells <= max_points)):
-        raise InputError(f"--voxel {h:g}: more than {max_points} grid points an axis (use a larger --voxel)")
+        raise InputError(f"--voxel {h:g}: more than {max_points} grid points an axis; at most {max_points} points "
+                         "an axis (use a larger --voxel)")
     dims = np.ceil(cells - 1e-9).astype(int) + 3             # a point of margin on each side
     if np.any(dims > max_points):
         raise InputError(f"--voxel {h:g}: a {dims[0]} x {dims[1]} x {dims[2]} grid; at most {max_points} points "

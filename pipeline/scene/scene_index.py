@@ -38,7 +38,7 @@ def open_stage(path: str | os.PathLike, load_payloads: bool = True, strict: bool
     if not os.path.isfile(path):
         raise InputError(f"{path}: stage file does not exist")
     load = Usd.Stage.LoadAll if load_payloads else Usd.Stage.LoadNone
-    with _usd_diagnostics() as said:
+    with usd_diagnostics() as said:
         try:
             stage = Usd.Stage.Open(path, load)
         except Tf.ErrorException as exc:
@@ -58,6 +58,11 @@ def open_stage(path: str | os.PathLike, load_payloads: bool = True, strict: bool
     return stage
 
 
+def _when(tc) -> str:
+    """A time code as a message says it: 3, 2.5 or default."""
+    return "default" if tc.IsDefault() else f"{tc.GetValue():g}"
+
+
 def _one_line(text: str) -> str:
     """A USD diagnostic on one line, without its C++ location: "Error in 'f' at line n in
     file x.cpp : 'what'" becomes "what"."""
@@ -68,10 +73,10 @@ def _one_line(text: str) -> str:
     return m.group(1) if m else text
 
 
-class _usd_diagnostics:
+class usd_diagnostics:
     """Catch what USD writes to the process's stderr (file descriptor 2) while
     a stage opens: its composition warnings are multi-line diagnostics that a
-    one-line error says better. `with _usd_diagnostics() as said:` then
+    one-line error says better. `with usd_diagnostics() as said:` then
     said() is the lines caught."""
 
     def __enter__(self):
@@ -146,12 +151,11 @@ def _camera(stage, time, camera_path, settings_prim, resolution):
         h_ap, v_ap = h_ap * Gf.Camera.APERTURE_UNIT, v_ap * Gf.Camera.APERTURE_UNIT
     if not all(math.isfinite(v) and v > 0 for v in (float(gf.focalLength), h_ap, v_ap)):
         raise InputError(f"{camera_path}: focalLength and apertures must be positive and finite "
-                         f"(at time {time.GetValue() if not time.IsDefault() else 'default'}: "
+                         f"(at time {_when(time)}: "
                          f"{float(gf.focalLength):g}, {h_ap:g}, {v_ap:g})")
     to_world = _matrix(gf.transform)
     if not (np.all(np.isfinite(to_world)) and abs(np.linalg.det(to_world[:3, :3])) > 1e-12):
-        raise InputError(f"{camera_path}: its transform at time "
-                         f"{time.GetValue() if not time.IsDefault() else 'default'} is singular or not finite")
+        raise InputError(f"{camera_path}: its transform at time {_when(time)} is singular or not finite")
     # aspectRatioConformPolicy "expandAperture", UsdRender's default
     if h_ap / v_ap > width / height:
         v_ap = h_ap * height / width
@@ -374,8 +378,7 @@ def _mesh_record(prim, time, xf_cache):
                          f"outside 0..{len(pts) - 1}, or faces of fewer than 3 vertices, or counts that do not "
                          "add up to the indices)")
     if not np.all(np.isfinite(pts)):
-        raise InputError(f"{prim.GetPath()}.points: not finite (NaN or inf) at time "
-                         f"{time.GetValue() if not time.IsDefault() else 'default'}")
+        raise InputError(f"{prim.GetPath()}.points: not finite (NaN or inf) at time {_when(time)}")
     m = _matrix(xf_cache.GetLocalToWorldTransform(prim))
     world = pts @ m[:3, :3].T + m[:3, 3]
     tris, start = [], 0
@@ -519,7 +522,7 @@ def instance_transforms(prim, tc, n_prototypes: int):
         det = np.linalg.det(m[:, :3, :3]) if np.all(np.isfinite(m)) else None
         bad = np.flatnonzero(~np.isfinite(m).all(axis=(1, 2))) if det is None else np.flatnonzero(np.abs(det) < 1e-18)
         if len(bad):
-            when = tc.GetValue() if not tc.IsDefault() else "default"
+            when = f"{tc.GetValue():g}" if not tc.IsDefault() else "default"
             raise InputError(f"{prim.GetPath()}: instance {int(bad[0])} at time {when} has "
                              + ("a non-finite position, orientation or scale" if det is None else
                                 "a zero scale (its transform is singular)")

@@ -46,9 +46,9 @@ def usd_builtin(stage) -> list[Problem]:
 
 def validate(stage) -> list[Problem]:
     """All problems of a stage: USD's validators, then each Sylva validator plugin."""
-    from sylva.scene.scene_index import _usd_diagnostics
+    from sylva.scene.scene_index import usd_diagnostics
 
-    with _usd_diagnostics():        # USD's validators also print what they report: said once, below
+    with usd_diagnostics():        # USD's validators also print what they report: said once, below
         problems = usd_builtin(stage)
     for name in registry.names("validator"):
         module = registry.load(name, "validator")

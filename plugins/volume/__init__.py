@@ -114,13 +114,15 @@ QUALITY = {
 }
 
 
-# each numeric setting's domain: (lowest, highest, lowest allowed itself, whole numbers only)
+# each numeric setting's domain: (lowest or None, highest or None, lowest allowed itself, whole numbers
+# only); exact_above and sky_exact_above take any finite threshold (above 1: no sample is exact, below
+# 0: every sample is)
 DOMAINS = {"step": (0.0, 1e3, False, False), "light_step": (0.0, 1e3, True, False),
            "subsamples": (1, 16, True, True), "min_transmittance": (0.0, 1.0, True, False),
            "sky_directions": (1, 4096, True, True), "sky_stride": (1, 64, True, True),
            "surface_directions": (1, 4096, True, True), "surface_step": (0.0, 1e3, False, False),
-           "sky_light_step": (0.0, 1e3, True, False), "exact_above": (0.0, 1.0, True, False),
-           "sky_exact_above": (0.0, 1.0, True, False), "sky_exact_directions": (1, 4096, True, True),
+           "sky_light_step": (0.0, 1e3, True, False), "exact_above": (None, None, True, False),
+           "sky_exact_above": (None, None, True, False), "sky_exact_directions": (1, 4096, True, True),
            "sky_seed": (0, 2 ** 31 - 1, True, True), "resolution_scale": (0.0, 1.0, False, False)}
 
 
@@ -135,12 +137,13 @@ def _settings(given: dict | None) -> dict:
     for key, (lo, hi, closed, whole) in DOMAINS.items():
         v = s[key]
         ok = (not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
-              and math.isfinite(v) and (v >= lo if closed else v > lo) and v <= hi
+              and math.isfinite(v) and (lo is None or (v >= lo if closed else v > lo)) and (hi is None or v <= hi)
               and (not whole or int(v) == v))
         if not ok:
-            kind = "a whole number" if whole else "a number"
-            low = f"from {lo:g}" if closed else f"above {lo:g}"
-            raise InputError(f"volume delegate: {key} {v!r} must be {kind} {low} to {hi:g}")
+            kind = "a whole number" if whole else "a finite number"
+            low = "" if lo is None else f" from {lo:g}" if closed else f" above {lo:g}"
+            high = f" to {hi:g}" if hi is not None else ""
+            raise InputError(f"volume delegate: {key} {v!r} must be {kind}{low}{high}")
         if whole:
             s[key] = int(v)
     if s["min_transmittance"] >= 1:
