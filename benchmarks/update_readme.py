@@ -285,7 +285,8 @@ def frontier_headline() -> str:
         h, r = f["headline"].get(key), f["stages"].get(key)
         if not h or not r:
             continue
-        beyond = " (beyond the volume ladder's cheapest point)" if h["beyond_volume_ladder"] else ""
+        beyond = (" (its FLIP is above every volume setting's: against the cheapest, which is also more accurate)"
+                  if h["beyond_volume_ladder"] else "")
         rows.append(f"| {r['what']}, {r['resolution']} | {h['point']} | {h['mean_flip']:.3f} | "
                     f"{h['seconds_a_frame']:.2f} s | **{h['per_frame_speedup_vs_volume_frontier']:.2f}x**{beyond} | "
                     f"**{h['shot_speedup_vs_volume_frontier']:.2f}x** | {h['speedup_vs_reference']:.0f}x |")
@@ -324,6 +325,9 @@ def frontier() -> str:
                         f"{p[k120]:.0f}{est} | {p['per_frame_speedup_vs_volume_frontier']:.2f}x / "
                         f"{p['shot_speedup_vs_volume_frontier']:.2f}x | {p['speedup_vs_reference']:.1f}x | {on} |")
         frames = ", ".join(f"{x:g}" for x in r["error_frames"])
+        per_frame = "; ".join(
+            f"{name} " + ", ".join(f"{row['flip']:.3f}" for row in p["error"]["rows"])
+            for name, p in r["points"].items() if p["family"] != "volume" and "rows" in p["error"])
         out.append(f"""
 **{r['what']}** (`{r['stage']}`, {r['resolution']}; measured {r['measured']} at {r['commit']}, {r['repeats']} shot
 runs a point). Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
@@ -334,6 +338,8 @@ intervals stand in).
 | point | as a user asks for it | FLIP mean / max | popping | seconds a frame | bake s | {n_shot} frames end to end, s | {r['shot_frames']} frames end to end, s | against the volume frontier, a frame / a shot | against the converged reference, a frame | on a frontier |
 |---|---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
+
+FLIP per error frame ({frames}): {per_frame}.
 
 ![The frontier, {r['what']}](benchmarks/results/frontier_{key}.png)
 """)
