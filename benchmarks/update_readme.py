@@ -350,7 +350,12 @@ FLIP per error frame ({frames}): {per_frame}.
             presets.append(f"`--quality {label}` FLIP {q[name]['error']['mean_flip']:.3f}, "
                            f"{q[name]['seconds_a_frame']:.2f} s a frame")
     quality = ("The volume method's `--quality` presets on the sample forest: " + "; ".join(presets) + ".\n") if presets else ""
-    return "\n" + quality + "".join(out)
+    missing = [k for k in STAGE_ORDER if k not in f["stages"]]
+    gap = (f"Not measured yet: the {' and the '.join(missing)} stage{'s' if len(missing) > 1 else ''} "
+           f"(`benchmarks/frontier.py --stages {','.join(missing)}`), and Blender Cycles as an outside peer.\n"
+           if missing else "")
+    return ("\n" + quality + "The 120-frame shot figures add 96 frames at the 24-frame run's median to that run's "
+            "whole process (and bake).\n" + gap + "".join(out))
 
 
 def _replace(text: str, start: str, end: str, body: str) -> str:

@@ -40,12 +40,13 @@ CHUNKS_PER_WORKER = 1        # --chunk auto: one chunk a worker, the fastest mea
 
 
 def _absolute(args) -> dict:
-    """The job as a chunk task gets it: paths absolute, no scheduler of its own, quiet."""
+    """The job as a chunk task gets it: paths absolute, no scheduler or chunking of its own, quiet."""
     d = dataclasses.asdict(args)
     for key in ("stage", "output", "bake_dir", "emit_dir"):
         if d.get(key):
             d[key] = os.path.abspath(str(d[key]))
     d["scheduler"] = None
+    d["chunk"] = None          # a chunk task renders its frames here, in one piece
     d["quiet"] = True
     return d
 
