@@ -50,3 +50,17 @@ def stage_with_volumes(tmp: Path, volumes, eye, target, *, sun=(0.0, 0.0, 1.0), 
                             focal_length=focal, horizontal_aperture=aperture, vertical_aperture=aperture)
     authoring.define_render_settings(stage, "/Cam", res, str(tmp / "out.####.exr"))
     return stage
+
+
+def layer_over(path, out, edit):
+    """out: a stage whose root layer sublayers the stage file `path` (its time
+    range, up axis, units and render settings copied), edited by edit(stage)."""
+    stage = Usd.Stage.CreateNew(str(out))
+    src = Usd.Stage.Open(str(path))
+    stage.GetRootLayer().subLayerPaths.append(str(path))
+    for key in ("startTimeCode", "endTimeCode", "upAxis", "metersPerUnit", "renderSettingsPrimPath"):
+        if src.GetRootLayer().pseudoRoot.HasInfo(key):
+            stage.GetRootLayer().pseudoRoot.SetInfo(key, src.GetRootLayer().pseudoRoot.GetInfo(key))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return out

@@ -10,19 +10,7 @@ from pxr import Gf, Usd, UsdGeom
 
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
-
-
-def _layer_over(path, out, edit):
-    """out: a stage whose root layer sublayers `path`, edited by edit(stage)."""
-    stage = Usd.Stage.CreateNew(str(out))
-    src = Usd.Stage.Open(str(path))
-    stage.GetRootLayer().subLayerPaths.append(str(path))
-    for key in ("startTimeCode", "endTimeCode", "upAxis", "metersPerUnit", "renderSettingsPrimPath"):
-        if src.GetRootLayer().pseudoRoot.HasInfo(key):
-            stage.GetRootLayer().pseudoRoot.SetInfo(key, src.GetRootLayer().pseudoRoot.GetInfo(key))
-    edit(stage)
-    stage.GetRootLayer().Save()
-    return out
+from helpers_stages import layer_over
 
 
 def _pixels(path):
@@ -35,7 +23,7 @@ def _instanceable(stage):
 
 def test_an_instanceable_tree_is_read_as_the_same_tree(tmp_path):
     plain = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
-    inst = Usd.Stage.Open(str(_layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda", _instanceable)))
+    inst = Usd.Stage.Open(str(layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda", _instanceable)))
     assert inst.GetPrimAtPath("/World/Tree").IsInstance()
     a, b = scene_index.read_scene(plain, 1), scene_index.read_scene(inst, 1)
     assert len(b.instances.prototype) == len(a.instances.prototype) == 1
@@ -53,7 +41,7 @@ def test_instances_of_one_instanceable_asset_share_one_prototype(tmp_path):
             prim.SetInstanceable(True)
             UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(x, 0, 0))
 
-    stage = Usd.Stage.Open(str(_layer_over(SAMPLES / "single_tree.usda", tmp_path / "three.usda", edit)))
+    stage = Usd.Stage.Open(str(layer_over(SAMPLES / "single_tree.usda", tmp_path / "three.usda", edit)))
     scene = scene_index.read_scene(stage, 1)
     assert len(scene.instances.prototype) == 3 and len(scene.prototypes) == 1
     xs = sorted(float(m[0, 3]) for m in scene.instances.to_world)
@@ -71,7 +59,7 @@ def _instanced_prototype(stage):
 
 def test_instancer_prototypes_that_are_instanceable_read_the_same_forest(tmp_path):
     plain = scene_index.read_scene(Usd.Stage.Open(str(SAMPLES / "forest.usda")), 1)
-    stage = Usd.Stage.Open(str(_layer_over(SAMPLES / "forest.usda", tmp_path / "f.usda", _instanced_prototype)))
+    stage = Usd.Stage.Open(str(layer_over(SAMPLES / "forest.usda", tmp_path / "f.usda", _instanced_prototype)))
     assert all(stage.GetPrimAtPath(t).IsInstance()
                for t in UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Forest")).GetPrototypesRel().GetTargets())
     scene = scene_index.read_scene(stage, 1)
@@ -82,7 +70,7 @@ def test_instancer_prototypes_that_are_instanceable_read_the_same_forest(tmp_pat
 
 @pytest.mark.parametrize("method", ["volume", "impostor"])
 def test_an_instanceable_tree_renders_the_same_pixels(tmp_path, method):
-    inst = _layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda", _instanceable)
+    inst = layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda", _instanceable)
     common = ["--frames", "1", "--res", 48, 48, "--method", method, "--bake-dir", tmp_path / "bake", "-q"]
     run_sylva("render", SAMPLES / "single_tree.usda", *common, "-o", tmp_path / "a.####.exr", check=0)
     run_sylva("render", inst, *common, "-o", tmp_path / "b.####.exr", check=0)
@@ -113,7 +101,7 @@ def test_nested_instancers_place_every_tree_where_both_put_it(tmp_path):
                    inner, [0, 0, 0])
         _instancer(stage, "/World/Groves", ["/World/Groves/Protos/Grove"], outer, [0, 0])
 
-    stage = Usd.Stage.Open(str(_layer_over(SAMPLES / "single_tree.usda", tmp_path / "groves.usda", edit)))
+    stage = Usd.Stage.Open(str(layer_over(SAMPLES / "single_tree.usda", tmp_path / "groves.usda", edit)))
     scene = scene_index.read_scene(stage, 1)
     assert len(scene.prototypes) == 1 and len(scene.instances.prototype) == 6
     plain = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))

@@ -12,22 +12,14 @@ from pxr import Gf, Usd, UsdGeom, UsdLux
 
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
+from helpers_stages import layer_over
 
 SUN = "/Lights/Sun"
 
 
 def _over(tmp_path, name, edit, base="single_tree.usda"):
     """A layer over a sample stage, edited by edit(stage)."""
-    out = tmp_path / name
-    stage = Usd.Stage.CreateNew(str(out))
-    src = Usd.Stage.Open(str(SAMPLES / base))
-    stage.GetRootLayer().subLayerPaths.append(str(SAMPLES / base))
-    for key in ("startTimeCode", "endTimeCode", "upAxis", "metersPerUnit", "renderSettingsPrimPath"):
-        if src.GetRootLayer().pseudoRoot.HasInfo(key):
-            stage.GetRootLayer().pseudoRoot.SetInfo(key, src.GetRootLayer().pseudoRoot.GetInfo(key))
-    edit(stage)
-    stage.GetRootLayer().Save()
-    return out
+    return layer_over(SAMPLES / base, tmp_path / name, edit)
 
 
 def _copy_sun(stage, path, intensity=None, rotate=None):
