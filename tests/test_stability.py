@@ -90,12 +90,23 @@ def test_non_cubic_volume(tmp_path):
     assert m["flip"] < 0.05, m          # measured 0.017 (blend; paper mode 0.025)
 
 
-def test_camera_inside_the_tree_falls_back_to_culling_with_a_note(tmp_path):
+def test_camera_inside_the_tree_is_volume_rendered_or_dropped_with_a_note(tmp_path):
     stage = _stage(tmp_path, "inside", _tree(), eye=(2.9, 2.9, 3.0), target=(6, 6, 3.0))
     imp, ref, proc = _both(tmp_path, stage, "inside")
-    # the stated fallback: the impostor path drops that tree and says so; the volume method draws it
+    # the default fallback: the tree around the eye is volume-rendered (preview settings) among the
+    # texels, so the frame is the reference's within the preview's own error, and nothing is dropped
+    assert "not drawn" not in proc.stderr, proc.stderr
+    m = metrics.compare(imp, ref)
+    print("inside, near volume", m)
+    assert m["flip"] < 0.02, m          # measured 0.0081
+    # near=drop: the stated older fallback, the tree left out with a note
+    out = tmp_path / "inside" / "drop" / "f.####.exr"
+    proc = run_sylva("render", stage, "--frames", "0", "-q", "-s", "near=drop", "-o", out)
+    assert proc.returncode == 0, proc.stderr
     assert "1 tree(s) with the camera inside not drawn" in proc.stderr
-    assert np.abs(imp - ref).mean() > 0.01
+    chans = imageio.read_exr(tmp_path / "inside" / "drop" / "f.0000.exr")[0]
+    dropped = np.stack([chans[c] for c in "RGB"], -1)
+    assert metrics.compare(dropped, ref)["flip"] > 2 * m["flip"] + 0.02
 
 
 def test_a_stage_without_trees_renders_with_both_methods(tmp_path):

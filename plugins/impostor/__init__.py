@@ -49,6 +49,13 @@ views       auto     blend: the views and weights from each ray's direction
 ray_cells   0.5      blend, views auto: that threshold, in cells of the bake's
                      direction grid (its smaller step)
 lod         1.0      blend: texels per screen pixel (the forest's lodTarget)
+near        volume   blend: a tree around the camera (the eye inside its grid
+                     box), which no impostor can stand for: volume-rendered
+                     at `sylva render --quality preview` settings (volume)
+                     and composited with the texels by depth, or left out
+                     with a note (drop)
+near_radii  0        blend, near volume: also volume-render the trees whose
+                     centre is within this many bounding radii of the eye
 ==========  =======  ============================================================
 
 `cache` (a dict the caller keeps for a shot, jobs/shot.py) holds what frames
@@ -142,7 +149,8 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache):
 
 
 SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0, "views": "auto", "ray_cells": 0.5,
-            "weights": "triangle", "start": "nearest", "warp": "splat", "supersample": 0, "view_error": 0.25}
+            "weights": "triangle", "start": "nearest", "warp": "splat", "supersample": 0, "view_error": 0.25, "near": "volume", "near_radii": 0.0}
+NEARS = ("volume", "drop")
 STARTS = ("nearest", "bilinear")
 WEIGHTS = ("bilinear", "triangle")
 VIEWS = ("auto", "ray", "tree")
@@ -298,6 +306,11 @@ def settings_of(settings: dict | None) -> dict:
         raise InputError(f"impostor setting weights={s['weights']!r}: one of {', '.join(WEIGHTS)}")
     if s["views"] not in VIEWS:
         raise InputError(f"impostor setting views={s['views']!r}: one of {', '.join(VIEWS)}")
+    if s["near"] not in NEARS:
+        raise InputError(f"impostor setting near={s['near']!r}: one of {', '.join(NEARS)}")
+    if not (isinstance(s["near_radii"], (int, float)) and not isinstance(s["near_radii"], bool)
+            and 0 <= float(s["near_radii"]) < math.inf):
+        raise InputError(f"impostor setting near_radii={s['near_radii']!r}: bounding radii, finite and >= 0")
     if not (isinstance(s["ray_cells"], (int, float)) and 0 <= float(s["ray_cells"]) < math.inf):
         raise InputError(f"impostor setting ray_cells={s['ray_cells']!r}: view-grid cells, finite and >= 0")
     if not (float(s["lod"]) > 0 and math.isfinite(float(s["lod"]))):
@@ -374,6 +387,25 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         pk = store["blend"][2]
         drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
         layers = (np.zeros(0, np.int64), np.zeros((0, 6), np.float32))
+        if auto is None and s["near"] == "volume":
+            # the trees around the eye (and within near_radii), which no impostor stands for:
+            # volume-rendered at the preview quality, composited with the texels by depth
+            visible, inside = viewblend.visibility(pk, cam)
+            near = visible & inside
+            if float(s["near_radii"]) > 0:
+                dist = np.linalg.norm(pk.inst_centre - np.asarray(cam.position, np.float64), axis=1)
+                near |= visible & (dist <= float(s["near_radii"]) * pk.inst_radius) & (not cam.orthographic)
+            if near.any():
+                from sylva import registry
+
+                volume = registry.load("volume", "delegate")
+                off, samples, vstats = volume.render_layers(scene, near, volume.QUALITY["preview"],
+                                                            cache.setdefault("near-volume", {}))
+                layers = (off, samples)
+                stats.update(vstats)
+                drawn = drawn & ~near
+                counts["drawn"], counts["inside"] = int(drawn.sum()), 0
+            stats["near_volume"] = int(near.sum())
         if auto is not None:
             from sylva import registry
             from sylva.method import auto as method_auto
