@@ -245,3 +245,33 @@ def test_standard_exr_attributes_put_the_world_where_the_pixels_show_it(tmp_path
     assert float(h["framesPerSecond"]) == 25.0
     tc = h["timeCode"]
     assert (tc.hours, tc.minutes, tc.seconds, tc.frame) == (0, 0, 3, 15)  # frame 90 at 25 fps: 00:00:03:15
+
+
+def test_the_frame_writer_keeps_order_and_raises_a_failed_write():
+    import threading
+
+    from sylva.jobs.render import FrameWriter
+
+    done, main = [], threading.get_ident()
+    writer = FrameWriter()
+    for n in range(5):
+        writer.submit(lambda n=n: done.append((n, threading.get_ident())))
+    writer.close()
+    assert [n for n, _ in done] == list(range(5))
+    assert all(ident != main for _, ident in done)      # written off the render thread
+
+    def fail():
+        raise OSError("f.0002.exr: no space left on device")
+
+    writer = FrameWriter()
+    writer.submit(fail)
+    writer._queue.join()
+    with pytest.raises(OSError, match="f.0002.exr"):
+        writer.submit(lambda: done.append("after"))    # the next frame learns of it
+    writer.close()
+    assert "after" not in done
+
+    writer = FrameWriter()
+    writer.submit(fail)
+    with pytest.raises(OSError, match="no space"):
+        writer.close()                                 # or the job's end

@@ -243,11 +243,14 @@ def write_png(path, rgb: np.ndarray) -> Path:
 
 
 def write_png_pixels(path, pixels: np.ndarray) -> Path:
-    """(H, W, 3) uint8 pixels as a PNG, under a temporary name then renamed."""
+    """(H, W, 3) uint8 pixels as a PNG, under a temporary name then renamed.
+    zlib level 1: a 1280x720 frame's preview in a third of the default level's
+    time (0.055 s against 0.16 s, the file 30% larger): it is written every frame."""
     import OpenImageIO as oiio
 
     pixels = np.ascontiguousarray(pixels, np.uint8)
     spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], oiio.UINT8)
+    spec.attribute("png:compressionLevel", 1)
     return _write_image(Path(path), spec, pixels)
 
 

@@ -266,6 +266,60 @@ def deep_name(path: Path) -> Path:
     return path.with_name(f"{path.stem}.deep{path.suffix or '.exr'}")
 
 
+class FrameWriter:
+    """Writes each frame's files on a thread of its own while the next frame
+    renders (the render kernels release the GIL; OpenImageIO compresses in
+    C++): at most one frame waits, so memory holds two frames' AOVs. A write
+    that fails is raised at the next submit or at close, naming the file;
+    each file is written under a temporary name and renamed (imageio)."""
+
+    def __init__(self):
+        import queue
+        import threading
+
+        self._queue = queue.Queue(maxsize=1)
+        self._error = None
+        self._thread = threading.Thread(target=self._run, name="sylva-frame-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while True:
+            task = self._queue.get()
+            try:
+                if task is None:
+                    return
+                if self._error is None:
+                    task()
+            except BaseException as exc:            # raised in the render thread
+                self._error = exc
+            finally:
+                self._queue.task_done()
+
+    def _raise(self):
+        if self._error is not None:
+            exc, self._error = self._error, None
+            raise exc
+
+    def submit(self, task) -> None:
+        self._raise()
+        self._queue.put(task)
+
+    def close(self, wait: bool = True) -> None:
+        """Wait for the frames queued (wait=False: a failed job; what is queued is still written)."""
+        self._queue.put(None)
+        self._thread.join()
+        if wait:
+            self._raise()
+
+
+def _write_frame(path: Path, aovs: dict, vars_, meta: dict, standard: dict, deep: int) -> None:
+    imageio.write_exr(path, aovs, vars_, meta, standard=standard)
+    if "color" in vars_:
+        imageio.write_png(path.with_suffix(".png"), aovs["color"])
+    if deep:
+        imageio.write_deep_exr(deep_name(path), *aovs["deep"], {**meta, "deepSamples": deep}, standard)
+
+
 def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]:
     """Render the frames here; returns the files written.
 
@@ -291,6 +345,7 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     from sylva.jobs import emit as emit_mod
 
     written, said, healed = [], set(), False
+    writer, ok = FrameWriter(), False
     try:
         for n, frame in enumerate(frames):
             timings = {}
@@ -342,14 +397,13 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
             standard = imageio.camera_attributes(scene.camera, fps, frame)
             for pattern, vars_ in _outputs(args, scene):
                 path = Path(framespec.expand(pattern, frame))
-                imageio.write_exr(path, aovs, vars_, meta, standard=standard)
-                if "color" in vars_:
-                    imageio.write_png(path.with_suffix(".png"), aovs["color"])
+                writer.submit(lambda path=path, vars_=vars_, meta=meta, standard=standard, aovs=aovs:
+                              _write_frame(path, aovs, vars_, meta, standard, deep))
                 written.append(path)
                 if deep:
-                    deep_path = deep_name(path)
-                    imageio.write_deep_exr(deep_path, *aovs["deep"], {**meta, "deepSamples": deep}, standard)
-                    written.append(deep_path)
+                    written.append(deep_name(path))
+        ok = True
     finally:
+        writer.close(wait=ok)
         progress.close()
     return written
