@@ -241,22 +241,32 @@ def code_hash() -> str:
 
 
 def stage_hash(stage: Stage) -> str:
-    """The stage's files: its layers and the assets under its folder."""
+    """The content of what the stage composes: every layer it uses and every
+    file its asset-valued attributes name (the trees' fields), not the other
+    stages beside it."""
+    from pxr import Sdf, Usd
+
+    usd = Usd.Stage.Open(str(ROOT / stage.path))
+    files = {Path(layer.realPath) for layer in usd.GetUsedLayers() if layer.realPath}
+    for prim in usd.TraverseAll():
+        for attr in prim.GetAttributes():
+            if attr.GetTypeName() == Sdf.ValueTypeNames.Asset:
+                value = attr.Get()
+                if value is not None and value.resolvedPath:
+                    files.add(Path(value.resolvedPath))
     h = hashlib.sha256()
-    folder = (ROOT / stage.path).parent
-    for p in sorted([ROOT / stage.path, *folder.glob("layout/*"), *folder.glob("assets/trees/*/*")]):
+    for p in sorted(files):
         if p.is_file():
-            h.update(p.name.encode())
-            st = p.stat()
-            h.update(f"{st.st_size}:{st.st_mtime_ns}".encode())
+            h.update(str(p.relative_to(ROOT) if p.is_relative_to(ROOT) else p).encode())
+            h.update(hashlib.sha256(p.read_bytes()).digest())
     return h.hexdigest()
 
 
 def reference(tmp: Path, stage: Stage, frames, seed: int) -> dict:
     """The converged reference of these frames (seed: the dome's turning), cached:
     {"files": {frame: path}, "seconds_a_frame", "process_seconds"}."""
-    key = hashlib.sha256(json.dumps([code_hash(), stage_hash(stage), stage.resolution, list(frames), seed])
-                         .encode()).hexdigest()[:16]
+    fields = [code_hash(), stage_hash(stage), list(stage.resolution), list(frames), seed]
+    key = hashlib.sha256(json.dumps(fields).encode()).hexdigest()[:16]
     folder = CACHE / stage.key / f"ref-{seed}-{key}"
     meta = folder / "meta.json"
     if meta.exists():
@@ -269,7 +279,7 @@ def reference(tmp: Path, stage: Stage, frames, seed: int) -> dict:
     part = folder.with_name(folder.name + ".part")
     r = render(overlay(tmp, stage, {}), point, frames, part, None)
     gaps = np.diff([r["start"], *r["mtimes"]])
-    info = {"process_seconds": r["seconds"], "frame_seconds": {f"{f:g}": float(g) for f, g in zip(frames, gaps)},
+    info = {"key": fields, "process_seconds": r["seconds"], "frame_seconds": {f"{f:g}": float(g) for f, g in zip(frames, gaps)},
             "timings": {f"{f:g}": header_timings(p) for f, p in zip(frames, r["files"])}}
     if folder.exists():
         shutil.rmtree(folder)
