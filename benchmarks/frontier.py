@@ -41,6 +41,9 @@ References are cached under benchmarks/.cache/frontier/ (not committed), keyed
 by the code hash, the stage's files and the frames: a re-run renders only
 what changed. Writes benchmarks/results/frontier.json (stages measured in
 other runs are kept, each with its own date and commit) and frontier_<stage>.png.
+A run of some points (`--points`) of a stage measured before keeps the
+other points as `earlier_points`, each with the commit and date of its run;
+they are listed, but neither frontier nor the headline counts them.
 """
 from __future__ import annotations
 
@@ -123,6 +126,8 @@ IMPOSTOR = [
     Point("blend lod 0.5", "impostor", forest={"lodTarget": 0.5}),
     Point("blend lod 0.25", "impostor", forest={"lodTarget": 0.25}),
     Point("blend 20 deg views", "impostor", forest={"lodTarget": 1.0, "azimuthStep": 20.0, "elevationStep": 20.0}),
+    Point("blend 15 deg views", "impostor", forest={"lodTarget": 1.0, "azimuthStep": 15.0, "elevationStep": 15.0}),
+    Point("blend 10 deg views", "impostor", forest={"lodTarget": 1.0, "azimuthStep": 10.0, "elevationStep": 10.0}),
     Point("blend octahedral 9", "impostor", forest={"lodTarget": 1.0, "bakeLayout": "octahedral"}),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
@@ -235,9 +240,20 @@ def rgb(path: Path) -> np.ndarray:
 # ---------------------------------------------------------------- the reference
 
 def code_hash() -> str:
-    from sylva.io import bakecache
+    """The source that makes the reference's pixels: the kernels, the light (packing)
+    and the volume delegate (the bake hash's sources less the bake plugin, which
+    the reference never runs)."""
+    import importlib.util
 
-    return bakecache.code_hash()
+    def source(name):
+        return Path(importlib.util.find_spec(name).origin).resolve()
+
+    h = hashlib.sha256()
+    for f in sorted(source("sylva.kernels").parent.glob("*.py")) + [source("sylva.method.packing"),
+                                                                     source("sylva.plugins.volume")]:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
 
 
 def stage_hash(stage: Stage) -> str:
@@ -562,6 +578,15 @@ def main() -> int:
             a, b = args.shot.split(":")
             stage = replace(stage, shot=(float(a), float(b)))
         r = measure_stage(stage, points, args.repeats, args.shot_limit)
+        earlier = result["stages"].get(s)
+        if args.points and not trial and earlier and all(earlier.get(k) == r[k] for k in
+                                                         ("resolution", "error_frames", "shot")):
+            # a run of some points: the others stay listed, from the run that measured them, but
+            # neither frontier nor the headline uses them (their times were not measured beside these)
+            kept = {**earlier.get("earlier_points", {}),
+                    **{n: {**p, "commit": earlier["commit"], "measured": earlier["measured"]}
+                       for n, p in earlier["points"].items()}}
+            r["earlier_points"] = {n: p for n, p in kept.items() if n not in r["points"]}
         result["headline"][s] = headline(r)
         result["stages"][s] = r
         tmp = out.with_suffix(".part")

@@ -324,6 +324,13 @@ def frontier() -> str:
                         f"{p['seconds_a_frame']:.3f}{est} | {p['bake_seconds']:.0f} | {p[k24]:.0f}{est} | "
                         f"{p[k120]:.0f}{est} | {p['per_frame_speedup_vs_volume_frontier']:.2f}x / "
                         f"{p['shot_speedup_vs_volume_frontier']:.2f}x | {p['speedup_vs_reference']:.1f}x | {on} |")
+        for name, p in sorted(r.get("earlier_points", {}).items(), key=lambda kv: kv[1]["seconds_a_frame"]):
+            e = p["error"]
+            pop = f"{e['popping']:+.4f}" if e.get("popping") is not None else "-"
+            est = "*" if p["estimated"] else ""
+            rows.append(f"| {name} (earlier run: {p['commit']}, {p['measured']}) | {_point_cmd(p)} | "
+                        f"{e['mean_flip']:.4f} / {e['max_flip']:.4f} | {pop} | {p['seconds_a_frame']:.3f}{est} | "
+                        f"{p['bake_seconds']:.0f} | {p[k24]:.0f}{est} | {p[k120]:.0f}{est} | not counted | - | |")
         frames = ", ".join(f"{x:g}" for x in r["error_frames"])
         per_frame = "; ".join(
             f"{name} " + ", ".join(f"{row['flip']:.3f}" for row in p["error"]["rows"])
@@ -356,6 +363,45 @@ FLIP per error frame ({frames}): {per_frame}.
            if missing else "")
     return ("\n" + quality + "The 120-frame shot figures add 96 frames at the 24-frame run's median to that run's "
             "whole process (and bake).\n" + gap + "".join(out))
+
+
+B_START, B_END = "<!-- budget:start -->", "<!-- budget:end -->"
+
+
+def impostor_budget() -> str:
+    """The impostor's error by source (benchmarks/impostor_budget.py), for the README and docs/method.md."""
+    r = json.loads((ROOT / "benchmarks" / "results" / "impostor_budget.json").read_text())
+    rows = {x["name"]: x for x in r["rows"]}
+    base = rows.get("blend defaults")
+    light = next((x for x in r["rows"] if x["family"] == "volume"), None)
+    frames = ", ".join(f"{f:g}" for f in r["frames"])
+    lines = []
+    for x in r["rows"]:
+        vs = x.get("mean_flip_vs_bake_light")
+        change = (f"{x['mean_flip'] - base['mean_flip']:+.4f}" if base is not None and x is not base
+                  and x["family"] != "volume" else "")
+        cmd = " ".join([*(f"-s {k}={v}" for k, v in x["settings"].items()),
+                        *(f"forest {k} {v:g}" for k, v in x["forest"].items() if k != "lodTarget" or v != 1.0),
+                        *x["bake_args"]])
+        bake = f"{x['bake_seconds']:.0f} s, {x['bake_bytes'] / 1e6:.0f} MB" if "bake_bytes" in x else "-"
+        lines.append(f"| {x['name']} | {x['source']} | `{cmd}` | {x['mean_flip']:.4f} | {change} | "
+                     f"{'' if vs is None else f'{vs:.4f}'} | {bake} | "
+                     + ", ".join(f"{e['flip']:.3f}" for e in x["frames"]) + " |")
+    summary = ""
+    if base is not None and light is not None:
+        summary = (f"\nThe bake's own light, volume-rendered, is {light['mean_flip']:.4f} from the reference: the floor of "
+                   f"every impostor lit by this bake. The impostor at its defaults is {base['mean_flip']:.4f} from the "
+                   f"reference and {base['mean_flip_vs_bake_light']:.4f} from that bake-light render: the part that "
+                   "views, texels, blending and the card shadows make. A row's change is what its one change buys.\n")
+    return f"""
+`.venv/bin/python benchmarks/impostor_budget.py` ({r['stage']}, {r['resolution']}, frames {frames}; measured
+{r['measured']} at {r['commit']}): each row changes one thing of the blend impostor and renders the frames through
+`sylva render` over a bake of its own, against the frontier's cached converged reference.
+
+| row | source | what changes | FLIP | change from the defaults | FLIP against the bake's light | bake | per frame |
+|---|---|---|---|---|---|---|---|
+{chr(10).join(lines)}
+{summary}"""
 
 
 def _replace(text: str, start: str, end: str, body: str) -> str:
@@ -478,6 +524,14 @@ def main() -> int:
             text = _replace(text, FR_START, FR_END, frontier())
         if FH_START in text:
             text = _replace(text, FH_START, FH_END, frontier_headline())
+    if (ROOT / "benchmarks" / "results" / "impostor_budget.json").exists():
+        budget = impostor_budget()
+        if B_START in text:
+            text = _replace(text, B_START, B_END, budget)
+        method = ROOT / "docs" / "method.md"
+        doc = method.read_text()
+        if B_START in doc:
+            method.write_text(_replace(doc, B_START, B_END, budget))
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0

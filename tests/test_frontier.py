@@ -64,3 +64,23 @@ def test_a_point_renders_an_overlay_that_sets_resolution_and_the_bake_grid(tmp_p
     assert forest.GetAttribute("sylva:forest:azimuthStep").Get() == 20.0
     assert forest.GetAttribute("sylva:forest:elevationStep").Get() == 30.0       # untouched
     assert usd.GetEndTimeCode() == 120 and len(usd.GetPrimAtPath("/World/Forest").GetChildren()) >= 1
+
+
+def test_the_reference_cache_key_follows_what_the_stage_composes_and_nothing_beside_it(tmp_path):
+    import numpy as np
+
+    from helpers_stages import stage_with_volumes
+    from sylva.scene import fields
+
+    field = fields.write_fields(tmp_path / "t.npz", {"density": np.ones((4, 4, 4), np.float32),
+                                                     "color": np.ones((4, 4, 4, 3), np.float32)},
+                                (0, 0, 0), (0.25,) * 3)
+    usd = stage_with_volumes(tmp_path, [(field, (4, 4, 4), None)], eye=(5, -5, 2), target=(0.5, 0.5, 0.5))
+    usd.GetRootLayer().Export(str(tmp_path / "s.usda"))
+    stage = frontier.Stage("t", str(tmp_path / "s.usda"), (32, 18), (1,), (1, 2), 2, (1,), "test")
+    before = frontier.stage_hash(stage)
+    (tmp_path / "other_layout.usda").write_text("#usda 1.0\n")       # another stage's file beside it
+    assert frontier.stage_hash(stage) == before
+    fields.write_fields(field, {"density": np.full((4, 4, 4), 2.0, np.float32),
+                                "color": np.ones((4, 4, 4, 3), np.float32)}, (0, 0, 0), (0.25,) * 3)
+    assert frontier.stage_hash(stage) != before                      # the tree's field changed
