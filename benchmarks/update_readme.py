@@ -384,7 +384,7 @@ def impostor_budget() -> str:
                         *(f"forest {k} {v:g}" for k, v in x["forest"].items() if k != "lodTarget" or v != 1.0),
                         *x["bake_args"]])
         bake = f"{x['bake_seconds']:.0f} s, {x['bake_bytes'] / 1e6:.0f} MB" if "bake_bytes" in x else "-"
-        lines.append(f"| {x['name']} | {x['source']} | `{cmd}` | {x['mean_flip']:.4f} | {change} | "
+        lines.append(f"| {x['name']} | {x['source']} | {f'`{cmd}`' if cmd else 'nothing'} | {x['mean_flip']:.4f} | {change} | "
                      f"{'' if vs is None else f'{vs:.4f}'} | {bake} | "
                      + ", ".join(f"{e['flip']:.3f}" for e in x["frames"]) + " |")
     summary = ""
