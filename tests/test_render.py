@@ -197,6 +197,19 @@ def test_bad_delegate_settings_stop_before_any_work(tmp_path, pair, message):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("method,pair,message", [
+    ("impostor", "lod=0.5", "-s lod: use --lod-target"),
+    ("auto", "lod=0.5", "-s lod: use --lod-target"),          # auto drew at the forest's lod, silently
+    ("auto", "mode=paper", "-s mode: use --impostor-mode"),
+    ("impostor", "mode=paper", "-s mode: use --impostor-mode"),
+])
+def test_a_setting_the_job_sets_itself_is_refused_before_the_bake(tmp_path, method, pair, message):
+    proc = run_sylva("render", SAMPLES / "single_tree.usda", "--method", method, "-s", pair, "-o",
+                     tmp_path / "out" / "x.exr", "--bake-dir", tmp_path / "bake")
+    assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "bake").exists() and not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("delegate,setting", [("volume", "light_stpe"), ("impostor", "iteration")])
 def test_a_delegate_called_directly_refuses_a_setting_it_does_not_know(delegate, setting):
     """Settings reach a delegate from other callers than the CLI (the bake, compare, a

@@ -93,7 +93,7 @@ def delegate_settings(pairs, delegate, method: str) -> dict:
     import json
 
     known = dict(getattr(delegate, "DEFAULTS", None) or getattr(delegate, "SETTINGS", {}))
-    own = {"mode": "--impostor-mode", "lod": "--lod-target"} if method == "impostor" else {}
+    own = {"mode": "--impostor-mode", "lod": "--lod-target"} if method in ("impostor", "auto") else {}
     out = {}
     for pair in pairs or ():
         key, sep, text = str(pair).partition("=")
