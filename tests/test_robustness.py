@@ -71,6 +71,10 @@ def _one_line_error(proc, *needles):
     (["render", ST, "--chunk", "0"], "--chunk 0"),
     (["render", ST, "--deep", "0"], "--deep 0"),
     (["trees", "t", "--seed", "-1"], "--seed -1"),              # a traceback from numpy's generator
+    (["render", ST, "-s", "near=volumes"], "near='volumes'"),
+    (["render", ST, "-s", "near_radii=-1"], "near_radii=-1"),
+    (["render", ST, "-s", "near_radii=Infinity"], "near_radii=inf"),
+    (["render", ST, "-s", "near_radii=true"], "near_radii=true: a number"),
 ])
 def test_bad_options_stop_before_any_work(sample_copy, argv, needle):
     (sample_copy / "afile").write_text("not a folder")
