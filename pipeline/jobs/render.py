@@ -3,7 +3,8 @@
 husk/usdrecord-style: the UsdRenderSettings (resolution, camera, products and
 their vars) drive the render; --res, --camera and -o override them. Each
 product is written as EXR (R G B A Z, with method, settings and timings in the
-header) plus a PNG preview beside it. Progress is a bar on a terminal and
+header) plus a PNG preview beside it, on a writer thread while the next frame
+renders (FrameWriter). Progress is a bar on a terminal and
 `ALF_PROGRESS n%` lines otherwise (farm managers parse those).
 
 The method in the project's words: docs/method.md, section 6.
