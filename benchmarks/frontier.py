@@ -423,6 +423,20 @@ def measure_stage(stage: Stage, points: list[Point], repeats: int, shot_limit: f
                 "shot_limit": shot_limit}
 
 
+def keep_earlier(earlier: dict | None, r: dict) -> None:
+    """A run of some points of a stage measured before (same resolution, error
+    frames and shot): the earlier run's other points stay listed in
+    r["earlier_points"], each with the commit and date of its run, but neither
+    frontier nor the headline uses them (their times were not measured beside
+    these). Points this run measured replace their earlier selves."""
+    if not earlier or any(earlier.get(k) != r[k] for k in ("resolution", "error_frames", "shot")):
+        return
+    kept = {**earlier.get("earlier_points", {}),
+            **{n: {**p, "commit": earlier["commit"], "measured": earlier["measured"]}
+               for n, p in earlier["points"].items()}}
+    r["earlier_points"] = {n: p for n, p in kept.items() if n not in r["points"]}
+
+
 def _commit() -> str:
     try:
         return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -578,15 +592,8 @@ def main() -> int:
             a, b = args.shot.split(":")
             stage = replace(stage, shot=(float(a), float(b)))
         r = measure_stage(stage, points, args.repeats, args.shot_limit)
-        earlier = result["stages"].get(s)
-        if args.points and not trial and earlier and all(earlier.get(k) == r[k] for k in
-                                                         ("resolution", "error_frames", "shot")):
-            # a run of some points: the others stay listed, from the run that measured them, but
-            # neither frontier nor the headline uses them (their times were not measured beside these)
-            kept = {**earlier.get("earlier_points", {}),
-                    **{n: {**p, "commit": earlier["commit"], "measured": earlier["measured"]}
-                       for n, p in earlier["points"].items()}}
-            r["earlier_points"] = {n: p for n, p in kept.items() if n not in r["points"]}
+        if args.points and not trial:
+            keep_earlier(result["stages"].get(s), r)
         result["headline"][s] = headline(r)
         result["stages"][s] = r
         tmp = out.with_suffix(".part")

@@ -84,3 +84,19 @@ def test_the_reference_cache_key_follows_what_the_stage_composes_and_nothing_bes
     fields.write_fields(field, {"density": np.full((4, 4, 4), 2.0, np.float32),
                                 "color": np.ones((4, 4, 4, 3), np.float32)}, (0, 0, 0), (0.25,) * 3)
     assert frontier.stage_hash(stage) != before                      # the tree's field changed
+
+
+def test_a_run_of_some_points_lists_the_others_from_their_own_run_and_counts_them_nowhere():
+    same = {"resolution": "32x18", "error_frames": [1.0], "shot": [1.0, 2.0]}
+    older = {**same, "commit": "aaa", "measured": "day 1", "points": {"x": {"v": 1}},
+             "earlier_points": {"old": {"v": 0, "commit": "000", "measured": "day 0"}}}
+    earlier = {**same, "commit": "bbb", "measured": "day 2", "points": {"a": {"v": 2}, "b": {"v": 3}},
+               "earlier_points": older["earlier_points"]}
+    r = {**same, "points": {"b": {"v": 4}, "volume": {"v": 5}}}
+    frontier.keep_earlier(earlier, r)
+    assert r["earlier_points"] == {"a": {"v": 2, "commit": "bbb", "measured": "day 2"},
+                                   "old": {"v": 0, "commit": "000", "measured": "day 0"}}
+    assert r["points"] == {"b": {"v": 4}, "volume": {"v": 5}}          # what the headline sees
+    other = {**same, "resolution": "64x36", "points": {}}
+    frontier.keep_earlier(earlier, other)                               # another resolution: nothing kept
+    assert "earlier_points" not in other
