@@ -43,6 +43,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/paper_tables.py
 	$(BIN)/python benchmarks/compile.py
 	$(BIN)/python benchmarks/frontier.py
+	$(BIN)/python benchmarks/impostor_budget.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and
