@@ -243,17 +243,9 @@ def code_hash() -> str:
     """The source that makes the reference's pixels: the kernels, the light (packing)
     and the volume delegate (the bake hash's sources less the bake plugin, which
     the reference never runs)."""
-    import importlib.util
+    from sylva.io import bakecache
 
-    def source(name):
-        return Path(importlib.util.find_spec(name).origin).resolve()
-
-    h = hashlib.sha256()
-    for f in sorted(source("sylva.kernels").parent.glob("*.py")) + [source("sylva.method.packing"),
-                                                                     source("sylva.plugins.volume")]:
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
+    return bakecache.pixel_sources_hash(bake=False)
 
 
 def stage_hash(stage: Stage) -> str:

@@ -53,23 +53,28 @@ def _sha256_file(path: Path) -> str:
 _CODE_HASH: list = []
 
 
+def pixel_sources_hash(bake: bool = True) -> str:
+    """SHA-256 of the source that makes the volume renderer's pixels: the kernels,
+    the light (packing) and the volume delegate, and with `bake` the bake plugin."""
+    import importlib.util
+
+    def source(name):          # found, not imported: the bake plugin imports this module
+        return Path(importlib.util.find_spec(name).origin).resolve()
+
+    names = ("sylva.method.packing", "sylva.plugins.volume") + (("sylva.plugins.bake",) if bake else ())
+    h = hashlib.sha256()
+    for f in sorted(source("sylva.kernels").parent.glob("*.py")) + [source(n) for n in names]:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def code_hash() -> str:
     """SHA-256 of the source that makes a bake's pixels: the kernels, the light
     (packing), the volume delegate and the bake plugin. Any change to it makes
     every bake stale, so an upgraded Sylva never reuses a bake of older code."""
     if not _CODE_HASH:
-        import importlib.util
-
-        def source(name):          # found, not imported: the bake plugin imports this module
-            return Path(importlib.util.find_spec(name).origin).resolve()
-
-        sources = sorted(source("sylva.kernels").parent.glob("*.py")) + [
-            source(n) for n in ("sylva.method.packing", "sylva.plugins.volume", "sylva.plugins.bake")]
-        h = hashlib.sha256()
-        for f in sources:
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-        _CODE_HASH.append(h.hexdigest())
+        _CODE_HASH.append(pixel_sources_hash(bake=True))
     return _CODE_HASH[0]
 
 

@@ -522,8 +522,7 @@ def instance_transforms(prim, tc, n_prototypes: int):
         det = np.linalg.det(m[:, :3, :3]) if np.all(np.isfinite(m)) else None
         bad = np.flatnonzero(~np.isfinite(m).all(axis=(1, 2))) if det is None else np.flatnonzero(np.abs(det) < 1e-18)
         if len(bad):
-            when = f"{tc.GetValue():g}" if not tc.IsDefault() else "default"
-            raise InputError(f"{prim.GetPath()}: instance {int(bad[0])} at time {when} has "
+            raise InputError(f"{prim.GetPath()}: instance {int(bad[0])} at time {_when(tc)} has "
                              + ("a non-finite position, orientation or scale" if det is None else
                                 "a zero scale (its transform is singular)")
                              + f" ({len(bad)} instance(s) in all)")
