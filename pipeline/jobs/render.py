@@ -23,7 +23,7 @@ from sylva.errors import InputError
 from sylva.io import files, framespec, imageio
 from sylva.method import auto
 from sylva.scene import scene_index
-from sylva.tools import checks
+from sylva.tools import checks, warm
 
 
 @dataclass
@@ -336,9 +336,19 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
     keeps_cache = "cache" in inspect.signature(delegate.render).parameters   # a studio delegate may not take one
     if method in ("impostor", "auto"):
-        bake_dir, bake_seconds = bake_impostors(args, frames, out_dir, stage=stage)
-        job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage,   # the stage is opened once
-                        auto=method == "auto")
+        from sylva.jobs.shot import DEFAULT_MODE
+
+        mode = "blend" if method == "auto" else (args.impostor_mode or
+                                                 scene_index.forest_settings(stage).get("impostorMode") or DEFAULT_MODE)
+        kernels = getattr(delegate, "background_kernels", lambda mode: ())(str(mode))
+        warm.start(kernels, None if args.quiet else _say)    # a first run compiles them on the other core
+        try:
+            bake_dir, bake_seconds = bake_impostors(args, frames, out_dir, stage=stage)
+            job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage,   # the stage is opened once
+                            auto=method == "auto")
+        except BaseException:
+            warm.stop_all()
+            raise
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
@@ -407,4 +417,5 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     finally:
         writer.close(wait=ok)
         progress.close()
+        warm.stop_all()          # a background compile that no frame waited for (a job that stopped)
     return written

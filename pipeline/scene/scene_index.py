@@ -642,6 +642,11 @@ def _products(stage, settings_prim):
     return tuple(out)
 
 
+def forest_settings(stage) -> dict:
+    """SylvaForestAPI values of the stage's first forest (short names), with the schema's fallbacks."""
+    return _forest_settings(stage)
+
+
 def _forest_settings(stage) -> dict:
     """SylvaForestAPI values of the first forest (short names), with the schema's fallbacks."""
     for prim in stage.Traverse():

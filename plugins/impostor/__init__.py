@@ -291,6 +291,13 @@ def _shadow_casters(tris):
     return tris
 
 
+def background_kernels(mode: str) -> tuple[str, ...]:
+    """The long kernels (tools/warm.KERNELS) a job in impostor mode `mode` will
+    call: the render job compiles those the cache lacks in a process of its
+    own while it bakes."""
+    return ("blend", "bins", "views") if mode == "blend" else ()
+
+
 def settings_of(settings: dict | None) -> dict:
     s = {**SETTINGS, **(settings or {})}
     unknown = sorted(set(s) - set(SETTINGS))
@@ -371,6 +378,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     if s["mode"] == "blend":
         from sylva.kernels.blend import BlendOptions, Instances, Prototypes, bin_spheres, render_blended
         from sylva.method import viewblend
+        from sylva.tools import warm
 
         missing = [g.asset for g in scene.prototypes if g.asset not in scene.bakes]
         if missing:
@@ -385,6 +393,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         elif old[1] != h.hexdigest():                  # moved instances: only they are packed again
             store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2]))
         pk = store["blend"][2]
+        warm.wait(*background_kernels("blend"))     # their background compile, where the job started one
         drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
         layers = (np.zeros(0, np.int64), np.zeros((0, 6), np.float32))
         if auto is None and s["near"] == "volume":
