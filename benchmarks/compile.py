@@ -42,6 +42,7 @@ JOBS = {
 def _child(jobs: list[str], cache: str, out_json: str) -> None:
     """In a fresh interpreter: run the jobs, recording compile events."""
     os.environ["NUMBA_CACHE_DIR"] = cache
+    os.environ["SYLVA_BACKGROUND_COMPILE"] = "0"      # every kernel compiled here, where its events are seen
     from numba.core import event as ev
 
     stack: list[list] = []

@@ -10,13 +10,15 @@ it to the cache; the job waits for that process just before its first call,
 which then loads the kernel from the cache. Two processes warming one kernel
 take turns on a lock in the cache folder: the second loads what the first
 compiled. A warm that fails costs nothing but the wait: the job compiles the
-kernel itself, as it would have.
+kernel itself, as it would have. SYLVA_BACKGROUND_COMPILE=0 turns it off (the
+job compiles every kernel itself, as benchmarks/compile.py times them).
 
 The argument builders below give the types of the real calls (the impostor
 delegate's); tests/test_warm.py checks them against a real render's.
 """
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tempfile
@@ -113,6 +115,8 @@ def start(names, say=None) -> list[str]:
     """Start one background process compiling each kernel in `names` that the
     cache lacks (kernels a process started already are left alone); returns
     the names it compiles. say: where its messages go (None: nowhere)."""
+    if os.environ.get("SYLVA_BACKGROUND_COMPILE", "1") == "0":     # compile in the job (benchmarks/compile.py)
+        return []
     missing = [n for n in names if n not in _running and not cached(n)]
     if not missing:
         return []
