@@ -40,9 +40,11 @@ JOBS = {
 
 
 def _child(jobs: list[str], cache: str, out_json: str) -> None:
-    """In a fresh interpreter: run the jobs, recording compile events."""
+    """In a fresh interpreter: run the jobs, recording compile events. Unless
+    SYLVA_BACKGROUND_COMPILE is set, every kernel compiles here, where its
+    events are seen (no background compile: tools/warm)."""
     os.environ["NUMBA_CACHE_DIR"] = cache
-    os.environ["SYLVA_BACKGROUND_COMPILE"] = "0"      # every kernel compiled here, where its events are seen
+    os.environ.setdefault("SYLVA_BACKGROUND_COMPILE", "0")
     from numba.core import event as ev
 
     stack: list[list] = []
@@ -96,11 +98,18 @@ def main(argv=None) -> int:
     cache = tempfile.mkdtemp(prefix="sylva-numba-")
     runs = {}
     try:
-        for label in ("cold", "warm"):          # empty cache, then the cache the cold run filled
+        # empty cache, then the cache that run filled; then an empty cache again with the
+        # blend kernels compiled in a background process (what a first render does:
+        # tools/warm), whose compile events the job does not see
+        for label in ("cold", "warm", "cold_background"):
+            if label == "cold_background":
+                shutil.rmtree(cache, ignore_errors=True)
+                cache = tempfile.mkdtemp(prefix="sylva-numba-")
             with tempfile.NamedTemporaryFile(suffix=".json", delete=False) as tf:
                 path = tf.name
+            env = dict(os.environ, SYLVA_BACKGROUND_COMPILE="1" if label == "cold_background" else "0")
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, __file__, "--child", ",".join(jobs), cache, path], check=True)
+            subprocess.run([sys.executable, __file__, "--child", ",".join(jobs), cache, path], check=True, env=env)
             runs[label] = json.loads(Path(path).read_text()) | {"process_s": time.perf_counter() - t0}
             os.unlink(path)
     finally:
@@ -123,10 +132,10 @@ def main(argv=None) -> int:
             print(f"{k['kernel'][:52]:52s} {k['specialisations']:4d} {k['exclusive_s']:8.1f} "
                   f"{k['top_level_inclusive_s']:8.1f}")
     print(f"compile, all kernels: {total:.1f} s in {sum(k['specialisations'] for k in table)} specialisations")
-    for label in ("cold", "warm"):
+    for label in ("cold", "warm", "cold_background"):
         for job, t in runs[label]["jobs"].items():
-            print(f"{label:5s} {job:8s} {t['seconds']:7.1f} s (compiling {t['compile_s']:6.1f} s), rc {t['rc']}")
-        print(f"{label:5s} process  {runs[label]['process_s']:7.1f} s")
+            print(f"{label:15s} {job:8s} {t['seconds']:7.1f} s (compiling here {t['compile_s']:6.1f} s), rc {t['rc']}")
+        print(f"{label:15s} process  {runs[label]['process_s']:7.1f} s")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps({"jobs": jobs, "kernels": table, "total_compile_s": total,
                                  "runs": {k: {"jobs": v["jobs"], "process_s": v["process_s"]}

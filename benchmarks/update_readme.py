@@ -233,27 +233,30 @@ def compile_times() -> str:
     jobs = []
     for job in now["jobs"]:
         c, w = now["runs"]["cold"]["jobs"][job], now["runs"]["warm"]["jobs"][job]
+        bg = now["runs"].get("cold_background", {}).get("jobs", {}).get(job)
         b = before["runs"]["cold"]["jobs"].get(job) if before else None
         bw = before["runs"]["warm"]["jobs"].get(job) if before else None
         jobs.append(f"| `{job}` | {b['seconds']:.0f} s ({b['compile_s']:.0f} s compiling) | " if b else f"| `{job}` | - | ")
         jobs[-1] += f"{c['seconds']:.0f} s ({c['compile_s']:.0f} s compiling) | "
+        jobs[-1] += f"{bg['seconds']:.0f} s | " if bg else "- | "
         jobs[-1] += (f"{bw['seconds']:.1f} s | " if bw else "- | ") + f"{w['seconds']:.1f} s |"
     total_b = f"{before['total_compile_s']:.0f} s" if before else "-"
     return f"""
 `.venv/bin/python benchmarks/compile.py` runs the jobs below in one process on an empty numba cache, recording
 every compile (numba's `numba:compile` events; a kernel's own time, without the helpers it compiles inside it),
 then again in a fresh process on the cache that run filled. Kernels that compile in 1 s or more, with their
-specialisations in brackets; before: the same run at d022864, before the volume kernel's tile became a function of
-its own (`render_blended` is the same code in both: its difference is the machine's noise; one run each, on this
-shared 2-core machine). The jobs' cache-filled times include their bakes (eight trees for `render`) and bake loads:
+specialisations in brackets; before: the same run at ceeb328, before the blend kernel's four views went through one
+loop instead of four inlined copies (one run each, on this shared 2-core machine). Then a third run on an empty
+cache as a first render runs: the blend kernels compile in a background process while the job bakes
+(`pipeline/tools/warm.py`). The jobs' cache-filled times include their bakes (eight trees for `render`) and bake loads:
 
 | kernel | before | now |
 |---|---|---|
 {chr(10).join(rows)}
 | all kernels | {total_b} | {now['total_compile_s']:.0f} s |
 
-| job (see `JOBS` in the script) | empty cache, before | empty cache, now | cache filled, before | cache filled, now |
-|---|---|---|---|---|
+| job (see `JOBS` in the script) | empty cache, before | empty cache, now | empty cache, background compile | cache filled, before | cache filled, now |
+|---|---|---|---|---|---|
 {chr(10).join(jobs)}
 """
 
