@@ -199,6 +199,12 @@ def main(argv=None) -> int:
     if not argv or unknown:
         print(f"sylva.tools.warm: kernels to compile, from: {', '.join(KERNELS)}", file=sys.stderr)
         return 2
+    try:
+        # below the job: its bake (both cores) is the longer path on a first run, and this
+        # compile finishes on what the bake leaves (make render: it ends before the bake)
+        os.nice(10)
+    except OSError:
+        pass
     for name in argv:
         compile_kernel(name)
     return 0
