@@ -53,8 +53,9 @@ import time  # noqa: E402
 from pxr import Sdf, Usd  # noqa: E402
 
 FOREST_ARGS = ["--frames", "41:64", "--res", "160", "90", "-q"]
-# the reference's light pass in seconds, not minutes: these tests are about the farm, not the light
-FAST_LIGHT = ["-s", "sky_directions=16", "-s", "light_step=1"]
+# the volume at its preview settings (grid light; frames in a fraction of a second, not the
+# reference's seconds): these tests are about the farm, not the light
+FAST_LIGHT = ["--quality", "preview"]
 
 
 def _frames(folder):

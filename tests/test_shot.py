@@ -100,7 +100,8 @@ def test_only_the_camera_is_read_per_frame_unless_more_is_animated(forest_bake, 
 
 
 def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes(tmp_path):
-    args = ["--frames", "40:41", "--res", *map(str, RES), "-q"]
+    # one bake for the three jobs (made by the first): what is checked is what each writes beside it
+    args = ["--frames", "40:41", "--res", *map(str, RES), "-q", "--bake-dir", tmp_path / "bake"]
     run_sylva("render", SAMPLES / "forest.usda", *args, "-o", tmp_path / "a" / "f.####.exr", check=0)
     assert not (tmp_path / "a" / "emit").exists()
     assert sorted(p.name for p in (tmp_path / "a").glob("f.*")) == ["f.0040.exr", "f.0040.png", "f.0041.exr",
@@ -108,7 +109,7 @@ def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes
     run_sylva("render", SAMPLES / "forest.usda", *args, "--write-emit", "-o", tmp_path / "b" / "f.####.exr",
               check=0)
     run_sylva("emit", SAMPLES / "forest.usda", "--frames", "40:41", "--res", *map(str, RES), "--bake-dir",
-              tmp_path / "b" / "bake", "--emit-dir", tmp_path / "c", check=0)
+              tmp_path / "bake", "--emit-dir", tmp_path / "c", check=0)
     written = sorted(p.name for p in (tmp_path / "b" / "emit").iterdir() if not p.name.startswith("."))
     assert written == sorted(p.name for p in (tmp_path / "c").iterdir() if not p.name.startswith("."))
     for f in ("0040", "0041"):

@@ -81,7 +81,7 @@ class _NoAliasCompiler(numba.core.compiler.Compiler):
 
 NJIT_TILE = dict(NJIT, error_model="numpy", pipeline_class=_NoAliasCompiler)
 
-COMPILE_SECONDS = 330     # every kernel from an empty cache, on 2 cores (benchmarks/results/compile.json)
+COMPILE_SECONDS = 230     # every kernel from an empty cache, one after another (benchmarks/results/compile.json)
 
 
 def announce_compiles(say=None) -> None:
