@@ -320,6 +320,18 @@ def _view_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, i
 
 
 @numba.njit(**NJIT_INLINE)
+def _pick(k, s0, s1, s2, s3, t0, t1, t2, t3, w0, w1, w2, w3):
+    """View k's (slot, tile, weight) of the four."""
+    if k == 0:
+        return s0, t0, w0
+    if k == 1:
+        return s1, t1, w1
+    if k == 2:
+        return s2, t2, w2
+    return s3, t3, w3
+
+
+@numba.njit(**NJIT_INLINE)
 def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, proto_window, proto_grid, node_off,
                node_slot, slot_basis, slots, tex, iterations, triangle, plane_nearest,
                per_ray, views):
@@ -365,14 +377,7 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     #    at what depth (opacity-weighted over the views: the start of step 2)
     za, aa, ra, rb = 0.0, 0.0, 0.0, 0.0
     for k in range(4):
-        if k == 0:
-            s, t, w = s0, t0, w0
-        elif k == 1:
-            s, t, w = s1, t1, w1
-        elif k == 2:
-            s, t, w = s2, t2, w2
-        else:
-            s, t, w = s3, t3, w3
+        s, t, w = _pick(k, s0, s1, s2, s3, t0, t1, t2, t3, w0, w1, w2, w3)
         pa, pb = _plane_part(tex, s, t, w, slot_basis, width, qx, qy, qz, lx, ly, lz, plane_nearest)
         if k == 0:
             za, aa = pa, pb
@@ -388,14 +393,7 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     wsum, cr, cg, cb, a, t_acc = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     e0, e1, e2, e3, e4, e5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for k in range(4):
-        if k == 0:
-            s, t, w = s0, t0, w0
-        elif k == 1:
-            s, t, w = s1, t1, w1
-        elif k == 2:
-            s, t, w = s2, t2, w2
-        else:
-            s, t, w = s3, t3, w3
+        s, t, w = _pick(k, s0, s1, s2, s3, t0, t1, t2, t3, w0, w1, w2, w3)
         p0, p1, p2, p3, p4, p5 = _view_part(tex, s, t, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations)
         if k == 0:
             wsum, cr, cg, cb, a, t_acc = p0, p1, p2, p3, p4, p5
