@@ -5,25 +5,35 @@ PY ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.sylva-installed
+TEST_STAMP := $(VENV)/.sylva-test-installed
 
 .PHONY: render test test-fast sample schemas bench bench-scale bench-farm fit-error-model clean
 
+# sylva and what it runs on; the test extras (Mitsuba, SciPy, pytest, ruff: 300 MB, a third of
+# the install) only for the targets that need them
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[test]"
+	$(BIN)/python -m pip install -q -e .
+	@# byte-compiled once here: where PYTHONDONTWRITEBYTECODE is set (as on these machines) every
+	@# process would compile sylva's sources again (about 0.5 s a process: each test's subprocess)
+	$(BIN)/python -m compileall -q pipeline plugins schemas > /dev/null
 	@touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[test]"
+	@touch $(TEST_STAMP)
 
 render: $(STAMP)
 	$(BIN)/sylva render sample_stages/forest.usda --frames 1
 
 # Two passes: the suite on both cores (pytest-xdist, a file per worker so module fixtures are
 # made once), then the tests marked serial alone (a Dask cluster of two workers, timed recovery).
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not serial"
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m serial
 
-test-fast: $(STAMP)
+test-fast: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 # Rebuild the committed sample stages, then the detailed forest (192^3 trees, not committed).
@@ -35,7 +45,7 @@ schemas: $(STAMP)
 	cd schemas && ../$(BIN)/python -m pxr.Usd.usdGenSchema schema.usda .
 
 # Each prints ratios measured side by side and writes benchmarks/results/*.json.
-bench: $(STAMP)
+bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/reference.py
 	$(BIN)/python benchmarks/bake.py
 	$(BIN)/python benchmarks/emit.py
@@ -48,17 +58,17 @@ bench: $(STAMP)
 
 # Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and
 # the forest benchmark's frames (about 30 minutes: the reference's near single-tree views are slow).
-fit-error-model: $(STAMP)
+fit-error-model: $(TEST_STAMP)
 	$(BIN)/python benchmarks/error_model.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # The same shot here and on a local Dask cluster of 1 and 2 workers.
-bench-farm: $(STAMP)
+bench-farm: $(TEST_STAMP)
 	$(BIN)/python benchmarks/farm.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Cost against forest size (long: a bake per forest, the reference's light pass grows with trees).
-bench-scale: $(STAMP)
+bench-scale: $(TEST_STAMP)
 	$(BIN)/python benchmarks/scale.py
 	$(BIN)/python benchmarks/update_readme.py
 
