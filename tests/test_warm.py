@@ -65,13 +65,17 @@ def test_a_render_without_the_kernels_in_the_cache_compiles_them_in_the_backgrou
     env = {"NUMBA_CACHE_DIR": str(root)}
     args = ["render", SAMPLES / "single_tree.usda", "--res", "32", "32", "--frames", "1", "--impostor-mode", "blend",
             "--bake-dir", tmp_path / "bake"]
-    first = run_sylva(*args, "-o", tmp_path / "a.####.exr", env=env, check=0)
+    work = tmp_path / "cwd"
+    work.mkdir()
+    first = run_sylva(*args, "-o", tmp_path / "a.####.exr", env=env, cwd=work, check=0)
     said = "blend.bin_spheres, blend.instance_views"
     assert f"sylva: compiling {said} in a background process" in first.stderr, first.stderr
     assert f"sylva: compiled {said} in the background" in first.stderr, first.stderr
     for kernel in ("bin_spheres", "instance_views"):
         assert f"compiled blend.{kernel} (" not in first.stderr, first.stderr      # not in the job too
         assert list(seeded.rglob(f"blend.{kernel}-*.nbi"))
+    assert {p.name for p in seeded.glob("warm-*.lock")} == {"warm-bins.lock", "warm-views.lock"}
+    assert not list(work.iterdir())            # nothing in the job's working folder
     second = run_sylva(*args, "-o", tmp_path / "b.####.exr", env=env, check=0)
     assert "compil" not in second.stderr, second.stderr       # all in the cache now
     a, _ = imageio.read_exr(tmp_path / "a.0001.exr")

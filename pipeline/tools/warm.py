@@ -103,6 +103,8 @@ def cached(name: str) -> bool:
 def _lock_path(name: str) -> Path:
     import numba
 
+    import sylva.kernels  # noqa: F401  (sets numba's cache folder: kernels/__init__)
+
     return Path(numba.config.CACHE_DIR) / f"warm-{name}.lock"
 
 
