@@ -102,8 +102,10 @@ def test_a_shot_survives_a_worker_killed_mid_shot(nanny_cluster, tmp_path, metho
     assert proc.returncode == 0, stderr
     with Client(nanny_cluster) as c:        # the nanny brought a worker back
         assert len(c.scheduler_info()["workers"]) == 2 and victim not in c.run(os.getpid).values()
+    # the undisturbed render here, from the farm's bake (a second bake of the forest would be most of
+    # this test's time; the bake's own determinism is test_bake's)
     run_sylva("render", SAMPLES / "forest.usda", *FOREST_ARGS, *extra, "-o", tmp_path / "local" / "f.####.exr",
-              check=0)
+              "--bake-dir", out / "bake", check=0)
     farm, local = _frames(out), _frames(tmp_path / "local")
     assert [p.name for p in farm] == [p.name for p in local] and len(farm) == 24
     for a, b in zip(farm, local):
