@@ -37,6 +37,40 @@ def test_frames_render_on_the_cluster_as_they_do_here(cluster, tmp_path):
     assert "single_tree.emit.0001.usda" in clips and "single_tree.emit.0013.usda" in clips
 
 
+def test_a_worker_keeps_the_volume_light_across_the_chunks_of_a_shot(tmp_path, sample_copy):
+    """One worker, chunks of one frame: the second chunk makes no light (the
+    EXR header's counts), the frames equal a local render's, and a shot of the
+    stage with its sun turned makes its light again on the same worker."""
+    import json
+
+    from distributed import LocalCluster
+
+    def counts(path):
+        return json.loads(imageio.read_exr(path)[1]["sylva:counts"])
+
+    args = ["--frames", "1,13", "--res", "40", "40", "-q", "--method", "volume", *FAST_LIGHT]
+    stage = sample_copy / "single_tree.usda"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, silence_logs=40) as c:
+        farm = lambda out: run_sylva("render", stage, *args, "--chunk", "1", "--scheduler", c.scheduler_address,  # noqa
+                                     "-o", out / "f.####.exr", check=0)
+        farm(tmp_path / "a")
+        first, second = (counts(tmp_path / "a" / f"f.{f:04d}.exr") for f in (1, 13))
+        assert (first["lit_new"], second["lit_new"], second["lit_instances"]) == (1, 0, 1), (first, second)
+        assert second["sky_tiles"] >= first["sky_tiles"]         # the ground's sky tiles kept, more as seen
+        layer = Sdf.Layer.FindOrOpen(str(stage))
+        opened = Usd.Stage.Open(layer)
+        sun = next(p for p in opened.Traverse() if p.GetTypeName() == "DistantLight")
+        turn = Gf.Matrix4d().SetRotate(Gf.Rotation(Gf.Vec3d(0, 0, 1), 20))
+        sun.GetAttribute("xformOp:transform").Set(sun.GetAttribute("xformOp:transform").Get() * turn)
+        layer.Save()
+        farm(tmp_path / "b")
+        assert counts(tmp_path / "b" / "f.0001.exr")["lit_new"] == 1
+    run_sylva("render", stage, *args, "-o", tmp_path / "local" / "f.####.exr", check=0)
+    for f in (1, 13):
+        assert np.array_equal(_pixels(tmp_path / "local" / f"f.{f:04d}.exr"), _pixels(tmp_path / "b" / f"f.{f:04d}.exr"))
+
+
 def test_unreachable_scheduler_is_an_input_error(tmp_path):
     proc = run_sylva("render", SAMPLES / "single_tree.usda", "--res", "8", "8", "-q", "--method", "volume",
                      "--scheduler", "tcp://127.0.0.1:1", "-o", tmp_path / "f.####.exr")
@@ -50,7 +84,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
-from pxr import Sdf, Usd  # noqa: E402
+from pxr import Gf, Sdf, Usd  # noqa: E402
 
 FOREST_ARGS = ["--frames", "41:64", "--res", "160", "90", "-q"]
 # the volume at its preview settings (grid light; frames in a fraction of a second, not the

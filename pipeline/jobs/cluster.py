@@ -60,12 +60,43 @@ def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
     return f"{asset}: " + ("baked" if results and results[0].baked else "up to date")
 
 
+class WorkerCache:
+    """What a worker process keeps between the chunks it renders: the
+    delegate's cache (the volume's light, made for the trees a frame sees and
+    keyed by the content it depends on, so a chunk of a changed stage or of
+    another shot makes its own and replaces it: one forest's light at a time).
+    Without it every chunk of a shot made the light again (the sample forest
+    at --quality preview: ~50 s a chunk for frames of a fraction of a second).
+    One chunk at a time uses it: a chunk running beside it on another thread
+    of the same worker gets a cache of its own."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._caches: dict[str, dict] = {}
+
+    def run(self, delegate: str, job):
+        """job(cache) with this worker's cache for the delegate, or a fresh one while it is in use."""
+        if not self._lock.acquire(blocking=False):
+            return job({})
+        try:
+            kept = self._caches.setdefault(delegate, {})
+            if len(self._caches) > 1:       # another delegate's light is not kept beside it
+                self._caches = {delegate: kept}
+            return job(kept)
+        finally:
+            self._lock.release()
+
+
+WORKER_CACHE = WorkerCache()
+
+
 def _chunk_task(argd: dict, frames: list[float]) -> list[str]:
     from sylva.jobs import render
 
     args = render.RenderJob.of({**argd, "frames": ",".join(f"{f:g}" for f in frames)})
     stage, frames, method, out_dir = render.check_job(args)
-    return [str(p) for p in render.render_frames(args, stage, frames, method, out_dir)]
+    return WORKER_CACHE.run(method, lambda cache: [str(p) for p in render.render_frames(
+        args, stage, frames, method, out_dir, delegate_cache=cache)])
 
 
 def chunks(frames: list[float], size: int) -> list[list[float]]:

@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+import numpy as np
+
 from sylva import registry
 from sylva.errors import InputError
 from sylva.io import files, framespec, imageio
@@ -321,8 +323,12 @@ def _write_frame(path: Path, aovs: dict, vars_, meta: dict, standard: dict, deep
         imageio.write_deep_exr(deep_name(path), *aovs["deep"], {**meta, "deepSamples": deep}, standard)
 
 
-def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]:
+def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cache: dict | None = None) -> list[Path]:
     """Render the frames here; returns the files written.
+
+    delegate_cache: what the delegate keeps across frames (the volume's light),
+    when the caller keeps it longer than this job (a farm worker across the
+    chunks of a shot); by default it lives for this job's frames.
 
     With impostors: bake once, then frame by frame the emit's records go to
     the impostor delegate in memory (shot.Shot: the static scene, the bakes and
@@ -333,7 +339,8 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
     if settings is None:
         settings = job_settings(args, delegate, method)
     bake_seconds, job = 0.0, None
-    delegate_cache: dict = {}     # what the delegate keeps across this job's frames (the light)
+    if delegate_cache is None:
+        delegate_cache = {}       # what the delegate keeps across this job's frames (the light)
     keeps_cache = "cache" in inspect.signature(delegate.render).parameters   # a studio delegate may not take one
     if method in ("impostor", "auto"):
         from sylva.jobs.shot import DEFAULT_MODE
@@ -392,6 +399,10 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir) -> list[Path]
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
                     "timings": {k: round(v, 4) for k, v in timings.items()},
                     "samples": int(stats.get("samples", 0))}
+            counts = {k: int(v) for k, v in stats.items()      # what the delegate counted (the light it made)
+                      if k != "samples" and not k.startswith("auto_") and isinstance(v, (int, np.integer)) and not isinstance(v, bool)}
+            if counts:
+                meta["counts"] = counts
             if settings:
                 meta["delegateSettings"] = settings
             if job is not None:
