@@ -273,39 +273,42 @@ def test_volume_and_impostor_trees_composite_by_depth(tmp_path, volume_tree):
     assert np.abs(aovs["color"] - under)[both].mean() > 20 * max(float(err[both].mean()), 1e-5)
 
 
-def _forest_frames(tmp_path, name, frames, *extra, res=("160", "90")):
-    folder = _render(tmp_path, SAMPLES / "forest.usda", name, "--frames", frames, "--res", *res,
-                     "--bake-dir", tmp_path / "bake", *extra)
-    return folder
+@pytest.fixture(scope="module")
+def forest80(tmp_path_factory):
+    """Frame 80 of the sample forest at 160x90 (it passes within a bounding radius of
+    trees), rendered once a method and settings for this module's tests, all from one
+    bake: a bake of the forest and a converged reference of it were each most of a
+    test's time."""
+    root = tmp_path_factory.mktemp("forest80")
+    done = {}
+
+    def render(*extra):
+        if extra not in done:
+            done[extra] = _render(root, SAMPLES / "forest.usda", f"r{len(done)}", "--frames", "80", "--res", "160",
+                                  "90", "--bake-dir", root / "bake", *extra) / "f.0080.exr"
+        return done[extra]
+    return render
 
 
 @pytest.mark.slow
-def test_zero_budget_is_the_reference_and_an_infinite_one_the_cheapest_impostor(tmp_path):
-    ref = _forest_frames(tmp_path, "ref", "80", "--method", "volume")
-    zero = _forest_frames(tmp_path, "zero", "80", "--method", "auto", "--error-budget", "0")
-    a, _, _ = _rgb(ref / "f.0080.exr")
-    b, _, attrs = _rgb(zero / "f.0080.exr")
+def test_zero_budget_is_the_reference_and_an_infinite_one_the_cheapest_impostor(forest80):
+    a, _, _ = _rgb(forest80("--method", "volume"))
+    b, _, attrs = _rgb(forest80("--method", "auto", "--error-budget", "0"))
     assert np.abs(a - b).max() <= 1e-4
-    cheap = _forest_frames(tmp_path, "cheap", "80", "--method", "impostor", "--lod-target", "0.25")
-    inf = _forest_frames(tmp_path, "inf", "80", "--method", "auto", "--error-budget", "inf")
-    a, _, _ = _rgb(cheap / "f.0080.exr")
-    b, _, attrs = _rgb(inf / "f.0080.exr")
+    a, _, _ = _rgb(forest80("--method", "impostor", "--lod-target", "0.25"))
+    b, _, attrs = _rgb(forest80("--method", "auto", "--error-budget", "inf"))
     meta = json.loads(attrs["sylva:auto"])
     assert meta["auto_volume"] == 0 and meta["auto_culled"] == 0    # no tree of the sample is below a pixel
     assert np.abs(a - b).max() <= 1e-4
 
 
 @pytest.mark.slow
-def test_auto_between_is_closer_to_the_reference_than_the_impostor(tmp_path):
-    # frame 80 passes within a bounding radius of trees: at a budget below the impostor's
-    # predicted error the near trees become volumes and the frame comes closer to the reference
-    res = ("320", "180")
-    ref = _forest_frames(tmp_path, "ref", "80", "--method", "volume", res=res)
-    imp = _forest_frames(tmp_path, "imp", "80", "--method", "impostor", res=res)
-    mid = _forest_frames(tmp_path, "mid", "80", "--method", "auto", "--error-budget", "0.05", res=res)
-    r, _, _ = _rgb(ref / "f.0080.exr")
-    i, _, _ = _rgb(imp / "f.0080.exr")
-    m, _, attrs = _rgb(mid / "f.0080.exr")
+def test_auto_between_is_closer_to_the_reference_than_the_impostor(forest80):
+    # at a budget below the impostor's predicted error the near trees become volumes and
+    # the frame comes closer to the reference
+    r, _, _ = _rgb(forest80("--method", "volume"))
+    i, _, _ = _rgb(forest80("--method", "impostor"))
+    m, _, attrs = _rgb(forest80("--method", "auto", "--error-budget", "0.05"))
     meta = json.loads(attrs["sylva:auto"])
     print("auto at 0.05", meta, "impostor FLIP", metrics.flip(i, r), "auto FLIP", metrics.flip(m, r))
     assert meta["auto_volume"] > 0

@@ -163,8 +163,9 @@ def test_sample_forest_frame_is_converged_in_the_step():
     from conftest import SAMPLES
 
     scene = scene_index.read_scene(scene_index.open_stage(SAMPLES / "forest.usda"), 55, resolution=(320, 180))
-    a = volume.render(scene, {"step": 0.5})["color"]
-    b = volume.render(scene, {"step": 0.25})["color"]
+    light = {}       # the step is the camera march's: both frames read one light (made once)
+    a = volume.render(scene, {"step": 0.5}, cache=light)["color"]
+    b = volume.render(scene, {"step": 0.25}, cache=light)["color"]
     rel_rmse = np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2))
     assert rel_rmse < 0.005, rel_rmse
 

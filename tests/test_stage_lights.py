@@ -1,15 +1,17 @@
-"""A studio's lights as Sylva reads them: several DistantLights (one sun of
+"""A studio's lights as Sylva reads them: several DistantLights (one light of
 their summed irradiance where they share a direction; the brightest direction
-the sun, every other one said), several DomeLights (constant ones summed),
-and the lights it does not render named in a note and the EXR header, never
-silence. Checked against the single light they add up to, and UsdLux's own
-definition of the irradiance."""
+the key sun, the others rendered beside it by the volume method and named by
+the impostors, which leave them out), several DomeLights (constant ones
+summed), and the lights a method does not render named in a note and the EXR
+header, never silence. Checked against the single light they add up to, the
+frames of each light alone, and UsdLux's own definition of the irradiance."""
 import json
 
 import numpy as np
 import OpenImageIO as oiio
 from pxr import Gf, Usd, UsdGeom, UsdLux
 
+from sylva.io import imageio
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
 from helpers_stages import layer_over
@@ -55,7 +57,7 @@ def test_two_coincident_suns_of_half_intensity_are_the_one_sun(tmp_path):
     assert any("share one direction" in n and "/Lights/Sun2" in n for n in two.notes)
 
 
-def test_the_brightest_direction_is_the_sun_and_the_other_is_said(tmp_path):
+def test_the_brightest_direction_is_the_key_sun_and_the_other_follows(tmp_path):
     one = _read(SAMPLES / "single_tree.usda")
     stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
     intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
@@ -69,9 +71,12 @@ def test_the_brightest_direction_is_the_sun_and_the_other_is_said(tmp_path):
     turned = np.array([[1, 0, 0], [0, c, -s_], [0, s_, c]]) @ one.sun.direction
     np.testing.assert_allclose(scene.sun.direction, turned, atol=1e-9)
     np.testing.assert_allclose(scene.sun.irradiance, one.sun.irradiance, rtol=1e-12)
-    fill = [n for n in scene.notes if SUN in n]
-    angle = np.degrees(np.arccos(np.clip(turned @ one.sun.direction, -1, 1)))
-    assert len(fill) == 1 and "not rendered" in fill[0] and "33%" in fill[0] and f"{angle:.0f} degrees" in fill[0]
+    assert scene.sun.paths == ("/Key/Light",) and len(scene.other_suns) == 1
+    fill = scene.other_suns[0]
+    assert fill.paths == (SUN,)
+    np.testing.assert_allclose(fill.direction, one.sun.direction, atol=1e-12)
+    np.testing.assert_allclose(fill.irradiance, one.sun.irradiance / 3, rtol=1e-6)
+    assert not [n for n in scene.notes if SUN in n or "not rendered" in n]     # read as authored: nothing to say
 
 
 def test_a_zero_intensity_extra_light_changes_nothing_and_says_nothing(tmp_path):
@@ -109,14 +114,62 @@ def test_an_invisible_light_emits_nothing(tmp_path):
     np.testing.assert_array_equal(scene.sun.irradiance, one.sun.irradiance)
 
 
-def test_the_render_says_which_light_it_leaves_out_and_the_header_keeps_it(tmp_path):
+def _header_notes(path):
+    spec = oiio.ImageInput.open(str(path))
+    notes = spec.spec().getattribute("sylva:notes")
+    spec.close()
+    return notes if isinstance(notes, str) or notes is None else json.dumps(notes)
+
+
+def test_the_impostors_say_which_light_they_leave_out_and_the_header_keeps_it(tmp_path):
     stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
     intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
     path = _over(tmp_path, "fill.usda", lambda st: _copy_sun(st, "/Fill/Light", intensity / 3, rotate=60.0))
-    proc = run_sylva("render", path, "--method", "volume", "--res", 16, 16, "-s", "sky_shadows=grid",
-                     "-o", tmp_path / "f.####.exr", check=0)
-    assert "sylva render: note: DistantLight /Fill/Light" in proc.stderr
-    spec = oiio.ImageInput.open(str(tmp_path / "f.0001.exr"))
-    notes = spec.spec().getattribute("sylva:notes")
-    spec.close()
-    assert notes and "/Fill/Light" in (notes if isinstance(notes, str) else json.dumps(notes))
+    proc = run_sylva("render", path, "--method", "impostor", "--res", 16, 16, "-o", tmp_path / "f.####.exr",
+                     "--bake-dir", tmp_path / "bake", check=0)
+    said = [ln for ln in proc.stderr.splitlines() if "DistantLight /Fill/Light (" in ln]
+    assert len(said) == 1 and "not rendered by the impostors" in said[0] and "33%" in said[0], proc.stderr
+    assert "/Fill/Light" in (_header_notes(tmp_path / "f.0001.exr") or "")
+
+
+def _rgb(path):
+    ch, _ = imageio.read_exr(path)
+    return np.stack([ch[c] for c in "RGB"], -1), ch["A"]
+
+
+def test_the_volume_renders_a_key_a_fill_and_a_dome_as_the_sum_of_each_alone(tmp_path):
+    """A studio's three-light set-up as a Karma or Arnold stage has it: the
+    lights under a rig Xform, the key and the fill DistantLights from other
+    directions (the fill warmer, with exposure instead of intensity), the dome.
+    Light adds: the frame is the sum of three frames of the same stage with
+    only one light on (the others at intensity 0 or invisible), each rendered
+    on its own, and no light goes unsaid or unrendered."""
+    stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
+    dome = next(p for p in stage0.Traverse() if p.IsA(UsdLux.DomeLight))
+
+    def rig(key=True, fill=True, sky=True):
+        def edit(stage):
+            UsdLux.DistantLight(stage.GetPrimAtPath(SUN)).GetIntensityAttr().Set(intensity if key else 0.0)
+            light = _copy_sun(stage, "/Rig/Fill/Light", intensity / 4, rotate=-70.0)
+            light.GetIntensityAttr().Set(intensity / 16 if fill else 0.0)
+            light.CreateExposureAttr(2.0)                              # 2^2: a quarter of the key
+            light.CreateColorAttr(Gf.Vec3f(1.0, 0.8, 0.6))
+            if not sky:
+                UsdGeom.Imageable(stage.GetPrimAtPath(dome.GetPath())).MakeInvisible()
+        return edit
+
+    args = ["--method", "volume", "--res", 40, 40, "-q"]
+    frames = {}
+    for name, on in (("all", {}), ("key", {"fill": False, "sky": False}), ("fill", {"key": False, "sky": False}),
+                     ("sky", {"key": False, "fill": False})):
+        path = _over(tmp_path, f"{name}.usda", rig(**on))
+        proc = run_sylva("render", path, *args, "-o", tmp_path / name / "f.####.exr", check=0)
+        assert "note" not in proc.stderr, proc.stderr
+        frames[name] = _rgb(tmp_path / name / "f.0001.exr")
+    total = frames["key"][0] + frames["fill"][0] + frames["sky"][0]
+    for name in ("key", "fill", "sky"):        # each light is seen in the frame
+        assert frames[name][0].mean() > 0.02 * total.mean(), name
+        np.testing.assert_array_equal(frames[name][1], frames["all"][1])       # light leaves alpha alone
+    np.testing.assert_allclose(frames["all"][0], total, rtol=1e-4, atol=1e-5 * float(total.max()))
+    assert _header_notes(tmp_path / "all" / "f.0001.exr") is None

@@ -186,7 +186,7 @@ class Shot:
         stats = aovs.get("stats", {})
         inside = stats.get("inside", inside)
         if inside:
-            aovs["notes"] = (f"{inside} tree(s) with the camera inside not drawn (an impostor cannot stand "
+            aovs["notes"] = tuple(aovs.get("notes", ())) + (f"{inside} tree(s) with the camera inside not drawn (an impostor cannot stand "
                              "for a tree around the camera; --method volume draws it)",)
         timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
         return aovs, timings

@@ -70,6 +70,7 @@ class Camera:
 class Sun:
     direction: np.ndarray         # unit vector towards the sun, world space
     irradiance: np.ndarray        # rgb irradiance on a plane facing the sun (UsdLux units)
+    paths: tuple = ()             # the DistantLights it is (coincident ones sum into one)
 
 
 @dataclass(frozen=True)
@@ -143,3 +144,4 @@ class Scene:
     bakes: dict = field(default_factory=dict)      # asset -> viewtex.BakedTree, for the blend impostor mode
     dome: Dome | None = None      # a textured dome (sky is then its mean over the sphere)
     notes: tuple = ()             # legal but odd inputs and the fallback taken (stderr and the EXR header)
+    other_suns: tuple = ()        # Sun per other DistantLight direction, brightest first (sun: the key)

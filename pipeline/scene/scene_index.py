@@ -278,17 +278,18 @@ def dome_radiance(light, time, xf_cache=None):
 COINCIDENT_DEGREES = 0.25     # DistantLights this close in direction are one sun of their summed irradiance
 
 
-def _luminance(rgb) -> float:
+def luminance(rgb) -> float:
     return float(np.dot(np.asarray(rgb, np.float64), (0.2126, 0.7152, 0.0722)))
 
 
 def _lights(stage, time, xf_cache):
-    """The stage's light as the renderers take it: (sun, sky, dome, notes).
+    """The stage's light as the renderers take it: (sun, other suns, sky, dome, notes).
 
-    Sylva's light model has one sun and one dome. DistantLights that share a
-    direction (within COINCIDENT_DEGREES) are one sun of their summed
-    irradiance, exactly; of the directions, the brightest (first on a tie)
-    is the sun, and each other one is a note, not rendered. Constant
+    DistantLights that share a direction (within COINCIDENT_DEGREES) are one
+    sun of their summed irradiance, exactly; of the directions, the brightest
+    (first on a tie) is the key sun (the one the impostors' shadow cards face)
+    and the others follow, brightest first, each a records.Sun with the paths
+    of its lights (a method that cannot render them says so). Constant
     DomeLights sum exactly (into a textured dome's map when there is one); a
     second textured dome is a note. Visible lights of other kinds (sphere,
     rect, disk, cylinder, mesh lights) are notes. Invisible lights emit
@@ -321,19 +322,17 @@ def _lights(stage, time, xf_cache):
         else:
             groups.append([to_sun, irr, [str(prim.GetPath())]])
     lit = [g for g in groups if np.any(g[1] > 0)] or groups[:1]
-    key = max(lit, key=lambda g: _luminance(g[1]))     # max keeps the first of equals
+    key = max(lit, key=lambda g: luminance(g[1]))     # max keeps the first of equals
     if len(key[2]) > 1:
         notes.append(f"DistantLights {', '.join(key[2])} share one direction (within {COINCIDENT_DEGREES:g} "
                      "degrees): rendered as one sun of their summed irradiance")
+    sun = records.Sun(direction=key[0], irradiance=key[1], paths=tuple(key[2]))
+    others = tuple(records.Sun(direction=g[0], irradiance=g[1], paths=tuple(g[2]))
+                   for g in sorted((g for g in lit if g is not key), key=lambda g: -luminance(g[1])))
     for g in lit:
-        if g is key:
-            continue
-        angle = math.degrees(math.acos(max(-1.0, min(1.0, float(g[0] @ key[0])))))
-        share = _luminance(g[1]) / max(_luminance(key[1]), 1e-30)
-        notes.append(f"DistantLight {', '.join(g[2])} ({angle:.0f} degrees from the sun {key[2][0]}, "
-                     f"{100 * share:.0f}% of its irradiance) is not rendered: Sylva renders one sun, the "
-                     "brightest direction")
-    sun = records.Sun(direction=key[0], irradiance=key[1])
+        if g is not key and len(g[2]) > 1:
+            notes.append(f"DistantLights {', '.join(g[2])} share one direction (within {COINCIDENT_DEGREES:g} "
+                         "degrees): rendered as one light of their summed irradiance")
     domes = [p for p in prims if p.IsA(UsdLux.DomeLight) or p.IsA(UsdLux.DomeLight_1)]
     sky, dome, constant, kept = np.zeros(3), None, np.zeros(3), None
     for prim in domes:
@@ -359,7 +358,7 @@ def _lights(stage, time, xf_cache):
         if np.any(emission(light, time) > 0):
             notes.append(f"{prim.GetTypeName() or 'light'} {prim.GetPath()} is not rendered: Sylva renders "
                          "DistantLights and DomeLights")
-    return sun, sky, dome, notes
+    return sun, others, sky, dome, notes
 
 
 def _mesh_record(prim, time, xf_cache):
@@ -401,7 +400,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     settings_prim = render_settings_prim(stage, settings)
     cam = _camera(stage, tc, camera, settings_prim, resolution)
     xf_cache = UsdGeom.XformCache(tc)
-    sun, sky, dome, light_notes = _lights(stage, tc, xf_cache)
+    sun, other_suns, sky, dome, light_notes = _lights(stage, tc, xf_cache)
     meshes, protos, proto_index, billboards, cards = [], [], {}, [], []
     inst_proto, inst_xf, inst_paths = [], [], []
 
@@ -444,14 +443,17 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
         notes.append(f"the dome's texture has its pole {tilt:.0f} degrees from the stage's up axis (UsdLux: "
                      "a DomeLight's pole is its +Y; DomeLight_1 poleAxis \"scene\" follows the stage): "
                      "rendered as authored")
-    if sun.direction[up] < 0 and np.any(sun.irradiance > 0):
-        notes.append(f"the sun is {math.degrees(math.asin(min(1.0, -sun.direction[up]))):.1f} degrees below "
-                     "the horizon: rendered as authored (the ground gets no sun, the trees only the sun "
-                     "that no geometry blocks, and the sky light)")
+    for n, light in enumerate((sun, *other_suns)):
+        if light.direction[up] < 0 and np.any(light.irradiance > 0):
+            which = "the sun" if n == 0 else f"DistantLight {', '.join(light.paths)}"
+            notes.append(f"{which} is {math.degrees(math.asin(min(1.0, -light.direction[up]))):.1f} degrees below "
+                         "the horizon: rendered as authored (the ground gets no sun, the trees only the sun "
+                         "that no geometry blocks, and the sky light)")
     instances = records.Instances(
         prototype=np.asarray(inst_proto, dtype=np.int32),
         to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4), paths=tuple(inst_paths))
-    return records.Scene(time=float(time), camera=cam, sun=sun, sky=sky, dome=dome, meshes=tuple(meshes),
+    return records.Scene(time=float(time), camera=cam, sun=sun, other_suns=other_suns, sky=sky, dome=dome,
+                         meshes=tuple(meshes),
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),
                          settings_path=str(settings_prim.GetPath()) if settings_prim else "",

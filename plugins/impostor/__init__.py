@@ -480,4 +480,25 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     extra = {}
     if deep:
         extra["deep"] = (deep_n, deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
+    notes = unrendered_suns(scene)
+    if notes:
+        extra["notes"] = notes
     return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats, **extra}
+
+
+def unrendered_suns(scene) -> tuple[str, ...]:
+    """A note per DistantLight direction besides the key sun's: the bakes' light
+    and the shadow cards are the key sun's, so the impostor method leaves the
+    others out (the volume method renders every one)."""
+    from sylva.scene.scene_index import luminance
+
+    notes = []
+    key = np.asarray(scene.sun.direction, np.float64)
+    for sun in scene.other_suns:
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(sun.direction) @ key)))))
+        share = luminance(sun.irradiance) / max(luminance(scene.sun.irradiance), 1e-30)
+        name = ", ".join(sun.paths) or "a DistantLight"
+        notes.append(f"DistantLight {name} ({angle:.0f} degrees from the key sun {', '.join(scene.sun.paths)}, "
+                     f"{100 * share:.0f}% of its irradiance) is not rendered by the impostors: their bakes and "
+                     "shadow cards are the key sun's (--method volume renders every DistantLight)")
+    return tuple(notes)

@@ -84,6 +84,7 @@ Example::
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -320,6 +321,39 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
     if deep and s["resolution_scale"] != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; resolution_scale "
                          f"{s['resolution_scale']} must be 1")
+    store = {} if cache is None else cache
+    # a pass a DistantLight direction, the key sun's with the dome; each keeps its own light
+    passes = [(scene, store, None)] + [(sun_alone(scene, sun), store.setdefault(f"sun:{i + 1}", {}),
+                                        (0.0, 0.0, 0.0)) for i, sun in enumerate(scene.other_suns)]
+    total, stats = None, {}
+    for k, (lit, kept, background) in enumerate(passes):
+        step = None if progress is None else (lambda f, k=k: progress((k + f) / len(passes)))
+        frame = _frame(lit, s, kept, deep, step, background)
+        if total is None:
+            total = frame
+        else:       # light adds: the same rays, alpha and depth; each sun's colour summed
+            total["color"] += frame["color"]
+            if deep:
+                if not np.array_equal(total["deep"][0], frame["deep"][0]):
+                    raise RuntimeError("volume delegate: a sun's pass took other deep samples than the first")
+                total["deep"][1][:, :3] += frame["deep"][1][:, :3]
+        for key, value in frame["stats"].items():
+            stats[key] = value if key == "step" else stats.get(key, 0) + value
+    stats["suns"] = len(passes)
+    total["stats"] = stats
+    return total
+
+
+def sun_alone(scene, sun):
+    """The scene lit by `sun` alone (another DistantLight's pass): no dome, black
+    behind. Every light adds (single scattering and direct surface light are
+    linear in it), so a frame is the sum of its suns' passes, the first with the
+    dome."""
+    return dataclasses.replace(scene, sun=sun, other_suns=(), sky=np.zeros(3), dome=None)
+
+
+def _frame(scene, s, cache, deep, progress, background) -> dict:
+    """One pass of render: the scene's key sun and dome (background None: the dome behind)."""
     t_start = time.perf_counter()
     forest = prepare(scene, s, cache, seen=True)
     t_light = time.perf_counter() - t_start
@@ -331,7 +365,7 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
     samples = 0
     grids, looks, tree, surfaces = _groups(forest, True)
     camera = camera_of(cam, W, H)
-    lights = dome_kernels.lights(scene, None, int(s["sky_exact_directions"]), int(s["surface_directions"]))
+    lights = dome_kernels.lights(scene, background, int(s["sky_exact_directions"]), int(s["surface_directions"]))
     cap = max(1, int(deep))
     deep_counts, deep_parts = [], []
     t0 = time.perf_counter()
