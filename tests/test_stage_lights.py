@@ -94,13 +94,17 @@ def test_constant_domes_sum_and_other_light_kinds_are_said(tmp_path):
         extra = UsdLux.DomeLight.Define(stage, "/Lights/Bounce")
         extra.CreateIntensityAttr(0.25)
         extra.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
-        UsdLux.SphereLight.Define(stage, "/Lights/Bulb").CreateIntensityAttr(50.0)
+        glow = UsdGeom.Mesh.Define(stage, "/Lights/Glow")        # a mesh light: not one Sylva renders
+        UsdLux.MeshLightAPI.Apply(glow.GetPrim())
+        UsdLux.LightAPI(glow.GetPrim()).CreateIntensityAttr(50.0)
         UsdLux.RectLight.Define(stage, "/Lights/Card").CreateIntensityAttr(0.0)     # off: nothing said
+        UsdLux.SphereLight.Define(stage, "/Lights/Bulb").CreateIntensityAttr(50.0)   # rendered: nothing said
 
     scene = _read(_over(tmp_path, "domes.usda", edit))
     np.testing.assert_allclose(scene.sky, np.asarray(one.sky) + 0.25 * np.array([1.0, 0.5, 0.25]), rtol=1e-6)
     said = [n for n in scene.notes if n not in one.notes]
-    assert len(said) == 1 and "SphereLight /Lights/Bulb is not rendered" in said[0]
+    assert len(said) == 1 and "Mesh /Lights/Glow is not rendered" in said[0], said
+    assert [light.path for light in scene.local_lights] == ["/Lights/Bulb"]
 
 
 def test_an_invisible_light_emits_nothing(tmp_path):

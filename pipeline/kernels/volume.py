@@ -65,7 +65,7 @@ HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, ga
 
 # render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
 March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
-                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k drawn")
+                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k drawn spots")
 Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
@@ -565,14 +565,62 @@ def surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, k, seed, env_on, env_frame, env_
 
 
 @numba.njit(**NJIT)
+def spot_light(px, py, pz, dx, dy, dz, shading, g, nx_, ny_, nz_, surface, spots, tris, light_dt, skip, grids, bvh,
+               hits, stack):
+    """Light of the local lights (sphere, rect, disk, cylinder: patches, spots) at
+    world point p: per colour the sum over patches of I(w_out) / r^2 * T * f, with
+    T the transmittance from p to the patch through every tree (world_tau) and 0
+    where a mesh blocks it; f = phase(d . w) for a tree sample (d the camera
+    ray's direction, w towards the patch) or max(n . w, 0) / pi for a surface
+    (surface True, normal n). A patch's intensity towards w_out = -w: I (kind 0,
+    a sphere's centre), I max(a . w_out, 0) (kind 1, a one-sided area patch of
+    normal a), I sin(a, w_out) (kind 2, a piece of a cylinder of axis a).
+    spots: (n, 10) position, axis, kind, rgb I (scene/local_lights.py).
+    Returns (r, g, b, samples)."""
+    r_, g_, b_ = 0.0, 0.0, 0.0
+    samples = 0
+    for i in range(spots.shape[0]):
+        wx, wy, wz = spots[i, 0] - px, spots[i, 1] - py, spots[i, 2] - pz
+        d2 = wx * wx + wy * wy + wz * wz
+        if d2 <= 1e-20:
+            continue
+        dist = math.sqrt(d2)
+        wx, wy, wz = wx / dist, wy / dist, wz / dist
+        kind = spots[i, 6]
+        c = -(spots[i, 3] * wx + spots[i, 4] * wy + spots[i, 5] * wz)
+        f = 1.0
+        if kind == 1.0:
+            f = max(c, 0.0)
+        elif kind == 2.0:
+            f = math.sqrt(max(1.0 - c * c, 0.0))
+        if surface:
+            f *= max(nx_ * wx + ny_ * wy + nz_ * wz, 0.0) / math.pi
+        else:
+            f *= phase(shading, g, dx * wx + dy * wy + dz * wz)
+        if f <= 0.0:
+            continue
+        th, hit = intersect_meshes(px, py, pz, wx, wy, wz, 1e-4, dist, tris)
+        if hit >= 0:
+            continue
+        tau, ns = world_tau(px, py, pz, wx, wy, wz, dist, light_dt, skip, grids, bvh, hits, stack)
+        samples += ns
+        t = f * math.exp(-tau) / d2
+        r_ += spots[i, 7] * t
+        g_ += spots[i, 8] * t
+        b_ += spots[i, 9] * t
+    return r_, g_, b_, samples
+
+
+@numba.njit(**NJIT)
 def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, env_on, env_frame, env_map,
-                  light_dt, skip, grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, out):
+                  light_dt, skip, grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, spots, out):
     """Lambert surface (albedo / pi) under the sun's irradiance, shadowed by the
     meshes and by the trees' optical depth integrated along the shadow ray, and
     under the dome's radiance times the surface's cosine-weighted sky
     visibility: where the surface has a sky map, summed here over sky_k
     directions (surface_sky_seen, seeded by sky_seed_) when sky_k > 0, else
-    read from the map (bilinear). Writes rgb into out; returns samples."""
+    read from the map (bilinear); and under the local lights (spot_light).
+    Writes rgb into out; returns samples."""
     tris, _, _, tri_group, groups, sky_map = surfaces
     eps = 1e-4
     ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
@@ -596,6 +644,13 @@ def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_
     out[0] = albedo[0] * (sun_irr[0] * e_sun + sky_rad[0] * v_r)
     out[1] = albedo[1] * (sun_irr[1] * e_sun + sky_rad[1] * v_g)
     out[2] = albedo[2] * (sun_irr[2] * e_sun + sky_rad[2] * v_b)
+    if spots.shape[0] > 0:
+        l_r, l_g, l_b, ns = spot_light(ox, oy, oz, 0.0, 0.0, 0.0, 0, 0.0, nx_, ny_, nz_, True, spots, tris, light_dt,
+                                       skip, grids, bvh, hits, stack)
+        samples += ns
+        out[0] += albedo[0] * l_r
+        out[1] += albedo[1] * l_g
+        out[2] += albedo[2] * l_b
     return samples
 
 
@@ -694,7 +749,8 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
     so that numba's parfor passes see a loop of one call (benchmarks/compile.py)."""
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn = march
+        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn, spots = march
+    n_spots = spots.shape[0]
     masked = drawn.shape[0] > 0
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
@@ -820,6 +876,12 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                                     env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
                                 samples += ns
                             e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
+                            if n_spots > 0 and rho > 0.0:
+                                l_r, l_g, l_b, ns = spot_light(
+                                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                                    0.0, 0.0, 0.0, False, spots, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                                e_r, e_g, e_b = e_r + cr * l_r, e_g + cg * l_g, e_b + cb * l_b
+                                samples += ns
                             tau = rho * g_len * dt
                             if tau > 0.0:
                                 T, lr, lg, lb, za, zw, nseg = composite(
@@ -870,6 +932,12 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                                 env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
                             samples += ns
                         e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
+                        if n_spots > 0 and rho > 0.0:
+                            l_r, l_g, l_b, ns = spot_light(
+                                ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                                0.0, 0.0, 0.0, False, spots, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                            e_r, e_g, e_b = e_r + cr * l_r, e_g + cg * l_g, e_b + cb * l_b
+                            samples += ns
                         tj = rho * hit_ray[h, 6] * (a1 - a0)
                         s_r += tj * e_r
                         s_g += tj * e_g
@@ -922,7 +990,7 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                         mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, env_on, env_frame, env_surf,
                         light_dt, skip,
                         grids, bvh, hits, stack, surfaces, sky_surface_k if T > exact_sky_t else 0,
-                        sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), surf)
+                        sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), spots, surf)
                     lr += T * surf[0]
                     lg += T * surf[1]
                     lb += T * surf[2]

@@ -145,3 +145,4 @@ class Scene:
     dome: Dome | None = None      # a textured dome (sky is then its mean over the sphere)
     notes: tuple = ()             # legal but odd inputs and the fallback taken (stderr and the EXR header)
     other_suns: tuple = ()        # Sun per other DistantLight direction, brightest first (sun: the key)
+    local_lights: tuple = ()      # local_lights.LocalLight per Sphere/Rect/Disk/CylinderLight

@@ -16,7 +16,7 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.io import imageio
 from sylva.kernels import dome as dome_kernels
-from sylva.scene import records
+from sylva.scene import local_lights, records
 
 # the scene index reads trees through these (re-exported for the validators)
 from sylva.scene.volume_trees import (  # noqa: F401
@@ -283,7 +283,7 @@ def luminance(rgb) -> float:
 
 
 def _lights(stage, time, xf_cache):
-    """The stage's light as the renderers take it: (sun, other suns, sky, dome, notes).
+    """The stage's light as the renderers take it: (sun, other suns, sky, dome, local lights, notes).
 
     DistantLights that share a direction (within COINCIDENT_DEGREES) are one
     sun of their summed irradiance, exactly; of the directions, the brightest
@@ -351,14 +351,21 @@ def _lights(stage, time, xf_cache):
         sky, dome = dome_kernels.mean_radiance(radiance), records.Dome(radiance, dome.frame, h.hexdigest())
     elif dome is None:
         sky = constant
+    local = []
     for prim in prims:
         if prim.IsA(UsdLux.DistantLight) or prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
             continue
         light = UsdLux.LightAPI(prim)
-        if np.any(emission(light, time) > 0):
+        if not np.any(emission(light, time) > 0):
+            continue
+        if prim.GetTypeName() in local_lights.KINDS:
+            local.append(local_lights.read(prim, time, xf_cache, emission, _matrix))
+            for what in local_lights.unsupported(prim, time):
+                notes.append(f"{prim.GetPath()}.{what} is not rendered: the light is rendered without it")
+        else:
             notes.append(f"{prim.GetTypeName() or 'light'} {prim.GetPath()} is not rendered: Sylva renders "
-                         "DistantLights and DomeLights")
-    return sun, others, sky, dome, notes
+                         "Distant, Dome, Sphere, Rect, Disk and Cylinder lights")
+    return sun, others, sky, dome, tuple(local), notes
 
 
 def _mesh_record(prim, time, xf_cache):
@@ -400,7 +407,7 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     settings_prim = render_settings_prim(stage, settings)
     cam = _camera(stage, tc, camera, settings_prim, resolution)
     xf_cache = UsdGeom.XformCache(tc)
-    sun, other_suns, sky, dome, light_notes = _lights(stage, tc, xf_cache)
+    sun, other_suns, sky, dome, local, light_notes = _lights(stage, tc, xf_cache)
     meshes, protos, proto_index, billboards, cards = [], [], {}, [], []
     inst_proto, inst_xf, inst_paths = [], [], []
 
@@ -452,7 +459,8 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
     instances = records.Instances(
         prototype=np.asarray(inst_proto, dtype=np.int32),
         to_world=np.asarray(inst_xf, dtype=np.float64).reshape(-1, 4, 4), paths=tuple(inst_paths))
-    return records.Scene(time=float(time), camera=cam, sun=sun, other_suns=other_suns, sky=sky, dome=dome,
+    return records.Scene(time=float(time), camera=cam, sun=sun, other_suns=other_suns, local_lights=local, sky=sky,
+                         dome=dome,
                          meshes=tuple(meshes),
                          prototypes=tuple(protos), instances=instances,
                          products=_products(stage, settings_prim),

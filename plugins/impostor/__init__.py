@@ -480,16 +480,17 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     extra = {}
     if deep:
         extra["deep"] = (deep_n, deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
-    notes = unrendered_suns(scene)
+    notes = unrendered_lights(scene)
     if notes:
         extra["notes"] = notes
     return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats, **extra}
 
 
-def unrendered_suns(scene) -> tuple[str, ...]:
-    """A note per DistantLight direction besides the key sun's: the bakes' light
-    and the shadow cards are the key sun's, so the impostor method leaves the
-    others out (the volume method renders every one)."""
+def unrendered_lights(scene) -> tuple[str, ...]:
+    """A note per DistantLight direction besides the key sun's and per local
+    light: the bakes' light and the shadow cards are the key sun's and the
+    dome's, so the impostor method leaves the others out (the volume method
+    renders them)."""
     from sylva.scene.scene_index import luminance
 
     notes = []
@@ -501,4 +502,7 @@ def unrendered_suns(scene) -> tuple[str, ...]:
         notes.append(f"DistantLight {name} ({angle:.0f} degrees from the key sun {', '.join(scene.sun.paths)}, "
                      f"{100 * share:.0f}% of its irradiance) is not rendered by the impostors: their bakes and "
                      "shadow cards are the key sun's (--method volume renders every DistantLight)")
+    for light in scene.local_lights:
+        notes.append(f"{light.kind} {light.path} is not rendered by the impostors: their bakes hold the key sun's "
+                     "and the dome's light (--method volume renders it)")
     return tuple(notes)

@@ -96,6 +96,7 @@ from sylva.kernels.camera import Camera, Film, camera_of, tile_count
 from sylva.kernels.probe import hidden_depth, seen_instances
 from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
+from sylva.scene import local_lights
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
@@ -285,7 +286,8 @@ def _groups(forest, meshes: bool):
                                     forest.aniso), forest.bvh, surfaces)
 
 
-def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: float, drawn=None) -> March:
+def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: float, drawn=None,
+           spots: np.ndarray | None = None) -> March:
     """How render_volume marches: for the half-opacity depth (depth_mode 1) room for
     every segment a ray can take through the trees' bounding box (no line crosses
     a box for longer than its diagonal), so no depth is cut short."""
@@ -300,7 +302,8 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
                  segments, sky_dirs, forest.tris if forest.tris is not None else np.zeros((0, 3, 3)),
                  _exact_t(s, "sky_shadows") if dome else 2.0, int(s["sky_seed"]) if s["sky_rotate"] else -1,
                  int(s["surface_directions"]) if dome and s["sky_shadows"] != "grid" else 0,
-                 np.zeros(0, np.uint8) if drawn is None else np.ascontiguousarray(drawn, np.uint8))
+                 np.zeros(0, np.uint8) if drawn is None else np.ascontiguousarray(drawn, np.uint8),
+                 local_lights.patches(()) if spots is None else spots)
 
 
 def _samples(tile_samples) -> int:
@@ -345,11 +348,11 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
 
 
 def sun_alone(scene, sun):
-    """The scene lit by `sun` alone (another DistantLight's pass): no dome, black
-    behind. Every light adds (single scattering and direct surface light are
+    """The scene lit by `sun` alone (another DistantLight's pass): no dome, no
+    local lights, black behind. Every light adds (single scattering and direct surface light are
     linear in it), so a frame is the sum of its suns' passes, the first with the
     dome."""
-    return dataclasses.replace(scene, sun=sun, other_suns=(), sky=np.zeros(3), dome=None)
+    return dataclasses.replace(scene, sun=sun, other_suns=(), local_lights=(), sky=np.zeros(3), dome=None)
 
 
 def _frame(scene, s, cache, deep, progress, background) -> dict:
@@ -366,6 +369,7 @@ def _frame(scene, s, cache, deep, progress, background) -> dict:
     grids, looks, tree, surfaces = _groups(forest, True)
     camera = camera_of(cam, W, H)
     lights = dome_kernels.lights(scene, background, int(s["sky_exact_directions"]), int(s["surface_directions"]))
+    spots = local_lights.patches(scene.local_lights)     # sphere, rect, disk, cylinder lights: exact shadow rays
     cap = max(1, int(deep))
     deep_counts, deep_parts = [], []
     t0 = time.perf_counter()
@@ -374,8 +378,9 @@ def _frame(scene, s, cache, deep, progress, background) -> dict:
         tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
         deep_s = np.zeros((r1 - r0, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
         deep_n = np.zeros((r1 - r0, W) if deep else (1, 1), np.int32)
-        render_volume(camera, _march(s, forest, _has_dome(scene), r0, 0, 0.0), grids, looks, tree, surfaces, lights,
-                      Film(rgb[r0:r1], alpha[r0:r1], depth[r0:r1], int(deep), deep_s, deep_n), tile_samples)
+        render_volume(camera, _march(s, forest, _has_dome(scene), r0, 0, 0.0, spots=spots), grids, looks, tree,
+                      surfaces, lights, Film(rgb[r0:r1], alpha[r0:r1], depth[r0:r1], int(deep), deep_s, deep_n),
+                      tile_samples)
         samples += _samples(tile_samples)
         if deep:
             deep_counts.append(deep_n)

@@ -1,0 +1,178 @@
+"""UsdLux's local lights (SphereLight, RectLight, DiskLight, CylinderLight) as
+the volume renderer takes them: emitting patches (kernels/volume.spot_light).
+
+Each light is cut into small patches, and each patch lights a point as a point
+source of the patch's intensity: the midpoint rule for the integral of the
+light's radiance over its surface. Patches (SPOT_VALUES numbers each): world
+position, world axis, kind, rgb intensity:
+
+- SphereLight: one patch at the centre, kind 0, I = L pi r^2 in every
+  direction. Exact for the irradiance of an unoccluded point outside the
+  sphere (E = pi L (r / d)^2 facing it), its shadows those of a point.
+- RectLight (width x height, in its XY plane, emitting along -Z) and
+  DiskLight (radius, the same plane and side): a grid of cells (the disk in
+  rings of equal area), kind 1, I = L A_cell max(a . w_out, 0), a = -Z.
+- CylinderLight (length along X, radius; its side emits, not its caps):
+  pieces along the axis, kind 2, I = L 2 r l_piece sin(a, w_out), the
+  projected area of a piece of cylinder seen from w_out.
+
+L is UsdLux's emission (intensity * 2^exposure * color, the blackbody colour
+when enabled); inputs:normalize divides it by the light's world surface area.
+The light's transform places, turns and scales the patches (areas from the
+transformed cell edges). Patches per light: CELLS^2 for a rect, the same
+number for a disk, CELLS for a cylinder: the midpoint rule's error falls as
+(cell size / distance)^2, about 1% of a rect's irradiance at a distance of
+its size (tests/test_local_lights.py against the closed forms).
+Not rendered, and said in a note: shaping (cone, focus, IES), texture files
+on rect lights, light filters.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+SPOT_VALUES = 10
+CELLS = 8              # a rect's cells along each side; a disk's as many cells, a cylinder's pieces this many
+KINDS = ("SphereLight", "RectLight", "DiskLight", "CylinderLight")
+
+
+@dataclass(frozen=True)
+class LocalLight:
+    kind: str                     # one of KINDS
+    path: str
+    to_world: np.ndarray          # 4x4, column convention
+    radiance: np.ndarray          # rgb L (UsdLux emission), before normalize
+    normalize: bool
+    width: float = 1.0            # rect
+    height: float = 1.0           # rect
+    radius: float = 0.5           # sphere, disk, cylinder
+    length: float = 1.0           # cylinder
+
+
+def read(prim, time, xf_cache, emission, matrix) -> LocalLight:
+    """The light of a UsdLux Sphere/Rect/Disk/CylinderLight prim at time (its
+    sizes checked: finite and positive, else an InputError naming them)."""
+    from pxr import UsdLux
+
+    from sylva.errors import InputError
+
+    kind = prim.GetTypeName()
+    schema = getattr(UsdLux, kind)(prim)
+    sizes = {}
+    names = {"SphereLight": ("radius",), "RectLight": ("width", "height"), "DiskLight": ("radius",),
+             "CylinderLight": ("length", "radius")}[kind]
+    for name in names:
+        value = getattr(schema, f"Get{name.capitalize()}Attr")().Get(time)
+        value = getattr(LocalLight, name) if value is None else float(value)
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(f"{prim.GetPath()}.inputs:{name}: {value} must be a finite size above 0")
+        sizes[name] = value
+    normalize = bool(UsdLux.LightAPI(prim).GetNormalizeAttr().Get(time))
+    m = matrix(xf_cache.GetLocalToWorldTransform(prim))
+    if not (np.all(np.isfinite(m)) and abs(np.linalg.det(m[:3, :3])) > 1e-18):
+        raise InputError(f"{prim.GetPath()}: its transform is singular or non-finite")
+    return LocalLight(kind=kind, path=str(prim.GetPath()), to_world=m,
+                      radiance=np.asarray(emission(UsdLux.LightAPI(prim), time), np.float64), normalize=normalize,
+                      **sizes)
+
+
+def _world(m, p):
+    return (m[:3, :3] @ np.asarray(p, np.float64).T).T + m[:3, 3]
+
+
+def _cells(light: LocalLight):
+    """(centres (n, 3), areas (n,), emitting axis (n, 3)) of a rect's or disk's cells in world space."""
+    m = light.to_world
+    if light.kind == "RectLight":
+        n = CELLS
+        u = (np.arange(n) + 0.5) / n - 0.5
+        x, y = np.meshgrid(u * light.width, u * light.height, indexing="ij")
+        centre = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+        du, dv = np.array([light.width / n, 0, 0]), np.array([0, light.height / n, 0])
+        areas = np.full(n * n, np.linalg.norm(np.cross(m[:3, :3] @ du, m[:3, :3] @ dv)))
+    else:   # disk: rings of equal area, each cut into cells of about square shape
+        rings = max(1, int(round(math.sqrt(CELLS * CELLS / math.pi))))
+        pts, parts = [], []
+        total = CELLS * CELLS
+        edges = light.radius * np.sqrt(np.arange(rings + 1) / rings)
+        for k in range(rings):
+            count = max(1, int(round(total / rings)))
+            r_mid = math.sqrt(0.5 * (edges[k] ** 2 + edges[k + 1] ** 2))
+            a = (np.arange(count) + 0.5) * 2 * math.pi / count
+            pts.append(np.stack([r_mid * np.cos(a), r_mid * np.sin(a), np.zeros(count)], 1))
+            parts.append(np.full(count, math.pi * (edges[k + 1] ** 2 - edges[k] ** 2) / count))
+        centre = np.concatenate(pts)
+        # a linear map scales plane areas by |det| of its restriction to the plane: |M x . M y| cross
+        stretch = np.linalg.norm(np.cross(m[:3, :3] @ np.array([1.0, 0, 0]), m[:3, :3] @ np.array([0, 1.0, 0])))
+        areas = np.concatenate(parts) * stretch
+    axis = m[:3, :3] @ np.array([0.0, 0.0, -1.0])
+    # the emitting side's normal: -Z carried by the inverse transpose (normals under non-uniform scale)
+    normal = np.linalg.inv(m[:3, :3]).T @ np.array([0.0, 0.0, -1.0])
+    normal = normal / np.linalg.norm(normal) * (1.0 if normal @ axis >= 0 else -1.0)
+    return _world(m, centre), areas, np.broadcast_to(normal, (len(areas), 3))
+
+
+def area(light: LocalLight) -> float:
+    """The light's world emitting surface area (inputs:normalize divides by it)."""
+    m = light.to_world
+    if light.kind == "SphereLight":
+        return 4 * math.pi * (light.radius * _mean_scale(m)) ** 2
+    if light.kind in ("RectLight", "DiskLight"):
+        return float(_cells(light)[1].sum())
+    ax = np.linalg.norm(m[:3, :3] @ np.array([1.0, 0, 0]))
+    side = math.sqrt(np.linalg.norm(m[:3, :3] @ np.array([0, 1.0, 0])) * np.linalg.norm(m[:3, :3] @ np.array([0, 0, 1.0])))
+    return 2 * math.pi * light.radius * side * light.length * ax
+
+
+def _mean_scale(m) -> float:
+    return float(abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0))
+
+
+def patches(lights) -> np.ndarray:
+    """(n, SPOT_VALUES) float64 of every light's patches (none: shape (0, SPOT_VALUES))."""
+    rows = []
+    for light in lights:
+        L = np.asarray(light.radiance, np.float64)
+        if light.normalize:
+            L = L / area(light)
+        m = light.to_world
+        if light.kind == "SphereLight":
+            r = light.radius * _mean_scale(m)
+            rows.append(np.concatenate([m[:3, 3], np.zeros(3), [0.0], L * math.pi * r * r])[None])
+        elif light.kind in ("RectLight", "DiskLight"):
+            centre, areas, normal = _cells(light)
+            rows.append(np.concatenate([centre, normal, np.ones((len(areas), 1)), areas[:, None] * L[None]], 1))
+        else:
+            n = CELLS
+            x = ((np.arange(n) + 0.5) / n - 0.5) * light.length
+            centre = _world(m, np.stack([x, np.zeros(n), np.zeros(n)], 1))
+            axis = m[:3, :3] @ np.array([1.0, 0, 0])
+            piece = np.linalg.norm(axis) * light.length / n
+            side = math.sqrt(np.linalg.norm(m[:3, :3] @ np.array([0, 1.0, 0])) *
+                             np.linalg.norm(m[:3, :3] @ np.array([0, 0, 1.0])))
+            axis = axis / np.linalg.norm(axis)
+            intensity = L * 2 * light.radius * side * piece
+            rows.append(np.concatenate([centre, np.broadcast_to(axis, (n, 3)), np.full((n, 1), 2.0),
+                                        np.broadcast_to(intensity, (n, 3))], 1))
+    if not rows:
+        return np.zeros((0, SPOT_VALUES), np.float64)
+    return np.ascontiguousarray(np.concatenate(rows), np.float64)
+
+
+def unsupported(prim, time) -> list[str]:
+    """What of a local light Sylva does not render (a note each): shaping, a rect's texture, filters."""
+    said = []
+    for attr in prim.GetAttributes():
+        name = attr.GetName()
+        if name.startswith("inputs:shaping:") and attr.HasAuthoredValue():
+            said.append(name)
+    if prim.GetTypeName() == "RectLight":
+        tex = prim.GetAttribute("inputs:texture:file")
+        if tex and tex.HasAuthoredValue() and tex.Get(time):
+            said.append("inputs:texture:file")
+    rel = prim.GetRelationship("light:filters")
+    if rel and rel.GetTargets():
+        said.append("light:filters")
+    return said

@@ -1,0 +1,228 @@
+"""UsdLux's Sphere, Rect, Disk and Cylinder lights in the volume method, against
+closed forms: a ground lit by a sphere light (E = pi L (r/d)^2 cos), by a rect
+light parallel to it (the form factor of a rectangle to a point, summed over
+the four corner rectangles), and a tree that shadows it; on a tree, light adds
+(the frame with a sun and a sphere light is the sum of each alone). The pixel's
+ground point comes from the camera's own USD values here, not the renderer."""
+import math
+
+import numpy as np
+import pytest
+from pxr import Gf, Usd, UsdGeom, UsdLux
+
+from helpers_stages import box_asset, layer_over, stage_with_volumes
+from sylva.io import imageio
+from conftest import SAMPLES, run_sylva
+
+RES = 24
+EYE_Z = 6.0
+FOCAL, APERTURE = 20.0, 36.0
+
+
+def _ground_stage(tmp_path, add_light, tree_at=(-40.0, 0.0, 0.0), value=1.0):
+    """A white ground seen straight down from EYE_Z, no sun or sky; one box tree
+    (far off unless tree_at says); add_light(stage) puts the light in."""
+    box, dims = box_asset(tmp_path, value=value)
+    xf = Gf.Matrix4d(1.0).SetTranslateOnly(Gf.Vec3d(*tree_at))
+    stage = stage_with_volumes(tmp_path, [(box, dims, xf)], eye=(0.0, 0.0, EYE_Z), target=(0.0, 0.0, 0.0),
+                               sun_intensity=0.0, ground=True, res=(RES, RES), focal=FOCAL, aperture=APERTURE)
+    add_light(stage)
+    path = tmp_path / "lit.usda"
+    stage.GetRootLayer().Export(str(path))
+    return path
+
+
+def _ground_points(path):
+    """World point of the ground (z = 0) under each pixel's centre, from the stage's camera."""
+    stage = Usd.Stage.Open(str(path))
+    cam = UsdGeom.Camera(stage.GetPrimAtPath("/Cam"))
+    m = np.array(UsdGeom.Xformable(cam).ComputeLocalToWorldTransform(0), np.float64).T
+    h_ap, v_ap = cam.GetHorizontalApertureAttr().Get(), cam.GetVerticalApertureAttr().Get()
+    f = cam.GetFocalLengthAttr().Get()
+    u = ((np.arange(RES) + 0.5) / RES - 0.5) * h_ap / f
+    v = (0.5 - (np.arange(RES) + 0.5) / RES) * v_ap / f
+    x, y = np.meshgrid(u, v)                       # rows top to bottom
+    d = np.stack([x, y, -np.ones_like(x)], -1) @ m[:3, :3].T
+    eye = m[:3, 3]
+    t = -eye[2] / d[..., 2]
+    return eye + t[..., None] * d
+
+
+def _render(path, tmp_path, name, *extra):
+    out = tmp_path / name / "f.####.exr"
+    proc = run_sylva("render", path, "--method", "volume", "--frames", "0", "-q", *extra, "-o", out, check=0)
+    ch, attrs = imageio.read_exr(tmp_path / name / "f.0000.exr")
+    return np.stack([ch[c] for c in "RGB"], -1), attrs, proc
+
+
+def _at(stage, path, typ, translate):
+    light = typ.Define(stage, path)
+    light.AddTranslateOp().Set(Gf.Vec3d(*translate))
+    return light
+
+
+def test_a_sphere_light_lights_the_ground_as_the_closed_form(tmp_path):
+    h, r, L = 2.0, 0.3, 40.0
+
+    def add(stage):
+        light = _at(stage, "/Lights/Bulb", UsdLux.SphereLight, (0.5, 0.0, h))
+        light.CreateRadiusAttr(r)
+        light.CreateIntensityAttr(L)
+
+    path = _ground_stage(tmp_path, add)
+    rgb, _, proc = _render(path, tmp_path, "sphere")
+    assert "note" not in proc.stderr, proc.stderr
+    p = _ground_points(path)
+    d = np.linalg.norm(p - np.array([0.5, 0.0, h]), axis=-1)
+    want = (1.0 / math.pi) * math.pi * L * (r / d) ** 2 * (h / d)       # albedo / pi * E
+    np.testing.assert_allclose(rgb[..., 1], want, rtol=2e-3)
+
+    def add_normalized(stage):      # normalize: the power of L over the area, whatever the radius
+        add(stage)
+        light = UsdLux.SphereLight(stage.GetPrimAtPath("/Lights/Bulb"))
+        light.GetRadiusAttr().Set(2 * r)
+        light.CreateNormalizeAttr(True)
+
+    (tmp_path / "n").mkdir()
+    rgb, _, _ = _render(_ground_stage(tmp_path / "n", add_normalized), tmp_path, "sphere-normalized")
+    np.testing.assert_allclose(rgb[..., 1], want / (4 * math.pi * r * r), rtol=2e-3)
+
+
+def _corner(X, Y):
+    """Form factor from a point to the rectangle [0, X] x [0, Y] above it at height 1 (signed in X and Y)."""
+    a, b = np.sqrt(1 + X * X), np.sqrt(1 + Y * Y)
+    return (X / a * np.arctan(Y / a) + Y / b * np.arctan(X / b)) / (2 * math.pi)
+
+
+def test_a_rect_light_lights_the_ground_as_the_form_factor(tmp_path):
+    h, w, ht, L = 2.0, 3.0, 1.5, 5.0        # a 3 x 1.5 panel 2 above the ground, facing down (UsdLux's -Z)
+
+    def add(stage):
+        light = _at(stage, "/Lights/Panel", UsdLux.RectLight, (0.0, 0.0, h))
+        light.CreateWidthAttr(w)
+        light.CreateHeightAttr(ht)
+        light.CreateIntensityAttr(L)
+        light.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
+
+    path = _ground_stage(tmp_path, add)
+    rgb, _, proc = _render(path, tmp_path, "rect")
+    assert "note" not in proc.stderr, proc.stderr
+    p = _ground_points(path)
+    x1, x2 = (-w / 2 - p[..., 0]) / h, (w / 2 - p[..., 0]) / h
+    y1, y2 = (-ht / 2 - p[..., 1]) / h, (ht / 2 - p[..., 1]) / h
+    F = _corner(x2, y2) - _corner(x1, y2) - _corner(x2, y1) + _corner(x1, y1)
+    want = L * F                               # albedo / pi * pi L F
+    for c, tint in enumerate((1.0, 0.5, 0.25)):
+        np.testing.assert_allclose(rgb[..., c], tint * want, rtol=0.02)
+
+    def flipped(stage):         # turned over (emitting up, away from the ground): dark
+        add(stage)
+        UsdGeom.Xformable(stage.GetPrimAtPath("/Lights/Panel")).AddRotateXOp().Set(180.0)
+    (tmp_path / "f").mkdir()
+    rgb, _, _ = _render(_ground_stage(tmp_path / "f", flipped), tmp_path, "rect-up")
+    assert rgb.max() == 0.0
+
+
+def test_disk_and_cylinder_lights_give_their_power(tmp_path):
+    """Far from the light (20 of its sizes away, straight below), a disk facing
+    down is a point of intensity L pi r^2 along its axis, and a cylinder seen
+    side on one of L 2 r length."""
+    h, r, length, L = 4.0, 0.1, 0.2, 100.0
+    cases = {"disk": (UsdLux.DiskLight, math.pi * r * r), "cylinder": (UsdLux.CylinderLight, 2 * r * length)}
+    for name, (typ, projected) in cases.items():
+        def add(stage, typ=typ):
+            light = _at(stage, "/Lights/L", typ, (0.0, 0.0, h))
+            light.CreateRadiusAttr(r)
+            light.CreateIntensityAttr(L)
+            if typ is UsdLux.CylinderLight:
+                light.CreateLengthAttr(length)
+        (tmp_path / name).mkdir()
+        path = _ground_stage(tmp_path / name, add)
+        rgb, _, _ = _render(path, tmp_path, name)
+        p = _ground_points(path)
+        d = np.linalg.norm(p - np.array([0.0, 0.0, h]), axis=-1)
+        centre = d.argmin()
+        want = L * projected / d.ravel()[centre] ** 2 / math.pi       # albedo / pi * I / d^2
+        assert rgb[..., 0].ravel()[centre] == pytest.approx(want, rel=0.01), name
+
+
+def _crosses(a, b, lo, hi):
+    """Whether the segments a -> b (arrays of points) pass through the box [lo, hi] (slab test)."""
+    d = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - a) / d, (hi - a) / d
+    near = np.nanmax(np.minimum(t0, t1), axis=-1)
+    far = np.nanmin(np.maximum(t0, t1), axis=-1)
+    return (near < far) & (far > 0) & (near < 1)
+
+
+def test_a_tree_between_the_light_and_the_ground_shadows_it(tmp_path):
+    """A dense slab (optical depth 25 through it) between a sphere light and the
+    ground: the ground whose segment to the light crosses the slab is dark, the
+    rest is lit as with no slab (the closed form), as the geometry here says."""
+    light = np.array([0.0, 0.0, 5.0])
+
+    def add(stage):
+        _at(stage, "/Lights/Bulb", UsdLux.SphereLight, tuple(light)).CreateIntensityAttr(30.0)
+        UsdLux.SphereLight(stage.GetPrimAtPath("/Lights/Bulb")).CreateRadiusAttr(0.1)
+
+    slab = np.full((9, 9, 2), 100.0, np.float32)
+    box, dims = box_asset(tmp_path, density=slab)
+    xf = Gf.Matrix4d(1.0).SetTranslateOnly(Gf.Vec3d(-1.0, -1.0, 3.0))
+    stage = stage_with_volumes(tmp_path, [(box, dims, xf)], eye=(0.0, 0.0, EYE_Z), target=(0.0, 0.0, 0.0),
+                               sun_intensity=0.0, ground=True, res=(RES, RES), focal=FOCAL, aperture=APERTURE)
+    add(stage)
+    path = tmp_path / "slab.usda"
+    stage.GetRootLayer().Export(str(path))
+    rgb = _render(path, tmp_path, "slab")[0][..., 0]
+    p = _ground_points(path)
+    lo, hi = np.array([-1.0, -1.0, 3.0]), np.array([1.0, 1.0, 3.25])
+    seen = ~_crosses(p, np.broadcast_to([0.0, 0.0, EYE_Z], p.shape), lo - 0.05, hi + 0.05)
+    shadowed = _crosses(p, np.broadcast_to(light, p.shape), lo + 0.05, hi - 0.05) & seen
+    open_ = ~_crosses(p, np.broadcast_to(light, p.shape), lo - 0.05, hi + 0.05) & seen
+    assert shadowed.sum() >= 8 and open_.sum() >= 100, (shadowed.sum(), open_.sum())
+    d = np.linalg.norm(p - light, axis=-1)
+    want = 30.0 * (0.1 / d) ** 2 * (light[2] / d)
+    np.testing.assert_allclose(rgb[open_], want[open_], rtol=2e-3)
+    assert rgb[shadowed].max() < 0.01 * want[shadowed].min()
+
+
+def test_on_a_tree_a_sphere_light_adds_to_the_sun_and_the_impostors_say_they_leave_it_out(tmp_path):
+    def bulb(intensity, sun=True):
+        def edit(stage):
+            light = UsdLux.SphereLight.Define(stage, "/Rig/Bulb")
+            light.AddTranslateOp().Set(Gf.Vec3d(2.0, -2.0, 3.0))
+            light.CreateRadiusAttr(0.25)
+            light.CreateIntensityAttr(intensity)
+            if not sun:
+                UsdLux.DistantLight(stage.GetPrimAtPath("/Lights/Sun")).GetIntensityAttr().Set(0.0)
+                for p in stage.Traverse():
+                    if p.IsA(UsdLux.DomeLight):
+                        UsdGeom.Imageable(p).MakeInvisible()
+        return edit
+
+    args = ("--res", "32", "32", "--frames", "1")
+    both = layer_over(SAMPLES / "single_tree.usda", tmp_path / "both.usda", bulb(2000.0))
+    sun = layer_over(SAMPLES / "single_tree.usda", tmp_path / "sun.usda", bulb(0.0))
+    alone = layer_over(SAMPLES / "single_tree.usda", tmp_path / "alone.usda", bulb(2000.0, sun=False))
+    frames = {}
+    for name, path in (("both", both), ("sun", sun), ("alone", alone)):
+        run_sylva("render", path, "--method", "volume", *args, "-q", "-o", tmp_path / name / "f.####.exr", check=0)
+        ch, _ = imageio.read_exr(tmp_path / name / "f.0001.exr")
+        frames[name] = np.stack([ch[c] for c in "RGB"], -1)
+    assert frames["alone"].mean() > 0.05 * frames["sun"].mean()
+    np.testing.assert_allclose(frames["both"], frames["sun"] + frames["alone"], rtol=1e-4,
+                               atol=1e-5 * float(frames["both"].max()))
+    proc = run_sylva("render", both, "--method", "impostor", *args, "-o", tmp_path / "imp" / "f.####.exr",
+                     "--bake-dir", tmp_path / "bake", check=0)
+    assert "note: SphereLight /Rig/Bulb is not rendered by the impostors" in proc.stderr, proc.stderr
+
+
+def test_a_bad_light_size_is_named(tmp_path):
+    def add(stage):
+        _at(stage, "/Lights/Panel", UsdLux.RectLight, (0.0, 0.0, 2.0)).CreateWidthAttr(-1.0)
+
+    path = _ground_stage(tmp_path, add)
+    proc = run_sylva("render", path, "--method", "volume", "--frames", "0", "-o", tmp_path / "o" / "f.####.exr")
+    assert proc.returncode == 2 and "/Lights/Panel.inputs:width" in proc.stderr, proc.stderr
+    assert not (tmp_path / "o").exists() or not list((tmp_path / "o").iterdir())
