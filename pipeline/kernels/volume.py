@@ -611,6 +611,15 @@ def spot_light(px, py, pz, dx, dy, dz, shading, g, nx_, ny_, nz_, surface, spots
     return r_, g_, b_, samples
 
 
+@numba.njit(**NJIT_INLINE)
+def _add_spots(e_r, e_g, e_b, cr, cg, cb, px, py, pz, dx, dy, dz, shading, g, spots, tris, light_dt, skip, grids, bvh,
+               hits, stack, samples):
+    """A tree sample's scattered light (e, its colour c) plus the local lights' (spot_light)."""
+    l_r, l_g, l_b, ns = spot_light(px, py, pz, dx, dy, dz, shading, g, 0.0, 0.0, 0.0, False, spots, tris, light_dt,
+                                   skip, grids, bvh, hits, stack)
+    return e_r + cr * l_r, e_g + cg * l_g, e_b + cb * l_b, samples + ns
+
+
 @numba.njit(**NJIT)
 def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, env_on, env_frame, env_map,
                   light_dt, skip, grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, spots, out):
@@ -877,11 +886,9 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                                 samples += ns
                             e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
                             if n_spots > 0 and rho > 0.0:
-                                l_r, l_g, l_b, ns = spot_light(
-                                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
-                                    0.0, 0.0, 0.0, False, spots, sky_tris, light_dt, skip, grids, bvh, hits, stack)
-                                e_r, e_g, e_b = e_r + cr * l_r, e_g + cg * l_g, e_b + cb * l_b
-                                samples += ns
+                                e_r, e_g, e_b, samples = _add_spots(e_r, e_g, e_b, cr, cg, cb, ox + tm * dx, oy + tm * dy,
+                                    oz + tm * dz, dx, dy, dz, shading[p], aniso[p], spots, sky_tris, light_dt, skip,
+                                    grids, bvh, hits, stack, samples)
                             tau = rho * g_len * dt
                             if tau > 0.0:
                                 T, lr, lg, lb, za, zw, nseg = composite(
@@ -933,11 +940,9 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                             samples += ns
                         e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
                         if n_spots > 0 and rho > 0.0:
-                            l_r, l_g, l_b, ns = spot_light(
-                                ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
-                                0.0, 0.0, 0.0, False, spots, sky_tris, light_dt, skip, grids, bvh, hits, stack)
-                            e_r, e_g, e_b = e_r + cr * l_r, e_g + cg * l_g, e_b + cb * l_b
-                            samples += ns
+                            e_r, e_g, e_b, samples = _add_spots(e_r, e_g, e_b, cr, cg, cb, ox + tm * dx, oy + tm * dy,
+                                oz + tm * dz, dx, dy, dz, shading[p], aniso[p], spots, sky_tris, light_dt, skip, grids,
+                                bvh, hits, stack, samples)
                         tj = rho * hit_ray[h, 6] * (a1 - a0)
                         s_r += tj * e_r
                         s_g += tj * e_g
