@@ -177,3 +177,27 @@ def test_the_volume_renders_a_key_a_fill_and_a_dome_as_the_sum_of_each_alone(tmp
         np.testing.assert_array_equal(frames[name][1], frames["all"][1])       # light leaves alpha alone
     np.testing.assert_allclose(frames["all"][0], total, rtol=1e-4, atol=1e-5 * float(total.max()))
     assert _header_notes(tmp_path / "all" / "f.0001.exr") is None
+
+
+def test_light_and_shadow_linking_are_said_not_honoured(tmp_path):
+    one = _read(SAMPLES / "single_tree.usda")
+
+    def edit(stage):
+        sun = UsdLux.LightAPI(stage.GetPrimAtPath(SUN))
+        sun.GetLightLinkCollectionAPI().GetExcludesRel().AddTarget("/World/Tree")
+        sun.GetShadowLinkCollectionAPI().GetIncludeRootAttr().Set(False)
+        bulb = UsdLux.SphereLight.Define(stage, "/Lights/Bulb")
+        bulb.CreateIntensityAttr(5.0)
+        UsdLux.ShadowAPI.Apply(bulb.GetPrim()).CreateShadowEnableAttr(False)
+        off = UsdLux.SphereLight.Define(stage, "/Lights/Off")      # emits nothing: its links change nothing
+        off.CreateIntensityAttr(0.0)
+        UsdLux.LightAPI(off.GetPrim()).GetLightLinkCollectionAPI().GetExcludesRel().AddTarget("/World/Tree")
+
+    scene = _read(_over(tmp_path, "links.usda", edit))
+    said = [n for n in scene.notes if n not in one.notes]
+    assert len(said) == 3, said
+    assert any(SUN in n and "light linking (collection:lightLink) is not honoured" in n for n in said)
+    assert any(SUN in n and "shadow linking (collection:shadowLink) is not honoured" in n for n in said)
+    assert any("/Lights/Bulb" in n and "inputs:shadow:enable" in n for n in said)
+    # a light with its links at their defaults says nothing
+    assert not [n for n in one.notes if "linking" in n]

@@ -282,6 +282,34 @@ def luminance(rgb) -> float:
     return float(np.dot(np.asarray(rgb, np.float64), (0.2126, 0.7152, 0.0722)))
 
 
+def _linking_notes(prim, time) -> list[str]:
+    """A note for each of a light's links Sylva does not honour: light linking
+    and shadow linking (UsdLux's lightLink / shadowLink collections narrowed
+    from their default of everything) and UsdLuxShadowAPI's controls. Every
+    light lights and is shadowed by every tree and surface."""
+    from pxr import UsdLux
+
+    notes = []
+    api = UsdLux.LightAPI(prim)
+    for name, collection in (("light linking", api.GetLightLinkCollectionAPI()),
+                             ("shadow linking", api.GetShadowLinkCollectionAPI())):
+        expression = collection.GetMembershipExpressionAttr()
+        narrowed = (collection.GetIncludeRootAttr().Get(time) is False or collection.GetIncludesRel().GetTargets()
+                    or collection.GetExcludesRel().GetTargets() or (expression and expression.HasAuthoredValue()))
+        if narrowed:
+            notes.append(f"{prim.GetPath()}: {name} (collection:{collection.GetName()}) is not honoured: the light "
+                         f"{'lights' if name == 'light linking' else 'is shadowed by'} every tree and surface")
+    if prim.HasAPI(UsdLux.ShadowAPI):
+        shadow = UsdLux.ShadowAPI(prim)
+        authored = [a.GetName() for a in (shadow.GetShadowEnableAttr(), shadow.GetShadowColorAttr(),
+                                          shadow.GetShadowDistanceAttr(), shadow.GetShadowFalloffAttr(),
+                                          shadow.GetShadowFalloffGammaAttr()) if a and a.HasAuthoredValue()]
+        if authored:
+            notes.append(f"{prim.GetPath()}: {', '.join(authored)} (UsdLuxShadowAPI) not honoured: its shadows are "
+                         "physical")
+    return notes
+
+
 def _lights(stage, time, xf_cache):
     """The stage's light as the renderers take it: (sun, other suns, sky, dome, local lights, notes).
 
@@ -351,6 +379,9 @@ def _lights(stage, time, xf_cache):
         sky, dome = dome_kernels.mean_radiance(radiance), records.Dome(radiance, dome.frame, h.hexdigest())
     elif dome is None:
         sky = constant
+    for prim in prims:
+        if np.any(emission(UsdLux.LightAPI(prim), time) > 0):
+            notes.extend(_linking_notes(prim, time))
     local = []
     for prim in prims:
         if prim.IsA(UsdLux.DistantLight) or prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
