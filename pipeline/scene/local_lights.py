@@ -122,8 +122,12 @@ def area(light: LocalLight) -> float:
     if light.kind in ("RectLight", "DiskLight"):
         return float(_cells(light)[1].sum())
     ax = np.linalg.norm(m[:3, :3] @ np.array([1.0, 0, 0]))
-    side = math.sqrt(np.linalg.norm(m[:3, :3] @ np.array([0, 1.0, 0])) * np.linalg.norm(m[:3, :3] @ np.array([0, 0, 1.0])))
-    return 2 * math.pi * light.radius * side * light.length * ax
+    return 2 * math.pi * light.radius * _side_scale(m) * light.length * ax
+
+
+def _side_scale(m) -> float:
+    """A cylinder's radius scale: the geometric mean of its transform's Y and Z stretch."""
+    return math.sqrt(np.linalg.norm(m[:3, :3] @ np.array([0, 1.0, 0])) * np.linalg.norm(m[:3, :3] @ np.array([0, 0, 1.0])))
 
 
 def _mean_scale(m) -> float:
@@ -150,10 +154,8 @@ def patches(lights) -> np.ndarray:
             centre = _world(m, np.stack([x, np.zeros(n), np.zeros(n)], 1))
             axis = m[:3, :3] @ np.array([1.0, 0, 0])
             piece = np.linalg.norm(axis) * light.length / n
-            side = math.sqrt(np.linalg.norm(m[:3, :3] @ np.array([0, 1.0, 0])) *
-                             np.linalg.norm(m[:3, :3] @ np.array([0, 0, 1.0])))
             axis = axis / np.linalg.norm(axis)
-            intensity = L * 2 * light.radius * side * piece
+            intensity = L * 2 * light.radius * _side_scale(m) * piece
             rows.append(np.concatenate([centre, np.broadcast_to(axis, (n, 3)), np.full((n, 1), 2.0),
                                         np.broadcast_to(intensity, (n, 3))], 1))
     if not rows:
