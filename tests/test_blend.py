@@ -365,11 +365,11 @@ def test_stored_rectangle_reads_equal_reads_of_the_whole_tile():
     rng = np.random.default_rng(11)
     r = 24
     for case in range(4):
-        tile = np.zeros((r, r, 5), np.float32)
+        tile = np.zeros((r, r, viewblend.CHANNELS), np.float32)
         if case == 0:
-            tile[7:15, 5:19] = rng.uniform(-1, 1, (8, 14, 5))          # interior blob
+            tile[7:15, 5:19] = rng.uniform(-1, 1, (8, 14, viewblend.CHANNELS))          # interior blob
         elif case == 1:
-            tile[0:6, 18:24] = rng.uniform(0.1, 1, (6, 6, 5))         # touching two edges
+            tile[0:6, 18:24] = rng.uniform(0.1, 1, (6, 6, viewblend.CHANNELS))         # touching two edges
         elif case == 2:
             tile[11, 9] = 0.7                                          # one texel
         bits = tile.astype(np.float16).view(np.uint16)

@@ -20,7 +20,8 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.io import files
 
-FORMAT_VERSION = 3     # 3: UsdLux light units, the dome integrated over directions, exact sun shadows
+FORMAT_VERSION = 4     # 3: UsdLux light units, the dome integrated over directions, exact sun shadows;
+#                        4: the atlas holds the dome's share of the colour (sky.R sky.G sky.B)
 
 
 def sha256_bytes(*parts) -> str:

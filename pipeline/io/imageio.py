@@ -11,7 +11,9 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.io import files
 
-CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",)}
+CHANNELS = {"color": ("R", "G", "B"), "alpha": ("A",), "depth": ("Z",),
+            # a bake atlas's colour from the dome alone (the blend mode's neighbour sky, method.md 6a)
+            "sky": ("sky.R", "sky.G", "sky.B")}
 
 
 def _write_image(path: Path, spec, pixels) -> Path:

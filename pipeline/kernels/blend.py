@@ -24,14 +24,17 @@ octahedral impostors do:
 3. the views are blended with the weights into one layer per tree at the
    opacity-weighted depth, and the layers of all trees on the ray are
    composited front to back by that depth, with other trees' shadows (the
-   sun cards' deep shadow map) on each layer as in the `paper` mode.
+   sun cards' deep shadow map) on the part of each layer the sun lights and
+   the other trees' cover of the sky (kernels/ambient, a grid per instance)
+   on the part the dome lights.
 
 A near tree thus gets each ray's own direction, not one per tree, and no
 texture is made per frame. Tile convention (warp.py): texel (row, col) of a
 tile W wide sits at right = (col + 0.5) / r * W - W / 2, up = W / 2 -
 (row + 0.5) / r * W, and depth Z behind the plane through the centre (away
-from the viewer); tiles are (r, r, 5) interleaved: premultiplied colour,
-opacity, depth, held as half floats (decoded through a table).
+from the viewer); tiles are (r, r, NC) interleaved: premultiplied colour,
+opacity, depth, and the part of the colour the dome lights (the bake's
+tree lit by its dome alone), held as half floats (decoded through a table).
 Angles are radians inside the kernel, lengths the
 prototype's local units unless said (world units on the camera ray).
 
@@ -55,11 +58,13 @@ from .shadowmap import lookup_map
 # render_blended's arguments, grouped (numba passes a named tuple as one value):
 # per instance its prototype, world-to-local 3x4, bounding sphere, mip level, and
 # the views it is drawn with (per_ray != 0: each ray's own; else views: instance_views)
-Instances = namedtuple("Instances", "proto w2l centre radius level per_ray views")
+# (and cover: the other trees' cover of its sky, a (nz, ny, nx) grid over its prototype's box, kernels/ambient)
+Instances = namedtuple("Instances", "proto w2l centre radius level per_ray views cover")
 # per prototype its density support box (local lo, hi), view grid, centre, window,
 # and where its views' tiles are (node_slot from node_off, slot_basis)
 Prototypes = namedtuple("Prototypes", "box grid centre window node_slot node_off slot_basis")
 BlendOptions = namedtuple("BlendOptions", "iterations triangle plane_nearest")
+NC = 8      # channels a stored texel (method/viewblend.CHANNELS): premultiplied r g b, opacity, depth, dome share r g b
 
 
 @numba.njit(**NJIT_INLINE)
@@ -77,9 +82,9 @@ def _footprint(tile, x, y):
     i = min(int(x), x0 + w - 2) if w > 1 else x0
     j = min(int(y), y0 + h - 2) if h > 1 else y0
     fx, fy = x - i, y - j
-    sx = 5 if w > 1 else 0
-    sy = w * 5 if h > 1 else 0
-    return (off + ((j - y0) * w + (i - x0)) * 5, sx, sy, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy)
+    sx = NC if w > 1 else 0
+    sy = w * NC if h > 1 else 0
+    return (off + ((j - y0) * w + (i - x0)) * NC, sx, sy, (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy)
 
 
 @numba.njit(**NJIT_INLINE)
@@ -89,10 +94,11 @@ def _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11):
 
 @numba.njit(**NJIT_INLINE)
 def fetch(tex, tile, x, y):
-    """Bilinear read of the five channels of a tile (_footprint) at continuous
+    """Bilinear read of the channels of a tile (_footprint) at continuous
     texel coordinates (x right, y down, texel centres at integers), clamped to
-    the edge texels; (cr, cg, cb, a, z). tex: (bits, lut), the tiles as half
-    floats (uint16 bits) and the 65536 float32 values they stand for."""
+    the edge texels; (cr, cg, cb, a, z, sr, sg, sb): s the colour's dome share.
+    tex: (bits, lut), the tiles as half floats (uint16 bits) and the 65536
+    float32 values they stand for."""
     bits, lut = tex
     b, sx, sy, w00, w10, w01, w11 = _footprint(tile, x, y)
     c0 = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
@@ -100,7 +106,10 @@ def fetch(tex, tile, x, y):
     c2 = _lerp(bits, lut, b + 2, sx, sy, w00, w10, w01, w11)
     c3 = _lerp(bits, lut, b + 3, sx, sy, w00, w10, w01, w11)
     c4 = _lerp(bits, lut, b + 4, sx, sy, w00, w10, w01, w11)
-    return c0, c1, c2, c3, c4
+    c5 = _lerp(bits, lut, b + 5, sx, sy, w00, w10, w01, w11)
+    c6 = _lerp(bits, lut, b + 6, sx, sy, w00, w10, w01, w11)
+    c7 = _lerp(bits, lut, b + 7, sx, sy, w00, w10, w01, w11)
+    return c0, c1, c2, c3, c4, c5, c6, c7
 
 
 @numba.njit(**NJIT_INLINE)
@@ -195,7 +204,7 @@ def plane_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, nearest):
         col, row = min(int(x + 0.5), r - 1) - x0, min(int(y + 0.5), r - 1) - y0
         if col < 0 or row < 0 or col >= w or row >= h:
             return 0.0, 0.0         # outside the stored rectangle: an empty texel
-        b = off + (row * w + col) * 5 + 3
+        b = off + (row * w + col) * NC + 3
         return lut[bits[b]], lut[bits[b + 1]]
     return fetch_az(tex, tile, x, y)
 
@@ -203,12 +212,12 @@ def plane_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, nearest):
 @numba.njit(**NJIT_INLINE)
 def view_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
     """One baked view's sample along the local ray q + lam * l (q relative to
-    the tree's centre): (lam, cr, cg, cb, a), starting where the ray is at
+    the tree's centre): (lam, cr, cg, cb, a, sr, sg, sb), starting where the ray is at
     depth z0 behind the plane (the four views' estimate) and moved `iterations`
     times to the depth the tile holds there. basis rows: back, right, up."""
     bq, bl, rq, rl, uq, ul = _project(basis, qx, qy, qz, lx, ly, lz)
     if bl > -1e-6:
-        return 0.0, 0.0, 0.0, 0.0, 0.0      # the ray does not travel into this view's tile
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0      # the ray does not travel into this view's tile
     # depth behind the plane at lam: -(bq + lam * bl) = Z  =>  lam = -(bq + Z) / bl
     r = tile[1]
     lam = -(bq + z0) / bl
@@ -217,7 +226,7 @@ def view_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations)
     y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
     for _ in range(iterations):
         if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
-            return lam, 0.0, 0.0, 0.0, 0.0
+            return lam, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         a, z = fetch_az(tex, tile, x, y)
         if a <= 1e-6:
             break              # nothing of the tree here: no depth to move to
@@ -225,9 +234,9 @@ def view_sample(tex, tile, basis, width, qx, qy, qz, lx, ly, lz, z0, iterations)
         x = (rq + lam * rl) * scale + 0.5 * r - 0.5
         y = 0.5 * r - 0.5 - (uq + lam * ul) * scale
     if x < -0.5 or y < -0.5 or x > r - 0.5 or y > r - 0.5:
-        return lam, 0.0, 0.0, 0.0, 0.0
-    cr, cg, cb, a, z = fetch(tex, tile, x, y)
-    return lam, cr, cg, cb, a
+        return lam, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    cr, cg, cb, a, z, sr, sg, sb = fetch(tex, tile, x, y)
+    return lam, cr, cg, cb, a, sr, sg, sb
 
 
 @numba.njit(**NJIT_INLINE)
@@ -312,11 +321,12 @@ def _plane_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, near
 
 @numba.njit(**NJIT_INLINE)
 def _view_part(tex, s, tile, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations):
-    """One view's share of step 2: (w, w cr, w cg, w cb, w a, w a lam)."""
+    """One view's share of step 2: (w, w cr, w cg, w cb, w a, w a lam, w dr, w dg, w db), d the dome's share."""
     if s < 0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    lam, sr, sg, sb, sa = view_sample(tex, tile, slot_basis[s], width, qx, qy, qz, lx, ly, lz, z0, iterations)
-    return w, w * sr, w * sg, w * sb, w * sa, w * sa * lam
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    lam, sr, sg, sb, sa, dr, dg, db = view_sample(tex, tile, slot_basis[s], width, qx, qy, qz, lx, ly, lz, z0,
+                                                  iterations)
+    return w, w * sr, w * sg, w * sb, w * sa, w * sa * lam, w * dr, w * dg, w * db
 
 
 @numba.njit(**NJIT_INLINE)
@@ -336,7 +346,8 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
                node_slot, slot_basis, slots, tex, iterations, triangle, plane_nearest,
                per_ray, views):
     """The blended layer of instance inst (prototype p) on the world ray:
-    (t, cr, cg, cb, a, clamped); a = 0 when the ray meets nothing of it.
+    (t, cr, cg, cb, a, clamped, dr, dg, db); a = 0 when the ray meets nothing
+    of it; d: the part of the colour its dome light makes.
     per_ray: the four views and weights from the ray's own direction (where
     the bake has them; else the tree's); else the instance's views for the
     frame (instance_views: one set per tree, as the paper's view texture
@@ -387,16 +398,17 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     za += ra
     aa += rb
     if aa <= 1e-6:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, clamped     # no view sees the tree on this ray's plane crossings
+        return 0.0, 0.0, 0.0, 0.0, 0.0, clamped, 0.0, 0.0, 0.0     # no view sees the tree on its plane crossings
     z0 = za / aa
     # 2. each view from that depth, corrected by its own depth, then read
-    wsum, cr, cg, cb, a, t_acc = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    e0, e1, e2, e3, e4, e5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    wsum, cr, cg, cb, a, t_acc, dr, dg, db = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    e0, e1, e2, e3, e4, e5, e6, e7, e8 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for k in range(4):
         s, t, w = _pick(k, s0, s1, s2, s3, t0, t1, t2, t3, w0, w1, w2, w3)
-        p0, p1, p2, p3, p4, p5 = _view_part(tex, s, t, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0, iterations)
+        p0, p1, p2, p3, p4, p5, p6, p7, p8 = _view_part(tex, s, t, w, slot_basis, width, qx, qy, qz, lx, ly, lz, z0,
+                                                        iterations)
         if k == 0:
-            wsum, cr, cg, cb, a, t_acc = p0, p1, p2, p3, p4, p5
+            wsum, cr, cg, cb, a, t_acc, dr, dg, db = p0, p1, p2, p3, p4, p5, p6, p7, p8
         else:
             e0 += p0
             e1 += p1
@@ -404,15 +416,44 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
             e3 += p3
             e4 += p4
             e5 += p5
+            e6 += p6
+            e7 += p7
+            e8 += p8
     wsum += e0
     cr += e1
     cg += e2
     cb += e3
     a += e4
     t_acc += e5
+    dr += e6
+    dg += e7
+    db += e8
     if wsum <= 0.0 or a <= 1e-6:
-        return 0.0, 0.0, 0.0, 0.0, 0.0, clamped
-    return t_acc / a, cr / wsum, cg / wsum, cb / wsum, min(a / wsum, 1.0), clamped
+        return 0.0, 0.0, 0.0, 0.0, 0.0, clamped, 0.0, 0.0, 0.0
+    return t_acc / a, cr / wsum, cg / wsum, cb / wsum, min(a / wsum, 1.0), clamped, dr / wsum, dg / wsum, db / wsum
+
+@numba.njit(**NJIT_INLINE)
+def cover_at(cover, inst, bx, m, px, py, pz):
+    """Trilinear read of instance inst's cover grid (nz, ny, nx nodes spanning
+    its prototype's box bx, lo xyz then hi xyz, the ends on the faces) at
+    world point p; m: its world-to-local 3x4. Clamped to the box."""
+    g = cover[inst]
+    nz, ny, nx = g.shape[0], g.shape[1], g.shape[2]
+    lx = m[0, 0] * px + m[0, 1] * py + m[0, 2] * pz + m[0, 3]
+    ly = m[1, 0] * px + m[1, 1] * py + m[1, 2] * pz + m[1, 3]
+    lz = m[2, 0] * px + m[2, 1] * py + m[2, 2] * pz + m[2, 3]
+    u = min(max((lx - bx[0]) / max(bx[3] - bx[0], 1e-30), 0.0), 1.0) * (nx - 1)
+    v = min(max((ly - bx[1]) / max(bx[4] - bx[1], 1e-30), 0.0), 1.0) * (ny - 1)
+    w = min(max((lz - bx[2]) / max(bx[5] - bx[2], 1e-30), 0.0), 1.0) * (nz - 1)
+    i, j, k = min(int(u), max(nx - 2, 0)), min(int(v), max(ny - 2, 0)), min(int(w), max(nz - 2, 0))
+    fu, fv, fw = u - i, v - j, w - k
+    i1, j1, k1 = min(i + 1, nx - 1), min(j + 1, ny - 1), min(k + 1, nz - 1)
+    c00 = g[k, j, i] * (1 - fu) + g[k, j, i1] * fu
+    c01 = g[k, j1, i] * (1 - fu) + g[k, j1, i1] * fu
+    c10 = g[k1, j, i] * (1 - fu) + g[k1, j, i1] * fu
+    c11 = g[k1, j1, i] * (1 - fu) + g[k1, j1, i1] * fu
+    return (c00 * (1 - fv) + c01 * fv) * (1 - fw) + (c10 * (1 - fv) + c11 * fv) * fw
+
 
 @numba.njit(**NJIT)
 def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, height, centre, radius, drawn):
@@ -511,7 +552,7 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
     no card shadows on them). Empty offsets: none.
     """
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views = instances
+    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views, inst_cover = instances
     tile_off, tile_items = bins
     proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
     iterations, triangle, plane_nearest = options
@@ -531,7 +572,8 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
         cap = max(1, last - first)
         h_t0 = np.empty(cap)
         order = np.empty(cap, np.int64)
-        pend = np.empty((cap + lay_cap, 7))      # t, r, g, b, a, instance (-1: a layer, lit), t at the back
+        # t, r, g, b, a, instance (-1: a layer, lit), t at the back, the dome's share of r, g, b
+        pend = np.empty((cap + lay_cap, 10))
         for pix in range(TILE * TILE):
             row, col = tile_pixel(tile, pix, width)
             if row >= height or col >= width:
@@ -588,12 +630,12 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                         continue
                     pend[npend, 0], pend[npend, 1], pend[npend, 2] = t_a, lay_s[j, 0], lay_s[j, 1]
                     pend[npend, 3], pend[npend, 4], pend[npend, 5] = lay_s[j, 2], lay_s[j, 3], -1.0
-                    pend[npend, 6] = t_b
+                    pend[npend, 6], pend[npend, 7], pend[npend, 8], pend[npend, 9] = t_b, 0.0, 0.0, 0.0
                     npend += 1
             for h in range(nh + 1):
                 if h < nh:
                     q = order[h]
-                    t, lr, lg, lb, la, clamped = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
+                    t, lr, lg, lb, la, clamped, sr, sg, sb = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
                                                             inst_w2l, proto_centre, proto_window, proto_grid,
                                                             node_off, node_slot, slot_basis, slots,
                                                             tex, iterations, triangle, plane_nearest,
@@ -607,7 +649,7 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                             pend[j] = pend[j - 1]
                             j -= 1
                         pend[j, 0], pend[j, 1], pend[j, 2], pend[j, 3], pend[j, 4] = t, lr, lg, lb, la
-                        pend[j, 5], pend[j, 6] = q, t
+                        pend[j, 5], pend[j, 6], pend[j, 7], pend[j, 8], pend[j, 9] = q, t, sr, sg, sb
                         npend += 1
                     nxt = h_t0[h + 1] if h + 1 < nh else np.inf
                 else:
@@ -615,17 +657,22 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
                 # layers in front of every tree still to come are final
                 done = 0
                 while done < npend and pend[done, 0] <= nxt and T >= 1e-5:
-                    ts = 1.0
+                    lr, lg, lb = pend[done, 1], pend[done, 2], pend[done, 3]
                     if pend[done, 5] >= 0.0:
+                        # the sun's part under the other trees' cards, the dome's under their cover
+                        q = int(pend[done, 5])
                         px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
-                        ts = lookup_map(px, py, pz, int(pend[done, 5]), sun_map)
-                    w = T * ts
-                    cr += w * pend[done, 1]
-                    cg += w * pend[done, 2]
-                    cb += w * pend[done, 3]
+                        ts = lookup_map(px, py, pz, q, sun_map)
+                        ks = cover_at(inst_cover, q, proto_box[inst_proto[q]], inst_w2l[q], px, py, pz) - ts
+                        lr = ts * lr + ks * pend[done, 7]
+                        lg = ts * lg + ks * pend[done, 8]
+                        lb = ts * lb + ks * pend[done, 9]
+                    cr += T * lr
+                    cg += T * lg
+                    cb += T * lb
                     if deep_cap > 0:
                         deep_add(deep_s, deep_n, row, col, deep_cap, pend[done, 0] * cos_f, pend[done, 6] * cos_f,
-                                 ts * pend[done, 1], ts * pend[done, 2], ts * pend[done, 3], pend[done, 4])
+                                 lr, lg, lb, pend[done, 4])
                     za += T * pend[done, 4] * 0.5 * (pend[done, 0] + pend[done, 6]) * cos_f
                     zw += T * pend[done, 4]
                     T *= 1.0 - pend[done, 4]

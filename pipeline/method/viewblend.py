@@ -30,7 +30,7 @@ from sylva.method.demand import frustum_visible
 
 @dataclass
 class Packed:
-    tex: np.ndarray            # flat uint16 (half-float bits): every level of every tile, its rectangle (h, w, 5)
+    tex: np.ndarray            # flat uint16 (half-float bits): every level of every tile, its rectangle (h, w, 8)
     proto_grid: np.ndarray     # (P, 7) az step, el step, n_az, n_el, lowest and highest baked elevation, layout
     #                            (0 azel, 1 octahedral: n_az = n_el nodes a side, the elevations unused)
     proto_centre: np.ndarray   # (P, 3) the tiles' centre, prototype-local
@@ -123,19 +123,32 @@ def pack(scene, bakes: dict, reuse: Packed | None = None) -> Packed:
                            basis, slot_off, slot_res, slot_rect)
 
 
+CHANNELS = 8     # a stored texel: premultiplied colour, opacity, depth, and the colour's dome share (kernels/blend)
+
+
 def tile_levels(tile: np.ndarray) -> list:
-    """What the blend mode keeps of an (r, r, 5) tile: its level 0 as half
-    floats and the mip chain made from that (viewtex.mip_chain), each level
-    cut to stored_rect: a list of (flat uint16 bits, (x0, y0, w, h), r) per level."""
+    """What the blend mode keeps of an (r, r, 8) tile (R G B A Z and the
+    dome's share of R G B; an (r, r, 5) tile has no share known: 0): its
+    level 0 as half floats and the mip chain made from that
+    (viewtex.mip_chain, the dome's share box-filtered as the colour is), each
+    level cut to stored_rect: a list of (flat uint16 bits, (x0, y0, w, h), r) per level."""
+    tile = np.asarray(tile).astype(np.float16).astype(np.float32)
+    share = tile[..., 5:8] if tile.shape[2] >= 8 else np.zeros(tile.shape[:2] + (3,), np.float32)
+    shares = [share]
+    chain = viewtex.mip_chain(np.ascontiguousarray(tile[..., :5]))
+    for level in chain[1:]:
+        r = level.shape[0]
+        shares.append(shares[-1].reshape(r, 2, r, 2, 3).mean(axis=(1, 3)))
     out = []
-    for level in viewtex.mip_chain(np.asarray(tile).astype(np.float16).astype(np.float32)):
+    for level, share in zip(chain, shares):
+        level = np.concatenate([level, share], axis=2)
         bits = level.astype(np.float16).view(np.uint16)
         x0, y0, w, h = stored_rect(bits)
         out.append((np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), level.shape[0]))
     return out
 
 
-LEVELS_VERSION = 1
+LEVELS_VERSION = 2     # 2: eight channels a texel (CHANNELS)
 
 
 def levels_paths(atlas: Path) -> tuple[Path, Path]:
@@ -179,7 +192,8 @@ def _mapped_levels(atlas, shadow, sky, npy: Path, index: Path, atlas_sha256: str
             return None
         cut = {}
         for node, chain in zip(meta["cells"], meta["levels"]):
-            cut[tuple(node)] = [(bits[off:off + w * h * 5], (x0, y0, w, h), r) for off, x0, y0, w, h, r in chain]
+            cut[tuple(node)] = [(bits[off:off + w * h * CHANNELS], (x0, y0, w, h), r)
+                               for off, x0, y0, w, h, r in chain]
         attrs = meta["atlas"]
     except (OSError, ValueError, KeyError, TypeError):
         return None
@@ -220,7 +234,7 @@ def _save_levels(tree: viewtex.BakedTree, npy: Path, index: Path, atlas_sha256: 
 
 
 def stored_rect(bits: np.ndarray) -> tuple[int, int, int, int]:
-    """(x0, y0, w, h) of the part of an (r, r, 5) tile (half-float bits) that
+    """(x0, y0, w, h) of the part of an (r, r, C) tile (half-float bits) that
     is stored: the box of its texels with any non-zero channel, grown by one
     texel of zeros on each side within the tile, so that bilinear reads
     clamped to it equal reads of the whole tile (kernels/blend._footprint).

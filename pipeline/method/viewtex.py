@@ -133,6 +133,13 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None
     stack = imageio.rgbaz(pixels, names)
     if stack is None:
         raise InputError(f"{atlas}: a Sylva bake atlas needs channels R G B A Z, not {' '.join(names)}")
+    if each_tile is not None:
+        # the blend mode keeps the dome's share of the colour too: (r, r, 8) tiles
+        if not set(imageio.CHANNELS["sky"]) <= set(names):
+            raise InputError(f"{atlas}: a Sylva bake atlas needs channels {' '.join(imageio.CHANNELS['sky'])} "
+                             "(made before format 4): bake it again")
+        stack = np.concatenate([stack, np.stack([pixels[:, :, names.index(c)] for c in imageio.CHANNELS["sky"]],
+                                                axis=-1)], axis=2)
     tiles, cut = {}, {}
     for k, node in enumerate(cells):
         r, c = divmod(k, cols)

@@ -41,7 +41,7 @@ def _blend_args():
         return np.zeros((1,) * ndim, dtype)
 
     camera = Camera(a(2, f8), False, 1.0, 1.0, 1.0, 0.0, 0.0, 0.1, 1e3, 1, 1)
-    instances = Instances(a(1, i8), a(3, f8), a(2, f8), a(1, f8), a(1, i8), a(1, np.uint8), a(2, f8))
+    instances = Instances(a(1, i8), a(3, f8), a(2, f8), a(1, f8), a(1, i8), a(1, np.uint8), a(2, f8), a(4, f4))
     prototypes = Prototypes(a(2, f8), a(2, f8), a(2, f8), a(1, f8), a(1, np.int32), a(1, i8), a(3, f8))
     ground = Ground(a(3, f8), a(3, f8), a(1, i8), a(2, f8))
     sun_map = (a(2, f8), 1.0, 1.0, 1.0, 1, 1, a(1, i8), a(1, f8), a(1, f4), a(1, i8))

@@ -23,8 +23,8 @@ The method in the project's words: docs/method.md, section 2.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
-
 import math
 import time
 from dataclasses import dataclass, field
@@ -103,6 +103,10 @@ def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> recor
         time=scene.time, camera=scene.camera, sun=records.Sun(np.asarray(sun_local, np.float64), scene.sun.irradiance),
         sky=scene.sky, dome=local_dome(scene, p), meshes=(ground,), prototypes=(g,),
         instances=records.Instances(np.zeros(1, np.int32), np.eye(4)[None], (g.prim,)))
+
+
+def _lit_by_dome(scene: records.Scene) -> bool:
+    return scene.dome is not None or bool(np.any(np.asarray(scene.sky) > 0))
 
 
 def local_dome(scene: records.Scene, p: int):
@@ -188,11 +192,19 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     rows = max(1, math.ceil(len(nodes) / cols))
     atlas = {"color": np.zeros((rows * res, cols * res, 3), np.float32),
              "alpha": np.zeros((rows * res, cols * res), np.float32),
-             "depth": np.zeros((rows * res, cols * res), np.float32)}
+             "depth": np.zeros((rows * res, cols * res), np.float32),
+             "sky": np.zeros((rows * res, cols * res, 3), np.float32)}
+    # the same tree lit by the dome alone (the sun's irradiance 0, the same light): the
+    # colour's dome share, which the blend mode dims by the other trees' cover of the sky
+    dome_only = dataclasses.replace(scene, sun=records.Sun(scene.sun.direction, np.zeros(3), scene.sun.paths))
+    dome_settings = {**context.settings, "sun_shadows": "grid"}    # no exact shadow rays towards a sun of 0
     for k, (i, j) in enumerate(nodes):
         az, el = context.grid.node_direction(i, j)
-        tile = volume.render_orthographic(scene, forest, _frame(tile_basis(az, el), centre, distance),
-                                          window, res, context.settings, depth_origin=distance)
+        to_world = _frame(tile_basis(az, el), centre, distance)
+        tile = volume.render_orthographic(scene, forest, to_world, window, res, context.settings, depth_origin=distance)
+        tile["sky"] = volume.render_orthographic(dome_only, forest, to_world, window, res, dome_settings,
+                                                 depth_origin=distance)["color"] if _lit_by_dome(scene) else \
+            np.zeros((res, res, 3), np.float32)
         r, c = divmod(k, cols)
         for key in atlas:
             atlas[key][r * res:(r + 1) * res, c * res:(c + 1) * res] = tile[key]
@@ -203,7 +215,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
             "texelSize": window / res, "sunDirection": bakecache.header_json(np.asarray(sun_local).tolist())}
     # colour and opacity in half floats, as the emit's per-frame atlases hold
     # them; depth in float (the warp moves texels by it)
-    imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth"), meta, half=True, float_channels=("Z",))
+    imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth", "sky"), meta, half=True, float_channels=("Z",))
     # one shadow tile per distinct own-frame sun of the instances: the card's
     # silhouette is geometry, so it is made for each instance's sun exactly
     variants = _variants(task, sun_local)

@@ -149,7 +149,9 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache):
 
 
 SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0, "views": "auto", "ray_cells": 0.5,
-            "weights": "triangle", "start": "nearest", "warp": "splat", "supersample": 0, "view_error": 0.25, "near": "volume", "near_radii": 0.0}
+            "weights": "triangle", "start": "nearest", "warp": "splat", "supersample": 0, "view_error": 0.25, "near": "volume", "near_radii": 0.0,
+            "sky_cover": "trees"}
+SKY_COVERS = ("trees", "none")     # blend: the dome's share dimmed by the other trees (kernels/ambient), or not
 NEARS = ("volume", "drop")
 STARTS = ("nearest", "bilinear")
 WEIGHTS = ("bilinear", "triangle")
@@ -247,6 +249,57 @@ def _ground_sky(scene, cache):
     return tiles.tri_group, tiles.groups, tiles.sky_map
 
 
+COVER_NODES = (8, 4, 4)     # the cover grid over each tree's box: z, y, x nodes (kernels/ambient)
+COVER_DIRECTIONS = 64       # the dome's directions, as the bake's light takes them (its sky_directions)
+
+
+def _neighbour_sky(scene, cache, drawn, proto_box, on: bool = True):
+    """Per instance the other trees' cover of its sky (kernels/ambient): an
+    (N, nz, ny, nx) float32 grid over its prototype's density box (proto_box:
+    (P, 6) prototype-local lo, hi, as kernels/blend.cover_at reads it), made from
+    the volumes for the drawn instances that have none yet and kept for the
+    shot's frames (one forest at a time). All ones without a dome (no share to
+    scale), with a single tree, or not on (the sky_cover setting "none":
+    the dome's share then goes under the sun cards' shadow with the rest)."""
+    n = len(scene.instances)
+    dome = bool(np.any(np.asarray(scene.sky) > 0)) or scene.dome is not None
+    if not dome or n < 2 or not on:
+        return np.ones((max(n, 1), 1, 1, 1), np.float32)
+    static = (scene.prototypes, scene.instances, scene.meshes)
+    memo = cache.get("cover")
+    dome_key = scene.dome.key if scene.dome is not None else tuple(np.asarray(scene.sky, np.float64))
+    if memo is None or memo[1] != dome_key or not all(a is b for a, b in zip(memo[0], static)):
+        forest = packing.pack(scene)
+        packing.attach_meshes(forest, scene)
+        memo = cache["cover"] = (static, dome_key, forest, np.ones((n,) + COVER_NODES, np.float32),
+                                 np.zeros(n, np.bool_))
+    _, _, forest, cover, have = memo
+    todo = np.flatnonzero(np.asarray(drawn, np.bool_) & ~have)
+    if len(todo):
+        from sylva.kernels.ambient import neighbour_sky
+
+        nz, ny, nx = COVER_NODES
+        box = np.asarray(proto_box, np.float64)[forest.inst_proto[todo]]        # (k, 6) local lo, hi
+        f = np.stack(np.meshgrid(np.linspace(0, 1, nz), np.linspace(0, 1, ny), np.linspace(0, 1, nx),
+                                 indexing="ij"), axis=-1).reshape(-1, 3)[:, ::-1]   # (m, 3) x y z fractions
+        local = box[:, None, :3] + f[None] * (box[:, None, 3:] - box[:, None, :3])
+        l2w = np.asarray(scene.instances.to_world, np.float64)[todo]
+        world = np.einsum("kij,kmj->kmi", l2w[:, :3, :3], local) + l2w[:, None, :3, 3]
+        dirs = packing.sphere_directions(COVER_DIRECTIONS)
+        weights = np.ones(len(dirs))
+        if scene.dome is not None:
+            rad = dome_kernels.radiance_at(scene.dome, COVER_DIRECTIONS, dirs)
+            weights = rad @ np.array([0.2126, 0.7152, 0.0722])
+        out = np.empty(world.shape[0] * world.shape[1])
+        neighbour_sky(np.repeat(todo, world.shape[1]).astype(np.int64), np.ascontiguousarray(world.reshape(-1, 3)),
+                      np.ascontiguousarray(dirs), np.ascontiguousarray(weights), forest.min_spacing,
+                      packing.grids(forest), forest.bvh, forest.tris if forest.tris is not None
+                      else np.zeros((0, 3, 3)), out)
+        cover[todo] = out.reshape((len(todo),) + COVER_NODES)
+        have[todo] = True
+    return cover
+
+
 SKY_MAPS = "groundsky"      # <bake folder>/groundsky/<key>.npz: the tiles of the ground's sky maps a forest's jobs made
 
 
@@ -313,6 +366,8 @@ def settings_of(settings: dict | None) -> dict:
         raise InputError(f"impostor setting weights={s['weights']!r}: one of {', '.join(WEIGHTS)}")
     if s["views"] not in VIEWS:
         raise InputError(f"impostor setting views={s['views']!r}: one of {', '.join(VIEWS)}")
+    if s["sky_cover"] not in SKY_COVERS:
+        raise InputError(f"impostor setting sky_cover={s['sky_cover']!r}: one of {', '.join(SKY_COVERS)}")
     if s["near"] not in NEARS:
         raise InputError(f"impostor setting near={s['near']!r}: one of {', '.join(NEARS)}")
     if not (isinstance(s["near_radii"], (int, float)) and not isinstance(s["near_radii"], bool)
@@ -452,11 +507,14 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
                                                           s["weights"] == "triangle")
         stats.update(counts)
         stats["per_ray"] = int(per_ray[drawn != 0].sum())
+        t_cover = time.perf_counter()
+        cover = _neighbour_sky(scene, cache, drawn, pk.proto_box, s["sky_cover"] == "trees")      # the drawn trees' first frame makes theirs
+        stats["cover_seconds"] = time.perf_counter() - t_cover
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()
         tile_off, tile_items = bin_spheres(*camera[:7], W, H, pk.inst_centre, pk.inst_radius, drawn)
         render_blended(camera, Instances(pk.inst_proto, pk.inst_w2l, pk.inst_centre, pk.inst_radius, level, per_ray,
-                                         views),
+                                         views, cover),
                        (tile_off, tile_items),
                        Prototypes(pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot,
                                   pk.node_off, pk.slot_basis),
