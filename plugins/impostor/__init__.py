@@ -260,7 +260,8 @@ def _neighbour_sky(scene, cache, drawn, proto_box, on: bool = True):
     the volumes for the drawn instances that have none yet and kept for the
     shot's frames (one forest at a time). All ones without a dome (no share to
     scale), with a single tree, or not on (the sky_cover setting "none":
-    the dome's share then goes under the sun cards' shadow with the rest)."""
+    the dome's share is then drawn as baked, only the sun's part under the
+    other trees' cards)."""
     n = len(scene.instances)
     dome = bool(np.any(np.asarray(scene.sky) > 0)) or scene.dome is not None
     if not dome or n < 2 or not on:
