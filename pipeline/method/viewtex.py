@@ -138,12 +138,15 @@ def load_bake(atlas: Path, shadow: Path, sky: Path | None = None, each_tile=None
         if not set(imageio.CHANNELS["sky"]) <= set(names):
             raise InputError(f"{atlas}: a Sylva bake atlas needs channels {' '.join(imageio.CHANNELS['sky'])} "
                              "(made before format 4): bake it again")
-        stack = np.concatenate([stack, np.stack([pixels[:, :, names.index(c)] for c in imageio.CHANNELS["sky"]],
-                                                axis=-1)], axis=2)
+        order = tuple("RGBAZ") + imageio.CHANNELS["sky"]
+        # the channels in the bake's own order are a view of the pixels; else each tile is gathered
+        stack = pixels[:, :, :8] if tuple(names[:8]) == order else None
+        picks = [names.index(c) for c in order]
     tiles, cut = {}, {}
     for k, node in enumerate(cells):
         r, c = divmod(k, cols)
-        tile = stack[r * res:(r + 1) * res, c * res:(c + 1) * res]
+        rows, columns = slice(r * res, (r + 1) * res), slice(c * res, (c + 1) * res)
+        tile = stack[rows, columns] if stack is not None else pixels[rows, columns][:, :, picks]
         if each_tile is None:
             tiles[node] = np.ascontiguousarray(tile)
         else:

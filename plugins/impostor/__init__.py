@@ -203,6 +203,20 @@ def _card_maps(scene, cache):
     return maps
 
 
+def _forest_of(scene, cache):
+    """The scene's trees and meshes packed as the volume kernels take them
+    (packing.pack, attach_meshes), once for the shot's frames: they pass the
+    same static records (shot.Shot). The ground's sky maps and the trees'
+    cover of the sky march it."""
+    static = (scene.prototypes, scene.instances, scene.meshes)
+    memo = cache.get("forest")
+    if memo is None or not all(a is b for a, b in zip(memo[0], static)):
+        forest = packing.pack(scene)
+        packing.attach_meshes(forest, scene)
+        memo = cache["forest"] = (static, forest)
+    return memo[1]
+
+
 def _ground_sky(scene, cache):
     """The surfaces' cosine-weighted dome visibility through the trees, made
     from the volumes as the reference makes it (packing.SkyTiles), so the
@@ -229,8 +243,7 @@ def _ground_sky(scene, cache):
     if key not in store:
         for k in [k for k in store if isinstance(k, str) and k.startswith("groundsky:")]:
             store.pop(k)                    # one forest's map at a time
-        forest = packing.pack(scene)
-        packing.attach_meshes(forest, scene)
+        forest = _forest_of(scene, cache)
         tiles = None
         if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and dome:
             tiles = packing.SkyTiles(forest, forest.min_spacing, True, 64, 2.0 * forest.min_spacing,
@@ -270,15 +283,13 @@ def _neighbour_sky(scene, cache, drawn, proto_box, on: bool = True):
     memo = cache.get("cover")
     dome_key = scene.dome.key if scene.dome is not None else tuple(np.asarray(scene.sky, np.float64))
     if memo is None or memo[1] != dome_key or not all(a is b for a, b in zip(memo[0], static)):
-        forest = packing.pack(scene)
-        packing.attach_meshes(forest, scene)
-        memo = cache["cover"] = (static, dome_key, forest, np.ones((n,) + COVER_NODES, np.float32),
-                                 np.zeros(n, np.bool_))
-    _, _, forest, cover, have = memo
+        memo = cache["cover"] = (static, dome_key, np.ones((n,) + COVER_NODES, np.float32), np.zeros(n, np.bool_))
+    _, _, cover, have = memo
     todo = np.flatnonzero(np.asarray(drawn, np.bool_) & ~have)
     if len(todo):
         from sylva.kernels.ambient import neighbour_sky
 
+        forest = _forest_of(scene, cache)
         nz, ny, nx = COVER_NODES
         box = np.asarray(proto_box, np.float64)[forest.inst_proto[todo]]        # (k, 6) local lo, hi
         f = np.stack(np.meshgrid(np.linspace(0, 1, nz), np.linspace(0, 1, ny), np.linspace(0, 1, nx),
