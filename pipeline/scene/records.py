@@ -146,3 +146,8 @@ class Scene:
     notes: tuple = ()             # legal but odd inputs and the fallback taken (stderr and the EXR header)
     other_suns: tuple = ()        # Sun per other DistantLight direction, brightest first (sun: the key)
     local_lights: tuple = ()      # local_lights.LocalLight per Sphere/Rect/Disk/CylinderLight
+
+    @property
+    def has_dome(self) -> bool:
+        """Whether there is dome light (a textured dome's sky is its map's mean)."""
+        return bool(np.any(np.asarray(self.sky) > 0))

@@ -105,10 +105,6 @@ def isolated_scene(scene: records.Scene, p: int, sun_local: np.ndarray) -> recor
         instances=records.Instances(np.zeros(1, np.int32), np.eye(4)[None], (g.prim,)))
 
 
-def _lit_by_dome(scene: records.Scene) -> bool:
-    return scene.dome is not None or bool(np.any(np.asarray(scene.sky) > 0))
-
-
 def local_dome(scene: records.Scene, p: int):
     """A textured dome turned into prototype p's own frame, as its first
     instance sees it (instances turned otherwise see it turned with them, as
@@ -203,7 +199,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         to_world = _frame(tile_basis(az, el), centre, distance)
         tile = volume.render_orthographic(scene, forest, to_world, window, res, context.settings, depth_origin=distance)
         tile["sky"] = volume.render_orthographic(dome_only, forest, to_world, window, res, dome_settings,
-                                                 depth_origin=distance)["color"] if _lit_by_dome(scene) else \
+                                                 depth_origin=distance)["color"] if scene.has_dome else \
             np.zeros((res, res, 3), np.float32)
         r, c = divmod(k, cols)
         for key in atlas:

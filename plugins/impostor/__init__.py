@@ -227,7 +227,7 @@ def _ground_sky(scene, cache):
     bakes for the shot's other jobs. (tri_group, groups, values)."""
     # what the map depends on is what the reference's light depends on (the
     # sun direction besides, fixed per shot), keyed the same way
-    dome = bool(np.any(np.asarray(scene.sky) > 0))
+    dome = scene.has_dome
     store = cache
     # hashing the volumes costs ~10 ms: a shot's frames share the same static
     # records (shot.Shot), so the key is kept for as long as they are the same objects
@@ -276,8 +276,7 @@ def _neighbour_sky(scene, cache, drawn, proto_box, on: bool = True):
     the dome's share is then drawn as baked, only the sun's part under the
     other trees' cards)."""
     n = len(scene.instances)
-    dome = bool(np.any(np.asarray(scene.sky) > 0)) or scene.dome is not None
-    if not dome or n < 2 or not on:
+    if not scene.has_dome or n < 2 or not on:
         return np.ones((max(n, 1), 1, 1, 1), np.float32)
     static = (scene.prototypes, scene.instances, scene.meshes)
     memo = cache.get("cover")
@@ -520,7 +519,8 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         stats.update(counts)
         stats["per_ray"] = int(per_ray[drawn != 0].sum())
         t_cover = time.perf_counter()
-        cover = _neighbour_sky(scene, cache, drawn, pk.proto_box, s["sky_cover"] == "trees")      # the drawn trees' first frame makes theirs
+        # the drawn trees' first frame makes their cover
+        cover = _neighbour_sky(scene, cache, drawn, pk.proto_box, s["sky_cover"] == "trees")
         stats["cover_seconds"] = time.perf_counter() - t_cover
         t_prep = time.perf_counter() - t0
         t1 = time.perf_counter()

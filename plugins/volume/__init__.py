@@ -211,7 +211,7 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
     store = {} if cache is None else cache
     forest = packing.pack(scene)
     packing.attach_meshes(forest, scene)
-    dome = _has_dome(scene)
+    dome = scene.has_dome
     sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["surface_directions"]),
            float(s["surface_step"])) if dome else ()
     # what the stored light depends on: grid and hybrid store the same light
@@ -261,10 +261,6 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
                    "tiles": tiles.tiles_done() if tiles is not None else 0,
                    "tiles_total": tiles.tiles_total() if tiles is not None else 0}
     return forest
-
-
-def _has_dome(scene) -> bool:
-    return bool(np.any(np.asarray(scene.sky) > 0))
 
 
 def _exact_t(s, key: str) -> float:
@@ -378,7 +374,7 @@ def _frame(scene, s, cache, deep, progress, background) -> dict:
         tile_samples = np.zeros(tile_count(r1 - r0, W), np.int64)
         deep_s = np.zeros((r1 - r0, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
         deep_n = np.zeros((r1 - r0, W) if deep else (1, 1), np.int32)
-        render_volume(camera, _march(s, forest, _has_dome(scene), r0, 0, 0.0, spots=spots), grids, looks, tree,
+        render_volume(camera, _march(s, forest, scene.has_dome, r0, 0, 0.0, spots=spots), grids, looks, tree,
                       surfaces, lights, Film(rgb[r0:r1], alpha[r0:r1], depth[r0:r1], int(deep), deep_s, deep_n),
                       tile_samples)
         samples += _samples(tile_samples)
@@ -434,7 +430,7 @@ def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache:
         deep_n = np.zeros((r1 - r0, W), np.int32)
         band = (np.zeros((r1 - r0, W, 3), np.float32), np.zeros((r1 - r0, W), np.float32),
                 np.zeros((r1 - r0, W), np.float32))
-        render_volume(camera, _march(s, forest, _has_dome(scene), r0, 0, 0.0, drawn), grids, looks, tree, surfaces,
+        render_volume(camera, _march(s, forest, scene.has_dome, r0, 0, 0.0, drawn), grids, looks, tree, surfaces,
                       lights, Film(*band, int(cap), deep_s, deep_n), tile_samples)
         samples += _samples(tile_samples)
         counts.append(deep_n.ravel())
@@ -467,7 +463,7 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     camera = Camera(np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
                     0.0, 1e30, int(resolution), int(resolution))
     lights = dome_kernels.lights(scene, background, int(s["sky_exact_directions"]), int(s["surface_directions"]))
-    render_volume(camera, _march(s, forest, _has_dome(scene), 0, 1, depth_origin), *_groups(forest, False), lights,
+    render_volume(camera, _march(s, forest, scene.has_dome, 0, 1, depth_origin), *_groups(forest, False), lights,
                   Film(rgb, alpha, depth, 0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32)),
                   samples)
     return {"color": rgb, "alpha": alpha, "depth": depth, "samples": _samples(samples)}
