@@ -3,6 +3,7 @@
     sylva validate STAGE
     sylva trees OUT_DIR [--species oak pine ...] [--seed N] [--size N] [--format vti|npz|vdb] [--asset]
     sylva plugins
+    sylva warm [-q]
     sylva render STAGE [--frames SPEC] [--method volume] [--camera PRIM] [--res W H] [-o PATTERN]
 
 Exit codes: 0 ok, 2 bad input or usage (message, no traceback), 1 internal error.
@@ -133,6 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--texture", type=Path, help="leaf-card image: alpha as opacity, RGB as colour, at the mesh's UVs")
     im.add_argument("--name", help="asset name (default: the mesh file's stem)")
     im.set_defaults(func=cmd_import_mesh)
+
+    w = sub.add_parser("warm", help="compile every render and bake kernel into this machine's cache, on both "
+                       "cores (once per version; a farm node's first task then starts at once)")
+    w.add_argument("--quiet", "-q", action="store_true", help="no progress output")
+    w.set_defaults(func=cmd_warm)
 
     pl = sub.add_parser("plugins", help="print the plugin registry")
     pl.set_defaults(func=cmd_plugins)
@@ -271,6 +277,17 @@ def cmd_import_mesh(args) -> int:
                            wood_density=args.wood_density, texture=args.texture, name=args.name,
                            say=lambda m: print(m, file=sys.stderr))
     print(args.output / (args.name or args.mesh.stem) / f"{args.name or args.mesh.stem}.usda")
+    return 0
+
+
+def cmd_warm(args) -> int:
+    from sylva.tools import warm
+
+    try:
+        warm.warm_all(say=(lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr)))
+    except RuntimeError as exc:
+        print(exc, file=sys.stderr)
+        return 1
     return 0
 
 

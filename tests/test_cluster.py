@@ -87,9 +87,10 @@ import time  # noqa: E402
 from pxr import Gf, Sdf, Usd  # noqa: E402
 
 FOREST_ARGS = ["--frames", "41:64", "--res", "160", "90", "-q"]
-# the volume at its preview settings (grid light; frames in a fraction of a second, not the
-# reference's seconds): these tests are about the farm, not the light
-FAST_LIGHT = ["--quality", "preview"]
+# the volume at its draft settings (grid light at two voxels a step, half the rays: the forest's
+# light in a third of preview's time, frames in a fraction of a second): these tests are about
+# the farm, not the light
+FAST_LIGHT = ["--quality", "draft"]
 
 
 def _frames(folder):

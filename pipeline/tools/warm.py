@@ -13,6 +13,15 @@ compiled. A warm that fails costs nothing but the wait: the job compiles the
 kernel itself, as it would have. SYLVA_BACKGROUND_COMPILE=0 turns it off (the
 job compiles every kernel itself, as benchmarks/compile.py times them).
 
+`sylva warm` (warm_all) compiles every kernel the render and bake jobs call, on
+both cores, before any job runs: a farm node's or a test suite's first task then
+loads them from the cache instead of compiling them, and two processes never
+compile one kernel at once. It renders a stage of its own (one small generated
+tree as a forest of two, a ground, the sun and a sky) with each method, in
+fresh processes, while a process of its own compiles the blend kernel, the
+longest. A stamp in the cache folder, keyed by Sylva's sources, makes a second
+warm a no-op.
+
 The argument builders below give the types of the real calls (the impostor
 delegate's); tests/test_warm.py checks them against a real render's.
 """
@@ -193,6 +202,102 @@ def compile_kernel(name: str) -> float:
             return 0.0 if was_cached else time.perf_counter() - t0
         finally:
             fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+# what warm_all renders, each a fresh `sylva render` of its stage: (label, extra arguments). The
+# volume at its defaults (the exact and hybrid light) and at preview (the grids' light); the
+# impostor (bake, then the blend kernel), its paper mode, deep frames, and auto (volume and impostor trees)
+WARM_JOBS = (("the volume", ["--method", "volume"]),
+             ("the volume at preview", ["--method", "volume", "--quality", "preview"]),
+             ("the bake and the blend impostor", ["--method", "impostor"]),
+             ("the paper impostor", ["--method", "impostor", "--impostor-mode", "paper"]),
+             ("deep frames", ["--method", "impostor", "--deep"]),
+             ("auto", ["--method", "auto"]))
+
+
+def sources_key() -> str:
+    """SHA-256 of Sylva's Python sources (pipeline, plugins): a change to any
+    of them may change the types a kernel is called with."""
+    import hashlib
+
+    import sylva
+    import sylva.plugins
+
+    h = hashlib.sha256()
+    for root in (Path(sylva.__file__).parent, Path(sylva.plugins.__file__).parent):
+        for f in sorted(root.rglob("*.py")):
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _stamp_path() -> Path:
+    return _lock_path("all").with_name(f"warm-all-{sources_key()}.done")
+
+
+def _warm_stage(folder: Path) -> Path:
+    """The stage warm_all renders: a small generated oak twice in a forest
+    instancer, on the ground under the sun and a sky, a camera at two frames."""
+    from pxr import UsdGeom
+
+    from sylva.scene import authoring, trees
+
+    asset = authoring.write_tree_asset(folder / "assets", "oak", trees.spec_for("oak", seed=1, size=20, height=6.0))
+    layout = authoring.write_forest_layout(folder / "layout.usda", {"oak": str(asset.relative_to(folder))},
+                                           [(0, 0, 0), (5, 2, 0)], [0.0, 70.0], [1.0, 0.8], [0, 0])
+    path = folder / "warm.usda"
+    stage = authoring.new_layer_stage(path)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(2)
+    authoring.define_environment(stage, ground_size=200.0)
+    stage.SetDefaultPrim(stage.GetPrimAtPath("/World"))
+    stage.DefinePrim("/World/Forest").GetReferences().AddReference(f"./{layout.name}")
+    UsdGeom.Scope.Define(stage, "/Cameras")
+    authoring.define_camera(stage, "/Cameras/main", {1.0: authoring.look_at((-20, -14, 4), (2, 1, 3)),
+                                                     2.0: authoring.look_at((-19, -15, 4), (2, 1, 3))})
+    authoring.define_render_settings(stage, "/Cameras/main", (48, 32), "out/warm.####.exr")
+    return authoring.save_layer_stage(stage, path)
+
+
+def warm_all(say=print) -> float:
+    """Compile every kernel the render and bake jobs call into the disk cache,
+    on both cores; seconds taken (0: a warm of these sources had finished
+    before). Raises RuntimeError naming the job that failed."""
+    stamp = _stamp_path()
+    if stamp.exists():
+        say("sylva warm: the kernels are compiled for this version (nothing to do)")
+        return 0.0
+    t0 = time.perf_counter()
+    names = [n for n in KERNELS if not cached(n)]
+    blend = None
+    if names:      # the longest compile on the other core while the jobs below compile theirs
+        blend = subprocess.Popen([sys.executable, "-m", "sylva.tools.warm", *names], stdin=subprocess.DEVNULL,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        say(f"sylva warm: compiling {', '.join(map(_label, names))} in a background process")
+    try:
+        with tempfile.TemporaryDirectory(prefix="sylva-warm-") as tmp:
+            stage = _warm_stage(Path(tmp))
+            for i, (label, extra) in enumerate(WARM_JOBS):
+                say(f"sylva warm: [{i + 1}/{len(WARM_JOBS)}] {label} ({time.perf_counter() - t0:.0f} s so far)")
+                proc = subprocess.run([sys.executable, "-m", "sylva", "render", str(stage), "--frames", "1:2",
+                                       "-q", "--bake-dir", str(Path(tmp) / "bake"), "-o",
+                                       str(Path(tmp) / f"out{i}" / "f.####.exr"), *extra],
+                                      stdin=subprocess.DEVNULL, capture_output=True, text=True)
+                if proc.returncode != 0:
+                    last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+                    raise RuntimeError(f"sylva warm: rendering {label} failed (exit {proc.returncode}): {last}")
+        if blend is not None and blend.wait() != 0:
+            last = (blend.stderr.read().strip().splitlines() or ["(no message)"])[-1]
+            raise RuntimeError(f"sylva warm: compiling {', '.join(names)} failed: {last}")
+    finally:
+        if blend is not None and blend.poll() is None:
+            blend.terminate()
+            blend.wait()
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(f"{time.time():.0f}\n")
+    seconds = time.perf_counter() - t0
+    say(f"sylva warm: every kernel compiled in {seconds:.0f} s (once for this version on this machine)")
+    return seconds
 
 
 def main(argv=None) -> int:
