@@ -27,9 +27,12 @@ $(TEST_STAMP): $(STAMP)
 render: $(STAMP)
 	$(BIN)/sylva render sample_stages/forest.usda --frames 1
 
-# Two passes: the suite on both cores (pytest-xdist, a file per worker so module fixtures are
-# made once), then the tests marked serial alone (a Dask cluster of two workers, timed recovery).
+# `sylva warm` first: every kernel compiled once, on both cores, before any test (on a fresh
+# machine about 3.5 min; then a no-op), so no two test processes compile one kernel at once.
+# Then two passes: the suite on both cores (pytest-xdist, a file per worker so module fixtures
+# are made once), then the tests marked serial alone (a Dask cluster of two workers, timed recovery).
 test: $(TEST_STAMP)
+	$(BIN)/sylva warm
 	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not serial"
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m serial
 

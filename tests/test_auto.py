@@ -274,12 +274,15 @@ def test_volume_and_impostor_trees_composite_by_depth(tmp_path, volume_tree):
 
 
 @pytest.fixture(scope="module")
-def forest80(tmp_path_factory):
+def forest80(tmp_path_factory, shot_bake_master):
     """Frame 80 of the sample forest at 160x90 (it passes within a bounding radius of
     trees), rendered once a method and settings for this module's tests, all from one
-    bake: a bake of the forest and a converged reference of it were each most of a
-    test's time."""
+    bake (a copy of the suite's bake of the shot): a bake of the forest and a converged
+    reference of it were each most of a test's time."""
+    import shutil
+
     root = tmp_path_factory.mktemp("forest80")
+    shutil.copytree(shot_bake_master, root / "bake")
     done = {}
 
     def render(*extra):

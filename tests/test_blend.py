@@ -171,7 +171,7 @@ def test_both_modes_match_the_reference_off_the_baked_directions(tmp_path, mode,
     assert m["flip"] < 0.06 and m["mean_abs"] < 0.015, m
 
 
-def test_impostor_mode_comes_from_the_option_or_the_forest_and_bad_ones_stop(tmp_path, sample_copy):
+def test_impostor_mode_comes_from_the_option_or_the_forest_and_bad_ones_stop(tmp_path, sample_copy, shot_bake):
     from pxr import Usd
     layout = sample_copy / "layout" / "forest_layout.usda"
     stage = Usd.Stage.Open(str(layout))
@@ -180,10 +180,10 @@ def test_impostor_mode_comes_from_the_option_or_the_forest_and_bad_ones_stop(tmp
     stage.GetRootLayer().Save()
     out = tmp_path / "a" / "f.####.exr"
     run_sylva("render", sample_copy / "forest.usda", "--frames", "30", "--res", "64", "36", "-q", "-o", out,
-              check=0)
+              "--bake-dir", shot_bake, check=0)
     assert imageio.read_exr(tmp_path / "a" / "f.0030.exr")[1]["sylva:impostorMode"] == "paper"
     run_sylva("render", sample_copy / "forest.usda", "--frames", "30", "--res", "64", "36", "-q", "-o", out,
-              "--impostor-mode", "blend", "--bake-dir", tmp_path / "a" / "bake", check=0)
+              "--impostor-mode", "blend", "--bake-dir", shot_bake, check=0)
     assert imageio.read_exr(tmp_path / "a" / "f.0030.exr")[1]["sylva:impostorMode"] == "blend"
     forest.GetAttribute("sylva:forest:impostorMode").Set("octahedral")
     stage.GetRootLayer().Save()

@@ -72,8 +72,10 @@ def test_a_worker_keeps_the_volume_light_across_the_chunks_of_a_shot(tmp_path, s
 
 
 def test_unreachable_scheduler_is_an_input_error(tmp_path):
+    # a refused connection is retried until the connect timeout: 2 s here, not the default's 10
     proc = run_sylva("render", SAMPLES / "single_tree.usda", "--res", "8", "8", "-q", "--method", "volume",
-                     "--scheduler", "tcp://127.0.0.1:1", "-o", tmp_path / "f.####.exr")
+                     "--scheduler", "tcp://127.0.0.1:1", "-o", tmp_path / "f.####.exr",
+                     env={"SYLVA_SCHEDULER_TIMEOUT": "2"})
     assert proc.returncode == 2 and "cannot reach the Dask scheduler" in proc.stderr
 
 
@@ -86,7 +88,9 @@ import time  # noqa: E402
 
 from pxr import Gf, Sdf, Usd  # noqa: E402
 
-FOREST_ARGS = ["--frames", "41:64", "--res", "160", "90", "-q"]
+# 24 frames at 64x36: the farm's chunks, kills and bit-identity do not need more pixels, and the
+# impostor's bake (the shot's, made on the farm) is a third of its cost at 160x90
+FOREST_ARGS = ["--frames", "41:64", "--res", "64", "36", "-q"]
 # the volume at its draft settings (grid light at two voxels a step, half the rays: the forest's
 # light in a third of preview's time, frames in a fraction of a second): these tests are about
 # the farm, not the light
@@ -170,7 +174,7 @@ def test_a_chunk_failing_on_bad_input_stops_the_shot_with_its_message(cluster, t
     kept = _frames(out)
     assert all(int(p.name.split(".")[1]) < 50 for p in kept)
     for p in kept:                       # whole frames only
-        assert _pixels(p).shape == (90, 160, 5)
+        assert _pixels(p).shape == (36, 64, 5)
 
 
 def test_bake_keys_follow_what_the_bake_depends_on(sample_copy, tmp_path):

@@ -147,11 +147,14 @@ def test_compare_charts_time_against_error(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_whole_shot_of_consecutive_frames_renders_at_full_resolution(tmp_path):
+def test_a_whole_shot_of_consecutive_frames_renders_at_full_resolution(tmp_path, shot_bake):
     """The main job as users run it: 24 consecutive frames of the sample forest
-    at the stage's own 1280x720, one process, every frame written and distinct."""
+    at the stage's own 1280x720, one process, every frame written and distinct.
+    The shot's bake is the suite's (shot_bake: what this render would bake, made
+    once for the suite's tests; the bake's own job is test_bake's)."""
     out = tmp_path / "shot" / "forest.####.exr"
-    proc = run_sylva("render", SAMPLES / "forest.usda", "--frames", "41:64", "-o", out, "-q", check=0)
+    proc = run_sylva("render", SAMPLES / "forest.usda", "--frames", "41:64", "-o", out, "-q", "--bake-dir", shot_bake,
+                     check=0)
     frames = [tmp_path / "shot" / f"forest.{f:04d}.exr" for f in range(41, 65)]
     assert proc.stdout.split() == [str(f) for f in frames]
     previous = None

@@ -99,9 +99,10 @@ def test_only_the_camera_is_read_per_frame_unless_more_is_animated(forest_bake, 
     assert np.abs(still["color"] - later["color"]).max() > 0.05
 
 
-def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes(tmp_path):
-    # one bake for the three jobs (made by the first): what is checked is what each writes beside it
-    args = ["--frames", "40:41", "--res", *map(str, RES), "-q", "--bake-dir", tmp_path / "bake"]
+def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes(tmp_path, shot_bake):
+    # one bake for the three jobs (the suite's bake of the shot, which serves these smaller frames):
+    # what is checked is what each writes beside it
+    args = ["--frames", "40:41", "--res", *map(str, RES), "-q", "--bake-dir", shot_bake]
     run_sylva("render", SAMPLES / "forest.usda", *args, "-o", tmp_path / "a" / "f.####.exr", check=0)
     assert not (tmp_path / "a" / "emit").exists()
     assert sorted(p.name for p in (tmp_path / "a").glob("f.*")) == ["f.0040.exr", "f.0040.png", "f.0041.exr",
@@ -109,7 +110,7 @@ def test_render_writes_no_per_frame_files_unless_asked_and_then_what_emit_writes
     run_sylva("render", SAMPLES / "forest.usda", *args, "--write-emit", "-o", tmp_path / "b" / "f.####.exr",
               check=0)
     run_sylva("emit", SAMPLES / "forest.usda", "--frames", "40:41", "--res", *map(str, RES), "--bake-dir",
-              tmp_path / "bake", "--emit-dir", tmp_path / "c", check=0)
+              shot_bake, "--emit-dir", tmp_path / "c", check=0)
     written = sorted(p.name for p in (tmp_path / "b" / "emit").iterdir() if not p.name.startswith("."))
     assert written == sorted(p.name for p in (tmp_path / "c").iterdir() if not p.name.startswith("."))
     for f in ("0040", "0041"):

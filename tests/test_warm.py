@@ -81,3 +81,30 @@ def test_a_render_without_the_kernels_in_the_cache_compiles_them_in_the_backgrou
     a, _ = imageio.read_exr(tmp_path / "a.0001.exr")
     b, _ = imageio.read_exr(tmp_path / "b.0001.exr")
     assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_after_sylva_warm_renders_of_other_stages_compile_nothing(tmp_path, shot_bake):
+    """`sylva warm` (what `make test` runs first, and a farm node may) compiles
+    every kernel the methods' renders call: after it, renders of stages other than
+    its own, with each method, mode and option that picks other kernels, load them
+    all from numba's cache. The oracle is numba's own cache log: NUMBA_DEBUG_CACHE
+    prints 'data saved' for each kernel it compiles into the cache. A second warm
+    of the same sources does nothing."""
+    run_sylva("warm", "-q", check=0)
+    again = run_sylva("warm", check=0)
+    assert "nothing to do" in again.stderr, again.stderr
+    single, forest = SAMPLES / "single_tree.usda", SAMPLES / "forest.usda"
+    near = ["--frames", "80", "--bake-dir", shot_bake]          # the forest's frame a tree's radius from trees
+    renders = [(single, ["--method", "volume"]), (single, ["--method", "volume", "--quality", "draft"]),
+               (single, ["--method", "impostor"]), (single, ["--impostor-mode", "paper"]),
+               (single, ["--deep", "4"]), (single, ["--method", "auto"]),
+               (forest, near), (forest, [*near, "--method", "auto", "--error-budget", "0.05"]),
+               (forest, [*near, "-s", "near_radii=50"])]
+    for i, (stage, extra) in enumerate(renders):
+        bake = [] if stage == forest else ["--bake-dir", tmp_path / "bake"]
+        proc = run_sylva("render", stage, "--res", "32", "18", "-q", *bake, "-o", tmp_path / f"r{i}" / "f.####.exr",
+                         *extra, env={"NUMBA_DEBUG_CACHE": "1"}, check=0)
+        log = (proc.stdout + proc.stderr).splitlines()
+        assert any("data loaded" in ln for ln in log), "NUMBA_DEBUG_CACHE said nothing: the check checks nothing"
+        saved = [ln.rsplit("/", 1)[-1] for ln in log if "data saved" in ln]
+        assert not saved, f"{stage.name} {' '.join(map(str, extra))} compiled {saved}"
