@@ -28,15 +28,16 @@ def test_render_writes_exr_with_channels_metadata_and_preview(tmp_path):
 
 
 def test_frames_differ_as_the_camera_moves(tmp_path):
+    bake = ["--bake-dir", tmp_path / "bake"]          # one bake for both jobs (made by the first)
     run_sylva("render", SAMPLES / "single_tree.usda", "--frames", "1,13", "--res", "48", "48",
-              "-o", tmp_path / "f.$F4.exr", "-q", check=0)
+              "-o", tmp_path / "f.$F4.exr", "-q", *bake, check=0)
     a = imageio.read_exr(tmp_path / "f.0001.exr")[0]["G"]
     b = imageio.read_exr(tmp_path / "f.0013.exr")[0]["G"]
     assert np.abs(a - b).mean() > 1e-3
     # frame 13 after frame 1 in one process (one stage, its clips re-stitched in
     # between) is frame 13 rendered alone
     run_sylva("render", SAMPLES / "single_tree.usda", "--frames", "13", "--res", "48", "48",
-              "-o", tmp_path / "alone" / "f.$F4.exr", "-q", check=0)
+              "-o", tmp_path / "alone" / "f.$F4.exr", "-q", *bake, check=0)
     alone = imageio.read_exr(tmp_path / "alone" / "f.0013.exr")[0]
     after = imageio.read_exr(tmp_path / "f.0013.exr")[0]
     for c in "RGBAZ":
