@@ -84,8 +84,9 @@ def test_only_the_camera_is_read_per_frame_unless_more_is_animated(forest_bake, 
     attr.Set(pos, 10.0)
     attr.Set(pos + np.float32([6.0, 0.0, 0.0]), 11.0)
     stage.GetRootLayer().Save()
-    moving_bake = tmp_path / "bake"      # its own: the instances' directions change the demand
-    bake_mod.bake(moving, "1:120", bake_dir=moving_bake, resolution=RES, max_resolution=32, out=lambda m: None)
+    moving_bake = tmp_path / "bake"      # its own: the instances' directions change the demand (of the two
+    bake_mod.bake(moving, "10:11", bake_dir=moving_bake, resolution=RES, max_resolution=32,   # frames drawn)
+                  out=lambda m: None)
     job = shot_mod.Shot(moving, moving_bake, mode="blend", resolution=RES, say=lambda m: None)
     assert not job.camera_only("/Cameras/main")
     a, b = job.scene(10.0), job.scene(11.0)
