@@ -15,12 +15,11 @@ job compiles every kernel itself, as benchmarks/compile.py times them).
 
 `sylva warm` (warm_all) compiles every kernel the render and bake jobs call, on
 both cores, before any job runs: a farm node's or a test suite's first task then
-loads them from the cache instead of compiling them, and two processes never
-compile one kernel at once. It renders a stage of its own (one small generated
-tree as a forest of two, a ground, the sun and a sky) with each method, in
-fresh processes, while a process of its own compiles the blend kernel, the
-longest. A stamp in the cache folder, keyed by Sylva's sources, makes a second
-warm a no-op.
+loads them from the cache instead of compiling them. It renders a stage of its
+own (one small generated tree as a forest of two, a ground, the sun and a sky)
+with each method, in fresh processes, while a background process (start)
+compiles the blend kernels, the longest. A stamp in the cache folder, keyed by
+Sylva's sources, makes a second warm a no-op.
 
 The argument builders below give the types of the real calls (the impostor
 delegate's); tests/test_warm.py checks them against a real render's.
@@ -268,11 +267,8 @@ def warm_all(say=print) -> float:
         say("sylva warm: the kernels are compiled for this version (nothing to do)")
         return 0.0
     t0 = time.perf_counter()
-    names = [n for n in KERNELS if not cached(n)]
-    blend = None
-    if names:      # the longest compile on the other core while the jobs below compile theirs
-        blend = subprocess.Popen([sys.executable, "-m", "sylva.tools.warm", *names], stdin=subprocess.DEVNULL,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    names = start(KERNELS)      # the longest compile on the other core while the jobs below compile theirs
+    if names:
         say(f"sylva warm: compiling {', '.join(map(_label, names))} in a background process")
     try:
         with tempfile.TemporaryDirectory(prefix="sylva-warm-") as tmp:
@@ -286,13 +282,10 @@ def warm_all(say=print) -> float:
                 if proc.returncode != 0:
                     last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
                     raise RuntimeError(f"sylva warm: rendering {label} failed (exit {proc.returncode}): {last}")
-        if blend is not None and blend.wait() != 0:
-            last = (blend.stderr.read().strip().splitlines() or ["(no message)"])[-1]
-            raise RuntimeError(f"sylva warm: compiling {', '.join(names)} failed: {last}")
+        # a background compile that failed was made good by the jobs: each compiles what it lacks
+        wait(*names)
     finally:
-        if blend is not None and blend.poll() is None:
-            blend.terminate()
-            blend.wait()
+        stop_all()
     stamp.parent.mkdir(parents=True, exist_ok=True)
     stamp.write_text(f"{time.time():.0f}\n")
     seconds = time.perf_counter() - t0
