@@ -15,8 +15,8 @@ processes, each over a bake of its own for those frames:
   no parallax correction, two corrections;
 - near trees: the trees within 2 bounding radii of the eye volume-rendered
   (`-s near_radii=2`), the error of close trees' impostors;
-- light: the volume renderer with the bake's own light (the dome from the
-  per-voxel grid, `-s sky_shadows=grid`, step 0.5, the sun exact): no
+- light: the volume renderer with the bake's own light and step (the bake
+  plugin's SETTINGS: the sun and the dome from the per-voxel grid, step 1): no
   impostor lit by the bake can be nearer the reference than that, since
   the bake's views are that renderer's images.
 
@@ -41,6 +41,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import frontier  # noqa: E402
+from sylva import registry  # noqa: E402
+
+# the settings the bake renders its views with
+BAKE_LIGHT = {k: v for k, v in registry.load("bake", "stage").SETTINGS.items()}
 
 RESULTS = frontier.RESULTS / "impostor_budget.json"
 
@@ -68,7 +72,7 @@ ROWS = [
     Row("blending: no parallax correction", "blending", settings={"iterations": 0}, forest={"lodTarget": 1.0}),
     Row("blending: 2 corrections", "blending", settings={"iterations": 2}, forest={"lodTarget": 1.0}),
     Row("near trees as volume (2 radii)", "near trees", settings={"near_radii": 2.0}, forest={"lodTarget": 1.0}),
-    Row("volume with the bake's light", "light", family="volume", settings={"sky_shadows": "grid"}),
+    Row("volume with the bake's light", "light", family="volume", settings=BAKE_LIGHT),
 ]
 
 
@@ -91,7 +95,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="impostor-budget-") as tmp_name:
         tmp = Path(tmp_name)
         frontier.run(["render", frontier.overlay(tmp, stage, {}), "--frames", frontier.frames_arg(frames[:1]),
-                      "--res", 32, 18, "--method", "volume", "-s", "sky_shadows=\"grid\"",
+                      "--res", 32, 18, "--method", "volume", *[a for k, v in BAKE_LIGHT.items() for a in ("-s", f"{k}={json.dumps(v)}")],
                       "-o", tmp / "warm" / "f.####.exr", "-q"], "warm-up")
         refs = frontier.reference(tmp, full, full.error_frames, 0)
         ref_img = {f: frontier.rgb(Path(refs["files"][f"{f:g}"])) for f in frames}

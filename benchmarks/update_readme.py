@@ -407,6 +407,26 @@ def impostor_budget() -> str:
 {summary}"""
 
 
+BL_START, BL_END = "<!-- bakelight:start -->", "<!-- bakelight:end -->"
+
+
+def bake_light() -> str:
+    r = json.loads((ROOT / "benchmarks" / "results" / "bake_light.json").read_text())
+    frames = ", ".join(f"{f:g}" for f in r["frames"])
+    lines = [f"`.venv/bin/python benchmarks/bake_light.py` ({r['stage']}, its whole shot {r['bake_frames']} at "
+             f"{r['resolution'][0]}x{r['resolution'][1]}; measured {r['date']} at {r['commit']}, {r['repeats']} "
+             f"round(s), the settings interleaved in one process): each setting bakes the forest, then renders the "
+             f"blend impostor's frames {frames} from that bake against the frontier's converged reference.", "",
+             "| the bake's views lit with | settings | bake s | speed against the exact bake | FLIP mean / max |",
+             "|---|---|---|---|---|"]
+    for name, row in r["settings"].items():
+        shipped = " (the default)" if name == r["default"] else ""
+        settings = " ".join(f"{k}={v}" for k, v in row["settings"].items())
+        lines.append(f"| {name}{shipped} | `{settings}` | {row['bake_seconds_median']:.1f} | "
+                     f"{row['bake_speedup_vs_exact']:.2f}x | {row['flip_mean']:.4f} / {row['flip_max']:.4f} |")
+    return "\n" + "\n".join(lines) + "\n"
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -535,6 +555,8 @@ def main() -> int:
         doc = method.read_text()
         if B_START in doc:
             method.write_text(_replace(doc, B_START, B_END, budget))
+    if BL_START in text and (ROOT / "benchmarks" / "results" / "bake_light.json").exists():
+        text = _replace(text, BL_START, BL_END, bake_light())
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0

@@ -39,14 +39,21 @@ from sylva.plugins import volume
 from sylva.scene import records
 
 
+# The volume delegate's settings for the baked views: the sun and the dome from the
+# per-voxel lattice (sun_shadows, sky_shadows grid), made once a tree and read by every
+# view, where exact light traces a shadow ray (or sky_directions of them) from each
+# sample of each view, at step 1. On the sample forest's shot (frames 1:120, 1280x720)
+# the exact sun at step 0.5 baked in 132 s, the grid sun at step 1 in 50 s, at the same
+# impostor FLIP against the reference (0.0694 and 0.0694; benchmarks/bake_light.py).
+SETTINGS = {"step": 1.0, "light_step": 0.0, "sun_shadows": "grid", "sky_shadows": "grid"}
+
+
 @dataclass
 class BakeContext:
     scene: records.Scene
     grid: Grid
     bake_dir: Path
-    # the dome from the per-voxel lattice (sky_shadows grid): each bake view would
-    # otherwise trace sky_directions shadow rays from each of its samples
-    settings: dict = field(default_factory=lambda: {"step": 0.5, "light_step": 0.0, "sky_shadows": "grid"})
+    settings: dict = field(default_factory=lambda: dict(SETTINGS))
     supersample: float = 2.0
     max_resolution: int = 256
     force: bool = False
