@@ -7,15 +7,12 @@ in world units.
 """
 from __future__ import annotations
 
-import logging
 import os
 import re
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from sylva.errors import InputError
 from sylva.io import files
 
@@ -57,17 +54,22 @@ def detect_format(path: str | os.PathLike, fmt: str = "auto") -> str:
 
 
 def _grid_from_vtk(grid, path, name) -> Field:
-    if name not in grid.point_data:
-        known = ", ".join(grid.point_data.keys()) or "none"
+    """Field `name` of a vtkImageData (point data, VTK's x-fastest order)."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    points = grid.GetPointData()
+    array = points.GetArray(name)
+    if array is None:
+        known = ", ".join(points.GetArrayName(i) for i in range(points.GetNumberOfArrays())) or "none"
         raise InputError(f"{path}: no point-data array {name!r} (arrays: {known})")
-    dims = tuple(int(n) for n in grid.dimensions)
-    values = np.asarray(grid.point_data[name])
+    dims = tuple(int(n) for n in grid.GetDimensions())
+    values = vtk_to_numpy(array)
     if values.ndim == 1:
         data = values.reshape(dims, order="F")
     else:
         data = values.reshape(dims + (values.shape[1],), order="F")
     return Field(np.ascontiguousarray(data, dtype=np.float32),
-                 tuple(float(v) for v in grid.origin), tuple(float(v) for v in grid.spacing))
+                 tuple(float(v) for v in grid.GetOrigin()), tuple(float(v) for v in grid.GetSpacing()))
 
 
 VTI_BYTES_PER_POINT = 64     # the file's float32 arrays (density, colour) as VTK decodes them and as copied
@@ -75,16 +77,17 @@ _EXTENT = re.compile(rb'WholeExtent="\s*(-?\d+)\s+(-?\d+)\s+(-?\d+)\s+(-?\d+)\s+
 
 
 def _read_vti(path: Path):
-    """A .vti read by VTK (through pyvista) once its header says what it holds:
-    the grid's size is checked against the memory available before VTK
-    allocates it, and VTK's own error output is caught and summarised in one
-    line naming the file."""
-    import pyvista as pv
+    """A .vti read by VTK's XML reader (the library under pyvista; its reader
+    alone, as pyvista's import costs a render process 0.3 s more) once its
+    header says what it holds: the grid's size is checked against the memory
+    available before VTK allocates it, and VTK's own error output is caught
+    and summarised in one line naming the file. The vtkImageData."""
     from vtkmodules.vtkCommonCore import (
         vtkLogger,
         vtkOutputWindow,
         vtkStringOutputWindow,
     )
+    from vtkmodules.vtkIOXML import vtkXMLImageDataReader
 
     with open(path, "rb") as fh:
         head = fh.read(1 << 16)
@@ -102,22 +105,21 @@ def _read_vti(path: Path):
     verbosity = vtkLogger.GetCurrentVerbosityCutoff()
     vtkOutputWindow.SetInstance(window)
     vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)    # VTK 9 also logs errors to stderr itself
-    logging.disable(logging.ERROR)       # pyvista repeats VTK's errors through logging and warnings
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            grid = pv.read(str(path))
-    except Exception as exc:        # pyvista raises on some of what VTK reports
+        reader = vtkXMLImageDataReader()
+        reader.SetFileName(str(path))
+        reader.Update()
+        grid, raised = reader.GetOutput(), ""
+        if reader.GetErrorCode():
+            raised = f"VTK error code {reader.GetErrorCode()}"
+    except Exception as exc:  # noqa: BLE001  (VTK's wrappers raise on some of what it reports)
         grid, raised = None, str(exc)
-    else:
-        raised = ""
     finally:
-        logging.disable(logging.NOTSET)
         vtkOutputWindow.SetInstance(previous)
         vtkLogger.SetStderrVerbosity(verbosity)
     errors = [" ".join(chunk.split()) for chunk in window.GetOutput().split("ERROR:")[1:]]
     errors = [re.sub(r"^In \S+, line \d+ \w+ \(0x[0-9a-f]+\): ", "", e) for e in errors] or ([raised] if raised else [])
-    if errors or grid is None or tuple(int(n) for n in grid.dimensions) != tuple(int(n) for n in dims):
+    if errors or grid is None or tuple(int(n) for n in grid.GetDimensions()) != tuple(int(n) for n in dims):
         detail = errors[0] if errors else "the data do not match the header"
         more = f" (and {len(errors) - 1} more VTK errors)" if len(errors) > 1 else ""
         raise InputError(f"{path}: cannot read the VTK image (truncated or corrupt?): {detail[:160]}{more}")
