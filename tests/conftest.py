@@ -13,11 +13,20 @@ SAMPLES = REPO / "sample_stages"
 
 
 def run_sylva(*args, env=None, cwd=None, check=None):
-    """Run the CLI in a fresh interpreter, as a user would."""
+    """Run the CLI in a fresh interpreter, as a user would. With SYLVA_SUBPROC_LOG
+    set, each run appends a JSON line (test, arguments, wall seconds, exit code)
+    to that file: where the suite's subprocess time goes."""
     full_env = dict(os.environ)
     full_env.update(env or {})
+    import time as _t
+    _t0 = _t.time()
     proc = subprocess.run([sys.executable, "-m", "sylva", *map(str, args)], capture_output=True,
                           text=True, env=full_env, cwd=cwd, timeout=900)
+    if os.environ.get("SYLVA_SUBPROC_LOG"):
+        import json
+        with open(os.environ["SYLVA_SUBPROC_LOG"], "a") as fh:
+            fh.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", ""), "args": [str(a) for a in args][:6],
+                                 "wall": round(_t.time() - _t0, 2), "rc": proc.returncode}) + "\n")
     if check is not None:
         assert proc.returncode == check, f"exit {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
     return proc
