@@ -107,6 +107,8 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
         pixels = pixels.astype(np.float32)
     pixels = np.ascontiguousarray(pixels)
     h, w, n = pixels.shape
+    if half and any(c in float_channels for c in names) and not standard:
+        return _write_mixed(path, pixels, names, metadata, float_channels)
     spec = oiio.ImageSpec(w, h, n, oiio.HALF if half else oiio.FLOAT)
     spec.channelnames = names
     if half and any(c in float_channels for c in names):
@@ -121,6 +123,27 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
     for key, (type_name, value) in (standard or {}).items():
         spec.attribute(key, oiio.TypeDesc(type_name), value)
     return _write_image(path, spec, pixels)
+
+
+def _write_mixed(path: Path, pixels: np.ndarray, names: tuple, metadata: dict | None, float_channels) -> Path:
+    """write_exr_pixels of half channels but for float_channels, through the
+    OpenEXR library itself: it takes each channel in its own type, where
+    OpenImageIO converts mixed channel formats a pixel at a time (a bake's atlas,
+    1792^2 x 8 channels: 0.5 s against 0.9-1.5 s). Same file: zip, scanlines,
+    the same channels and sylva: attributes."""
+    import OpenEXR
+
+    channels = {c: np.ascontiguousarray(pixels[:, :, i], np.float32 if c in float_channels else np.float16)
+                for i, c in enumerate(names)}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              **{f"sylva:{key}": header_value(value) for key, value in (metadata or {}).items()}}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with files.replacing(path) as tmp, OpenEXR.File(header, channels) as exr:
+            exr.write(str(tmp))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write output: {exc.strerror or exc}") from exc
+    return path
 
 
 def header_value(value):
