@@ -80,7 +80,7 @@ def main() -> int:
         missing = [f for f in frames if f"{f:g}" not in ref["files"]]
         if missing:
             raise SystemExit(f"--frames {missing}: not among the reference's frames {forest.error_frames}")
-        for name, s in SETTINGS.items():               # compiles every variant's kernels, not measured
+        for s in SETTINGS.values():               # compiles every variant's kernels, not measured
             bake(plugin, scene, grid, demands[:1], tmp / "warm", s, max_resolution=16)
         seconds = {name: [] for name in SETTINGS}
         names = list(SETTINGS)
