@@ -10,10 +10,11 @@ in the other order) after a warm-up bake of every setting at 16^2 tiles
 (compiles, not measured), and renders the impostor frames of each bake in the
 same process (jobs.shot.Shot, blend mode, the forest's LOD). FLIP of each
 frame against the converged reference of benchmarks/frontier.py (its cache,
-rendered if missing). Settings: the exact sun at step 0.5 (the bake before
+rendered if missing). Settings: the sun hybrid (a shadow ray from each sample
+that the view sees lit, the grid elsewhere) at step 0.5 (the bake before
 2026-12-24), the sun from the per-voxel grid at step 0.5, and at step 1 (the
 bake's default now). Writes benchmarks/results/bake_light.json; the last lines
-state each setting's bake seconds and mean FLIP and the ratios to the exact
+state each setting's bake seconds and mean FLIP and the ratios to the hybrid
 bake.
 """
 from __future__ import annotations
@@ -35,7 +36,7 @@ import frontier  # noqa: E402  (the reference and its cache)
 ROOT = Path(__file__).resolve().parents[1]
 STAGE = ROOT / "sample_stages" / "forest.usda"
 SETTINGS = {
-    "exact sun, step 0.5": {"step": 0.5, "light_step": 0.0, "sky_shadows": "grid"},
+    "hybrid sun, step 0.5": {"step": 0.5, "light_step": 0.0, "sun_shadows": "hybrid", "sky_shadows": "grid"},
     "grid sun, step 0.5": {"step": 0.5, "light_step": 0.0, "sun_shadows": "grid", "sky_shadows": "grid"},
     "grid sun, step 1": {"step": 1.0, "light_step": 0.0, "sun_shadows": "grid", "sky_shadows": "grid"},
 }
@@ -103,8 +104,8 @@ def main() -> int:
                           "flip_max": float(np.max(flips))}
     base = rows[names[0]]
     for r in rows.values():
-        r["bake_speedup_vs_exact"] = base["bake_seconds_median"] / r["bake_seconds_median"]
-        r["flip_ratio_vs_exact"] = r["flip_mean"] / base["flip_mean"]
+        r["bake_speedup_vs_hybrid"] = base["bake_seconds_median"] / r["bake_seconds_median"]
+        r["flip_ratio_vs_hybrid"] = r["flip_mean"] / base["flip_mean"]
     result = {"stage": str(STAGE.relative_to(ROOT)), "bake_frames": "1:120", "resolution": list(forest.resolution),
               "frames": frames, "repeats": args.repeats, "default": "grid sun, step 1", "settings": rows,
               "commit": frontier._commit(),
@@ -112,9 +113,9 @@ def main() -> int:
     out = ROOT / "benchmarks" / "results" / "bake_light.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     for name, r in rows.items():
-        print(f"{name:20} bake {r['bake_seconds_median']:6.1f} s ({r['bake_speedup_vs_exact']:.2f}x the exact bake's "
+        print(f"{name:20} bake {r['bake_seconds_median']:6.1f} s ({r['bake_speedup_vs_hybrid']:.2f}x the hybrid bake's "
               f"speed)  FLIP mean {r['flip_mean']:.4f} max {r['flip_max']:.4f} "
-              f"({r['flip_ratio_vs_exact']:.3f}x the exact bake's)")
+              f"({r['flip_ratio_vs_hybrid']:.3f}x the hybrid bake's)")
     return 0
 
 

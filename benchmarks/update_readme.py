@@ -417,13 +417,13 @@ def bake_light() -> str:
              f"{r['resolution'][0]}x{r['resolution'][1]}; measured {r['date']} at {r['commit']}, {r['repeats']} "
              f"round(s), the settings interleaved in one process): each setting bakes the forest, then renders the "
              f"blend impostor's frames {frames} from that bake against the frontier's converged reference.", "",
-             "| the bake's views lit with | settings | bake s | speed against the exact bake | FLIP mean / max |",
+             "| the bake's views lit with | settings | bake s | speed against the hybrid bake | FLIP mean / max |",
              "|---|---|---|---|---|"]
     for name, row in r["settings"].items():
         shipped = " (the default)" if name == r["default"] else ""
         settings = " ".join(f"{k}={v}" for k, v in row["settings"].items())
         lines.append(f"| {name}{shipped} | `{settings}` | {row['bake_seconds_median']:.1f} | "
-                     f"{row['bake_speedup_vs_exact']:.2f}x | {row['flip_mean']:.4f} / {row['flip_max']:.4f} |")
+                     f"{row['bake_speedup_vs_hybrid']:.2f}x | {row['flip_mean']:.4f} / {row['flip_max']:.4f} |")
     return "\n" + "\n".join(lines) + "\n"
 
 

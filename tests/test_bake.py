@@ -347,7 +347,7 @@ def test_settings_format_version_and_code_are_part_of_the_bake_key(tmp_path, mon
         monkeypatch.setattr(bakecache, "_CODE_HASH", ["0" * 64])
         want = "inputs changed"
     else:
-        value = {"step": 0.25, "light_step": 0.5, "sky_directions": 32, "sun_shadows": "grid"}[change]
+        value = {"step": 0.25, "light_step": 0.5, "sky_directions": 32, "sun_shadows": "exact"}[change]
         ctx = dataclasses.replace(ctx, settings={**ctx.settings, change: value})
         want = "inputs changed"
     result = bake_plugin.run(ctx, demands[0])

@@ -41,9 +41,9 @@ from sylva.scene import records
 
 # The volume delegate's settings for the baked views: the sun and the dome from the
 # per-voxel lattice (sun_shadows, sky_shadows grid), made once a tree and read by every
-# view, where exact light traces a shadow ray (or sky_directions of them) from each
-# sample of each view, at step 1. On the sample forest's shot (frames 1:120, 1280x720)
-# the exact sun at step 0.5 baked in 132 s, the grid sun at step 1 in 50 s, at the same
+# view, where the volume's default (hybrid) traces a shadow ray from each sample a view
+# sees lit, at step 1. On the sample forest's shot (frames 1:120, 1280x720) the hybrid
+# sun at step 0.5 (the bake until 2026-12-24) baked in 132 s, the grid sun at step 1 in 50 s, at the same
 # impostor FLIP against the reference (0.0694 and 0.0694; benchmarks/bake_light.py).
 SETTINGS = {"step": 1.0, "light_step": 0.0, "sun_shadows": "grid", "sky_shadows": "grid"}
 
