@@ -73,6 +73,9 @@ ROWS = [
     Row("blending: 2 corrections", "blending", settings={"iterations": 2}, forest={"lodTarget": 1.0}),
     Row("near trees as volume (2 radii)", "near trees", settings={"near_radii": 2.0}, forest={"lodTarget": 1.0}),
     Row("volume with the bake's light", "light", family="volume", settings=BAKE_LIGHT),
+    # the sources together (the 7.5 degree row's bake): how near 0.035 the measured levers reach
+    Row("views 7.5 deg, near trees, bilinear", "combined", settings={"near_radii": 2.0, "weights": "bilinear"},
+        forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
 ]
 
 
