@@ -44,7 +44,7 @@ import frontier  # noqa: E402
 from sylva import registry  # noqa: E402
 
 # the settings the bake renders its views with
-BAKE_LIGHT = {k: v for k, v in registry.load("bake", "stage").SETTINGS.items()}
+BAKE_LIGHT = dict(registry.load("bake", "stage").SETTINGS)
 
 RESULTS = frontier.RESULTS / "impostor_budget.json"
 

@@ -21,16 +21,24 @@ def _write_image(path: Path, spec, pixels) -> Path:
     temporary name beside path, then rename."""
     import OpenImageIO as oiio
 
+    def write(tmp):
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
+        ok = out.write_deep_image(pixels) if spec.deep else out.write_image(pixels)
+        out.close()
+        if not ok:
+            raise InputError(f"{path}: writing failed: {oiio.geterror()}")
+    return _replacing_file(path, write)
+
+
+def _replacing_file(path: Path, write) -> Path:
+    """Call write(temporary) for a temporary beside path, then rename it to
+    path; an OSError becomes an InputError naming path."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with files.replacing(path) as tmp:
-            out = oiio.ImageOutput.create(str(tmp))
-            if out is None or not out.open(str(tmp), spec):
-                raise InputError(f"{path}: cannot open for writing: {oiio.geterror()}")
-            ok = out.write_deep_image(pixels) if spec.deep else out.write_image(pixels)
-            out.close()
-            if not ok:
-                raise InputError(f"{path}: writing failed: {oiio.geterror()}")
+            write(tmp)
     except OSError as exc:
         raise InputError(f"{path}: cannot write output: {exc.strerror or exc}") from exc
     return path
@@ -137,13 +145,11 @@ def _write_mixed(path: Path, pixels: np.ndarray, names: tuple, metadata: dict | 
                 for i, c in enumerate(names)}
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               **{f"sylva:{key}": header_value(value) for key, value in (metadata or {}).items()}}
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with files.replacing(path) as tmp, OpenEXR.File(header, channels) as exr:
+
+    def write(tmp):
+        with OpenEXR.File(header, channels) as exr:
             exr.write(str(tmp))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write output: {exc.strerror or exc}") from exc
-    return path
+    return _replacing_file(path, write)
 
 
 def header_value(value):
