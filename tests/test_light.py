@@ -184,13 +184,58 @@ def test_ground_under_a_slab_sees_the_dome_through_it(tmp_path, mode, k, tol):
     stage = stage_with_volumes(tmp_path, [(path, dims, lift)], eye=(10.0, 10.0, 0.3), target=(10.0, 10.5, 0.0),
                                sun=(0.0, 0.0, 1.0), sun_intensity=0.0, sky=(L, L, L), gamma=gamma, ground=True,
                                res=(9, 9), focal=50.0, aperture=0.5)
-    out = _render(stage, surface_directions=k, surface_step=4.0, sky_shadows=mode, subsamples=4)
+    out = _render(stage, surface_directions=k, map_directions=k, surface_step=4.0, sky_shadows=mode, subsamples=4)
     tau0 = gamma * 1.0
     # the slab reaches 30 units from the point at height >= 0.5: directions below
     # atan(0.5 / 30) see past it (their cosine weight is sin^2 of that, 3e-4)
     rim = math.sin(math.atan(0.5 / 30.0)) ** 2
     closed = L * (2 * _e_n(3, tau0) * (1 - rim) + rim)
     assert out["color"][4, 4, 0] == pytest.approx(closed, rel=tol)
+
+
+def _grove_visibility(p, boxes, gamma, n=700):
+    """Brute force: the cosine-weighted dome visibility of ground point p under
+    boxes of uniform density (optical depth gamma x chord, by the slab method),
+    over n x n stratified directions (uniform in sin^2 of the zenith angle)."""
+    u = (np.arange(n) + 0.5) / n
+    a, b = np.meshgrid(u, u, indexing="ij")
+    s, c, phi = np.sqrt(a.ravel()), np.sqrt(1.0 - a.ravel()), 2.0 * np.pi * b.ravel()
+    d = np.stack([s * np.cos(phi), s * np.sin(phi), c], 1)
+    tau = np.zeros(len(d))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for lo, hi in boxes:
+            t1, t2 = (lo - p) / d, (hi - p) / d
+            near, far = np.nanmax(np.minimum(t1, t2), 1), np.nanmin(np.maximum(t1, t2), 1)
+            tau += gamma * np.clip(far - np.maximum(near, 0.0), 0.0, None)
+    return float(np.exp(-tau).mean())
+
+
+@pytest.mark.parametrize("settings,rms_max", [({}, 0.011), ({"map_directions": 2048, "surface_step": 1.0}, 0.004)])
+def test_ground_sky_map_in_a_grove_matches_a_brute_force(tmp_path, settings, rms_max):
+    # The ground's sky map (read by every grid-mode surface: the preview, the
+    # bake, the impostor's ground) between 16 posts of 0.5 x 0.5 x 4, against the
+    # brute-force visibility. A fixed set of too few directions sees the posts
+    # as a pattern of hits and misses. Measured rms / max: 0.0139 / 0.0269 at the
+    # old 64 directions and 2 voxels; 0.0088 / 0.0173 at the defaults (256, 3);
+    # 0.0023 / 0.0054 at 2048 and 1 voxel.
+    gamma, L = 3.0, 0.5
+    path, dims = box_asset(tmp_path, name="post", density=np.ones((3, 3, 17), np.float32), spacing=0.25)
+    corners = [(-3.0 + 2.0 * i + 0.3 * (j % 2), -3.0 + 2.0 * j, 0.25 * ((i + j) % 3)) for i in range(4) for j in range(4)]
+    boxes = [(np.array(c), np.array(c) + [0.5, 0.5, 4.0]) for c in corners]
+    vols = [(path, dims, Gf.Matrix4d(1.0).SetTranslate(c)) for c in corners]
+    rng = np.random.default_rng(3)
+    points = []
+    while len(points) < 8:
+        x, y = rng.uniform(-3.0, 3.5, 2)
+        if all(not (lo[0] - 0.2 < x < hi[0] + 0.2 and lo[1] - 0.2 < y < hi[1] + 0.2) for lo, hi in boxes):
+            points.append((float(x), float(y)))
+    errors = []
+    for x, y in points:
+        stage = stage_with_volumes(tmp_path, vols, eye=(x, y - 0.5, 10.0), target=(x, y, 0.0), sun_intensity=0.0,
+                                   sky=(L, L, L), gamma=gamma, ground=True, res=(9, 9), aperture=0.05)
+        got = _render(stage, sky_shadows="grid", **settings)["color"][4, 4, 0] / L
+        errors.append(got - _grove_visibility(np.array([x, y, 0.0]), boxes, gamma))
+    assert float(np.sqrt(np.mean(np.square(errors)))) < rms_max, errors
 
 
 def test_ground_and_dome_without_trees_is_albedo_times_radiance(tmp_path):

@@ -238,7 +238,8 @@ def _ground_sky(scene, cache):
         key = memo[2]
     else:
         # (maps of one value a texel, or rgb under a textured dome: "surface-rgb" names the layout)
-        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface-rgb", dome, packing.SKY_TILE))
+        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface-rgb", dome, packing.SKY_TILE,
+                                                                   packing.SURFACE_MAP_DIRECTIONS, packing.SURFACE_MAP_STEP))
         store["groundsky-key"] = (static, light, key)
     if key not in store:
         for k in [k for k in store if isinstance(k, str) and k.startswith("groundsky:")]:
@@ -246,7 +247,8 @@ def _ground_sky(scene, cache):
         forest = _forest_of(scene, cache)
         tiles = None
         if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and dome:
-            tiles = packing.SkyTiles(forest, forest.min_spacing, True, 64, 2.0 * forest.min_spacing,
+            tiles = packing.SkyTiles(forest, forest.min_spacing, True, packing.SURFACE_MAP_DIRECTIONS,
+                                     packing.SURFACE_MAP_STEP * forest.min_spacing,
                                      packing.SKY_REACH * packing.trees_extent(forest))
             folder = store.get("folder")    # the shot's bake folder: the map is kept beside the bakes
             kept = _load_maps(folder, key) if folder else None

@@ -30,9 +30,12 @@ sky_light_step        1        shadow-ray step of the stored dome light (per vox
                                light pass 2.3x longer
 sky_directions        64       dome directions per voxel (equal solid angles)
 sky_stride            1        dome light on every n-th voxel point, interpolated
-surface_directions    64       dome directions per surface texel and per exact
-                               surface sample (cosine-weighted)
-surface_step          2.0      surface sky-map texel, in voxels of the finest tree
+surface_directions    64       dome directions per exact surface sample
+                               (cosine-weighted, turned per sample)
+map_directions        256      dome directions per surface sky-map texel (fixed:
+                               64 alias the crowns' sky shadows on the ground;
+                               method/packing.SURFACE_MAP_DIRECTIONS)
+surface_step          3.0      surface sky-map texel, in voxels of the finest tree
 sun_shadows           hybrid   exact: a shadow ray to the sun from every camera
                                sample; grid: the per-voxel optical depth,
                                interpolated (faster, darker near lit edges);
@@ -100,7 +103,8 @@ from sylva.scene import local_lights
 
 DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
             "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "surface_step": 2.0, "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True, "sky_seed": 0,
+            "map_directions": packing.SURFACE_MAP_DIRECTIONS, "surface_step": packing.SURFACE_MAP_STEP,
+            "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True, "sky_seed": 0,
             "resolution_scale": 1.0, "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.1, "sky_exact_directions": 16}
 ROWS_PER_CHUNK = 16
 # `sylva render --method volume --quality NAME`: presets on the measured speed-accuracy frontier
@@ -122,7 +126,8 @@ QUALITY = {
 DOMAINS = {"step": (0.0, 1e3, False, False), "light_step": (0.0, 1e3, True, False),
            "subsamples": (1, 16, True, True), "min_transmittance": (0.0, 1.0, True, False),
            "sky_directions": (1, 4096, True, True), "sky_stride": (1, 64, True, True),
-           "surface_directions": (1, 4096, True, True), "surface_step": (0.0, 1e3, False, False),
+           "surface_directions": (1, 4096, True, True),
+           "map_directions": (1, 4096, True, True), "surface_step": (0.0, 1e3, False, False),
            "sky_light_step": (0.0, 1e3, True, False), "exact_above": (None, None, True, False),
            "sky_exact_above": (None, None, True, False), "sky_exact_directions": (1, 4096, True, True),
            "sky_seed": (0, 2 ** 31 - 1, True, True), "resolution_scale": (0.0, 1.0, False, False)}
@@ -212,7 +217,7 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
     forest = packing.pack(scene)
     packing.attach_meshes(forest, scene)
     dome = scene.has_dome
-    sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["surface_directions"]),
+    sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["map_directions"]),
            float(s["surface_step"])) if dome else ()
     # what the stored light depends on: grid and hybrid store the same light
     stored = {key: "exact" if s[key] == "exact" else "stored" for key in ("sun_shadows", "sky_shadows")}
