@@ -129,6 +129,10 @@ IMPOSTOR = [
     Point("blend 15 deg views", "impostor", forest={"lodTarget": 1.0, "azimuthStep": 15.0, "elevationStep": 15.0}),
     Point("blend 10 deg views", "impostor", forest={"lodTarget": 1.0, "azimuthStep": 10.0, "elevationStep": 10.0}),
     Point("blend octahedral 9", "impostor", forest={"lodTarget": 1.0, "bakeLayout": "octahedral"}),
+    # the impostor budget's best row (benchmarks/impostor_budget.py): the three changes that each
+    # lowered its FLIP, together
+    Point("blend 7.5 deg near bilinear", "impostor", {"weights": "bilinear", "near_radii": 2.0},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
     Point("auto 0.035", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.035),)),
