@@ -110,3 +110,45 @@ def test_nested_instancers_place_every_tree_where_both_put_it(tmp_path):
     want = sorted((o[0] + i[0] + lone[0, 3], o[1] + i[1] + lone[1, 3]) for o in outer for i in inner)
     got = sorted((float(m[0, 3]), float(m[1, 3])) for m in scene.instances.to_world)
     np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def _grove(stage, positions, invisible=None):
+    """The single-tree stage's oak as the prototype of an instancer at positions
+    (the lone tree turned off); invisible: {time: ids} authored as invisibleIds."""
+    stage.GetPrimAtPath("/World/Tree").SetActive(False)
+    oak = stage.DefinePrim("/World/Grove/Protos/Oak")
+    oak.GetReferences().AddReference(str(SAMPLES / "assets" / "trees" / "oak" / "oak.usda"))
+    inst = _instancer(stage, "/World/Grove", ["/World/Grove/Protos/Oak"], positions, [0] * len(positions))
+    for t, ids in (invisible or {}).items():
+        inst.CreateInvisibleIdsAttr().Set(ids, t)
+
+
+def test_invisible_ids_leave_those_instances_out(tmp_path):
+    # a PointInstancer's invisibleIds (time-sampled: hidden on frame 1 only) and
+    # its inactive ids hide instances; the rest keep their places and paths
+    spots = [(-9.0, 0.0, 0.0), (0.0, 6.0, 0.0), (9.0, 0.0, 0.0), (0.0, -7.0, 0.0)]
+    hidden = layer_over(SAMPLES / "single_tree.usda", tmp_path / "hidden.usda",
+                        lambda s: _grove(s, spots, {1: [1], 2: []}))
+    stage = Usd.Stage.Open(str(hidden))
+    UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/Grove")).DeactivateId(3)
+    one, two = scene_index.read_scene(stage, 1), scene_index.read_scene(stage, 2)
+    assert one.instances.paths == ("/World/Grove[0]", "/World/Grove[2]")
+    assert two.instances.paths == ("/World/Grove[0]", "/World/Grove[1]", "/World/Grove[2]")
+    kept = layer_over(SAMPLES / "single_tree.usda", tmp_path / "kept.usda", lambda s: _grove(s, [spots[0], spots[2]]))
+    np.testing.assert_array_equal(one.instances.to_world, scene_index.read_scene(Usd.Stage.Open(str(kept)), 1)
+                                  .instances.to_world)
+
+
+@pytest.mark.parametrize("method", ["volume", "impostor"])
+def test_invisible_ids_render_as_the_instancer_without_them(tmp_path, method):
+    spots = [(-6.0, 0.0, 0.0), (0.0, 8.0, 0.0), (6.0, 0.0, 0.0)]
+    hidden = layer_over(SAMPLES / "single_tree.usda", tmp_path / "hidden.usda", lambda s: _grove(s, spots, {1: [1]}))
+    kept = layer_over(SAMPLES / "single_tree.usda", tmp_path / "kept.usda", lambda s: _grove(s, [spots[0], spots[2]]))
+    common = ["--frames", "1", "--res", 48, 48, "--method", method, "--bake-dir", tmp_path / "bake", "-q"]
+    run_sylva("render", kept, *common, "-o", tmp_path / "a.####.exr", check=0)
+    run_sylva("render", hidden, *common, "-o", tmp_path / "b.####.exr", check=0)
+    shown = layer_over(SAMPLES / "single_tree.usda", tmp_path / "shown.usda", lambda s: _grove(s, spots))
+    run_sylva("render", shown, *common, "-o", tmp_path / "c.####.exr", check=0)
+    a, b, c = (_pixels(tmp_path / f"{k}.0001.exr") for k in "abc")
+    assert np.abs(c[..., :3] - a[..., :3]).max() > 0.05     # the hidden tree is in view
+    np.testing.assert_array_equal(a, b)

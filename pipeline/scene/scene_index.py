@@ -546,7 +546,10 @@ MAX_NESTING = 8     # instancers inside instancers' prototypes, deepest
 
 
 def instance_transforms(prim, tc, n_prototypes: int):
-    """A PointInstancer's (protoIndices, instance transforms) at tc, checked."""
+    """A PointInstancer's (protoIndices, instance transforms, instance numbers) at
+    tc, checked, of the instances it draws: those its invisibleIds (at tc) and
+    its inactive ids leave out are not returned. The instance numbers are the
+    kept instances' places in protoIndices (for their paths)."""
     from pxr import UsdGeom
 
     inst = UsdGeom.PointInstancer(prim)
@@ -555,19 +558,24 @@ def instance_transforms(prim, tc, n_prototypes: int):
     if bad:
         raise InputError(f"{prim.GetPath()}.protoIndices: index {bad[0]} out of range "
                          f"0..{n_prototypes - 1}")
+    # USD's mask (empty when nothing is masked); ComputeInstanceTransformsAtTime
+    # leaves the masked instances out of its result
+    mask = inst.ComputeMaskAtTime(tc)
+    kept = np.flatnonzero(np.asarray(mask, bool)) if len(mask) else np.arange(len(indices))
     xforms = inst.ComputeInstanceTransformsAtTime(tc, tc)
-    if len(xforms) != len(indices):
+    if len(mask) not in (0, len(indices)) or len(xforms) != len(kept):
         raise InputError(f"{prim.GetPath()}: positions/orientations/scales do not match protoIndices")
+    indices = [indices[int(k)] for k in kept]
     if len(xforms):
         m = np.asarray(xforms, np.float64).reshape(-1, 4, 4)
         det = np.linalg.det(m[:, :3, :3]) if np.all(np.isfinite(m)) else None
         bad = np.flatnonzero(~np.isfinite(m).all(axis=(1, 2))) if det is None else np.flatnonzero(np.abs(det) < 1e-18)
         if len(bad):
-            raise InputError(f"{prim.GetPath()}: instance {int(bad[0])} at time {_when(tc)} has "
+            raise InputError(f"{prim.GetPath()}: instance {int(kept[bad[0]])} at time {_when(tc)} has "
                              + ("a non-finite position, orientation or scale" if det is None else
                                 "a zero scale (its transform is singular)")
                              + f" ({len(bad)} instance(s) in all)")
-    return indices, xforms
+    return indices, xforms, kept
 
 
 def _placed(root, tc, xf_cache, prototype, depth: int = 0):
@@ -589,7 +597,7 @@ def _placed(root, tc, xf_cache, prototype, depth: int = 0):
             targets = UsdGeom.PointInstancer(prim).GetPrototypesRel().GetForwardedTargets()
             inner = [_placed(stage.GetPrimAtPath(t), tc, xf_cache, prototype, depth + 1)
                      if stage.GetPrimAtPath(t) else [] for t in targets]
-            indices, xforms = instance_transforms(prim, tc, len(targets))
+            indices, xforms, _ = instance_transforms(prim, tc, len(targets))
             parent = root_inv @ _matrix(xf_cache.GetLocalToWorldTransform(prim))
             for pi, xf in zip(indices, xforms):
                 m = parent @ _matrix(xf)
@@ -609,9 +617,9 @@ def _instancer(prim, tc, xf_cache, prototype, inst_proto, inst_xf, inst_paths):
     # (prototype index, tree relative to the prototype root) per prototype, nested instancers expanded
     per_proto = [_placed(stage.GetPrimAtPath(t), tc, xf_cache, prototype) if stage.GetPrimAtPath(t) else []
                  for t in targets]
-    indices, xforms = instance_transforms(prim, tc, len(targets))
+    indices, xforms, kept = instance_transforms(prim, tc, len(targets))
     parent = _matrix(xf_cache.GetLocalToWorldTransform(prim))
-    for i, (pi, xf) in enumerate(zip(indices, xforms)):
+    for i, pi, xf in zip(kept, indices, xforms):
         inst_m = parent @ _matrix(xf)
         for proto, rel in per_proto[pi]:
             inst_proto.append(proto)
