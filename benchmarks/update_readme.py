@@ -395,7 +395,17 @@ def impostor_budget() -> str:
         summary = (f"\nThe bake's own light, volume-rendered, is {light['mean_flip']:.4f} from the reference: the floor of "
                    f"every impostor lit by this bake. The impostor at its defaults is {base['mean_flip']:.4f} from the "
                    f"reference and {base['mean_flip_vs_bake_light']:.4f} from that bake-light render: the part that "
-                   "views, texels, blending and the card shadows make. A row's change is what its one change buys.\n")
+                   "views, texels, blending and the card shadows make. A row's change is what its one change buys.")
+        same = [x["name"] for x in r["rows"] if x is not base and x["family"] != "volume"
+                and x.get("bake_bytes") == base.get("bake_bytes")
+                and max(abs(e["flip"] - b["flip"]) for e, b in zip(x["frames"], base["frames"])) < 1e-4]
+        if same:
+            summary += (f" {', '.join(same)}: the same bake size and no frame's FLIP changed by 0.0001 (a tile is "
+                        "capped at two texels a voxel across the tree's bounding sphere, `demand.resolution`'s "
+                        "min_texel, which the defaults already reach here).")
+        best = min((x for x in r["rows"] if x["family"] != "volume"), key=lambda x: x["mean_flip"])
+        summary += (f" The lowest impostor row is {best['name']}: FLIP {best['mean_flip']:.4f}, "
+                    f"{best['mean_flip_vs_bake_light']:.4f} from the bake's light.\n")
     return f"""
 `.venv/bin/python benchmarks/impostor_budget.py` ({r['stage']}, {r['resolution']}, frames {frames}; measured
 {r['measured']} at {r['commit']}): each row changes one thing of the blend impostor and renders the frames through
