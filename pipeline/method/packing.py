@@ -503,7 +503,7 @@ SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many
 SKY_TILE = 32      # a surface sky map is made in tiles of this many texels a side, as frames see them
 
 # A surface sky map's dome directions per texel and its texel, in voxels of the finest tree: the
-# volume delegate's defaults (surface_map_directions, surface_step) and the impostor's ground. The
+# volume delegate's defaults (map_directions, surface_step) and the impostor's ground. The
 # sample forest's frame 41 at 1280x720 with the bake's light: the ground's FLIP against the
 # converged reference 0.0345 at 64 directions and 2 voxels, 0.0275 at 128, 0.0237 at 256 (the
 # same at 2, 3 and 4 voxels); the map took 5.3 s at 64 / 2, 9.9 s at 256 / 3, 14.6 s at 256 / 2.
