@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numba
 import numba.core.compiler
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 
 def _cache_dir() -> str:
@@ -56,15 +58,14 @@ NJIT_PARALLEL = dict(NJIT, parallel=True)
 # a call ran 2x slower (0.93 against 0.48 s for a 1280x720 forest frame).
 #
 # A parallel kernel's loop body may be a function of its own, called from the
-# prange loop (NJIT_TILE: the volume kernel's tiles). numba's parfor passes
-# then see a loop of one call: on the inlined body of render_volume they took
-# 87 of its 138 s of compile (parfor fusion 34 s, parfor lowering 42 s). The
-# body keeps what numba gives a parallel loop's body: numpy's error model (no
-# zero-division checks; with Python's the split kernel ran 1.1-1.4x slower)
-# and the noalias flag; its pixels are bit-identical. The blend kernel keeps
-# its body in the loop: split, it compiled in 25 s instead of 256 s but ran
-# 1.5-1.8x slower a frame (1.7x on one thread), and a frame's speed comes
-# first (benchmarks/compile.py; the kernels A/B on frame 55 of the forest).
+# prange loop (NJIT_TILE: the volume and blend kernels' tiles). numba's parfor
+# passes then see a loop of one call: on the inlined bodies they took most of
+# the compile (render_volume: 87 of 138 s, parfor fusion 34 s, parfor lowering
+# 42 s; render_blended: 92 of 128 s, parfor fusion 37 s, lowering 46 s, both
+# mostly simplifying the loop's IR). The body keeps what numba gives a
+# parallel loop's body: numpy's error model (no zero-division checks; with
+# Python's the split kernel ran 1.1-1.4x slower), the noalias flag, and
+# arrays without reference counts (borrow, below); its pixels are bit-identical.
 _POLICY = os.environ.get("SYLVA_NUMBA_INLINE", "")
 NJIT_INLINE = dict(NJIT, inline="never" if _POLICY == "never" else "always")
 
@@ -80,6 +81,46 @@ class _NoAliasCompiler(numba.core.compiler.Compiler):
 
 
 NJIT_TILE = dict(NJIT, error_model="numpy", pipeline_class=_NoAliasCompiler)
+
+
+def _borrow_value(context, builder, typ, val):
+    if isinstance(typ, types.Array):
+        ary = context.make_array(typ)(context, builder, value=val)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+    if isinstance(typ, types.BaseTuple):
+        for i, t in enumerate(typ.types):
+            member = _borrow_value(context, builder, t, builder.extract_value(val, i))
+            val = builder.insert_value(val, member, i)
+    return val
+
+
+@intrinsic
+def _borrow(typingctx, value):
+    def codegen(context, builder, signature, args):
+        return _borrow_value(context, builder, signature.args[0], args[0])
+
+    return value(value), codegen
+
+
+def borrow(value):
+    """value (an array, or a tuple or named tuple of arrays and scalars, nested)
+    with its arrays' reference counts left out: the same data, shape and
+    strides, no meminfo. A tile function (NJIT_TILE) takes its arguments
+    through it, as numba's parallel loop bodies get theirs: every array a
+    helper inlined into the tile is handed is otherwise counted up and down
+    around the call, two atomic operations each on counts the other threads'
+    tiles touch too. On the blend kernel that made the split tile 1.4x
+    slower a frame than the loop body (0.42 against 0.30 s, the forest's
+    frame 1 at 1280x720); borrowed, 0.91x its time over three frames
+    (interleaved in one process). Only for arrays the caller holds for the
+    whole call, never for one the function returns or keeps."""
+    return value
+
+
+if not numba.config.DISABLE_JIT:
+    borrow = _borrow        # noqa: F811  (plain Python: the identity above)
 
 COMPILE_SECONDS = 230     # every kernel from an empty cache, one after another (benchmarks/results/compile.json)
 

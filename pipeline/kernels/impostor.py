@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_INLINE, NJIT_PARALLEL
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .bvh import STACK, candidates, hit_buffer
 from .camera import (
     TILE,
@@ -158,6 +158,97 @@ def finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos
     depth[row, col] = za / zw if zw > 0.0 else np.inf
 
 
+@numba.njit(**NJIT_TILE)
+def _impostor_tile(tile, camera, depth_sort, billboards, bb_dscale, tree, textures, ground, sun_map, sky_map, lights,
+                   film):
+    """Screen tile `tile` of render_impostors (its loop body, a function of its
+    own: kernels/__init__ NJIT_TILE)."""
+    camera, billboards, bb_dscale, tree, textures = (borrow(camera), borrow(billboards), borrow(bb_dscale), borrow(tree),
+                                                     borrow(textures))
+    ground, sun_map, sky_map, lights, film = borrow(ground), borrow(sun_map), borrow(sky_map), borrow(lights), borrow(film)
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance = billboards
+    tex, tex_off, tex_w, tex_h, tex_ch = textures
+    tris, g_shadow, g_mesh, g_color = ground
+    l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
+    l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
+    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    hits = hit_buffer(tree)
+    layers = hits.shape[0]        # a ray meets each billboard at most once
+    layer_inst = np.empty(layers, np.int64)
+    stack = np.empty(STACK, np.int32)
+    layer_t = np.empty(layers)
+    layer_key = np.empty(layers)
+    layer_rgba = np.empty((layers, 4))
+    order = np.empty(layers, np.int64)
+    for pix in range(TILE * TILE):
+        row, col = tile_pixel(tile, pix, width)
+        if row >= height or col >= width:
+            continue
+        ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,
+                                            (col + 0.5) / width, (row + 0.5) / height)
+        cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+        t_near, t_far = near / cos_f, far / cos_f
+        t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+        n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, tree, hits, stack)
+        nl = 0
+        for h in range(n):
+            q = hits[h]
+            t, s, uu = quad_hit(ox, oy, oz, dx, dy, dz, q, bb_centre, bb_right, bb_up, bb_normal)
+            if t <= 0.0:
+                continue
+            k = bb_tex[q]
+            b, sx, sy, fx, fy = texel(tex_w[k], tex_h[k], 5, tex_off[k], bb_rect[q], s, uu)
+            a = lerp2(tex, b + 3, sx, sy, fx, fy)
+            if a <= 1e-6:
+                continue
+            z = lerp2(tex, b + 4, sx, sy, fx, fy)
+            dn = -(dx * bb_normal[q, 0] + dy * bb_normal[q, 1] + dz * bb_normal[q, 2])
+            tt = t + z * bb_dscale[q] / max(dn, 1e-3)
+            if tt >= t_surf or tt < t_near:
+                continue
+            layer_t[nl] = tt
+            layer_key[nl] = tt if depth_sort else t
+            for c in range(3):
+                layer_rgba[nl, c] = lerp2(tex, b + c, sx, sy, fx, fy)
+            layer_rgba[nl, 3] = min(a, 1.0)
+            layer_inst[nl] = bb_instance[q]
+            nl += 1
+        # insertion sort by key (few layers)
+        for i in range(nl):
+            order[i] = i
+        for i in range(1, nl):
+            j = i
+            while j > 0 and layer_key[order[j - 1]] > layer_key[order[j]]:
+                order[j - 1], order[j] = order[j], order[j - 1]
+                j -= 1
+        T = 1.0
+        cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+        for i in range(nl):
+            L = order[i]
+            if T < 1e-5:
+                break
+            px, py, pz = ox + layer_t[L] * dx, oy + layer_t[L] * dy, oz + layer_t[L] * dz
+            # other trees' shadows on this texel; its own is baked in
+            ts = lookup_map(px, py, pz, layer_inst[L], sun_map)
+            w = T * ts
+            cr += w * layer_rgba[L, 0]
+            cg += w * layer_rgba[L, 1]
+            cb += w * layer_rgba[L, 2]
+            if deep_cap > 0:
+                zl = layer_t[L] * cos_f
+                deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * layer_rgba[L, 0], ts * layer_rgba[L, 1], ts * layer_rgba[L, 2],
+                         layer_rgba[L, 3])
+            za += T * layer_rgba[L, 3] * layer_t[L] * cos_f
+            zw += T * layer_rgba[L, 3]
+            T *= 1.0 - layer_rgba[L, 3]
+        finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
+                     (tris, g_shadow, g_mesh, g_color), sun_map,
+                     sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env), rgb, alpha, depth, deep_cap,
+                     deep_s, deep_n, row, col)
+
+
 @numba.njit(**NJIT_PARALLEL)
 def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, ground, sun_map, sky_map, lights,
                      film):
@@ -172,85 +263,6 @@ def render_impostors(camera, depth_sort, billboards, bb_dscale, tree, textures, 
     False sorts whole billboards by the distance of their quads (the plain
     back-to-front ordering, kept for comparison).
     """
-    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    bb_centre, bb_right, bb_up, bb_normal, bb_rect, bb_tex, bb_instance = billboards
-    tex, tex_off, tex_w, tex_h, tex_ch = textures
-    tris, g_shadow, g_mesh, g_color = ground
-    l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
-    l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
-    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
-    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    for tile in prange(tile_count(height, width)):
-        hits = hit_buffer(tree)
-        layers = hits.shape[0]        # a ray meets each billboard at most once
-        layer_inst = np.empty(layers, np.int64)
-        stack = np.empty(STACK, np.int32)
-        layer_t = np.empty(layers)
-        layer_key = np.empty(layers)
-        layer_rgba = np.empty((layers, 4))
-        order = np.empty(layers, np.int64)
-        for pix in range(TILE * TILE):
-            row, col = tile_pixel(tile, pix, width)
-            if row >= height or col >= width:
-                continue
-            ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,
-                                                (col + 0.5) / width, (row + 0.5) / height)
-            cos_f = dx * fwdx + dy * fwdy + dz * fwdz
-            t_near, t_far = near / cos_f, far / cos_f
-            t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-            n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, tree, hits, stack)
-            nl = 0
-            for h in range(n):
-                q = hits[h]
-                t, s, uu = quad_hit(ox, oy, oz, dx, dy, dz, q, bb_centre, bb_right, bb_up, bb_normal)
-                if t <= 0.0:
-                    continue
-                k = bb_tex[q]
-                b, sx, sy, fx, fy = texel(tex_w[k], tex_h[k], 5, tex_off[k], bb_rect[q], s, uu)
-                a = lerp2(tex, b + 3, sx, sy, fx, fy)
-                if a <= 1e-6:
-                    continue
-                z = lerp2(tex, b + 4, sx, sy, fx, fy)
-                dn = -(dx * bb_normal[q, 0] + dy * bb_normal[q, 1] + dz * bb_normal[q, 2])
-                tt = t + z * bb_dscale[q] / max(dn, 1e-3)
-                if tt >= t_surf or tt < t_near:
-                    continue
-                layer_t[nl] = tt
-                layer_key[nl] = tt if depth_sort else t
-                for c in range(3):
-                    layer_rgba[nl, c] = lerp2(tex, b + c, sx, sy, fx, fy)
-                layer_rgba[nl, 3] = min(a, 1.0)
-                layer_inst[nl] = bb_instance[q]
-                nl += 1
-            # insertion sort by key (few layers)
-            for i in range(nl):
-                order[i] = i
-            for i in range(1, nl):
-                j = i
-                while j > 0 and layer_key[order[j - 1]] > layer_key[order[j]]:
-                    order[j - 1], order[j] = order[j], order[j - 1]
-                    j -= 1
-            T = 1.0
-            cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
-            for i in range(nl):
-                L = order[i]
-                if T < 1e-5:
-                    break
-                px, py, pz = ox + layer_t[L] * dx, oy + layer_t[L] * dy, oz + layer_t[L] * dz
-                # other trees' shadows on this texel; its own is baked in
-                ts = lookup_map(px, py, pz, layer_inst[L], sun_map)
-                w = T * ts
-                cr += w * layer_rgba[L, 0]
-                cg += w * layer_rgba[L, 1]
-                cb += w * layer_rgba[L, 2]
-                if deep_cap > 0:
-                    zl = layer_t[L] * cos_f
-                    deep_add(deep_s, deep_n, row, col, deep_cap, zl, zl, ts * layer_rgba[L, 0], ts * layer_rgba[L, 1], ts * layer_rgba[L, 2],
-                             layer_rgba[L, 3])
-                za += T * layer_rgba[L, 3] * layer_t[L] * cos_f
-                zw += T * layer_rgba[L, 3]
-                T *= 1.0 - layer_rgba[L, 3]
-            finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
-                         (tris, g_shadow, g_mesh, g_color), sun_map,
-                         sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env), rgb, alpha, depth, deep_cap,
-                         deep_s, deep_n, row, col)
+    for tile in prange(tile_count(camera.height, camera.width)):
+        _impostor_tile(np.int64(tile), camera, depth_sort, billboards, bb_dscale, tree, textures, ground, sun_map, sky_map,
+                       lights, film)

@@ -25,7 +25,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT_INLINE, NJIT_PARALLEL
+from . import NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
 from .camera import camera_ray, intersect_meshes
 from .grid import grid_ray
@@ -39,82 +39,93 @@ def hidden_depth(min_transmittance: float) -> float:
     return 2.0 * -math.log(min_transmittance) + 4.0 if min_transmittance > 0 else math.inf
 
 
+@numba.njit(**NJIT_TILE)
+def _seen_row(row, camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen, marched):
+    """Row `row` of seen_instances (which see): its loop body, a function of its
+    own (kernels/__init__ NJIT_TILE)."""
+    camera, tris, grids, bvh = borrow(camera), borrow(tris), borrow(grids), borrow(bvh)
+    have, seen, marched = borrow(have), borrow(seen), borrow(marched)
+    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
+    density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, \
+        inst_proto, w2l = grids
+    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    hits = hit_buffer(bvh)
+    stack = np.empty(STACK, np.int32)
+    cap = hits.shape[0]
+    h_inst = np.empty(cap, np.int32)
+    h_t0 = np.empty(cap)
+    h_t1 = np.empty(cap)
+    h_tau = np.empty(cap)
+    for colx in range(width):
+        for sy in range(ss):
+            for sx in range(ss):
+                u = (colx + (sx + 0.5) / ss) / width
+                v = (row + (sy + 0.5) / ss) / height
+                ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v)
+                cos_f = dx * fwdx + dy * fwdy + dz * fwdz
+                t_near, t_far = near / cos_f, far / cos_f
+                t_surf, _ = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
+                n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
+                missing = False
+                for h in range(n):
+                    if not have[hits[h]] and not seen[hits[h]]:
+                        missing = True
+                        break
+                if not missing:
+                    continue
+                marched[row] += 1
+                nh = 0
+                for h in range(n):
+                    inst = hits[h]
+                    p = inst_proto[inst]
+                    gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                                  ox, oy, oz, dx, dy, dz)
+                    bx = proto_box[p]
+                    t0, t1 = ray_box_rcp(gx0, gy0, gz0, reciprocal(gdx), reciprocal(gdy), reciprocal(gdz),
+                                         bx[0], bx[1], bx[2], bx[3], bx[4], bx[5], t_near, t_surf)
+                    if t0 >= t1:
+                        continue
+                    # insertion by entry
+                    b = nh
+                    while b > 0 and h_t0[b - 1] > t0:
+                        h_inst[b], h_t0[b], h_t1[b] = h_inst[b - 1], h_t0[b - 1], h_t1[b - 1]
+                        b -= 1
+                    h_inst[b], h_t0[b], h_t1[b] = inst, t0, t1
+                    nh += 1
+                for h in range(nh):
+                    h_tau[h] = -1.0                     # not marched yet
+                for h in range(nh):
+                    before = 0.0
+                    for j in range(h):
+                        if h_t1[j] <= h_t0[h]:
+                            if h_tau[j] < 0.0:
+                                inst = h_inst[j]
+                                p = inst_proto[inst]
+                                gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                                              ox, oy, oz, dx, dy, dz)
+                                tau_j, _ = march_density(density, proto_off[p], proto_dims[p, 0],
+                                                         proto_dims[p, 1], proto_dims[p, 2], gx0, gy0, gz0,
+                                                         gdx, gdy, gdz, h_t0[j], h_t1[j], 0.0, skip, occ,
+                                                         occ_off[p], occ_dims[p, 1], occ_dims[p, 2],
+                                                         gamma[p] * dlen, TAU_OPAQUE - tau_hidden)
+                                h_tau[j] = tau_j
+                            before += h_tau[j]
+                    if before > tau_hidden:
+                        break
+                    seen[h_inst[h]] = True
+
+
 @numba.njit(**NJIT_PARALLEL)
 def seen_instances(camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen):
     """Set seen[i] for every tree instance i with have[i] False that a camera
     ray (ss x ss a pixel) can sample (see the module's note); rays whose trees
     all have have[] set cost one BVH query. Returns the rays that marched."""
-    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, \
-        inst_proto, w2l = grids
-    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
+    height = camera.height
     marched = np.zeros(height, np.int64)
     for row in prange(height):
-        hits = hit_buffer(bvh)
-        stack = np.empty(STACK, np.int32)
-        cap = hits.shape[0]
-        h_inst = np.empty(cap, np.int32)
-        h_t0 = np.empty(cap)
-        h_t1 = np.empty(cap)
-        h_tau = np.empty(cap)
-        for colx in range(width):
-            for sy in range(ss):
-                for sx in range(ss):
-                    u = (colx + (sx + 0.5) / ss) / width
-                    v = (row + (sy + 0.5) / ss) / height
-                    ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v)
-                    cos_f = dx * fwdx + dy * fwdy + dz * fwdz
-                    t_near, t_far = near / cos_f, far / cos_f
-                    t_surf, _ = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-                    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
-                    missing = False
-                    for h in range(n):
-                        if not have[hits[h]] and not seen[hits[h]]:
-                            missing = True
-                            break
-                    if not missing:
-                        continue
-                    marched[row] += 1
-                    nh = 0
-                    for h in range(n):
-                        inst = hits[h]
-                        p = inst_proto[inst]
-                        gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
-                                                                      ox, oy, oz, dx, dy, dz)
-                        bx = proto_box[p]
-                        t0, t1 = ray_box_rcp(gx0, gy0, gz0, reciprocal(gdx), reciprocal(gdy), reciprocal(gdz),
-                                             bx[0], bx[1], bx[2], bx[3], bx[4], bx[5], t_near, t_surf)
-                        if t0 >= t1:
-                            continue
-                        # insertion by entry
-                        b = nh
-                        while b > 0 and h_t0[b - 1] > t0:
-                            h_inst[b], h_t0[b], h_t1[b] = h_inst[b - 1], h_t0[b - 1], h_t1[b - 1]
-                            b -= 1
-                        h_inst[b], h_t0[b], h_t1[b] = inst, t0, t1
-                        nh += 1
-                    for h in range(nh):
-                        h_tau[h] = -1.0                     # not marched yet
-                    for h in range(nh):
-                        before = 0.0
-                        for j in range(h):
-                            if h_t1[j] <= h_t0[h]:
-                                if h_tau[j] < 0.0:
-                                    inst = h_inst[j]
-                                    p = inst_proto[inst]
-                                    gx0, gy0, gz0, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
-                                                                                  ox, oy, oz, dx, dy, dz)
-                                    tau_j, _ = march_density(density, proto_off[p], proto_dims[p, 0],
-                                                             proto_dims[p, 1], proto_dims[p, 2], gx0, gy0, gz0,
-                                                             gdx, gdy, gdz, h_t0[j], h_t1[j], 0.0, skip, occ,
-                                                             occ_off[p], occ_dims[p, 1], occ_dims[p, 2],
-                                                             gamma[p] * dlen, TAU_OPAQUE - tau_hidden)
-                                    h_tau[j] = tau_j
-                                before += h_tau[j]
-                        if before > tau_hidden:
-                            break
-                        seen[h_inst[h]] = True
+        _seen_row(np.int64(row), camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen, marched)
     return marched.sum()
+
 
 
 @numba.njit(**NJIT_INLINE)

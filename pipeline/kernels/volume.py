@@ -37,7 +37,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .bvh import STACK, candidates, hit_buffer, ray_box, ray_box_rcp, reciprocal
 from .camera import (
     TILE,
@@ -248,6 +248,110 @@ def world_tau(ox, oy, oz, dx, dy, dz, t_max, dt, skip, grids, bvh, hits, stack):
     return tau, samples
 
 
+@numba.njit(**NJIT_TILE)
+def _light_instance(k, insts, points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, skip, grids, cast_items,
+                    cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out, total):
+    """Instance insts[k] of light_grids (which see): its loop body, a function of
+    its own (kernels/__init__ NJIT_TILE)."""
+    insts, points, pts_off, pts_count, dirs, dir_rad = (borrow(insts), borrow(points), borrow(pts_off),
+                                                        borrow(pts_count), borrow(dirs), borrow(dir_rad))
+    grids, cast_items, cast_off, cast_count, cast_m = (borrow(grids), borrow(cast_items), borrow(cast_off),
+                                                       borrow(cast_count), borrow(cast_m))
+    cast_d, g2w, tris, light_off, out, total = (borrow(cast_d), borrow(g2w), borrow(tris), borrow(light_off),
+                                                borrow(out), borrow(total))
+    density, proto_off, proto_dims, proto_box, _, _, gamma, occ, occ_off, occ_dims, inst_proto, _ = grids
+    ndir = dirs.shape[0]
+    i = insts[k]
+    p = inst_proto[i]
+    ny, nz = proto_dims[p, 1], proto_dims[p, 2]
+    g = g2w[k]
+    for q in range(pts_count[p]):
+        flat = points[pts_off[p] + q]
+        ii = float(flat // (ny * nz))
+        jj = float((flat // nz) % ny)
+        kk = float(flat % nz)
+        s0, s1x, s1y, s1z = 0.0, 0.0, 0.0, 0.0
+        t_r, t_g, t_b = 0.0, 0.0, 0.0
+        m_rx, m_ry, m_rz, m_gx, m_gy, m_gz, m_bx, m_by, m_bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for c in range(ndir):
+            if sky and tris.shape[0] > 0:
+                wx = g[0, 0] * ii + g[0, 1] * jj + g[0, 2] * kk + g[0, 3]
+                wy = g[1, 0] * ii + g[1, 1] * jj + g[1, 2] * kk + g[1, 3]
+                wz = g[2, 0] * ii + g[2, 1] * jj + g[2, 2] * kk + g[2, 3]
+                _, hit = intersect_meshes(wx, wy, wz, dirs[c, 0], dirs[c, 1], dirs[c, 2], 0.0, 1e30, tris)
+                if hit >= 0:
+                    continue
+            tau = 0.0
+            e0 = cast_off[k, c]
+            for e in range(e0, e0 + cast_count[k, c]):
+                j = cast_items[e]
+                pj = inst_proto[j]
+                m = cast_m[e]
+                gx0 = m[0, 0] * ii + m[0, 1] * jj + m[0, 2] * kk + m[0, 3]
+                gy0 = m[1, 0] * ii + m[1, 1] * jj + m[1, 2] * kk + m[1, 3]
+                gz0 = m[2, 0] * ii + m[2, 1] * jj + m[2, 2] * kk + m[2, 3]
+                gdx, gdy, gdz, dlen = cast_d[e, 0], cast_d[e, 1], cast_d[e, 2], cast_d[e, 3]
+                nx, nyj, nzj = proto_dims[pj, 0], proto_dims[pj, 1], proto_dims[pj, 2]
+                bx = proto_box[pj]
+                t0, t1 = ray_box_rcp(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], bx[0], bx[1],
+                                     bx[2], bx[3], bx[4], bx[5], 0.0, 1e30)
+                if t0 >= t1:
+                    continue
+                d_tau, ns = march_density(density, proto_off[pj], nx, nyj, nzj, gx0, gy0, gz0, gdx, gdy,
+                                          gdz, t0, t1, light_dt, skip, occ, occ_off[pj], occ_dims[pj, 1],
+                                          occ_dims[pj, 2], gamma[pj] * dlen, tau)
+                tau += d_tau
+                total[k] += ns
+                if skip and tau > TAU_OPAQUE:
+                    break
+            if not sky:
+                out[light_off[k] + nch * flat] = tau
+                continue
+            tr = math.exp(-tau)
+            if nch == 4 or nch == 13:
+                lr, lg, lb = tr * dir_rad[c, 0], tr * dir_rad[c, 1], tr * dir_rad[c, 2]
+                t_r += lr
+                t_g += lg
+                t_b += lb
+                if nch == 13:
+                    m_rx += lr * dirs[c, 0]
+                    m_ry += lr * dirs[c, 1]
+                    m_rz += lr * dirs[c, 2]
+                    m_gx += lg * dirs[c, 0]
+                    m_gy += lg * dirs[c, 1]
+                    m_gz += lg * dirs[c, 2]
+                    m_bx += lb * dirs[c, 0]
+                    m_by += lb * dirs[c, 1]
+                    m_bz += lb * dirs[c, 2]
+                continue
+            s0 += tr
+            s1x += tr * dirs[c, 0]
+            s1y += tr * dirs[c, 1]
+            s1z += tr * dirs[c, 2]
+        if sky:
+            b = light_off[k] + nch * flat
+            if nch == 4 or nch == 13:
+                out[b + 1] = t_r / ndir
+                out[b + 2] = t_g / ndir
+                out[b + 3] = t_b / ndir
+                if nch == 13:
+                    out[b + 4] = 3.0 * m_rx / ndir
+                    out[b + 5] = 3.0 * m_ry / ndir
+                    out[b + 6] = 3.0 * m_rz / ndir
+                    out[b + 7] = 3.0 * m_gx / ndir
+                    out[b + 8] = 3.0 * m_gy / ndir
+                    out[b + 9] = 3.0 * m_gz / ndir
+                    out[b + 10] = 3.0 * m_bx / ndir
+                    out[b + 11] = 3.0 * m_by / ndir
+                    out[b + 12] = 3.0 * m_bz / ndir
+                continue
+            out[b + 1] = s0 / ndir
+            if nch == 5:
+                out[b + 2] = 3.0 * s1x / ndir
+                out[b + 3] = 3.0 * s1y / ndir
+                out[b + 4] = 3.0 * s1z / ndir
+
+
 @numba.njit(**NJIT_PARALLEL)
 def light_grids(insts, points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, skip, grids,
                 cast_items, cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out):
@@ -281,101 +385,13 @@ def light_grids(insts, points, pts_off, pts_count, dirs, dir_rad, sky, nch, ligh
     direction in the caster's grid coordinates, |direction in its local space|,
     the direction's reciprocals). grids: the trees' density (grid.Grids). Returns
     the number of trilinear samples."""
-    density, proto_off, proto_dims, proto_box, _, _, gamma, occ, occ_off, occ_dims, inst_proto, _ = grids
     n_inst = insts.shape[0]
-    ndir = dirs.shape[0]
     total = np.zeros(n_inst, np.int64)
     for k in prange(n_inst):
-        i = insts[k]
-        p = inst_proto[i]
-        ny, nz = proto_dims[p, 1], proto_dims[p, 2]
-        g = g2w[k]
-        for q in range(pts_count[p]):
-            flat = points[pts_off[p] + q]
-            ii = float(flat // (ny * nz))
-            jj = float((flat // nz) % ny)
-            kk = float(flat % nz)
-            s0, s1x, s1y, s1z = 0.0, 0.0, 0.0, 0.0
-            t_r, t_g, t_b = 0.0, 0.0, 0.0
-            m_rx, m_ry, m_rz, m_gx, m_gy, m_gz, m_bx, m_by, m_bz = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-            for c in range(ndir):
-                if sky and tris.shape[0] > 0:
-                    wx = g[0, 0] * ii + g[0, 1] * jj + g[0, 2] * kk + g[0, 3]
-                    wy = g[1, 0] * ii + g[1, 1] * jj + g[1, 2] * kk + g[1, 3]
-                    wz = g[2, 0] * ii + g[2, 1] * jj + g[2, 2] * kk + g[2, 3]
-                    _, hit = intersect_meshes(wx, wy, wz, dirs[c, 0], dirs[c, 1], dirs[c, 2], 0.0, 1e30, tris)
-                    if hit >= 0:
-                        continue
-                tau = 0.0
-                e0 = cast_off[k, c]
-                for e in range(e0, e0 + cast_count[k, c]):
-                    j = cast_items[e]
-                    pj = inst_proto[j]
-                    m = cast_m[e]
-                    gx0 = m[0, 0] * ii + m[0, 1] * jj + m[0, 2] * kk + m[0, 3]
-                    gy0 = m[1, 0] * ii + m[1, 1] * jj + m[1, 2] * kk + m[1, 3]
-                    gz0 = m[2, 0] * ii + m[2, 1] * jj + m[2, 2] * kk + m[2, 3]
-                    gdx, gdy, gdz, dlen = cast_d[e, 0], cast_d[e, 1], cast_d[e, 2], cast_d[e, 3]
-                    nx, nyj, nzj = proto_dims[pj, 0], proto_dims[pj, 1], proto_dims[pj, 2]
-                    bx = proto_box[pj]
-                    t0, t1 = ray_box_rcp(gx0, gy0, gz0, cast_d[e, 4], cast_d[e, 5], cast_d[e, 6], bx[0], bx[1],
-                                         bx[2], bx[3], bx[4], bx[5], 0.0, 1e30)
-                    if t0 >= t1:
-                        continue
-                    d_tau, ns = march_density(density, proto_off[pj], nx, nyj, nzj, gx0, gy0, gz0, gdx, gdy,
-                                              gdz, t0, t1, light_dt, skip, occ, occ_off[pj], occ_dims[pj, 1],
-                                              occ_dims[pj, 2], gamma[pj] * dlen, tau)
-                    tau += d_tau
-                    total[k] += ns
-                    if skip and tau > TAU_OPAQUE:
-                        break
-                if not sky:
-                    out[light_off[k] + nch * flat] = tau
-                    continue
-                tr = math.exp(-tau)
-                if nch == 4 or nch == 13:
-                    lr, lg, lb = tr * dir_rad[c, 0], tr * dir_rad[c, 1], tr * dir_rad[c, 2]
-                    t_r += lr
-                    t_g += lg
-                    t_b += lb
-                    if nch == 13:
-                        m_rx += lr * dirs[c, 0]
-                        m_ry += lr * dirs[c, 1]
-                        m_rz += lr * dirs[c, 2]
-                        m_gx += lg * dirs[c, 0]
-                        m_gy += lg * dirs[c, 1]
-                        m_gz += lg * dirs[c, 2]
-                        m_bx += lb * dirs[c, 0]
-                        m_by += lb * dirs[c, 1]
-                        m_bz += lb * dirs[c, 2]
-                    continue
-                s0 += tr
-                s1x += tr * dirs[c, 0]
-                s1y += tr * dirs[c, 1]
-                s1z += tr * dirs[c, 2]
-            if sky:
-                b = light_off[k] + nch * flat
-                if nch == 4 or nch == 13:
-                    out[b + 1] = t_r / ndir
-                    out[b + 2] = t_g / ndir
-                    out[b + 3] = t_b / ndir
-                    if nch == 13:
-                        out[b + 4] = 3.0 * m_rx / ndir
-                        out[b + 5] = 3.0 * m_ry / ndir
-                        out[b + 6] = 3.0 * m_rz / ndir
-                        out[b + 7] = 3.0 * m_gx / ndir
-                        out[b + 8] = 3.0 * m_gy / ndir
-                        out[b + 9] = 3.0 * m_gz / ndir
-                        out[b + 10] = 3.0 * m_bx / ndir
-                        out[b + 11] = 3.0 * m_by / ndir
-                        out[b + 12] = 3.0 * m_bz / ndir
-                    continue
-                out[b + 1] = s0 / ndir
-                if nch == 5:
-                    out[b + 2] = 3.0 * s1x / ndir
-                    out[b + 3] = 3.0 * s1y / ndir
-                    out[b + 4] = 3.0 * s1z / ndir
+        _light_instance(np.int64(k), insts, points, pts_off, pts_count, dirs, dir_rad, sky, nch, light_dt, skip, grids,
+                        cast_items, cast_off, cast_count, cast_m, cast_d, g2w, tris, light_off, out, total)
     return total.sum()
+
 
 
 @numba.njit(**NJIT_INLINE)
@@ -389,20 +405,20 @@ def _sky_add(acc, acc_g, acc_b, tr, env_on, env_frame, env_map, wx, wy, wz):
     return acc + tr, acc_g, acc_b
 
 
-@numba.njit(**NJIT_PARALLEL)
-def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out):
-    """Cosine-weighted visibility of the dome from surface points: out[n, 0] =
-    (1/pi) int_hemisphere T(w) cos dw, estimated by the mean transmittance over
-    dirs (K directions cosine-distributed about +Z, rotated to each point's
-    normal) through the trees and meshes. With a textured dome (env_on) out[n]
-    is rgb, each direction weighted by the map's radiance there (env_map, the
-    map filtered to K directions; env_frame: world -> map). Returns samples
-    taken."""
-    m = centres.shape[0]
-    total = np.zeros(m, np.int64)
-    for q in prange(m):
-        hits = hit_buffer(bvh)
-        stack = np.empty(STACK, np.int32)
+SKY_CHUNK = 64      # surface points a task of surface_sky's parallel loop
+
+
+@numba.njit(**NJIT_TILE)
+def _surface_sky_chunk(chunk, centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out,
+                       total):
+    """Points chunk * SKY_CHUNK ... of surface_sky (which see): its loop body, a
+    function of its own (kernels/__init__ NJIT_TILE)."""
+    centres, normals, dirs, env_frame, env_map = (borrow(centres), borrow(normals), borrow(dirs), borrow(env_frame),
+                                                  borrow(env_map))
+    grids, bvh, tris, out, total = borrow(grids), borrow(bvh), borrow(tris), borrow(out), borrow(total)
+    hits = hit_buffer(bvh)
+    stack = np.empty(STACK, np.int32)
+    for q in range(chunk * SKY_CHUNK, min((chunk + 1) * SKY_CHUNK, centres.shape[0])):
         nx_, ny_, nz_ = normals[q, 0], normals[q, 1], normals[q, 2]
         # an orthonormal frame about the normal (Duff et al. 2017)
         sg = 1.0 if nz_ >= 0.0 else -1.0
@@ -421,12 +437,29 @@ def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, sk
             if hit >= 0:
                 continue
             tau, ns = world_tau(ox, oy, oz, dx, dy, dz, 1e30, light_dt, skip, grids, bvh, hits, stack)
-            total[q] += ns
+            total[chunk] += ns
             acc, acc_g, acc_b = _sky_add(acc, acc_g, acc_b, math.exp(-tau), env_on, env_frame, env_map, dx, dy, dz)
         out[q, 0] = acc / dirs.shape[0]
         if env_on:
             out[q, 1] = acc_g / dirs.shape[0]
             out[q, 2] = acc_b / dirs.shape[0]
+
+
+@numba.njit(**NJIT_PARALLEL)
+def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out):
+    """Cosine-weighted visibility of the dome from surface points: out[n, 0] =
+    (1/pi) int_hemisphere T(w) cos dw, estimated by the mean transmittance over
+    dirs (K directions cosine-distributed about +Z, rotated to each point's
+    normal) through the trees and meshes. With a textured dome (env_on) out[n]
+    is rgb, each direction weighted by the map's radiance there (env_map, the
+    map filtered to K directions; env_frame: world -> map). Returns samples
+    taken."""
+    m = centres.shape[0]
+    n = (m + SKY_CHUNK - 1) // SKY_CHUNK
+    total = np.zeros(n, np.int64)
+    for c in prange(n):
+        _surface_sky_chunk(np.int64(c), centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh,
+                           tris, out, total)
     return total.sum()
 
 
@@ -756,6 +789,8 @@ def sort_hits(n, inst, t0, t1, g):
 def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film, tile_samples):
     """One iteration of render_volume's parallel loop (which see): a function of its own,
     so that numba's parfor passes see a loop of one call (benchmarks/compile.py)."""
+    camera, march, grids, looks, bvh = borrow(camera), borrow(march), borrow(grids), borrow(looks), borrow(bvh)
+    surfaces, lights, film, tile_samples = borrow(surfaces), borrow(lights), borrow(film), borrow(tile_samples)
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
         sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn, spots = march
