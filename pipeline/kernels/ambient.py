@@ -26,29 +26,27 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT_PARALLEL
+from . import NJIT_PARALLEL, NJIT_TILE, borrow
 from .bvh import STACK, candidates, hit_buffer, ray_box
 from .camera import intersect_meshes
 from .grid import grid_ray
 from .volume import march_density
 
 
-@numba.njit(**NJIT_PARALLEL)
-def neighbour_sky(own, points, dirs, weights, dt, grids, bvh, tris, out):
-    """out[q] = cover of world point points[q] of instance own[q] (see the
-    module): the ratio of its dome light in the forest to its dome light
-    alone, over the directions dirs (unit rows, world) above the tree's own
-    ground plane (local z up: the plane the bake stands it on), weighted by
-    weights (the dome's radiance there; uniform for a constant dome). 1 where the tree
-    alone lets no light through (no share to scale). dt: the march step
-    (kernels/volume.march_density; 0 exact). Returns the density samples taken."""
+COVER_CHUNK = 16        # points a task of neighbour_sky's parallel loop
+
+
+@numba.njit(**NJIT_TILE)
+def _cover_chunk(chunk, own, points, dirs, weights, dt, grids, bvh, tris, out, taken):
+    """Points chunk * COVER_CHUNK ... of neighbour_sky (which see): its loop body,
+    a function of its own (kernels/__init__ NJIT_TILE)."""
+    own, points, dirs, weights, grids = borrow(own), borrow(points), borrow(dirs), borrow(weights), borrow(grids)
+    bvh, tris, out, taken = borrow(bvh), borrow(tris), borrow(out), borrow(taken)
     density, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, \
         inst_proto, w2l = grids
-    n = points.shape[0]
-    taken = np.zeros(n, np.int64)
-    for q in prange(n):
-        hits = hit_buffer(bvh)
-        stack = np.empty(STACK, np.int32)
+    hits = hit_buffer(bvh)
+    stack = np.empty(STACK, np.int32)
+    for q in range(chunk * COVER_CHUNK, min((chunk + 1) * COVER_CHUNK, points.shape[0])):
         ox, oy, oz = points[q, 0], points[q, 1], points[q, 2]
         num, den = 0.0, 0.0
         m = w2l[own[q]]
@@ -72,7 +70,7 @@ def neighbour_sky(own, points, dirs, weights, dt, grids, bvh, tris, out):
                                           proto_dims[p, 2], gx0, gy0, gz0, gdx, gdy, gdz, t0, t1, dt, True, occ,
                                           occ_off[p], occ_dims[p, 1], occ_dims[p, 2], gamma[p] * dlen,
                                           tau_own if mine else tau_other)
-                taken[q] += ns
+                taken[chunk] += ns
                 if mine:
                     tau_own += d_tau
                 else:
@@ -83,4 +81,19 @@ def neighbour_sky(own, points, dirs, weights, dt, grids, bvh, tris, out):
             if hit < 0:
                 num += a * math.exp(-tau_other)
         out[q] = num / den if den > 1e-12 else 1.0
+
+
+@numba.njit(**NJIT_PARALLEL)
+def neighbour_sky(own, points, dirs, weights, dt, grids, bvh, tris, out):
+    """out[q] = cover of world point points[q] of instance own[q] (see the
+    module): the ratio of its dome light in the forest to its dome light
+    alone, over the directions dirs (unit rows, world) above the tree's own
+    ground plane (local z up: the plane the bake stands it on), weighted by
+    weights (the dome's radiance there; uniform for a constant dome). 1 where the tree
+    alone lets no light through (no share to scale). dt: the march step
+    (kernels/volume.march_density; 0 exact). Returns the density samples taken."""
+    n = (points.shape[0] + COVER_CHUNK - 1) // COVER_CHUNK
+    taken = np.zeros(n, np.int64)
+    for c in prange(n):
+        _cover_chunk(np.int64(c), own, points, dirs, weights, dt, grids, bvh, tris, out, taken)
     return taken.sum()
