@@ -245,8 +245,8 @@ def compile_times() -> str:
 `.venv/bin/python benchmarks/compile.py` runs the jobs below in one process on an empty numba cache, recording
 every compile (numba's `numba:compile` events; a kernel's own time, without the helpers it compiles inside it),
 then again in a fresh process on the cache that run filled. Kernels that compile in 1 s or more, with their
-specialisations in brackets; before: the same run at 17be592 (the kernels as at ceeb328), before the blend kernel's four views went through one
-loop instead of four inlined copies (one run each, on this shared 2-core machine). Then a third run on an empty
+specialisations in brackets; before: the same run at ee93a53, before the parallel kernels' loop bodies became
+tile functions taking borrowed arrays (`kernels/__init__`; one run each, on this shared 2-core machine). Then a third run on an empty
 cache as a first render runs: the blend kernels compile in a background process while the job bakes
 (`pipeline/tools/warm.py`). The jobs' cache-filled times include their bakes (eight trees for `render`) and bake loads:
 

@@ -122,7 +122,7 @@ def borrow(value):
 if not numba.config.DISABLE_JIT:
     borrow = _borrow        # noqa: F811  (plain Python: the identity above)
 
-COMPILE_SECONDS = 230     # every kernel from an empty cache, one after another (benchmarks/results/compile.json)
+COMPILE_SECONDS = 160     # every kernel from an empty cache, one after another (benchmarks/results/compile.json)
 
 
 def announce_compiles(say=None) -> None:

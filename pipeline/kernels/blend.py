@@ -381,9 +381,10 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     t0, t1, t2, t3 = _tile(s0, k0, slots), _tile(s1, k1, slots), _tile(s2, k2, slots), _tile(s3, k3, slots)
     width = proto_window[p]
     # The four views go through a loop, not four inlined copies: unrolled, numba's parfor
-    # passes on render_blended's body took 2.3x the compile (251 against 108 s); the loop
-    # runs 5% slower (0.538 against 0.510 s, frame 1 of the forest at 1280x720 on one
-    # thread). Its sums keep the unrolled order (view 0 + ((1 + 2) + 3)): the same pixels.
+    # passes on render_blended's body took 2.3x the compile (251 against 108 s, when the
+    # body was still inside the prange loop, before _blend_tile); the loop ran 5% slower
+    # (0.538 against 0.510 s, frame 1 of the forest at 1280x720 on one thread). Its sums
+    # keep the unrolled order (view 0 + ((1 + 2) + 3)): the same pixels.
     # 1. where the ray crosses each view's centre plane: is the tree there, and
     #    at what depth (opacity-weighted over the views: the start of step 2)
     za, aa, ra, rb = 0.0, 0.0, 0.0, 0.0
