@@ -695,14 +695,11 @@ def render_blended(camera, instances, bins, prototypes, slots, tex, options, gro
     the front and the back, front to back per pixel in row order, lit already:
     no card shadows on them). Empty offsets: none.
     """
-    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    lay_off, lay_s = layers
-    lay_on = lay_off.shape[0] > 0
-    lay_cap = 0
-    if lay_on:
-        for q in range(lay_off.shape[0] - 1):
-            lay_cap = max(lay_cap, lay_off[q + 1] - lay_off[q])
-    for tile in prange(tile_count(height, width)):
+    lay_off = layers[0]
+    lay_cap = 0                     # the most layers a pixel has (0: no layers)
+    for q in range(lay_off.shape[0] - 1):
+        lay_cap = max(lay_cap, lay_off[q + 1] - lay_off[q])
+    for tile in prange(tile_count(camera.height, camera.width)):
         # int64 arguments: a literal 0 or the loop's index type would compile the tile twice
         _blend_tile(np.int64(tile), np.int64(lay_cap), camera, instances, bins, prototypes, slots, tex, options, ground,
                     sun_map, sky_map, lights, film, clamped_out, layers)
