@@ -5,16 +5,19 @@ the impostors, which leave them out), several DomeLights (constant ones
 summed), and the lights a method does not render named in a note and the EXR
 header, never silence. Checked against the single light they add up to, the
 frames of each light alone, and UsdLux's own definition of the irradiance."""
+import dataclasses
 import json
 
 import numpy as np
 import OpenImageIO as oiio
+import pytest
 from pxr import Gf, Usd, UsdGeom, UsdLux
 
 from sylva.io import imageio
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
 from helpers_stages import layer_over
+from test_deep import _flatten, _read_deep
 
 SUN = "/Lights/Sun"
 
@@ -125,20 +128,44 @@ def _header_notes(path):
     return notes if isinstance(notes, str) or notes is None else json.dumps(notes)
 
 
-def test_the_impostors_say_which_light_they_leave_out_and_the_header_keeps_it(tmp_path):
+def test_impostors_from_an_emitted_stage_say_which_light_they_leave_out_and_the_header_keeps_it(tmp_path):
+    """A frame rendered from emitted prims (a stage that sublayers `sylva
+    emit`'s layers) has the key sun's shadow cards only: the fill is said,
+    in the note and the EXR header, never dropped silently."""
     stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
     intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
     path = _over(tmp_path, "fill.usda", lambda st: _copy_sun(st, "/Fill/Light", intensity / 3, rotate=60.0))
-    proc = run_sylva("render", path, "--method", "impostor", "--res", 16, 16, "-o", tmp_path / "f.####.exr",
-                     "--bake-dir", tmp_path / "bake", check=0)
-    said = [ln for ln in proc.stderr.splitlines() if "DistantLight /Fill/Light (" in ln]
-    assert len(said) == 1 and "not rendered by the impostors" in said[0] and "33%" in said[0], proc.stderr
-    assert "/Fill/Light" in (_header_notes(tmp_path / "f.0001.exr") or "")
+    scene = scene_index.read_scene(Usd.Stage.Open(str(path)), 1)
+    from sylva.plugins.impostor import unrendered_lights
+
+    said = [n for n in unrendered_lights(scene) if "DistantLight /Fill/Light (" in n]
+    assert len(said) == 1 and "not rendered by the impostors" in said[0] and "33%" in said[0], said
+    passes = dataclasses.replace(scene, sun_passes=(scene,))      # a pass for the fill: nothing left to say
+    assert not [n for n in unrendered_lights(passes) if "/Fill/Light" in n]
 
 
 def _rgb(path):
     ch, _ = imageio.read_exr(path)
     return np.stack([ch[c] for c in "RGB"], -1), ch["A"]
+
+
+def _rig(key=True, fill=True, sky=True):
+    """The sample tree under a key (the sample's sun), a warm fill from 70
+    degrees away at a quarter of its irradiance (exposure, not intensity) and
+    the dome: each light on or off (intensity 0, or the dome invisible)."""
+    stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
+    intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
+    dome = next(p for p in stage0.Traverse() if p.IsA(UsdLux.DomeLight))
+
+    def edit(stage):
+        UsdLux.DistantLight(stage.GetPrimAtPath(SUN)).GetIntensityAttr().Set(intensity if key else 0.0)
+        light = _copy_sun(stage, "/Rig/Fill/Light", intensity / 4, rotate=-70.0)
+        light.GetIntensityAttr().Set(intensity / 16 if fill else 0.0)
+        light.CreateExposureAttr(2.0)                              # 2^2: a quarter of the key
+        light.CreateColorAttr(Gf.Vec3f(1.0, 0.8, 0.6))
+        if not sky:
+            UsdGeom.Imageable(stage.GetPrimAtPath(dome.GetPath())).MakeInvisible()
+    return edit
 
 
 def test_the_volume_renders_a_key_a_fill_and_a_dome_as_the_sum_of_each_alone(tmp_path):
@@ -148,26 +175,11 @@ def test_the_volume_renders_a_key_a_fill_and_a_dome_as_the_sum_of_each_alone(tmp
     Light adds: the frame is the sum of three frames of the same stage with
     only one light on (the others at intensity 0 or invisible), each rendered
     on its own, and no light goes unsaid or unrendered."""
-    stage0 = Usd.Stage.Open(str(SAMPLES / "single_tree.usda"))
-    intensity = UsdLux.DistantLight(stage0.GetPrimAtPath(SUN)).GetIntensityAttr().Get()
-    dome = next(p for p in stage0.Traverse() if p.IsA(UsdLux.DomeLight))
-
-    def rig(key=True, fill=True, sky=True):
-        def edit(stage):
-            UsdLux.DistantLight(stage.GetPrimAtPath(SUN)).GetIntensityAttr().Set(intensity if key else 0.0)
-            light = _copy_sun(stage, "/Rig/Fill/Light", intensity / 4, rotate=-70.0)
-            light.GetIntensityAttr().Set(intensity / 16 if fill else 0.0)
-            light.CreateExposureAttr(2.0)                              # 2^2: a quarter of the key
-            light.CreateColorAttr(Gf.Vec3f(1.0, 0.8, 0.6))
-            if not sky:
-                UsdGeom.Imageable(stage.GetPrimAtPath(dome.GetPath())).MakeInvisible()
-        return edit
-
     args = ["--method", "volume", "--res", 40, 40, "-q"]
     frames = {}
     for name, on in (("all", {}), ("key", {"fill": False, "sky": False}), ("fill", {"key": False, "sky": False}),
                      ("sky", {"key": False, "fill": False})):
-        path = _over(tmp_path, f"{name}.usda", rig(**on))
+        path = _over(tmp_path, f"{name}.usda", _rig(**on))
         proc = run_sylva("render", path, *args, "-o", tmp_path / name / "f.####.exr", check=0)
         assert "note" not in proc.stderr, proc.stderr
         frames[name] = _rgb(tmp_path / name / "f.0001.exr")
@@ -177,6 +189,43 @@ def test_the_volume_renders_a_key_a_fill_and_a_dome_as_the_sum_of_each_alone(tmp
         np.testing.assert_array_equal(frames[name][1], frames["all"][1])       # light leaves alpha alone
     np.testing.assert_allclose(frames["all"][0], total, rtol=1e-4, atol=1e-5 * float(total.max()))
     assert _header_notes(tmp_path / "all" / "f.0001.exr") is None
+
+
+@pytest.mark.parametrize("mode", ["blend", "paper"])
+def test_the_impostors_render_a_fill_as_the_frame_of_the_fill_alone(tmp_path, mode):
+    """Each DistantLight of the impostor frame is its own light pass, its
+    trees baked in that light alone and its shadow cards facing it: the frame
+    with a key, a fill and a dome is the frame without the fill plus the
+    stage's frame with only the fill on (baked and rendered on its own, the
+    fill its key sun), to the half floats the bakes hold; the fill is no note;
+    and the frame is nearer the volume reference than the one without it."""
+    args = ["--method", "impostor", "--impostor-mode", mode, "--res", 48, 48, "-q"]
+    frames = {}
+    for name, on in (("all", {}), ("nofill", {"fill": False}), ("fill", {"key": False, "sky": False})):
+        path = _over(tmp_path, f"{name}.usda", _rig(**on))
+        deep = ["--deep", 8] if name == "all" else []        # the passes' deep samples add as their pixels do
+        proc = run_sylva("render", path, *args, *deep, "-o", tmp_path / name / "f.####.exr",
+                         "--bake-dir", tmp_path / name / "bake", check=0)
+        assert "note" not in proc.stderr, proc.stderr
+        frames[name] = _rgb(tmp_path / name / "f.0001.exr")
+    assert list((tmp_path / "all" / "bake").glob("*/*.sun1.atlas.exr"))
+    assert not list((tmp_path / "nofill" / "bake").glob("*/*.sun1.atlas.exr"))
+    total = frames["nofill"][0] + frames["fill"][0]
+    assert frames["fill"][0].mean() > 0.05 * total.mean()        # the fill is seen
+    for name in ("nofill", "fill"):
+        np.testing.assert_array_equal(frames[name][1], frames["all"][1])       # light leaves alpha alone
+    np.testing.assert_allclose(frames["all"][0], total, rtol=5e-3, atol=2e-3 * float(total.max()))
+    assert _header_notes(tmp_path / "all" / "f.0001.exr") is None
+    count, samples = _read_deep(tmp_path / "all" / "f.0001.deep.exr")
+    flat = _flatten(count, samples)
+    assert np.abs(flat[..., :3] - frames["all"][0]).max() <= 1e-3 * float(total.max())
+    # against the reference, the fill is there: the frame without it is further off
+    path = _over(tmp_path, "ref.usda", _rig())
+    run_sylva("render", path, "--method", "volume", "--res", 48, 48, "-q", "-o", tmp_path / "ref" / "f.####.exr",
+              check=0)
+    ref = _rgb(tmp_path / "ref" / "f.0001.exr")[0]
+    err = {k: float(np.abs(frames[k][0] - ref).mean()) for k in ("all", "nofill")}
+    assert err["all"] < 0.5 * err["nofill"], err
 
 
 def test_light_and_shadow_linking_are_said_not_honoured(tmp_path):

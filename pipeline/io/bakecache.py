@@ -80,11 +80,15 @@ def code_hash() -> str:
 
 
 def input_hashes(grids, sun_local, sun_radiance, sky_radiance, grid, nodes, resolution, settings,
-                 sun_variants=(), dome_key: str = "") -> dict[str, str]:
+                 sun_variants=(), dome_key: str = "", other_suns=()) -> dict[str, str]:
     """A hash per input of one prototype's bake, by name (dome_key: a textured
-    dome's, in the prototype's frame; a constant dome is its sky_radiance)."""
+    dome's, in the prototype's frame; a constant dome is its sky_radiance;
+    other_suns: (direction in the own frame, irradiance) of each other
+    DistantLight direction, each baked alone into its own atlas)."""
     f64 = lambda *v: np.asarray(v, np.float64)  # noqa: E731
     extra = {"dome": sha256_bytes(dome_key.encode())} if dome_key else {}
+    if len(other_suns):
+        extra["otherSuns"] = sha256_bytes(*(np.concatenate([np.round(f64(*d), 9), f64(*e)]) for d, e in other_suns))
     return {**extra,
         "density": sha256_bytes(grids.density, f64(*grids.origin, *grids.spacing)),
         "color": sha256_bytes(grids.color),
@@ -129,6 +133,10 @@ class BakePaths:
     def layer(self) -> Path:
         return self.folder / f"{self.asset}.bake.usda"
 
+    def sun_atlas(self, k: int) -> Path:
+        """The atlas of the same views lit by the k-th other DistantLight direction alone (k from 1)."""
+        return self.folder / f"{self.asset}.sun{k}.atlas.exr"
+
 
 def open_layer(path: Path):
     """A cache layer (bake, emit frame, clip topology) as it is on disk now, or
@@ -168,6 +176,17 @@ def discard(paths: BakePaths) -> None:
         pass
 
 
+def prune_sun_atlases(paths: BakePaths, keep: int) -> None:
+    """Remove the atlases of other suns beyond the first `keep` (a stage that
+    lost a DistantLight) and the blend mode's levels kept beside them."""
+    import re
+
+    for f in paths.folder.glob(f"{paths.asset}.sun*.*"):
+        m = re.fullmatch(re.escape(paths.asset) + r"\.sun(\d+)\.(atlas\.exr|levels\.npy|levels\.json)", f.name)
+        if m and int(m.group(1)) > keep:
+            f.unlink(missing_ok=True)
+
+
 def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
     """(True, '') if the bake on disk is current and intact, else (False, why)."""
     record = read_layer(paths)
@@ -178,10 +197,13 @@ def trusted(paths: BakePaths, expected_hash: str) -> tuple[bool, str]:
         return False, "format version differs"
     if attrs.get("sylva:bake:contentHash") != expected_hash:
         return False, "inputs changed"
-    for key, path in (("atlasSha256", paths.atlas), ("shadowSha256", paths.shadow), ("skySha256", paths.sky)):
+    suns = list(data.get("sunAtlasSha256") or [])
+    for path, digest in ((paths.atlas, data.get("atlasSha256")), (paths.shadow, data.get("shadowSha256")),
+                         (paths.sky, data.get("skySha256")),
+                         *((paths.sun_atlas(k + 1), d) for k, d in enumerate(suns))):
         if not path.is_file():
             return False, f"{path.name} missing"
-        if sha256_file(path) != data.get(key):
+        if sha256_file(path) != digest:
             return False, f"{path.name} altered or truncated"
     return True, ""
 

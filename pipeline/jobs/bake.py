@@ -162,7 +162,8 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
             result = plugin.run(context, d) if writable else plugin.check_published(context, d)
         results.append(result)
         verb = f"baked ({result.reason})" if result.baked else result.reason
-        out(f"{d.asset}: {verb}: {result.tiles} tiles of {result.resolution}^2, "
+        lights = f" (and lit by each of {result.suns} other DistantLight(s) alone)" if result.suns else ""
+        out(f"{d.asset}: {verb}: {result.tiles} tiles of {result.resolution}^2{lights}, "
             f"{result.atlas_bytes / 1e6:.2f} MB, {result.seconds:.2f} s -> {result.paths.atlas}")
     from sylva.io import bakecache
 

@@ -75,9 +75,15 @@ def load_bakes(scene, cache: dict, each_tile=None) -> dict:
         if not ok:
             raise InputError(f"{g.root}: the bake of {g.asset!r} is not usable ({why}); run `sylva bake`")
         try:
-            if each_tile is viewblend.tile_levels:      # the blend mode: its levels mapped from beside the atlas
-                return viewblend.load_levels(paths.atlas, paths.shadow, paths.sky, sha256_file(paths.atlas))
-            return viewtex.load_bake(paths.atlas, paths.shadow, paths.sky, each_tile=each_tile)
+            def one(atlas):
+                if each_tile is viewblend.tile_levels:      # the blend mode: its levels mapped from beside the atlas
+                    return viewblend.load_levels(atlas, paths.shadow, paths.sky, sha256_file(atlas))
+                return viewtex.load_bake(atlas, paths.shadow, paths.sky, each_tile=each_tile)
+
+            tree = one(paths.atlas)
+            # the tree lit by each other DistantLight alone: the impostors' light passes
+            tree.suns = tuple(one(paths.sun_atlas(k + 1)) for k in range(len(g.bake.get("sunAtlases") or ())))
+            return tree
         except (InputError, OSError, ValueError, KeyError, TypeError, RuntimeError) as exc:
             why = (str(exc).splitlines() or [type(exc).__name__])[0][:200]
             raise BrokenBake(f"{g.root}: the bake of {g.asset!r} does not decode ({why}); run `sylva bake "

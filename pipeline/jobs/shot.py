@@ -28,6 +28,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from sylva import registry
 from sylva.errors import InputError
 from sylva.method import viewblend
@@ -79,6 +81,7 @@ class Shot:
         self.last_scene = None         # the scene of the frame rendered last
         self._static = None            # the scene of the first frame, whose static part later frames share
         self._cards = self._card_records = self._card_textures = None
+        self._sun_cards = None         # per other sun (its light pass): (card pairs, card records)
         self.bake_cache: dict = {}     # (asset, content hash) -> viewtex.BakedTree
         self._emit_cache: dict = {}    # the same, for --write-emit in the blend mode
         # the delegate's per-shot cache (shadow maps, card textures, packed tiles); the ground's
@@ -108,7 +111,7 @@ class Shot:
                                        settings=self.settings)
         scene = replace(scene, billboards=(), shadow_cards=())   # emitted prims come from memory, not the stage
         if self._static is None or not self.camera_only(scene.camera.path):
-            self._cards = None       # instances, sun or bakes may have changed
+            self._cards = self._sun_cards = None       # instances, sun or bakes may have changed
         self._static = scene
         return scene
 
@@ -116,6 +119,39 @@ class Shot:
         if self._auto_of is not None:
             return "blend"         # the auto method draws its impostors in the blend mode
         return self.mode or forest_mode(scene)
+
+    def _light_passes(self, scene, mode: str, frame: float) -> tuple:
+        """Per other DistantLight direction (scene.other_suns) the frame lit by it
+        alone, as the impostor delegate adds it: the trees as the bake lit them
+        by that light (the bakes' `suns`), each tree's shadow card facing it,
+        no dome; in the paper mode the billboards' view textures made from
+        those bakes. () when a bake holds no such light (the delegate then
+        notes the suns it leaves out)."""
+        suns = scene.other_suns
+        kept = [scene.bakes[g.asset] for g in scene.prototypes]
+        if not suns or any(len(b.suns) != len(suns) for b in kept):
+            return ()
+        if self._sun_cards is None:
+            self._sun_cards = []
+            for sun in suns:
+                pairs = self.emit_plugin.card_quads(replace(scene, sun=sun), scene.bakes)
+                self._sun_cards.append((pairs, tuple(q.record() for kind in ("shadow", "sky")
+                                                     for pair in pairs for q in pair if q.kind == kind)))
+        out = []
+        for k, sun in enumerate(suns):
+            lit = replace(scene, sun=sun, other_suns=(), local_lights=(), sky=np.zeros(3), dome=None,
+                          bakes={a: b.suns[k] for a, b in scene.bakes.items()},
+                          shadow_cards=self._sun_cards[k][1])
+            if mode == "paper":
+                name = f"memory:{Path(self.stage_path).stem}.sun{k + 1}.views.{frame:g}"
+                context = self.emit_plugin.EmitContext(scene=lit, bakes=lit.bakes, emit_dir=self.emit_dir,
+                                                       stem=Path(self.stage_path).stem, lod_target=self.lod_target,
+                                                       synthesis=self.synthesis)
+                made = self.emit_plugin.make(context, frame, name, cards=self._sun_cards[k][0])
+                billboards, _, atlas = made.records(name)
+                lit = replace(lit, billboards=billboards, textures={**scene.textures, **atlas})
+            out.append(lit)
+        return tuple(out)
 
     def render(self, frame: float, progress=None, deep: int = 0) -> tuple[dict, dict]:
         """(AOVs, timings in seconds) of one frame; deep > 0: also its deep samples (at most
@@ -176,6 +212,9 @@ class Shot:
         self.last_scene = scene            # what the caller writes in the frame's header
         frame_scene = replace(scene, billboards=billboards, shadow_cards=self._card_records, textures=textures,
                               bakes=bakes)
+        t0 = time.perf_counter()
+        frame_scene = replace(frame_scene, sun_passes=self._light_passes(frame_scene, mode, frame))
+        timings["synthesis_seconds"] += time.perf_counter() - t0
         extra = {}
         if self._auto_of is not None:
             if self.auto is None:

@@ -188,6 +188,9 @@ class PrototypeDemand:
     sun_local: np.ndarray | None = None          # mean direction to the sun, own frame
     sun_spread_deg: float = 0.0                  # largest deviation of any instance's sun
     sun_variants: list = field(default_factory=list)   # distinct suns in the own frame (shadow tiles)
+    # per other DistantLight direction of the scene (scene.other_suns, in order) its mean
+    # direction in the own frame: the bake lights the tree by each alone (a light pass)
+    other_sun_locals: list = field(default_factory=list)
     camera_inside: int = 0                       # instance-frames with the camera inside the tree
     too_close: int = 0                           # instance-frames nearer than NEAR_RADII radii
     not_impostor: int = 0                        # visible instance-frames the auto method never draws as one
@@ -272,21 +275,26 @@ def analyse(first: Scene, cameras, grid: Grid, lod_target: float = 1.0, margin: 
     out = [PrototypeDemand(p, g.asset or g.prim) for p, g in enumerate(first.prototypes)]
     per_camera = [first.instances] * len(cameras) if instances is None else list(instances)
     sets = {id(i): i for i in [first.instances, *per_camera]}
-    sun_sum = [np.zeros(3) for _ in out]
-    sun_dirs: list[list[np.ndarray]] = [[] for _ in out]
+    suns = (first.sun, *first.other_suns)
+    sun_sum = [[np.zeros(3) for _ in suns] for _ in out]
+    sun_dirs: list[list[list[np.ndarray]]] = [[[] for _ in suns] for _ in out]
     for k, inst in enumerate(sets.values()):
         for p, m in zip(inst.prototype, inst.to_world):
-            local = np.linalg.inv(m)[:3, :3] @ first.sun.direction
-            local /= np.linalg.norm(local)
-            sun_dirs[p].append(local)
-            sun_sum[p] += local
+            lin = np.linalg.inv(m)[:3, :3]
+            for s, sun in enumerate(suns):
+                local = lin @ sun.direction
+                local /= np.linalg.norm(local)
+                sun_dirs[p][s].append(local)
+                sun_sum[p][s] += local
             if k == 0:                       # the first frame's count
                 out[p].instances += 1
-    for d, s, dirs in zip(out, sun_sum, sun_dirs):
-        if dirs:
-            d.sun_local = s / np.linalg.norm(s)
-            d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs)
-            d.sun_variants = sun_variants(dirs)
+    for d, sums, dirs in zip(out, sun_sum, sun_dirs):
+        if dirs[0]:
+            d.sun_local = sums[0] / np.linalg.norm(sums[0])
+            d.sun_spread_deg = max(math.degrees(math.acos(min(1.0, float(v @ d.sun_local)))) for v in dirs[0])
+            d.other_sun_locals = [s / np.linalg.norm(s) for s in sums[1:]]
+            # shadow tiles for every sun's instances (the key sun's first); the emit takes the nearest
+            d.sun_variants = sun_variants([v for per_sun in dirs for v in per_sun])
     placed = {key: _placed(first, inst) for key, inst in sets.items()}
     for c, (cam, inst) in enumerate(zip(cameras, per_camera)):
         protos, w2l, scales, centres, radii, c_local = placed[id(inst)]

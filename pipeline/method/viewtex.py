@@ -81,6 +81,7 @@ class BakedTree:
     cut: dict = field(default_factory=dict)    # (i, j) -> the blend mode's stored levels (viewblend.tile_levels)
     layout: str = "azel"                       # the direction grid (demand.Grid): azel or octahedral
     octa_size: int = 9
+    suns: tuple = ()                           # per other DistantLight direction the tree lit by it alone
 
     @property
     def grid(self) -> Grid:

@@ -634,7 +634,8 @@ def _bake_record(prim, tc):
     get = lambda n: prim.GetAttribute(f"sylva:bake:{n}").Get(tc)  # noqa: E731
     atlas, shadow = get("atlas"), get("shadow")
     return {"atlas": atlas.resolvedPath if atlas else "", "shadow": shadow.resolvedPath if shadow else "",
-            "contentHash": get("contentHash") or "", "resolution": get("resolution")}
+            "contentHash": get("contentHash") or "", "resolution": get("resolution"),
+            "sunAtlases": tuple(a.resolvedPath or a.path for a in (get("sunAtlases") or ()))}
 
 
 def _quad(prim, tc, xf_cache, api, tex_attr) -> records.Quad:

@@ -69,6 +69,7 @@ class BakeResult:
     tiles: int = 0
     resolution: int = 0
     atlas_bytes: int = 0
+    suns: int = 0              # other DistantLight directions baked, an atlas each
 
 
 def tile_basis(az_deg: float, el_deg: float) -> np.ndarray:
@@ -142,9 +143,26 @@ def bake_inputs(context: BakeContext, demand: PrototypeDemand, nodes=None, res=N
     dome = local_dome(context.scene, demand.prototype)
     hashes = bakecache.input_hashes(grids, sun_local, context.scene.sun.irradiance, context.scene.sky,
                                     context.grid, demand.nodes if nodes is None else nodes, res, context.settings,
-                                    _variants(demand, sun_local), dome.key if dome is not None else "")
+                                    _variants(demand, sun_local), dome.key if dome is not None else "",
+                                    other_suns(context, demand))
     paths = bakecache.BakePaths(Path(context.bake_dir) / demand.asset, demand.asset)
     return paths, hashes, bakecache.content_hash(hashes), res, sun_local
+
+
+def other_suns(context: BakeContext, demand: PrototypeDemand) -> list:
+    """(direction in the own frame, irradiance) of each other DistantLight
+    direction (scene.other_suns), each baked alone into an atlas of its own."""
+    locals_ = demand.other_sun_locals or [np.asarray(s.direction, np.float64) for s in context.scene.other_suns]
+    return [(np.asarray(d, np.float64), np.asarray(s.irradiance, np.float64))
+            for d, s in zip(locals_, context.scene.other_suns)]
+
+
+def sun_pass_scene(scene: records.Scene, direction, irradiance) -> records.Scene:
+    """An isolated scene lit by one other DistantLight alone: no dome, no sky
+    (its light pass adds to the key sun's and the dome's)."""
+    return dataclasses.replace(scene, sun=records.Sun(np.asarray(direction, np.float64),
+                                                      np.asarray(irradiance, np.float64)),
+                               sky=np.zeros(3), dome=None)
 
 
 def covering(context: BakeContext, task: PrototypeDemand, paths) -> tuple[int, int] | None:
@@ -219,6 +237,24 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     # colour and opacity in half floats, as the emit's per-frame atlases hold
     # them; depth in float (the warp moves texels by it)
     imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth", "sky"), meta, half=True, float_channels=("Z",))
+    # each other DistantLight direction: the same views lit by it alone (its light made
+    # for it), an atlas of the same layout whose dome share is 0
+    suns = other_suns(context, task)
+    for k, (direction, irradiance) in enumerate(suns):
+        lit = sun_pass_scene(scene, direction, irradiance)
+        lit_forest = volume.prepare(lit, context.settings)
+        colour = np.zeros_like(atlas["color"])
+        for n, (i, j) in enumerate(nodes):
+            az, el = context.grid.node_direction(i, j)
+            to_world = _frame(tile_basis(az, el), centre, distance)
+            tile = volume.render_orthographic(lit, lit_forest, to_world, window, res, context.settings,
+                                              depth_origin=distance)
+            r, c = divmod(n, cols)
+            colour[r * res:(r + 1) * res, c * res:(c + 1) * res] = tile["color"]
+        imageio.write_exr(paths.sun_atlas(k + 1), {**atlas, "color": colour, "sky": np.zeros_like(colour)},
+                          ("color", "alpha", "depth", "sky"),
+                          {**meta, "sunDirection": bakecache.header_json(np.asarray(direction).tolist())},
+                          half=True, float_channels=("Z",))
     # one shadow tile per distinct own-frame sun of the instances: the card's
     # silhouette is geometry, so it is made for each instance's sun exactly
     variants = _variants(task, sun_local)
@@ -255,6 +291,9 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         "sylva:bake:resolution": int(res),
         "sylva:bake:texelSize": float(window / res),
         "sylva:bake:sunDirection": Gf.Vec3f(*map(float, sun_local)),
+        "sylva:bake:sunAtlases": Sdf.AssetPathArray([Sdf.AssetPath(f"./{paths.sun_atlas(k + 1).name}")
+                                                     for k in range(len(suns))]),
+        "sylva:bake:sunDirections": Vt.Vec3fArray([Gf.Vec3f(*map(float, d)) for d, _ in suns]),
         "sylva:bake:gamma": float(grids.gamma),
         "sylva:bake:formatVersion": bakecache.FORMAT_VERSION,
         "sylva:bake:contentHash": digest,
@@ -263,10 +302,13 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     }
     data = {"atlasSha256": bakecache.sha256_file(paths.atlas), "shadowSha256": bakecache.sha256_file(paths.shadow),
             "skySha256": bakecache.sha256_file(paths.sky),
+            "sunAtlasSha256": Vt.StringArray([bakecache.sha256_file(paths.sun_atlas(k + 1)) for k in range(len(suns))]),
             "sylva:source": ", ".join(dict.fromkeys(grids.source))}
     bakecache.write_layer(paths, values, data)
+    bakecache.prune_sun_atlases(paths, len(suns))
     return BakeResult(task.asset, paths, True, reason, time.perf_counter() - t0, len(nodes), res,
-                      paths.atlas.stat().st_size)
+                      paths.atlas.stat().st_size + sum(paths.sun_atlas(k + 1).stat().st_size for k in range(len(suns))),
+                      len(suns))
 
 
 def check_published(context: BakeContext, task: PrototypeDemand) -> BakeResult:

@@ -11,7 +11,9 @@ up through the trees' sky cards (horizontal, the tree's opacity from above).
 The cards face fixed lights, so both are looked up in deep shadow maps
 (kernels/shadowmap.py), built once per set of cards and reused by every frame,
 instead of walking the cards per ray. Same camera, sun, ground and colour pipeline as the volume
-delegate, so the two images compare pixel for pixel.
+delegate, so the two images compare pixel for pixel. Each other DistantLight
+direction is a light pass of its own (scene.sun_passes: the trees as baked in
+that light alone, cards facing it), added to the key sun's and the dome's.
 
 Two modes (`sylva:forest:impostorMode`, `sylva render --impostor-mode`):
 `paper` renders the frame's billboards with their view textures (the emit's
@@ -409,12 +411,68 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     pixel in row order, front to back, at most `deep` a pixel: the texels, then the
     surface or the sky).
 
+    Every DistantLight: the scene's key sun and dome make the first pass; each
+    of scene.sun_passes (the scene lit by another DistantLight alone, its
+    trees baked in that light, its cards facing it) one more, drawn with the
+    same trees, levels and forms; light adds, so their colours sum (as the
+    volume delegate's passes do). Suns without a pass are notes.
+
     auto (blend mode; the auto method, method/auto.Request): per instance and
     frame its form (method/auto.Forms): whether it is drawn, how many mip levels
     coarser than the LOD target asks, or volume-rendered by the reference
     kernel instead, its samples composited with the texels by depth in the same
     pixels, over the same ground; a frame whose budget only the reference meets
     is the reference's (plugins/volume render)."""
+    cache = {} if cache is None else cache
+    passes = tuple(scene.sun_passes)
+    if passes and len(passes) != len(scene.other_suns):
+        raise RuntimeError(f"impostor delegate: {len(passes)} light passes for {len(scene.other_suns)} other suns")
+    step = None if progress is None or not passes else (lambda f: progress(f / (1 + len(passes))))
+    aovs = _render_pass(scene, settings, step or progress, cache, deep, auto)
+    forms = aovs.pop("forms", None)
+    if aovs.pop("reference", False) or not passes:
+        return aovs
+    stats = aovs["stats"]
+    for k, lit in enumerate(passes):
+        kept = cache.setdefault(f"sun:{k + 1}", {"folder": cache.get("folder")})
+        if cache.get("forest") is not None:
+            kept["forest"] = cache["forest"]        # the packed volumes, shared (the same static records)
+        step = None if progress is None else (lambda f, k=k: progress((k + 1 + f) / (1 + len(passes))))
+        part = _render_pass(lit, settings, step, kept, deep, auto, forms=forms)
+        part.pop("forms", None)
+        aovs["color"] += part["color"]     # the same rays, alpha and depth: each sun's colour added
+        if deep:
+            _add_deep(aovs["deep"], part["deep"])
+        for key, value in part["stats"].items():
+            if key.endswith("seconds"):
+                stats[key] = stats.get(key, 0.0) + value
+    stats["suns"] = 1 + len(passes)
+    return aovs
+
+
+def _add_deep(total, part) -> None:
+    """Add a light pass's deep colour to the first pass's, sample by sample: the
+    same texels and surfaces at the same depths (light does not move them),
+    only the sky sample that closes a pixel missing where the pass has black
+    behind it."""
+    (n, s), (m, t) = total, part
+    n, m = n.reshape(-1), m.reshape(-1)
+    extra = n - m
+    off = np.cumsum(n) - n
+    if np.any((extra != 0) & (extra != 1)) or np.any(s[(off + n - 1)[extra == 1], 3] != 0.0):
+        raise RuntimeError("impostor delegate: a sun's pass took other deep samples than the first")
+    pixel = np.repeat(np.arange(len(m)), m)
+    at = off[pixel] + np.arange(len(t)) - np.repeat(np.cumsum(m) - m, m)
+    if not np.allclose(s[at, 3:], t[:, 3:], rtol=1e-6, atol=1e-6):
+        raise RuntimeError("impostor delegate: a sun's pass took other deep samples than the first")
+    s[at, :3] += t[:, :3]
+
+
+def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> dict:
+    """One light pass of render (the scene's own sun, its dome if any). forms:
+    the auto method's forms of this frame as the first pass chose them (the
+    later passes draw the same trees the same way); the result's "forms" key
+    gives them, its "reference" whether the frame is the reference's."""
     s = settings_of(settings)
     if auto is not None and s["mode"] != "blend":
         raise InputError("--method auto draws its impostors in the blend mode (not --impostor-mode paper)")
@@ -425,7 +483,6 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     if len(scene.instances) and not scene.shadow_cards:
         raise InputError("impostor delegate: the scene has trees but no emitted billboards "
                          "(run `sylva emit`, or `sylva render`, which runs it)")
-    cache = {} if cache is None else cache
     sun_map = _card_maps(scene, cache)
     sky_map = _ground_sky(scene, cache)
     tris, tri_mesh, mesh_color = packing.mesh_arrays(scene)
@@ -492,19 +549,23 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
             steps = pk.proto_grid[pk.inst_proto][:, :2]
             offset = method_auto.view_offset(pk.inst_w2l, pk.inst_centre, cam.position, steps)
             offset[pk.proto_grid[pk.inst_proto][:, 6] > 0] = 0.25     # octahedral: a mean offset
-            forms = auto.choose(cam, pk.inst_centre, pk.inst_radius, visible, inside, offset)
-            # a tree whose views the bake does not hold (a bake made for other frames of the
-            # auto method) is drawn as a volume
-            unbaked = (forms.impostor != 0) & viewblend.unbaked_views(pk, cam, s["weights"] == "triangle")
-            if unbaked.any() and not forms.reference:
-                forms.impostor[unbaked], forms.volume[unbaked] = 0, True
-                if forms.state is not None:
-                    forms.state[unbaked] = method_auto.VOLUME
+            unbaked = np.zeros(len(visible), np.bool_)
+            if forms is None:
+                forms = auto.choose(cam, pk.inst_centre, pk.inst_radius, visible, inside, offset)
+                # a tree whose views the bake does not hold (a bake made for other frames of the
+                # auto method) is drawn as a volume
+                unbaked = (forms.impostor != 0) & viewblend.unbaked_views(pk, cam, s["weights"] == "triangle")
+                if unbaked.any() and not forms.reference:
+                    forms.impostor[unbaked], forms.volume[unbaked] = 0, True
+                    if forms.state is not None:
+                        forms.state[unbaked] = method_auto.VOLUME
             stats.update(forms.counts())
             stats["auto_unbaked"] = int(unbaked.sum())
             if forms.reference:
+                # the reference renders every light itself: no light passes follow
                 aovs = volume.render(scene, {}, progress, deep=deep, cache=cache.setdefault("auto-reference", {}))
                 aovs["stats"] = {**aovs.get("stats", {}), **stats}
+                aovs["reference"] = True
                 return aovs
             drawn = drawn & forms.impostor
             # k levels coarser: the level the LOD target over 2^k asks for (as --lod-target makes it)
@@ -555,25 +616,27 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     notes = unrendered_lights(scene)
     if notes:
         extra["notes"] = notes
+    if s["mode"] == "blend" and auto is not None:
+        extra["forms"] = forms
     return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats, **extra}
 
 
 def unrendered_lights(scene) -> tuple[str, ...]:
-    """A note per DistantLight direction besides the key sun's and per local
-    light: the bakes' light and the shadow cards are the key sun's and the
-    dome's, so the impostor method leaves the others out (the volume method
-    renders them)."""
+    """A note per DistantLight direction without a light pass (scene.sun_passes:
+    a frame from emitted layers, which hold the key sun's cards only) and per
+    local light, which the bakes do not hold (the volume method renders them)."""
     from sylva.scene.scene_index import luminance
 
     notes = []
     key = np.asarray(scene.sun.direction, np.float64)
-    for sun in scene.other_suns:
+    for sun in scene.other_suns[len(scene.sun_passes):]:
         angle = math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(sun.direction) @ key)))))
         share = luminance(sun.irradiance) / max(luminance(scene.sun.irradiance), 1e-30)
         name = ", ".join(sun.paths) or "a DistantLight"
         notes.append(f"DistantLight {name} ({angle:.0f} degrees from the key sun {', '.join(scene.sun.paths)}, "
-                     f"{100 * share:.0f}% of its irradiance) is not rendered by the impostors: their bakes and "
-                     "shadow cards are the key sun's (--method volume renders every DistantLight)")
+                     f"{100 * share:.0f}% of its irradiance) is not rendered by the impostors: this frame has "
+                     "no light pass for it (emitted layers hold the key sun's cards only; `sylva render` of the "
+                     "shot, or --method volume, renders every DistantLight)")
     for light in scene.local_lights:
         notes.append(f"{light.kind} {light.path} is not rendered by the impostors: their bakes hold the key sun's "
                      "and the dome's light (--method volume renders it)")
