@@ -20,6 +20,8 @@ from pxr import Gf, Sdf, Usd
 from sylva.io import files, imageio
 from conftest import SAMPLES, run_sylva
 
+pytestmark = pytest.mark.cli_subprocess
+
 ST = "single_tree.usda"
 
 

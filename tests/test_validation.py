@@ -1,10 +1,13 @@
 """`sylva validate`: clean sample, and bad input named by prim and file, exit 2."""
 import numpy as np
+import pytest
 from pxr import Sdf, Usd
 
 from sylva.scene import fields
 from sylva.plugins import validate as sylva_checks
 from conftest import SAMPLES, run_sylva
+
+pytestmark = pytest.mark.cli_subprocess
 
 
 def test_sample_forest_is_clean():
