@@ -58,6 +58,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/frontier.py
 	$(BIN)/python benchmarks/impostor_budget.py
 	$(BIN)/python benchmarks/bake_light.py
+	$(BIN)/python benchmarks/lights.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and

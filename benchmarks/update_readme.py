@@ -437,6 +437,33 @@ def bake_light() -> str:
     return "\n" + "\n".join(lines) + "\n"
 
 
+LI_START, LI_END = "<!-- lights:start -->", "<!-- lights:end -->"
+
+
+def lights() -> str:
+    r = json.loads((ROOT / "benchmarks" / "results" / "lights.json").read_text())
+    fill = r["fill"]
+    frames = ", ".join(f"{f:g}" for f in r["frames"])
+    lines = [f"`.venv/bin/python benchmarks/lights.py` ({r['stage']} and the same forest with a fill DistantLight "
+             f"of {100 * fill['share']:.0f}% of the key's intensity, {fill['azimuth_turn']:g} degrees round from it "
+             f"and {fill['elevation']:g} up; frames {frames} at {r['resolution'][0]}x{r['resolution'][1]}, "
+             f"{r['repeats']} interleaved rounds after a warm-up, one process; measured {r['date']} at "
+             f"{r['commit']}): the bake of the whole shot and the {r['method']} frames, FLIP against the volume "
+             "reference of the stage with the fill.", "",
+             "| stage | bake s | " + " | ".join(f"frame {f:g} s" for f in r["frames"]) + " | FLIP mean |",
+             "|---|---|" + "---|" * len(r["frames"]) + "---|"]
+    for name, row in r["rows"].items():
+        lines.append(f"| {name} | {row['bake_seconds']:.1f} | "
+                     + " | ".join(f"{row['frame_seconds'][f'{f:g}']:.3f}" for f in r["frames"])
+                     + f" | {row['flip_mean']:.4f} |")
+    ratio = r["fill_over_key"]
+    lines += ["", f"The fill costs {ratio['bake']:.2f}x the bake and "
+              + ", ".join(f"{v:.2f}x frame {f}" for f, v in ratio["frame"].items())
+              + f"; without its light pass (the frame the impostors drew before) the FLIP is "
+              f"{1 / ratio['flip']:.2f}x as large."]
+    return "\n" + "\n".join(lines) + "\n"
+
+
 def _replace(text: str, start: str, end: str, body: str) -> str:
     head, rest = text.split(start, 1)
     _, tail = rest.split(end, 1)
@@ -567,6 +594,8 @@ def main() -> int:
             method.write_text(_replace(doc, B_START, B_END, budget))
     if BL_START in text and (ROOT / "benchmarks" / "results" / "bake_light.json").exists():
         text = _replace(text, BL_START, BL_END, bake_light())
+    if LI_START in text and (ROOT / "benchmarks" / "results" / "lights.json").exists():
+        text = _replace(text, LI_START, LI_END, lights())
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0
