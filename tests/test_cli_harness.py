@@ -55,8 +55,8 @@ def test_a_stage_the_test_holds_open_renders_as_its_file_says(tmp_path):
     text = path.read_text()
     assert text.count("float inputs:intensity = 10\n") == 1
     path.write_text(text.replace("float inputs:intensity = 10\n", "float inputs:intensity = 0\n"))   # the sun off
-    dark = run_sylva("render", path, "--method", "volume", "--res", 16, 16, "-q", "-o",
-                     tmp_path / "dark" / "f.####.exr", check=0)
+    run_sylva("render", path, "--method", "volume", "--res", 16, 16, "-q", "-o",
+              tmp_path / "dark" / "f.####.exr", check=0)
     a, b = _rgb(tmp_path / "lit" / "f.0001.exr"), _rgb(tmp_path / "dark" / "f.0001.exr")
     assert b.mean() < 0.8 * a.mean()           # the sun went off in the file: the frame is darker
     # an unsaved edit on the held stage (the sun back on) is not what the file says
