@@ -7,6 +7,7 @@ header, never silence. Checked against the single light they add up to, the
 frames of each light alone, and UsdLux's own definition of the irradiance."""
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
@@ -226,6 +227,57 @@ def test_the_impostors_render_a_fill_as_the_frame_of_the_fill_alone(tmp_path, mo
     ref = _rgb(tmp_path / "ref" / "f.0001.exr")[0]
     err = {k: float(np.abs(frames[k][0] - ref).mean()) for k in ("all", "nofill")}
     assert err["all"] < 0.5 * err["nofill"], err
+
+
+def _studio_stage(tmp_path, zup: Path) -> Path:
+    """A Maya-style stage of the same world: Y-up, everything under a root Xform
+    turned -90 degrees about X, each part of the Z-up stage referenced in, the
+    tree's reference instanceable."""
+    parts = "\n".join(f"""
+    def "{name}" (
+        prepend references = @{zup}@</{name}>
+    )
+    {{{inner}
+    }}""" for name, inner in (("World", '\n        over "Tree" (\n            instanceable = true\n        )\n        {\n        }'),
+                              ("Lights", ""), ("Rig", ""), ("Cameras", "")))
+    path = tmp_path / "studio.usda"
+    path.write_text(f"""#usda 1.0
+(
+    endTimeCode = 48
+    metersPerUnit = 1
+    startTimeCode = 1
+    upAxis = "Y"
+)
+
+def Xform "Studio"
+{{
+    float xformOp:rotateX = -90
+    uniform token[] xformOpOrder = ["xformOp:rotateX"]
+{parts}
+}}
+""")
+    return path
+
+
+def test_a_y_up_studio_stage_with_instancing_and_three_lights_renders_as_the_z_up_one(tmp_path):
+    """The key, the fill and the dome over an instanceable tree, the whole world
+    turned to Y-up under a root Xform (Maya's convention): both methods render
+    the frame of the Z-up stage, the fill's pass included (no note). A sky card
+    (facing the tree's own up, not the world's +Z) must not shadow the sun."""
+    from sylva.tools import metrics
+
+    zup = _over(tmp_path, "zup.usda", _rig())
+    studio = _studio_stage(tmp_path, zup)
+    assert Usd.Stage.Open(str(studio)).GetPrimAtPath("/Studio/World/Tree").IsInstance()
+    for method in ("volume", "impostor"):
+        frames = []
+        for name, path, camera in (("z", zup, "/Cameras/orbit"), ("y", studio, "/Studio/Cameras/orbit")):
+            proc = run_sylva("render", path, "--method", method, "--camera", camera, "--res", 48, 48, "-q",
+                             "-o", tmp_path / method / name / "f.####.exr", "--bake-dir", tmp_path / name / "bake",
+                             check=0)
+            assert "note" not in proc.stderr, proc.stderr
+            frames.append(_rgb(tmp_path / method / name / "f.0001.exr")[0])
+        assert metrics.flip(frames[1], frames[0]) < 0.005, method
 
 
 def test_light_and_shadow_linking_are_said_not_honoured(tmp_path):

@@ -194,15 +194,24 @@ def _card_maps(scene, cache):
         store[key] = _pack_textures([_texture(scene, p, cache) for p in paths])
     tex_args = store[key]
     tex_index = {p: i for i, p in enumerate(paths)}
-    # cards facing the sun shadow sun rays; cards facing up (sky cards) the sky
-    up = np.array([0.0, 0.0, 1.0])
     sun = np.asarray(scene.sun.direction, np.float64)
-    sun_cards = [q for q in scene.shadow_cards if not q.normal @ up > q.normal @ sun + 1e-9]
-    sc = _pack_quads(sun_cards, tex_index, with_tree=False)[0]   # read through shadow maps, not a BVH
+    sc = _pack_quads(sun_cards(scene.shadow_cards, sun), tex_index, with_tree=False)[0]   # read through maps
     # the sky cards stay in the emitted layers; the ground's dome comes from _ground_sky
     maps = _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache)
     cache["cardmaps-memo"] = (scene.shadow_cards, sun_t, tuple((p, scene.textures.get(p)) for p in paths), maps)
     return maps
+
+
+def sun_cards(cards, sun) -> list:
+    """The cards that shadow sun rays: per instance the one facing the sun most
+    nearly (its shadow card faces the sun's baked variant; its sky card faces
+    the tree's own up, whatever the stage's up axis is)."""
+    best = {}
+    for q in cards:
+        facing = float(q.normal @ sun)
+        if q.instance not in best or facing > best[q.instance][0]:
+            best[q.instance] = (facing, q)
+    return [q for q in cards if best[q.instance][1] is q]
 
 
 def _forest_of(scene, cache):
