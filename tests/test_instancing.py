@@ -6,7 +6,7 @@ world), through `sylva render` with both methods."""
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from pxr import Gf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
@@ -152,3 +152,50 @@ def test_invisible_ids_render_as_the_instancer_without_them(tmp_path, method):
     a, b, c = (_pixels(tmp_path / f"{k}.0001.exr") for k in "abc")
     assert np.abs(c[..., :3] - a[..., :3]).max() > 0.05     # the hidden tree is in view
     np.testing.assert_array_equal(a, b)
+
+
+def _second_oak(stage, path="/World/Tree2", instanceable=False, gamma=None):
+    tree = stage.DefinePrim(path)
+    tree.GetReferences().AddReference(str(SAMPLES / "assets" / "trees" / "oak" / "oak.usda"))
+    UsdGeom.Xformable(tree).AddTranslateOp().Set(Gf.Vec3d(6.0, 4.0, 0.0))
+    if instanceable:
+        stage.GetPrimAtPath("/World/Tree").SetInstanceable(True)
+        tree.SetInstanceable(True)
+    if gamma is not None:            # an override: another tree under the same asset name
+        stage.GetPrimAtPath(f"{path}/volume").CreateAttribute("sylva:gamma", Sdf.ValueTypeNames.Float).Set(gamma)
+
+
+@pytest.mark.parametrize("method", ["impostor", "volume"])
+def test_one_asset_referenced_twice_is_one_tree_with_or_without_instancing(tmp_path, method):
+    """Two references of the oak asset, plain: one prototype of two instances
+    (one read, one bake; before, two prototypes of one name shared a bake
+    folder and the impostor render failed), the pixels of the same references
+    made instanceable."""
+    plain = layer_over(SAMPLES / "single_tree.usda", tmp_path / "plain.usda", _second_oak)
+    inst = layer_over(SAMPLES / "single_tree.usda", tmp_path / "inst.usda",
+                      lambda st: _second_oak(st, instanceable=True))
+    scene = scene_index.read_scene(Usd.Stage.Open(str(plain)), 1)
+    assert len(scene.prototypes) == 1 and list(scene.instances.prototype) == [0, 0]
+    common = ["--frames", "1", "--res", 48, 48, "--method", method, "-q"]
+    for name, path in (("a", plain), ("b", inst)):
+        run_sylva("render", path, *common, "--bake-dir", tmp_path / name / "bake", "-o", tmp_path / f"{name}.####.exr",
+                  check=0)
+    a, b = _pixels(tmp_path / "a.0001.exr"), _pixels(tmp_path / "b.0001.exr")
+    assert a[..., 3].max() > 0.5
+    np.testing.assert_array_equal(a, b)
+
+
+def test_two_different_trees_under_one_asset_name_stop_the_bake_naming_both(tmp_path):
+    """The oak and an oak with another gamma, both named 'oak': their bakes
+    would share a folder, so the impostor render stops first, exit 2, naming
+    both prims, with nothing written."""
+    path = layer_over(SAMPLES / "single_tree.usda", tmp_path / "two.usda", lambda st: _second_oak(st, gamma=8.0))
+    scene = scene_index.read_scene(Usd.Stage.Open(str(path)), 1)
+    assert len(scene.prototypes) == 2
+    proc = run_sylva("render", path, "--res", 16, 16, "-q", "--bake-dir", tmp_path / "bake",
+                     "-o", tmp_path / "out" / "f.####.exr")
+    assert proc.returncode == 2, proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert "/World/Tree/volume" in line and "/World/Tree2/volume" in line and "'oak'" in line, line
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").iterdir())
+    assert not list((tmp_path / "bake").rglob("*.exr")) if (tmp_path / "bake").exists() else True

@@ -372,7 +372,9 @@ def test_sigterm_in_the_light_pass_stops_within_seconds(sample_copy):
     _, err = proc.communicate(timeout=120)
     waited = time.perf_counter() - t0
     assert proc.returncode == 143, err
-    assert waited < 4.0, f"SIGTERM took {waited:.1f} s"
+    # seconds, not the minute the pass takes: the light's chunks are about a second each alone, and
+    # the parallel pass shares both cores with another test (4.01 s was seen there)
+    assert waited < 8.0, f"SIGTERM took {waited:.1f} s"
     assert not out.exists() or not list(out.iterdir())
 
 

@@ -143,8 +143,14 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
         if missing:
             raise InputError(f"--asset {', '.join(missing)}: not a tree of this stage; known: {', '.join(known)}")
         demands = [d for d in demands if d.asset in assets]
+    seen = {}
     for g in scene.prototypes:     # asset names name the bake's folders and files
         files.check_name(g.asset, f"{g.root} assetInfo name")
+        if g.asset in seen:
+            raise InputError(f"{seen[g.asset].prim} and {g.prim}: two different trees share the asset name "
+                             f"{g.asset!r} ({g.root} assetInfo name), so their bakes would share one folder: "
+                             "give each tree asset a name of its own")
+        seen[g.asset] = g
     plugin = registry.load("bake", "stage")
     bake_dir = Path(bake_dir) if bake_dir else default_bake_dir(stage_path)
     context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=bake_dir, force=force,

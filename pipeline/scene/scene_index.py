@@ -502,11 +502,30 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
 
 
 def tree_key(prim) -> str:
-    """What identifies a volume tree's grids: its path, or inside a native
-    instance (an instance proxy) its path in the instance's prototype, so
-    every instance of an instanceable asset shares one prototype (one read,
-    one bake), as USD shares the prototype itself."""
-    return str(prim.GetPrimInPrototype().GetPath() if prim.IsInstanceProxy() else prim.GetPath())
+    """What identifies a volume tree's grids: what makes them, not where the
+    tree stands. The asset name of its model and every authored value of the
+    volume and of its field prims (the files resolved), so one asset
+    referenced twice without `instanceable` is one prototype (one read, one
+    bake, as every instance of an instanceable asset is), and the same asset
+    with an override or another variant (other values) a prototype of its own."""
+    import hashlib
+
+    from pxr import Sdf, Usd, UsdVol
+
+    target = prim.GetPrimInPrototype() if prim.IsInstanceProxy() else prim
+    model = enclosing_model(prim) or prim
+    h = hashlib.sha256((Usd.ModelAPI(model).GetAssetName() or model.GetName()).encode())
+    parts = [target] + [prim.GetStage().GetPrimAtPath(p) for _, p in sorted(UsdVol.Volume(prim).GetFieldPaths().items())]
+    for part in parts:
+        if not part:
+            continue
+        for attr in sorted(part.GetAuthoredAttributes(), key=lambda a: a.GetName()):
+            value = attr.Get(Usd.TimeCode.EarliestTime())
+            if isinstance(value, Sdf.AssetPath):
+                value = value.resolvedPath or value.path
+            h.update(f"{attr.GetName()}={value!r};".encode())
+        h.update(b"|")
+    return h.hexdigest()
 
 
 def all_prims(root):
