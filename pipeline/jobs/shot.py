@@ -47,6 +47,11 @@ def forest_mode(scene) -> str:
     return mode
 
 
+def _records(pairs) -> tuple:
+    """The card records of (shadow, sky) QuadSpec pairs: every shadow card, then every sky card."""
+    return tuple(q.record() for kind in ("shadow", "sky") for pair in pairs for q in pair if q.kind == kind)
+
+
 class Shot:
     """The state a render job keeps across the frames of one shot.
 
@@ -120,6 +125,13 @@ class Shot:
             return "blend"         # the auto method draws its impostors in the blend mode
         return self.mode or forest_mode(scene)
 
+    def _view_textures(self, scene, bakes, frame: float, name: str, cards):
+        """The paper mode's view textures of a frame (the emit's make, in memory): (made, its context)."""
+        context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
+                                               stem=Path(self.stage_path).stem, lod_target=self.lod_target,
+                                               synthesis=self.synthesis)
+        return self.emit_plugin.make(context, frame, name, cards=cards), context
+
     def _light_passes(self, scene, mode: str, frame: float) -> tuple:
         """Per other DistantLight direction (scene.other_suns) the frame lit by it
         alone, as the impostor delegate adds it: the trees as the bake lit them
@@ -135,8 +147,7 @@ class Shot:
             self._sun_cards = []
             for sun in suns:
                 pairs = self.emit_plugin.card_quads(replace(scene, sun=sun), scene.bakes)
-                self._sun_cards.append((pairs, tuple(q.record() for kind in ("shadow", "sky")
-                                                     for pair in pairs for q in pair if q.kind == kind)))
+                self._sun_cards.append((pairs, _records(pairs)))
         out = []
         for k, sun in enumerate(suns):
             lit = replace(scene, sun=sun, other_suns=(), local_lights=(), sky=np.zeros(3), dome=None,
@@ -144,10 +155,7 @@ class Shot:
                           shadow_cards=self._sun_cards[k][1])
             if mode == "paper":
                 name = f"memory:{Path(self.stage_path).stem}.sun{k + 1}.views.{frame:g}"
-                context = self.emit_plugin.EmitContext(scene=lit, bakes=lit.bakes, emit_dir=self.emit_dir,
-                                                       stem=Path(self.stage_path).stem, lod_target=self.lod_target,
-                                                       synthesis=self.synthesis)
-                made = self.emit_plugin.make(context, frame, name, cards=self._sun_cards[k][0])
+                made, _ = self._view_textures(lit, lit.bakes, frame, name, self._sun_cards[k][0])
                 billboards, _, atlas = made.records(name)
                 lit = replace(lit, billboards=billboards, textures={**scene.textures, **atlas})
             out.append(lit)
@@ -174,8 +182,7 @@ class Shot:
             raise InputError(f"sylva:forest:lodTarget {lod:g}: texels per screen pixel, positive and finite")
         if self._cards is None:
             self._cards = self.emit_plugin.card_quads(scene, bakes)
-            self._card_records = tuple(q.record() for kind in ("shadow", "sky")
-                                       for pair in self._cards for q in pair if q.kind == kind)
+            self._card_records = _records(self._cards)
         # the cards' textures, the same arrays every frame of the same bakes (the delegate
         # then keeps the cards' shadow map without going over the cards again)
         kept = {g.asset: bakes[g.asset] for g in scene.prototypes}
@@ -197,10 +204,7 @@ class Shot:
         billboards, inside = (), 0
         if mode == "paper":
             name = f"memory:{Path(self.stage_path).stem}.views.{frame:g}"
-            context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
-                                                   stem=Path(self.stage_path).stem, lod_target=self.lod_target,
-                                                   synthesis=self.synthesis)
-            made = self.emit_plugin.make(context, frame, name, cards=self._cards)
+            made, context = self._view_textures(scene, bakes, frame, name, self._cards)
             billboards, _, atlas = made.records(name)
             inside = made.stats["inside"]
             timings.update(view_textures=made.textures, view_textures_reused=made.stats["reused"],

@@ -219,16 +219,14 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     # colour's dome share, which the blend mode dims by the other trees' cover of the sky
     dome_only = dataclasses.replace(scene, sun=records.Sun(scene.sun.direction, np.zeros(3), scene.sun.paths))
     dome_settings = {**context.settings, "sun_shadows": "grid"}    # no exact shadow rays towards a sun of 0
-    for k, (i, j) in enumerate(nodes):
-        az, el = context.grid.node_direction(i, j)
-        to_world = _frame(tile_basis(az, el), centre, distance)
+    views = list(_view_slots(context, nodes, cols, res, centre, distance))
+    for to_world, at in views:
         tile = volume.render_orthographic(scene, forest, to_world, window, res, context.settings, depth_origin=distance)
         tile["sky"] = volume.render_orthographic(dome_only, forest, to_world, window, res, dome_settings,
                                                  depth_origin=distance)["color"] if scene.has_dome else \
             np.zeros((res, res, 3), np.float32)
-        r, c = divmod(k, cols)
         for key in atlas:
-            atlas[key][r * res:(r + 1) * res, c * res:(c + 1) * res] = tile[key]
+            atlas[key][at] = tile[key]
     meta = {"formatVersion": bakecache.FORMAT_VERSION, "contentHash": digest, "asset": task.asset,
             **context.grid.header(),
             "cells": bakecache.header_json([list(n) for n in nodes]), "columns": cols,
@@ -244,13 +242,9 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         lit = sun_pass_scene(scene, direction, irradiance)
         lit_forest = volume.prepare(lit, context.settings)
         colour = np.zeros_like(atlas["color"])
-        for n, (i, j) in enumerate(nodes):
-            az, el = context.grid.node_direction(i, j)
-            to_world = _frame(tile_basis(az, el), centre, distance)
-            tile = volume.render_orthographic(lit, lit_forest, to_world, window, res, context.settings,
-                                              depth_origin=distance)
-            r, c = divmod(n, cols)
-            colour[r * res:(r + 1) * res, c * res:(c + 1) * res] = tile["color"]
+        for to_world, at in views:
+            colour[at] = volume.render_orthographic(lit, lit_forest, to_world, window, res, context.settings,
+                                                    depth_origin=distance)["color"]
         imageio.write_exr(paths.sun_atlas(k + 1), {**atlas, "color": colour, "sky": np.zeros_like(colour)},
                           ("color", "alpha", "depth", "sky"),
                           {**meta, "sunDirection": bakecache.header_json(np.asarray(direction).tolist())},
@@ -327,6 +321,15 @@ def check_published(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         raise InputError(f"{paths.folder}: read-only: --force cannot re-bake {task.asset} there")
     return BakeResult(task.asset, paths, False, "up to date (read-only)", resolution=res, tiles=len(task.nodes),
                       atlas_bytes=paths.atlas.stat().st_size)
+
+
+def _view_slots(context: BakeContext, nodes, cols: int, res: int, centre, distance: float):
+    """Per baked view, in atlas order: its camera (to-world) and its tile's place
+    in the atlas (row and column slices)."""
+    for k, (i, j) in enumerate(nodes):
+        az, el = context.grid.node_direction(i, j)
+        r, c = divmod(k, cols)
+        yield _frame(tile_basis(az, el), centre, distance), (slice(r * res, (r + 1) * res), slice(c * res, (c + 1) * res))
 
 
 def _variants(demand: PrototypeDemand, sun_local) -> list:
