@@ -398,3 +398,32 @@ def test_a_moving_tree_asks_for_the_directions_of_every_frame(tmp_path):
     for f in (1.0, 2.0):
         aovs, _ = job.render(f)
         assert aovs["stats"]["clamped"] == 0 and aovs["alpha"].max() > 0.5, f
+
+
+def test_the_code_hash_follows_the_kernels_the_volume_and_the_bake_run_and_not_the_impostors(tmp_path):
+    """A copy of the package, one source edited at a time: the hash of the bake's and the
+    reference's pixels changes with a kernel the volume imports only through another (grid.py,
+    through volume.py) and with the bake plugin (bake hash only), not with the blend kernel."""
+    import shutil
+
+    root = SAMPLES.parent
+    pkg = tmp_path / "sylva"
+    shutil.copytree(root / "pipeline", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(root / "plugins", pkg / "plugins", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(root / "schemas", pkg / "schemas", ignore=shutil.ignore_patterns("__pycache__"))
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); import importlib.util as u; "
+             "assert u.find_spec('sylva.kernels').origin.startswith(sys.argv[1]); "
+             "from sylva.io import bakecache as b; print(b.pixel_sources_hash(False), b.pixel_sources_hash(True))")
+
+    def hashes():
+        out = subprocess.run([sys.executable, "-c", probe, str(tmp_path)], capture_output=True, text=True, check=True)
+        return tuple(out.stdout.split())
+
+    base = hashes()
+    for rel, changes in (("kernels/blend.py", (False, False)), ("kernels/grid.py", (True, True)),
+                         ("plugins/bake/__init__.py", (False, True)), ("kernels/__init__.py", (True, True))):
+        f = pkg / rel
+        f.write_text(f.read_text() + "\n# edited\n")
+        now = hashes()
+        assert tuple(a != b for a, b in zip(now, base)) == changes, rel
+        base = now

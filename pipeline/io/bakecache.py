@@ -55,16 +55,49 @@ _CODE_HASH: list = []
 
 
 def pixel_sources_hash(bake: bool = True) -> str:
-    """SHA-256 of the source that makes the volume renderer's pixels: the kernels,
-    the light (packing) and the volume delegate, and with `bake` the bake plugin."""
+    """SHA-256 of the source that makes the volume renderer's pixels: the light
+    (packing), the volume delegate, with `bake` the bake plugin, and the kernel
+    modules those import (directly or through other kernels; kernels/__init__'s
+    compile flags included). Kernels only the impostors run (blend, the
+    billboards) are not in it: editing them neither stales a bake nor a cached
+    reference render."""
+    import ast
     import importlib.util
 
     def source(name):          # found, not imported: the bake plugin imports this module
         return Path(importlib.util.find_spec(name).origin).resolve()
 
+    kernels = source("sylva.kernels").parent
+
+    def kernel_imports(path: Path) -> set:
+        out = set()
+        inside = path.parent == kernels
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level == 1 and inside:
+                mod = "sylva.kernels" + (f".{node.module}" if node.module else "")
+            elif node.level == 0 and (node.module or "").startswith("sylva.kernels"):
+                mod = node.module
+            else:
+                continue
+            out.add(mod)
+            if mod == "sylva.kernels":      # `from sylva.kernels import dome`: submodules by name
+                out.update(f"sylva.kernels.{a.name}" for a in node.names if (kernels / f"{a.name}.py").exists())
+        return out
+
     names = ("sylva.method.packing", "sylva.plugins.volume") + (("sylva.plugins.bake",) if bake else ())
+    files_ = {source(n) for n in names}
+    todo = list(files_)
+    while todo:
+        for mod in kernel_imports(todo.pop()):
+            f = source(mod)
+            if f not in files_:
+                files_.add(f)
+                todo.append(f)
     h = hashlib.sha256()
-    for f in sorted(source("sylva.kernels").parent.glob("*.py")) + [source(n) for n in names]:
+    top = kernels.parent.parent
+    for f in sorted(files_, key=lambda f: (f.parent != kernels, str(f.relative_to(top)))):
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()
