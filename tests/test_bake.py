@@ -427,3 +427,25 @@ def test_the_code_hash_follows_the_kernels_the_volume_and_the_bake_run_and_not_t
         now = hashes()
         assert tuple(a != b for a, b in zip(now, base)) == changes, rel
         base = now
+
+
+def test_the_bake_keeps_the_blend_levels_a_render_maps_and_they_are_the_atlas_decoded(quick_bake):
+    """The bake writes the blend mode's levels beside its atlas (no render process
+    decodes an atlas, and a shot's first process does not pay for it); they are
+    mapped as they lie, and equal, bit for bit, the levels made by decoding the
+    atlas file (the EXR's half floats, read back through OpenImageIO)."""
+    from sylva.io.bakecache import sha256_file
+    from sylva.method import viewblend, viewtex
+
+    d = quick_bake / "bake" / "oak"
+    atlas = d / "oak.atlas.exr"
+    npy, index = viewblend.levels_paths(atlas)
+    assert npy.is_file() and index.is_file()
+    mapped = viewblend._mapped_levels(atlas, d / "oak.shadow.exr", d / "oak.sky.exr", npy, index, sha256_file(atlas))
+    assert mapped is not None
+    decoded = viewtex.load_bake(atlas, d / "oak.shadow.exr", d / "oak.sky.exr", each_tile=viewblend.tile_levels)
+    assert list(mapped.cut) == list(decoded.cut) and len(decoded.cut) >= 4
+    for node, chain in decoded.cut.items():
+        assert len(mapped.cut[node]) == len(chain) >= 1
+        for (bits, rect, r), (kept, kept_rect, kept_r) in zip(chain, mapped.cut[node]):
+            assert rect == kept_rect and r == kept_r and np.array_equal(bits, kept), node

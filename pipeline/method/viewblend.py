@@ -132,20 +132,24 @@ def tile_levels(tile: np.ndarray) -> list:
     level 0 as half floats and the mip chain made from that
     (viewtex.mip_chain, the dome's share box-filtered as the colour is), each
     level cut to stored_rect: a list of (flat uint16 bits, (x0, y0, w, h), r) per level."""
-    tile = np.asarray(tile).astype(np.float16).astype(np.float32)
-    share = tile[..., 5:8] if tile.shape[2] >= 8 else np.zeros(tile.shape[:2] + (3,), np.float32)
-    shares = [share]
-    chain = viewtex.mip_chain(np.ascontiguousarray(tile[..., :5]))
+    tile = np.asarray(tile)
+    if tile.shape[2] < 8:
+        tile = np.concatenate([tile[..., :5], np.zeros(tile.shape[:2] + (3,), np.float32)], axis=2)
+    bits = np.ascontiguousarray(tile[..., :8]).astype(np.float16).view(np.uint16)   # level 0 as stored
+    values = HALF[bits]                                    # what those half floats hold
+    chain = viewtex.mip_chain(np.ascontiguousarray(values[..., :5]))
+    share = values[..., 5:8]
+    out = [_cut(bits)]
     for level in chain[1:]:
-        r = level.shape[0]
-        shares.append(shares[-1].reshape(r, 2, r, 2, 3).mean(axis=(1, 3)))
-    out = []
-    for level, share in zip(chain, shares):
-        level = np.concatenate([level, share], axis=2)
-        bits = level.astype(np.float16).view(np.uint16)
-        x0, y0, w, h = stored_rect(bits)
-        out.append((np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), level.shape[0]))
+        # the 2 x 2 boxes' mean, summed in this order (as mean(axis=(1, 3)) sums them)
+        share = (share[0::2, 0::2] + share[0::2, 1::2] + share[1::2, 0::2] + share[1::2, 1::2]) / np.float32(4)
+        out.append(_cut(np.concatenate([level, share], axis=2).astype(np.float16).view(np.uint16)))
     return out
+
+
+def _cut(bits: np.ndarray) -> tuple:
+    x0, y0, w, h = stored_rect(bits)
+    return np.ascontiguousarray(bits[y0:y0 + h, x0:x0 + w]).ravel(), (x0, y0, w, h), bits.shape[0]
 
 
 LEVELS_VERSION = 2     # 2: eight channels a texel (CHANNELS)
@@ -171,7 +175,7 @@ def load_levels(atlas: Path, shadow: Path, sky: Path, atlas_sha256: str) -> view
         return tree
     tree = viewtex.load_bake(atlas, shadow, sky, each_tile=tile_levels)
     try:
-        _save_levels(tree, npy, index, atlas_sha256)
+        _save_levels(tree.atlas_path, tree.cut, tree.content_hash, npy, index, atlas_sha256)
     except (OSError, TypeError, ValueError):       # not writable here, or a header JSON cannot hold
         pass
     return tree
@@ -201,7 +205,19 @@ def _mapped_levels(atlas, shadow, sky, npy: Path, index: Path, atlas_sha256: str
     return viewtex.bake_of(atlas, attrs, tiles, cut, shadow, sky, released=True)
 
 
-def _save_levels(tree: viewtex.BakedTree, npy: Path, index: Path, atlas_sha256: str) -> None:
+def make_levels(atlas: Path, tiles, content_hash: str) -> None:
+    """Keep the blend mode's levels beside an atlas just written (the bake
+    makes them, so no render process decodes its atlases): tiles, (node,
+    (r, r, 8) float tile) in the atlas's order, the values it was written
+    from (tile_levels rounds them to half floats as the file holds them)."""
+    from sylva.io.bakecache import sha256_file
+
+    npy, index = levels_paths(atlas)
+    cut = {tuple(node): tile_levels(tile) for node, tile in tiles}
+    _save_levels(Path(atlas), cut, content_hash, npy, index, sha256_file(atlas))
+
+
+def _save_levels(atlas_path: Path, cut: dict, content_hash: str, npy: Path, index: Path, atlas_sha256: str) -> None:
     import json
 
     import OpenImageIO as oiio
@@ -209,7 +225,7 @@ def _save_levels(tree: viewtex.BakedTree, npy: Path, index: Path, atlas_sha256: 
     from sylva.io import files
     from sylva.io.bakecache import sha256_file
 
-    inp = oiio.ImageInput.open(str(tree.atlas_path))       # the header only: what load_bake parsed
+    inp = oiio.ImageInput.open(str(atlas_path))       # the header only: what load_bake parsed
     if inp is None:
         return
     try:
@@ -217,7 +233,7 @@ def _save_levels(tree: viewtex.BakedTree, npy: Path, index: Path, atlas_sha256: 
     finally:
         inp.close()
     cells, chains, parts, total = [], [], [], 0
-    for node, chain in tree.cut.items():
+    for node, chain in cut.items():
         cells.append(list(node))
         row = []
         for bits, (x0, y0, w, h), r in chain:
@@ -229,7 +245,7 @@ def _save_levels(tree: viewtex.BakedTree, npy: Path, index: Path, atlas_sha256: 
         with open(tmp, "wb") as fh:
             np.save(fh, np.concatenate(parts) if parts else np.zeros(0, np.uint16))
     meta = {"version": LEVELS_VERSION, "atlasSha256": atlas_sha256, "levelsSha256": sha256_file(npy),
-            "contentHash": tree.content_hash, "texels": total, "atlas": attrs, "cells": cells, "levels": chains}
+            "contentHash": content_hash, "texels": total, "atlas": attrs, "cells": cells, "levels": chains}
     files.write_text(index, json.dumps(meta, separators=(",", ":")))
 
 

@@ -235,6 +235,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     # colour and opacity in half floats, as the emit's per-frame atlases hold
     # them; depth in float (the warp moves texels by it)
     imageio.write_exr(paths.atlas, atlas, ("color", "alpha", "depth", "sky"), meta, half=True, float_channels=("Z",))
+    _keep_levels(paths.atlas, atlas, nodes, views, digest)
     # each other DistantLight direction: the same views lit by it alone (its light made
     # for it), an atlas of the same layout whose dome share is 0
     suns = other_suns(context, task)
@@ -245,10 +246,11 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         for to_world, at in views:
             colour[at] = volume.render_orthographic(lit, lit_forest, to_world, window, res, context.settings,
                                                     depth_origin=distance)["color"]
-        imageio.write_exr(paths.sun_atlas(k + 1), {**atlas, "color": colour, "sky": np.zeros_like(colour)},
-                          ("color", "alpha", "depth", "sky"),
+        lit_atlas = {**atlas, "color": colour, "sky": np.zeros_like(colour)}
+        imageio.write_exr(paths.sun_atlas(k + 1), lit_atlas, ("color", "alpha", "depth", "sky"),
                           {**meta, "sunDirection": bakecache.header_json(np.asarray(direction).tolist())},
                           half=True, float_channels=("Z",))
+        _keep_levels(paths.sun_atlas(k + 1), lit_atlas, nodes, views, digest)
     # one shadow tile per distinct own-frame sun of the instances: the card's
     # silhouette is geometry, so it is made for each instance's sun exactly
     variants = _variants(task, sun_local)
@@ -321,6 +323,21 @@ def check_published(context: BakeContext, task: PrototypeDemand) -> BakeResult:
         raise InputError(f"{paths.folder}: read-only: --force cannot re-bake {task.asset} there")
     return BakeResult(task.asset, paths, False, "up to date (read-only)", resolution=res, tiles=len(task.nodes),
                       atlas_bytes=paths.atlas.stat().st_size)
+
+
+def _keep_levels(path, atlas: dict, nodes, views, digest: str) -> None:
+    """The blend mode's levels of an atlas just written (viewblend.make_levels),
+    from its arrays in memory: every render process maps them, none decodes
+    the atlas. Written before the bake layer, so a bake killed before its layer
+    is re-made whole."""
+    from sylva.method import viewblend
+
+    def tiles():
+        for node, (_, at) in zip(nodes, views):
+            yield node, np.concatenate([atlas["color"][at], atlas["alpha"][at][..., None],
+                                        atlas["depth"][at][..., None], atlas["sky"][at]], axis=2)
+
+    viewblend.make_levels(path, tiles(), digest)
 
 
 def _view_slots(context: BakeContext, nodes, cols: int, res: int, centre, distance: float):
