@@ -47,7 +47,9 @@ from collections import namedtuple
 
 import numba
 import numpy as np
-from numba import prange
+from llvmlite import ir
+from numba import prange, types
+from numba.extending import intrinsic
 
 from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
@@ -92,24 +94,51 @@ def _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11):
     return w00 * lut[bits[b]] + w10 * lut[bits[b + sx]] + w01 * lut[bits[b + sy]] + w11 * lut[bits[b + sy + sx]]
 
 
+@intrinsic
+def _lerp8(typingctx, bits, b, sx, sy, w00, w10, w01, w11):
+    """_lerp of the eight channels of a texel at once: the four texels at
+    bits[b], bits[b + sx], bits[b + sy] and bits[b + sy + sx] (eight half
+    floats each, NC) are each one vector load widened to float64 (F16C where
+    the CPU has it), weighed and summed in _lerp's order, ((w00 t00 + w10 t10)
+    + w01 t01) + w11 t11: the same values as eight _lerp calls through the
+    half-float table, at a tenth of the loads. bits: C-contiguous uint16."""
+    if not (isinstance(bits, types.Array) and bits.dtype == types.uint16 and bits.ndim == 1
+            and bits.layout == "C"):
+        return None
+    ret = types.UniTuple(types.float64, NC)
+    sig = ret(bits, b, sx, sy, w00, w10, w01, w11)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        halves, doubles = ir.VectorType(ir.HalfType(), NC), ir.VectorType(ir.DoubleType(), NC)
+        i32 = ir.IntType(32)
+        base, dx, dy = (context.cast(builder, a, t, types.int64) for a, t in zip(args[1:4], signature.args[1:4]))
+        offsets = (base, builder.add(base, dx), builder.add(base, dy), builder.add(builder.add(base, dy), dx))
+        total = None
+        for off, w, w_type in zip(offsets, args[4:], signature.args[4:]):
+            texel = builder.load(builder.bitcast(builder.gep(data, [off]), halves.as_pointer()), align=2)
+            weight = builder.insert_element(ir.Constant(doubles, ir.Undefined),
+                                            context.cast(builder, w, w_type, types.float64), ir.Constant(i32, 0))
+            weight = builder.shuffle_vector(weight, ir.Constant(doubles, ir.Undefined),
+                                            ir.Constant(ir.VectorType(i32, NC), [0] * NC))
+            term = builder.fmul(weight, builder.fpext(texel, doubles))
+            total = term if total is None else builder.fadd(total, term)
+        return context.make_tuple(builder, ret, [builder.extract_element(total, ir.Constant(i32, c))
+                                                 for c in range(NC)])
+    return sig, codegen
+
+
 @numba.njit(**NJIT_INLINE)
 def fetch(tex, tile, x, y):
     """Bilinear read of the channels of a tile (_footprint) at continuous
     texel coordinates (x right, y down, texel centres at integers), clamped to
     the edge texels; (cr, cg, cb, a, z, sr, sg, sb): s the colour's dome share.
     tex: (bits, lut), the tiles as half floats (uint16 bits) and the 65536
-    float32 values they stand for."""
+    float32 values they stand for (the table fetch_az reads; _lerp8 widens
+    the bits itself)."""
     bits, lut = tex
     b, sx, sy, w00, w10, w01, w11 = _footprint(tile, x, y)
-    c0 = _lerp(bits, lut, b, sx, sy, w00, w10, w01, w11)
-    c1 = _lerp(bits, lut, b + 1, sx, sy, w00, w10, w01, w11)
-    c2 = _lerp(bits, lut, b + 2, sx, sy, w00, w10, w01, w11)
-    c3 = _lerp(bits, lut, b + 3, sx, sy, w00, w10, w01, w11)
-    c4 = _lerp(bits, lut, b + 4, sx, sy, w00, w10, w01, w11)
-    c5 = _lerp(bits, lut, b + 5, sx, sy, w00, w10, w01, w11)
-    c6 = _lerp(bits, lut, b + 6, sx, sy, w00, w10, w01, w11)
-    c7 = _lerp(bits, lut, b + 7, sx, sy, w00, w10, w01, w11)
-    return c0, c1, c2, c3, c4, c5, c6, c7
+    return _lerp8(bits, b, sx, sy, w00, w10, w01, w11)
 
 
 @numba.njit(**NJIT_INLINE)
