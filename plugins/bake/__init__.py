@@ -204,7 +204,10 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     paths.folder.mkdir(parents=True, exist_ok=True)
     grids = context.scene.prototypes[task.prototype]
     scene = isolated_scene(context.scene, task.prototype, sun_local)
-    forest = volume.prepare(scene, context.settings)
+    # the voxels' light alone: no surface sky map of the bake's ground plane, which
+    # no tile draws (render_orthographic meets the trees only)
+    tree_only = np.ones(1, np.bool_)
+    forest = volume.prepare(scene, context.settings, only=tree_only)
     centre, radius = grids.bounding_sphere
     distance = radius + 2.0 * max(grids.spacing)
     window = 2.0 * radius
@@ -241,7 +244,7 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
     suns = other_suns(context, task)
     for k, (direction, irradiance) in enumerate(suns):
         lit = sun_pass_scene(scene, direction, irradiance)
-        lit_forest = volume.prepare(lit, context.settings)
+        lit_forest = volume.prepare(lit, context.settings, only=tree_only)
         colour = np.zeros_like(atlas["color"])
         for to_world, at in views:
             colour[at] = volume.render_orthographic(lit, lit_forest, to_world, window, res, context.settings,
