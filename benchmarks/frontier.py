@@ -133,6 +133,12 @@ IMPOSTOR = [
     # lowered its FLIP, together
     Point("blend 7.5 deg near bilinear", "impostor", {"weights": "bilinear", "near_radii": 2.0},
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
+    # the same bake, each change measured apart (2026-12-24): three views (triangle) cost 3/4 of the
+    # fetches and lost 0.0001 FLIP; near trees volume-rendered within 1.5 radii bought what 2 did
+    Point("blend 7.5 deg near", "impostor", {"near_radii": 1.5},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
+    Point("blend 7.5 deg bilinear 2 corrections", "impostor", {"weights": "bilinear", "iterations": 2},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
     Point("auto 0.035", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.035),)),
