@@ -61,7 +61,20 @@ def test_png_preview_is_srgb_of_the_clipped_linear_colour(tmp_path):
     assert out[0, 0].tolist() == [255] * 3 and out[1, 0].tolist() == [255] * 3
     assert out[0, 1, 0] == round((1.055 * 0.5 ** (1 / 2.4) - 0.055) * 255)
     imageio.write_png(tmp_path / "p.png", rgb)
-    assert (tmp_path / "p.png").stat().st_size > 0
+    import OpenImageIO as oiio
+
+    back = oiio.ImageInput.open(str(tmp_path / "p.png"))
+    try:                                     # lossless, whatever filter and level write it
+        assert np.array_equal(back.read_image(oiio.UINT8), out)
+    finally:
+        back.close()
+    noisy = np.random.default_rng(3).random((37, 53, 3), dtype=np.float32) ** 2.2
+    imageio.write_png(tmp_path / "n.png", noisy)
+    back = oiio.ImageInput.open(str(tmp_path / "n.png"))
+    try:
+        assert np.array_equal(back.read_image(oiio.UINT8), imageio.to_display(noisy))
+    finally:
+        back.close()
 
 
 def test_truncated_exr_is_an_input_error(tmp_path):

@@ -276,12 +276,16 @@ def write_png(path, rgb: np.ndarray) -> Path:
 def write_png_pixels(path, pixels: np.ndarray) -> Path:
     """(H, W, 3) uint8 pixels as a PNG, under a temporary name then renamed.
     zlib level 1: a 1280x720 frame's preview in a third of the default level's
-    time (0.055 s against 0.16 s, the file 30% larger): it is written every frame."""
+    time (0.055 s against 0.16 s, the file 30% larger): it is written every frame.
+    Each row filtered by its left neighbour alone (libpng's SUB filter, 16), not
+    by whichever of five filters packs it best: 41 against 81 ms, the file 6%
+    larger (a forest frame, 822 against 774 KB); the same pixels."""
     import OpenImageIO as oiio
 
     pixels = np.ascontiguousarray(pixels, np.uint8)
     spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], oiio.UINT8)
     spec.attribute("png:compressionLevel", 1)
+    spec.attribute("png:filter", 16)
     return _write_image(Path(path), spec, pixels)
 
 
