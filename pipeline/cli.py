@@ -163,6 +163,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--deep", nargs="?", type=int, const=DEEP_SAMPLES, default=None, metavar="K",
                    help="also write a deep EXR per product (<name>.deep.exr): each pixel's depth-sorted "
                         f"samples, at most K (default {DEEP_SAMPLES}); one camera ray a pixel")
+    r.add_argument("--exr-compression", choices=["zip", "zips", "piz", "rle", "none"], default="zip",
+                   help="the frames' EXR compression, all lossless (default zip; none writes a 1280x720 frame "
+                        "in a tenth of zip's CPU time, 50%% larger)")
+    r.add_argument("--half", action="store_true",
+                   help="colour and alpha as half floats in the frames' EXRs (depth stays float)")
+    r.add_argument("--no-preview", dest="preview", action="store_false",
+                   help="no PNG preview beside each frame")
     r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",
                    help="a render delegate setting (repeatable), e.g. -s light_step=0.5 -s sky_stride=2 "
                         "for the volume delegate; see `sylva plugins` and the README")

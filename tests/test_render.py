@@ -27,6 +27,34 @@ def test_render_writes_exr_with_channels_metadata_and_preview(tmp_path):
         "t.0001.exr", "t.0001.png", "t.0013.exr", "t.0013.png"]
 
 
+def test_frames_in_half_floats_uncompressed_without_preview_hold_the_float_frames_rounded(tmp_path):
+    """--half --exr-compression none --no-preview: the header says none, R G B A
+    are half floats and Z float, no PNG is written, and the pixels are the
+    default (float, zip) frame's, each rounded to the nearest half float
+    (numpy's rounding, independent of OpenImageIO's) and Z exactly."""
+    import OpenImageIO as oiio
+
+    common = ["--method", "volume", "--frames", "1", "--res", "40", "32", "-q", "-s", "sky_shadows=\"grid\""]
+    run_sylva("render", SAMPLES / "single_tree.usda", *common, "-o", tmp_path / "a" / "f.####.exr", check=0)
+    run_sylva("render", SAMPLES / "single_tree.usda", *common, "-o", tmp_path / "b" / "f.####.exr",
+              "--half", "--exr-compression", "none", "--no-preview", check=0)
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == ["f.0001.exr"]
+    assert (tmp_path / "a" / "f.0001.png").is_file()
+    inp = oiio.ImageInput.open(str(tmp_path / "b" / "f.0001.exr"))
+    try:
+        spec = inp.spec()
+        assert spec.getattribute("compression") == "none"
+        formats = dict(zip(spec.channelnames, [str(f) for f in spec.channelformats]))
+        assert formats == {"R": "half", "G": "half", "B": "half", "A": "half", "Z": "float"}, formats
+    finally:
+        inp.close()
+    full, half = imageio.read_exr(tmp_path / "a" / "f.0001.exr")[0], imageio.read_exr(tmp_path / "b" / "f.0001.exr")[0]
+    for c in "RGBA":
+        np.testing.assert_array_equal(half[c], full[c].astype(np.float16).astype(np.float32))
+    np.testing.assert_array_equal(half["Z"], full["Z"])
+    assert full["A"].max() > 0.1         # the tree is in the frame
+
+
 def test_frames_differ_as_the_camera_moves(tmp_path):
     bake = ["--bake-dir", tmp_path / "bake"]          # one bake for both jobs (made by the first)
     run_sylva("render", SAMPLES / "single_tree.usda", "--frames", "1,13", "--res", "48", "48",
@@ -56,6 +84,7 @@ def test_default_output_follows_the_render_product(tmp_path):
     (["--method", "raytrace"], "unknown delegate plugin 'raytrace'; known: impostor, volume"),
     (["--res", "0", "10"], "must be positive"),
     (["--frames", "1,2", "-o", "single.exr"], "need #### or $F4"),
+    (["--exr-compression", "dwaa"], "--exr-compression: invalid choice: 'dwaa'"),
 ])
 def test_bad_input_exits_2_with_a_message_and_no_output(tmp_path, args, message):
     proc = run_sylva("render", SAMPLES / "single_tree.usda", "-q", *args, cwd=tmp_path)

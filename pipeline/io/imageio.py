@@ -87,11 +87,16 @@ def camera_attributes(camera, fps: float, frame: float) -> dict:
             "smpte:TimeCode": ("timecode", [packed, 0])}
 
 
+EXR_COMPRESSIONS = ("zip", "zips", "piz", "rle", "none")     # the lossless ones, by OpenEXR's names
+
+
 def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dict | None = None,
-              half: bool = False, float_channels: tuple = (), standard: dict | None = None) -> Path:
+              half: bool = False, float_channels: tuple = (), standard: dict | None = None,
+              compression: str = "zip") -> Path:
     """Write the AOVs named in vars_ as one EXR with channels R G B A Z (float,
     or half but for the channels named in float_channels); standard: more
-    attributes by OpenImageIO name as (type, value), e.g. camera_attributes."""
+    attributes by OpenImageIO name as (type, value), e.g. camera_attributes;
+    compression: one of EXR_COMPRESSIONS."""
     planes, names = [], []
     for var in vars_:
         if var not in CHANNELS:
@@ -99,14 +104,17 @@ def write_exr(path, aovs: dict, vars_=("color", "alpha", "depth"), metadata: dic
         data = np.asarray(aovs[var], np.float32)
         planes.append(data.reshape(data.shape[0], data.shape[1], -1))
         names.extend(CHANNELS[var])
-    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half, float_channels, standard)
+    return write_exr_pixels(path, np.concatenate(planes, axis=2), names, metadata, half, float_channels, standard,
+                            compression)
 
 
 def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = None, half: bool = False,
-                     float_channels: tuple = (), standard: dict | None = None) -> Path:
+                     float_channels: tuple = (), standard: dict | None = None, compression: str = "zip") -> Path:
     """Write (H, W, N) pixels as an EXR with the N channel names, stored as
     float32, or as half floats but for the channels in float_channels; float32
     or float16 pixels are passed to OpenImageIO as they are (no copy)."""
+    if compression not in EXR_COMPRESSIONS:
+        raise InputError(f"EXR compression {compression!r}: one of {', '.join(EXR_COMPRESSIONS)}")
     import OpenImageIO as oiio
 
     path = Path(path)
@@ -115,7 +123,7 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
         pixels = pixels.astype(np.float32)
     pixels = np.ascontiguousarray(pixels)
     h, w, n = pixels.shape
-    if half and any(c in float_channels for c in names) and not standard:
+    if half and any(c in float_channels for c in names) and not standard and compression == "zip":
         return _write_mixed(path, pixels, names, metadata, float_channels)
     spec = oiio.ImageSpec(w, h, n, oiio.HALF if half else oiio.FLOAT)
     spec.channelnames = names
@@ -125,7 +133,7 @@ def write_exr_pixels(path, pixels: np.ndarray, names, metadata: dict | None = No
         spec.alpha_channel = names.index("A")
     if "Z" in names:
         spec.z_channel = names.index("Z")
-    spec.attribute("compression", "zip")
+    spec.attribute("compression", compression)
     for key, value in (metadata or {}).items():
         spec.attribute(f"sylva:{key}", header_value(value))
     for key, (type_name, value) in (standard or {}).items():

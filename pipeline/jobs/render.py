@@ -57,6 +57,9 @@ class RenderJob:
     quiet: bool = False
     quality: str | None = None                 # a delegate's preset of settings (the volume's QUALITY), -s over it
     delegate_settings: dict | None = None      # the -s settings as checked by check_job()
+    exr_compression: str = "zip"               # --exr-compression: the frames' EXR compression (lossless)
+    half: bool = False                         # --half: colour and alpha as half floats (depth stays float)
+    preview: bool = True                       # --no-preview: no PNG beside each frame
 
     @classmethod
     def of(cls, options) -> "RenderJob":
@@ -172,6 +175,9 @@ def check_job(args: RenderJob):
     if args.deep is not None and not 1 <= int(args.deep) <= 4096:
         raise InputError(f"--deep {args.deep}: from 1 to 4096 samples a pixel (no --deep: no deep EXR)")
     deep = int(args.deep or 0)
+    if args.exr_compression not in imageio.EXR_COMPRESSIONS:
+        raise InputError(f"--exr-compression {args.exr_compression!r}: one of {', '.join(imageio.EXR_COMPRESSIONS)} "
+                         "(lossless)")
     stage = scene_index.open_stage(args.stage)
     frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
@@ -214,7 +220,7 @@ def check_job(args: RenderJob):
     for frame in frames:              # every file the job will write, planned before the first is
         for pattern, vars_ in outputs:
             path = Path(framespec.expand(pattern, frame))
-            planned = [path] + ([path.with_suffix(".png")] if "color" in vars_ else []) + \
+            planned = [path] + ([path.with_suffix(".png")] if "color" in vars_ and args.preview else []) + \
                 ([deep_name(path)] if deep else [])
             for p in planned:
                 if p.is_dir():
@@ -315,9 +321,10 @@ class FrameWriter:
             self._raise()
 
 
-def _write_frame(path: Path, aovs: dict, vars_, meta: dict, standard: dict, deep: int) -> None:
-    imageio.write_exr(path, aovs, vars_, meta, standard=standard)
-    if "color" in vars_:
+def _write_frame(path: Path, aovs: dict, vars_, meta: dict, standard: dict, deep: int, args: RenderJob) -> None:
+    imageio.write_exr(path, aovs, vars_, meta, standard=standard, half=args.half, float_channels=("Z",),
+                      compression=args.exr_compression)
+    if "color" in vars_ and args.preview:
         imageio.write_png(path.with_suffix(".png"), aovs["color"])
     if deep:
         imageio.write_deep_exr(deep_name(path), *aovs["deep"], {**meta, "deepSamples": deep}, standard)
@@ -420,7 +427,7 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cach
             for pattern, vars_ in _outputs(args, scene):
                 path = Path(framespec.expand(pattern, frame))
                 writer.submit(lambda path=path, vars_=vars_, meta=meta, standard=standard, aovs=aovs:
-                              _write_frame(path, aovs, vars_, meta, standard, deep))
+                              _write_frame(path, aovs, vars_, meta, standard, deep, args))
                 written.append(path)
                 if deep:
                     written.append(deep_name(path))
