@@ -110,6 +110,7 @@ class Point:
 
 
 GRID = {"sun_shadows": "grid", "sky_shadows": "grid"}
+WRITE_CHEAP = (("--exr-compression", "none"), ("--no-preview", None))     # flags: a value of None
 VOLUME = [
     Point("volume", "volume"),                                 # --quality final: the converged reference
     Point("volume sky grid", "volume", {"sky_shadows": "grid"}),
@@ -120,6 +121,12 @@ VOLUME = [
     Point("volume draft step 4", "volume", {"step": 4, "light_step": 4, "sky_stride": 4, "sky_directions": 8},
           args=(("--quality", "draft"),)),
     Point("volume draft 1/4 res", "volume", {"resolution_scale": 0.25}, args=(("--quality", "draft"),)),
+    # frames written cheaply, as a user chasing speed asks (either method pays the same for it): a
+    # 1280x720 zip EXR of float R G B A Z is about 0.3 s of CPU and its PNG 0.06 s (README, CLI)
+    Point("volume draft frames uncompressed", "volume",
+          args=(("--quality", "draft"), *WRITE_CHEAP)),
+    Point("volume grid step 2 frames uncompressed", "volume",
+          {**GRID, "step": 2, "light_step": 2, "sky_stride": 2, "sky_directions": 16}, args=WRITE_CHEAP),
 ]
 IMPOSTOR = [
     Point("blend lod 1", "impostor", forest={"lodTarget": 1.0}),
@@ -139,6 +146,9 @@ IMPOSTOR = [
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
     Point("blend 7.5 deg bilinear 2 corrections", "impostor", {"weights": "bilinear", "iterations": 2},
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
+    Point("blend lod 1 frames uncompressed", "impostor", forest={"lodTarget": 1.0}, args=WRITE_CHEAP),
+    Point("blend 7.5 deg near frames uncompressed", "impostor", {"near_radii": 1.5},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
     Point("auto 0.035", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.035),)),
@@ -219,7 +229,7 @@ def render(stage_file: Path, point: Point, frames, out: Path, bake_dir: Path | N
     for key, value in point.settings.items():
         argv += ["-s", f"{key}={json.dumps(value)}"]
     for key, value in point.args:
-        argv += [key, value]
+        argv += [key] if value is None else [key, value]       # None: a flag
     if bake_dir is not None:
         argv += ["--bake-dir", bake_dir]
     argv += list(extra)

@@ -274,7 +274,7 @@ def _frontier():
 def _point_cmd(p: dict) -> str:
     """How a user asks for a point: its sylva render options and the forest's attributes."""
     parts = ["--method volume" if p["family"] == "volume" else f"--method {p['family']}"]
-    parts += [f"{k} {v}" for k, v in p["args"]]
+    parts += [k if v is None else f"{k} {v}" for k, v in p["args"]]
     parts += [f"-s {k}={v}" for k, v in p["settings"].items()]
     forest = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in p["forest"].items())
     return "`" + " ".join(parts) + "`" + (f" (forest {forest})" if forest else "")
