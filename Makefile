@@ -33,8 +33,8 @@ render: $(STAMP)
 # are made once), then the tests marked serial alone (a Dask cluster of two workers, timed recovery).
 test: $(TEST_STAMP)
 	$(BIN)/sylva warm
-	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile -m "not serial"
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m serial
+	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=15 -n 2 --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=10 -m serial
 
 test-fast: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
