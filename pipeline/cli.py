@@ -163,9 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--deep", nargs="?", type=int, const=DEEP_SAMPLES, default=None, metavar="K",
                    help="also write a deep EXR per product (<name>.deep.exr): each pixel's depth-sorted "
                         f"samples, at most K (default {DEEP_SAMPLES}); one camera ray a pixel")
-    r.add_argument("--exr-compression", choices=["zip", "zips", "piz", "rle", "none"], default="zip",
+    from sylva.io.imageio import EXR_COMPRESSIONS
+
+    r.add_argument("--exr-compression", choices=EXR_COMPRESSIONS, default="zip",
                    help="the frames' EXR compression, all lossless (default zip; none writes a 1280x720 frame "
-                        "in a tenth of zip's CPU time, 50%% larger)")
+                        "in a quarter of zip's CPU time, 50%% larger)")
     r.add_argument("--half", action="store_true",
                    help="colour and alpha as half floats in the frames' EXRs (depth stays float)")
     r.add_argument("--no-preview", dest="preview", action="store_false",
