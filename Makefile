@@ -6,8 +6,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.sylva-installed
 TEST_STAMP := $(VENV)/.sylva-test-installed
+PEER := .venv-peer
+PEER_STAMP := $(PEER)/.sylva-peer-installed
 
-.PHONY: render test test-fast sample schemas bench bench-scale bench-farm fit-error-model clean
+.PHONY: render test test-fast sample schemas bench bench-peer bench-scale bench-farm fit-error-model clean
 
 # sylva and what it runs on; the test extras (Mitsuba, SciPy, pytest, ruff: 300 MB, a third of
 # the install) only for the targets that need them
@@ -46,6 +48,16 @@ sample: $(STAMP)
 
 schemas: $(STAMP)
 	cd schemas && ../$(BIN)/python -m pxr.Usd.usdGenSchema schema.usda .
+
+# Blender Cycles on the frontier (benchmarks/peer_cycles.py): bpy, pyproject's `peer` extra, in a venv
+# of its own (it brings its own numpy and about 1 GB), driven as a subprocess. bpy 5.0.1 needs Python 3.11.
+$(PEER_STAMP): pyproject.toml $(STAMP)
+	@test -x $(PEER)/bin/python || $(PY) -m venv $(PEER)
+	$(PEER)/bin/python -m pip install -q $$($(BIN)/python -c 'import tomllib; print(" ".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["peer"]))')
+	@touch $(PEER_STAMP)
+
+bench-peer: $(TEST_STAMP) $(PEER_STAMP)
+	$(BIN)/python benchmarks/peer_cycles.py
 
 # Each prints ratios measured side by side and writes benchmarks/results/*.json.
 bench: $(TEST_STAMP)

@@ -544,6 +544,15 @@ def plot(key: str, stage_result: dict, path: Path) -> None:
             ax.plot([f for f, _, _ in front], [t for _, t, _ in front], color=colour, alpha=0.6)
             for x, y, n in zip(xs, ys, names):
                 ax.annotate(n, (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
+        peers = stage_result.get("peers", {}).get("points", {})
+        peers = {n: p for n, p in peers.items() if "mean_flip" in p["error"]}
+        if peers:       # an outside renderer (benchmarks/peer_cycles.py): FLIP on its own frames
+            frames = ", ".join(f"{f:g}" for f in stage_result["peers"]["frames"])
+            xs = [p["error"]["mean_flip"] for p in peers.values()]
+            ys = [p[what] for p in peers.values()]
+            ax.scatter(xs, ys, color="tab:red", marker="D", s=28, label=f"Blender Cycles (frames {frames})")
+            for x, y, n in zip(xs, ys, peers):
+                ax.annotate(n, (x, y), fontsize=6, xytext=(3, 2), textcoords="offset points")
         ax.axvline(stage_result["noise_floor"], color="grey", ls=":", lw=1)
         ax.set_xlabel("FLIP against the converged reference (dotted: its noise floor)")
         ax.set_ylabel(label)
@@ -606,6 +615,11 @@ def main() -> int:
         r = measure_stage(stage, points, args.repeats, args.shot_limit)
         if args.points and not trial:
             keep_earlier(result["stages"].get(s), r)
+        earlier = result["stages"].get(s) or {}
+        if not trial and "peers" in earlier and earlier.get("resolution") == r["resolution"]:
+            # the outside renderer's points (benchmarks/peer_cycles.py) stay, with their own date and
+            # commit, measured against the earlier run's volume frontier (its speedups say so)
+            r["peers"] = earlier["peers"]
         result["headline"][s] = headline(r)
         result["stages"][s] = r
         tmp = out.with_suffix(".part")
