@@ -109,14 +109,14 @@ def _angle(stage, sun, frame) -> float:
     return 0.53 if a is None else float(a)
 
 
-def run_cycles(scene_json: Path, frames, samples: int, denoise: bool, out: Path, step_rate: float = 1.0) -> dict:
+def run_cycles(scene_json: Path, frames, samples, denoise: str, out: Path, step_rate: float = 1.0) -> dict:
+    """One Blender process rendering every point (sample count x denoise off/on/both)
+    of the frames: its timings JSON (peer_cycles_blender.py)."""
     out.mkdir(parents=True, exist_ok=True)
     timings = out / "timings.json"
-    argv = [str(PEER_PYTHON), str(BLENDER_SIDE), str(scene_json), "--samples", str(samples),
-            "--frames", ",".join(f"{float(f):g}" for f in frames), "--out", str(out), "--timings", str(timings),
-            "--step-rate", str(step_rate)]
-    if denoise:
-        argv.append("--denoise")
+    argv = [str(PEER_PYTHON), str(BLENDER_SIDE), str(scene_json), "--samples", ",".join(str(n) for n in samples),
+            "--denoise", denoise, "--frames", ",".join(f"{float(f):g}" for f in frames), "--out", str(out),
+            "--timings", str(timings), "--step-rate", str(step_rate)]
     t0 = time.perf_counter()
     proc = subprocess.run(argv, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
@@ -124,6 +124,7 @@ def run_cycles(scene_json: Path, frames, samples: int, denoise: bool, out: Path,
         raise SystemExit(f"cycles: Blender's side failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     info = json.loads(timings.read_text())
     info["wall_seconds"] = seconds
+    info["log"] = [line for line in proc.stdout.splitlines() if line.startswith("cycles:")]
     return info
 
 
@@ -160,7 +161,7 @@ def speedups(point: dict, volume: list) -> dict:
             "volume_frontier": [n for _, _, n in front], "beyond_volume_ladder": bool(beyond or beyond_s)}
 
 
-def measure(stage: frontier.Stage, samples, denoise_modes, frames, step_rate: float, res=None) -> dict:
+def measure(stage: frontier.Stage, samples, denoise: str, frames, step_rate: float, res=None) -> dict:
     from sylva.tools import metrics
 
     resolution = tuple(res) if res else stage.resolution
@@ -169,56 +170,53 @@ def measure(stage: frontier.Stage, samples, denoise_modes, frames, step_rate: fl
         t0 = time.perf_counter()
         scene_json = export(ROOT / stage.path, frames, tmp / "scene", resolution)
         export_seconds = time.perf_counter() - t0
-        if res:
-            refs = None
-        else:
-            refs = frontier.reference(tmp, stage, stage.error_frames, 0)
+        refs = None if res else frontier.reference(tmp, stage, stage.error_frames, 0)
+        frontier.say(f"{stage.key}: Blender Cycles, {','.join(map(str, samples))} samples (denoise {denoise}), "
+                     f"frames {','.join(f'{f:g}' for f in frames)}")
+        info = run_cycles(scene_json, frames, samples, denoise, tmp / "cycles", step_rate)
+        for line in info["log"]:
+            frontier.say(f"{stage.key}: {line}")
+        # what a shot pays once: the export, Blender's start, the scene build and its sync
+        setup = export_seconds + info["import_seconds"] + info["build_seconds"] + info["warm_seconds"]
+        n_run = int(stage.shot[1] - stage.shot[0] + 1)
         points = {}
-        for n in samples:
-            for denoise in denoise_modes:
-                name = f"cycles {n} spp" + (" denoised" if denoise else "")
-                frontier.say(f"{stage.key}: {name}, frames {','.join(f'{f:g}' for f in frames)}")
-                info = run_cycles(scene_json, frames, n, denoise, tmp / name.replace(" ", "_"), step_rate)
-                rows = []
-                for row in info["frames"]:
-                    img = frontier.rgb(Path(row["file"]))
-                    entry = {"frame": row["frame"], "seconds": row["seconds"]}
-                    if refs is not None:
-                        ref = frontier.rgb(Path(refs["files"][f"{row['frame']:g}"]))
-                        m = metrics.compare(img, ref)
-                        entry.update(flip=m["flip"], psnr=m["psnr"],
-                                     mean_ratio=[float(v) for v in img.mean((0, 1)) / ref.mean((0, 1))])
-                    rows.append(entry)
-                per_frame = float(np.mean([r["seconds"] for r in rows]))
-                setup = export_seconds + info["import_seconds"] + info["build_seconds"] + info["warm_seconds"]
-                n_run = int(stage.shot[1] - stage.shot[0] + 1)
-                p = {"family": "peer", "renderer": f"Blender Cycles {info['blender']} (bpy, CPU)", "samples": n,
-                     "denoise": denoise, "step_rate": step_rate, "frames": [float(f) for f in frames],
-                     "seconds_a_frame": per_frame, "setup_seconds": setup, "export_seconds": export_seconds,
-                     "scene_build_seconds": info["import_seconds"] + info["build_seconds"],
-                     "sync_seconds": info["warm_seconds"], "process_seconds": info["wall_seconds"],
-                     f"shot_{n_run}_seconds": setup + n_run * per_frame,
-                     f"shot_{stage.shot_frames}_seconds": setup + stage.shot_frames * per_frame,
-                     "estimated": True, "error": {"rows": rows}}
+        for run in info["points"]:
+            name = f"cycles {run['samples']} spp" + (" denoised" if run["denoise"] else "")
+            rows = []
+            for row in run["frames"]:
+                entry = {"frame": row["frame"], "seconds": row["seconds"]}
                 if refs is not None:
-                    p["error"].update(mean_flip=float(np.mean([r["flip"] for r in rows])),
-                                      max_flip=float(np.max([r["flip"] for r in rows])),
-                                      mean_ratio=[float(v) for v in np.mean([r["mean_ratio"] for r in rows], 0)])
-                points[name] = p
-                e = p["error"]
-                frontier.say(f"{stage.key}: {name}: {per_frame:.1f} s a frame"
-                             + (f", FLIP {e['mean_flip']:.4f}, colour ratio "
-                                f"{' '.join(f'{v:.4f}' for v in e['mean_ratio'])}" if refs is not None else ""))
+                    img = frontier.rgb(Path(row["file"]))
+                    ref = frontier.rgb(Path(refs["files"][f"{row['frame']:g}"]))
+                    m = metrics.compare(img, ref)
+                    entry.update(flip=m["flip"], psnr=m["psnr"],
+                                 mean_ratio=[float(v) for v in img.mean((0, 1)) / ref.mean((0, 1))])
+                rows.append(entry)
+            per_frame = float(np.mean([r["seconds"] for r in rows]))
+            p = {"family": "peer", "renderer": f"Blender Cycles {info['blender']} (bpy, CPU)",
+                 "samples": run["samples"], "denoise": run["denoise"], "step_rate": step_rate,
+                 "frames": [float(f) for f in frames], "seconds_a_frame": per_frame, "setup_seconds": setup,
+                 "export_seconds": export_seconds, "scene_build_seconds": info["import_seconds"] + info["build_seconds"],
+                 "sync_seconds": info["warm_seconds"],
+                 f"shot_{n_run}_seconds": setup + n_run * per_frame,
+                 f"shot_{stage.shot_frames}_seconds": setup + stage.shot_frames * per_frame,
+                 "estimated": True, "error": {"rows": rows}}
+            if refs is not None:
+                p["error"].update(mean_flip=float(np.mean([r["flip"] for r in rows])),
+                                  max_flip=float(np.max([r["flip"] for r in rows])),
+                                  mean_ratio=[float(v) for v in np.mean([r["mean_ratio"] for r in rows], 0)])
+            points[name] = p
     return {"stage": stage.path, "resolution": f"{resolution[0]}x{resolution[1]}", "frames": [float(f) for f in frames],
             "measured": time.strftime("%Y-%m-%d %H:%M"), "commit": frontier._commit(), "points": points,
-            "model": "single scattering, every bounce count 0; the sun a disc of its authored angle; "
-                     f"volume step rate {step_rate:g}; box pixel filter"}
+            "process_seconds": info["wall_seconds"],
+            "model": "single scattering (every bounce count 0); the sun a disc of its authored angle; "
+                     f"volume step rate {step_rate:g}; a one-pixel box filter; persistent data"}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stage", default="forest", choices=list(frontier.STAGES))
-    ap.add_argument("--samples", default="1,4,16", help="samples a pixel, comma-separated (default 1,4,16)")
+    ap.add_argument("--samples", default="1,4,16,64", help="samples a pixel, comma-separated (default 1,4,16,64)")
     ap.add_argument("--denoise", choices=["both", "off", "on"], default="both",
                     help="OpenImageDenoise off, on, or each sample count both ways (default)")
     ap.add_argument("--frames", help="frames to render, of the stage's error frames (default: its noise-floor frames)")
@@ -235,8 +233,7 @@ def main() -> int:
         raise SystemExit(f"--frames: {', '.join(f'{f:g}' for f in bad)} not among the stage's error frames "
                          f"{', '.join(f'{f:g}' for f in stage.error_frames)} (the reference's cached frames)")
     samples = [int(n) for n in args.samples.split(",") if n]
-    modes = {"both": (False, True), "off": (False,), "on": (True,)}[args.denoise]
-    r = measure(stage, samples, modes, frames, args.step_rate, args.res)
+    r = measure(stage, samples, args.denoise, frames, args.step_rate, args.res)
     if args.res:
         print(json.dumps(r, indent=1))
         return 0

@@ -1,8 +1,8 @@
 """Blender Cycles' side of benchmarks/peer_cycles.py: run by the peer environment's Python
 (`.venv-peer/bin/python`, bpy 5.0.1), never imported by Sylva.
 
-    .venv-peer/bin/python benchmarks/peer_cycles_blender.py SCENE.json --samples N [--denoise]
-        --frames 1,2,3 --out DIR --timings OUT.json
+    .venv-peer/bin/python benchmarks/peer_cycles_blender.py SCENE.json --samples 1,4,16
+        [--denoise off|on|both] --frames 1,2,3 --out DIR --timings OUT.json
 
 SCENE.json is what peer_cycles.py exported from a stage (`export`): the trees as
 OpenVDB files written by Sylva's VDB writer (grids `density` and `color`, in the
@@ -27,10 +27,13 @@ dome, and the camera at each frame. The model mapped onto Cycles' nodes:
 - a box pixel filter one pixel wide (Sylva box-filters its sub-pixel rays), the
   Standard view transform, frames written as float OpenEXR, scene linear.
 
-Each frame's render is timed on its own (bpy.ops.render.render), after a
-warm-up render of the first frame at one sample that takes Cycles' scene sync
-(volumes loaded, BVH built). The timings JSON holds the scene build, the
-warm-up, every frame's seconds and the process's.
+One process renders every point (sample count, denoised or not) of the frames,
+with persistent data on, as a user rendering a shot would have it: a warm-up
+render of the first frame at one sample takes Cycles' scene sync (volumes
+loaded, BVH built; minutes for the sample forest's 128 volume objects), and
+every later render reuses it. Each frame's render is timed on its own
+(bpy.ops.render.render). The timings JSON holds the scene build, the warm-up,
+every point's frames' seconds and the process's.
 """
 from __future__ import annotations
 
@@ -136,6 +139,9 @@ def build(scene_json: dict, samples: int, denoise: bool, threads: int):
     scene.render.image_settings.color_depth = "32"
     scene.render.image_settings.exr_codec = "ZIP"
     scene.render.image_settings.color_mode = "RGBA"
+    # keep the synced scene (volumes loaded, BVH) from render to render, as a user rendering a
+    # shot would: without it every frame syncs the whole forest again
+    scene.render.use_persistent_data = True
     scene.render.use_compositing = False
     scene.render.use_sequencer = False
 
@@ -216,10 +222,11 @@ def place_camera(scene, cam_obj, c: dict) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("scene")
-    ap.add_argument("--samples", type=int, required=True)
-    ap.add_argument("--denoise", action="store_true")
+    ap.add_argument("--samples", required=True, help="samples a pixel, comma-separated: a point each")
+    ap.add_argument("--denoise", choices=["off", "on", "both"], default="off",
+                    help="OpenImageDenoise on each point's frames, or each point both ways")
     ap.add_argument("--frames", required=True, help="comma-separated frames of the scene file")
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="folder: a sub-folder of frames per point")
     ap.add_argument("--timings", required=True)
     ap.add_argument("--threads", type=int, default=0, help="render threads (default: every core)")
     ap.add_argument("--step-rate", type=float, default=1.0, help="Cycles' volume step rate (default 1)")
@@ -229,16 +236,18 @@ def main() -> int:
     frames = [f for f in args.frames.split(",") if f]
     missing = [f for f in frames if f"{float(f):g}" not in cams]
     if missing:
-        print(f"cycles_blender: frames {missing} are not in {args.scene}", file=sys.stderr)
+        print(f"peer_cycles_blender: frames {missing} are not in {args.scene}", file=sys.stderr)
         return 2
+    modes = {"off": (False,), "on": (True,), "both": (False, True)}[args.denoise]
+    points = [(int(n), d) for n in args.samples.split(",") if n for d in modes]
     t0 = time.perf_counter()
-    scene, cam_obj = build(data, args.samples, args.denoise, args.threads)
+    scene, cam_obj = build(data, points[0][0], points[0][1], args.threads)
     scene.cycles.volume_step_rate = float(args.step_rate)
     build_seconds = time.perf_counter() - t0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    # a warm-up frame at one sample: Cycles' scene sync (volumes loaded, BVH built) lands
-    # in it, not in the first measured frame; then the measured sample count
+    # a warm-up frame at one sample: Cycles' scene sync (volumes loaded, BVH built), which the
+    # persistent data then keeps for every later render, lands in it, not in a measured frame
     place_camera(scene, cam_obj, cams[f"{float(frames[0]):g}"])
     scene.cycles.samples, scene.cycles.use_denoising = 1, False
     scene.render.filepath = str(out / "warm.exr")
@@ -246,21 +255,29 @@ def main() -> int:
     bpy.ops.render.render(write_still=True)
     warm_seconds = time.perf_counter() - t
     (out / "warm.exr").unlink(missing_ok=True)
-    scene.cycles.samples, scene.cycles.use_denoising = int(args.samples), bool(args.denoise)
-    rows = []
-    for f in frames:
-        c = cams[f"{float(f):g}"]
-        place_camera(scene, cam_obj, c)
-        path = out / f"cycles.{int(round(float(f))):04d}.exr"
-        scene.render.filepath = str(path)
-        t = time.perf_counter()
-        bpy.ops.render.render(write_still=True)
-        rows.append({"frame": float(f), "seconds": time.perf_counter() - t, "file": str(path)})
-        print(f"cycles: frame {float(f):g} {rows[-1]['seconds']:.2f} s", flush=True)
+    print(f"cycles: scene sync (one-sample warm-up) {warm_seconds:.1f} s", flush=True)
+    results = []
+    for n, denoise in points:
+        scene.cycles.samples, scene.cycles.use_denoising = n, denoise
+        if denoise:
+            scene.cycles.denoiser = "OPENIMAGEDENOISE"
+        folder = out / f"{n}{'d' if denoise else ''}"
+        folder.mkdir(parents=True, exist_ok=True)
+        rows = []
+        for f in frames:
+            place_camera(scene, cam_obj, cams[f"{float(f):g}"])
+            path = folder / f"cycles.{int(round(float(f))):04d}.exr"
+            scene.render.filepath = str(path)
+            t = time.perf_counter()
+            bpy.ops.render.render(write_still=True)
+            rows.append({"frame": float(f), "seconds": time.perf_counter() - t, "file": str(path)})
+            print(f"cycles: {n} spp{' denoised' if denoise else ''}, frame {float(f):g}: {rows[-1]['seconds']:.2f} s",
+                  flush=True)
+        results.append({"samples": n, "denoise": denoise, "frames": rows})
     Path(args.timings).write_text(json.dumps({
-        "import_seconds": t0 - T_START, "build_seconds": build_seconds, "warm_seconds": warm_seconds, "frames": rows,
-        "process_seconds": time.perf_counter() - T_START, "blender": bpy.app.version_string,
-        "samples": args.samples, "denoise": args.denoise, "step_rate": args.step_rate}, indent=1))
+        "import_seconds": t0 - T_START, "build_seconds": build_seconds, "warm_seconds": warm_seconds,
+        "points": results, "process_seconds": time.perf_counter() - T_START, "blender": bpy.app.version_string,
+        "step_rate": args.step_rate}, indent=1))
     return 0
 
 

@@ -306,6 +306,43 @@ converged reference, which the figures used to divide by, is the last column:
 """
 
 
+def _peer_table(r: dict) -> str:
+    """Blender Cycles' points on a stage (benchmarks/peer_cycles.py), against the
+    volume frontier of the same frames."""
+    peer = r.get("peers")
+    if not peer or not peer["points"]:
+        return ""
+    frames = ", ".join(f"{x:g}" for x in peer["frames"])
+    k120 = f"shot_{r['shot_frames']}_seconds"
+    rows = []
+    for name, p in sorted(peer["points"].items(), key=lambda kv: kv[1]["seconds_a_frame"]):
+        e = p["error"]
+        ratio = " / ".join(f"{v:.3f}" for v in e["mean_ratio"])
+        rows.append(f"| {name} | {e['mean_flip']:.4f} / {e['max_flip']:.4f} | {ratio} | {p['seconds_a_frame']:.1f} | "
+                    f"{p['setup_seconds']:.1f} | {p[k120]:.0f} | {p['volume_frontier_seconds_a_frame_at_flip']:.3f} | "
+                    f"{p['per_frame_speedup_vs_volume_frontier']:.4f}x / {p['shot_speedup_vs_volume_frontier']:.4f}x |")
+    a = peer.get("against", {})
+    volume = "; ".join(f"{v['name']} {v['mean_flip']:.4f}" for v in a.get("volume_on_frames", []))
+    first = next(iter(peer["points"].values()))
+    return f"""
+**Blender Cycles on this stage** (`benchmarks/peer_cycles.py`, `make bench-peer`; {first['renderer']}; measured
+{peer['measured']} at {peer['commit']}, against the frontier run of {a.get('frontier_measured', '?')} at
+{a.get('frontier_commit', '?')}). The same stage exported from Sylva's scene records: the trees as OpenVDB through
+Sylva's VDB writer, Volume Scatter + Volume Absorption for sigma_t = gamma density and albedo = colour, the sun a
+Sun lamp of the same irradiance, the dome the world's colour, the ground Diffuse; {peer['model']}. Frames
+{frames} (the reference's noise-floor frames; a Cycles frame at 1280x720 takes minutes), so FLIP is over those two
+and so is the volume frontier it is set against (the volume points' FLIP on frames {frames}: {volume}). Colour
+ratio: Cycles' mean colour over Sylva's converged reference, per channel (1 where the two models agree; Mitsuba is
+the other outside check, under Accuracy). Seconds a frame: Cycles' render of a frame after a one-sample warm-up
+frame that takes its scene sync; set-up: the export, Blender's start, the scene build and that warm-up; the
+{r['shot_frames']}-frame shot is set-up plus {r['shot_frames']} frames (estimated: Cycles makes nothing once a shot).
+
+| point | FLIP mean / max | colour ratio R / G / B | seconds a frame | set-up s | {r['shot_frames']} frames end to end, s | the volume frontier at that FLIP, s a frame | against the volume frontier, a frame / a shot |
+|---|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+"""
+
+
 def frontier() -> str:
     """Every point of every stage measured by benchmarks/frontier.py, and the --quality presets."""
     f = _frontier()
@@ -338,6 +375,7 @@ def frontier() -> str:
         per_frame = "; ".join(
             f"{name} " + ", ".join(f"{row['flip']:.3f}" for row in p["error"]["rows"])
             for name, p in r["points"].items() if p["family"] != "volume" and "rows" in p["error"])
+        peer = _peer_table(r)
         out.append(f"""
 **{r['what']}** (`{r['stage']}`, {r['resolution']}; measured {r['measured']} at {r['commit']}, {r['repeats']} shot
 runs a point). Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
@@ -352,7 +390,7 @@ intervals stand in).
 FLIP per error frame ({frames}): {per_frame}.
 
 ![The frontier, {r['what']}](benchmarks/results/frontier_{key}.png)
-""")
+{peer}""")
     q = f["stages"].get("forest", {}).get("points", {})
     presets = []
     for name, label in (("volume", "final"), ("volume preview", "preview"), ("volume draft", "draft")):
@@ -361,9 +399,11 @@ FLIP per error frame ({frames}): {per_frame}.
                            f"{q[name]['seconds_a_frame']:.2f} s a frame")
     quality = ("The volume method's `--quality` presets on the sample forest: " + "; ".join(presets) + ".\n") if presets else ""
     missing = [k for k in STAGE_ORDER if k not in f["stages"]]
+    no_peer = [k for k in STAGE_ORDER if k in f["stages"] and "peers" not in f["stages"][k]]
     gap = (f"Not measured yet: the {' and the '.join(missing)} stage{'s' if len(missing) > 1 else ''} "
-           f"(`benchmarks/frontier.py --stages {','.join(missing)}`), and Blender Cycles as an outside peer.\n"
-           if missing else "")
+           f"(`benchmarks/frontier.py --stages {','.join(missing)}`)"
+           + (f"; Blender Cycles on the {', '.join(no_peer)} stage (`benchmarks/peer_cycles.py --stage "
+              f"{no_peer[0]}`)" if no_peer else "") + ".\n" if missing else "")
     return ("\n" + quality + "The 120-frame shot figures add 96 frames at the 24-frame run's median to that run's "
             "whole process (and bake).\n" + gap + "".join(out))
 
