@@ -70,6 +70,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/frontier.py
 	$(BIN)/python benchmarks/impostor_budget.py
 	$(BIN)/python benchmarks/bake_light.py
+	$(BIN)/python benchmarks/bake_march.py
 	$(BIN)/python benchmarks/lights.py
 	$(BIN)/python benchmarks/update_readme.py
 

@@ -477,6 +477,22 @@ def bake_light() -> str:
     return "\n" + "\n".join(lines) + "\n"
 
 
+BM_START, BM_END = "<!-- bakemarch:start -->", "<!-- bakemarch:end -->"
+
+
+def bake_march() -> str:
+    r = json.loads((ROOT / "benchmarks" / "results" / "bake_march.json").read_text())
+    diff = ", ".join(f"{k} {v:.3g}" for k, v in r["max_abs_difference"].items())
+    one, two = (sum(r["seconds"][k]) / len(r["seconds"][k]) for k in ("one march", "two marches"))
+    return (f"\n`.venv/bin/python benchmarks/bake_march.py` ({r['stage']} with the frontier's 7.5-degree grid, the "
+            f"demand of frames {r['bake_frames']}; every {r['every']}th view of each tree, {r['views']} views; "
+            f"{r['repeats']} rounds, the two ways in turn view by view, one process; measured {r['date']} at "
+            f"{r['commit']}): the views' colour and dome share in one march {one:.1f} s a round, in two marches "
+            f"(colour, then the dome alone) {two:.1f} s: **{r['speedup_median']:.2f}x** "
+            f"(rounds {', '.join(f'{x:.2f}x' for x in r['speedup_per_round'])}); the largest difference between "
+            f"the two ways' pixels: {diff}.\n")
+
+
 LI_START, LI_END = "<!-- lights:start -->", "<!-- lights:end -->"
 
 
@@ -634,6 +650,8 @@ def main() -> int:
             method.write_text(_replace(doc, B_START, B_END, budget))
     if BL_START in text and (ROOT / "benchmarks" / "results" / "bake_light.json").exists():
         text = _replace(text, BL_START, BL_END, bake_light())
+    if BM_START in text and (ROOT / "benchmarks" / "results" / "bake_march.json").exists():
+        text = _replace(text, BM_START, BM_END, bake_march())
     if LI_START in text and (ROOT / "benchmarks" / "results" / "lights.json").exists():
         text = _replace(text, LI_START, LI_END, lights())
     readme.write_text(text)

@@ -40,10 +40,11 @@ def _demand(scene, nodes, texel):
     return d
 
 
-def _ortho_reference(stage, scene, res, node_dir, meshes, settings):
+def _ortho_reference(stage, scene, res, node_dir, meshes, settings, sun_off=False):
     centre, radius = scene.prototypes[0].bounding_sphere
     basis = bake_plugin.tile_basis(*node_dir)
     cam = UsdGeom.Camera.Define(stage, "/Ortho")
+    cam.ClearXformOpOrder()           # called again for another light of the same view
     cam.CreateProjectionAttr("orthographic")
     cam.CreateHorizontalApertureAttr(2 * radius * 10)
     cam.CreateVerticalApertureAttr(2 * radius * 10)
@@ -54,6 +55,9 @@ def _ortho_reference(stage, scene, res, node_dir, meshes, settings):
     ref_scene = scene_index.read_scene(stage, 0, camera="/Ortho", resolution=(res, res))
     if not meshes:
         ref_scene = dataclasses.replace(ref_scene, meshes=())
+    if sun_off:         # the dome's light alone: the sun's irradiance 0
+        ref_scene = dataclasses.replace(ref_scene, sun=dataclasses.replace(ref_scene.sun,
+                                                                           irradiance=np.zeros(3)))
     return volume.render(ref_scene, settings)
 
 
@@ -89,6 +93,12 @@ def test_fixed_direction_tile_equals_the_orthographic_reference(tmp_path, sky):
     opaque = tile["A"] > 0.999
     assert opaque.sum() > 20
     np.testing.assert_allclose(rgb[opaque], ref["color"][opaque], atol=1e-3, rtol=2.0 ** -10)
+    # the sky channel, the colour's dome share (summed in the same march as the colour), is the
+    # reference lit by the dome alone: a render of its own with the sun's irradiance 0
+    dome = _ortho_reference(stage, scene, res, (60.0, 30.0), meshes=True, settings=ctx.settings, sun_off=True)
+    share = np.stack([tile["sky.R"], tile["sky.G"], tile["sky.B"]], -1)
+    assert share[opaque].mean() > 0.05 * rgb[opaque].mean() and (share <= rgb + 1e-3).all()
+    np.testing.assert_allclose(share[opaque], dome["color"][opaque], atol=1e-3, rtol=2.0 ** -10)
 
 
 def test_depth_of_a_uniform_slab_is_where_opacity_reaches_half_its_final_value(tmp_path):

@@ -43,8 +43,8 @@ def _ground_depth(camera) -> np.ndarray:
 def test_cycles_renders_the_exported_tree_as_sylvas_reference(tmp_path):
     res = (64, 64)
     scene_json = peer_cycles.export(SAMPLES / "single_tree.usda", [1.0], tmp_path / "scene", res)
-    info = peer_cycles.run_cycles(scene_json, [1.0], 64, False, tmp_path / "cycles")
-    cycles, _ = _channels(Path(info["frames"][0]["file"]))
+    info = peer_cycles.run_cycles(scene_json, [1.0], [64], "off", tmp_path / "cycles")
+    cycles, _ = _channels(Path(info["points"][0]["frames"][0]["file"]))
     run_sylva("render", SAMPLES / "single_tree.usda", "--frames", "1", "--res", *res, "--method", "volume",
               "-o", tmp_path / "ref.####.exr", "-q", check=0)
     ref, ch = _channels(tmp_path / "ref.0001.exr")

@@ -65,7 +65,8 @@ HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, ga
 
 # render_volume's arguments, grouped by what they are (numba passes a named tuple as one value)
 March = namedtuple("March", "row0 subsamples dt light_dt skip exact_t min_transmittance depth_mode "
-                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k drawn spots")
+                            "depth_origin segments sky_dirs sky_tris exact_sky_t sky_rotate sky_surface_k drawn spots "
+                            "dome_share")
 Looks = namedtuple("Looks", "rgba light light_off nch shading aniso")
 Surfaces = namedtuple("Surfaces", "tris tri_mesh mesh_color tri_group groups sky_map")
 
@@ -793,8 +794,9 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
     surfaces, lights, film, tile_samples = borrow(surfaces), borrow(lights), borrow(film), borrow(tile_samples)
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn, spots = march
+        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn, spots, dome_share = march
     n_spots = spots.shape[0]
+    split = dome_share.shape[0] > 0
     masked = drawn.shape[0] > 0
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
@@ -822,6 +824,7 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
             continue
         row = row0 + r
         acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        acc_dr, acc_dg, acc_db = 0.0, 0.0, 0.0
         for sy in range(ss):
             for sx in range(ss):
                 u = (colx + (sx + 0.5) / ss) / width
@@ -863,6 +866,7 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                 sort_hits(nh, hit_inst, hit_t0, hit_t1, hit_ray)
                 T = 1.0
                 lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+                dr, dg, db = 0.0, 0.0, 0.0     # the dome's share of lr, lg, lb (split)
                 k = 0
                 nseg = 0
                 half = 0.5 * dt
@@ -926,6 +930,13 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                                     grids, bvh, hits, stack, samples)
                             tau = rho * g_len * dt
                             if tau > 0.0:
+                                if split:
+                                    # the light the dome alone scatters, composited as lr is (the
+                                    # same sums as a pass with the sun's irradiance 0)
+                                    w_d = T * (1.0 - math.exp(-tau))
+                                    dr += w_d * (cr * (sky_rad[0] * v_r))
+                                    dg += w_d * (cg * (sky_rad[1] * v_g))
+                                    db += w_d * (cb * (sky_rad[2] * v_b))
                                 T, lr, lg, lb, za, zw, nseg = composite(
                                     T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
                                     seg_tau, lr, lg, lb, za, zw)
@@ -938,6 +949,7 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                     # each tree's share of the segment [t - dt/2, t + dt/2] is
                     # integrated exactly by the midpoint rule on its own overlap
                     tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
+                    q_r, q_g, q_b = 0.0, 0.0, 0.0
                     all_empty = True
                     next_t = hit_t0[hi] if hi < nh else tstop
                     for h in range(lo, hi):
@@ -982,6 +994,10 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                         s_r += tj * e_r
                         s_g += tj * e_g
                         s_b += tj * e_b
+                        if split:
+                            q_r += tj * (cr * (sky_rad[0] * v_r))
+                            q_g += tj * (cg * (sky_rad[1] * v_g))
+                            q_b += tj * (cb * (sky_rad[2] * v_b))
                         tau += tj
                     if all_empty:
                         if skip:
@@ -991,6 +1007,11 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                         continue
                     if tau > 0.0:
                         inv = 1.0 / tau
+                        if split:
+                            w_d = T * (1.0 - math.exp(-tau))
+                            dr += w_d * (q_r * inv)
+                            dg += w_d * (q_g * inv)
+                            db += w_d * (q_b * inv)
                         T, lr, lg, lb, za, zw, nseg = composite(
                             T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
                             seg_T, seg_tau, lr, lg, lb, za, zw)
@@ -1054,6 +1075,9 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
                 acc_r += lr
                 acc_g += lg
                 acc_b += lb
+                acc_dr += dr
+                acc_dg += dg
+                acc_db += db
                 if zw > 0.0:
                     acc_z += za
                     acc_zw += zw
@@ -1063,6 +1087,10 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
         rgb[r, colx, 2] = acc_b * inv_n
         alpha[r, colx] = acc_a * inv_n
         depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
+        if split:
+            dome_share[r, colx, 0] = acc_dr * inv_n
+            dome_share[r, colx, 1] = acc_dg * inv_n
+            dome_share[r, colx, 2] = acc_db * inv_n
     tile_samples[tile] = -1 if overflow else samples
 
 
@@ -1109,6 +1137,10 @@ def render_volume(camera, march, grids, looks, bvh, surfaces, lights, film, tile
     also kept as deep samples in deep_s / deep_n (rows like rgb; deep.py).
     drawn: per instance 1 where camera rays draw it (empty: all); the others
     still shadow and hide the light (the auto method draws them as impostors).
+    dome_share (rows like rgb, or 0 rows: off): the trees' colour lit by the dome
+    alone, from the same march (what a second pass with the sun's irradiance 0
+    would sum, term for term; the bake's sky channel); trees only, no surfaces
+    or background.
     """
     n = tile_count(film.rgb.shape[0], camera.width)
     for tile in prange(n):

@@ -218,16 +218,13 @@ def run(context: BakeContext, task: PrototypeDemand) -> BakeResult:
              "alpha": np.zeros((rows * res, cols * res), np.float32),
              "depth": np.zeros((rows * res, cols * res), np.float32),
              "sky": np.zeros((rows * res, cols * res, 3), np.float32)}
-    # the same tree lit by the dome alone (the sun's irradiance 0, the same light): the
+    # with each view, the same tree lit by the dome alone, summed by the same march: the
     # colour's dome share, which the blend mode dims by the other trees' cover of the sky
-    dome_only = dataclasses.replace(scene, sun=records.Sun(scene.sun.direction, np.zeros(3), scene.sun.paths))
-    dome_settings = {**context.settings, "sun_shadows": "grid"}    # no exact shadow rays towards a sun of 0
     views = list(_view_slots(context, nodes, cols, res, centre, distance))
     for to_world, at in views:
-        tile = volume.render_orthographic(scene, forest, to_world, window, res, context.settings, depth_origin=distance)
-        tile["sky"] = volume.render_orthographic(dome_only, forest, to_world, window, res, dome_settings,
-                                                 depth_origin=distance)["color"] if scene.has_dome else \
-            np.zeros((res, res, 3), np.float32)
+        tile = volume.render_orthographic(scene, forest, to_world, window, res, context.settings, depth_origin=distance,
+                                          dome_share=scene.has_dome)
+        tile["sky"] = tile.pop("dome") if scene.has_dome else np.zeros((res, res, 3), np.float32)
         for key in atlas:
             atlas[key][at] = tile[key]
     meta = {"formatVersion": bakecache.FORMAT_VERSION, "contentHash": digest, "asset": task.asset,

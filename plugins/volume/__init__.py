@@ -288,7 +288,7 @@ def _groups(forest, meshes: bool):
 
 
 def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: float, drawn=None,
-           spots: np.ndarray | None = None) -> March:
+           spots: np.ndarray | None = None, dome_share: np.ndarray | None = None) -> March:
     """How render_volume marches: for the half-opacity depth (depth_mode 1) room for
     every segment a ray can take through the trees' bounding box (no line crosses
     a box for longer than its diagonal), so no depth is cut short."""
@@ -304,7 +304,8 @@ def _march(s, forest, dome: bool, row0: int, depth_mode: int, depth_origin: floa
                  _exact_t(s, "sky_shadows") if dome else 2.0, int(s["sky_seed"]) if s["sky_rotate"] else -1,
                  int(s["surface_directions"]) if dome and s["sky_shadows"] != "grid" else 0,
                  np.zeros(0, np.uint8) if drawn is None else np.ascontiguousarray(drawn, np.uint8),
-                 local_lights.patches(()) if spots is None else spots)
+                 local_lights.patches(()) if spots is None else spots,
+                 np.zeros((0, 0, 3), np.float32) if dome_share is None else dome_share)
 
 
 def _samples(tile_samples) -> int:
@@ -450,14 +451,15 @@ def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache:
 
 def render_orthographic(scene, forest, to_world: np.ndarray, window: float, resolution: int,
                         settings: dict | None = None, background=(0.0, 0.0, 0.0),
-                        depth_origin: float = 0.0) -> dict:
+                        depth_origin: float = 0.0, dome_share: bool = False) -> dict:
     """Parallel-ray view of the scene's trees (no meshes) through a square window.
 
     to_world: 4x4 whose columns are the window's right, up and back axes and its
     centre; rays travel along -back. Depth is paper 3.1's: the distance
     along the ray where the opacity reaches half of its final value, measured
     from the window plane less depth_origin (0 where a pixel stays empty). Used by the bake, so a fixed-direction texture and
-    the reference share every kernel and the light.
+    the reference share every kernel and the light. dome_share: also "dome", the
+    colour the dome alone lights (the sun's share left out), from the same march.
     """
     s = _settings(settings)
     rgb = np.zeros((resolution, resolution, 3), np.float32)
@@ -468,7 +470,12 @@ def render_orthographic(scene, forest, to_world: np.ndarray, window: float, reso
     camera = Camera(np.ascontiguousarray(to_world, np.float64), True, 1.0, float(window), float(window), 0.0, 0.0,
                     0.0, 1e30, int(resolution), int(resolution))
     lights = dome_kernels.lights(scene, background, int(s["sky_exact_directions"]), int(s["surface_directions"]))
-    render_volume(camera, _march(s, forest, scene.has_dome, 0, 1, depth_origin), *_groups(forest, False), lights,
+    dome = np.zeros((resolution, resolution, 3) if dome_share else (0, 0, 3), np.float32)
+    render_volume(camera, _march(s, forest, scene.has_dome, 0, 1, depth_origin, dome_share=dome),
+                  *_groups(forest, False), lights,
                   Film(rgb, alpha, depth, 0, np.zeros((1, 1, 1, 6), np.float32), np.zeros((1, 1), np.int32)),
                   samples)
-    return {"color": rgb, "alpha": alpha, "depth": depth, "samples": _samples(samples)}
+    out = {"color": rgb, "alpha": alpha, "depth": depth, "samples": _samples(samples)}
+    if dome_share:
+        out["dome"] = dome
+    return out
