@@ -59,13 +59,18 @@ def clear_scene():
     return bpy.context.scene
 
 
-def tree_material(name: str, gamma: float, anisotropy: float):
+def empty_material(name: str):
+    """A material with no nodes but its output: (material, node tree, output node)."""
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nt = mat.node_tree
     for n in list(nt.nodes):
         nt.nodes.remove(n)
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    return mat, nt, nt.nodes.new("ShaderNodeOutputMaterial")
+
+
+def tree_material(name: str, gamma: float, anisotropy: float):
+    mat, nt, out = empty_material(name)
     dens = nt.nodes.new("ShaderNodeAttribute")
     dens.attribute_type = "GEOMETRY"
     dens.attribute_name = "density"
@@ -93,12 +98,7 @@ def tree_material(name: str, gamma: float, anisotropy: float):
 
 
 def diffuse_material(name: str, color):
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    nt = mat.node_tree
-    for n in list(nt.nodes):
-        nt.nodes.remove(n)
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    mat, nt, out = empty_material(name)
     bsdf = nt.nodes.new("ShaderNodeBsdfDiffuse")
     bsdf.inputs["Color"].default_value = (*map(float, color), 1.0)
     bsdf.inputs["Roughness"].default_value = 0.0
