@@ -37,6 +37,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--every", type=int, default=8, help="every n-th view of each tree (default 8)")
     ap.add_argument("--repeats", type=int, default=3, help="rounds over the views (default 3)")
+    ap.add_argument("--whole", action="store_true",
+                    help="also time the whole 7.5-degree bake, `sylva bake` as the frontier runs it (2 min here)")
     args = ap.parse_args()
     import sylva  # noqa: F401
     from sylva import registry
@@ -45,10 +47,13 @@ def main() -> int:
     from sylva.scene import records, scene_index
 
     plugin = registry.load("bake", "stage")
+    whole = None
     with tempfile.TemporaryDirectory() as tmp:
         stage_file = frontier.overlay(Path(tmp), frontier.STAGES["forest"], FOREST)
         stage = scene_index.open_stage(stage_file)
         scene, grid, demands = bake_mod.analyse(stage, bake_mod.frames_of(stage, "1:120"))
+        if args.whole:     # as frontier.py bakes a point: a process of its own, its whole wall time
+            whole = frontier.run(["bake", stage_file, "--bake-dir", Path(tmp) / "bake"], "sylva bake, 7.5 degrees")
     context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=Path("/nonexistent"))
     jobs = []            # (tree, scene lit by sun and dome, the dome alone, its light, views, window, res, distance)
     for d in demands:
@@ -106,7 +111,8 @@ def main() -> int:
               "views": n_views, "every": args.every, "repeats": args.repeats,
               "trees": {j[0]: {"views": len(j[4]), "resolution": j[6]} for j in jobs},
               "seconds": seconds, "speedup_per_round": ratios, "speedup_median": statistics.median(ratios),
-              "max_abs_difference": worst, "commit": frontier._commit(), "date": time.strftime("%Y-%m-%d %H:%M")}
+              "max_abs_difference": worst, "whole_bake_seconds": whole,
+              "commit": frontier._commit(), "date": time.strftime("%Y-%m-%d %H:%M")}
     out = ROOT / "benchmarks" / "results" / "bake_march.json"
     tmp_out = out.with_suffix(".part")
     tmp_out.write_text(json.dumps(result, indent=1) + "\n")

@@ -490,7 +490,19 @@ def bake_march() -> str:
             f"{r['commit']}): the views' colour and dome share in one march {one:.1f} s a round, in two marches "
             f"(colour, then the dome alone) {two:.1f} s: **{r['speedup_median']:.2f}x** "
             f"(rounds {', '.join(f'{x:.2f}x' for x in r['speedup_per_round'])}); the largest difference between "
-            f"the two ways' pixels: {diff}.\n")
+            f"the two ways' pixels: {diff}." + _whole_bake(r) + "\n")
+
+
+def _whole_bake(r: dict) -> str:
+    """The whole 7.5-degree bake (bake_march.py --whole) beside the frontier's last bake of it."""
+    if not r.get("whole_bake_seconds"):
+        return ""
+    f = _frontier()
+    stage = (f or {}).get("stages", {}).get("forest", {})
+    before = stage.get("bakes", {}).get("blend 7.5 deg near")
+    then = (f" The frontier's run of {stage['measured']} at {stage['commit']} baked it in {before['seconds']:.0f} s."
+            if before else "")
+    return f" The whole bake of the forest on that grid, `sylva bake` as the frontier runs it: {r['whole_bake_seconds']:.0f} s.{then}"
 
 
 LI_START, LI_END = "<!-- lights:start -->", "<!-- lights:end -->"
