@@ -107,11 +107,15 @@ def main() -> int:
         print(f"bake_march: round {r + 1}: one march {seconds['one march'][r]:.1f} s, two marches "
               f"{seconds['two marches'][r]:.1f} s ({n_views} views)", file=sys.stderr)
     ratios = [b / a for a, b in zip(seconds["one march"], seconds["two marches"])]
+    views_all = sum(len(d.nodes) for d in demands)
+    # the second march's time over every view of the bake: the sampled views' difference, scaled
+    saved = statistics.median(b - a for a, b in zip(seconds["one march"], seconds["two marches"])) * views_all / n_views
     result = {"stage": "sample_stages/forest.usda", "forest": FOREST, "bake_frames": "1:120",
               "views": n_views, "every": args.every, "repeats": args.repeats,
               "trees": {j[0]: {"views": len(j[4]), "resolution": j[6]} for j in jobs},
               "seconds": seconds, "speedup_per_round": ratios, "speedup_median": statistics.median(ratios),
-              "max_abs_difference": worst, "whole_bake_seconds": whole,
+              "max_abs_difference": worst, "whole_bake_seconds": whole, "views_all": views_all,
+              "second_march_seconds_over_all_views": saved,
               "commit": frontier._commit(), "date": time.strftime("%Y-%m-%d %H:%M")}
     out = ROOT / "benchmarks" / "results" / "bake_march.json"
     tmp_out = out.with_suffix(".part")

@@ -494,15 +494,12 @@ def bake_march() -> str:
 
 
 def _whole_bake(r: dict) -> str:
-    """The whole 7.5-degree bake (bake_march.py --whole) beside the frontier's last bake of it."""
+    """The whole 7.5-degree bake (bake_march.py --whole) and what the second march would add to it."""
     if not r.get("whole_bake_seconds"):
         return ""
-    f = _frontier()
-    stage = (f or {}).get("stages", {}).get("forest", {})
-    before = stage.get("bakes", {}).get("blend 7.5 deg near")
-    then = (f" The frontier's run of {stage['measured']} at {stage['commit']} baked it in {before['seconds']:.0f} s."
-            if before else "")
-    return f" The whole bake of the forest on that grid, `sylva bake` as the frontier runs it: {r['whole_bake_seconds']:.0f} s.{then}"
+    return (f" The whole bake of the forest on that grid, `sylva bake` as the frontier runs it, in the same run: "
+            f"{r['whole_bake_seconds']:.0f} s; a second march over its {r['views_all']} views would add about "
+            f"{r['second_march_seconds_over_all_views']:.0f} s (the sampled views' difference, scaled).")
 
 
 LI_START, LI_END = "<!-- lights:start -->", "<!-- lights:end -->"
