@@ -436,10 +436,16 @@ class LightPool:
         if not len(insts):
             return 0
         t0 = time.perf_counter()
-        # in batches of about LIGHT_BATCH_SECONDS each (a batch of one, then doubled or halved by
-        # what the last took): between kernel calls Python sees a signal, so SIGTERM stops a long
-        # light pass within about a second. The blocks are the same made apart (light_block)
-        blocks, base, start, size = [], len(self.light), 0, 1
+        # in batches of about LIGHT_BATCH_SECONDS each (a batch of one instance a kernel thread,
+        # then doubled or halved by what the last took, never below a thread's one): between kernel
+        # calls Python sees a signal, so SIGTERM stops a long light pass within about a second. The
+        # kernel runs a batch's instances in parallel, one a thread, so a batch smaller than the
+        # threads leaves cores idle (the large forest's instances, about 1 s each, ran on one of two).
+        # The blocks are the same made apart (light_block)
+        import numba
+
+        floor = max(1, int(numba.get_num_threads()))
+        blocks, base, start, size = [], len(self.light), 0, floor
         while start < len(insts):
             part = insts[start:start + size]
             t1 = time.perf_counter()
@@ -450,8 +456,8 @@ class LightPool:
             blocks.append(block)
             self.samples += samples
             start += len(part)
-            size = size * 2 if took < LIGHT_BATCH_SECONDS / 2 else max(1, size // 2) if took > LIGHT_BATCH_SECONDS * 2 \
-                else size
+            size = size * 2 if took < LIGHT_BATCH_SECONDS / 2 else max(floor, size // 2) \
+                if took > LIGHT_BATCH_SECONDS * 2 else size
         self.light = np.concatenate([self.light, *blocks])
         self.seconds += time.perf_counter() - t0
         return len(insts)
