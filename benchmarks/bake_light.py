@@ -8,7 +8,7 @@ forest's whole shot (frames 1:120 at 1280x720, the demand `sylva render`
 bakes) once per setting, in one process, the settings interleaved (each round
 in the other order) after a warm-up bake of every setting at 16^2 tiles
 (compiles, not measured), and renders the impostor frames of each bake in the
-same process (jobs.shot.Shot, blend mode, the forest's LOD). FLIP of each
+same process (plugins/impostor/shot.Shot, blend mode, the forest's LOD). FLIP of each
 frame against the converged reference of benchmarks/frontier.py (its cache,
 rendered if missing). Settings: the sun hybrid (a shadow ray from each sample
 that the view sees lit, the grid elsewhere) at step 0.5 (the bake before
@@ -66,7 +66,7 @@ def main() -> int:
     import sylva  # noqa: F401
     from sylva import registry
     from sylva.jobs import bake as bake_mod
-    from sylva.jobs.shot import Shot
+    from sylva.plugins.impostor.shot import Shot
     from sylva.scene import scene_index
     from sylva.tools import metrics
 

@@ -123,7 +123,7 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
     import sylva  # noqa: F401
     from sylva import registry
     from sylva.io import imageio
-    from sylva.jobs import shot
+    from sylva.plugins.impostor import shot
     from sylva.scene import scene_index
 
     report = {"method": method, "frames": {}}
@@ -173,7 +173,7 @@ def warm_child(modes: list[str], bake_dir: Path, stage_path: Path) -> None:
     source would otherwise be compiled by whichever child comes first)."""
     import sylva  # noqa: F401
     from sylva import registry
-    from sylva.jobs import shot
+    from sylva.plugins.impostor import shot
     from sylva.scene import scene_index
 
     delegate = registry.load("volume", "delegate")

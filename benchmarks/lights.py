@@ -7,7 +7,7 @@ DistantLight added (a layer over it: a quarter of the key's irradiance, 120
 degrees round from it in azimuth, 35 degrees up). In one process, for both
 stages: the bake of the whole shot (every view the camera path asks for; a
 warm-up bake of one tree at 16^2 first, which compiles, not measured), then
-the blend impostor's frames (jobs.shot.Shot as `sylva render` runs it; each
+the blend impostor's frames (plugins/impostor/shot.Shot as `sylva render` runs it; each
 frame rendered once to warm, then `--repeats` rounds, the two stages in
 alternating order). FLIP of each frame against the volume reference of the
 stage with the fill (the volume delegate at its defaults, cached in
@@ -136,7 +136,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     import sylva  # noqa: F401
-    from sylva.jobs.shot import Shot
+    from sylva.plugins.impostor.shot import Shot
     from sylva.tools import metrics
 
     frames = [float(f) for f in args.frames.split(",")]

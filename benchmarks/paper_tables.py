@@ -69,7 +69,7 @@ def main() -> int:
     import sylva  # noqa: F401
     from sylva import registry
     from sylva.jobs import bake as bake_mod
-    from sylva.jobs.shot import Shot
+    from sylva.plugins.impostor.shot import Shot
     from sylva.method.viewblend import instance_spheres
     from sylva.scene import scene_index
     from sylva.tools import metrics

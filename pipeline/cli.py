@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import math
 import sys
 import traceback
 from pathlib import Path
@@ -140,7 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--quiet", "-q", action="store_true", help="no progress output")
     w.set_defaults(func=cmd_warm)
 
-    pl = sub.add_parser("plugins", help="print the plugin registry")
+    pl = sub.add_parser("plugins", help="print the plugin registry, or one delegate's settings")
+    pl.add_argument("name", nargs="?", help="a delegate plugin: its settings (name, default, what it takes, "
+                                            "meaning) and quality presets")
     pl.set_defaults(func=cmd_plugins)
 
     r = sub.add_parser("render", parents=[_frame_options()], help="render frames of a stage to EXR")
@@ -174,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="no PNG preview beside each frame")
     r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",
                    help="a render delegate setting (repeatable), e.g. -s light_step=0.5 -s sky_stride=2 "
-                        "for the volume delegate; see `sylva plugins` and the README")
+                        "for the volume delegate; `sylva plugins NAME` lists a delegate's settings")
     r.add_argument("--quality", metavar="PRESET",
                    help="a preset of the delegate's settings, -s over it. The volume method's: final (its "
                         "defaults, the converged reference), preview and draft (cheaper light, larger steps, "
@@ -257,6 +260,8 @@ def cmd_compare(args) -> int:
         lods = [float(x) for x in args.lod_targets.split(",") if x.strip()]
     except ValueError as exc:
         raise InputError(f"--lod-targets {args.lod_targets!r}: {exc}") from exc
+    if not lods or any(not (math.isfinite(t) and t > 0) for t in lods):
+        raise InputError(f"--lod-targets {args.lod_targets}: give positive texels per screen pixel, e.g. 1,0.5")
     modes = [m.strip() for m in args.impostor_modes.split(",") if m.strip()]
     unknown = [m for m in modes if m not in ("blend", "paper")]
     if unknown or not modes:
@@ -265,8 +270,16 @@ def cmd_compare(args) -> int:
         budgets = [float(x) for x in args.error_budgets.split(",") if x.strip()] if args.error_budgets else []
     except ValueError as exc:
         raise InputError(f"--error-budgets {args.error_budgets!r}: {exc}") from exc
-    compare.compare(args.stage, args.frames, lod_targets=lods, out_dir=args.output, camera=args.camera,
-                    resolution=args.res, settings=args.settings, modes=modes, budgets=budgets)
+    bad = [b for b in budgets if not b >= 0]
+    if bad:
+        raise InputError(f"--error-budgets {bad[0]:g}: the predicted mean FLIP a frame may have, a number >= 0")
+    # the charted runs: the impostor delegate in each mode at each LOD target, then the auto delegate
+    # at each error budget, all against the volume delegate (the reference)
+    runs = [compare.Run(f"{mode}-{lod:g}", "impostor", {"mode": mode, "lod": lod},
+                        f"impostor {mode}, {lod:g} texels/pixel") for mode in modes for lod in lods]
+    runs += [compare.Run(f"auto-{b:g}", "auto", {"budget": b}, f"auto, budget {b:g}") for b in budgets]
+    compare.compare(args.stage, args.frames, runs=runs, reference="volume", out_dir=args.output,
+                    camera=args.camera, resolution=args.res, settings=args.settings)
     return 0
 
 
@@ -303,7 +316,10 @@ def cmd_warm(args) -> int:
 def cmd_plugins(args) -> int:
     from sylva import registry
 
-    print(registry.describe())
+    if args.name:
+        print(registry.delegate(args.name).settings.table())
+    else:
+        print(registry.describe())
     return 0
 
 

@@ -13,7 +13,8 @@ Each kind has a function contract, checked when the module is first loaded:
 kind        contract                                        used by
 ==========  ==============================================  ======================
 stage       ``run(context, task) -> outputs``               bake, emit, ...
-delegate    ``render(scene, settings, progress) -> aovs``   ``sylva render --method``
+delegate    ``open(job) -> session`` (delegate.py), or      ``sylva render --method``
+            ``render(scene, settings, progress) -> aovs``
 validator   ``validate(stage) -> list[Problem]``            ``sylva validate``
 ==========  ==============================================  ======================
 
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 
 from sylva.errors import InputError
 
-CONTRACTS = {"stage": "run", "delegate": "render", "validator": "validate"}
+CONTRACTS = {"stage": ("run",), "delegate": ("open", "render"), "validator": ("validate",)}
 
 
 @dataclass(frozen=True)
@@ -96,11 +97,18 @@ def load(name: str, kind: str | None = None):
     except ImportError as exc:
         raise InputError(f"plugin {name!r}: cannot import module {info.module!r} "
                          f"declared in {info.path}/plugInfo.json: {exc}") from exc
-    entry = CONTRACTS[info.kind]
-    if not callable(getattr(module, entry, None)):
+    entries = CONTRACTS[info.kind]
+    if not any(callable(getattr(module, e, None)) for e in entries):
         raise InputError(f"plugin {name!r} ({info.module}) is a {info.kind} but has no "
-                         f"function {entry}()")
+                         f"function {'() or '.join(entries)}()")
     return module
+
+
+def delegate(name: str):
+    """The delegate plugin `name` as the jobs use it (delegate.Delegate: its settings, check, open)."""
+    from sylva import delegate as contract
+
+    return contract.Delegate(name, load(name, "delegate"))
 
 
 def describe() -> str:

@@ -226,12 +226,15 @@ class _Fixed(auto.Request):
 
 
 def _shot_render(tmp_path, stage, request):
-    from sylva.jobs.render import RenderJob, bake_impostors, check_job, open_shot
+    from sylva.jobs.render import RenderJob, check_job, delegate_job
+    from sylva.plugins.impostor import session
 
     job = RenderJob(stage=str(stage), frames="0", output=str(tmp_path / "x" / "f.####.exr"), method="impostor")
-    st, frames, _, out_dir = check_job(job)
-    bake_dir, _ = bake_impostors(job, frames, out_dir, say=lambda m: None, stage=st)
-    shot = open_shot(job, out_dir, bake_dir, say=lambda m: None, stage=st)
+    st, frames, method, out_dir = check_job(job)
+    djob = delegate_job(job, st, frames, method, out_dir)
+    djob.say = lambda m: None
+    bake_dir, _ = session.bake(djob, djob.say)
+    shot = session.shot_of(djob, bake_dir)
     shot._auto_of = lambda scene: request
     aovs, _ = shot.render(0.0)
     return aovs
@@ -484,7 +487,8 @@ def test_a_tree_whose_views_were_not_baked_is_drawn_as_a_volume(tmp_path):
     # volumes, and the frame is the volume delegate's (a black sky: the volume part's dome
     # mode does not matter)
     from pxr import Gf
-    from sylva.jobs.render import RenderJob, bake_impostors, check_job, open_shot
+    from sylva.jobs.render import RenderJob, check_job, delegate_job
+    from sylva.plugins.impostor import session
 
     path_a, dims = box_asset(tmp_path, "a", n=9, value=1.2, color=(0.8, 0.3, 0.2))
     path_b, _ = box_asset(tmp_path, "b", n=9, value=1.2, color=(0.2, 0.5, 0.8))
@@ -500,12 +504,14 @@ def test_a_tree_whose_views_were_not_baked_is_drawn_as_a_volume(tmp_path):
     bake_dir = tmp_path / "bake"
     job = RenderJob(stage=str(stages["baked"]), frames="0", output=str(tmp_path / "x" / "f.####.exr"), method="auto",
                     bake_dir=str(bake_dir))
-    st, frames, _, out_dir = check_job(job)
-    bake_impostors(job, frames, out_dir, say=lambda m: None, stage=st)
+    st, frames, method, out_dir = check_job(job)
+    session.bake(delegate_job(job, st, frames, method, out_dir), lambda m: None)
     seen = RenderJob(stage=str(stages["seen"]), frames="0", output=str(tmp_path / "y" / "f.####.exr"), method="auto",
                      bake_dir=str(bake_dir))
-    st, frames, _, out_dir = check_job(seen)
-    shot = open_shot(seen, out_dir, bake_dir, say=lambda m: None, stage=st)
+    st, frames, method, out_dir = check_job(seen)
+    djob = delegate_job(seen, st, frames, method, out_dir)
+    djob.say = lambda m: None
+    shot = session.shot_of(djob, bake_dir, auto=True)
     shot._auto_of = lambda scene: auto.Request(math.inf, _model())
     aovs, _ = shot.render(0.0)
     stats = aovs["stats"]

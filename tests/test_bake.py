@@ -371,7 +371,8 @@ def test_a_moving_tree_asks_for_the_directions_of_every_frame(tmp_path):
     values alone (pxr), and the render of frame 2 meets no unbaked view."""
     from pxr import Sdf
 
-    from sylva.jobs import bake, shot
+    from sylva.jobs import bake
+    from sylva.plugins.impostor import shot
 
     path = tmp_path / "turning.usda"
     layer = Sdf.Layer.CreateNew(str(path))

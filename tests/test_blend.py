@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sylva.io import imageio
-from sylva.jobs import bake as bake_mod, shot as shot_mod
+from sylva.jobs import bake as bake_mod
+from sylva.plugins.impostor import shot as shot_mod
 from sylva.scene import fields
 from sylva.tools import metrics
 from sylva.kernels.blend import bin_spheres, view_nodes
@@ -157,8 +158,8 @@ def test_both_modes_match_the_reference_off_the_baked_directions(tmp_path, mode,
         prim.GetAttribute("sylva:forest:bakeLayout").Set(layout)
         opened.GetRootLayer().Save()
     got = {}
-    for method in ("impostor", "volume"):
-        run_sylva("render", stage, "--method", method, "--impostor-mode", mode, "--frames", "0", "-q",
+    for method, extra in (("impostor", ("--impostor-mode", mode)), ("volume", ())):
+        run_sylva("render", stage, "--method", method, *extra, "--frames", "0", "-q",
                   "-o", tmp_path / method / "f.####.exr", check=0)
         ch = imageio.read_exr(tmp_path / method / "f.0000.exr")[0]
         got[method] = np.stack([ch[c] for c in "RGB"], -1)

@@ -177,16 +177,25 @@ def test_a_chunk_failing_on_bad_input_stops_the_shot_with_its_message(cluster, t
         assert _pixels(p).shape == (36, 64, 5)
 
 
-def test_bake_keys_follow_what_the_bake_depends_on(sample_copy, tmp_path):
-    from sylva.jobs import cluster as cluster_mod
+def _bake_task_keys(stage_path, tmp_path) -> dict:
+    """asset -> the key of its bake task, as the farm submits them (the delegate's shot_tasks)."""
+    from sylva import registry
+    from sylva.jobs.render import RenderJob, check_job, delegate_job
 
-    argd = {"stage": str(sample_copy / "forest.usda"), "camera": None, "res": (160, 90), "settings": None,
-            "bake_dir": str(tmp_path / "bake")}
-    a = cluster_mod.bake_keys(argd, "1:120")
-    assert a == cluster_mod.bake_keys(dict(argd), "1:120") and len(a) == 8
+    job = RenderJob(stage=str(stage_path), res=(160, 90), method="impostor", bake_dir=str(tmp_path / "bake"),
+                    output=str(tmp_path / "o" / "f.####.exr"))
+    stage, frames, method, out_dir = check_job(job)
+    tasks = registry.delegate(method).shot_tasks(delegate_job(job, stage, frames, method, out_dir))
+    return {t.args[2]: t.key for t in tasks}
+
+
+def test_bake_keys_follow_what_the_bake_depends_on(sample_copy, tmp_path):
+    a = _bake_task_keys(sample_copy / "forest.usda", tmp_path)
+    assert a == _bake_task_keys(sample_copy / "forest.usda", tmp_path) and len(a) == 8
+    assert all(key.startswith(f"sylva-bake-{asset}-") for asset, key in a.items())
     payload = sample_copy / "assets" / "trees" / "oak" / "oak.payload.usda"
     payload.write_text(payload.read_text().replace("float sylva:gamma = 4", "float sylva:gamma = 5"))
-    b = cluster_mod.bake_keys(argd, "1:120")
+    b = _bake_task_keys(sample_copy / "forest.usda", tmp_path)
     assert {k for k in a if a[k] != b[k]} == {"oak"}
 
 

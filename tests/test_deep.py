@@ -11,7 +11,7 @@ from conftest import SAMPLES, run_sylva
 from helpers_stages import box_asset, stage_with_volumes
 from sylva.jobs import bake as bake_mod
 from sylva.io import imageio
-from sylva.jobs import shot as shot_mod
+from sylva.plugins.impostor import shot as shot_mod
 
 EYE, TARGET = (-8.0, 0.9, 1.6), (4.0, 1.0, 1.4)
 CARD_Z = 10.5                  # camera depth between the first tree (x 0..2) and the second (x 3..5)

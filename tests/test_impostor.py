@@ -12,6 +12,7 @@ from helpers_stages import stage_with_volumes
 from conftest import SAMPLES, run_sylva
 
 impostor = registry.load("impostor", "delegate")
+PAPER = {"mode": "paper"}      # these scenes hold emitted billboards: the paper mode draws them
 
 
 def _camera(eye, target, w=64, h=48, focal=35.0, aperture=36.0):
@@ -44,7 +45,7 @@ def test_opaque_uniform_billboard_renders_its_colour_and_nothing_else(tmp_path):
     tex = _texture(tmp_path / "t.exr", np.array([0.3, 0.6, 0.2], np.float32), np.ones((8, 8), np.float32))
     quad = records.Quad(0, np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0]),
                         np.array([0, 0, 1.0, 1.0]), tex, 1.0)
-    out = impostor.render(_scene(_camera((0, -10, 0), (0, 0, 0)), [quad]))
+    out = impostor.render(_scene(_camera((0, -10, 0), (0, 0, 0)), [quad]), PAPER)
     # the quad spans |x|, |z| <= 1 at distance 10: pixels whose centre ray lands inside
     cam = out["color"].shape
     half_w = 10 * 18 / 35                          # half the view width at the quad
@@ -81,7 +82,7 @@ def test_shadow_card_shadow_is_its_texture_projected_along_the_sun(tmp_path):
                                      [[-20, -20, 0], [20, 20, 0], [-20, 20, 0]]], float), np.ones(3))
     cam = records.Camera("/Cam", np.array([[1, 0, 0, -2.25], [0, 1, 0, 0], [0, 0, 1, 30], [0, 0, 0, 1.0]]),
                          50.0, 10.0, 10.0, 0.0, 0.0, 0.1, 1e4, 60, 60)   # straight down over the shadow
-    out = impostor.render(_scene(cam, [], [card], [g], sun=sun))
+    out = impostor.render(_scene(cam, [], [card], [g], sun=sun), PAPER)
     # expected: each ground point's sun ray meets the card at (s, u); Lambert under
     # irradiance 1, albedo 1: lit = ndl / pi * (1 - alpha)
     n = 60
@@ -188,7 +189,7 @@ def test_depth_compositing_beats_billboard_sorting_for_interpenetrating_trees(tm
     st = emit_mod.open_with_bake(stage, tmp_path / "impostor" / "bake")
     st.GetSessionLayer().subLayerPaths.insert(0, str(tmp_path / "impostor" / "emit" / "two.emit.usda"))
     scene = scene_index.read_scene(st, 0)
-    plain = impostor.render(scene, {"depth_sort": False})["color"]
+    plain = impostor.render(scene, {**PAPER, "depth_sort": False})["color"]
     depth_err, plain_err = metrics.compare(imp, ref), metrics.compare(plain, ref)
     # measured (2026-12-14): mean_abs 0.0106 vs 0.0111, FLIP 0.045 vs 0.048
     print("depth-composited", depth_err, "billboard-sorted", plain_err)
@@ -226,7 +227,7 @@ def test_two_overlapping_semi_transparent_billboards_composite_by_the_closed_for
         quads.append(records.Quad(k, np.array([0.0, y, 0.0]), np.array([half, 0, 0]), np.array([0, 0, half]),
                                   np.array([0, -1.0, 0]), np.array([0, 0, 1.0, 1.0]), tex, 1.0))
         placed[name] = (np.array([0.0, y, 0.0]), half)
-    out = impostor.render(_scene(cam, quads))
+    out = impostor.render(_scene(cam, quads), PAPER)
     eye, d = _pixel_rays(cam)
     inner = {n: _hits(eye, d, c, h - 0.05) for n, (c, h) in placed.items()}
     outer = {n: _hits(eye, d, c, h + 0.05) for n, (c, h) in placed.items()}
@@ -259,7 +260,7 @@ def test_another_trees_shadow_card_darkens_a_billboard_texel_by_its_opacity(tmp_
     for owner in (1, 0):
         card = records.Quad(owner, c_centre, c_right, c_up, sun, np.array([0, 0, 1.0, 1.0]), card_tex, 1.0)
         cam = _camera((0, -10, 0), (0, 0, 0), w=96, h=96, aperture=20.0)
-        results[owner] = impostor.render(_scene(cam, [billboard], [card], sun=sun))["color"]
+        results[owner] = impostor.render(_scene(cam, [billboard], [card], sun=sun), PAPER)["color"]
     eye, d = _pixel_rays(cam)
     t = -eye[1] / d[..., 1]
     P = eye + t[..., None] * d                                   # on the billboard's plane y = 0

@@ -66,4 +66,4 @@ def test_plugin_without_its_contract_function_is_rejected(tmp_path):
     code = "import sylva.registry as r; r.load('bad-delegate')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env={**os.environ, "PXR_PLUGINPATH_NAME": str(folder)})
-    assert out.returncode != 0 and "has no function render()" in out.stderr
+    assert out.returncode != 0 and "has no function open() or render()" in out.stderr

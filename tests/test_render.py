@@ -81,7 +81,7 @@ def test_default_output_follows_the_render_product(tmp_path):
     (["--frames", "1:x"], "--frames '1:x': bad frame spec"),
     (["--camera", "/Nope"], "/Nope: camera prim not found"),
     (["--method", "auto", "--error-budget", "-1"], "--error-budget"),
-    (["--method", "raytrace"], "unknown delegate plugin 'raytrace'; known: impostor, volume"),
+    (["--method", "raytrace"], "unknown delegate plugin 'raytrace'; known: auto, impostor, volume"),
     (["--res", "0", "10"], "must be positive"),
     (["--frames", "1,2", "-o", "single.exr"], "need #### or $F4"),
     (["--exr-compression", "dwaa"], "--exr-compression: invalid choice: 'dwaa'"),
@@ -206,7 +206,11 @@ def test_delegate_settings_from_the_command_line_reach_the_delegate(tmp_path):
     chans, attrs = imageio.read_exr(tmp_path / "s.exr")
     import json
 
-    assert json.loads(attrs["sylva:delegateSettings"]) == {"light_step": 0.5, "sun_shadows": "grid"}
+    # the header holds every setting the frame was made with: the two given, the rest at their
+    # documented defaults (README, `sylva plugins volume`)
+    header = json.loads(attrs["sylva:delegateSettings"])
+    assert header["light_step"] == 0.5 and header["sun_shadows"] == "grid"
+    assert header["step"] == 0.5 and header["sky_shadows"] == "hybrid" and header["subsamples"] == 1
     scene = scene_index.read_scene(scene_index.open_stage(SAMPLES / "single_tree.usda"), 1, resolution=(40, 24))
     volume = registry.load("volume", "delegate")
     want = volume.render(scene, {"light_step": 0.5, "sun_shadows": "grid"})["color"]
@@ -218,10 +222,10 @@ def test_delegate_settings_from_the_command_line_reach_the_delegate(tmp_path):
 
 @pytest.mark.parametrize("pair,message", [
     ("nope=1", "-s nope: not a setting of the volume delegate"),
-    ("light_step=abc", "-s light_step=abc: a number"),
+    ("light_step=abc", "-s light_step='abc': a finite number from 0 to 1000"),
     ("light_step", "give KEY=VALUE"),
-    ("sun_shadows=phong", "sun_shadows 'phong'"),
-    ("sky_stride=0", "sky_stride 0"),
+    ("sun_shadows=phong", "-s sun_shadows='phong': one of exact, grid, hybrid"),
+    ("sky_stride=0", "-s sky_stride=0: a whole number from 1 to 64"),
 ])
 def test_bad_delegate_settings_stop_before_any_work(tmp_path, pair, message):
     proc = run_sylva("render", SAMPLES / "single_tree.usda", "--method", "volume", "-s", pair, "-o",

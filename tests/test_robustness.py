@@ -64,11 +64,11 @@ def _one_line_error(proc, *needles):
     (["trees", "t", "--size", "1800"], "GiB"),
     (["trees", "afile"], "afile: is a file"),
     # settings checked against their domains, NaN and inf included (step=Infinity used to crash the kernel)
-    (["render", ST, "--method", "volume", "-s", "step=Infinity"], "step inf"),
-    (["render", ST, "--method", "volume", "-s", "light_step=Infinity"], "light_step inf"),
-    (["render", ST, "--method", "volume", "-s", "exact_above=NaN"], "exact_above nan"),
-    (["render", ST, "--method", "volume", "-s", "subsamples=2.5"], "subsamples 2.5"),
-    (["render", ST, "--method", "volume", "-s", "sky_directions=100000000"], "sky_directions 100000000"),
+    (["render", ST, "--method", "volume", "-s", "step=Infinity"], "-s step=inf"),
+    (["render", ST, "--method", "volume", "-s", "light_step=Infinity"], "-s light_step=inf"),
+    (["render", ST, "--method", "volume", "-s", "exact_above=NaN"], "-s exact_above=nan"),
+    (["render", ST, "--method", "volume", "-s", "subsamples=2.5"], "-s subsamples=2.5"),
+    (["render", ST, "--method", "volume", "-s", "sky_directions=100000000"], "-s sky_directions=100000000"),
     (["render", ST, "--chunk", "2"], "--chunk 2"),            # without --scheduler it meant nothing, silently
     (["render", ST, "--chunk", "0"], "--chunk 0"),
     (["render", ST, "--deep", "0"], "--deep 0"),
@@ -76,7 +76,7 @@ def _one_line_error(proc, *needles):
     (["render", ST, "-s", "near=volumes"], "near='volumes'"),
     (["render", ST, "-s", "near_radii=-1"], "near_radii=-1"),
     (["render", ST, "-s", "near_radii=Infinity"], "near_radii=inf"),
-    (["render", ST, "-s", "near_radii=true"], "near_radii=true: a number"),
+    (["render", ST, "-s", "near_radii=true"], "near_radii=True: a number"),
 ])
 def test_bad_options_stop_before_any_work(sample_copy, argv, needle):
     (sample_copy / "afile").write_text("not a folder")

@@ -6,7 +6,8 @@ from pxr import Sdf, Usd
 
 from sylva import registry
 from sylva.io import imageio
-from sylva.jobs import bake as bake_mod, emit as emit_mod, shot as shot_mod
+from sylva.jobs import bake as bake_mod, emit as emit_mod
+from sylva.plugins.impostor import shot as shot_mod
 from sylva.method import viewtex
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
@@ -41,7 +42,7 @@ def test_records_in_memory_render_as_the_written_layers_read_back(forest_bake, t
     delegate = registry.load("impostor", "delegate")
     job = _shot(forest_bake, "paper", delegate_settings=synthesis)
     for f in (20.0, 55.0):
-        from_files = delegate.render(scene_index.read_scene(stage, f, resolution=RES))
+        from_files = delegate.render(scene_index.read_scene(stage, f, resolution=RES), {"mode": "paper"})
         in_memory, _ = job.render(f)
         assert len(scene_index.read_scene(stage, f, resolution=RES).billboards) > 10
         for aov in ("color", "alpha", "depth"):

@@ -11,7 +11,8 @@ from pxr import Gf
 
 from helpers_stages import box_asset, stage_with_volumes
 from sylva.io import imageio
-from sylva.jobs import bake as bake_mod, shot as shot_mod
+from sylva.jobs import bake as bake_mod
+from sylva.plugins.impostor import shot as shot_mod
 from sylva.method import packing, viewblend
 from sylva.plugins import impostor
 from sylva.scene import scene_index

@@ -64,12 +64,13 @@ def overlay_path(stage_path, bake_dir: Path) -> Path:
 
 
 def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_step=None, el_step=None,
-            layout=None, octa_size=None, method=None, error_budget=None):
+            layout=None, octa_size=None, method=None, error_budget=None, every_view=False):
     """(first-frame scene, grid, demands) for a frame range. layout,
     octa_size: the bake's direction grid (None: the forest's bakeLayout and
     octahedralSize). method: the method the bake is for (None: the forest's);
-    for auto only what its impostors can ask for at the error budget
-    (auto_budget_of; method/auto.plan), else every tree in view."""
+    for one that follows an error budget (auto) only what its impostors can
+    ask for at that budget (auto_budget_of; method/auto.plan), else, or with
+    every_view, every tree in view."""
     scene = scene_index.read_scene(stage, frames[0], camera=camera, resolution=resolution, settings=settings)
     def given(option, name, fallback):       # an authored 0 is checked as 0, never taken for "unset"
         if option is not None:
@@ -88,7 +89,7 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
     # asks for the directions of every frame's instances, not only the first's
     moving = scene_index.time_varying_prims(stage) - _camera_prims(stage, scene.camera.path)
     instances = [scene_index.read_instances(stage, t, scene.prototypes) for t in times] if moving else None
-    steps, budget = None, auto_budget_of(stage, scene, method, error_budget)
+    steps, budget = None, None if every_view else auto_budget_of(stage, scene, method, error_budget)
     if budget is not None:
         from sylva.method import auto
 
@@ -98,18 +99,20 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
 
 
 def auto_budget_of(stage, scene, method: str | None, error_budget) -> float | None:
-    """The error budget a bake follows: for the auto method (method, else the
+    """The error budget a bake follows: for a delegate whose settings take one
+    (its `--error-budget` setting: the auto method's; method, else the
     forest's sylva:forest:method) --error-budget, else the forest's
-    errorBudget; None for any other method (the bake holds every view in sight)."""
-    from sylva.method import auto
-
-    if error_budget is not None:
-        error_budget = auto.check_budget(error_budget, "--error-budget")
-    if (method or scene_index.forest_method(stage)) != "auto":
+    errorBudget; None for any other (the bake holds every view in sight)."""
+    delegate = registry.delegate(method or scene_index.forest_method(stage))
+    setting = delegate.settings.option_of("--error-budget")
+    if setting is None:
+        if error_budget is not None:
+            raise InputError(f"--error-budget {error_budget}: not an option of the {delegate.name} method")
         return None
-    if error_budget is not None:
-        return error_budget
-    return auto.check_budget(scene.forest.get("errorBudget", auto.DEFAULT_BUDGET), "sylva:forest:errorBudget")
+    value = error_budget if error_budget is not None else scene.forest.get(setting.schema.rsplit(":", 1)[-1])
+    if value is None:
+        return delegate.settings.resolve()[setting.name]
+    return setting.value(value, "--error-budget" if error_budget is not None else setting.schema)
 
 
 def _camera_prims(stage, camera_path: str) -> set[str]:
@@ -123,11 +126,11 @@ def _camera_prims(stage, camera_path: str) -> set[str]:
 
 def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=False, explain=False,
          camera=None, resolution=None, settings=None, az_step=None, el_step=None, max_resolution=256,
-         out=print, stage=None, layout=None, octa_size=None, method=None, error_budget=None):
+         out=print, stage=None, layout=None, octa_size=None, method=None, error_budget=None, every_view=False):
     """Bake (or explain) the stage's prototypes; returns the bake results.
     Every input is checked before anything is written. stage: the stage of
     stage_path already open (a render job's), read instead of opening it again.
-    method, error_budget: the method the bake is for (analyse)."""
+    method, error_budget, every_view: what the bake is for (analyse)."""
     checks.folder(bake_dir, "--bake-dir")
     if not (isinstance(max_resolution, int) and 8 <= max_resolution <= 8192):
         raise InputError(f"--max-resolution {max_resolution}: a tile size from 8 to 8192 texels")
@@ -136,7 +139,8 @@ def bake(stage_path, frames_spec=None, *, assets=None, bake_dir=None, force=Fals
     frames = frames_of(stage, frames_spec)
     scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution,
                                           settings=settings, az_step=az_step, el_step=el_step, layout=layout,
-                                          octa_size=octa_size, method=method, error_budget=error_budget)
+                                          octa_size=octa_size, method=method, error_budget=error_budget,
+                                          every_view=every_view)
     known = [d.asset for d in demands]
     if assets:
         missing = sorted(set(assets) - set(known))

@@ -2,11 +2,12 @@
 
 What the client does, in order (the farm contract, README "The farm"):
 1. Checks everything a local render checks (render.check_job) before submitting.
-2. Impostors: one bake task per tree asset, keyed `sylva-bake-<asset>-<content
-   hash>` (the hash of everything the bake depends on, bakecache): clients
-   rendering the same shot at once share a bake in flight, and a bake that is
-   current is only verified. All bakes finish before any frame task starts, so
-   no frame task bakes.
+2. What the shot needs once before any frame, as the delegate gives it
+   (delegate.shot_tasks): for impostors one bake task per tree asset, keyed
+   `sylva-bake-<asset>-<content hash>` (the hash of everything the bake
+   depends on, bakecache): clients rendering the same shot at once share a
+   bake in flight, and a bake that is current is only verified. All of them
+   finish before any frame task starts, so no frame task bakes.
 3. Frames: one task per chunk of `--chunk` consecutive frames, each a local
    `render_frames` on its worker, so the worker's shot (bakes, cards, shadow
    maps) or light pass stays loaded over the chunk's frames. Chunk keys name
@@ -49,15 +50,6 @@ def _absolute(args) -> dict:
     d["chunk"] = None          # a chunk task renders its frames here, in one piece
     d["quiet"] = True
     return d
-
-
-def _bake_task(argd: dict, frames_spec: str, asset: str, bake_dir: str) -> str:
-    from sylva.jobs import bake
-
-    results = bake.bake(argd["stage"], frames_spec, assets=[asset], bake_dir=bake_dir, camera=argd["camera"],
-                        resolution=argd["res"], settings=argd["settings"], out=lambda m: None,
-                        method=argd.get("method"), error_budget=argd.get("error_budget"))
-    return f"{asset}: " + ("baked" if results and results[0].baked else "up to date")
 
 
 class WorkerCache:
@@ -115,24 +107,6 @@ def chunk_size(spec, n_frames: int, n_workers: int) -> int:
     if size is None:
         return max(1, math.ceil(n_frames / (CHUNKS_PER_WORKER * max(1, n_workers))))
     return size
-
-
-def bake_keys(argd: dict, frames_spec: str) -> dict[str, str]:
-    """asset -> the Dask key of its bake task: the asset and the content hash of
-    its bake inputs, as the bake itself computes them."""
-    from sylva import registry
-    from sylva.jobs import bake
-    from sylva.scene import scene_index
-
-    stage = scene_index.open_stage(argd["stage"])
-    frames = bake.frames_of(stage, frames_spec)
-    scene, grid, demands = bake.analyse(stage, frames, camera=argd["camera"], resolution=argd["res"],
-                                        settings=argd["settings"], method=argd.get("method"),
-                                        error_budget=argd.get("error_budget"))
-    plugin = registry.load("bake", "stage")
-    context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=Path(argd["bake_dir"]), force=False,
-                                 max_resolution=256)
-    return {d.asset: f"sylva-bake-{d.asset}-{plugin.bake_inputs(context, d)[2][:24]}" for d in demands}
 
 
 def _chunk_key(argd: dict, frames: list[float]) -> str:
@@ -197,19 +171,16 @@ def render(args, frames, method, out_dir: Path) -> list[Path]:
     with client:
         n_workers = len(client.scheduler_info().get("workers", {}))
         size = chunk_size(getattr(args, "chunk", None), len(frames), n_workers)
-        if method in ("impostor", "auto"):
-            from sylva.jobs import bake
-            from sylva.scene import scene_index
+        # what the shot needs once before any frame (the impostors' bakes), as tasks of their own
+        from sylva import registry
+        from sylva.jobs import render as render_mod
+        from sylva.scene import scene_index
 
-            stage = scene_index.open_stage(args.stage)
-            argd["bake_dir"] = argd.get("bake_dir") or str(out_dir / "bake")
-            path_frames = bake.frames_of(stage, None)
-            spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
-            keys = bake_keys(argd, spec)
-            bakes = [client.submit(_bake_task, argd, spec, a, argd["bake_dir"], key=k, pure=False)
-                     for a, k in sorted(keys.items())]
-            for fut in as_completed(bakes):
-                say(f"bake: {fut.result()}")
+        stage = scene_index.open_stage(args.stage)
+        job = render_mod.delegate_job(args, stage, frames, method, out_dir)
+        tasks = [client.submit(t.fn, *t.args, key=t.key, pure=False) for t in registry.delegate(method).shot_tasks(job)]
+        for fut in as_completed(tasks):
+            say(fut.result())
         todo = chunks(list(frames), size)
         sizes = {client.submit(_chunk_task, argd, c, key=_chunk_key(argd, c), pure=False): len(c) for c in todo}
         futures = list(sizes)

@@ -16,8 +16,8 @@ once and reported apart.
 from __future__ import annotations
 
 import json
-import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,6 @@ from sylva import registry
 from sylva.errors import InputError
 from sylva.io import files, framespec, imageio
 from sylva.jobs import bake as bake_mod
-from sylva.method import auto
 from sylva.scene import scene_index
 from sylva.tools import checks, metrics
 
@@ -41,7 +40,7 @@ def chart(reference_rows, sweeps: dict, path: Path, title: str) -> Path:
 
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     ax.scatter([r["reference_seconds"] for r in reference_rows], [0.0] * len(reference_rows),
-               label="volume (reference)", marker="s", color="k")
+               label="the reference", marker="s", color="k")
     for name, rows in sweeps.items():
         pts = ax.scatter([r["impostor_seconds"] for r in rows], [r["flip"] for r in rows], alpha=0.35, s=14)
         ax.scatter([np.mean([r["impostor_seconds"] for r in rows])], [np.mean([r["flip"] for r in rows])],
@@ -58,21 +57,36 @@ def chart(reference_rows, sweeps: dict, path: Path, title: str) -> Path:
     return path
 
 
-def _label(key: str) -> str:
-    kind, value = key.split("-", 1)
-    return f"auto, budget {value}" if kind == "auto" else f"impostor {kind}, {value} texels/pixel"
+@dataclass(frozen=True)
+class Run:
+    """One row set of the chart: a delegate with settings over the job's.
+    key: its name in compare.json; title: its label in the chart and summary."""
+    key: str
+    method: str
+    settings: dict
+    title: str
 
 
 def _rgb(aovs) -> np.ndarray:
     return np.asarray(aovs["color"], np.float32)
 
 
-def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_dir=None, camera=None,
-            resolution=None, settings=None, out=print, modes=("blend", "paper"), budgets=()) -> dict:
-    if not lod_targets or any(not (math.isfinite(t) and t > 0) for t in lod_targets):
-        raise InputError(f"--lod-targets {lod_targets}: give positive texels per screen pixel, e.g. 1,0.5")
-    budgets = tuple(auto.check_budget(b, "--error-budgets") for b in budgets)
-    model = auto.ErrorModel.load() if budgets else None
+def _session(stage_path, stage, frames, method: str, given: dict, out_dir: Path, camera, resolution, settings):
+    """A render session of `method` over the frames, as `sylva render` opens one: its
+    settings resolved over the forest's authored values, then `given` (checked)."""
+    from sylva import delegate as contract
+
+    d = registry.delegate(method)
+    values = d.settings.resolve(forest=scene_index.forest_settings(stage), values=given)
+    job = contract.Job(method=method, stage_path=str(stage_path), stage=stage, frames=list(frames), settings=values,
+                       out_dir=out_dir, camera=camera, resolution=resolution, render_settings=settings,
+                       bake_dir=out_dir / "bake", emit_dir=out_dir / "emit", quiet=True, say=lambda m: None)
+    return d.open(job)
+
+
+def compare(stage_path, frames_spec=None, *, runs, reference: str, out_dir=None, camera=None,
+            resolution=None, settings=None, out=print) -> dict:
+    """runs: the Run of each setting charted; reference: the delegate every frame is measured against."""
     checks.folder(out_dir, "-o")
     checks.resolution(resolution)
     out_dir = Path(out_dir) if out_dir else Path(stage_path).resolve().parent / "compare"
@@ -82,74 +96,67 @@ def compare(stage_path, frames_spec=None, *, lod_targets=(1.0, 0.5, 0.25), out_d
         raise InputError(f"{out_dir}: cannot write output: {exc.strerror}") from exc
     stage = scene_index.open_stage(stage_path)
     frames = bake_mod.frames_of(stage, frames_spec)
-    volume = registry.load("volume", "delegate")
-    light: dict = {}      # the job's light, each frame making what it newly sees
-    light_seconds = 0.0
-    reference = {}
-    ref_rows = []
-    for f in frames:
-        t = time.perf_counter()
-        aovs = volume.render(scene_index.read_scene(stage, f, camera=camera, resolution=resolution,
-                                                    settings=settings), cache=light)
-        made = aovs["stats"]["light_seconds"]
-        light_seconds += made
-        ref_rows.append({"frame": f, "reference_seconds": time.perf_counter() - t - made})
-        reference[f] = _rgb(aovs)
-        imageio.write_exr(out_dir / framespec.expand("reference.####.exr", f), aovs, ("color", "alpha", "depth"))
-        out(f"reference frame {f:g}: {ref_rows[-1]['reference_seconds']:.2f} s")
+    for run in runs:         # every run's settings checked before any work
+        d = registry.delegate(run.method)
+        d.settings.resolve(forest=scene_index.forest_settings(stage), values=run.settings)
+    session = _session(stage_path, stage, frames, reference, {}, out_dir, camera, resolution, settings)
+    light_seconds = 0.0      # the reference's light, each frame making what it newly sees: reported apart
+    reference_rgb, ref_rows = {}, []
+    try:
+        for f in frames:
+            t = time.perf_counter()
+            aovs = session.render(f)
+            made = float(aovs["stats"].get("light_seconds", 0.0))
+            light_seconds += made
+            ref_rows.append({"frame": f, "reference_seconds": time.perf_counter() - t - made})
+            reference_rgb[f] = _rgb(aovs)
+            imageio.write_exr(out_dir / framespec.expand("reference.####.exr", f), aovs, ("color", "alpha", "depth"))
+            out(f"reference frame {f:g}: {ref_rows[-1]['reference_seconds']:.2f} s")
+    finally:
+        session.close()
     t0 = time.perf_counter()
     path_frames = bake_mod.frames_of(stage, None)
     bake_mod.bake(stage_path, ",".join(f"{x:g}" for x in sorted({*path_frames, *frames})),
                   bake_dir=out_dir / "bake", camera=camera, resolution=resolution, settings=settings,
-                  out=lambda m: out(f"bake: {m}"), method="impostor")     # the impostor rows need every view
+                  out=lambda m: out(f"bake: {m}"), every_view=True)     # one bake every run's views come from
     bake_seconds = time.perf_counter() - t0
-    sweeps = {}
-    from sylva.jobs.shot import Shot
-
-    def shot(mode, lod, budget=None):   # the in-memory render job, as `sylva render` runs it
-        request = (lambda scene: auto.Request(budget, model)) if budget is not None else None
-        return Shot(stage_path, out_dir / "bake", emit_dir=out_dir / "emit", camera=camera, resolution=resolution,
-                    settings=settings, lod_target=lod, mode=mode, say=lambda m: None, auto=request)
-
-    # warm-up, not measured: the impostor kernels' JIT caches
-    for mode in modes:
-        shot(mode, lod_targets[0]).render(frames[0])
-    if budgets:
-        shot("blend", lod_targets[0], budgets[-1]).render(frames[0])
-    # (mode, LOD target, budget): each impostor mode at each LOD target, then auto at each budget
-    runs = [(mode, lod, None) for mode in modes for lod in lod_targets] + [("auto", 1.0, b) for b in budgets]
-    for mode, lod, budget in runs:
-        rows, job = [], shot("blend" if budget is not None else mode, lod, budget)
-        label = f"auto-{budget:g}" if budget is not None else f"{mode}-{lod:g}"
-        job.render(frames[0])        # loads the bakes and builds the shadow maps: once per shot, not per frame
-        for f, ref in zip(frames, ref_rows):
-            t = time.perf_counter()
-            aovs, timings = job.render(f)
-            seconds = time.perf_counter() - t
-            imageio.write_exr(out_dir / framespec.expand(f"{label}.####.exr", f), aovs,
-                              ("color", "alpha", "depth"))
-            m = metrics.compare(_rgb(aovs), reference[f])
-            rows.append({"frame": f, "synthesis_seconds": timings.get("synthesis_seconds", 0.0),
-                         "render_seconds": timings.get("render_seconds", 0.0), "impostor_seconds": seconds,
-                         "reference_seconds": ref["reference_seconds"],
-                         "speedup": ref["reference_seconds"] / seconds, **m})
-            if budget is not None:
-                rows[-1]["volume_trees"] = int(timings.get("volume_trees", 0))
-            out(f"{label}, frame {f:g}: {seconds:.2f} s, FLIP {m['flip']:.3f}")
-        sweeps[label] = rows
+    sweeps, titles = {}, {}
+    for run in runs:
+        rows, titles[run.key] = [], run.title
+        session = _session(stage_path, stage, frames, run.method, run.settings, out_dir, camera, resolution, settings)
+        try:
+            session.render(frames[0])    # not measured: kernel caches, the bakes loaded, the shadow maps built
+            for f, ref in zip(frames, ref_rows):
+                t = time.perf_counter()
+                aovs = session.render(f)
+                seconds = time.perf_counter() - t
+                stats = aovs.get("stats", {})
+                imageio.write_exr(out_dir / framespec.expand(f"{run.key}.####.exr", f), aovs,
+                                  ("color", "alpha", "depth"))
+                m = metrics.compare(_rgb(aovs), reference_rgb[f])
+                rows.append({"frame": f, "synthesis_seconds": stats.get("synthesis_seconds", 0.0),
+                             "render_seconds": stats.get("render_seconds", 0.0), "impostor_seconds": seconds,
+                             "reference_seconds": ref["reference_seconds"],
+                             "speedup": ref["reference_seconds"] / seconds, **m})
+                if "auto" in aovs.get("header", {}):
+                    rows[-1]["volume_trees"] = int(stats.get("volume_trees", 0))
+                out(f"{run.key}, frame {f:g}: {seconds:.2f} s, FLIP {m['flip']:.3f}")
+        finally:
+            session.close()
+        sweeps[run.key] = rows
     summary = {key: {
         "speedup": sum(r["reference_seconds"] for r in rows) / sum(r["impostor_seconds"] for r in rows),
         "mean_flip": float(np.mean([r["flip"] for r in rows])), "mean_psnr": float(np.mean([r["psnr"] for r in rows])),
         "mean_ssim": float(np.mean([r["ssim"] for r in rows])),
         "mean_contrast_ratio": float(np.mean([r["contrast_ratio"] for r in rows]))} for key, rows in sweeps.items()}
     result = {"stage": str(Path(stage_path).resolve()), "frames": frames, "reference": ref_rows,
-              "reference_light_seconds": light_seconds, "bake_seconds": bake_seconds,
+              "reference_method": reference, "reference_light_seconds": light_seconds, "bake_seconds": bake_seconds,
               "impostor": sweeps, "summary": summary}
     files.write_text(out_dir / "compare.json", json.dumps(result, indent=2) + "\n")
-    chart(ref_rows, {_label(k): rows for k, rows in sweeps.items()},
+    chart(ref_rows, {titles[k]: rows for k, rows in sweeps.items()},
           out_dir / "compare.png", f"Sylva: speed against accuracy, {Path(stage_path).name}")
     for key, s in summary.items():
-        out(f"{_label(key)}: speedup {s['speedup']:.2f}x, mean FLIP {s['mean_flip']:.3f}, "
+        out(f"{titles[key]}: speedup {s['speedup']:.2f}x, mean FLIP {s['mean_flip']:.3f}, "
             f"PSNR {s['mean_psnr']:.2f}, contrast ratio {s['mean_contrast_ratio']:.3f}")
     out(f"chart: {out_dir / 'compare.png'}")
     return result

@@ -112,7 +112,7 @@ def _impostor_quads(stage_path, frame, bake_dir, emit_dir, camera, resolution, s
     path_frames = bake_mod.frames_of(stage, None)
     spec = ",".join(f"{f:g}" for f in sorted({*path_frames, frame}))
     bake_mod.bake(stage_path, spec, bake_dir=bake_dir, camera=camera, resolution=resolution, settings=settings,
-                  out=lambda m: None, method="impostor")       # the preview draws every tree as an impostor
+                  out=lambda m: None, every_view=True)       # the preview draws every tree as an impostor
     _, clips = emit_mod.emit(stage_path, f"{frame:g}", bake_dir=bake_dir, emit_dir=emit_dir, camera=camera,
                              resolution=resolution, settings=settings, out=lambda m: None)
     st = emit_mod.open_with_bake(stage_path, bake_dir)

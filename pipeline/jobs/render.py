@@ -11,10 +11,8 @@ The method in the project's words: docs/method.md, section 6.
 """
 from __future__ import annotations
 
-import inspect
 import os
 import sys
-import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -22,8 +20,7 @@ import numpy as np
 
 from sylva import registry
 from sylva.errors import InputError
-from sylva.io import files, framespec, imageio
-from sylva.method import auto
+from sylva.io import framespec, imageio
 from sylva.scene import scene_index
 from sylva.tools import checks, warm
 
@@ -121,39 +118,6 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def bake_impostors(args: RenderJob, frames, out_dir: Path, say=_say, stage=None) -> tuple[Path, float]:
-    """Bake over the stage's whole camera path (so chunks of one shot share the
-    bake) when stale. stage: the job's open stage. Returns (bake folder, seconds)."""
-    from sylva.jobs import bake as bake_mod
-
-    bake_dir = Path(args.bake_dir) if args.bake_dir else out_dir / "bake"
-    stage = stage if stage is not None else scene_index.open_stage(args.stage)
-    path_frames = bake_mod.frames_of(stage, None)
-    demand_spec = ",".join(f"{f:g}" for f in sorted({*path_frames, *frames}))
-    t0 = time.perf_counter()
-    bake_mod.bake(args.stage, demand_spec, bake_dir=bake_dir, camera=args.camera, resolution=args.res,
-                  settings=args.settings, out=lambda m: say(f"bake: {m}"), stage=stage,
-                  method=args.method, error_budget=args.error_budget)
-    return bake_dir, time.perf_counter() - t0
-
-
-def open_shot(args: RenderJob, out_dir: Path, bake_dir: Path, say=_say, settings: dict | None = None, stage=None,
-              auto: bool = False):
-    """The in-memory impostor render job of these arguments (shot.Shot);
-    settings: more impostor delegate settings (-s); stage: the job's open stage
-    (it gets the bake overlay in its session layer)."""
-    from sylva.jobs import emit as emit_mod
-    from sylva.jobs.shot import Shot
-
-    emit_dir = Path(args.emit_dir) if args.emit_dir else out_dir / "emit"
-    return Shot(args.stage, bake_dir, emit_dir=emit_dir, camera=args.camera, resolution=args.res,
-                settings=args.settings, lod_target=args.lod_target,
-                mode=args.impostor_mode, write_emit=bool(args.write_emit),
-                say=say, delegate_settings=settings,
-                auto=(lambda scene: auto_request(args, scene)) if auto else None,
-                stage=emit_mod.open_with_bake(args.stage, bake_dir, stage) if stage is not None else None)
-
-
 def check_job(args: RenderJob):
     """Check the arguments against the stage before any work: (stage, frames,
     method, output folder). Options first, then the stage, its first frame's
@@ -181,19 +145,8 @@ def check_job(args: RenderJob):
     stage = scene_index.open_stage(args.stage)
     frames = requested or [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 1.0]
     method = args.method or scene_index.forest_method(stage)
-    if args.error_budget is not None:
-        auto.check_budget(args.error_budget, "--error-budget")
-    if method == "auto":
-        auto.ErrorModel.load()
-        if args.impostor_mode == "paper":
-            raise InputError("--method auto draws its impostors in the blend mode: not --impostor-mode paper")
-    delegate = registry.load(_delegate_of(method), "delegate")
-    args.delegate_settings = job_settings(args, delegate, method)
-    if deep and int(args.delegate_settings.get("subsamples", 1)) != 1:
-        raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s subsamples="
-                         f"{args.delegate_settings['subsamples']} must be 1")
-    if deep and method == "impostor" and args.delegate_settings.get("depth_sort") is False:
-        raise InputError("--deep: texels must be composited by their own depth (not -s depth_sort=false)")
+    delegate = registry.delegate(method)
+    args.delegate_settings = job_settings(args, delegate, stage)
     if args.output and len(frames) > 1 and not framespec.has_frame_token(args.output):
         raise InputError(f"-o {args.output}: several frames need #### or $F4 in the pattern")
     first = scene_index.read_scene(stage, frames[0], camera=args.camera, resolution=args.res,
@@ -202,21 +155,13 @@ def check_job(args: RenderJob):
     scene_index.check_instances(stage, frames[1:], first.prototypes)
     if args.res is None:      # the stage's own resolution, checked as --res is
         checks.resolution((first.camera.width, first.camera.height), f"{first.settings_path or 'the stage'}.resolution")
-    if method == "auto":
-        auto.check_budget(first.forest.get("errorBudget", auto.DEFAULT_BUDGET), "sylva:forest:errorBudget")
-    if method in ("impostor", "auto"):
-        for g in first.prototypes:
-            files.check_name(g.asset, f"{g.root} assetInfo name")
-        if args.impostor_mode is None and method == "impostor":
-            from sylva.jobs.shot import forest_mode
-
-            forest_mode(first)      # a bad sylva:forest:impostorMode stops before the bake
     outputs = _outputs(args, first)
     if not args.output:
         for pattern, _ in outputs:
             if len(frames) > 1 and not framespec.has_frame_token(pattern):
                 raise InputError(f"render product {pattern}: several frames need #### or $F4 in its name")
     out_dir = Path(framespec.expand(outputs[0][0], frames[0])).resolve().parent
+    delegate.check(delegate_job(args, stage, frames, method, out_dir), first)   # the delegate's own, before any work
     for frame in frames:              # every file the job will write, planned before the first is
         for pattern, vars_ in outputs:
             path = Path(framespec.expand(pattern, frame))
@@ -236,37 +181,34 @@ def check_job(args: RenderJob):
     return stage, frames, method, out_dir
 
 
-def job_settings(args: RenderJob, delegate, method: str) -> dict:
-    """The delegate's settings of a job: its --quality preset (the delegate's
-    QUALITY table), then each -s over it; checked by the delegate."""
-    explicit = checks.delegate_settings(args.delegate_setting, delegate, method)
-    if args.quality is None:
-        return explicit
-    presets = getattr(delegate, "QUALITY", None) or {}
-    if args.quality not in presets:
-        if not presets:
-            raise InputError(f"--quality {args.quality}: the {method} method has no quality presets "
-                             "(the volume method has: see `sylva render --help`)")
-        raise InputError(f"--quality {args.quality}: not a preset of the {method} method; known: "
-                         f"{', '.join(presets)}")
-    merged = {**presets[args.quality], **explicit}
-    validate = getattr(delegate, "settings_of", None) or getattr(delegate, "_settings", None)
-    if validate is not None:
-        validate(merged)
-    return merged
+# the render options that set a delegate setting (the delegate declares which: Setting.option)
+OPTIONS = {"--lod-target": "lod_target", "--impostor-mode": "impostor_mode", "--error-budget": "error_budget"}
 
 
-def _delegate_of(method: str) -> str:
-    """The delegate plugin a method renders through: auto is the impostor delegate choosing forms."""
-    return "impostor" if method == "auto" else method
+def job_settings(args: RenderJob, delegate, stage) -> dict:
+    """The delegate's settings of a job (delegate.Settings.resolve): each from
+    its render option, -s, the --quality preset, the forest's authored value,
+    the schema's fallback or the default, checked by its declaration."""
+    from sylva.scene import scene_index
+
+    return delegate.settings.resolve(args.delegate_setting, args.quality,
+                                     {option: getattr(args, name) for option, name in OPTIONS.items()},
+                                     scene_index.forest_settings(stage))
 
 
-def auto_request(args: RenderJob, scene):
-    """The auto method's per-shot request (method/auto.Request): the budget
-    (--error-budget, else the forest's errorBudget) and the fitted error model."""
-    budget = args.error_budget if args.error_budget is not None else scene.forest.get("errorBudget",
-                                                                                       auto.DEFAULT_BUDGET)
-    return auto.Request(auto.check_budget(budget, "sylva:forest:errorBudget"), auto.ErrorModel.load())
+def delegate_job(args: RenderJob, stage, frames, method: str, out_dir: Path, cache: dict | None = None):
+    """The delegate's view of this job (delegate.Job)."""
+    from sylva import delegate
+
+    settings = args.delegate_settings
+    if settings is None:
+        settings = job_settings(args, registry.delegate(method), stage)
+    return delegate.Job(method=method, stage_path=str(args.stage), stage=stage, frames=[float(f) for f in frames],
+                        settings=dict(settings), out_dir=Path(out_dir), camera=args.camera, resolution=args.res,
+                        render_settings=args.settings, bake_dir=Path(args.bake_dir) if args.bake_dir else None,
+                        emit_dir=Path(args.emit_dir) if args.emit_dir else None, write_emit=bool(args.write_emit),
+                        deep=int(args.deep or 0), quiet=bool(args.quiet),
+                        cache={} if cache is None else cache, say=_say)
 
 
 def deep_name(path: Path) -> Path:
@@ -331,92 +273,38 @@ def _write_frame(path: Path, aovs: dict, vars_, meta: dict, standard: dict, deep
 
 
 def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cache: dict | None = None) -> list[Path]:
-    """Render the frames here; returns the files written.
+    """Render the frames here through the method's delegate session (the
+    delegate contract, sylva/delegate.py); returns the files written.
 
     delegate_cache: what the delegate keeps across frames (the volume's light),
     when the caller keeps it longer than this job (a farm worker across the
-    chunks of a shot); by default it lives for this job's frames.
-
-    With impostors: bake once, then frame by frame the emit's records go to
-    the impostor delegate in memory (shot.Shot: the static scene, the bakes and
-    the shadow maps are read and built once); per frame nothing is written but
-    the frame's products, unless --write-emit."""
-    delegate = registry.load(_delegate_of(method), "delegate")
-    settings = args.delegate_settings
-    if settings is None:
-        settings = job_settings(args, delegate, method)
-    bake_seconds, job = 0.0, None
-    if delegate_cache is None:
-        delegate_cache = {}       # what the delegate keeps across this job's frames (the light)
-    keeps_cache = "cache" in inspect.signature(delegate.render).parameters   # a studio delegate may not take one
-    if method in ("impostor", "auto"):
-        from sylva.jobs.shot import DEFAULT_MODE
-
-        mode = "blend" if method == "auto" else (args.impostor_mode or
-                                                 scene_index.forest_settings(stage).get("impostorMode") or DEFAULT_MODE)
-        kernels = getattr(delegate, "background_kernels", lambda mode: ())(str(mode))
-        warm.start(kernels, None if args.quiet else _say)    # a first run compiles them on the other core
-        try:
-            bake_dir, bake_seconds = bake_impostors(args, frames, out_dir, stage=stage)
-            job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage,   # the stage is opened once
-                            auto=method == "auto")
-        except BaseException:
-            warm.stop_all()
-            raise
+    chunks of a shot); by default it lives for this job's frames."""
+    session = registry.delegate(method).open(delegate_job(args, stage, frames, method, out_dir, delegate_cache))
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
-    from sylva.io import bakecache
-    from sylva.jobs import emit as emit_mod
-
-    written, said, healed = [], set(), False
+    written, said = [], set()
+    settings = args.delegate_settings
     writer, ok = FrameWriter(), False
     try:
         for n, frame in enumerate(frames):
-            timings = {}
-            if job is not None:
-                try:
-                    aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
-                except emit_mod.BrokenBake as exc:
-                    if healed:
-                        raise
-                    healed = True       # a bake that does not decode, whatever its hashes say: made again, once
-                    _say(f"sylva render: note: the bake of {exc.asset!r} does not decode ({exc.why}): baking it "
-                         "again")
-                    bakecache.discard(exc.paths)
-                    bake_dir, more = bake_impostors(args, frames, out_dir, stage=stage)
-                    bake_seconds += more
-                    job = open_shot(args, out_dir, bake_dir, settings=settings, stage=stage, auto=method == "auto")
-                    aovs, timings = job.render(frame, lambda f, n=n: progress(n + f), deep=deep)
-                timings["bake_seconds"] = bake_seconds / len(frames)   # bake ran once for all frames: a share
-                scene = job.last_scene
-            else:
-                t0 = time.perf_counter()
-                scene = scene_index.read_scene(stage, frame, camera=args.camera, resolution=args.res,
-                                               settings=args.settings)
-                timings["scene_seconds"] = time.perf_counter() - t0
-                kw = {"deep": deep} if deep else {}
-                if keeps_cache:
-                    kw["cache"] = delegate_cache
-                aovs = delegate.render(scene, dict(settings), lambda f, n=n: progress(n + f), **kw)
+            aovs = session.render(frame, lambda f, n=n: progress(n + f))
             stats = aovs.get("stats", {})
-            timings.update({k: v for k, v in stats.items() if k.endswith("seconds")})
+            scene = aovs["scene"]
+            timings = {k: v for k, v in stats.items() if k.endswith("seconds")}
             meta = {"method": method, "frame": float(frame), "stage": os.path.abspath(args.stage),
                     "camera": scene.camera.path, "settings": scene.settings_path,
                     "resolution": f"{scene.camera.width}x{scene.camera.height}",
                     "timings": {k: round(v, 4) for k, v in timings.items()},
                     "samples": int(stats.get("samples", 0))}
             counts = {k: int(v) for k, v in stats.items()      # what the delegate counted (the light it made)
-                      if k != "samples" and not k.startswith("auto_") and isinstance(v, (int, np.integer)) and not isinstance(v, bool)}
+                      if k != "samples" and isinstance(v, (int, np.integer)) and not isinstance(v, bool)}
             if counts:
                 meta["counts"] = counts
             if settings:
                 meta["delegateSettings"] = settings
-            if job is not None:
-                meta["impostorMode"] = job.mode_of(scene)
-            if method == "auto":
-                meta["auto"] = {k: v for k, v in stats.items() if k.startswith("auto_")}
-            notes = list(scene.notes) + list(aovs.get("notes", ()))
+            meta.update(aovs.get("header", {}))
+            notes = list(aovs.get("notes", ()))
             if notes:
                 meta["notes"] = notes
             for note in notes:
@@ -435,5 +323,6 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cach
     finally:
         writer.close(wait=ok)
         progress.close()
+        session.close()
         warm.stop_all()          # a background compile that no frame waited for (a job that stopped)
     return written

@@ -146,7 +146,7 @@ class Scene:
     notes: tuple = ()             # legal but odd inputs and the fallback taken (stderr and the EXR header)
     other_suns: tuple = ()        # Sun per other DistantLight direction, brightest first (sun: the key)
     local_lights: tuple = ()      # local_lights.LocalLight per Sphere/Rect/Disk/CylinderLight
-    # the impostors' light passes (jobs/shot.Shot): per other sun, in other_suns' order, this
+    # the impostors' light passes (plugins/impostor/shot.Shot): per other sun, in other_suns' order, this
     # scene lit by it alone (no dome), with the bakes it baked and cards facing it; their
     # frames add to this one's
     sun_passes: tuple = ()

@@ -85,44 +85,6 @@ def scheduler_address(address: str) -> str:
     return str(address)
 
 
-def delegate_settings(pairs, delegate, method: str) -> dict:
-    """-s KEY=VALUE options as a settings dict for the delegate: keys it
-    knows (its module's DEFAULTS or SETTINGS, but for the ones with options of
-    their own), values as JSON literals where they parse (1, 0.5, true, "x")
-    and plain strings otherwise, checked by the delegate's own validation."""
-    import json
-
-    known = dict(getattr(delegate, "DEFAULTS", None) or getattr(delegate, "SETTINGS", {}))
-    own = {"mode": "--impostor-mode", "lod": "--lod-target"} if method in ("impostor", "auto") else {}
-    out = {}
-    for pair in pairs or ():
-        key, sep, text = str(pair).partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InputError(f"-s {pair!r}: give KEY=VALUE, e.g. -s light_step=0.5")
-        if key in own:
-            raise InputError(f"-s {key}: use {own[key]}")
-        if key not in known:
-            raise InputError(f"-s {key}: not a setting of the {method} delegate; known: "
-                             f"{', '.join(k for k in known if k not in own)}")
-        try:
-            value = json.loads(text)
-        except ValueError:
-            value = text
-        if isinstance(known[key], bool) and not isinstance(value, bool):
-            raise InputError(f"-s {key}={text}: true or false")
-        if isinstance(known[key], (int, float)) and not isinstance(known[key], bool):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise InputError(f"-s {key}={text}: a number")
-            if isinstance(known[key], float):
-                value = float(value)
-        out[key] = value
-    validate = getattr(delegate, "settings_of", None) or getattr(delegate, "_settings", None)
-    if validate is not None:
-        validate(out)
-    return out
-
-
 def chunk(spec) -> int | None:
     """--chunk: a whole number of frames (at least 1), or auto (None)."""
     if spec in (None, "auto"):

@@ -203,15 +203,18 @@ def compile_kernel(name: str) -> float:
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
-# what warm_all renders, each a fresh `sylva render` of its stage: (label, extra arguments). The
-# volume at its defaults (the exact and hybrid light) and at preview (the grids' light); the
-# impostor (bake, then the blend kernel), its paper mode, deep frames, and auto (volume and impostor trees)
-WARM_JOBS = (("the volume", ["--method", "volume"]),
-             ("the volume at preview", ["--method", "volume", "--quality", "preview"]),
-             ("the bake and the blend impostor", ["--method", "impostor"]),
-             ("the paper impostor", ["--method", "impostor", "--impostor-mode", "paper"]),
-             ("deep frames", ["--method", "impostor", "--deep"]),
-             ("auto", ["--method", "auto"]))
+def warm_jobs() -> list[tuple[str, list]]:
+    """What warm_all renders, each a fresh `sylva render` of its stage: (label, extra
+    arguments), as each built-in delegate declares them (its module's WARM: the
+    settings whose kernels differ), in the registry's order."""
+    from sylva import registry
+
+    jobs = []
+    for name, info in registry.discover().items():
+        if info.kind == "delegate" and info.builtin:
+            for label, extra in getattr(registry.load(name, "delegate"), "WARM", ()):
+                jobs.append((label, ["--method", name, *extra]))
+    return jobs
 
 
 def sources_key() -> str:
@@ -273,8 +276,9 @@ def warm_all(say=print) -> float:
     try:
         with tempfile.TemporaryDirectory(prefix="sylva-warm-") as tmp:
             stage = _warm_stage(Path(tmp))
-            for i, (label, extra) in enumerate(WARM_JOBS):
-                say(f"sylva warm: [{i + 1}/{len(WARM_JOBS)}] {label} ({time.perf_counter() - t0:.0f} s so far)")
+            jobs = warm_jobs()
+            for i, (label, extra) in enumerate(jobs):
+                say(f"sylva warm: [{i + 1}/{len(jobs)}] {label} ({time.perf_counter() - t0:.0f} s so far)")
                 proc = subprocess.run([sys.executable, "-m", "sylva", "render", str(stage), "--frames", "1:2",
                                        "-q", "--bake-dir", str(Path(tmp) / "bake"), "-o",
                                        str(Path(tmp) / f"out{i}" / "f.####.exr"), *extra],

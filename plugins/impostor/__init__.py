@@ -20,47 +20,11 @@ Two modes (`sylva:forest:impostorMode`, `sylva render --impostor-mode`):
 per-frame synthesis, paper 3.2); `blend` makes each ray's own view of every
 tree it meets from the baked tiles (kernels/blend.py): no per-frame textures.
 
-==========  =======  ============================================================
-setting     default  meaning
-==========  =======  ============================================================
-mode        paper    paper (billboards with view textures) or blend
-depth_sort  True     paper: composite texels by their own depth; False sorts
-                     whole billboards by quad distance (plain billboard sorting)
-iterations  1        blend, and paper with warp gather: parallax corrections
-                     by the baked depth per view
-warp        splat    paper: how the four baked views become the view
-                     texture: splat (the paper's forward warp, holes filled)
-                     or gather (per texel a ray met with each view's tile by
-                     its depth, as the blend mode's rays are)
-supersample 0        paper: texture texels per LOD texel across; 0: the
-                     warp's own (2 for splat, 1 for gather)
-view_error  0.25     paper: the parallax, in texture texels, a view may be off
-                     the texture it shares with other instances and earlier
-                     frames (sets the bins of view direction; larger: more
-                     reuse, more error and popping)
-weights     triangle blend: the views around a direction: three, barycentric
-                     in the half of the direction-grid cell (triangle), or
-                     the cell's four corners, bilinear (bilinear)
-start       nearest  blend: the views' opacity and depth on their centre
-                     planes, where each view's correction starts, read from
-                     the nearest texel (nearest) or bilinear (bilinear)
-views       auto     blend: the views and weights from each ray's direction
-                     (ray), from the tree's direction to the eye, one set a
-                     tree and frame (tree), or per ray only for trees whose
-                     angular radius exceeds ray_cells view-grid cells (auto)
-ray_cells   0.5      blend, views auto: that threshold, in cells of the bake's
-                     direction grid (its smaller step)
-lod         1.0      blend: texels per screen pixel (the forest's lodTarget)
-near        volume   blend: a tree around the camera (the eye inside its grid
-                     box), which no impostor can stand for: volume-rendered
-                     at `sylva render --quality preview` settings (volume)
-                     and composited with the texels by depth, or left out
-                     with a note (drop)
-near_radii  0        blend, near volume: also volume-render the trees whose
-                     centre is within this many bounding radii of the eye
-==========  =======  ============================================================
+Its settings are SETTINGS below, each with its default, domain and meaning
+(`sylva plugins impostor` prints them). `open(job)` is the render job's
+session over a shot (shot.Shot: the bake, then every frame in memory).
 
-`cache` (a dict the caller keeps for a shot, jobs/shot.py) holds what frames
+`cache` (a dict the caller keeps for a shot, shot.py) holds what frames
 share: the cards' deep shadow maps, texture files read (a budget of
 imageio.TextureCache.BUDGET), and the blend mode's packed tiles. Without one
 a frame builds all of it for itself: nothing is kept between calls.
@@ -68,12 +32,13 @@ a frame builds all of it for itself: nothing is kept between calls.
 Example::
 
     scene = scene_index.read_scene(stage_with_emit_layers, 1)
-    aovs = registry.load("impostor", "delegate").render(scene)
+    aovs = registry.load("impostor", "delegate").render(scene, {"mode": "paper"})
 
 The method in the project's words: docs/method.md, sections 3 and 5.
 """
 from __future__ import annotations
 
+import builtins
 import hashlib
 import math
 import os
@@ -83,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sylva import delegate
 from sylva.errors import InputError
 from sylva.io import files, imageio
 from sylva.kernels import bvh, shadowmap
@@ -150,16 +116,60 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache):
     return store[key]
 
 
-SETTINGS = {"mode": "paper", "depth_sort": True, "iterations": 1, "lod": 1.0, "views": "auto", "ray_cells": 0.5,
-            "weights": "triangle", "start": "nearest", "warp": "splat", "supersample": 0, "view_error": 0.25, "near": "volume", "near_radii": 0.0,
-            "sky_cover": "trees"}
-SKY_COVERS = ("trees", "none")     # blend: the dome's share dimmed by the other trees (kernels/ambient), or not
-NEARS = ("volume", "drop")
-STARTS = ("nearest", "bilinear")
-WEIGHTS = ("bilinear", "triangle")
-VIEWS = ("auto", "ray", "tree")
-MODES = ("paper", "blend")
+def _near_radii(value, where):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= float(value) < math.inf:
+        raise InputError(f"{where}={value!r}: a number of bounding radii, finite and >= 0")
+    return float(value)
 
+
+S = delegate.Setting
+MODES = ("paper", "blend")
+# the settings both impostor delegates take (auto: all but mode, whose blend it always draws)
+COMMON = [
+    S("depth_sort", True, "paper: composite texels by their own depth; false sorts whole billboards by quad "
+      "distance (plain billboard sorting)"),
+    S("iterations", 1, "blend, and paper with warp gather: parallax corrections by the baked depth per view",
+      low=0, high=8),
+    S("lod", 1.0, "texels per screen pixel", low=0.0, low_open=True, option="--lod-target",
+      schema="sylva:forest:lodTarget"),
+    S("views", "auto", "blend: the views and weights from each ray's direction (ray), from the tree's direction "
+      "to the eye, one set a tree and frame (tree), or per ray only for trees whose angular radius exceeds "
+      "ray_cells view-grid cells (auto)", choices=("auto", "ray", "tree")),
+    S("ray_cells", 0.5, "blend, views auto: that threshold, in cells of the bake's direction grid (its smaller "
+      "step)", low=0.0),
+    S("weights", "triangle", "blend: the views around a direction: three, barycentric in the half of the "
+      "direction-grid cell (triangle), or the cell's four corners, bilinear (bilinear)",
+      choices=("bilinear", "triangle")),
+    S("start", "nearest", "blend: the views' opacity and depth on their centre planes, where each view's "
+      "correction starts, read from the nearest texel (nearest) or bilinear (bilinear)",
+      choices=("nearest", "bilinear")),
+    S("warp", "splat", "paper: how the four baked views become the view texture: splat (the paper's forward "
+      "warp, holes filled) or gather (per texel a ray met with each view's tile by its depth)",
+      choices=("splat", "gather")),
+    S("supersample", 0, "paper: texture texels per LOD texel across; 0: the warp's own (2 for splat, 1 for "
+      "gather)", low=0, high=4),
+    S("view_error", 0.25, "paper: the parallax, in texture texels, a view may be off the texture it shares with "
+      "other instances and earlier frames (larger: more reuse, more error and popping)", low=0.0,
+      low_open=True, high=64.0),
+    S("near", "volume", "blend: a tree around the camera (the eye inside its grid box), which no impostor can "
+      "stand for: volume-rendered at `--quality preview` settings (volume) and composited with the texels by "
+      "depth, or left out with a note (drop)", choices=("volume", "drop")),
+    S("near_radii", 0.0, "blend, near volume: also volume-render the trees whose centre is within this many "
+      "bounding radii of the eye", check=_near_radii, takes="a finite number from 0"),
+    S("sky_cover", "trees", "blend: the dome's share dimmed by the other trees (kernels/ambient), or not (none)",
+      choices=("trees", "none")),
+]
+SETTINGS = delegate.Settings("impostor", [
+    S("mode", "blend", "paper: the frame's billboards with view textures made from the four baked views "
+      "(paper 3.2); blend: each ray's own view of every tree it meets, from the baked tiles", choices=MODES,
+      option="--impostor-mode", schema="sylva:forest:impostorMode"),
+    *COMMON])
+del S
+
+# `sylva warm`'s renders of this delegate (extra arguments): the bake and the blend kernel, the
+# paper mode, deep frames
+WARM = (("the bake and the blend impostor", []), ("the paper impostor", ["--impostor-mode", "paper"]),
+        ("deep frames", ["--deep"]))
 
 def _texture(scene, name, cache: dict):
     """A texture of the scene: from memory (the shot's records) or read from its file."""
@@ -349,7 +359,7 @@ def _save_maps(folder, key: str, kept: dict) -> None:
     path = _map_file(folder, key)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with files.replacing(path) as tmp, open(tmp, "wb") as fh:
+        with files.replacing(path) as tmp, builtins.open(tmp, "wb") as fh:
             np.savez(fh, **kept)
     except OSError:
         pass
@@ -375,32 +385,29 @@ def background_kernels(mode: str) -> tuple[str, ...]:
     return ("blend", "bins", "views") if mode == "blend" else ()
 
 
+def open(job):
+    """The render job's session (the delegate contract): the bake, then the shot's frames in memory."""
+    from .session import Session
+
+    return Session(job)
+
+
+def check(job, scene) -> None:
+    from .session import check as check_job
+
+    check_job(job, scene)
+
+
+def shot_tasks(job) -> list:
+    from .session import shot_tasks as tasks
+
+    return tasks(job)
+
+
 def settings_of(settings: dict | None) -> dict:
-    s = {**SETTINGS, **(settings or {})}
-    unknown = sorted(set(s) - set(SETTINGS))
-    if unknown:
-        raise InputError(f"impostor delegate: unknown setting(s) {', '.join(unknown)}; known: {', '.join(SETTINGS)}")
-    if s["mode"] not in MODES:
-        raise InputError(f"impostor mode {s['mode']!r}: known modes are {', '.join(MODES)}")
-    if not (isinstance(s["iterations"], int) and 0 <= s["iterations"] <= 8):
-        raise InputError(f"impostor setting iterations={s['iterations']!r}: an integer 0..8")
-    if s["start"] not in STARTS:
-        raise InputError(f"impostor setting start={s['start']!r}: one of {', '.join(STARTS)}")
-    if s["weights"] not in WEIGHTS:
-        raise InputError(f"impostor setting weights={s['weights']!r}: one of {', '.join(WEIGHTS)}")
-    if s["views"] not in VIEWS:
-        raise InputError(f"impostor setting views={s['views']!r}: one of {', '.join(VIEWS)}")
-    if s["sky_cover"] not in SKY_COVERS:
-        raise InputError(f"impostor setting sky_cover={s['sky_cover']!r}: one of {', '.join(SKY_COVERS)}")
-    if s["near"] not in NEARS:
-        raise InputError(f"impostor setting near={s['near']!r}: one of {', '.join(NEARS)}")
-    if not (isinstance(s["near_radii"], (int, float)) and not isinstance(s["near_radii"], bool)
-            and 0 <= float(s["near_radii"]) < math.inf):
-        raise InputError(f"impostor setting near_radii={s['near_radii']!r}: bounding radii, finite and >= 0")
-    if not (isinstance(s["ray_cells"], (int, float)) and 0 <= float(s["ray_cells"]) < math.inf):
-        raise InputError(f"impostor setting ray_cells={s['ray_cells']!r}: view-grid cells, finite and >= 0")
-    if not (float(s["lod"]) > 0 and math.isfinite(float(s["lod"]))):
-        raise InputError(f"impostor setting lod={s['lod']!r}: texels per pixel, positive and finite")
+    """The settings over their defaults, each checked (SETTINGS.check), the
+    paper mode's synthesis too."""
+    s = SETTINGS.check(settings)
     synthesis(s)
     return s
 
@@ -409,7 +416,7 @@ def synthesis(settings: dict):
     """The paper mode's view-texture synthesis (viewtex.Synthesis) from checked or default settings."""
     from sylva.method.viewtex import Synthesis
 
-    s = {**SETTINGS, **settings}
+    s = {**SETTINGS.defaults, **settings}
     return Synthesis(s["warp"], s["supersample"], s["iterations"], s["view_error"]).check()
 
 

@@ -14,68 +14,8 @@ sky-map tiles around the ground they hit: kernels/probe.py), and reused by every
 frame of a job that passes its `cache` (render(..., cache=d) with the same dict
 d each frame: what `sylva render` does), each frame making what it newly sees.
 
-====================  =======  ====================================================
-setting               default  meaning
-====================  =======  ====================================================
-step                  0.5      camera-ray step, in voxels of the finest instance
-light_step            0        shadow-ray step, in voxels; 0: exact (the trilinear
-                               field integrated cell by cell)
-subsamples            1        sub-pixel rays per axis (2 gives 4 rays a pixel)
-skip_empty            True     skip empty 4^3 occupancy blocks (changes no pixel)
-min_transmittance     1e-5     stop a ray once this little light gets through
-sky_light_step        1        shadow-ray step of the stored dome light (per voxel,
-                               surface sky maps), in voxels; 0: exact. With
-                               hybrid it serves only what is seen through less
-                               than sky_exact_above; 0 made the sample forest's
-                               light pass 2.3x longer
-sky_directions        64       dome directions per voxel (equal solid angles)
-sky_stride            1        dome light on every n-th voxel point, interpolated
-surface_directions    64       dome directions per exact surface sample
-                               (cosine-weighted, turned per sample)
-map_directions        256      dome directions per surface sky-map texel (fixed:
-                               64 alias the crowns' sky shadows on the ground;
-                               method/packing.SURFACE_MAP_DIRECTIONS)
-surface_step          3.0      surface sky-map texel, in voxels of the finest tree
-sun_shadows           hybrid   exact: a shadow ray to the sun from every camera
-                               sample; grid: the per-voxel optical depth,
-                               interpolated (faster, darker near lit edges);
-                               hybrid: exact where the camera sees more than
-                               exact_above of the light, grid elsewhere
-sky_shadows           hybrid   the same choice for the dome: exact sums the
-                               sky_exact_directions from every tree sample and
-                               the surface_directions from every surface point
-                               near the trees; grid reads the per-voxel light
-                               and the surfaces' sky maps; hybrid sums where the
-                               camera sees more than sky_exact_above and reads
-                               the rest. hybrid is within 1% of Mitsuba 3 on
-                               every volume of benchmarks/accuracy.py, grid
-                               2-3.5% brighter at dense surfaces (the light
-                               interpolated between voxel points). On frame 1
-                               of the sample forest at 640x360 hybrid's camera
-                               pass took 26 s, grid's 2.6 s, for an image 0.36%
-                               apart (mean absolute difference): grid is the
-                               fast preview, -s sky_shadows=grid
-sky_rotate            True     exact dome sums turn their directions at random
-                               per camera sample (the same on every run), so
-                               the sum's error averages out over a pixel
-resolution_scale      1        render at this fraction of the camera's width and
-                               height, then scale the image up to them (colour
-                               and alpha bilinear, depth nearest): the cheap
-                               volume settings' last rung (0.5: a quarter of the
-                               rays)
-sky_seed              0        which random turning (0, 1, ...): two seeds give
-                               two equally converged renders, whose difference
-                               is the reference's own noise floor
-exact_above           0.01     sun_shadows hybrid: the camera-transmittance
-                               threshold
-sky_exact_above       0.1      sky_shadows hybrid: the same for the dome's sums
-sky_exact_directions  16       directions of a camera sample's own dome sum
-                               (equal solid angles, turned per sample, so the
-                               pixel's samples average the sum's error out);
-                               64 at sky_exact_above 0.01 took about 4x the
-                               camera time (sample forest, frame 1) for
-                               0.05-0.3% closer to Mitsuba 3
-====================  =======  ====================================================
+Its settings are SETTINGS below, each with its default, domain and meaning
+(`sylva plugins volume` prints them; `--quality` picks a preset of them).
 
 Example::
 
@@ -93,6 +33,7 @@ import time
 
 import numpy as np
 
+from sylva import delegate
 from sylva.errors import InputError
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Camera, Film, camera_of, tile_count
@@ -101,67 +42,77 @@ from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 from sylva.scene import local_lights
 
-DEFAULTS = {"step": 0.5, "light_step": 0.0, "subsamples": 1, "skip_empty": True,
-            "min_transmittance": 1e-5, "sky_directions": 64, "sky_stride": 1, "surface_directions": 64,
-            "map_directions": packing.SURFACE_MAP_DIRECTIONS, "surface_step": packing.SURFACE_MAP_STEP,
-            "sun_shadows": "hybrid", "sky_shadows": "hybrid", "sky_rotate": True, "sky_seed": 0,
-            "resolution_scale": 1.0, "sky_light_step": 1.0, "exact_above": 0.01, "sky_exact_above": 0.1, "sky_exact_directions": 16}
-ROWS_PER_CHUNK = 16
-# `sylva render --method volume --quality NAME`: presets on the measured speed-accuracy frontier
-# (benchmarks/frontier.py; each preset's FLIP against final and its seconds are in the README).
-# final: the defaults, the converged reference. preview: the light read from the per-voxel grids
-# (no exact sun or dome sums) at a voxel a step. draft: the same at two voxels a step, the dome
-# every other voxel from 16 directions, on a quarter of the rays (half the width and height).
-QUALITY = {
+S = delegate.Setting
+SETTINGS = delegate.Settings("volume", [
+    S("step", 0.5, "camera-ray step, in voxels of the finest instance", low=0.0, low_open=True, high=1e3),
+    S("light_step", 0.0, "shadow-ray step, in voxels; 0: exact (the trilinear field integrated cell by cell)",
+      low=0.0, high=1e3),
+    S("subsamples", 1, "sub-pixel rays per axis (2 gives 4 rays a pixel)", low=1, high=16),
+    S("skip_empty", True, "skip empty 4^3 occupancy blocks (changes no pixel)"),
+    S("min_transmittance", 1e-5, "stop a ray once this little light gets through", low=0.0, high=1.0,
+      high_open=True),
+    S("sky_directions", 64, "dome directions per voxel (equal solid angles)", low=1, high=4096),
+    S("sky_stride", 1, "dome light on every n-th voxel point, interpolated", low=1, high=64),
+    S("surface_directions", 64, "dome directions per exact surface sample (cosine-weighted, turned per sample)",
+      low=1, high=4096),
+    S("map_directions", packing.SURFACE_MAP_DIRECTIONS, "dome directions per surface sky-map texel (fixed: 64 "
+      "alias the crowns' sky shadows on the ground; method/packing.SURFACE_MAP_DIRECTIONS)", low=1, high=4096),
+    S("surface_step", packing.SURFACE_MAP_STEP, "surface sky-map texel, in voxels of the finest tree", low=0.0,
+      low_open=True, high=1e3),
+    S("sun_shadows", "hybrid", "exact: a shadow ray to the sun from every camera sample; grid: the per-voxel "
+      "optical depth, interpolated (faster, darker near lit edges); hybrid: exact where the camera sees more "
+      "than exact_above of the light, grid elsewhere", choices=("exact", "grid", "hybrid")),
+    S("sky_shadows", "hybrid", "the same choice for the dome: exact sums the sky_exact_directions from every "
+      "tree sample and the surface_directions from every surface point near the trees; grid reads the "
+      "per-voxel light and the surfaces' sky maps; hybrid sums where the camera sees more than sky_exact_above "
+      "and reads the rest. hybrid is within 1% of Mitsuba 3 on every volume of benchmarks/accuracy.py, grid "
+      "2-3.5% brighter at dense surfaces (the light interpolated between voxel points); grid is the fast "
+      "preview", choices=("exact", "grid", "hybrid")),
+    S("sky_rotate", True, "exact dome sums turn their directions at random per camera sample (the same on every "
+      "run), so the sum's error averages out over a pixel"),
+    S("sky_seed", 0, "which random turning (0, 1, ...): two seeds give two equally converged renders, whose "
+      "difference is the reference's own noise floor", low=0, high=2 ** 31 - 1),
+    S("resolution_scale", 1.0, "render at this fraction of the camera's width and height, then scale the image "
+      "up to them (colour and alpha bilinear, depth nearest): 0.5 is a quarter of the rays", low=0.0,
+      low_open=True, high=1.0),
+    S("sky_light_step", 1.0, "shadow-ray step of the stored dome light (per voxel, surface sky maps), in voxels; "
+      "0: exact. With hybrid it serves only what is seen through less than sky_exact_above", low=0.0, high=1e3),
+    S("exact_above", 0.01, "sun_shadows hybrid: the camera-transmittance threshold (above 1: no sample is "
+      "exact, below 0: every sample is)"),
+    S("sky_exact_above", 0.1, "sky_shadows hybrid: the same for the dome's sums"),
+    S("sky_exact_directions", 16, "directions of a camera sample's own dome sum (equal solid angles, turned per "
+      "sample, so the pixel's samples average the sum's error out)", low=1, high=4096),
+], presets={
+    # `sylva render --method volume --quality NAME`: presets on the measured speed-accuracy frontier
+    # (benchmarks/frontier.py; each preset's FLIP against final and its seconds are in the README).
+    # final: the defaults, the converged reference. preview: the light read from the per-voxel grids
+    # (no exact sun or dome sums) at a voxel a step. draft: the same at two voxels a step, the dome
+    # every other voxel from 16 directions, on a quarter of the rays (half the width and height).
     "final": {},
     "preview": {"sun_shadows": "grid", "sky_shadows": "grid", "step": 1.0, "light_step": 1.0},
     "draft": {"sun_shadows": "grid", "sky_shadows": "grid", "step": 2.0, "light_step": 2.0, "sky_stride": 2,
               "sky_directions": 16, "resolution_scale": 0.5},
-}
-
-
-# each numeric setting's domain: (lowest or None, highest or None, lowest allowed itself, whole numbers
-# only); exact_above and sky_exact_above take any finite threshold (above 1: no sample is exact, below
-# 0: every sample is)
-DOMAINS = {"step": (0.0, 1e3, False, False), "light_step": (0.0, 1e3, True, False),
-           "subsamples": (1, 16, True, True), "min_transmittance": (0.0, 1.0, True, False),
-           "sky_directions": (1, 4096, True, True), "sky_stride": (1, 64, True, True),
-           "surface_directions": (1, 4096, True, True),
-           "map_directions": (1, 4096, True, True), "surface_step": (0.0, 1e3, False, False),
-           "sky_light_step": (0.0, 1e3, True, False), "exact_above": (None, None, True, False),
-           "sky_exact_above": (None, None, True, False), "sky_exact_directions": (1, 4096, True, True),
-           "sky_seed": (0, 2 ** 31 - 1, True, True), "resolution_scale": (0.0, 1.0, False, False)}
+})
+del S
+DEFAULTS = SETTINGS.defaults
+QUALITY = SETTINGS.presets
+ROWS_PER_CHUNK = 16
+# `sylva warm`'s renders of this delegate (extra arguments): the defaults (the exact and hybrid
+# light) and preview (the grids' light) call different kernels
+WARM = (("the volume", []), ("the volume at preview", ["--quality", "preview"]))
 
 
 def _settings(given: dict | None) -> dict:
-    """The settings over DEFAULTS, each checked against its domain (a finite
-    number in DOMAINS' range, whole where it counts something; a choice; a
-    boolean): a bad one is an InputError naming it, before any work."""
-    unknown = sorted(set(given or {}) - set(DEFAULTS))
-    if unknown:
-        raise InputError(f"volume delegate: unknown setting(s) {', '.join(unknown)}; known: {', '.join(DEFAULTS)}")
-    s = {**DEFAULTS, **(given or {})}
-    for key, (lo, hi, closed, whole) in DOMAINS.items():
-        v = s[key]
-        ok = (not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating))
-              and math.isfinite(v) and (lo is None or (v >= lo if closed else v > lo)) and (hi is None or v <= hi)
-              and (not whole or int(v) == v))
-        if not ok:
-            kind = "a whole number" if whole else "a finite number"
-            low = "" if lo is None else f" from {lo:g}" if closed else f" above {lo:g}"
-            high = f" to {hi:g}" if hi is not None else ""
-            raise InputError(f"volume delegate: {key} {v!r} must be {kind}{low}{high}")
-        if whole:
-            s[key] = int(v)
-    if s["min_transmittance"] >= 1:
-        raise InputError(f"volume delegate: min_transmittance {s['min_transmittance']} must be in [0, 1)")
-    for key in ("sun_shadows", "sky_shadows"):
-        if s[key] not in ("exact", "grid", "hybrid"):
-            raise InputError(f"volume delegate: {key} {s[key]!r} must be exact, hybrid or grid")
-    for key in ("sky_rotate", "skip_empty"):
-        if not isinstance(s[key], (bool, np.bool_)):
-            raise InputError(f"volume delegate: {key} {s[key]!r} must be true or false")
-    return s
+    """The settings over their defaults, each checked (SETTINGS.check)."""
+    return SETTINGS.check(given)
+
+
+def check(job, scene) -> None:
+    """Before any work: a deep pixel is one camera ray's samples."""
+    for key in ("subsamples", "resolution_scale"):
+        if job.deep and job.settings[key] != 1:
+            raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s {key}="
+                             f"{job.settings[key]:g} must be 1")
 
 
 def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:

@@ -19,7 +19,8 @@ Nothing per frame is written unless `write_emit` is set, which writes exactly
 what `sylva emit` writes (frame layers, view atlases, value clips), for
 usdview and other renderers.
 
-The method in the project's words: docs/method.md, section 6.
+The render job's session over it: session.py. The method in the project's
+words: docs/method.md, section 6.
 """
 from __future__ import annotations
 
@@ -35,16 +36,12 @@ from sylva.errors import InputError
 from sylva.method import viewblend
 from sylva.scene import scene_index
 
-MODES = ("paper", "blend")
-DEFAULT_MODE = "blend"
-
-
 def forest_mode(scene) -> str:
-    """sylva:forest:impostorMode of the scene's forest, else the default."""
-    mode = str(scene.forest.get("impostorMode") or DEFAULT_MODE)
-    if mode not in MODES:
-        raise InputError(f"sylva:forest:impostorMode {mode!r}: known modes are {', '.join(MODES)}")
-    return mode
+    """The impostor mode of the scene's forest: its authored sylva:forest:impostorMode,
+    else the schema's fallback (the impostor delegate's `mode` setting)."""
+    from . import SETTINGS
+
+    return SETTINGS.resolve(forest={"impostorMode": scene.forest.get("impostorMode")})["mode"]
 
 
 def _records(pairs) -> tuple:
@@ -70,8 +67,10 @@ class Shot:
 
         if lod_target is not None and not lod_target > 0:
             raise InputError(f"--lod-target {lod_target}: must be positive (texels per screen pixel)")
-        if mode is not None and mode not in MODES:
-            raise InputError(f"--impostor-mode {mode}: known modes are {', '.join(MODES)}")
+        if mode is not None:
+            from . import SETTINGS
+
+            SETTINGS["mode"].value(mode, "--impostor-mode")
         self.stage_path, self.bake_dir = str(stage_path), Path(bake_dir)
         self.emit_dir = Path(emit_dir) if emit_dir else emit_mod.default_emit_dir(stage_path)
         self.camera, self.resolution, self.settings = camera, resolution, settings
