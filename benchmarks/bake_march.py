@@ -43,7 +43,7 @@ def main() -> int:
     import sylva  # noqa: F401
     from sylva import registry
     from sylva.jobs import bake as bake_mod
-    from sylva.plugins import volume
+    from sylva.render import volume
     from sylva.scene import records, scene_index
 
     plugin = registry.load("bake", "stage")

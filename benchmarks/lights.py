@@ -86,7 +86,7 @@ def fill_stage(folder: Path) -> Path:
 def reference(stage_path: Path, frames, res) -> dict:
     """The volume reference of the fill stage's frames (defaults), cached by code and stage."""
     from sylva.io import bakecache, imageio
-    from sylva.plugins import volume
+    from sylva.render import volume
     from sylva.scene import scene_index
 
     key = hashlib.sha256(json.dumps([bakecache.pixel_sources_hash(bake=False), stage_path.read_text(),

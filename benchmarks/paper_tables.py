@@ -67,14 +67,13 @@ def main() -> int:
     args = ap.parse_args()
 
     import sylva  # noqa: F401
-    from sylva import registry
     from sylva.jobs import bake as bake_mod
     from sylva.plugins.impostor.shot import Shot
     from sylva.method.viewblend import instance_spheres
     from sylva.scene import scene_index
     from sylva.tools import metrics
 
-    volume = registry.load("volume", "delegate")
+    from sylva.render import volume
     scene0 = scene_index.read_scene(scene_index.open_stage(str(SINGLE)), 1)
     _, centres, radii = instance_spheres(scene0)
     centre, radius = centres[0], float(radii[0])

@@ -27,7 +27,6 @@ import numba
 import numpy as np
 
 import sylva  # noqa: F401
-from sylva import registry
 from sylva.kernels.bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
 from sylva.kernels.camera import camera_ray
 from sylva.kernels.grid import cell_inside, gather, grid_ray
@@ -114,7 +113,7 @@ def plain_march_rate(stage_file, frame, repeats=2):
     from sylva.kernels.camera import camera_of
     from sylva.method import packing
 
-    volume = registry.load("volume", "delegate")
+    from sylva.render import volume
     stage = scene_index.open_stage(ROOT / stage_file)
     scene = scene_index.read_scene(stage, frame)
     forest = packing.pack(scene)
@@ -134,7 +133,7 @@ def plain_march_rate(stage_file, frame, repeats=2):
 
 
 def render(stage_file, frame, res=None, settings=None, cache=None):
-    volume = registry.load("volume", "delegate")
+    from sylva.render import volume
     stage = scene_index.open_stage(ROOT / stage_file)
     scene = scene_index.read_scene(stage, frame, resolution=res)
     t0 = time.perf_counter()

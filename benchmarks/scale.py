@@ -56,7 +56,8 @@ def make_forest(folder: Path, n: int) -> Path:
 def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> None:
     import sylva  # noqa: F401
     from sylva import registry
-    from sylva.jobs import bake, shot
+    from sylva.jobs import bake
+    from sylva.plugins.impostor import shot
     from sylva.scene import scene_index
 
     report = {"kind": kind, "frames": {}}

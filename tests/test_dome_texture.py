@@ -9,7 +9,7 @@ from pxr import Gf, Sdf, UsdGeom, UsdLux
 from conftest import run_sylva
 from helpers_stages import box_asset, stage_with_volumes
 from sylva.io import imageio
-from sylva.plugins import volume
+from sylva.render import volume
 from sylva.scene import scene_index
 
 

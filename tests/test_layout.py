@@ -98,7 +98,7 @@ def test_no_module_imports_anothers_private_names():
 def test_the_graph_sees_imports_inside_functions():
     # guard the guard: a function-level import (the impostor session -> shot) is an edge
     edges, _ = _graph()
-    assert "sylva.plugins.impostor.shot" in edges["sylva.plugins.impostor.session"] and "sylva.kernels.volume" in edges["sylva.plugins.volume"]
+    assert "sylva.plugins.impostor.shot" in edges["sylva.plugins.impostor.session"] and "sylva.kernels.volume" in edges["sylva.render.volume"]
 
 
 def _readme_layout() -> str:

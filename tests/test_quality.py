@@ -8,13 +8,12 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from sylva import registry
 from sylva.errors import InputError
 from sylva.scene import scene_index
 from conftest import SAMPLES, run_sylva
 from helpers_stages import box_asset, stage_with_volumes
 
-volume = registry.load("volume", "delegate")
+from sylva.render import volume  # noqa: E402  (the reference renderer, a library)
 
 
 def test_upscale_is_exact_on_a_linear_ramp_and_keeps_a_constant():

@@ -5,11 +5,10 @@ import numpy as np
 import pytest
 from pxr import Gf
 
-from sylva import registry
 from sylva.scene import scene_index
 from helpers_stages import box_asset, stage_with_volumes
 
-volume = registry.load("volume", "delegate")
+from sylva.render import volume  # noqa: E402  (the reference renderer, a library)
 
 
 def _render(stage, time=0, **settings):

@@ -56,7 +56,7 @@ _CODE_HASH: list = []
 
 def pixel_sources_hash(bake: bool = True) -> str:
     """SHA-256 of the source that makes the volume renderer's pixels: the light
-    (packing), the volume delegate, with `bake` the bake plugin, and the kernel
+    (packing), the renderer (render/volume) and its delegate, with `bake` the bake plugin, and the kernel
     modules those import (directly or through other kernels; kernels/__init__'s
     compile flags included). Kernels only the impostors run (blend, the
     billboards) are not in it: editing them neither stales a bake nor a cached
@@ -86,7 +86,8 @@ def pixel_sources_hash(bake: bool = True) -> str:
                 out.update(f"sylva.kernels.{a.name}" for a in node.names if (kernels / f"{a.name}.py").exists())
         return out
 
-    names = ("sylva.method.packing", "sylva.plugins.volume") + (("sylva.plugins.bake",) if bake else ())
+    names = ("sylva.method.packing", "sylva.render.volume", "sylva.plugins.volume") + \
+        (("sylva.plugins.bake",) if bake else ())
     files_ = {source(n) for n in names}
     todo = list(files_)
     while todo:

@@ -4,7 +4,7 @@ predicted error keeps the frame within the forest's error budget.
 Forms, cheapest first: not drawn (a tree below a pixel), the impostor (blend
 mode) at a quarter, a half or the whole of the LOD target (k = 2, 1, 0: the
 mip level that target asks for, as `--lod-target` takes it), and the tree
-volume-rendered by the reference kernel (plugins/volume render_layers), its
+volume-rendered by the reference kernel (render/volume.render_layers), its
 samples composited with the impostors' texels by depth in the same pixels,
 over the same ground (plugins/impostor render, `forms`).
 
@@ -298,7 +298,7 @@ def choose(model: ErrorModel, cam, centre, radius, visible, inside, budget: floa
                  dict(volume_settings or {}), state, np.asarray(visible, bool))
 
 
-# the volume part's settings (plugins/volume): the dome from the per-voxel grid, as the bake
+# the volume part's settings (render/volume): the dome from the per-voxel grid, as the bake
 # lights the impostors, so a tree looks the same in both forms (the converged dome sums cost
 # about 9x the camera pass: benchmarks/reference.py)
 VOLUME_SETTINGS = {"sky_shadows": "grid"}
@@ -308,7 +308,7 @@ VOLUME_SETTINGS = {"sky_shadows": "grid"}
 class Request:
     """What the impostor delegate needs to choose a frame's forms: the budget
     (sylva:forest:errorBudget), the error model, the volume part's settings
-    (plugins/volume), and the states of the frame before (kept by the shot)."""
+    (render/volume), and the states of the frame before (kept by the shot)."""
     budget: float
     model: ErrorModel
     volume_settings: dict = field(default_factory=lambda: dict(VOLUME_SETTINGS))

@@ -58,7 +58,7 @@ class Forest:
     sky_map: np.ndarray = None    # (texels, 1) float32 cosine-weighted dome visibility of the surfaces; (texels, 3) light of a textured dome
     dome: object = None           # records.Dome of a textured dome, else None
     sky_seconds: float = 0.0
-    made: dict = None             # what the last prepare made (plugins/volume.prepare)
+    made: dict = None             # what the last prepare made (render/volume.prepare)
 
 
 def _block_max(a: np.ndarray, axis: int) -> np.ndarray:

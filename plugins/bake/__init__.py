@@ -35,7 +35,7 @@ import numpy as np
 from sylva.errors import InputError
 from sylva.io import bakecache, imageio
 from sylva.method.demand import Grid, PrototypeDemand
-from sylva.plugins import volume
+from sylva.render import volume
 from sylva.scene import records
 
 

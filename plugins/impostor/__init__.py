@@ -438,7 +438,7 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     coarser than the LOD target asks, or volume-rendered by the reference
     kernel instead, its samples composited with the texels by depth in the same
     pixels, over the same ground; a frame whose budget only the reference meets
-    is the reference's (plugins/volume render)."""
+    is the reference's (render/volume.render)."""
     cache = {} if cache is None else cache
     passes = tuple(scene.sun_passes)
     if passes and len(passes) != len(scene.other_suns):
@@ -546,9 +546,8 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
                 dist = np.linalg.norm(pk.inst_centre - np.asarray(cam.position, np.float64), axis=1)
                 near |= visible & (dist <= float(s["near_radii"]) * pk.inst_radius) & (not cam.orthographic)
             if near.any():
-                from sylva import registry
+                from sylva.render import volume
 
-                volume = registry.load("volume", "delegate")
                 off, samples, vstats = volume.render_layers(scene, near, volume.QUALITY["preview"],
                                                             cache.setdefault("near-volume", {}))
                 layers = (off, samples)
@@ -557,10 +556,9 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
                 counts["drawn"], counts["inside"] = int(drawn.sum()), 0
             stats["near_volume"] = int(near.sum())
         if auto is not None:
-            from sylva import registry
             from sylva.method import auto as method_auto
+            from sylva.render import volume
 
-            volume = registry.load("volume", "delegate")
             visible, inside = viewblend.visibility(pk, cam)
             steps = pk.proto_grid[pk.inst_proto][:, :2]
             offset = method_auto.view_offset(pk.inst_w2l, pk.inst_centre, cam.position, steps)
