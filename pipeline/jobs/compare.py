@@ -138,8 +138,7 @@ def compare(stage_path, frames_spec=None, *, runs, reference: str, out_dir=None,
                              "render_seconds": stats.get("render_seconds", 0.0), "impostor_seconds": seconds,
                              "reference_seconds": ref["reference_seconds"],
                              "speedup": ref["reference_seconds"] / seconds, **m})
-                if "auto" in aovs.get("header", {}):
-                    rows[-1]["volume_trees"] = int(stats.get("volume_trees", 0))
+                rows[-1]["volume_trees"] = int(stats.get("volume_trees", 0))     # drawn by the reference kernel
                 out(f"{run.key}, frame {f:g}: {seconds:.2f} s, FLIP {m['flip']:.3f}")
         finally:
             session.close()
