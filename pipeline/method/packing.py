@@ -59,6 +59,7 @@ class Forest:
     dome: object = None           # records.Dome of a textured dome, else None
     sky_seconds: float = 0.0
     made: dict = None             # what the last prepare made (render/volume.prepare)
+    spheres: tuple = None         # (centres, radii) of the instances' bounding spheres, made once (casters)
 
 
 def _block_max(a: np.ndarray, axis: int) -> np.ndarray:
@@ -191,13 +192,18 @@ def cosine_directions(k: int) -> np.ndarray:
 
 
 def _spheres(forest: Forest):
-    n = len(forest.inst_proto)
-    centres, radii = np.zeros((n, 3)), np.zeros(n)
-    for i, p in enumerate(forest.inst_proto):
-        w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
-        centres[i] = w.mean(axis=0)
-        radii[i] = np.linalg.norm(w - centres[i], axis=1).max()
-    return centres, radii
+    """Every instance's bounding sphere (centres, radii), made once a forest: a
+    pass over all its instances, which each light batch's caster lists had
+    repeated (16,384 trees: most of the large forest's light time)."""
+    if forest.spheres is None:
+        n = len(forest.inst_proto)
+        centres, radii = np.zeros((n, 3)), np.zeros(n)
+        for i, p in enumerate(forest.inst_proto):
+            w = _box_corners(forest.origin[p], forest.spacing[p], forest.proto_box[p], forest.l2w[i])
+            centres[i] = w.mean(axis=0)
+            radii[i] = np.linalg.norm(w - centres[i], axis=1).max()
+        forest.spheres = (centres, radii)
+    return forest.spheres
 
 
 def casters(forest: Forest, dirs: np.ndarray, insts=None):
