@@ -60,6 +60,7 @@ class Forest:
     sky_seconds: float = 0.0
     made: dict = None             # what the last prepare made (render/volume.prepare)
     spheres: tuple = None         # (centres, radii) of the instances' bounding spheres, made once (casters)
+    points: dict = None           # per prototype the voxel points its light needs, made once (_light_points)
 
 
 def _block_max(a: np.ndarray, axis: int) -> np.ndarray:
@@ -353,6 +354,21 @@ def light_channels(forest: Forest, sky_directions: int) -> int:
 LIGHT_BATCH_SECONDS = 0.5     # LightPool.add: about this long a kernel call
 
 
+def _light_points(forest: Forest, stride: int) -> list:
+    """Per prototype the flat indices of the voxel points its light is made at:
+    the needed points (stride 1), else the lattice points of every stride-th
+    point around them (the dome's, sky_stride). Made once a forest and stride:
+    each light batch had made them again (8 prototypes of 64^3 points)."""
+    if forest.points is None:
+        forest.points = {}
+    if 1 not in forest.points:
+        forest.points[1] = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
+                            for o, dims in zip(forest.proto_off, forest.proto_dims)]
+    if stride not in forest.points:
+        forest.points[stride] = [_coarse_points(d, n, stride) for d, n in zip(forest.proto_dims, forest.points[1])]
+    return forest.points[stride]
+
+
 def light_block(forest: Forest, insts, to_sun: np.ndarray, light_dt: float, skip: bool = True,
                 sky_directions: int = 0, sky_stride: int = 1, sun: bool = True, sky_dt: float | None = None):
     """The per-voxel light of the instances insts (see compute_light): (flat
@@ -362,8 +378,7 @@ def light_block(forest: Forest, insts, to_sun: np.ndarray, light_dt: float, skip
     insts = np.asarray(insts, np.int64)
     textured = bool(sky_directions and forest.dome is not None)
     nch = light_channels(forest, sky_directions)
-    needed = [needed_points(forest.density[o:o + int(np.prod(dims))].reshape(tuple(dims)))
-              for o, dims in zip(forest.proto_off, forest.proto_dims)]
+    needed = _light_points(forest, 1)
     per_inst = nch * forest.proto_npts[forest.inst_proto[insts]] if len(insts) else np.zeros(0, np.int64)
     light_off = np.concatenate([[0], np.cumsum(per_inst)[:-1]]).astype(np.int64) if len(per_inst) else np.zeros(0, np.int64)
     out = np.zeros((max(1, int(per_inst.sum())) // nch, nch), np.float32)
@@ -383,8 +398,7 @@ def light_block(forest: Forest, insts, to_sun: np.ndarray, light_dt: float, skip
             dir_rad = dome_kernels.radiance_at(forest.dome, int(sky_directions), sphere_directions(int(sky_directions)))
         if sky_directions:
             passes.append((sphere_directions(int(sky_directions)), True,
-                           needed if sky_stride == 1 else
-                           [_coarse_points(d, n, int(sky_stride)) for d, n in zip(forest.proto_dims, needed)],
+                           _light_points(forest, int(sky_stride)),
                            light_dt if sky_dt is None else sky_dt))
         for dirs, sky, pts, dt in passes:
             off = np.concatenate([[0], np.cumsum([len(n) for n in pts])[:-1]]).astype(np.int64)
