@@ -13,13 +13,14 @@ import hashlib
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from sylva.kernels import bvh
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.grid import BLOCK, Grids
 from sylva.kernels.probe import mark_tiles, surface_tiles
-from sylva.kernels.volume import light_grids, surface_sky
+from sylva.kernels.volume import SKY_CHUNK, light_grids, surface_sky
 from sylva.scene.records import Scene
 
 
@@ -302,6 +303,17 @@ def attach_meshes(forest: Forest, scene: Scene) -> None:
     forest.groups = np.zeros((1, 15))
     forest.sky_map = np.ones((1, 1), np.float32)
     forest.dome = scene.dome
+
+
+def _dealt(n: int, chunk: int, threads: int) -> np.ndarray:
+    """An order of n items such that a parallel loop over its chunks of `chunk`,
+    cut into `threads` contiguous runs, gives each run every threads-th chunk of
+    the items as they were (chunk k of the items lands in run k mod threads)."""
+    chunks = np.arange((n + chunk - 1) // chunk)
+    runs = [chunks[t::max(1, threads)] for t in range(max(1, threads))]
+    order = np.concatenate([np.arange(k * chunk, min((k + 1) * chunk, n)) for run in runs for k in run]) \
+        if n else np.zeros(0, np.int64)
+    return order.astype(np.int64)
 
 
 def _coarse_points(dims, needed: np.ndarray, stride: int) -> np.ndarray:
@@ -691,9 +703,15 @@ class SkyTiles:
         out = np.ones((len(c), self.sky_map.shape[1]), np.float32)
         env_frame, env_map = dome_kernels.arrays(forest.dome, self.directions)
         tris = forest.tris
-        self.samples += int(surface_sky(c, nrm, cosine_directions(self.directions), self.textured, env_frame, env_map,
-                                        self.light_dt, self.skip, grids(forest), forest.bvh, tris, out))
-        self.sky_map[np.concatenate(where)] = out
+        # the kernel's parallel loop gives each thread one contiguous run of its chunks: texels in
+        # the order of their tiles would give one thread the ground under the trees and another
+        # the bare ground (one core busy at the end). Dealt out chunk by chunk, the threads' runs
+        # mix the two; each texel's value depends on its own point alone, so none changes.
+        order = _dealt(len(c), SKY_CHUNK, numba.get_num_threads())
+        self.samples += int(surface_sky(c[order], nrm[order], cosine_directions(self.directions), self.textured,
+                                        env_frame, env_map, self.light_dt, self.skip, grids(forest), forest.bvh, tris,
+                                        out))
+        self.sky_map[np.concatenate(where)[order]] = out
         for done, a, b in marks:
             done[a, b] = True
         self.seconds += time.perf_counter() - t0
