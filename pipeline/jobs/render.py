@@ -279,12 +279,13 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cach
     delegate_cache: what the delegate keeps across frames (the volume's light),
     when the caller keeps it longer than this job (a farm worker across the
     chunks of a shot); by default it lives for this job's frames."""
-    session = registry.delegate(method).open(delegate_job(args, stage, frames, method, out_dir, delegate_cache))
+    job = delegate_job(args, stage, frames, method, out_dir, delegate_cache)
+    session = registry.delegate(method).open(job)
     deep = int(args.deep or 0)
     fps = float(stage.GetFramesPerSecond() or stage.GetTimeCodesPerSecond() or 24.0)
     progress = Progress(len(frames), f"{method} {Path(args.stage).name}", args.quiet)
     written, said = [], set()
-    settings = args.delegate_settings
+    settings = job.settings
     writer, ok = FrameWriter(), False
     try:
         for n, frame in enumerate(frames):

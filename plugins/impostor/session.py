@@ -114,6 +114,7 @@ class Session:
         self.job, self.auto = job, auto
         self.say = job.say
         self.mode = "blend" if auto else job.settings["mode"]
+        self._healed = False       # a broken bake is made again once a session
         warm.start(background_kernels(self.mode), None if job.quiet else self.say)   # on the other core
         try:
             self.bake_dir, self.bake_seconds = bake(job, self.say)
@@ -132,7 +133,7 @@ class Session:
         try:
             aovs, timings = self.shot.render(frame, progress, deep=self.job.deep)
         except emit_mod.BrokenBake as exc:
-            if getattr(self, "_healed", False):
+            if self._healed:
                 raise
             self._healed = True      # a bake that does not decode, whatever its hashes say: made again, once
             self.say(f"sylva render: note: the bake of {exc.asset!r} does not decode ({exc.why}): baking it again")
