@@ -85,10 +85,12 @@ class Stage:
 STAGES = {
     "forest": Stage("forest", "sample_stages/forest.usda", (1280, 720), (1, 40, 41, 80, 81, 120), (41, 64), 120,
                     (1, 80), "the sample forest, 128 trees of 64^3"),
-    "large": Stage("large", "sample_stages/large_forest.usda", (640, 360), (1, 80, 81, 120), (41, 64), 120,
+    # the large and detailed forests' converged references cost 10-60 min a frame here: their error
+    # frames are a subset of the shot (the first, and a consecutive pair for the popping)
+    "large": Stage("large", "sample_stages/large_forest.usda", (640, 360), (1, 80, 81), (41, 64), 120,
                    (80,), "16,384 trees of 64^3"),
-    "detailed": Stage("detailed", "sample_stages/detailed_forest.usda", (640, 360), (1, 40, 41, 80, 81, 120),
-                      (41, 64), 120, (1, 80), "the sample forest's layout over trees of 192^3"),
+    "detailed": Stage("detailed", "sample_stages/detailed_forest.usda", (640, 360), (1, 80, 81),
+                      (41, 64), 120, (80,), "the sample forest's layout over trees of 192^3"),
 }
 
 
@@ -361,9 +363,9 @@ def measure_stage(stage: Stage, points: list[Point], repeats: int, shot_limit: f
         raise SystemExit(f"frontier: {stage.path} is missing (make sample builds it)")
     with tempfile.TemporaryDirectory(prefix=f"frontier-{stage.key}-") as tmp_name:
         tmp = Path(tmp_name)
-        # warm the kernels' cache (a compile would otherwise land in the first measured process)
-        run(["render", overlay(tmp, stage, {}), "--frames", frames_arg(stage.error_frames[:1]), "--res", 32, 18,
-             "--method", "volume", "-s", "sky_shadows=\"grid\"", "-o", tmp / "warm" / "f.####.exr", "-q"], "warm-up")
+        # warm the kernels' cache (a compile would otherwise land in the first measured process); a
+        # small render of the stage itself would light the whole forest, minutes on the large ones
+        run(["warm", "-q"], "sylva warm")
         refs = reference(tmp, stage, stage.error_frames, 0)
         noise = reference(tmp, stage, stage.noise_frames, 1)
         from sylva.tools import metrics
