@@ -115,6 +115,19 @@ def auto_budget_of(stage, scene, method: str | None, error_budget) -> float | No
     return setting.value(value, "--error-budget" if error_budget is not None else setting.schema)
 
 
+def asset_keys(stage, frames, *, bake_dir, camera=None, resolution=None, settings=None, method=None,
+               error_budget=None) -> dict[str, str]:
+    """Per tree asset the frames need, the content hash of its bake: everything
+    the bake depends on (its field, the grid, the resolution it is baked at,
+    the sun, the pixel sources), as `bake` computes it. Equal hashes, equal
+    bakes: a farm keys its bake tasks by them."""
+    scene, grid, demands = analyse(stage, frames, camera=camera, resolution=resolution, settings=settings,
+                                   method=method, error_budget=error_budget)
+    plugin = registry.load("bake", "stage")
+    context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=Path(bake_dir), force=False, max_resolution=256)
+    return {d.asset: plugin.bake_inputs(context, d)[2] for d in sorted(demands, key=lambda d: d.asset)}
+
+
 def _camera_prims(stage, camera_path: str) -> set[str]:
     """The camera prim and its ancestors: what moves the camera, not the trees."""
     out, prim = set(), stage.GetPrimAtPath(camera_path)

@@ -15,7 +15,7 @@ from pathlib import Path
 from sylva.errors import InputError
 from sylva.io import files
 
-ROOT = "/World/SylvaEmit"
+from sylva.method.billboards import ROOT  # noqa: F401  (frame layers and the stitch agree on it)
 FRAME_LAYER_VERSION = 1   # bump when layer.py changes the frame layers' prims or properties
 
 

@@ -63,21 +63,18 @@ def shot_tasks(job: Job) -> list[Task]:
     """One bake task per tree asset, keyed `sylva-bake-<asset>-<content hash>`
     (the hash of everything the bake depends on, as the bake computes it):
     clients rendering the same shot at once share a bake in flight."""
-    from sylva import registry
     from sylva.jobs import bake as bake_mod
 
     spec = _path_frames(job)
     budget = job.settings.get("budget")
-    frames = bake_mod.frames_of(job.stage, spec)
-    scene, grid, demands = bake_mod.analyse(job.stage, frames, camera=job.camera, resolution=job.resolution,
-                                            settings=job.render_settings, method=job.method, error_budget=budget)
-    plugin = registry.load("bake", "stage")
     folder = bake_dir_of(job)
-    context = plugin.BakeContext(scene=scene, grid=grid, bake_dir=folder, force=False, max_resolution=256)
+    keys = bake_mod.asset_keys(job.stage, bake_mod.frames_of(job.stage, spec), bake_dir=folder, camera=job.camera,
+                               resolution=job.resolution, settings=job.render_settings, method=job.method,
+                               error_budget=budget)
     args = (str(Path(job.stage_path).resolve()), spec)
-    return [Task(f"sylva-bake-{d.asset}-{plugin.bake_inputs(context, d)[2][:24]}", _bake_task,
-                 (*args, d.asset, str(folder), job.camera, job.resolution, job.render_settings, job.method, budget))
-            for d in sorted(demands, key=lambda d: d.asset)]
+    return [Task(f"sylva-bake-{asset}-{digest[:24]}", _bake_task,
+                 (*args, asset, str(folder), job.camera, job.resolution, job.render_settings, job.method, budget))
+            for asset, digest in keys.items()]
 
 
 def shot_of(job: Job, bake_dir: Path, auto: bool = False):

@@ -33,7 +33,7 @@ import numpy as np
 
 from sylva import registry
 from sylva.errors import InputError
-from sylva.method import viewblend
+from sylva.method import billboards as bb_lib, viewblend
 from sylva.scene import scene_index
 
 def forest_mode(scene) -> str:
@@ -78,10 +78,9 @@ class Shot:
         t0 = time.perf_counter()
         self.stage = stage if stage is not None else emit_mod.open_with_bake(stage_path, self.bake_dir)
         self.delegate = registry.load("impostor", "delegate")
-        self.emit_plugin = registry.load("emit", "stage")
         # emitted prims (a shot that sublayers its emit clips) are replaced from memory, not read
         self.varying = {p for p in scene_index.time_varying_prims(self.stage)
-                        if not p.startswith(self.emit_plugin.ROOT)}
+                        if not p.startswith(bb_lib.ROOT)}
         self.last_scene = None         # the scene of the frame rendered last
         self._static = None            # the scene of the first frame, whose static part later frames share
         self._cards = self._card_records = self._card_textures = None
@@ -126,10 +125,9 @@ class Shot:
 
     def _view_textures(self, scene, bakes, frame: float, name: str, cards):
         """The paper mode's view textures of a frame (the emit's make, in memory): (made, its context)."""
-        context = self.emit_plugin.EmitContext(scene=scene, bakes=bakes, emit_dir=self.emit_dir,
-                                               stem=Path(self.stage_path).stem, lod_target=self.lod_target,
-                                               synthesis=self.synthesis)
-        return self.emit_plugin.make(context, frame, name, cards=cards), context
+        context = bb_lib.FrameContext(scene=scene, bakes=bakes, lod_target=self.lod_target,
+                                      synthesis=self.synthesis)
+        return bb_lib.make(context, frame, name, cards=cards), context
 
     def _light_passes(self, scene, mode: str, frame: float) -> tuple:
         """Per other DistantLight direction (scene.other_suns) the frame lit by it
@@ -145,7 +143,7 @@ class Shot:
         if self._sun_cards is None:
             self._sun_cards = []
             for sun in suns:
-                pairs = self.emit_plugin.card_quads(replace(scene, sun=sun), scene.bakes)
+                pairs = bb_lib.card_quads(replace(scene, sun=sun), scene.bakes)
                 self._sun_cards.append((pairs, _records(pairs)))
         out = []
         for k, sun in enumerate(suns):
@@ -180,7 +178,7 @@ class Shot:
         if not (math.isfinite(lod) and lod > 0):
             raise InputError(f"sylva:forest:lodTarget {lod:g}: texels per screen pixel, positive and finite")
         if self._cards is None:
-            self._cards = self.emit_plugin.card_quads(scene, bakes)
+            self._cards = bb_lib.card_quads(scene, bakes)
             self._card_records = _records(self._cards)
         # the cards' textures, the same arrays every frame of the same bakes (the delegate
         # then keeps the cards' shadow map without going over the cards again)
