@@ -146,7 +146,9 @@ def main() -> int:
     # warm the JIT caches on a tiny frame so compile time is not measured
     render("sample_stages/single_tree.usda", 1, (16, 16))
     tree_s, tree, _ = render("sample_stages/single_tree.usda", 1, (512, 512))
-    cache = {}
+    from sylva.cache import Cache
+
+    cache = Cache()
     forest_s, forest, color = render("sample_stages/forest.usda", 1, cache=cache)
     _, grid, grid_color = render("sample_stages/forest.usda", 1, settings={"sky_shadows": "grid"}, cache=cache)
     samples = forest["samples"] + forest["light_samples"]

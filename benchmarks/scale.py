@@ -56,6 +56,7 @@ def make_forest(folder: Path, n: int) -> Path:
 def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> None:
     import sylva  # noqa: F401
     from sylva import registry
+    from sylva.cache import Cache
     from sylva.jobs import bake
     from sylva.plugins.impostor import shot
     from sylva.scene import scene_index
@@ -82,7 +83,7 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
         delegate = registry.load("volume", "delegate")
         st = scene_index.open_stage(stage)
         delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
-        light: dict = {}          # the job's cache: each frame makes the light of what it newly sees
+        light = Cache(budget=1 << 62)   # the job's cache: each frame makes the light of what it newly sees
         for f in frames:
             t0 = time.perf_counter()
             scene = scene_index.read_scene(st, f, resolution=res)

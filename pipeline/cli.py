@@ -173,6 +173,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "in a quarter of zip's CPU time, 50%% larger)")
     r.add_argument("--half", action="store_true",
                    help="colour and alpha as half floats in the frames' EXRs (depth stays float)")
+    r.add_argument("--cache-mb", type=float, metavar="MB",
+                   help="memory the render may keep between frames (the volume's light, the impostors' maps "
+                        "and tiles); beyond it the least recently used is dropped and made again when needed "
+                        "(default: $SYLVA_CACHE_MB, else half the memory available)")
     r.add_argument("--no-preview", dest="preview", action="store_false",
                    help="no PNG preview beside each frame")
     r.add_argument("--delegate-setting", "-s", action="append", default=[], metavar="KEY=VALUE",

@@ -280,9 +280,10 @@ class Job:
     stage's); settings: resolved and checked (Settings.resolve); out_dir:
     the folder of the job's first product (bakes and emits go beside it
     unless bake_dir / emit_dir say); write_emit: also write what `sylva emit`
-    writes; deep: deep samples a pixel (0: none); cache: what the caller
-    keeps across the jobs of one shot (a farm worker across its chunks), else
-    the session's own; say: one line for the user (stderr)."""
+    writes; deep: deep samples a pixel (0: none); cache: a sylva.cache.Cache,
+    what the session keeps between frames under the render's memory budget
+    (a farm worker keeps one across its chunks; the render job fits it to
+    the budget after each frame); say: one line for the user (stderr)."""
     method: str
     stage_path: str
     stage: Any
@@ -297,7 +298,7 @@ class Job:
     write_emit: bool = False
     deep: int = 0
     quiet: bool = False
-    cache: dict = field(default_factory=dict)
+    cache: Any = field(default_factory=lambda: _new_cache())
     say: Callable = print
 
     def read_scene(self, frame: float):
@@ -306,6 +307,12 @@ class Job:
 
         return scene_index.read_scene(self.stage, frame, camera=self.camera, resolution=self.resolution,
                                       settings=self.render_settings)
+
+
+def _new_cache():
+    from sylva.cache import Cache
+
+    return Cache()
 
 
 @dataclass(frozen=True)

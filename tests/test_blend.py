@@ -307,7 +307,7 @@ def test_auto_views_go_per_ray_only_for_trees_wider_than_the_threshold(tmp_path)
     from sylva.method import viewblend
     job = _one_tree_shot(tmp_path, (60.0, 35.0, 30.0))
     job.render(0.0)
-    pk = job.cache["blend"][2]
+    pk = job.cache.values("blend-tiles")[0][2]
     cam = job.last_scene.camera
     level = np.zeros(len(pk.inst_proto), np.int64)
     step = pk.proto_grid[0, :2].min()

@@ -388,9 +388,11 @@ def test_hybrid_dome_threshold_is_its_own(tmp_path):
     more = _render(stage, sky_shadows="exact", sky_exact_directions=64, sky_directions=16, **sun_exact)["color"]
     assert np.abs(more - exact).max() > 1e-4
     # grid and hybrid store the same light: a job switching between them keeps it
-    cache = {}
+    from sylva.cache import Cache
+
+    cache = Cache()
     scene = scene_index.read_scene(stage, 0)
     volume.render(scene, {"sky_shadows": "grid"}, cache=cache)
-    stored = cache["light"][1]                        # the light pool
+    (stored, _), = cache.values("light")              # the light pool
     volume.render(scene, {"sky_shadows": "hybrid", "sun_shadows": "grid"}, cache=cache)
-    assert cache["light"][1] is stored
+    assert cache.values("light")[0][0] is stored

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from pxr import Gf
 
+from sylva.cache import Cache
 from sylva.scene import scene_index
 from helpers_stages import box_asset, stage_with_volumes
 
@@ -164,7 +165,7 @@ def test_sample_forest_frame_is_converged_in_the_step():
     # at 160x90: the relative RMSE between the steps is 0.00142 there as at 320x180 (measured), in 60%
     # of the time (the light, made once, is most of it)
     scene = scene_index.read_scene(scene_index.open_stage(SAMPLES / "forest.usda"), 55, resolution=(160, 90))
-    light = {}       # the step is the camera march's: both frames read one light (made once)
+    light = Cache()  # the step is the camera march's: both frames read one light (made once)
     a = volume.render(scene, {"step": 0.5}, cache=light)["color"]
     b = volume.render(scene, {"step": 0.25}, cache=light)["color"]
     rel_rmse = np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2))
@@ -193,10 +194,10 @@ def test_a_frame_makes_the_light_of_what_it_can_see_and_renders_as_with_the_whol
     of every tree and every texel (made first, in the same cache)."""
     scene = _hidden_row(tmp_path)
     settings = {"light_step": 1.0}
-    seen = volume.render(scene, settings, cache={})
-    whole = {}
+    seen = volume.render(scene, settings, cache=Cache())
+    whole = Cache()
     volume.prepare(scene, settings, whole, seen=False)
-    pool, tiles = whole["light"][1], whole["light"][2]
+    (pool, tiles), = whole.values("light")
     assert pool.have().all() and tiles.tiles_done() == tiles.tiles_total()
     full = volume.render(scene, settings, cache=whole)
     for k in ("color", "alpha", "depth"):
@@ -206,7 +207,7 @@ def test_a_frame_makes_the_light_of_what_it_can_see_and_renders_as_with_the_whol
     assert st["lit_instances"] == 3            # A, C and D: not B (hidden), not E (outside)
     assert 0 < st["sky_tiles"] < st["sky_tiles_total"]
     # a second frame of the job makes nothing more for the same view
-    cache = {}
+    cache = Cache()
     volume.render(scene, settings, cache=cache)
     again = volume.render(scene, settings, cache=cache)["stats"]
     assert again["lit_new"] == 0 and again["sky_tiles"] == st["sky_tiles"]

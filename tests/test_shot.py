@@ -161,8 +161,7 @@ def test_the_ground_sky_tiles_a_frame_makes_are_those_it_reads(forest_bake, tmp_
     job = _shot(bake, "blend")
     first = job.render(55)[0]
     assert not np.isnan(first["color"]).any()
-    key = next(k for k in job.cache if isinstance(k, str) and k.startswith("groundsky:"))
-    forest, tiles = job.cache[key]
+    (forest, tiles), = job.cache.values("ground-sky")
     assert 0 < tiles.tiles_done() < tiles.tiles_total()
     tiles.fill_all(forest)
     again = job.render(55)[0]

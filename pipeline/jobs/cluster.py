@@ -64,14 +64,18 @@ class WorkerCache:
 
     def __init__(self):
         self._lock = threading.Lock()
-        self._caches: dict[str, dict] = {}
+        self._caches: dict = {}     # delegate -> sylva.cache.Cache
 
     def run(self, delegate: str, job):
         """job(cache) with this worker's cache for the delegate, or a fresh one while it is in use."""
         if not self._lock.acquire(blocking=False):
-            return job({})
+            return job(None)
         try:
-            kept = self._caches.setdefault(delegate, {})
+            kept = self._caches.get(delegate)
+            if kept is None:
+                from sylva.cache import Cache
+
+                kept = self._caches[delegate] = Cache()
             if len(self._caches) > 1:       # another delegate's light is not kept beside it
                 self._caches = {delegate: kept}
             return job(kept)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from sylva import registry
+from sylva.cache import Cache, budget_of
 from sylva.errors import InputError
 from sylva.io import framespec, imageio
 from sylva.scene import scene_index
@@ -56,6 +57,7 @@ class RenderJob:
     delegate_settings: dict | None = None      # the -s settings as checked by check_job()
     exr_compression: str = "zip"               # --exr-compression: the frames' EXR compression (lossless)
     half: bool = False                         # --half: colour and alpha as half floats (depth stays float)
+    cache_mb: float | None = None              # --cache-mb: what the delegate keeps between frames (None: the default)
     preview: bool = True                       # --no-preview: no PNG beside each frame
 
     @classmethod
@@ -131,6 +133,7 @@ def check_job(args: RenderJob):
         checks.output_pattern(args.output, "-o")
     checks.folder(args.bake_dir, "--bake-dir")
     checks.folder(args.emit_dir, "--emit-dir")
+    budget_of(args.cache_mb)           # --cache-mb, else $SYLVA_CACHE_MB: checked before any work
     if args.scheduler:
         checks.scheduler_address(args.scheduler)
         checks.chunk(args.chunk)
@@ -196,7 +199,7 @@ def job_settings(args: RenderJob, delegate, stage) -> dict:
                                      scene_index.forest_settings(stage))
 
 
-def delegate_job(args: RenderJob, stage, frames, method: str, out_dir: Path, cache: dict | None = None):
+def delegate_job(args: RenderJob, stage, frames, method: str, out_dir: Path, cache=None):
     """The delegate's view of this job (delegate.Job)."""
     from sylva import delegate
 
@@ -208,7 +211,7 @@ def delegate_job(args: RenderJob, stage, frames, method: str, out_dir: Path, cac
                         render_settings=args.settings, bake_dir=Path(args.bake_dir) if args.bake_dir else None,
                         emit_dir=Path(args.emit_dir) if args.emit_dir else None, write_emit=bool(args.write_emit),
                         deep=int(args.deep or 0), quiet=bool(args.quiet),
-                        cache={} if cache is None else cache, say=_say)
+                        cache=Cache(budget_of(args.cache_mb)) if cache is None else cache, say=_say)
 
 
 def deep_name(path: Path) -> Path:
@@ -272,13 +275,14 @@ def _write_frame(path: Path, aovs: dict, vars_, meta: dict, standard: dict, deep
         imageio.write_deep_exr(deep_name(path), *aovs["deep"], {**meta, "deepSamples": deep}, standard)
 
 
-def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cache: dict | None = None) -> list[Path]:
+def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cache=None) -> list[Path]:
     """Render the frames here through the method's delegate session (the
     delegate contract, sylva/delegate.py); returns the files written.
 
-    delegate_cache: what the delegate keeps across frames (the volume's light),
-    when the caller keeps it longer than this job (a farm worker across the
-    chunks of a shot); by default it lives for this job's frames."""
+    delegate_cache: what the delegate keeps across frames (a sylva.cache.Cache:
+    the volume's light), when the caller keeps it longer than this job (a farm
+    worker across the chunks of a shot); by default it lives for this job's
+    frames. After each frame it is fitted to its memory budget (--cache-mb)."""
     job = delegate_job(args, stage, frames, method, out_dir, delegate_cache)
     session = registry.delegate(method).open(job)
     deep = int(args.deep or 0)
@@ -290,6 +294,7 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cach
     try:
         for n, frame in enumerate(frames):
             aovs = session.render(frame, lambda f, n=n: progress(n + f))
+            kept = job.cache.fit()       # what stays for the next frames, within the budget
             stats = aovs.get("stats", {})
             scene = aovs["scene"]
             timings = {k: v for k, v in stats.items() if k.endswith("seconds")}
@@ -304,8 +309,9 @@ def render_frames(args: RenderJob, stage, frames, method, out_dir, delegate_cach
                 meta["counts"] = counts
             if settings:
                 meta["delegateSettings"] = settings
+            meta["cache"] = {"keptBytes": int(kept), "budgetBytes": int(job.cache.budget)}
             meta.update(aovs.get("header", {}))
-            notes = list(aovs.get("notes", ()))
+            notes = list(aovs.get("notes", ())) + [n for n in job.cache.notes if n not in said]
             if notes:
                 meta["notes"] = notes
             for note in notes:

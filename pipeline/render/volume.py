@@ -14,8 +14,9 @@ through the forest and the meshes; per surface an exact shadow ray to the sun
 and a map of its cosine-weighted sky visibility. The light is made once per
 forest and sun, for what a frame can see (the trees its rays can reach, the
 sky-map tiles around the ground they hit: kernels/probe.py), and reused by every
-frame of a job that passes its `cache` (render(..., cache=d) with the same dict
-d each frame: what `sylva render` does), each frame making what it newly sees.
+frame of a job that passes its `cache` (render(..., cache=c) with the same
+sylva.cache.Cache c each frame: what `sylva render` does), each frame making
+what it newly sees.
 
 Its settings are SETTINGS below, each with its default, domain and meaning
 (`sylva plugins volume` prints them; `--quality` picks a preset of them).
@@ -149,11 +150,18 @@ def upscale(image: np.ndarray, height: int, width: int, nearest: bool = False) -
     return (rows[:, x0] * (1 - fx).reshape(shape) + rows[:, x1] * fx.reshape(shape)).astype(image.dtype)
 
 
-def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen: bool = False,
+def _store(cache):
+    """The caller's cache, or one for this call alone (no budget to keep to)."""
+    from sylva.cache import Cache
+
+    return Cache(budget=1 << 62) if cache is None else cache
+
+
+def prepare(scene, settings: dict | None = None, cache=None, seen: bool = False,
             only: np.ndarray | None = None) -> packing.Forest:
     """Pack the scene and attach the light: per voxel (the sun, the dome) and
-    per surface (the dome's visibility maps). cache: a dict the caller keeps for
-    a job (a shot's frames); the light of the last forest and sun stays in it,
+    per surface (the dome's visibility maps). cache: a sylva.cache.Cache the caller
+    keeps for a job (a shot's frames); the light of the last forest and sun stays in it,
     so later frames of the same forest make only what they add. Without one the
     light is made for this call alone.
 
@@ -167,7 +175,7 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
     surface maps (render_layers: the trees the camera draws as volumes, over
     meshes another pass shades)."""
     s = _settings(settings)
-    store = {} if cache is None else cache
+    store = _store(cache)
     forest = packing.pack(scene)
     packing.attach_meshes(forest, scene)
     dome = scene.has_dome
@@ -177,10 +185,10 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
     stored = {key: "exact" if s[key] == "exact" else "stored" for key in ("sun_shadows", "sky_shadows")}
     sky = sky + (stored["sun_shadows"], stored["sky_shadows"], float(s["sky_light_step"]))
     key = packing.light_key(scene, s["light_step"], bool(s["skip_empty"]), sky)
-    light = store.get("light")
-    if light is None or light[0] != key:
-        # one forest at a time: the light of many trees is large
-        store.pop("light", None)
+    light = store.get("light", key)
+    if light is None:
+        # one forest at a time: the light of many trees is large (the old goes before the new is made)
+        store.drop("light")
         skip = bool(s["skip_empty"])
         pool = packing.LightPool(forest, scene.sun.direction, s["light_step"] * forest.min_spacing, skip,
                                  sky[0] if dome and s["sky_shadows"] != "exact" else 0, sky[1] if dome else 1,
@@ -189,8 +197,8 @@ def prepare(scene, settings: dict | None = None, cache: dict | None = None, seen
         if dome and len(forest.tris):
             tiles = packing.SkyTiles(forest, s["sky_light_step"] * forest.min_spacing, skip, sky[2],
                                      sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
-        light = store["light"] = (key, pool, tiles)
-    _, pool, tiles = light
+        light = store.put("light", (pool, tiles), key)
+    pool, tiles = light
     t0 = time.perf_counter()
     made = 0
     if only is not None:
@@ -268,7 +276,7 @@ def _samples(tile_samples) -> int:
     return int(tile_samples.sum())
 
 
-def render(scene, settings: dict | None = None, progress=None, deep: int = 0, cache: dict | None = None) -> dict:
+def render(scene, settings: dict | None = None, progress=None, deep: int = 0, cache=None) -> dict:
     """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W) camera depth;
     with deep > 0 also "deep": (count (H, W) int32, samples (N, 6) float32: r g b a z zback,
     pixel by pixel in row order, front to back, at most `deep` a pixel). cache: see
@@ -280,9 +288,9 @@ def render(scene, settings: dict | None = None, progress=None, deep: int = 0, ca
     if deep and s["resolution_scale"] != 1:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; resolution_scale "
                          f"{s['resolution_scale']} must be 1")
-    store = {} if cache is None else cache
+    store = _store(cache)
     # a pass a DistantLight direction, the key sun's with the dome; each keeps its own light
-    passes = [(scene, store, None)] + [(sun_alone(scene, sun), store.setdefault(f"sun:{i + 1}", {}),
+    passes = [(scene, store, None)] + [(sun_alone(scene, sun), store.child(f"sun {i + 2}"),
                                         (0.0, 0.0, 0.0)) for i, sun in enumerate(scene.other_suns)]
     total, stats = None, {}
     for k, (lit, kept, background) in enumerate(passes):
@@ -360,7 +368,7 @@ def _frame(scene, s, cache, deep, progress, background) -> dict:
 LAYER_SAMPLES = 16     # render_layers: deep samples a pixel (beyond, the rest merge into the last)
 
 
-def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache: dict | None = None,
+def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache=None,
                   cap: int = LAYER_SAMPLES) -> tuple[np.ndarray, np.ndarray, dict]:
     """The trees of `drawn` (a bool per instance) volume-rendered as the
     reference renders them, as each pixel's front-to-back samples for another

@@ -24,10 +24,11 @@ Its settings are SETTINGS below, each with its default, domain and meaning
 (`sylva plugins impostor` prints them). `open(job)` is the render job's
 session over a shot (shot.Shot: the bake, then every frame in memory).
 
-`cache` (a dict the caller keeps for a shot, shot.py) holds what frames
-share: the cards' deep shadow maps, texture files read (a budget of
-imageio.TextureCache.BUDGET), and the blend mode's packed tiles. Without one
-a frame builds all of it for itself: nothing is kept between calls.
+`cache` (a sylva.cache.Cache the caller keeps for a shot, shot.py) holds
+what frames share: the cards' deep shadow maps, texture files read (a budget
+of imageio.TextureCache.BUDGET), the blend mode's packed tiles, the ground's
+sky maps and the near trees' volume light, under the render's memory budget.
+Without one a frame builds all of it for itself: nothing is kept between calls.
 
 Example::
 
@@ -106,14 +107,12 @@ def _shadow_map(direction, cards, card_textures, tex_args, cache):
         h.update(np.ascontiguousarray(a).tobytes())
     for p in sorted(set(card_textures)):       # each card's texture: its index, hashed with the cards
         h.update(repr(imageio.texture_key(p) if os.path.isfile(p) else p).encode())
-    key = "map:" + h.hexdigest()
-    store = cache
-    if key not in store:
-        maps = [k for k in store if isinstance(k, str) and k.startswith("map:")]
-        for k in maps[:max(0, len(maps) - 3)]:      # keep the last few (animated cards make new ones)
-            store.pop(k)
-        store[key] = shadowmap.build(direction, *cards, *tex_args, _map_texel(cards, tex_args[2]))
-    return store[key]
+    key = h.hexdigest()
+    maps = cache.get("shadow-map", key)
+    if maps is None:        # the last few are kept (animated cards make new ones)
+        maps = cache.put("shadow-map", shadowmap.build(direction, *cards, *tex_args, _map_texel(cards, tex_args[2])),
+                         key, keep=4)
+    return maps
 
 
 def _near_radii(value, where):
@@ -171,11 +170,14 @@ del S
 WARM = (("the bake and the blend impostor", []), ("the paper impostor", ["--impostor-mode", "paper"]),
         ("deep frames", ["--deep"]))
 
-def _texture(scene, name, cache: dict):
+def _texture(scene, name, cache):
     """A texture of the scene: from memory (the shot's records) or read from its file."""
     if name in scene.textures:
         return scene.textures[name]
-    return cache.setdefault("textures", imageio.TextureCache()).get(name)
+    files = cache.get("texture-files")
+    if files is None:
+        files = cache.put("texture-files", imageio.TextureCache())
+    return files.get(name)
 
 
 def _pack_textures(arrays):
@@ -193,22 +195,21 @@ def _card_maps(scene, cache):
     card records and textures (shot.Shot): then the last map is taken as it is,
     without going over the cards again (16,384 trees have 32,768 cards)."""
     sun_t = tuple(np.asarray(scene.sun.direction, np.float64))
-    memo = cache.get("cardmaps-memo")
+    memo = cache.get("card-maps")
     if memo is not None and memo[0] is scene.shadow_cards and memo[1] == sun_t \
             and all(scene.textures.get(p) is a for p, a in memo[2]):
         return memo[3]
     paths = sorted({q.texture for q in scene.shadow_cards})
-    key = "cards:" + "|".join(paths)
-    store = cache
-    if key not in store:
-        store[key] = _pack_textures([_texture(scene, p, cache) for p in paths])
-    tex_args = store[key]
+    tex_args = cache.get("card-textures", tuple(paths))
+    if tex_args is None:
+        tex_args = cache.put("card-textures", _pack_textures([_texture(scene, p, cache) for p in paths]),
+                             tuple(paths), keep=2)
     tex_index = {p: i for i, p in enumerate(paths)}
     sun = np.asarray(scene.sun.direction, np.float64)
     sc = _pack_quads(sun_cards(scene.shadow_cards, sun), tex_index, with_tree=False)[0]   # read through maps
     # the sky cards stay in the emitted layers; the ground's dome comes from _ground_sky
     maps = _shadow_map(sun, sc, [paths[k] for k in sc[5]], tex_args, cache)
-    cache["cardmaps-memo"] = (scene.shadow_cards, sun_t, tuple((p, scene.textures.get(p)) for p in paths), maps)
+    cache.put("card-maps", (scene.shadow_cards, sun_t, tuple((p, scene.textures.get(p)) for p in paths), maps))
     return maps
 
 
@@ -234,7 +235,7 @@ def _forest_of(scene, cache):
     if memo is None or not all(a is b for a, b in zip(memo[0], static)):
         forest = packing.pack(scene)
         packing.attach_meshes(forest, scene)
-        memo = cache["forest"] = (static, forest)
+        memo = cache.put("forest", (static, forest))
     return memo[1]
 
 
@@ -249,39 +250,38 @@ def _ground_sky(scene, cache):
     # what the map depends on is what the reference's light depends on (the
     # sun direction besides, fixed per shot), keyed the same way
     dome = scene.has_dome
-    store = cache
     # hashing the volumes costs ~10 ms: a shot's frames share the same static
     # records (shot.Shot), so the key is kept for as long as they are the same objects
     static = (scene.prototypes, scene.instances, scene.meshes)
     light = (tuple(np.asarray(scene.sun.direction, np.float64)), dome, scene.dome.key if scene.dome else None)
-    memo = store.get("groundsky-key")
+    memo = cache.get("ground-sky-key")
     if memo is not None and memo[1] == light and all(a is b for a, b in zip(memo[0], static)):
         key = memo[2]
     else:
         # (maps of one value a texel, or rgb under a textured dome: "surface-rgb" names the layout)
-        key = "groundsky:" + packing.light_key(scene, 1.0, True, ("surface-rgb", dome, packing.SKY_TILE,
+        key = packing.light_key(scene, 1.0, True, ("surface-rgb", dome, packing.SKY_TILE,
                                                                    packing.SURFACE_MAP_DIRECTIONS, packing.SURFACE_MAP_STEP))
-        store["groundsky-key"] = (static, light, key)
-    if key not in store:
-        for k in [k for k in store if isinstance(k, str) and k.startswith("groundsky:")]:
-            store.pop(k)                    # one forest's map at a time
+        cache.put("ground-sky-key", (static, light, key))
+    made = cache.get("ground-sky", key)
+    if made is None:
+        cache.drop("ground-sky")            # one forest's map at a time
         forest = _forest_of(scene, cache)
         tiles = None
         if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and dome:
             tiles = packing.SkyTiles(forest, forest.min_spacing, True, packing.SURFACE_MAP_DIRECTIONS,
                                      packing.SURFACE_MAP_STEP * forest.min_spacing,
                                      packing.SKY_REACH * packing.trees_extent(forest))
-            folder = store.get("folder")    # the shot's bake folder: the map is kept beside the bakes
-            kept = _load_maps(folder, key) if folder else None
+            folder = cache.folder           # the shot's bake folder: the map is kept beside the bakes
+            kept = _load_maps(folder, "groundsky:" + key) if folder else None
             if kept is not None:
                 tiles.merge(kept)
-        store[key] = (forest, tiles)
-    forest, tiles = store[key]
+        made = cache.put("ground-sky", (forest, tiles), key)
+    forest, tiles = made
     if tiles is None:
         return forest.tri_group, forest.groups, forest.sky_map
     cam = scene.camera
-    if tiles.ensure_seen(forest, camera_of(cam, cam.width, cam.height), 1) and store.get("folder"):
-        _save_maps(store["folder"], key, tiles.export())
+    if tiles.ensure_seen(forest, camera_of(cam, cam.width, cam.height), 1) and cache.folder:
+        _save_maps(cache.folder, "groundsky:" + key, tiles.export())
     return tiles.tri_group, tiles.groups, tiles.sky_map
 
 
@@ -305,7 +305,7 @@ def _neighbour_sky(scene, cache, drawn, proto_box, on: bool = True):
     memo = cache.get("cover")
     dome_key = scene.dome.key if scene.dome is not None else tuple(np.asarray(scene.sky, np.float64))
     if memo is None or memo[1] != dome_key or not all(a is b for a, b in zip(memo[0], static)):
-        memo = cache["cover"] = (static, dome_key, np.ones((n,) + COVER_NODES, np.float32), np.zeros(n, np.bool_))
+        memo = cache.put("cover", (static, dome_key, np.ones((n,) + COVER_NODES, np.float32), np.zeros(n, np.bool_)))
     _, _, cover, have = memo
     todo = np.flatnonzero(np.asarray(drawn, np.bool_) & ~have)
     if len(todo):
@@ -420,7 +420,7 @@ def synthesis(settings: dict):
     return Synthesis(s["warp"], s["supersample"], s["iterations"], s["view_error"]).check()
 
 
-def render(scene, settings: dict | None = None, progress=None, cache: dict | None = None, deep: int = 0,
+def render(scene, settings: dict | None = None, progress=None, cache=None, deep: int = 0,
            auto=None) -> dict:
     """AOVs of one frame: color (H, W, 3) linear, alpha (H, W), depth (H, W); with deep > 0
     also "deep": (count (H, W) int32, samples (N, 6) float32: r g b a z zback, pixel by
@@ -439,7 +439,9 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
     kernel instead, its samples composited with the texels by depth in the same
     pixels, over the same ground; a frame whose budget only the reference meets
     is the reference's (render/volume.render)."""
-    cache = {} if cache is None else cache
+    from sylva.cache import Cache
+
+    cache = Cache(budget=1 << 62) if cache is None else cache
     passes = tuple(scene.sun_passes)
     if passes and len(passes) != len(scene.other_suns):
         raise RuntimeError(f"impostor delegate: {len(passes)} light passes for {len(scene.other_suns)} other suns")
@@ -450,9 +452,9 @@ def render(scene, settings: dict | None = None, progress=None, cache: dict | Non
         return aovs
     stats = aovs["stats"]
     for k, lit in enumerate(passes):
-        kept = cache.setdefault(f"sun:{k + 1}", {"folder": cache.get("folder")})
-        if cache.get("forest") is not None:
-            kept["forest"] = cache["forest"]        # the packed volumes, shared (the same static records)
+        kept = cache.child(f"sun {k + 2}")
+        if cache.get("forest") is not None:         # the packed volumes, shared (the same static records)
+            kept.put("forest", cache.get("forest"))
         step = None if progress is None else (lambda f, k=k: progress((k + 1 + f) / (1 + len(passes))))
         part = _render_pass(lit, settings, step, kept, deep, auto, forms=forms)
         part.pop("forms", None)
@@ -524,16 +526,19 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
         missing = [g.asset for g in scene.prototypes if g.asset not in scene.bakes]
         if missing:
             raise InputError(f"impostor delegate (blend): no bake in memory for {missing[0]!r}")
-        store = cache
         tiles_key = tuple((g.asset, scene.bakes[g.asset].content_hash) for g in scene.prototypes)
         h = hashlib.sha256(np.ascontiguousarray(scene.instances.to_world).tobytes())
         h.update(np.ascontiguousarray(scene.instances.prototype).tobytes())
-        old = store.get("blend")
+        old = cache.get("blend-tiles")
         if old is None or old[0] != tiles_key:         # packs the tiles once per set of bakes
-            store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes))
+            # (pinned: the packed tiles are the bakes' own, taken over, the only copy in memory)
+            cache.drop("blend-tiles")
+            old = cache.put("blend-tiles", (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes)),
+                            pinned=True)
         elif old[1] != h.hexdigest():                  # moved instances: only they are packed again
-            store["blend"] = (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2]))
-        pk = store["blend"][2]
+            old = cache.put("blend-tiles", (tiles_key, h.hexdigest(), viewblend.pack(scene, scene.bakes, reuse=old[2])),
+                            pinned=True)
+        pk = old[2]
         warm.wait(*background_kernels("blend"))     # their background compile, where the job started one
         drawn, level, counts = viewblend.frame_instances(pk, cam, s["lod"])
         layers = (np.zeros(0, np.int64), np.zeros((0, 6), np.float32))
@@ -549,7 +554,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
                 from sylva.render import volume
 
                 off, samples, vstats = volume.render_layers(scene, near, volume.QUALITY["preview"],
-                                                            cache.setdefault("near-volume", {}))
+                                                            cache.child("near-volume"))
                 layers = (off, samples)
                 stats.update(vstats)
                 drawn = drawn & ~near
@@ -577,7 +582,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
             stats["auto_unbaked"] = int(unbaked.sum())
             if forms.reference:
                 # the reference renders every light itself: no light passes follow
-                aovs = volume.render(scene, {}, progress, deep=deep, cache=cache.setdefault("auto-reference", {}))
+                aovs = volume.render(scene, {}, progress, deep=deep, cache=cache.child("auto-reference"))
                 aovs["stats"] = {**aovs.get("stats", {}), **stats}
                 aovs["reference"] = True
                 return aovs
@@ -588,7 +593,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
             counts["inside"] = int((visible & inside & ~forms.volume).sum())    # the volume form draws those
             if forms.volume.any():
                 off, samples, vstats = volume.render_layers(scene, forms.volume, forms.volume_settings,
-                                                            cache.setdefault("auto-volume", {}))
+                                                            cache.child("auto-volume"))
                 layers = (off, samples)
                 stats.update(vstats)
         per_ray, views, clamped = viewblend.frame_views(pk, cam, level, s["views"], s["ray_cells"],

@@ -95,7 +95,7 @@ def shot_of(job: Job, bake_dir: Path, auto: bool = False):
     return Shot(job.stage_path, bake_dir, emit_dir=Path(job.emit_dir) if job.emit_dir else Path(job.out_dir) / "emit",
                 camera=job.camera, resolution=job.resolution, settings=job.render_settings,
                 lod_target=job.settings["lod"], mode="blend" if auto else job.settings["mode"],
-                write_emit=job.write_emit, say=job.say, delegate_settings=rest, auto=request,
+                write_emit=job.write_emit, say=job.say, delegate_settings=rest, auto=request, cache=job.cache,
                 stage=emit_mod.open_with_bake(job.stage_path, bake_dir, job.stage))
 
 

@@ -62,7 +62,7 @@ class Shot:
 
     def __init__(self, stage_path, bake_dir: Path, *, emit_dir: Path | None = None, camera=None, resolution=None,
                  settings=None, lod_target=None, mode=None, write_emit=False, say=print, stage=None,
-                 delegate_settings: dict | None = None, auto=None):
+                 delegate_settings: dict | None = None, auto=None, cache=None):
         from sylva.jobs import emit as emit_mod
 
         if lod_target is not None and not lod_target > 0:
@@ -89,7 +89,11 @@ class Shot:
         self._emit_cache: dict = {}    # the same, for --write-emit in the blend mode
         # the delegate's per-shot cache (shadow maps, card textures, packed tiles); the ground's
         # sky maps are also kept in the bake folder, for the shot's other jobs (farm chunks)
-        self.cache: dict = {"folder": self.bake_dir}
+        # (sylva.cache.Cache: the job's, under its memory budget, else one of the shot's own)
+        from sylva.cache import Cache
+
+        self.cache = cache if cache is not None else Cache()
+        self.cache.folder = self.bake_dir
         self.mode = mode
         self.delegate_settings = dict(delegate_settings or {})
         checked = self.delegate.settings_of(self.delegate_settings)   # unknown or bad settings fail before any frame
