@@ -10,6 +10,7 @@ import pytest
 from pxr import Gf
 
 from helpers_stages import box_asset, stage_with_volumes
+from sylva.cache import Cache
 from sylva.io import imageio
 from sylva.jobs import bake as bake_mod
 from sylva.plugins.impostor import shot as shot_mod
@@ -54,7 +55,7 @@ def test_the_cover_grid_equals_a_brute_force_over_the_same_directions(tmp_path):
     boxes = np.array([viewblend._support_local(g) for g in scene.prototypes]).reshape(-1, 6)
     np.testing.assert_allclose(boxes[:, :3], 0.0, atol=1e-9)
     np.testing.assert_allclose(boxes[:, 3:], SIDE, atol=1e-9)
-    cover = impostor._neighbour_sky(scene, {}, np.ones(len(scene.instances), bool), boxes)
+    cover = impostor._neighbour_sky(scene, Cache(), np.ones(len(scene.instances), bool), boxes)
     assert cover.shape == (3,) + impostor.COVER_NODES
     dirs = packing.sphere_directions(impostor.COVER_DIRECTIONS)
     nz, ny, nx = impostor.COVER_NODES
