@@ -25,17 +25,22 @@ number for a disk, CELLS for a cylinder: the midpoint rule's error falls as
 its size (tests/test_local_lights.py against the closed forms).
 Not rendered, and said in a note: shaping (cone, focus, IES), texture files
 on rect lights, light filters.
+
+A light type is a `Kind` in KINDS: which prims it takes, how it reads their
+sizes, its world emitting area (for inputs:normalize) and its patches. The
+scene index reads every prim a kind takes (kind_of) and the renderer draws
+whatever patches come out, so a new light type is one more entry here.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 SPOT_VALUES = 10
 CELLS = 8              # a rect's cells along each side; a disk's as many cells, a cylinder's pieces this many
-KINDS = ("SphereLight", "RectLight", "DiskLight", "CylinderLight")
 
 
 @dataclass(frozen=True)
@@ -52,19 +57,18 @@ class LocalLight:
 
 
 def read(prim, time, xf_cache, emission, matrix) -> LocalLight:
-    """The light of a UsdLux Sphere/Rect/Disk/CylinderLight prim at time (its
-    sizes checked: finite and positive, else an InputError naming them)."""
+    """The light of a prim some kind takes (kind_of) at time: its sizes checked
+    (finite and positive, else an InputError naming them), its transform, its
+    emission."""
     from pxr import UsdLux
 
     from sylva.errors import InputError
 
-    kind = prim.GetTypeName()
-    schema = getattr(UsdLux, kind)(prim)
+    kind = kind_of(prim)
     sizes = {}
-    names = {"SphereLight": ("radius",), "RectLight": ("width", "height"), "DiskLight": ("radius",),
-             "CylinderLight": ("length", "radius")}[kind]
-    for name in names:
-        value = getattr(schema, f"Get{name.capitalize()}Attr")().Get(time)
+    for name in kind.sizes:
+        attr = prim.GetAttribute(f"inputs:{name}")
+        value = attr.Get(time) if attr else None
         value = getattr(LocalLight, name) if value is None else float(value)
         if not (math.isfinite(value) and value > 0):
             raise InputError(f"{prim.GetPath()}.inputs:{name}: {value} must be a finite size above 0")
@@ -73,9 +77,10 @@ def read(prim, time, xf_cache, emission, matrix) -> LocalLight:
     m = matrix(xf_cache.GetLocalToWorldTransform(prim))
     if not (np.all(np.isfinite(m)) and abs(np.linalg.det(m[:3, :3])) > 1e-18):
         raise InputError(f"{prim.GetPath()}: its transform is singular or non-finite")
-    return LocalLight(kind=kind, path=str(prim.GetPath()), to_world=m,
-                      radiance=np.asarray(emission(UsdLux.LightAPI(prim), time), np.float64), normalize=normalize,
-                      **sizes)
+    light = LocalLight(kind=kind.name, path=str(prim.GetPath()), to_world=m,
+                       radiance=np.asarray(emission(UsdLux.LightAPI(prim), time), np.float64), normalize=normalize,
+                       **sizes)
+    return kind.read(prim, time, light) if kind.read is not None else light
 
 
 def _world(m, p):
@@ -116,13 +121,7 @@ def _cells(light: LocalLight):
 
 def area(light: LocalLight) -> float:
     """The light's world emitting surface area (inputs:normalize divides by it)."""
-    m = light.to_world
-    if light.kind == "SphereLight":
-        return 4 * math.pi * (light.radius * _mean_scale(m)) ** 2
-    if light.kind in ("RectLight", "DiskLight"):
-        return float(_cells(light)[1].sum())
-    ax = np.linalg.norm(m[:3, :3] @ np.array([1.0, 0, 0]))
-    return 2 * math.pi * light.radius * _side_scale(m) * light.length * ax
+    return float(KINDS[light.kind].area(light))
 
 
 def _side_scale(m) -> float:
@@ -141,26 +140,88 @@ def patches(lights) -> np.ndarray:
         L = np.asarray(light.radiance, np.float64)
         if light.normalize:
             L = L / area(light)
-        m = light.to_world
-        if light.kind == "SphereLight":
-            r = light.radius * _mean_scale(m)
-            rows.append(np.concatenate([m[:3, 3], np.zeros(3), [0.0], L * math.pi * r * r])[None])
-        elif light.kind in ("RectLight", "DiskLight"):
-            centre, areas, normal = _cells(light)
-            rows.append(np.concatenate([centre, normal, np.ones((len(areas), 1)), areas[:, None] * L[None]], 1))
-        else:
-            n = CELLS
-            x = ((np.arange(n) + 0.5) / n - 0.5) * light.length
-            centre = _world(m, np.stack([x, np.zeros(n), np.zeros(n)], 1))
-            axis = m[:3, :3] @ np.array([1.0, 0, 0])
-            piece = np.linalg.norm(axis) * light.length / n
-            axis = axis / np.linalg.norm(axis)
-            intensity = L * 2 * light.radius * _side_scale(m) * piece
-            rows.append(np.concatenate([centre, np.broadcast_to(axis, (n, 3)), np.full((n, 1), 2.0),
-                                        np.broadcast_to(intensity, (n, 3))], 1))
+        rows.append(np.asarray(KINDS[light.kind].patches(light, L), np.float64).reshape(-1, SPOT_VALUES))
     if not rows:
         return np.zeros((0, SPOT_VALUES), np.float64)
     return np.ascontiguousarray(np.concatenate(rows), np.float64)
+
+
+# ---------------------------------------------------------------- the kinds
+
+def _sphere_area(light):
+    return 4 * math.pi * (light.radius * _mean_scale(light.to_world)) ** 2
+
+
+def _sphere_patches(light, L):
+    m = light.to_world
+    r = light.radius * _mean_scale(m)
+    return np.concatenate([m[:3, 3], np.zeros(3), [0.0], L * math.pi * r * r])[None]
+
+
+def _plane_area(light):
+    return _cells(light)[1].sum()
+
+
+def _plane_patches(light, L):
+    centre, areas, normal = _cells(light)
+    return np.concatenate([centre, normal, np.ones((len(areas), 1)), areas[:, None] * L[None]], 1)
+
+
+def _cylinder_area(light):
+    ax = np.linalg.norm(light.to_world[:3, :3] @ np.array([1.0, 0, 0]))
+    return 2 * math.pi * light.radius * _side_scale(light.to_world) * light.length * ax
+
+
+def _cylinder_patches(light, L):
+    m, n = light.to_world, CELLS
+    x = ((np.arange(n) + 0.5) / n - 0.5) * light.length
+    centre = _world(m, np.stack([x, np.zeros(n), np.zeros(n)], 1))
+    axis = m[:3, :3] @ np.array([1.0, 0, 0])
+    piece = np.linalg.norm(axis) * light.length / n
+    axis = axis / np.linalg.norm(axis)
+    intensity = L * 2 * light.radius * _side_scale(m) * piece
+    return np.concatenate([centre, np.broadcast_to(axis, (n, 3)), np.full((n, 1), 2.0),
+                           np.broadcast_to(intensity, (n, 3))], 1)
+
+
+@dataclass(frozen=True)
+class Kind:
+    """A light type: `takes(prim)`, the size inputs it reads (inputs:<name>,
+    LocalLight's defaults where unauthored), `read(prim, time, light)` for
+    more than sizes (None: nothing more), its world area and its patches
+    (light, L after normalize) -> (n, SPOT_VALUES)."""
+    name: str
+    takes: Callable
+    sizes: tuple
+    area: Callable
+    patches: Callable
+    read: Callable | None = None
+
+
+def _typed(name):
+    return lambda prim: prim.GetTypeName() == name
+
+
+KINDS: dict[str, Kind] = {k.name: k for k in (
+    Kind("SphereLight", _typed("SphereLight"), ("radius",), _sphere_area, _sphere_patches),
+    Kind("RectLight", _typed("RectLight"), ("width", "height"), _plane_area, _plane_patches),
+    Kind("DiskLight", _typed("DiskLight"), ("radius",), _plane_area, _plane_patches),
+    Kind("CylinderLight", _typed("CylinderLight"), ("length", "radius"), _cylinder_area, _cylinder_patches),
+)}
+
+
+def kind_of(prim) -> Kind | None:
+    """The kind that takes this light prim, or None (Sylva does not render it)."""
+    for kind in KINDS.values():
+        if kind.takes(prim):
+            return kind
+    return None
+
+
+def names() -> str:
+    """The local light types rendered, for a note: "Sphere, Rect, Disk and Cylinder lights"."""
+    short = [n[:-5] if n.endswith("Light") else n for n in KINDS]
+    return f"{', '.join(short[:-1])} and {short[-1]} lights" if len(short) > 1 else f"{short[0]} lights"
 
 
 def unsupported(prim, time) -> list[str]:

@@ -389,13 +389,13 @@ def _lights(stage, time, xf_cache):
         light = UsdLux.LightAPI(prim)
         if not np.any(emission(light, time) > 0):
             continue
-        if prim.GetTypeName() in local_lights.KINDS:
+        if local_lights.kind_of(prim) is not None:
             local.append(local_lights.read(prim, time, xf_cache, emission, _matrix))
             for what in local_lights.unsupported(prim, time):
                 notes.append(f"{prim.GetPath()}.{what} is not rendered: the light is rendered without it")
         else:
             notes.append(f"{prim.GetTypeName() or 'light'} {prim.GetPath()} is not rendered: Sylva renders "
-                         "Distant, Dome, Sphere, Rect, Disk and Cylinder lights")
+                         f"Distant and Dome lights, and {local_lights.names()}")
     return sun, others, sky, dome, tuple(local), notes
 
 
@@ -465,6 +465,8 @@ def read_scene(stage, time: float, *, camera: str | None = None, resolution=None
         elif prim.IsA(UsdGeom.Mesh):
             if img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
                 return
+            if local_lights.kind_of(prim) is not None:
+                return          # a light's own surface (a mesh light): it emits, as a light, and is not drawn
             rec = _mesh_record(prim, tc, xf_cache)
             if rec is not None:
                 meshes.append(rec)
