@@ -224,6 +224,12 @@ def names() -> str:
     return f"{', '.join(short[:-1])} and {short[-1]} lights" if len(short) > 1 else f"{short[0]} lights"
 
 
+def notes(prim, time) -> list[str]:
+    """A note for each thing of a local light Sylva does not render."""
+    return [f"{prim.GetPath()}.{what} is not rendered: the light is rendered without it"
+            for what in unsupported(prim, time)]
+
+
 def unsupported(prim, time) -> list[str]:
     """What of a local light Sylva does not render (a note each): shaping, a rect's texture, filters."""
     said = []

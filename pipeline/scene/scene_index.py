@@ -391,8 +391,7 @@ def _lights(stage, time, xf_cache):
             continue
         if local_lights.kind_of(prim) is not None:
             local.append(local_lights.read(prim, time, xf_cache, emission, _matrix))
-            for what in local_lights.unsupported(prim, time):
-                notes.append(f"{prim.GetPath()}.{what} is not rendered: the light is rendered without it")
+            notes.extend(local_lights.notes(prim, time))
         else:
             notes.append(f"{prim.GetTypeName() or 'light'} {prim.GetPath()} is not rendered: Sylva renders "
                          f"Distant and Dome lights, and {local_lights.names()}")
