@@ -123,6 +123,65 @@ def test_a_rect_light_lights_the_ground_as_the_form_factor(tmp_path):
     assert rgb.max() == 0.0
 
 
+def _panel_form_factor(path, h, w, ht):
+    p = _ground_points(path)
+    x1, x2 = (-w / 2 - p[..., 0]) / h, (w / 2 - p[..., 0]) / h
+    y1, y2 = (-ht / 2 - p[..., 1]) / h, (ht / 2 - p[..., 1]) / h
+    return _corner(x2, y2) - _corner(x1, y2) - _corner(x2, y1) + _corner(x1, y1)
+
+
+def test_a_mesh_light_lights_the_ground_as_the_form_factor_from_its_front_faces(tmp_path):
+    """A Mesh with MeshLightAPI: a 3 x 1.5 panel of two faces (a quad and its
+    triangulation are the same surface) 2 above the ground. Facing down it
+    gives the rectangle's form factor; wound the other way it faces up and
+    the ground is dark, unless doubleSided; normalized, the power is the same
+    whatever the panel's size; the mesh itself is not drawn (the ground
+    under it is lit, as the form factor says)."""
+    h, w, ht, L = 2.0, 3.0, 1.5, 5.0
+    corners = [(-w / 2, -ht / 2, h), (w / 2, -ht / 2, h), (w / 2, ht / 2, h), (-w / 2, ht / 2, h)]
+
+    def panel(faces, counts, double=False, normalize=False, intensity=L):
+        def add(stage):
+            mesh = UsdGeom.Mesh.Define(stage, "/Lights/Panel")
+            mesh.CreatePointsAttr([Gf.Vec3f(*c) for c in corners])
+            mesh.CreateFaceVertexCountsAttr(counts)
+            mesh.CreateFaceVertexIndicesAttr(faces)
+            mesh.CreateDoubleSidedAttr(double)
+            UsdLux.MeshLightAPI.Apply(mesh.GetPrim())
+            light = UsdLux.LightAPI(mesh.GetPrim())
+            light.CreateIntensityAttr(intensity)
+            light.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
+            light.CreateNormalizeAttr(normalize)
+        return add
+
+    down_quad = panel([0, 3, 2, 1], [4])                       # clockwise seen from above: the front faces -Z
+    down_tris = panel([0, 3, 2, 0, 2, 1], [3, 3])
+    up = panel([0, 1, 2, 3], [4])
+    cases = {"quad": down_quad, "tris": down_tris, "up": up, "up-double": panel([0, 1, 2, 3], [4], double=True),
+             "normalized": panel([0, 3, 2, 1], [4], normalize=True, intensity=L * w * ht)}
+    images = {}
+    for name, add in cases.items():
+        (tmp_path / name).mkdir()
+        path = _ground_stage(tmp_path / name, add)
+        images[name], _, proc = _render(path, tmp_path, f"r-{name}")
+        assert "note" not in proc.stderr, proc.stderr
+    want = L * _panel_form_factor(path, h, w, ht)
+    for name in ("quad", "tris", "up-double", "normalized"):
+        for c, tint in enumerate((1.0, 0.5, 0.25)):
+            np.testing.assert_allclose(images[name][..., c], tint * want, rtol=0.02, err_msg=name)
+    assert images["up"].max() == 0.0
+
+    def glowing(stage):         # a bound material's glow would tint the light (its default sync mode): a note
+        down_quad(stage)
+        from pxr import UsdShade
+        material = UsdShade.Material.Define(stage, "/Looks/Glow")
+        UsdShade.MaterialBindingAPI.Apply(stage.GetPrimAtPath("/Lights/Panel")).Bind(material)
+    (tmp_path / "g").mkdir()
+    rgb, _, proc = _render(_ground_stage(tmp_path / "g", glowing), tmp_path, "glow")
+    assert "/Lights/Panel.light:materialSyncMode" in proc.stderr and "is not rendered" in proc.stderr
+    np.testing.assert_array_equal(rgb, images["quad"])
+
+
 def test_disk_and_cylinder_lights_give_their_power(tmp_path):
     """Far from the light (20 of its sizes away, straight below), a disk facing
     down is a point of intensity L pi r^2 along its axis, and a cylinder seen

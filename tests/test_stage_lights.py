@@ -98,17 +98,21 @@ def test_constant_domes_sum_and_other_light_kinds_are_said(tmp_path):
         extra = UsdLux.DomeLight.Define(stage, "/Lights/Bounce")
         extra.CreateIntensityAttr(0.25)
         extra.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
-        glow = UsdGeom.Mesh.Define(stage, "/Lights/Glow")        # a mesh light: not one Sylva renders
+        glow = UsdGeom.Mesh.Define(stage, "/Lights/Glow")        # a mesh light without faces: emits nothing
         UsdLux.MeshLightAPI.Apply(glow.GetPrim())
         UsdLux.LightAPI(glow.GetPrim()).CreateIntensityAttr(50.0)
+        plugin = UsdLux.PluginLight.Define(stage, "/Lights/Studio")    # a renderer's own light: not rendered
+        UsdLux.LightAPI(plugin.GetPrim()).CreateIntensityAttr(50.0)
         UsdLux.RectLight.Define(stage, "/Lights/Card").CreateIntensityAttr(0.0)     # off: nothing said
         UsdLux.SphereLight.Define(stage, "/Lights/Bulb").CreateIntensityAttr(50.0)   # rendered: nothing said
 
     scene = _read(_over(tmp_path, "domes.usda", edit))
     np.testing.assert_allclose(scene.sky, np.asarray(one.sky) + 0.25 * np.array([1.0, 0.5, 0.25]), rtol=1e-6)
     said = [n for n in scene.notes if n not in one.notes]
-    assert len(said) == 1 and "Mesh /Lights/Glow is not rendered" in said[0], said
-    assert [light.path for light in scene.local_lights] == ["/Lights/Bulb"]
+    assert len(said) == 2, said
+    assert "mesh light /Lights/Glow has no faces: it emits nothing" in said
+    assert any("PluginLight /Lights/Studio is not rendered" in n and "Mesh lights" in n for n in said), said
+    assert sorted(light.path for light in scene.local_lights) == ["/Lights/Bulb", "/Lights/Glow"]
 
 
 def test_an_invisible_light_emits_nothing(tmp_path):

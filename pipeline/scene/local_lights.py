@@ -15,6 +15,13 @@ position, world axis, kind, rgb intensity:
 - CylinderLight (length along X, radius; its side emits, not its caps):
   pieces along the axis, kind 2, I = L 2 r l_piece sin(a, w_out), the
   projected area of a piece of cylinder seen from w_out.
+- A Mesh with MeshLightAPI: its faces (fan-triangulated) emit from their
+  front side (the normal by the mesh's orientation, carried to world by the
+  inverse transpose), both sides when doubleSided; each triangle cut into s^2
+  equal sub-triangles (s enough for CELLS^2 patches a light), kind 1 at each
+  centroid, I = L A_sub max(n . w_out, 0). The mesh itself is not drawn (the
+  other lights' surfaces are not either), and a bound material's glow does
+  not tint it (materialSyncMode: a note).
 
 L is UsdLux's emission (intensity * 2^exposure * color, the blackbody colour
 when enabled); inputs:normalize divides it by the light's world surface area.
@@ -54,6 +61,9 @@ class LocalLight:
     height: float = 1.0           # rect
     radius: float = 0.5           # sphere, disk, cylinder
     length: float = 1.0           # cylinder
+    triangles: np.ndarray | None = None    # mesh: (n, 3, 3) world vertices, front by the right-hand rule
+    normals: np.ndarray | None = None      # mesh: (n, 3) world unit normal of each triangle's front
+    double_sided: bool = False             # mesh: both sides emit
 
 
 def read(prim, time, xf_cache, emission, matrix) -> LocalLight:
@@ -139,7 +149,10 @@ def patches(lights) -> np.ndarray:
     for light in lights:
         L = np.asarray(light.radiance, np.float64)
         if light.normalize:
-            L = L / area(light)
+            a = area(light)
+            if a <= 0:
+                continue            # no surface (a mesh light without faces): nothing to emit
+            L = L / a
         rows.append(np.asarray(KINDS[light.kind].patches(light, L), np.float64).reshape(-1, SPOT_VALUES))
     if not rows:
         return np.zeros((0, SPOT_VALUES), np.float64)
@@ -198,6 +211,74 @@ class Kind:
     read: Callable | None = None
 
 
+def _read_mesh(prim, time, light):
+    """A mesh light's triangles in world space and each one's front normal."""
+    from dataclasses import replace
+
+    from pxr import UsdGeom
+
+    from sylva.errors import InputError
+
+    mesh = UsdGeom.Mesh(prim)
+    points = mesh.GetPointsAttr().Get(time)
+    counts = mesh.GetFaceVertexCountsAttr().Get(time)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
+    if not points or not counts or not indices:       # emits nothing (notes() says so)
+        return replace(light, triangles=np.zeros((0, 3, 3)), normals=np.zeros((0, 3)))
+    pts, idx, counts = np.asarray(points, np.float64), np.asarray(indices, np.int64), np.asarray(counts, np.int64)
+    if idx.max() >= len(pts) or idx.min() < 0 or counts.sum() != len(idx) or counts.min() < 3:
+        raise InputError(f"{prim.GetPath()}.faceVertexIndices: indices do not match points/counts")
+    if not np.all(np.isfinite(pts)):
+        raise InputError(f"{prim.GetPath()}.points: not finite (NaN or inf) at time {time}")
+    tris = []
+    start = 0
+    for c in counts:                       # a fan of each face
+        face = idx[start:start + c]
+        start += c
+        for k in range(1, c - 1):
+            tris.append((face[0], face[k], face[k + 1]))
+    local = pts[np.asarray(tris, np.int64)]                          # (n, 3, 3)
+    normal = np.cross(local[:, 1] - local[:, 0], local[:, 2] - local[:, 0])
+    if mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded:
+        normal = -normal
+    m = light.to_world
+    normal = normal @ np.linalg.inv(m[:3, :3])            # n_world = M^-T n (rows)
+    length = np.linalg.norm(normal, axis=1)
+    keep = length > 0                                      # degenerate faces emit nothing
+    world = local[keep] @ m[:3, :3].T + m[:3, 3]
+    return replace(light, triangles=world, normals=normal[keep] / length[keep, None],
+                   double_sided=bool(mesh.GetDoubleSidedAttr().Get(time)))
+
+
+def _mesh_area(light):
+    t = light.triangles
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum()
+
+
+def _mesh_patches(light, L):
+    t = light.triangles
+    if not len(t):
+        return np.zeros((0, SPOT_VALUES))
+    s = max(1, math.ceil(math.sqrt(CELLS * CELLS / max(1, len(t)))))
+    # the sub-triangles' centroids in barycentric (b, c) of each triangle: s^2 of equal area
+    bc = [((i + 1 / 3) / s, (j + 1 / 3) / s) for i in range(s) for j in range(s - i)] + \
+         [((i + 2 / 3) / s, (j + 2 / 3) / s) for i in range(s) for j in range(s - i - 1)]
+    bc = np.asarray(bc, np.float64)                                  # (s^2, 2)
+    a, e1, e2 = t[:, 0], t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    centre = (a[:, None] + bc[None, :, :1] * e1[:, None] + bc[None, :, 1:] * e2[:, None]).reshape(-1, 3)
+    sub = (0.5 * np.linalg.norm(np.cross(e1, e2), axis=1) / (s * s)).repeat(len(bc))
+    normal = light.normals.repeat(len(bc), axis=0)
+    sides = [normal, -normal] if light.double_sided else [normal]
+    return np.concatenate([np.concatenate([centre, n, np.ones((len(sub), 1)), sub[:, None] * L[None]], 1)
+                           for n in sides])
+
+
+def _mesh_light(prim) -> bool:
+    from pxr import UsdGeom, UsdLux
+
+    return prim.IsA(UsdGeom.Mesh) and prim.HasAPI(UsdLux.MeshLightAPI)
+
+
 def _typed(name):
     return lambda prim: prim.GetTypeName() == name
 
@@ -207,6 +288,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("RectLight", _typed("RectLight"), ("width", "height"), _plane_area, _plane_patches),
     Kind("DiskLight", _typed("DiskLight"), ("radius",), _plane_area, _plane_patches),
     Kind("CylinderLight", _typed("CylinderLight"), ("length", "radius"), _cylinder_area, _cylinder_patches),
+    Kind("MeshLight", _mesh_light, (), _mesh_area, _mesh_patches, _read_mesh),
 )}
 
 
@@ -226,8 +308,15 @@ def names() -> str:
 
 def notes(prim, time) -> list[str]:
     """A note for each thing of a local light Sylva does not render."""
-    return [f"{prim.GetPath()}.{what} is not rendered: the light is rendered without it"
+    said = [f"{prim.GetPath()}.{what} is not rendered: the light is rendered without it"
             for what in unsupported(prim, time)]
+    if _mesh_light(prim):
+        from pxr import UsdGeom
+
+        mesh = UsdGeom.Mesh(prim)
+        if not (mesh.GetPointsAttr().Get(time) and mesh.GetFaceVertexCountsAttr().Get(time)):
+            said.append(f"mesh light {prim.GetPath()} has no faces: it emits nothing")
+    return said
 
 
 def unsupported(prim, time) -> list[str]:
@@ -241,6 +330,14 @@ def unsupported(prim, time) -> list[str]:
         tex = prim.GetAttribute("inputs:texture:file")
         if tex and tex.HasAuthoredValue() and tex.Get(time):
             said.append("inputs:texture:file")
+    if _mesh_light(prim):
+        from pxr import UsdShade
+
+        sync = prim.GetAttribute("light:materialSyncMode")
+        mode = sync.Get(time) if sync else None
+        if (mode or "materialGlowTintsLight") != "noMaterialResponse" and \
+                UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]:
+            said.append(f"light:materialSyncMode ({mode or 'materialGlowTintsLight'}: the bound material's glow)")
     rel = prim.GetRelationship("light:filters")
     if rel and rel.GetTargets():
         said.append("light:filters")
