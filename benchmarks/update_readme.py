@@ -376,6 +376,18 @@ def frontier() -> str:
             f"{name} " + ", ".join(f"{row['flip']:.3f}" for row in p["error"]["rows"])
             for name, p in r["points"].items() if p["family"] != "volume" and "rows" in p["error"])
         peer = _peer_table(r)
+        budgets = []
+        for name, p in r["points"].items():
+            if p["family"] != "auto" or "rows" not in p["error"]:
+                continue
+            budget = float(dict(p["args"])["--error-budget"])
+            flips = [row["flip"] for row in p["error"]["rows"]]
+            over = [f_ - budget for f_ in flips if f_ > budget]
+            budgets.append(f"{name}: {len(over)} of {len(flips)} error frames over the budget"
+                           + (f" ({100 * len(over) / len(flips):.0f}%), by at most {max(over):.4f} FLIP "
+                              f"({100 * max(over) / budget:.0f}% of it)" if over else ""))
+        over_budget = ("Auto against its budget (frames whose FLIP the error model kept under it): "
+                       + "; ".join(budgets) + ".\n\n") if budgets else ""
         out.append(f"""
 **{r['what']}** (`{r['stage']}`, {r['resolution']}; measured {r['measured']} at {r['commit']}, {r['repeats']} shot
 runs a point). Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
@@ -389,7 +401,7 @@ intervals stand in).
 
 FLIP per error frame ({frames}): {per_frame}.
 
-![The frontier, {r['what']}](benchmarks/results/frontier_{key}.png)
+{over_budget}![The frontier, {r['what']}](benchmarks/results/frontier_{key}.png)
 {peer}""")
     q = f["stages"].get("forest", {}).get("points", {})
     presets = []
@@ -400,10 +412,11 @@ FLIP per error frame ({frames}): {per_frame}.
     quality = ("The volume method's `--quality` presets on the sample forest: " + "; ".join(presets) + ".\n") if presets else ""
     missing = [k for k in STAGE_ORDER if k not in f["stages"]]
     no_peer = [k for k in STAGE_ORDER if k in f["stages"] and "peers" not in f["stages"][k]]
-    gap = (f"Not measured yet: the {' and the '.join(missing)} stage{'s' if len(missing) > 1 else ''} "
-           f"(`benchmarks/frontier.py --stages {','.join(missing)}`)"
-           + (f"; Blender Cycles on the {', '.join(no_peer)} stage (`benchmarks/peer_cycles.py --stage "
-              f"{no_peer[0]}`)" if no_peer else "") + ".\n" if missing else "")
+    gaps = ([f"the {' and the '.join(missing)} stage{'s' if len(missing) > 1 else ''} "
+             f"(`benchmarks/frontier.py --stages {','.join(missing)}`)"] if missing else []) + \
+        ([f"Blender Cycles on the {' and the '.join(no_peer)} stage{'s' if len(no_peer) > 1 else ''} "
+          f"(`benchmarks/peer_cycles.py --stage {no_peer[0]}`)"] if no_peer else [])
+    gap = f"Not measured yet: {'; '.join(gaps)}.\n" if gaps else ""
     return ("\n" + quality + "The 120-frame shot figures add 96 frames at the 24-frame run's median to that run's "
             "whole process (and bake).\n" + gap + "".join(out))
 
