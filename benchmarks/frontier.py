@@ -410,22 +410,10 @@ def measure_stage(stage: Stage, points: list[Point], repeats: int, shot_limit: f
             bake = bakes[p.bake_key] if p.bake_key else None
             res.update(family=p.family, settings=p.settings, forest=p.forest, args=[list(a) for a in p.args],
                        bake_seconds=bake["seconds"] if bake else 0.0, bake_bytes=bake["bytes"] if bake else 0)
-            runs = res.get("shot_runs")
-            if runs:
-                per_frame = float(np.median([r["median_frame_seconds"] for r in runs]))
-                process = float(np.median([r["process_seconds"] for r in runs]))
-                res["estimated"] = False
-            else:       # too slow to run the shot: the error run's frames and process stand for it
-                per_frame = res["error"]["mean_interval_seconds"]
-                if p.name == "volume":
-                    first = list(refs["frame_seconds"].values())[0]
-                else:
-                    first = res["error"]["rows"][0]["interval_seconds"]
-                process = first + (n_shot - 1) * per_frame
-                res["estimated"] = True
-            res["seconds_a_frame"] = per_frame
-            res[f"shot_{n_shot}_seconds"] = res["bake_seconds"] + process
-            res[f"shot_{stage.shot_frames}_seconds"] = res["bake_seconds"] + process + (stage.shot_frames - n_shot) * per_frame
+            if p.name == "volume":
+                res["error"]["rows"] = [{"frame": float(f), "interval_seconds": float(g)}
+                                        for f, g in refs["frame_seconds"].items()]
+            figures(res, n_shot, stage.shot_frames)
         return {"stage": stage.path, "what": stage.what, "resolution": f"{stage.resolution[0]}x{stage.resolution[1]}",
                 "error_frames": list(stage.error_frames), "shot": list(stage.shot), "shot_frames": stage.shot_frames,
                 "noise_frames": list(stage.noise_frames), "noise_floor": float(np.mean(floor)),
@@ -435,6 +423,35 @@ def measure_stage(stage: Stage, points: list[Point], repeats: int, shot_limit: f
                 "points": results, "shot_keys": [f"shot_{n_shot}_seconds", f"shot_{stage.shot_frames}_seconds"],
                 "measured": time.strftime("%Y-%m-%d %H:%M"), "commit": _commit(), "repeats": repeats,
                 "shot_limit": shot_limit}
+
+
+def consecutive_interval(rows) -> float | None:
+    """The mean interval of the error frames that follow the frame before
+    them (80 after 79 is not among them; 81 after 80 is): what a frame costs
+    in a consecutive shot. An interval after a jump along the camera path
+    (1 to 80) also pays the light of every tree the jump brings into view."""
+    gaps = [b["interval_seconds"] for a, b in zip(rows, rows[1:]) if b["frame"] - a["frame"] == 1]
+    return float(np.mean(gaps)) if gaps else None
+
+
+def figures(res: dict, n_shot: int, shot_frames: int) -> None:
+    """A point's seconds a frame and a shot: from its shot runs, else (too slow
+    to run the shot: `estimated`) from its error run, a frame costing what a
+    consecutive error frame did and the shot its first frame's process time
+    plus that for every other frame."""
+    runs = res.get("shot_runs")
+    if runs:
+        per_frame = float(np.median([r["median_frame_seconds"] for r in runs]))
+        process = float(np.median([r["process_seconds"] for r in runs]))
+        res["estimated"] = False
+    else:
+        rows = res["error"]["rows"]
+        per_frame = consecutive_interval(rows) or res["error"]["mean_interval_seconds"]
+        process = rows[0]["interval_seconds"] + (n_shot - 1) * per_frame
+        res["estimated"] = True
+    res["seconds_a_frame"] = per_frame
+    res[f"shot_{n_shot}_seconds"] = res["bake_seconds"] + process
+    res[f"shot_{shot_frames}_seconds"] = res["bake_seconds"] + process + (shot_frames - n_shot) * per_frame
 
 
 def keep_earlier(earlier: dict | None, r: dict) -> None:
@@ -580,6 +597,9 @@ def main() -> int:
     ap.add_argument("--res", nargs=2, type=int, metavar=("W", "H"), help="override every stage's resolution (a trial)")
     ap.add_argument("--error-frames", help="override every stage's error frames (a trial), e.g. 1,2,3")
     ap.add_argument("--shot", help="override every stage's consecutive run (a trial), e.g. 4:7")
+    ap.add_argument("--recompute", action="store_true",
+                    help="render nothing: the stages' figures, frontiers, headline and plots again from "
+                         "frontier.json's measurements (after a change to how they are derived)")
     args = ap.parse_args()
     stages = [s for s in args.stages.split(",") if s]
     for s in stages:
@@ -604,6 +624,24 @@ def main() -> int:
     result.setdefault("headline", {})
     from dataclasses import replace
 
+    if args.recompute:
+        for s in stages:
+            r = result["stages"].get(s)
+            if r is None:
+                continue
+            n_shot = int(r["shot"][1] - r["shot"][0] + 1)
+            for p in r["points"].values():
+                if p["family"] == "volume" and "rows" not in p["error"] and p.get("estimated"):
+                    p["error"]["rows"] = [{"frame": float(f), "interval_seconds": float(g)}
+                                          for f, g in r["reference_frame_seconds"].items()]
+                figures(p, n_shot, r["shot_frames"])
+            result["headline"][s] = headline(r)
+            plot(s, r, out.with_name(f"{out.stem}_{s}.png"))
+            report(s, r, result["headline"][s])
+        tmp = out.with_suffix(".part")
+        tmp.write_text(json.dumps(result, indent=1) + "\n")
+        os.replace(tmp, out)
+        return 0
     for s in stages:
         stage = STAGES[s]
         if args.res:
