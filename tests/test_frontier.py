@@ -100,3 +100,21 @@ def test_a_run_of_some_points_lists_the_others_from_their_own_run_and_counts_the
     other = {**same, "resolution": "64x36", "points": {}}
     frontier.keep_earlier(earlier, other)                               # another resolution: nothing kept
     assert "earlier_points" not in other
+
+
+def test_a_point_too_slow_for_a_shot_costs_a_frame_what_a_consecutive_frame_did():
+    # frames 1, 80, 81 of a path: 80 comes after a jump (it lights every tree the jump brings into
+    # view), 81 after 80: only 81's interval is what a frame of a consecutive shot costs
+    rows = [{"frame": 1.0, "interval_seconds": 30.0}, {"frame": 80.0, "interval_seconds": 20.0},
+            {"frame": 81.0, "interval_seconds": 2.0}]
+    assert frontier.consecutive_interval(rows) == 2.0
+    assert frontier.consecutive_interval(rows[:2]) is None
+    p = {"error": {"rows": rows, "mean_interval_seconds": 11.0}, "bake_seconds": 5.0}
+    frontier.figures(p, 24, 120)
+    assert p["estimated"] and p["seconds_a_frame"] == 2.0
+    assert p["shot_24_seconds"] == 5.0 + 30.0 + 23 * 2.0 and p["shot_120_seconds"] == p["shot_24_seconds"] + 96 * 2.0
+    runs = {"error": {"rows": rows}, "bake_seconds": 0.0,
+            "shot_runs": [{"median_frame_seconds": 0.5, "process_seconds": 20.0},
+                          {"median_frame_seconds": 0.7, "process_seconds": 22.0}]}
+    frontier.figures(runs, 24, 120)
+    assert not runs["estimated"] and runs["seconds_a_frame"] == 0.6 and runs["shot_24_seconds"] == 21.0
