@@ -32,6 +32,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 
@@ -157,6 +158,25 @@ def _store(cache):
     return Cache(budget=1 << 62) if cache is None else cache
 
 
+def _packed(scene, store) -> packing.Forest:
+    """The scene's trees packed as the kernels take them (packing.pack), once for
+    the frames of a job that share them: keyed by the prototypes' grids (the
+    scene index hands every frame the same arrays of a field), their look and
+    the instances. Packing the detailed forest's eight 192^3 trees took about
+    4 s a frame. What prepare attaches (meshes, light, sky maps) is attached
+    again every frame."""
+    h = hashlib.sha256(np.ascontiguousarray(scene.instances.prototype).tobytes())
+    h.update(np.ascontiguousarray(scene.instances.to_world).tobytes())
+    key = (tuple((id(g.density), id(g.color), float(g.gamma), str(g.shading), float(g.anisotropy),
+                  tuple(float(v) for v in g.origin), tuple(float(v) for v in g.spacing)) for g in scene.prototypes),
+           h.hexdigest())
+    kept = store.get("packed", key)
+    if kept is None:       # the grids are held with it: their ids stay theirs while the entry lives
+        store.drop("packed")
+        kept = store.put("packed", ([(g.density, g.color) for g in scene.prototypes], packing.pack(scene)), key)
+    return kept[1]
+
+
 def prepare(scene, settings: dict | None = None, cache=None, seen: bool = False,
             only: np.ndarray | None = None) -> packing.Forest:
     """Pack the scene and attach the light: per voxel (the sun, the dome) and
@@ -176,7 +196,7 @@ def prepare(scene, settings: dict | None = None, cache=None, seen: bool = False,
     meshes another pass shades)."""
     s = _settings(settings)
     store = _store(cache)
-    forest = packing.pack(scene)
+    forest = _packed(scene, store)
     packing.attach_meshes(forest, scene)
     dome = scene.has_dome
     sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["map_directions"]),

@@ -121,10 +121,10 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
         if color.dims != density.dims:
             raise InputError(f"{cprim.GetPath()} ({cpath}): colour grid {color.dims} differs from "
                              f"density grid {density.dims}")
-        col = color.data * albedo
+        col = _tinted(color.data, albedo)
         sources.append(cpath)
     else:
-        col = np.broadcast_to(albedo, density.dims + (3,))
+        col = _tinted(None, albedo, density.dims)
     gamma = float(get("sylva:gamma") if get("sylva:gamma") is not None else 4.0)
     if not np.isfinite(gamma) or gamma <= 0:
         raise InputError(f"{where}.sylva:gamma: {gamma} must be finite and positive (at 0 the tree would not "
@@ -140,6 +140,24 @@ def read_tree_grids(volume_prim, time=None) -> TreeGrids:
                      color=np.ascontiguousarray(col, dtype=np.float32), origin=density.origin,
                      spacing=density.spacing, frame=density.frame, gamma=gamma, shading=shading,
                      anisotropy=g, source=tuple(sources))
+
+
+_TINTED: dict = {}     # (id of the colour field's data, albedo, dims) -> (that data, the tinted colour)
+
+
+def _tinted(data, albedo, dims=None) -> np.ndarray:
+    """The colour grid times the albedo (or the albedo everywhere, with no colour
+    field), float32: the same array for every read of the same field data and
+    albedo (the field cache hands out the same data), so a job's frames share
+    it and what is packed from it (render/volume._packed)."""
+    key = (id(data), albedo.tobytes(), dims)
+    hit = _TINTED.get(key)
+    if hit is None or hit[0] is not data:
+        if len(_TINTED) >= 64:
+            _TINTED.clear()
+        made = data * albedo if data is not None else np.broadcast_to(albedo, tuple(dims) + (3,))
+        hit = _TINTED[key] = (data, np.ascontiguousarray(made, dtype=np.float32))
+    return hit[1]
 
 
 def find_volume_trees(root_prim):
