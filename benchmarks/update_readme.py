@@ -290,6 +290,8 @@ def frontier_headline() -> str:
             continue
         beyond = (" (its FLIP is above every volume setting's: against the cheapest, which is also more accurate)"
                   if h["beyond_volume_ladder"] else "")
+        if r.get("caveat"):
+            beyond += " (measured before a fix of the volume path: see its caveat under The frontier)"
         rows.append(f"| {r['what']}, {r['resolution']} | {h['point']} | {h['mean_flip']:.3f} | "
                     f"{h['seconds_a_frame']:.2f} s | **{h['per_frame_speedup_vs_volume_frontier']:.2f}x**{beyond} | "
                     f"**{h['shot_speedup_vs_volume_frontier']:.2f}x** | {h['speedup_vs_reference']:.0f}x |")
@@ -388,9 +390,10 @@ def frontier() -> str:
                               f"({100 * max(over) / budget:.0f}% of it)" if over else ""))
         over_budget = ("Auto against its budget (frames whose FLIP the error model kept under it): "
                        + "; ".join(budgets) + ".\n\n") if budgets else ""
+        caveat = f"\n**Caveat.** {r['caveat']}\n" if r.get("caveat") else ""
         out.append(f"""
 **{r['what']}** (`{r['stage']}`, {r['resolution']}; measured {r['measured']} at {r['commit']}, {r['repeats']} shot
-runs a point). Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
+runs a point).{caveat} Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
 {', '.join(f'{x:g}' for x in r['noise_frames'])}): FLIP {r['noise_floor']:.4f} (max {r['noise_floor_max']:.4f}).
 \* estimated: slower than {r['shot_limit']:g} s a frame in the error run, so not run as a shot (its error run's frame
 intervals stand in).
