@@ -283,7 +283,7 @@ def _point_cmd(p: dict) -> str:
 def frontier_headline() -> str:
     """The README's headline: per stage, the best impostor or auto point against the volume frontier at equal FLIP."""
     f = _frontier()
-    rows = []
+    rows, held = [], []
     for key in STAGE_ORDER:
         h, r = f["headline"].get(key), f["stages"].get(key)
         if not h or not r:
@@ -291,7 +291,8 @@ def frontier_headline() -> str:
         beyond = (" (its FLIP is above every volume setting's: against the cheapest, which is also more accurate)"
                   if h["beyond_volume_ladder"] else "")
         if r.get("caveat"):
-            beyond += " (measured before a fix of the volume path: see its caveat under The frontier)"
+            held.append(r["what"])
+            continue
         rows.append(f"| {r['what']}, {r['resolution']} | {h['point']} | {h['mean_flip']:.3f} | "
                     f"{h['seconds_a_frame']:.2f} s | **{h['per_frame_speedup_vs_volume_frontier']:.2f}x**{beyond} | "
                     f"**{h['shot_speedup_vs_volume_frontier']:.2f}x** | {h['speedup_vs_reference']:.0f}x |")
@@ -305,7 +306,8 @@ converged reference, which the figures used to divide by, is the last column:
 | stage | best impostor/auto point | mean FLIP | seconds a frame | a frame, against the volume at equal FLIP | a shot, end to end, the same | against the converged reference |
 |---|---|---|---|---|---|---|
 {chr(10).join(rows)}
-"""
+""" + (f"\nNot in this table, as their runs are preliminary (see each one's caveat under The frontier): "
+       f"{'; '.join(held)}.\n" if held else "")
 
 
 def _peer_table(r: dict) -> str:
