@@ -132,7 +132,7 @@ def child(method: str, frames: list[float], out: Path, bake_dir: Path, lod: floa
         delegate = registry.load("volume", "delegate")
         stage = scene_index.open_stage(STAGE)
         delegate.render(scene_index.read_scene(stage, frames[0], resolution=(8, 8)), {})   # JIT warm-up
-        light = Cache(budget=1 << 62)   # the job's cache: the warm-up's light is not in it, so it is measured afresh
+        light = Cache.unbounded()   # the job's cache: the warm-up's light is not in it, so it is measured afresh
         t0 = time.perf_counter()
         stage = scene_index.open_stage(STAGE)
         delegate.prepare(scene_index.read_scene(stage, frames[0]), cache=light)   # the fixed sun's light, once

@@ -101,8 +101,8 @@ def main() -> int:
         stage = _stage(tmp, "tables", cases + views, centre, radius)
         bake(stage)
         st = scene_index.open_stage(str(stage))
-        light = Cache(budget=1 << 62)
-        volume.render(scene_index.read_scene(st, 1.0, resolution=(8, 8)), {}, cache=Cache(budget=1 << 62))      # warm
+        light = Cache.unbounded()
+        volume.render(scene_index.read_scene(st, 1.0, resolution=(8, 8)), {}, cache=Cache.unbounded())      # warm
         volume.prepare(scene_index.read_scene(st, 1.0, resolution=RES), cache=light)        # the light, once
         shots = {m: shot_of(stage, m) for m in ("paper", "blend")}
         for m in shots.values():
@@ -178,7 +178,7 @@ def main() -> int:
         # section 6.2: the forest, one frame at its own resolution
         fst = scene_index.open_stage(str(FOREST))
         bake_mod.bake(str(FOREST), None, bake_dir=tmp / "fbake", out=lambda m: None)
-        fl = Cache(budget=1 << 62)
+        fl = Cache.unbounded()
         t0 = time.perf_counter()
         volume.prepare(scene_index.read_scene(fst, args.forest_frame), cache=fl)
         f_light = time.perf_counter() - t0

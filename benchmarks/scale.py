@@ -83,7 +83,7 @@ def child(kind: str, stage: Path, frames: list[float], res, bake_dir: Path) -> N
         delegate = registry.load("volume", "delegate")
         st = scene_index.open_stage(stage)
         delegate.render(scene_index.read_scene(warm, 1.0, resolution=(8, 8)), {})
-        light = Cache(budget=1 << 62)   # the job's cache: each frame makes the light of what it newly sees
+        light = Cache.unbounded()   # the job's cache: each frame makes the light of what it newly sees
         for f in frames:
             t0 = time.perf_counter()
             scene = scene_index.read_scene(st, f, resolution=res)

@@ -121,7 +121,11 @@ class Cache:
             self._frame_tick = 0
             self.notes: list[str] = []
             self._noted: set = set()
-            self.dropped = 0          # entries dropped for the budget
+
+    @classmethod
+    def unbounded(cls) -> Cache:
+        """A cache for one call alone (a render without a job's cache): no budget to keep to."""
+        return cls(budget=1 << 62)
 
     # ------------------------------------------------------------ entries
 
@@ -177,10 +181,6 @@ class Cache:
             c = self._children[name] = Cache(folder=self.folder, name=f"{self.name}/{name}".lstrip("/"),
                                              _root=self._root)
         return c
-
-    def __contains__(self, kind_key) -> bool:
-        kind, key = kind_key
-        return key in self._kinds.get(kind, ())
 
     # ------------------------------------------------------------ the budget
 
@@ -239,18 +239,6 @@ class Cache:
                 if owner is not None:
                     owner._kinds[entry.kind].pop(entry.key, None)
                 total -= entry.nbytes
-                root.dropped += 1
             total = root.measure()      # what is kept, as measured (not as reckoned)
         root._frame_tick = root._tick
         return total
-
-    def summary(self) -> dict:
-        """{kind path: bytes} as last measured, for a frame's stats."""
-        out: dict = {}
-        for entries in self._kinds.values():
-            for e in entries.values():
-                name = f"{self.name}/{e.kind}".lstrip("/")
-                out[name] = out.get(name, 0) + e.nbytes
-        for c in self._children.values():
-            out.update(c.summary())
-        return out

@@ -155,7 +155,7 @@ def _store(cache):
     """The caller's cache, or one for this call alone (no budget to keep to)."""
     from sylva.cache import Cache
 
-    return Cache(budget=1 << 62) if cache is None else cache
+    return Cache.unbounded() if cache is None else cache
 
 
 def _packed(scene, store) -> packing.Forest:

@@ -441,7 +441,7 @@ def render(scene, settings: dict | None = None, progress=None, cache=None, deep:
     is the reference's (render/volume.render)."""
     from sylva.cache import Cache
 
-    cache = Cache(budget=1 << 62) if cache is None else cache
+    cache = Cache.unbounded() if cache is None else cache
     passes = tuple(scene.sun_passes)
     if passes and len(passes) != len(scene.other_suns):
         raise RuntimeError(f"impostor delegate: {len(passes)} light passes for {len(scene.other_suns)} other suns")
