@@ -3,7 +3,10 @@ closed forms: a ground lit by a sphere light (E = pi L (r/d)^2 cos), by a rect
 light parallel to it (the form factor of a rectangle to a point, summed over
 the four corner rectangles), and a tree that shadows it; on a tree, light adds
 (the frame with a sun and a sphere light is the sum of each alone). The pixel's
-ground point comes from the camera's own USD values here, not the renderer."""
+ground point comes from the camera's own USD values here, not the renderer.
+The impostors' approximation (scene/local_lights.ImpostorLights) against the
+same closed form on the ground and against the volume on an optically thin
+tree, where it is exact but for the texel's one depth."""
 import math
 
 import numpy as np
@@ -12,6 +15,7 @@ from pxr import Gf, Usd, UsdGeom, UsdLux
 
 from helpers_stages import box_asset, layer_over, stage_with_volumes
 from sylva.io import imageio
+from sylva.tools import metrics
 from conftest import SAMPLES, run_sylva
 
 RES = 24
@@ -48,9 +52,11 @@ def _ground_points(path):
     return eye + t[..., None] * d
 
 
-def _render(path, tmp_path, name, *extra):
+def _render(path, tmp_path, name, *extra, method="volume"):
     out = tmp_path / name / "f.####.exr"
-    proc = run_sylva("render", path, "--method", "volume", "--frames", "0", "-q", *extra, "-o", out, check=0)
+    if method != "volume":
+        extra = (*extra, "--bake-dir", tmp_path / f"{name}-bake")
+    proc = run_sylva("render", path, "--method", method, "--frames", "0", "-q", *extra, "-o", out, check=0)
     ch, attrs = imageio.read_exr(tmp_path / name / "f.0000.exr")
     return np.stack([ch[c] for c in "RGB"], -1), attrs, proc
 
@@ -112,6 +118,12 @@ def test_a_rect_light_lights_the_ground_as_the_form_factor(tmp_path):
     y1, y2 = (-ht / 2 - p[..., 1]) / h, (ht / 2 - p[..., 1]) / h
     F = _corner(x2, y2) - _corner(x1, y2) - _corner(x2, y1) + _corner(x1, y1)
     want = L * F                               # albedo / pi * pi L F
+    for c, tint in enumerate((1.0, 0.5, 0.25)):
+        np.testing.assert_allclose(rgb[..., c], tint * want, rtol=0.02)
+    # the impostors light the surfaces with the same patches (no tree in view to shadow them;
+    # no sun or dome baked, so not the trees, which they say)
+    rgb, _, proc = _render(path, tmp_path, "rect-impostor", method="impostor")
+    assert "note: RectLight /Lights/Panel lights the surfaces only in the impostors" in proc.stderr, proc.stderr
     for c, tint in enumerate((1.0, 0.5, 0.25)):
         np.testing.assert_allclose(rgb[..., c], tint * want, rtol=0.02)
 
@@ -246,7 +258,7 @@ def test_a_tree_between_the_light_and_the_ground_shadows_it(tmp_path):
     assert rgb[shadowed].max() < 0.01 * want[shadowed].min()
 
 
-def test_on_a_tree_a_sphere_light_adds_to_the_sun_and_the_impostors_say_they_leave_it_out(tmp_path):
+def test_on_a_tree_a_sphere_light_adds_to_the_sun_and_the_impostors_approximate_it(tmp_path):
     def bulb(intensity, sun=True):
         def edit(stage):
             light = UsdLux.SphereLight.Define(stage, "/Rig/Bulb")
@@ -272,9 +284,70 @@ def test_on_a_tree_a_sphere_light_adds_to_the_sun_and_the_impostors_say_they_lea
     assert frames["alone"].mean() > 0.05 * frames["sun"].mean()
     np.testing.assert_allclose(frames["both"], frames["sun"] + frames["alone"], rtol=1e-4,
                                atol=1e-5 * float(frames["both"].max()))
-    proc = run_sylva("render", both, "--method", "impostor", *args, "-o", tmp_path / "imp" / "f.####.exr",
-                     "--bake-dir", tmp_path / "bake", check=0)
-    assert "note: SphereLight /Rig/Bulb is not rendered by the impostors" in proc.stderr, proc.stderr
+    # the impostors approximate the bulb (its light on the tree from the baked dome share): nearer
+    # the volume's frame than without it, and they say how
+    imp = {}
+    for name, path in (("both", both), ("sun", sun)):
+        proc = run_sylva("render", path, "--method", "impostor", *args, "-o", tmp_path / f"imp_{name}" / "f.####.exr",
+                         "--bake-dir", tmp_path / "bake", check=0)
+        ch, _ = imageio.read_exr(tmp_path / f"imp_{name}" / "f.0001.exr")
+        imp[name] = np.stack([ch[c] for c in "RGB"], -1)
+        if name == "both":
+            assert "note: SphereLight /Rig/Bulb is approximated by the impostors: on the trees from their baked " \
+                   "dome share" in proc.stderr, proc.stderr
+    with_bulb, without = metrics.flip(frames["both"], imp["both"]), metrics.flip(frames["both"], imp["sun"])
+    assert with_bulb < 0.6 * without, (with_bulb, without)
+    proc = run_sylva("render", both, "--method", "impostor", "--impostor-mode", "paper", *args,
+                     "-o", tmp_path / "paper" / "f.####.exr", "--bake-dir", tmp_path / "bake", check=0)
+    assert "note: SphereLight /Rig/Bulb lights the surfaces only in the impostors' paper mode" in proc.stderr, \
+        proc.stderr
+
+
+def _thin_box_frames(tmp_path, light: str, value: float):
+    """A box tree seen from the side against the sky over a ground, lit by a
+    sphere light and either a dome alone or a sun alone: the bulb's share of
+    each method's frame (the frame with it less the frame without), the
+    volume's opacity and its sky."""
+    box, dims = box_asset(tmp_path, value=value)
+    sky = (0.6, 0.6, 0.6) if light == "dome" else (0, 0, 0)
+    frames = {}
+    for on in (True, False):
+        stage = stage_with_volumes(tmp_path, [(box, dims, None)], eye=(1.0, -4.0, 1.2), target=(1.0, 1.0, 1.2),
+                                   sun=(-0.4, -0.5, 1.0), sun_intensity=0.0 if light == "dome" else 2.0, sky=sky,
+                                   ground=True, res=(48, 48), focal=30.0, aperture=36.0)
+        bulb = _at(stage, "/Bulb", UsdLux.SphereLight, (5.0, -2.0, 3.5))
+        bulb.CreateRadiusAttr(0.2)
+        bulb.CreateIntensityAttr(3000.0 if on else 0.0)
+        path = tmp_path / f"{light}_{on}.usda"
+        stage.GetRootLayer().Export(str(path))
+        for method in ("volume", "impostor"):
+            out = tmp_path / f"{light}_{on}_{method}"
+            run_sylva("render", path, "--method", method, "--frames", "0", "-q", "-o", out / "f.####.exr",
+                      "--bake-dir", tmp_path / f"bake_{light}", check=0)
+            ch, _ = imageio.read_exr(out / "f.0000.exr")
+            frames[on, method] = (np.stack([ch[c] for c in "RGB"], -1), ch["A"])
+    share = {m: frames[True, m][0] - frames[False, m][0] for m in ("volume", "impostor")}
+    return share, frames[False, "volume"]
+
+
+@pytest.mark.parametrize("light", ["dome", "sun"])
+def test_the_impostors_light_a_thin_tree_from_its_baked_light_as_the_volume_does(tmp_path, light):
+    # optically thin (opacity under 0.1): every voxel sees the whole upper dome and the sun
+    # unshadowed, so the texel's dome share over 2 pi L (or its sun part over E_sun) times
+    # the bulb's irradiance is the bulb's in-scattered light (isotropic phase), up to the
+    # texel standing at one depth for the whole ray's 1/d^2
+    share, (base, alpha) = _thin_box_frames(tmp_path, light, 0.05)
+    above = np.arange(48)[:, None] < 24                       # the eye's height: the horizon
+    seen = above & (np.abs(base[..., 1] - base[0, 0, 1]) > 1e-4) & (alpha > 0.0)
+    tree = seen & (alpha > 0.5 * alpha[seen].max())
+    assert alpha[tree].max() < 0.1 and tree.sum() >= 60, (alpha[tree].max(), tree.sum())
+    v, i = share["volume"][tree][:, 1], share["impostor"][tree][:, 1]
+    assert v.min() > 0.0
+    assert 0.9 < i.mean() / v.mean() < 1.05, i.mean() / v.mean()
+    assert 0.9 < np.median(i / v) < 1.05, np.median(i / v)
+    # the ground below: the bulb's patches as the reference's, unshadowed by the (thin) tree
+    ground = ~above[:, 0]
+    np.testing.assert_allclose(share["impostor"][ground].mean(), share["volume"][ground].mean(), rtol=0.02)
 
 
 def test_a_bad_light_size_is_named(tmp_path):

@@ -54,7 +54,7 @@ from numba.extending import intrinsic
 from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
 from .deep import deep_add
-from .impostor import finish_pixel
+from .impostor import finish_pixel, local_light
 from .shadowmap import lookup_map
 
 # render_blended's arguments, grouped (numba passes a named tuple as one value):
@@ -570,6 +570,7 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
     tris, g_shadow, g_mesh, g_color = ground
     l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
     l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
+    l_trees, l_scale, l_base = lights.local_trees, lights.local_scale, lights.local_base
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     lay_off, lay_s = layers
@@ -670,9 +671,20 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
                     px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
                     ts = lookup_map(px, py, pz, q, sun_map)
                     ks = cover_at(inst_cover, q, proto_box[inst_proto[q]], inst_w2l[q], px, py, pz) - ts
-                    lr = ts * lr + ks * pend[done, 7]
-                    lg = ts * lg + ks * pend[done, 8]
-                    lb = ts * lb + ks * pend[done, 9]
+                    er, eg, eb = 0.0, 0.0, 0.0
+                    if l_base > 0:
+                        # the local lights: the texel's dome share (base 1) or sun part (2)
+                        # scaled by their light here (scene/local_lights.ImpostorLights)
+                        er, eg, eb = local_light(px, py, pz, 0.0, 0.0, 0.0, False, l_trees, g_shadow)
+                        if l_base == 1:
+                            er, eg, eb = er * pend[done, 7], eg * pend[done, 8], eb * pend[done, 9]
+                        else:
+                            er, eg, eb = (er * (lr - pend[done, 7]), eg * (lg - pend[done, 8]),
+                                          eb * (lb - pend[done, 9]))
+                        er, eg, eb = er * l_scale[0], eg * l_scale[1], eb * l_scale[2]
+                    lr = ts * lr + ks * pend[done, 7] + er
+                    lg = ts * lg + ks * pend[done, 8] + eg
+                    lb = ts * lb + ks * pend[done, 9] + eb
                 cr += T * lr
                 cg += T * lg
                 cb += T * lb
@@ -691,7 +703,7 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
                 break
         finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
                      (tris, g_shadow, g_mesh, g_color), sun_map,
-                     sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env), rgb, alpha, depth, deep_cap,
+                     sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env, lights.local_ground), rgb, alpha, depth, deep_cap,
                      deep_s, deep_n, row, col)
 
 

@@ -20,9 +20,13 @@ Camera = namedtuple("Camera", "to_world ortho focal h_ap v_ap h_off v_off near f
 # radiance, what rays that escape see; a textured dome: env_on, whether escaping
 # rays see its map (env_seen), its frame and its map as seen and filtered for the
 # camera samples' and the surfaces' sums, dome.lights), and the film the kernel
-# writes (colour, alpha, camera depth; deep samples when deep_cap > 0, see deep.py)
+# writes (colour, alpha, camera depth; deep samples when deep_cap > 0, see deep.py).
+# The local lights as the impostor kernels take them (scene/local_lights.for_impostors):
+# local_ground their patches for the surfaces, local_trees one lump per light (or per
+# emitting side) for the texels, local_scale and local_base how a texel's light is
+# made from its baked parts (0: not at all). The volume kernel takes its own patches.
 Lights = namedtuple("Lights", "sun_dir sun_irradiance sky_radiance background env_on env_seen env_frame env_bg "
-                              "env_sky env_surf")
+                              "env_sky env_surf local_ground local_trees local_scale local_base")
 Film = namedtuple("Film", "rgb alpha depth deep_cap deep_s deep_n")
 
 

@@ -91,6 +91,45 @@ def card_transmittance(ox, oy, oz, dx, dy, dz, skip_instance, cards, textures, t
 
 
 @numba.njit(**NJIT_INLINE)
+def local_light(px, py, pz, nx, ny, nz, surface, spots, tris):
+    """The local lights' light at world point p, per colour (r, g, b): the sum
+    over spots (scene/local_lights.ImpostorLights: patches, or lumps) of
+    I(w_out) f / max(d^2, spots[i, 10]), f = max(n . w, 0) / pi on a surface
+    (surface True, normal n) and 1 at a texel (the irradiance facing the
+    light), 0 where a mesh of tris blocks the way. A patch's intensity towards
+    w_out as kernels/volume.spot_light reads it: I (kind 0), I max(a . w_out,
+    0) (kind 1, a one-sided patch of normal a), I sin(a, w_out) (kind 2)."""
+    r_, g_, b_ = 0.0, 0.0, 0.0
+    for i in range(spots.shape[0]):
+        wx, wy, wz = spots[i, 0] - px, spots[i, 1] - py, spots[i, 2] - pz
+        d2 = wx * wx + wy * wy + wz * wz
+        if d2 <= 1e-20:
+            continue
+        dist = math.sqrt(d2)
+        wx, wy, wz = wx / dist, wy / dist, wz / dist
+        kind = spots[i, 6]
+        c = -(spots[i, 3] * wx + spots[i, 4] * wy + spots[i, 5] * wz)
+        f = 1.0
+        if kind == 1.0:
+            f = max(c, 0.0)
+        elif kind == 2.0:
+            f = math.sqrt(max(1.0 - c * c, 0.0))
+        if surface:
+            f *= max(nx * wx + ny * wy + nz * wz, 0.0) / math.pi
+        if f <= 0.0:
+            continue
+        if tris.shape[0] > 0:
+            th, hit = intersect_meshes(px, py, pz, wx, wy, wz, 1e-4, dist, tris)
+            if hit >= 0:
+                continue
+        t = f / max(d2, spots[i, 10])
+        r_ += spots[i, 7] * t
+        g_ += spots[i, 8] * t
+        b_ += spots[i, 9] * t
+    return r_, g_, b_
+
+
+@numba.njit(**NJIT_INLINE)
 def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, lights):
     """Radiance (r, g, b) of the surface a camera ray meets at t_surf (triangle
     tri): Lambert (albedo / pi) under the sun's irradiance through the trees'
@@ -98,7 +137,11 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, 
     dome's radiance times the surface's cosine-weighted sky visibility (sky_map:
     the tri_group, groups and values of shadowmap.sky_map_value); shadow_tris
     are the meshes that can shadow it (the caller leaves out what cannot:
-    meshes that all lie in one plane). Shared by both impostor kernels."""
+    meshes that all lie in one plane); plus the local lights' patches
+    (lights[7], Lights.local_ground), shadowed by those meshes, not by the
+    trees. lights: the kernel's (sun_dir, sun_irradiance, sky_radiance,
+    background, env_seen, env_frame, env_bg, local_ground). Shared by both
+    impostor kernels."""
     tris, shadow_tris, tri_mesh, mesh_color = ground
     sun_dir, sun_rad, sky_rad = lights[0], lights[1], lights[2]
     nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
@@ -114,9 +157,13 @@ def shade_ground(ox, oy, oz, dx, dy, dz, t_surf, tri, ground, sun_map, sky_map, 
     v_r, v_g, v_b = sky_map_value(px, py, pz, tri, sky_map[0], sky_map[1], sky_map[2])
     alb = mesh_color[tri_mesh[tri]]
     e = max(ndl, 0.0) * t_sun / math.pi     # Lambert: albedo / pi times the irradiance
-    return (alb[0] * (sun_rad[0] * e + sky_rad[0] * v_r),
-            alb[1] * (sun_rad[1] * e + sky_rad[1] * v_g),
-            alb[2] * (sun_rad[2] * e + sky_rad[2] * v_b))
+    # the local lights' patches (lights[7]), shadowed by the meshes, not by the trees
+    l_r, l_g, l_b = 0.0, 0.0, 0.0
+    if lights[7].shape[0] > 0:
+        l_r, l_g, l_b = local_light(px, py, pz, nx, ny, nz, True, lights[7], shadow_tris)
+    return (alb[0] * (sun_rad[0] * e + sky_rad[0] * v_r + l_r),
+            alb[1] * (sun_rad[1] * e + sky_rad[1] * v_g + l_g),
+            alb[2] * (sun_rad[2] * e + sky_rad[2] * v_b + l_b))
 
 
 @numba.njit(**NJIT_INLINE)
@@ -245,7 +292,7 @@ def _impostor_tile(tile, camera, depth_sort, billboards, bb_dscale, tree, textur
             T *= 1.0 - layer_rgba[L, 3]
         finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
                      (tris, g_shadow, g_mesh, g_color), sun_map,
-                     sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env), rgb, alpha, depth, deep_cap,
+                     sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env, lights.local_ground), rgb, alpha, depth, deep_cap,
                      deep_s, deep_n, row, col)
 
 

@@ -801,7 +801,7 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
     _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
     rgba, light, light_off, nch, shading, aniso = looks
     tris, tri_mesh, mesh_color, _, _, _ = surfaces
-    sun_dir, sun_irr, sky_rad, bg_rad, env_on, env_seen, env_frame, env_bg, env_sky, env_surf = lights
+    sun_dir, sun_irr, sky_rad, bg_rad, env_on, env_seen, env_frame, env_bg, env_sky, env_surf, _, _, _, _ = lights
     rgb, alpha, depth, deep_cap, deep_s, deep_n = film
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     rows = rgb.shape[0]

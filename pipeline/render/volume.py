@@ -394,7 +394,8 @@ def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache=
     reference renders them, as each pixel's front-to-back samples for another
     pass to composite by depth (the auto method, with the impostor pass): no
     meshes, no sky behind. Every tree still shadows them and hides their dome
-    (the light is the reference's, made for these instances). Returns
+    (the light is the reference's, made for these instances), and the local
+    lights light them as the reference's (their patches' shadow rays). Returns
     (offsets (H W + 1) int64, samples (N, 6) float32: premultiplied r g b,
     alpha, camera depth front and back; see kernels/deep.py), stats."""
     s = _settings(settings)
@@ -407,6 +408,7 @@ def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache=
     grids, looks, tree, surfaces = _groups(forest, False)
     camera = camera_of(cam, W, H)
     lights = dome_kernels.lights(scene, (0.0, 0.0, 0.0), int(s["sky_exact_directions"]), int(s["surface_directions"]))
+    spots = local_lights.patches(scene.local_lights)     # the local lights too, as the reference lights them
     s = {**s, "subsamples": 1}
     counts, parts = [], []
     samples = 0
@@ -418,8 +420,8 @@ def render_layers(scene, drawn: np.ndarray, settings: dict | None = None, cache=
         deep_n = np.zeros((r1 - r0, W), np.int32)
         band = (np.zeros((r1 - r0, W, 3), np.float32), np.zeros((r1 - r0, W), np.float32),
                 np.zeros((r1 - r0, W), np.float32))
-        render_volume(camera, _march(s, forest, scene.has_dome, r0, 0, 0.0, drawn), grids, looks, tree, surfaces,
-                      lights, Film(*band, int(cap), deep_s, deep_n), tile_samples)
+        render_volume(camera, _march(s, forest, scene.has_dome, r0, 0, 0.0, drawn, spots=spots), grids, looks, tree,
+                      surfaces, lights, Film(*band, int(cap), deep_s, deep_n), tile_samples)
         samples += _samples(tile_samples)
         counts.append(deep_n.ravel())
         parts.append(deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])

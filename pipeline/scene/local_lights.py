@@ -342,3 +342,107 @@ def unsupported(prim, time) -> list[str]:
     if rel and rel.GetTargets():
         said.append("light:filters")
     return said
+
+
+# ---------------------------------------------------------------- the impostors' approximation
+
+IMPOSTOR_VALUES = SPOT_VALUES + 1      # a patch's values, then the least squared distance it is read at
+
+
+@dataclass(frozen=True)
+class ImpostorLights:
+    """The local lights as the impostor kernels take them (camera.Lights' local_*
+    fields). The bakes hold the key sun's and the dome's light, not these, so:
+
+    - surfaces: every patch as the reference's (kernels/volume.spot_light), not
+      shadowed by the trees (their shadow cards face the sun), only by meshes;
+    - a tree's texel at world point p: its baked dome share (the colour the dome
+      alone lights, with the tree's own occlusion of it) times E(p) / (2 pi
+      L_up), E(p) = sum I(w_out) / d^2 over the lights' lumps (one a light, or
+      one an emitting side), L_up the dome's mean radiance over the upper
+      hemisphere the bake's ground leaves it. Exact for an optically thin,
+      isotropic tree (each voxel sees the dome's upper half of radiance L_up,
+      in-scattering L_up / 2 per unit albedo, and the light E / (4 pi)), an
+      ambient estimate otherwise: it leaves out which side of a dense tree
+      faces the light, the phase's asymmetry and the other trees' shadows;
+    - without dome light, from the sun's part instead (the colour less its dome
+      share) times E(p) / E_sun: the light's self-shadow taken as the sun's;
+    - without either (nothing baked to scale), base 0: the surfaces only, a note.
+
+    ground (n, IMPOSTOR_VALUES), trees (m, IMPOSTOR_VALUES), scale (3,) rgb,
+    base 0 (none) | 1 (dome share) | 2 (sun part)."""
+    ground: np.ndarray
+    trees: np.ndarray
+    scale: np.ndarray
+    base: int
+
+    @staticmethod
+    def none() -> "ImpostorLights":
+        empty = np.zeros((0, IMPOSTOR_VALUES), np.float64)
+        return ImpostorLights(empty, empty, np.zeros(3), 0)
+
+
+def _lumps(light: LocalLight, rows: np.ndarray) -> np.ndarray:
+    """One patch per emitting side of a light (rows: its patches after
+    normalize): at the intensity-weighted centroid, the side's total intensity,
+    read no closer than the side's extent (a sphere's radius): the far field of
+    the light, which a texel's light needs, not its near field."""
+    out = []
+    key = np.round(rows[:, 3:7], 6)
+    for side in np.unique(key, axis=0):
+        part = rows[np.all(key == side, axis=1)]
+        w = part[:, 7:10].sum(1)
+        if not np.any(w > 0):
+            continue
+        centre = (part[:, :3] * w[:, None]).sum(0) / w.sum()
+        reach = float(np.sqrt(((part[:, :3] - centre) ** 2).sum(1).max()))
+        if light.kind == "SphereLight":
+            reach = max(reach, light.radius * _mean_scale(light.to_world))
+        out.append(np.concatenate([centre, part[0, 3:7], part[:, 7:10].sum(0), [reach * reach]]))
+    return np.asarray(out, np.float64).reshape(-1, IMPOSTOR_VALUES)
+
+
+def for_impostors(scene) -> ImpostorLights:
+    """The scene's local lights as the impostor kernels approximate them (ImpostorLights)."""
+    if not scene.local_lights:
+        return ImpostorLights.none()
+    ground, trees = [], []
+    for light in scene.local_lights:
+        rows = patches((light,))
+        if not len(rows):
+            continue
+        ground.append(np.concatenate([rows, np.zeros((len(rows), 1))], 1))
+        trees.append(_lumps(light, rows))
+    if not ground:
+        return ImpostorLights.none()
+    ground, trees = np.concatenate(ground), np.concatenate(trees)
+    base, scale = 0, np.zeros(3)
+    l_up = dome_upper_radiance(scene)
+    e_sun = np.asarray(scene.sun.irradiance, np.float64)
+    if np.all(l_up > 0):
+        base, scale = 1, 1.0 / (2 * math.pi * l_up)
+    elif np.all(e_sun > 0):
+        base, scale = 2, 1.0 / e_sun
+    return ImpostorLights(np.ascontiguousarray(ground), np.ascontiguousarray(trees), scale, base)
+
+
+def dome_upper_radiance(scene) -> np.ndarray:
+    """The dome's mean radiance (rgb) over the hemisphere above the trees (their
+    prototypes' +Z in world, the bakes' up; the world's Z without trees), as the
+    bakes' ground leaves it to them."""
+    sky = np.asarray(scene.sky, np.float64)
+    if scene.dome is None:
+        return sky
+    from sylva.kernels.dome import directions
+
+    up = np.array([0.0, 0.0, 1.0])
+    if len(scene.instances):
+        z = np.asarray(scene.instances.to_world, np.float64)[:, :3, 2].sum(0)
+        if np.linalg.norm(z) > 0:
+            up = z / np.linalg.norm(z)
+    img = np.asarray(scene.dome.texture, np.float64)
+    d, sa = directions(*img.shape[:2])
+    world = d @ np.asarray(scene.dome.frame, np.float64)       # map frame -> world (frame: world -> map)
+    above = (world @ up) > 0
+    w = sa * above
+    return (img * w[..., None]).sum((0, 1)) / max(w.sum(), 1e-30)

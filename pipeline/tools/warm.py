@@ -54,7 +54,8 @@ def _blend_args():
     ground = Ground(a(3, f8), a(3, f8), a(1, i8), a(2, f8))
     sun_map = (a(2, f8), 1.0, 1.0, 1.0, 1, 1, a(1, i8), a(1, f8), a(1, f4), a(1, i8))
     sky_map = (a(1, i8), a(2, f8), a(2, f4))
-    lights = Lights(a(1, f8), a(1, f8), a(1, f8), a(1, f8), False, False, a(2, f8), a(3, f4), a(3, f4), a(3, f4))
+    lights = Lights(a(1, f8), a(1, f8), a(1, f8), a(1, f8), False, False, a(2, f8), a(3, f4), a(3, f4), a(3, f4),
+                    a(2, f8), a(2, f8), a(1, f8), 0)
     film = Film(a(3, f4), a(2, f4), a(2, f4), 0, a(4, f4), a(2, np.int32))
     return (camera, instances, (a(1, i8), a(1, i8)), prototypes, (a(2, i8), a(2, i8), a(3, i8)),
             (a(1, np.uint16), a(1, f4)), BlendOptions(1, False, False), ground, sun_map, sky_map, lights, film,

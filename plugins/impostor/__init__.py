@@ -512,7 +512,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     depth = np.empty((H, W), np.float32)
     stats = {}
     ground = Ground(tris, shadow_tris, tri_mesh, mesh_color)
-    lights = dome_kernels.lights(scene)
+    lights = dome_kernels.lights(scene, impostors=True)
     cap = max(1, int(deep))
     deep_s = np.zeros((H, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
     deep_n = np.zeros((H, W) if deep else (1, 1), np.int32)
@@ -632,7 +632,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     extra = {}
     if deep:
         extra["deep"] = (deep_n, deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
-    notes = unrendered_lights(scene)
+    notes = unrendered_lights(scene, s["mode"])
     if notes:
         extra["notes"] = notes
     if s["mode"] == "blend" and auto is not None:
@@ -640,10 +640,14 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats, **extra}
 
 
-def unrendered_lights(scene) -> tuple[str, ...]:
+def unrendered_lights(scene, mode: str = "blend") -> tuple[str, ...]:
     """A note per DistantLight direction without a light pass (scene.sun_passes:
     a frame from emitted layers, which hold the key sun's cards only) and per
-    local light, which the bakes do not hold (the volume method renders them)."""
+    local light, which the bakes do not hold: how the impostors approximate it
+    (scene/local_lights.ImpostorLights; the paper mode's textures have no dome
+    share, so there it lights the surfaces only), or that they cannot (no sun
+    or dome light baked to scale it from)."""
+    from sylva.scene import local_lights
     from sylva.scene.scene_index import luminance
 
     notes = []
@@ -656,7 +660,21 @@ def unrendered_lights(scene) -> tuple[str, ...]:
                      f"{100 * share:.0f}% of its irradiance) is not rendered by the impostors: this frame has "
                      "no light pass for it (emitted layers hold the key sun's cards only; `sylva render` of the "
                      "shot, or --method volume, renders every DistantLight)")
+    if not scene.local_lights:
+        return tuple(notes)
+    base = local_lights.for_impostors(scene).base
     for light in scene.local_lights:
-        notes.append(f"{light.kind} {light.path} is not rendered by the impostors: their bakes hold the key sun's "
-                     "and the dome's light (--method volume renders it)")
+        if base == 0:
+            notes.append(f"{light.kind} {light.path} lights the surfaces only in the impostors (unshadowed by the "
+                         "trees), not the trees: their bakes hold no sun or dome light to scale its light on them "
+                         "from (--method volume renders it)")
+        elif mode == "paper":
+            notes.append(f"{light.kind} {light.path} lights the surfaces only in the impostors' paper mode "
+                         "(unshadowed by the trees), not the trees: its textures hold no dome share "
+                         "(--impostor-mode blend approximates it on the trees, --method volume renders it)")
+        else:
+            how = "dome share" if base == 1 else "sun-lit part"
+            notes.append(f"{light.kind} {light.path} is approximated by the impostors: on the trees from their "
+                         f"baked {how}, on the surfaces unshadowed by the trees (docs/method.md, local lights; "
+                         "--method volume renders it exactly)")
     return tuple(notes)
