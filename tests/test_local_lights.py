@@ -14,6 +14,7 @@ import pytest
 from pxr import Gf, Usd, UsdGeom, UsdLux
 
 from helpers_stages import box_asset, layer_over, stage_with_volumes
+from test_dome_texture import _latlong, _texture
 from sylva.io import imageio
 from sylva.tools import metrics
 from conftest import SAMPLES, run_sylva
@@ -309,12 +310,16 @@ def _thin_box_frames(tmp_path, light: str, value: float):
     each method's frame (the frame with it less the frame without), the
     volume's opacity and its sky."""
     box, dims = box_asset(tmp_path, value=value)
-    sky = (0.6, 0.6, 0.6) if light == "dome" else (0, 0, 0)
+    sky = {"dome": (0.6, 0.6, 0.6), "textured dome": (1, 1, 1)}.get(light, (0, 0, 0))
     frames = {}
     for on in (True, False):
         stage = stage_with_volumes(tmp_path, [(box, dims, None)], eye=(1.0, -4.0, 1.2), target=(1.0, 1.0, 1.2),
-                                   sun=(-0.4, -0.5, 1.0), sun_intensity=0.0 if light == "dome" else 2.0, sky=sky,
+                                   sun=(-0.4, -0.5, 1.0), sun_intensity=2.0 if light == "sun" else 0.0, sky=sky,
                                    ground=True, res=(48, 48), focal=30.0, aperture=36.0)
+        if light == "textured dome":      # brighter overhead than at the horizon, dim below (the ground's side)
+            sky_map = _latlong(tmp_path, lambda x, y, z: (0.3 + 0.9 * np.maximum(y, 0), 0.2 + 0.6 * np.maximum(y, 0),
+                                                          0.3 + 0.1 * y), h=32)
+            _texture(stage, sky_map, pole="Z")
         bulb = _at(stage, "/Bulb", UsdLux.SphereLight, (5.0, -2.0, 3.5))
         bulb.CreateRadiusAttr(0.2)
         bulb.CreateIntensityAttr(3000.0 if on else 0.0)
@@ -330,21 +335,23 @@ def _thin_box_frames(tmp_path, light: str, value: float):
     return share, frames[False, "volume"]
 
 
-@pytest.mark.parametrize("light", ["dome", "sun"])
+@pytest.mark.parametrize("light", ["dome", "sun", "textured dome"])
 def test_the_impostors_light_a_thin_tree_from_its_baked_light_as_the_volume_does(tmp_path, light):
     # optically thin (opacity under 0.1): every voxel sees the whole upper dome and the sun
-    # unshadowed, so the texel's dome share over 2 pi L (or its sun part over E_sun) times
+    # unshadowed, so the texel's dome share over 2 pi L_up (L_up the dome's mean over the upper
+    # hemisphere, not the whole sphere's; or its sun part over E_sun) times
     # the bulb's irradiance is the bulb's in-scattered light (isotropic phase), up to the
     # texel standing at one depth for the whole ray's 1/d^2
-    share, (base, alpha) = _thin_box_frames(tmp_path, light, 0.05)
+    share, (_, alpha) = _thin_box_frames(tmp_path, light, 0.05)
     above = np.arange(48)[:, None] < 24                       # the eye's height: the horizon
-    seen = above & (np.abs(base[..., 1] - base[0, 0, 1]) > 1e-4) & (alpha > 0.0)
+    seen = above & (alpha > 0.0)          # above the horizon only the tree is opaque at all
     tree = seen & (alpha > 0.5 * alpha[seen].max())
     assert alpha[tree].max() < 0.1 and tree.sum() >= 60, (alpha[tree].max(), tree.sum())
-    v, i = share["volume"][tree][:, 1], share["impostor"][tree][:, 1]
-    assert v.min() > 0.0
-    assert 0.9 < i.mean() / v.mean() < 1.05, i.mean() / v.mean()
-    assert 0.9 < np.median(i / v) < 1.05, np.median(i / v)
+    for c in range(3):
+        v, i = share["volume"][tree][:, c], share["impostor"][tree][:, c]
+        assert v.min() > 0.0
+        assert 0.9 < i.mean() / v.mean() < 1.05, (c, i.mean() / v.mean())
+        assert 0.9 < np.median(i / v) < 1.05, (c, np.median(i / v))
     # the ground below: the bulb's patches as the reference's, unshadowed by the (thin) tree
     ground = ~above[:, 0]
     np.testing.assert_allclose(share["impostor"][ground].mean(), share["volume"][ground].mean(), rtol=0.02)
