@@ -72,6 +72,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python benchmarks/bake_light.py
 	$(BIN)/python benchmarks/bake_march.py
 	$(BIN)/python benchmarks/lights.py
+	$(BIN)/python benchmarks/local_lights.py
 	$(BIN)/python benchmarks/update_readme.py
 
 # Refit the auto method's error model (plugins/impostor/error_model.json) from fresh renders and

@@ -19,7 +19,9 @@ stage with the lanterns (the volume delegate at its defaults, which renders
 each lantern exactly: a shadow ray per sample; cached in
 benchmarks/.cache/lights), for the frame with the approximation and for the
 forest's own frame (the lanterns left out, as the impostors drew them
-before). Writes benchmarks/results/local_lights.json; the last lines give
+before). Writes benchmarks/results/local_lights.json and, of the last frame,
+local_lights_f<N>.png (the reference, the approximation, the frame without the
+lanterns, left to right); the last lines give
 each side's bake and frame seconds and FLIP, and the lanterns' cost as ratios.
 """
 from __future__ import annotations
@@ -136,6 +138,12 @@ def main() -> int:
                           "frame_seconds_all": {f"{f:g}": seconds[name][f] for f in frames},
                           "flip_against_lantern_reference": flips,
                           "flip_mean": float(np.mean(list(flips.values())))}
+        # the last frame side by side: the reference, the approximation, the lanterns left out
+        from sylva.io import imageio
+
+        last = frames[-1]
+        strip = np.concatenate([ref[last], images[names[1]][last], images[names[0]][last]], axis=1)
+        imageio.write_png(ROOT / "benchmarks" / "results" / f"local_lights_f{last:g}.png", strip)
         # how much the lanterns change the reference: the forest's own reference against it
         plain = reference(STAGE, frames, res)
         lantern_share = {f"{f:g}": metrics.flip(plain[f], ref[f]) for f in frames}

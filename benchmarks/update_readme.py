@@ -520,6 +520,40 @@ def _whole_bake(r: dict) -> str:
             f"{r['second_march_seconds_over_all_views']:.0f} s (the sampled views' difference, scaled).")
 
 
+LL_START, LL_END = "<!-- local_lights:start -->", "<!-- local_lights:end -->"
+
+
+def local_lights() -> str:
+    r = json.loads((ROOT / "benchmarks" / "results" / "local_lights.json").read_text())
+    frames = ", ".join(f"{f:g}" for f in r["frames"])
+    lanterns = r["lanterns"]
+    lines = [f"`.venv/bin/python benchmarks/local_lights.py` ({r['stage']} and the same forest with "
+             f"{len(lanterns)} SphereLight lanterns (radius {lanterns[0]['radius']:g}, intensity "
+             f"{lanterns[0]['intensity']:g}, {lanterns[0]['height']:g} above the ground between a frame's camera and "
+             f"its nearest tree); frames {frames} at {r['resolution'][0]}x{r['resolution'][1]}, {r['repeats']} "
+             f"interleaved rounds after a warm-up, one process; measured {r['date']} at {r['commit']}): the bake of "
+             f"the whole shot and the {r['method']} frames, FLIP against the volume reference of the stage with the "
+             "lanterns (each lantern a shadow ray from every sample).", "",
+             "| stage | bake s | " + " | ".join(f"frame {f:g} s" for f in r["frames"]) + " | FLIP mean |",
+             "|---|---|" + "---|" * len(r["frames"]) + "---|"]
+    for name, row in r["rows"].items():
+        lines.append(f"| {name} | {row['bake_seconds']:.1f} | "
+                     + " | ".join(f"{row['frame_seconds'][f'{f:g}']:.3f}" for f in r["frames"])
+                     + f" | {row['flip_mean']:.4f} |")
+    ratio = r["lanterns_over_none"]
+    share = r["reference_flip_without_lanterns"]
+    lines += ["", "The lanterns' own share of the reference (its FLIP without them): "
+              + ", ".join(f"frame {f} {v:.4f}" for f, v in share.items()) + ". The approximation costs "
+              + ", ".join(f"{v:.2f}x frame {f}" for f, v in ratio["frame"].items())
+              + f" and {ratio['bake']:.2f}x the bake (the same bake: the lanterns are not baked); the frame without "
+              f"the lanterns (what the impostors drew before) has {1 / ratio['flip']:.2f}x its FLIP."]
+    last = f"{r['frames'][-1]:g}"
+    if (ROOT / "benchmarks" / "results" / f"local_lights_f{last}.png").exists():
+        lines += ["", f"![frame {last}: the reference, the impostors' approximation, the lanterns left out]"
+                      f"(benchmarks/results/local_lights_f{last}.png)"]
+    return "\n".join(lines)
+
+
 LI_START, LI_END = "<!-- lights:start -->", "<!-- lights:end -->"
 
 
@@ -681,6 +715,8 @@ def main() -> int:
         text = _replace(text, BM_START, BM_END, bake_march())
     if LI_START in text and (ROOT / "benchmarks" / "results" / "lights.json").exists():
         text = _replace(text, LI_START, LI_END, lights())
+    if LL_START in text and (ROOT / "benchmarks" / "results" / "local_lights.json").exists():
+        text = _replace(text, LL_START, LL_END, local_lights())
     readme.write_text(text)
     print("README.md: benchmark figures updated")
     return 0
