@@ -557,8 +557,14 @@ def plot(key: str, stage_result: dict, path: Path) -> None:
                 continue
             xs = [points[n]["error"]["mean_flip"] for n in names]
             ys = [points[n][what] for n in names]
-            ax.scatter(xs, ys, color=colour, label=fam, s=28,
-                       marker="o" if fam == "volume" else ("s" if fam == "impostor" else "^"))
+            marker = "o" if fam == "volume" else ("s" if fam == "impostor" else "^")
+            timed = [not points[n].get("estimated") for n in names]
+            for kind in (True, False):      # hollow: not timed over the shot (from its error frames)
+                at = [k for k, t in enumerate(timed) if t == kind]
+                if at:
+                    ax.scatter([xs[k] for k in at], [ys[k] for k in at], s=28, marker=marker,
+                               label=fam if kind else f"{fam} (estimated from error frames)",
+                               color=colour if kind else "none", edgecolors=colour)
             front = pareto(list(zip(xs, ys, names)))
             ax.plot([f for f, _, _ in front], [t for _, t, _ in front], color=colour, alpha=0.6)
             for x, y, n in zip(xs, ys, names):

@@ -84,7 +84,7 @@ def fill_stage(folder: Path) -> Path:
 
 
 def reference(stage_path: Path, frames, res) -> dict:
-    """The volume reference of the fill stage's frames (defaults), cached by code and stage."""
+    """The volume reference of a stage's frames (defaults), cached by code and stage."""
     from sylva.io import bakecache, imageio
     from sylva.render import volume
     from sylva.scene import scene_index
@@ -97,7 +97,7 @@ def reference(stage_path: Path, frames, res) -> dict:
     for f in frames:
         path = folder / f"ref.{f:g}.exr"
         if not path.exists():
-            say(f"rendering the volume reference of frame {f:g} at {res[0]}x{res[1]} with the fill")
+            say(f"rendering the volume reference of frame {f:g} at {res[0]}x{res[1]}: {stage_path.name}")
             scene = scene_index.read_scene(stage, f, resolution=tuple(res))
             aovs = volume.render(scene)
             folder.mkdir(parents=True, exist_ok=True)

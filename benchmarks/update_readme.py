@@ -551,7 +551,7 @@ def local_lights() -> str:
     if (ROOT / "benchmarks" / "results" / f"local_lights_f{last}.png").exists():
         lines += ["", f"![frame {last}: the reference, the impostors' approximation, the lanterns left out]"
                       f"(benchmarks/results/local_lights_f{last}.png)"]
-    return "\n".join(lines)
+    return "\n" + "\n".join(lines) + "\n"
 
 
 LI_START, LI_END = "<!-- lights:start -->", "<!-- lights:end -->"
