@@ -129,6 +129,39 @@ def bake(stage_path: Path, folder: Path, demand_cut=None, max_resolution=256) ->
     return seconds
 
 
+def timed_rows(shots: dict, images: dict, frames, repeats: int, ref: dict, bake_s: dict, flip_key: str) -> dict:
+    """Each stage's row: its bake seconds, its frames' median seconds over
+    `repeats` rounds (the stages in alternating order each round, every frame
+    warmed before: images holds the warm frames' colour), and their FLIP
+    against ref (under flip_key) with its mean."""
+    from sylva.tools import metrics
+
+    names = list(shots)
+    seconds = {name: {f: [] for f in frames} for name in names}
+    for r in range(repeats):
+        for f in frames:
+            for name in (names if r % 2 == 0 else names[::-1]):
+                t0 = time.perf_counter()
+                shots[name].render(f)
+                seconds[name][f].append(time.perf_counter() - t0)
+    rows = {}
+    for name in names:
+        flips = {f"{f:g}": metrics.flip(np.asarray(images[name][f], np.float32), ref[f]) for f in frames}
+        rows[name] = {"bake_seconds": bake_s[name],
+                      "frame_seconds": {f"{f:g}": statistics.median(seconds[name][f]) for f in frames},
+                      "frame_seconds_all": {f"{f:g}": seconds[name][f] for f in frames},
+                      flip_key: flips, "flip_mean": float(np.mean(list(flips.values())))}
+    return rows
+
+
+def second_over_first(rows: dict, names, frames) -> dict:
+    """The second stage's bake, frames and FLIP over the first's."""
+    a, b = rows[names[0]], rows[names[1]]
+    return {"bake": b["bake_seconds"] / a["bake_seconds"],
+            "frame": {f"{f:g}": b["frame_seconds"][f"{f:g}"] / a["frame_seconds"][f"{f:g}"] for f in frames},
+            "flip": b["flip_mean"] / a["flip_mean"]}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", default="1,80")
@@ -137,7 +170,6 @@ def main() -> int:
     args = ap.parse_args()
     import sylva  # noqa: F401
     from sylva.plugins.impostor.shot import Shot
-    from sylva.tools import metrics
 
     frames = [float(f) for f in args.frames.split(",")]
     res = tuple(args.res)
@@ -154,26 +186,9 @@ def main() -> int:
         shots = {name: Shot(path, tmp / f"bake{r}", emit_dir=tmp / "emit", resolution=res, say=lambda m: None)
                  for r, (name, path) in enumerate(stages.items())}
         images = {name: {f: shot.render(f)[0]["color"] for f in frames} for name, shot in shots.items()}   # warm
-        seconds = {name: {f: [] for f in frames} for name in stages}
         names = list(stages)
-        for r in range(args.repeats):
-            for f in frames:
-                for name in (names if r % 2 == 0 else names[::-1]):
-                    t0 = time.perf_counter()
-                    shots[name].render(f)
-                    seconds[name][f].append(time.perf_counter() - t0)
-        rows = {}
-        for name in names:
-            flips = {f"{f:g}": metrics.flip(np.asarray(images[name][f], np.float32), ref[f]) for f in frames}
-            rows[name] = {"bake_seconds": bake_s[name],
-                          "frame_seconds": {f"{f:g}": statistics.median(seconds[name][f]) for f in frames},
-                          "frame_seconds_all": {f"{f:g}": seconds[name][f] for f in frames},
-                          "flip_against_fill_reference": flips,
-                          "flip_mean": float(np.mean(list(flips.values())))}
-    key, fill = rows[names[0]], rows[names[1]]
-    ratios = {"bake": fill["bake_seconds"] / key["bake_seconds"],
-              "frame": {f"{f:g}": fill["frame_seconds"][f"{f:g}"] / key["frame_seconds"][f"{f:g}"] for f in frames},
-              "flip": fill["flip_mean"] / key["flip_mean"]}
+        rows = timed_rows(shots, images, frames, args.repeats, ref, bake_s, "flip_against_fill_reference")
+    ratios = second_over_first(rows, names, frames)
     result = {"stage": str(STAGE.relative_to(ROOT)), "fill": FILL, "resolution": list(res), "frames": frames,
               "repeats": args.repeats, "method": "impostor (blend)", "rows": rows, "fill_over_key": ratios,
               "commit": _commit(), "date": time.strftime("%Y-%m-%d")}

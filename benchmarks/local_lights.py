@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import tempfile
 import time
@@ -37,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from lights import _commit, bake, reference  # noqa: E402  (the fill benchmark's reference and bake)
+from lights import _commit, bake, reference, second_over_first, timed_rows  # noqa: E402  (the fill benchmark's)
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGE = ROOT / "sample_stages" / "forest.usda"
@@ -122,22 +121,8 @@ def main() -> int:
                 aovs = shot.render(f)[0]
                 images[name][f] = aovs["color"]
                 notes.update(n for n in aovs.get("notes", ()) if "Lantern" in n)
-        seconds = {name: {f: [] for f in frames} for name in stages}
         names = list(stages)
-        for r in range(args.repeats):
-            for f in frames:
-                for name in (names if r % 2 == 0 else names[::-1]):
-                    t0 = time.perf_counter()
-                    shots[name].render(f)
-                    seconds[name][f].append(time.perf_counter() - t0)
-        rows = {}
-        for name in names:
-            flips = {f"{f:g}": metrics.flip(np.asarray(images[name][f], np.float32), ref[f]) for f in frames}
-            rows[name] = {"bake_seconds": bake_s[name],
-                          "frame_seconds": {f"{f:g}": statistics.median(seconds[name][f]) for f in frames},
-                          "frame_seconds_all": {f"{f:g}": seconds[name][f] for f in frames},
-                          "flip_against_lantern_reference": flips,
-                          "flip_mean": float(np.mean(list(flips.values())))}
+        rows = timed_rows(shots, images, frames, args.repeats, ref, bake_s, "flip_against_lantern_reference")
         # the last frame side by side: the reference, the approximation, the lanterns left out
         from sylva.io import imageio
 
@@ -147,10 +132,7 @@ def main() -> int:
         # how much the lanterns change the reference: the forest's own reference against it
         plain = reference(STAGE, frames, res)
         lantern_share = {f"{f:g}": metrics.flip(plain[f], ref[f]) for f in frames}
-    old, new = rows[names[0]], rows[names[1]]
-    ratios = {"bake": new["bake_seconds"] / old["bake_seconds"],
-              "frame": {f"{f:g}": new["frame_seconds"][f"{f:g}"] / old["frame_seconds"][f"{f:g}"] for f in frames},
-              "flip": new["flip_mean"] / old["flip_mean"]}
+    ratios = second_over_first(rows, names, frames)
     result = {"stage": str(STAGE.relative_to(ROOT)), "lanterns": LANTERNS, "lantern_positions": where,
               "resolution": list(res), "frames": frames, "repeats": args.repeats, "method": "impostor (blend)",
               "rows": rows, "lanterns_over_none": ratios, "reference_flip_without_lanterns": lantern_share,

@@ -520,6 +520,17 @@ def _whole_bake(r: dict) -> str:
             f"{r['second_march_seconds_over_all_views']:.0f} s (the sampled views' difference, scaled).")
 
 
+def _stage_table(r: dict) -> list:
+    """A lights benchmark's table: each stage's bake, frame seconds and mean FLIP."""
+    lines = ["| stage | bake s | " + " | ".join(f"frame {f:g} s" for f in r["frames"]) + " | FLIP mean |",
+             "|---|---|" + "---|" * len(r["frames"]) + "---|"]
+    for name, row in r["rows"].items():
+        lines.append(f"| {name} | {row['bake_seconds']:.1f} | "
+                     + " | ".join(f"{row['frame_seconds'][f'{f:g}']:.3f}" for f in r["frames"])
+                     + f" | {row['flip_mean']:.4f} |")
+    return lines
+
+
 LL_START, LL_END = "<!-- local_lights:start -->", "<!-- local_lights:end -->"
 
 
@@ -534,12 +545,7 @@ def local_lights() -> str:
              f"interleaved rounds after a warm-up, one process; measured {r['date']} at {r['commit']}): the bake of "
              f"the whole shot and the {r['method']} frames, FLIP against the volume reference of the stage with the "
              "lanterns (each lantern a shadow ray from every sample).", "",
-             "| stage | bake s | " + " | ".join(f"frame {f:g} s" for f in r["frames"]) + " | FLIP mean |",
-             "|---|---|" + "---|" * len(r["frames"]) + "---|"]
-    for name, row in r["rows"].items():
-        lines.append(f"| {name} | {row['bake_seconds']:.1f} | "
-                     + " | ".join(f"{row['frame_seconds'][f'{f:g}']:.3f}" for f in r["frames"])
-                     + f" | {row['flip_mean']:.4f} |")
+             *_stage_table(r)]
     ratio = r["lanterns_over_none"]
     share = r["reference_flip_without_lanterns"]
     lines += ["", "The lanterns' own share of the reference (its FLIP without them): "
@@ -567,12 +573,7 @@ def lights() -> str:
              f"{r['repeats']} interleaved rounds after a warm-up, one process; measured {r['date']} at "
              f"{r['commit']}): the bake of the whole shot and the {r['method']} frames, FLIP against the volume "
              "reference of the stage with the fill.", "",
-             "| stage | bake s | " + " | ".join(f"frame {f:g} s" for f in r["frames"]) + " | FLIP mean |",
-             "|---|---|" + "---|" * len(r["frames"]) + "---|"]
-    for name, row in r["rows"].items():
-        lines.append(f"| {name} | {row['bake_seconds']:.1f} | "
-                     + " | ".join(f"{row['frame_seconds'][f'{f:g}']:.3f}" for f in r["frames"])
-                     + f" | {row['flip_mean']:.4f} |")
+             *_stage_table(r)]
     ratio = r["fill_over_key"]
     lines += ["", f"The fill costs {ratio['bake']:.2f}x the bake and "
               + ", ".join(f"{v:.2f}x frame {f}" for f, v in ratio["frame"].items())

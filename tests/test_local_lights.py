@@ -16,6 +16,7 @@ from pxr import Gf, Usd, UsdGeom, UsdLux
 from helpers_stages import box_asset, layer_over, stage_with_volumes
 from test_dome_texture import _latlong, _texture
 from sylva.io import imageio
+from sylva.scene import authoring
 from sylva.tools import metrics
 from conftest import SAMPLES, run_sylva
 
@@ -304,11 +305,12 @@ def test_on_a_tree_a_sphere_light_adds_to_the_sun_and_the_impostors_approximate_
         proc.stderr
 
 
-def _thin_box_frames(tmp_path, light: str, value: float):
+def _thin_box_frames(tmp_path, light: str, value: float, bulb_kind: str = "sphere"):
     """A box tree seen from the side against the sky over a ground, lit by a
-    sphere light and either a dome alone or a sun alone: the bulb's share of
-    each method's frame (the frame with it less the frame without), the
-    volume's opacity and its sky."""
+    sphere light (or a rect light facing the tree, of about the same power)
+    and either a dome alone or a sun alone: the bulb's share of each method's
+    frame (the frame with it less the frame without), the volume's opacity and
+    its sky."""
     box, dims = box_asset(tmp_path, value=value)
     sky = {"dome": (0.6, 0.6, 0.6), "textured dome": (1, 1, 1)}.get(light, (0, 0, 0))
     frames = {}
@@ -320,9 +322,16 @@ def _thin_box_frames(tmp_path, light: str, value: float):
             sky_map = _latlong(tmp_path, lambda x, y, z: (0.3 + 0.9 * np.maximum(y, 0), 0.2 + 0.6 * np.maximum(y, 0),
                                                           0.3 + 0.1 * y), h=32)
             _texture(stage, sky_map, pole="Z")
-        bulb = _at(stage, "/Bulb", UsdLux.SphereLight, (5.0, -2.0, 3.5))
-        bulb.CreateRadiusAttr(0.2)
-        bulb.CreateIntensityAttr(3000.0 if on else 0.0)
+        if bulb_kind == "sphere":
+            bulb = _at(stage, "/Bulb", UsdLux.SphereLight, (5.0, -2.0, 3.5))
+            bulb.CreateRadiusAttr(0.2)
+            bulb.CreateIntensityAttr(3000.0 if on else 0.0)
+        else:       # a 1.5 x 1 panel at the same place, its emitting -Z towards the box's centre
+            bulb = UsdLux.RectLight.Define(stage, "/Bulb")
+            bulb.AddTransformOp().Set(authoring.look_at((5.0, -2.0, 3.5), (1.0, 1.0, 1.0)))
+            bulb.CreateWidthAttr(1.5)
+            bulb.CreateHeightAttr(1.0)
+            bulb.CreateIntensityAttr(250.0 if on else 0.0)
         path = tmp_path / f"{light}_{on}.usda"
         stage.GetRootLayer().Export(str(path))
         for method in ("volume", "impostor"):
@@ -335,14 +344,16 @@ def _thin_box_frames(tmp_path, light: str, value: float):
     return share, frames[False, "volume"]
 
 
-@pytest.mark.parametrize("light", ["dome", "sun", "textured dome"])
-def test_the_impostors_light_a_thin_tree_from_its_baked_light_as_the_volume_does(tmp_path, light):
+@pytest.mark.parametrize("light, bulb", [("dome", "sphere"), ("sun", "sphere"), ("textured dome", "sphere"),
+                                         ("dome", "rect")])
+def test_the_impostors_light_a_thin_tree_from_its_baked_light_as_the_volume_does(tmp_path, light, bulb):
     # optically thin (opacity under 0.1): every voxel sees the whole upper dome and the sun
     # unshadowed, so the texel's dome share over 2 pi L_up (L_up the dome's mean over the upper
     # hemisphere, not the whole sphere's; or its sun part over E_sun) times
     # the bulb's irradiance is the bulb's in-scattered light (isotropic phase), up to the
-    # texel standing at one depth for the whole ray's 1/d^2
-    share, (_, alpha) = _thin_box_frames(tmp_path, light, 0.05)
+    # texel standing at one depth for the whole ray's 1/d^2 (and, for the rect, its 64 patches
+    # taken as one at their centre on the trees, not on the ground)
+    share, (_, alpha) = _thin_box_frames(tmp_path, light, 0.05, bulb)
     above = np.arange(48)[:, None] < 24                       # the eye's height: the horizon
     seen = above & (alpha > 0.0)          # above the horizon only the tree is opaque at all
     tree = seen & (alpha > 0.5 * alpha[seen].max())

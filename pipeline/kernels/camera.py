@@ -114,3 +114,28 @@ def intersect_meshes(ox, oy, oz, dx, dy, dz, tmin, tmax, tris):
         if tmin < t < best:
             best, hit = t, n
     return best, hit
+
+
+@numba.njit(**NJIT_INLINE)
+def toward_patch(spots, i, px, py, pz):
+    """From world point p to local-light patch i of spots (scene/local_lights:
+    position, axis, kind, rgb intensity, ...): (w the unit direction to it, d2
+    the squared distance, its root, f the patch's intensity factor towards -w:
+    1 for kind 0, a sphere's centre; max(a . -w, 0) for kind 1, a one-sided
+    patch of normal a; sin(a, w) for kind 2, a piece of a cylinder of axis a).
+    d2 is 0 (and nothing else set) when p lies on the patch. Shared by the
+    volume's and the impostors' local lights."""
+    wx, wy, wz = spots[i, 0] - px, spots[i, 1] - py, spots[i, 2] - pz
+    d2 = wx * wx + wy * wy + wz * wz
+    if d2 <= 1e-20:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    dist = math.sqrt(d2)
+    wx, wy, wz = wx / dist, wy / dist, wz / dist
+    kind = spots[i, 6]
+    c = -(spots[i, 3] * wx + spots[i, 4] * wy + spots[i, 5] * wz)
+    f = 1.0
+    if kind == 1.0:
+        f = max(c, 0.0)
+    elif kind == 2.0:
+        f = math.sqrt(max(1.0 - c * c, 0.0))
+    return wx, wy, wz, d2, dist, f

@@ -128,16 +128,14 @@ def radiance_at(dome, k: int, dirs: np.ndarray) -> np.ndarray:
     return np.array([latlong_rgb(img, frame, *map(float, d)) for d in dirs], np.float64)
 
 
-def lights(scene, background=None, samples: int = 64, surfaces: int = 64, impostors: bool = False):
+def lights(scene, background=None, samples: int = 64, surfaces: int = 64, local=None):
     """camera.Lights of a scene record: the sun, the dome's radiance (1 with a
     textured dome, whose light the sums and maps then carry), what escaping
     rays see (background: a colour; None: the dome itself), and a textured
     dome's map: as seen, and filtered for `samples` (a camera sample's own
-    sums) and `surfaces` directions (a surface point's); with impostors, the
-    local lights as the impostor kernels approximate them
-    (scene/local_lights.for_impostors; else none: the volume kernel takes its own)."""
-    from sylva.scene import local_lights
-
+    sums) and `surfaces` directions (a surface point's); local: the local
+    lights as the impostor kernels approximate them (an ImpostorLights,
+    scene/local_lights.for_impostors; None: none, the volume kernel takes its own)."""
     from .camera import Lights
 
     dome = getattr(scene, "dome", None)
@@ -146,8 +144,11 @@ def lights(scene, background=None, samples: int = 64, surfaces: int = 64, impost
     frame, env_sky = arrays(dome, samples)
     _, env_surf = arrays(dome, surfaces)
     env_bg = dome.texture if dome is not None else np.zeros((1, 1, 3), np.float32)
-    local = local_lights.for_impostors(scene) if impostors else local_lights.ImpostorLights.none()
+    if local is None:
+        no = np.zeros((0, 11), np.float64)      # local_lights.IMPOSTOR_VALUES a row
+        ground, trees, scale, base = no, no, np.zeros(3), 0
+    else:
+        ground, trees, scale, base = local.ground, local.trees, local.scale, local.base
     return Lights(np.asarray(scene.sun.direction, np.float64), np.asarray(scene.sun.irradiance, np.float64),
                   np.ones(3) if dome is not None else sky, bg, dome is not None, dome is not None and background is None,
-                  frame, env_bg, env_sky, env_surf, local.ground, local.trees, np.asarray(local.scale, np.float64),
-                  int(local.base))
+                  frame, env_bg, env_sky, env_surf, ground, trees, np.asarray(scale, np.float64), int(base))

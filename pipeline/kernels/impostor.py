@@ -28,6 +28,7 @@ from .camera import (
     intersect_meshes,
     tile_count,
     tile_pixel,
+    toward_patch,
 )
 from .deep import deep_add, deep_close
 from .dome import latlong_rgb
@@ -96,24 +97,13 @@ def local_light(px, py, pz, nx, ny, nz, surface, spots, tris):
     over spots (scene/local_lights.ImpostorLights: patches, or lumps) of
     I(w_out) f / max(d^2, spots[i, 10]), f = max(n . w, 0) / pi on a surface
     (surface True, normal n) and 1 at a texel (the irradiance facing the
-    light), 0 where a mesh of tris blocks the way. A patch's intensity towards
-    w_out as kernels/volume.spot_light reads it: I (kind 0), I max(a . w_out,
-    0) (kind 1, a one-sided patch of normal a), I sin(a, w_out) (kind 2)."""
+    light), 0 where a mesh of tris blocks the way; a patch's intensity towards
+    w_out as camera.toward_patch reads it, for the volume's lights too."""
     r_, g_, b_ = 0.0, 0.0, 0.0
     for i in range(spots.shape[0]):
-        wx, wy, wz = spots[i, 0] - px, spots[i, 1] - py, spots[i, 2] - pz
-        d2 = wx * wx + wy * wy + wz * wz
+        wx, wy, wz, d2, dist, f = toward_patch(spots, i, px, py, pz)
         if d2 <= 1e-20:
             continue
-        dist = math.sqrt(d2)
-        wx, wy, wz = wx / dist, wy / dist, wz / dist
-        kind = spots[i, 6]
-        c = -(spots[i, 3] * wx + spots[i, 4] * wy + spots[i, 5] * wz)
-        f = 1.0
-        if kind == 1.0:
-            f = max(c, 0.0)
-        elif kind == 2.0:
-            f = math.sqrt(max(1.0 - c * c, 0.0))
         if surface:
             f *= max(nx * wx + ny * wy + nz * wz, 0.0) / math.pi
         if f <= 0.0:

@@ -46,6 +46,7 @@ from .camera import (
     intersect_meshes,
     tile_count,
     tile_pixel,
+    toward_patch,
 )
 from .deep import deep_add
 from .dome import latlong_rgb
@@ -614,19 +615,9 @@ def spot_light(px, py, pz, dx, dy, dz, shading, g, nx_, ny_, nz_, surface, spots
     r_, g_, b_ = 0.0, 0.0, 0.0
     samples = 0
     for i in range(spots.shape[0]):
-        wx, wy, wz = spots[i, 0] - px, spots[i, 1] - py, spots[i, 2] - pz
-        d2 = wx * wx + wy * wy + wz * wz
+        wx, wy, wz, d2, dist, f = toward_patch(spots, i, px, py, pz)
         if d2 <= 1e-20:
             continue
-        dist = math.sqrt(d2)
-        wx, wy, wz = wx / dist, wy / dist, wz / dist
-        kind = spots[i, 6]
-        c = -(spots[i, 3] * wx + spots[i, 4] * wy + spots[i, 5] * wz)
-        f = 1.0
-        if kind == 1.0:
-            f = max(c, 0.0)
-        elif kind == 2.0:
-            f = math.sqrt(max(1.0 - c * c, 0.0))
         if surface:
             f *= max(nx_ * wx + ny_ * wy + nz_ * wz, 0.0) / math.pi
         else:

@@ -57,6 +57,7 @@ from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Film, camera_of
 from sylva.kernels.impostor import Ground, Quads, Textures, render_impostors
 from sylva.method import packing
+from sylva.scene import local_lights
 
 
 def _pack_quads(quads, tex_index, with_tree=True):
@@ -512,7 +513,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     depth = np.empty((H, W), np.float32)
     stats = {}
     ground = Ground(tris, shadow_tris, tri_mesh, mesh_color)
-    lights = dome_kernels.lights(scene, impostors=True)
+    lights = dome_kernels.lights(scene, local=local_lights.for_impostors(scene))
     cap = max(1, int(deep))
     deep_s = np.zeros((H, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
     deep_n = np.zeros((H, W) if deep else (1, 1), np.int32)
@@ -647,7 +648,6 @@ def unrendered_lights(scene, mode: str = "blend") -> tuple[str, ...]:
     (scene/local_lights.ImpostorLights; the paper mode's textures have no dome
     share, so there it lights the surfaces only), or that they cannot (no sun
     or dome light baked to scale it from)."""
-    from sylva.scene import local_lights
     from sylva.scene.scene_index import luminance
 
     notes = []
