@@ -328,14 +328,15 @@ def _peer_table(r: dict) -> str:
     a = peer.get("against", {})
     volume = "; ".join(f"{v['name']} {v['mean_flip']:.4f}" for v in a.get("volume_on_frames", []))
     first = next(iter(peer["points"].values()))
+    which = "those frames" if len(peer["frames"]) > 1 else "that frame"
     return f"""
 **Blender Cycles on this stage** (`benchmarks/peer_cycles.py`, `make bench-peer`; {first['renderer']}; measured
 {peer['measured']} at {peer['commit']}, against the frontier run of {a.get('frontier_measured', '?')} at
 {a.get('frontier_commit', '?')}). The same stage exported from Sylva's scene records: the trees as OpenVDB through
 Sylva's VDB writer, Volume Scatter + Volume Absorption for sigma_t = gamma density and albedo = colour, the sun a
 Sun lamp of the same irradiance, the dome the world's colour, the ground Diffuse; {peer['model']}. Frames
-{frames} (the reference's noise-floor frames; a Cycles frame at 1280x720 takes minutes), so FLIP is over those two
-and so is the volume frontier it is set against (the volume points' FLIP on frames {frames}: {volume}). Colour
+{frames} (the reference's noise-floor frames; a Cycles frame at 1280x720 takes minutes), so FLIP is over {which}
+and so is the volume frontier it is set against (the volume points' FLIP on {which}: {volume}). Colour
 ratio: Cycles' mean colour over Sylva's converged reference, per channel (1 where the two models agree; Mitsuba is
 the other outside check, under Accuracy). Seconds a frame: Cycles' render of a frame after a one-sample warm-up
 frame that takes its scene sync; set-up: the export, Blender's start, the scene build and that warm-up; the
