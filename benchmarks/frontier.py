@@ -1,7 +1,7 @@
 """One speed-accuracy frontier for every method, against the converged reference.
 
     .venv/bin/python benchmarks/frontier.py [--stages forest,large,detailed] [--repeats 2]
-                                            [--points NAME,...] [--shot-limit 6] [--quick]
+                                            [--points NAME,...] [--shot-limit S] [--quick]
 
 Every point is `sylva render` as a user runs it: one process per run, on a
 stage overlay (a layer over the stage that sets its render resolution and,
@@ -21,9 +21,10 @@ light and the frames are what that setting costs. Per point and stage:
   needs, render and write). Seconds a shot end to end: the bake process
   (impostors: `sylva bake`, its own process, once per bake grid) plus the
   whole render process of the 24 frames; the 120-frame shot's adds 96 frames
-  at the per-frame median. A point whose error run shows more than
-  --shot-limit seconds a frame skips the shot run: its per-frame figure is the
-  error run's mean interval and its shot figures are estimates (`estimated`).
+  at the per-frame median. A point whose error run shows more than the
+  stage's shot limit (`Stage.shot_limit`, or --shot-limit) seconds a frame skips
+  the shot run: its per-frame figure is the error run's mean interval and its
+  shot figures are estimates (`estimated`).
 
 The reference's noise floor: the same converged render with the dome's random
 turning seeded differently (`-s sky_seed=1`) on the stage's noise frames; its
@@ -80,6 +81,8 @@ class Stage:
     shot_frames: int             # the whole shot's length
     noise_frames: tuple[float, ...]
     what: str
+    # a point whose error run shows more seconds a frame skips the shot run (--shot-limit overrides)
+    shot_limit: float = 6.0
 
 
 STAGES = {
@@ -89,8 +92,11 @@ STAGES = {
     # frames are a subset of the shot (the first, and a consecutive pair for the popping)
     "large": Stage("large", "sample_stages/large_forest.usda", (640, 360), (1, 80, 81), (41, 64), 120,
                    (80,), "16,384 trees of 64^3"),
+    # its error frames 80 and 81 pay a near tree's first volume light (17 s for a 192^3 tree, the
+    # impostors' near trees too), so a limit of 6 s left cheap impostor points unshot: 40 times
+    # every point but the converged reference (47.5 s)
     "detailed": Stage("detailed", "sample_stages/detailed_forest.usda", (640, 360), (1, 80, 81),
-                      (41, 64), 120, (80,), "the sample forest's layout over trees of 192^3"),
+                      (41, 64), 120, (80,), "the sample forest's layout over trees of 192^3", shot_limit=40.0),
 }
 
 
@@ -598,8 +604,9 @@ def main() -> int:
     ap.add_argument("--points", help="comma-separated point names (default: all)")
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
     ap.add_argument("--repeats", type=int, default=2, help="shot runs per point, interleaved (default 2)")
-    ap.add_argument("--shot-limit", type=float, default=6.0,
-                    help="points slower than this many seconds a frame skip the shot run (default 6)")
+    ap.add_argument("--shot-limit", type=float,
+                    help="points slower than this many seconds a frame skip the shot run (default: the stage's, "
+                         + ", ".join(f"{k} {v.shot_limit:g}" for k, v in STAGES.items()) + ")")
     ap.add_argument("--res", nargs=2, type=int, metavar=("W", "H"), help="override every stage's resolution (a trial)")
     ap.add_argument("--error-frames", help="override every stage's error frames (a trial), e.g. 1,2,3")
     ap.add_argument("--shot", help="override every stage's consecutive run (a trial), e.g. 4:7")
@@ -658,7 +665,8 @@ def main() -> int:
         if args.shot:
             a, b = args.shot.split(":")
             stage = replace(stage, shot=(float(a), float(b)))
-        r = measure_stage(stage, points, args.repeats, args.shot_limit)
+        r = measure_stage(stage, points, args.repeats,
+                          stage.shot_limit if args.shot_limit is None else args.shot_limit)
         if args.points and not trial:
             keep_earlier(result["stages"].get(s), r)
         earlier = result["stages"].get(s) or {}
