@@ -513,7 +513,8 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     depth = np.empty((H, W), np.float32)
     stats = {}
     ground = Ground(tris, shadow_tris, tri_mesh, mesh_color)
-    lights = dome_kernels.lights(scene, local=local_lights.for_impostors(scene))
+    local = local_lights.for_impostors(scene)
+    lights = dome_kernels.lights(scene, local=local)
     cap = max(1, int(deep))
     deep_s = np.zeros((H, W, cap, 6) if deep else (1, 1, 1, 6), np.float32)
     deep_n = np.zeros((H, W) if deep else (1, 1), np.int32)
@@ -633,7 +634,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     extra = {}
     if deep:
         extra["deep"] = (deep_n, deep_s.reshape(-1, cap, 6)[np.arange(cap)[None, :] < deep_n.reshape(-1, 1)])
-    notes = unrendered_lights(scene, s["mode"])
+    notes = unrendered_lights(scene, s["mode"], local.base)
     if notes:
         extra["notes"] = notes
     if s["mode"] == "blend" and auto is not None:
@@ -641,13 +642,14 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     return {"color": rgb, "alpha": alpha, "depth": depth, "stats": stats, **extra}
 
 
-def unrendered_lights(scene, mode: str = "blend") -> tuple[str, ...]:
+def unrendered_lights(scene, mode: str = "blend", base: int | None = None) -> tuple[str, ...]:
     """A note per DistantLight direction without a light pass (scene.sun_passes:
     a frame from emitted layers, which hold the key sun's cards only) and per
     local light, which the bakes do not hold: how the impostors approximate it
     (scene/local_lights.ImpostorLights; the paper mode's textures have no dome
     share, so there it lights the surfaces only), or that they cannot (no sun
-    or dome light baked to scale it from)."""
+    or dome light baked to scale it from). base: the frame's ImpostorLights.base
+    (None: worked out here)."""
     from sylva.scene.scene_index import luminance
 
     notes = []
@@ -662,7 +664,8 @@ def unrendered_lights(scene, mode: str = "blend") -> tuple[str, ...]:
                      "shot, or --method volume, renders every DistantLight)")
     if not scene.local_lights:
         return tuple(notes)
-    base = local_lights.for_impostors(scene).base
+    if base is None:
+        base = local_lights.for_impostors(scene).base
     for light in scene.local_lights:
         if base == 0:
             notes.append(f"{light.kind} {light.path} lights the surfaces only in the impostors (unshadowed by the "
