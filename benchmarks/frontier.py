@@ -114,7 +114,18 @@ class Point:
         if self.family == "volume":
             return None
         extra = (self.family, dict(self.args).get("--error-budget")) if self.family == "auto" else ("impostor",)
-        return json.dumps([sorted(self.forest.items()), *extra])
+        scale = self.settings.get("resolution_scale", 1.0)
+        return json.dumps([sorted(self.forest.items()), *extra, *([scale] if scale != 1.0 else [])])
+
+    def bake_args(self, resolution) -> list:
+        """More `sylva bake` arguments: a point rendered at a fraction of the
+        stage's resolution bakes for that size, as its `sylva render` does."""
+        scale = float(self.settings.get("resolution_scale", 1.0))
+        if scale == 1.0:
+            return []
+        from sylva.render.volume import scaled_size
+
+        return ["--res", *scaled_size(*resolution, scale)]
 
 
 GRID = {"sun_shadows": "grid", "sky_shadows": "grid"}
@@ -156,6 +167,11 @@ IMPOSTOR = [
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
     Point("blend lod 1 frames uncompressed", "impostor", forest={"lodTarget": 1.0}, args=WRITE_CHEAP),
     Point("blend 7.5 deg near frames uncompressed", "impostor", {"near_radii": 1.5},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
+    # at half the width and height, as the volume's draft renders (the bake for that size too)
+    Point("blend lod 1 half res frames uncompressed", "impostor", {"resolution_scale": 0.5},
+          forest={"lodTarget": 1.0}, args=WRITE_CHEAP),
+    Point("blend 7.5 deg near half res frames uncompressed", "impostor", {"near_radii": 1.5, "resolution_scale": 0.5},
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
@@ -384,7 +400,7 @@ def measure_stage(stage: Stage, points: list[Point], repeats: int, shot_limit: f
             files[p.name] = overlay(tmp, stage, p.forest)
             if p.bake_key is not None and p.bake_key not in bakes:
                 bake_dir = tmp / f"bake{len(bakes)}"
-                argv = ["bake", files[p.name], "--bake-dir", bake_dir]
+                argv = ["bake", files[p.name], "--bake-dir", bake_dir, *p.bake_args(stage.resolution)]
                 if p.family == "auto":
                     argv += ["--method", "auto", "--error-budget", dict(p.args)["--error-budget"]]
                 say(f"{stage.key}: bake for {p.name}")

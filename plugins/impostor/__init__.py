@@ -45,6 +45,7 @@ import math
 import os
 import time
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -163,7 +164,11 @@ SETTINGS = delegate.Settings("impostor", [
     S("mode", "blend", "paper: the frame's billboards with view textures made from the four baked views "
       "(paper 3.2); blend: each ray's own view of every tree it meets, from the baked tiles", choices=MODES,
       option="--impostor-mode", schema="sylva:forest:impostorMode"),
-    *COMMON])
+    *COMMON,
+    S("resolution_scale", 1.0, "render at this fraction of the camera's width and height, then scale the image "
+      "up to them (colour and alpha bilinear, depth nearest), as the volume's setting does: a quarter of the "
+      "rays at 0.5, the LOD at the rendered pixels, and the bake `sylva render` makes follows that size",
+      low=0.0, low_open=True, high=1.0)])
 del S
 
 # `sylva warm`'s renders of this delegate (extra arguments): the bake and the blend kernel, the
@@ -439,10 +444,35 @@ def render(scene, settings: dict | None = None, progress=None, cache=None, deep:
     coarser than the LOD target asks, or volume-rendered by the reference
     kernel instead, its samples composited with the texels by depth in the same
     pixels, over the same ground; a frame whose budget only the reference meets
-    is the reference's (render/volume.render)."""
+    is the reference's (render/volume.render).
+
+    resolution_scale below 1: every pass is rendered for the camera at that
+    fraction of its size (its LOD too) and the AOVs scaled up to it
+    (render/volume.upscale, as the volume delegate does); no deep frames."""
     from sylva.cache import Cache
 
     cache = Cache.unbounded() if cache is None else cache
+    full = scene.camera
+    scale = float(settings_of(settings)["resolution_scale"])
+    if scale == 1.0:
+        return _render_passes(scene, settings, progress, cache, deep, auto)
+    from sylva.render import volume
+
+    if deep:
+        raise InputError(f"--deep: a deep pixel holds one camera ray's samples; resolution_scale {scale:g} must be 1")
+    W, H = volume.scaled_size(full.width, full.height, scale)
+    aovs = _render_passes(replace(scene, camera=replace(full, width=W, height=H)), settings, progress, cache, deep,
+                          auto)
+    if (W, H) != (full.width, full.height):
+        aovs["color"] = volume.upscale(aovs["color"], full.height, full.width)
+        aovs["alpha"] = volume.upscale(aovs["alpha"], full.height, full.width)
+        aovs["depth"] = volume.upscale(aovs["depth"], full.height, full.width, nearest=True)
+    aovs.setdefault("stats", {})["rendered_size"] = [W, H]
+    return aovs
+
+
+def _render_passes(scene, settings, progress, cache, deep, auto) -> dict:
+    """render() at the scene camera's own size: the key pass, then each sun's."""
     passes = tuple(scene.sun_passes)
     if passes and len(passes) != len(scene.other_suns):
         raise RuntimeError(f"impostor delegate: {len(passes)} light passes for {len(scene.other_suns)} other suns")

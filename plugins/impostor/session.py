@@ -35,6 +35,28 @@ def check(job: Job, scene) -> None:
         files.check_name(g.asset, f"{g.root} assetInfo name")
     if job.deep and job.settings.get("depth_sort") is False:
         raise InputError("--deep: texels must be composited by their own depth (not -s depth_sort=false)")
+    scale = float(job.settings.get("resolution_scale", 1.0))
+    if job.deep and scale != 1.0:
+        raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s resolution_scale={scale:g} "
+                         "must be 1")
+
+
+def bake_resolution(job: Job):
+    """The resolution whose pixels the bake's tiles are sized for: the job's
+    (None: the stage's), scaled by resolution_scale, the size the frames are
+    rendered at (a bake for the full size would hold texels no frame reads)."""
+    scale = float(job.settings.get("resolution_scale", 1.0))
+    if scale == 1.0:
+        return job.resolution
+    from sylva.render.volume import scaled_size
+    from sylva.scene import scene_index
+
+    if job.resolution is not None:
+        width, height = job.resolution
+    else:
+        cam = scene_index.read_cameras(job.stage, [job.frames[0]], camera=job.camera, settings=job.render_settings)[0]
+        width, height = cam.width, cam.height
+    return scaled_size(int(width), int(height), scale)
 
 
 def bake(job: Job, say) -> tuple[Path, float]:
@@ -44,7 +66,7 @@ def bake(job: Job, say) -> tuple[Path, float]:
     folder = bake_dir_of(job)
     t0 = time.perf_counter()
     bake_mod.bake(job.stage_path, _path_frames(job), bake_dir=folder, camera=job.camera,
-                  resolution=job.resolution, settings=job.render_settings, out=lambda m: say(f"bake: {m}"),
+                  resolution=bake_resolution(job), settings=job.render_settings, out=lambda m: say(f"bake: {m}"),
                   stage=job.stage, error_budget=job.settings.get("budget"), method=job.method)
     return folder, time.perf_counter() - t0
 
@@ -68,12 +90,13 @@ def shot_tasks(job: Job) -> list[Task]:
     spec = _path_frames(job)
     budget = job.settings.get("budget")
     folder = bake_dir_of(job)
+    resolution = bake_resolution(job)
     keys = bake_mod.asset_keys(job.stage, bake_mod.frames_of(job.stage, spec), bake_dir=folder, camera=job.camera,
-                               resolution=job.resolution, settings=job.render_settings, method=job.method,
+                               resolution=resolution, settings=job.render_settings, method=job.method,
                                error_budget=budget)
     args = (str(Path(job.stage_path).resolve()), spec)
     return [Task(f"sylva-bake-{asset}-{digest[:24]}", _bake_task,
-                 (*args, asset, str(folder), job.camera, job.resolution, job.render_settings, job.method, budget))
+                 (*args, asset, str(folder), job.camera, resolution, job.render_settings, job.method, budget))
             for asset, digest in keys.items()]
 
 
