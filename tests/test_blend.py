@@ -21,7 +21,7 @@ from conftest import run_sylva
 def test_view_weights_sum_to_one_are_exact_at_nodes_and_continuous():
     rng = np.random.default_rng(3)
     def weights(v, el_lo=-90.0, el_hi=90.0):
-        i0, j0, i1, j1, *w, clamped = view_nodes(*v, 30.0, 30.0, 12, 7, el_lo, el_hi, False)
+        i0, j0, i1, j1, *w, clamped = view_nodes(*v, 30.0, 30.0, 12, 7, el_lo, el_hi, 0)
         out = {}
         for node, wk in zip([(i0, j0), (i0, j1), (i1, j0), (i1, j1)], w):
             out[node] = out.get(node, 0.0) + wk
@@ -251,7 +251,7 @@ def _unit(az, el):
     return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
 
 
-@pytest.mark.parametrize("triangle", [False, True])
+@pytest.mark.parametrize("triangle", [0, 1])
 def test_view_weights_reproduce_the_direction_and_triangles_use_three_views(triangle):
     """Both weightings interpolate linearly: the weighted mean of the chosen
     nodes' (azimuth, elevation) is the direction's own (a closed form, not the
@@ -275,7 +275,7 @@ def test_view_weights_reproduce_the_direction_and_triangles_use_three_views(tria
         el_row = -90.0 + round((el + 90.0) / step_e) * step_e
         if abs(el_row) < 89.0:
             a = view_nodes(*_unit(az, el_row), step_a, step_e, 12, 10, -90.0, 90.0, triangle)
-            b = view_nodes(*_unit(az, el_row), step_a, step_e, 12, 10, -90.0, 90.0, not triangle)
+            b = view_nodes(*_unit(az, el_row), step_a, step_e, 12, 10, -90.0, 90.0, 1 - triangle)
             wa, wb = {}, {}
             for (ii, jj), x in zip([(a[0], a[1]), (a[0], a[3]), (a[2], a[1]), (a[2], a[3])], a[4:8]):
                 wa[(ii, jj)] = wa.get((ii, jj), 0.0) + x
@@ -287,7 +287,7 @@ def test_view_weights_reproduce_the_direction_and_triangles_use_three_views(tria
         az, el = 60.0 + t * step_a, -10.0 + (1.0 - t) * step_e     # on the diagonal of cell (2, 4)
         ws = []
         for eps in (-1e-6, 1e-6):
-            r = view_nodes(*_unit(az + eps, el + eps), step_a, step_e, 12, 10, -90.0, 90.0, True)
+            r = view_nodes(*_unit(az + eps, el + eps), step_a, step_e, 12, 10, -90.0, 90.0, 1)
             ws.append(np.asarray(r[4:8]))
         assert np.abs(ws[0] - ws[1]).max() < 1e-4
 
@@ -314,9 +314,9 @@ def test_auto_views_go_per_ray_only_for_trees_wider_than_the_threshold(tmp_path)
     radius, centre = pk.inst_radius[0], pk.inst_centre[0]
     d = np.linalg.norm(centre - cam.position)
     angle = math.degrees(math.asin(radius / d))        # the tree's angular radius from this eye
-    per_ray, views, _ = viewblend.frame_views(pk, cam, level, "auto", 0.99 * angle / step, True)
+    per_ray, views, _ = viewblend.frame_views(pk, cam, level, "auto", 0.99 * angle / step, 1)
     assert per_ray[0] == 1
-    per_ray, views, _ = viewblend.frame_views(pk, cam, level, "auto", 1.01 * angle / step, True)
+    per_ray, views, _ = viewblend.frame_views(pk, cam, level, "auto", 1.01 * angle / step, 1)
     assert per_ray[0] == 0
     # the set is the cell around the direction from the tree's grid centre to the eye (an identity transform)
     v = cam.position - pk.proto_centre[0]
@@ -419,7 +419,60 @@ def _octa_dir(u, w):
     return v / np.linalg.norm(v)
 
 
-@pytest.mark.parametrize("triangle", [False, True])
+def test_the_nearest_weighting_takes_the_node_nearest_in_the_grid_of_all_nodes():
+    """weights=nearest (2): one node at weight 1, the node of the whole grid
+    nearest the direction in (azimuth / step, elevation / step), azimuth
+    wrapped (brute force over every node, not the cell's corners), and the
+    elevation clamped into the baked rows as the other weightings clamp it."""
+    rng = np.random.default_rng(5)
+    step_a, step_e, n_az, n_el = 30.0, 20.0, 12, 10
+    nodes = [(i, j) for i in range(n_az) for j in range(n_el)]
+    for _ in range(500):
+        az, el = rng.uniform(0.0, 360.0), rng.uniform(-89.9, 89.9)
+        i0, j0, i1, j1, *w, clamped = view_nodes(*_unit(az, el), step_a, step_e, n_az, n_el, -50.0, 70.0, 2)
+        assert (i0, j0) == (i1, j1) and w == [1.0, 0.0, 0.0, 0.0]
+        e = min(max(el, -50.0), 70.0)
+
+        def dist(node):
+            da = abs(az - node[0] * step_a) % 360.0
+            return (min(da, 360.0 - da) / step_a) ** 2 + ((e - (-90.0 + node[1] * step_e)) / step_e) ** 2
+        best = min(dist(n) for n in nodes)
+        assert dist((i0, j0)) <= best + 1e-9
+        assert clamped == (el < -50.0 or el > 70.0)
+
+
+@pytest.mark.parametrize("views", ["tree", "ray"])
+def test_the_nearest_view_renders_its_node_and_stays_near_the_reference(tmp_path, views):
+    """An oak seen from exactly a baked direction (azimuth 30, elevation 60):
+    -s weights=nearest draws the same frame as the triangle weighting (both
+    take that one view). Seen from off it (azimuth 24, elevation 52), nearest
+    draws another frame than triangle (one view, not three) that stays near
+    the volume rendering of the same camera. views=ray: each ray its own
+    nearest view (off the centre's direction it need not be the centre's)."""
+    from test_impostor import _tree_stage
+    d, centre = 40.0, np.array([0.0, 0.0, 5.0])
+    got = {}
+    for key, az, el in (("on", 30.0, 60.0), ("off", 24.0, 52.0)):
+        a, e = math.radians(az), math.radians(el)
+        eye = tuple(centre + d * np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)]))
+        stage = _tree_stage(tmp_path / key, "one", [("oak", np.eye(4))], eye, tuple(centre))
+        for name, extra in (("nearest", ("-s", "weights=nearest")), ("triangle", ()), ("volume", None)):
+            method = ("--method", "volume") if extra is None else ("-s", f"views={views}", *extra)
+            run_sylva("render", stage, *method, "--frames", "0", "-q", "--bake-dir", tmp_path / "bake",
+                      "-o", tmp_path / key / name / "f.####.exr", check=0)
+            ch = imageio.read_exr(tmp_path / key / name / "f.0000.exr")[0]
+            got[key, name] = np.stack([ch[c] for c in "RGBA"], -1)
+    assert got["on", "nearest"][..., 3].max() > 0.5
+    if views == "tree":      # per ray, rays off the centre's direction blend their neighbours
+        np.testing.assert_allclose(got["on", "nearest"], got["on", "triangle"], atol=2e-3)
+    assert np.abs(got["off", "nearest"] - got["off", "triangle"]).max() > 0.02
+    m = metrics.compare(got["off", "nearest"][..., :3], got["off", "volume"][..., :3])
+    t = metrics.compare(got["off", "triangle"][..., :3], got["off", "volume"][..., :3])
+    print(views, "nearest", m, "triangle", t)
+    assert m["flip"] < 0.08 and m["flip"] < 2.0 * t["flip"], (m, t)
+
+
+@pytest.mark.parametrize("triangle", [0, 1])
 def test_octahedral_weights_interpolate_the_map_point_and_are_continuous_over_its_fold(triangle):
     """On the octahedral grid (n = 9) the chosen nodes' map points, weighted,
     give the direction's own map point; a node direction gets its node alone;

@@ -8,7 +8,8 @@ octahedral impostors do:
    support box in the tree's frame (tighter; t is the same on both rays);
 1. a direction in the tree's frame (towards the viewer) gives the baked
    directions around it and their weights: three, barycentric in the half of
-   the azimuth/elevation cell it falls in (`triangle`), or the cell's four
+   the azimuth/elevation cell it falls in (`triangle`), the one nearest
+   (`nearest`), or the cell's four
    corners, bilinear (the paper's a00..a11). The direction is the ray's own
    for a near tree (`per_ray`: its angular radius exceeds a fraction of a
    cell), else the tree's direction to the eye, chosen once per frame
@@ -65,7 +66,9 @@ Instances = namedtuple("Instances", "proto w2l centre radius level per_ray views
 # per prototype its density support box (local lo, hi), view grid, centre, window,
 # and where its views' tiles are (node_slot from node_off, slot_basis)
 Prototypes = namedtuple("Prototypes", "box grid centre window node_slot node_off slot_basis")
-BlendOptions = namedtuple("BlendOptions", "iterations triangle plane_nearest")
+# weights: the views around a direction (WEIGHTS: 0 bilinear, 1 triangle, 2 nearest)
+BlendOptions = namedtuple("BlendOptions", "iterations weights plane_nearest")
+WEIGHTS = {"bilinear": 0, "triangle": 1, "nearest": 2}
 NC = 8      # channels a stored texel (method/viewblend.CHANNELS): premultiplied r g b, opacity, depth, dome share r g b
 
 
@@ -170,13 +173,15 @@ def octahedral_nodes(vx, vy, vz, n):
 
 
 @numba.njit(**NJIT_INLINE)
-def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle, octahedral=False):
+def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, weights, octahedral=False):
     """The four baked directions around unit direction v (towards the viewer,
     tree frame) and their bilinear weights: (i0, j0, i1, j1, w00, w01, w10,
     w11, clamped). Steps and limits in degrees; the elevation is clamped into
-    the baked rows [el_lo, el_hi]; azimuth wraps at 360. triangle: three
-    views (barycentric in the half of the cell v falls in; the fourth weight
-    0) instead of four bilinear ones."""
+    the baked rows [el_lo, el_hi]; azimuth wraps at 360. weights (WEIGHTS):
+    0 the four bilinear ones; 1 three views (barycentric in the half of the
+    cell v falls in; the fourth weight 0); 2 the one corner nearest v in the
+    grid's coordinates (the largest bilinear weight; a tie to the next
+    node), weight 1, returned as (i, j, i, j, 1, 0, 0, 0)."""
     if octahedral:
         i0, j0, i1, j1, fa, fe = octahedral_nodes(vx, vy, vz, n_az)
         clamped = False
@@ -193,7 +198,10 @@ def view_nodes(vx, vy, vz, az_step, el_step, n_az, n_el, el_lo, el_hi, triangle,
         de = min(max(el - (-90.0 + j0 * el_step), 0.0), el_step)
         i1 = (i0 + 1) % n_az
         fa, fe = da / az_step, de / el_step
-    if not triangle:
+    if weights == 2:
+        i, j = (i0 if fa < 0.5 else i1), (j0 if fe < 0.5 else j0 + 1)
+        return i, j, i, j, 1.0, 0.0, 0.0, 0.0, clamped
+    if weights == 0:
         return i0, j0, i1, j0 + 1, (1.0 - fa) * (1.0 - fe), (1.0 - fa) * fe, fa * (1.0 - fe), fa * fe, clamped
     # the cell's two triangles (split along its (i1, j0) - (i0, j1) diagonal):
     # barycentric weights of three views, continuous across the diagonal and
@@ -292,7 +300,7 @@ def _tile(s, lev, slots):
 
 
 @numba.njit(**NJIT_INLINE)
-def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
+def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, weights):
     """The four baked views around unit direction v (tree frame, towards the
     viewer) of prototype p: (s0, s1, s2, s3, w0, w1, w2, w3, clamped), tile
     slots (-1 where the weight is 0 or the cell was not baked) and bilinear
@@ -300,7 +308,7 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
     with weight was not baked (missing: the latter alone)."""
     g = proto_grid[p]
     n_az, n_el = int(g[2]), int(g[3])
-    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5], triangle,
+    i0, j0, i1, j1, w0, w1, w2, w3, clamped = view_nodes(vx, vy, vz, g[0], g[1], n_az, n_el, g[4], g[5], weights,
                                                          g[6] > 0.0)
     base = node_off[p]
     s0 = node_slot[base + i0 * n_el + j0] if w0 > 0.0 else -1
@@ -313,7 +321,7 @@ def choose_views(vx, vy, vz, p, proto_grid, node_off, node_slot, triangle):
 
 @numba.njit(**NJIT)
 def instance_views(eye, inst_proto, inst_w2l, inst_level, proto_grid, proto_centre, node_off, node_slot,
-                   slot_res, triangle, views, clamped_out):
+                   slot_res, weights, views, clamped_out):
     """Each instance's four views from the direction of its centre to the eye
     (one set per tree, as the paper's view texture has), for the frame:
     views (N, 16) float64: slots, mip levels, texels across (as floats) and
@@ -328,7 +336,7 @@ def instance_views(eye, inst_proto, inst_w2l, inst_level, proto_grid, proto_cent
         qz = m[2, 0] * eye[0] + m[2, 1] * eye[1] + m[2, 2] * eye[2] + m[2, 3] - proto_centre[p, 2]
         inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
         s0, s1, s2, s3, w0, w1, w2, w3, clamped, _ = choose_views(qx * inv, qy * inv, qz * inv, p, proto_grid,
-                                                                  node_off, node_slot, triangle)
+                                                                  node_off, node_slot, weights)
         if clamped:
             clamped_out[q] = 1
         k = 0
@@ -372,7 +380,7 @@ def _pick(k, s0, s1, s2, s3, t0, t1, t2, t3, w0, w1, w2, w3):
 
 @numba.njit(**NJIT_INLINE)
 def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, proto_window, proto_grid, node_off,
-               node_slot, slot_basis, slots, tex, iterations, triangle, plane_nearest,
+               node_slot, slot_basis, slots, tex, iterations, weights, plane_nearest,
                per_ray, views):
     """The blended layer of instance inst (prototype p) on the world ray:
     (t, cr, cg, cb, a, clamped, dr, dg, db); a = 0 when the ray meets nothing
@@ -392,13 +400,13 @@ def tree_layer(ox, oy, oz, dx, dy, dz, inst, p, level, inst_w2l, proto_centre, p
     if per_ray:
         inv = 1.0 / math.sqrt(lx * lx + ly * ly + lz * lz)
         s0, s1, s2, s3, w0, w1, w2, w3, clamped, missing = choose_views(-lx * inv, -ly * inv, -lz * inv, p,
-                                                                        proto_grid, node_off, node_slot, triangle)
+                                                                        proto_grid, node_off, node_slot, weights)
         if missing:
             # a ray's own direction beyond what was baked (the bake follows
             # the trees' directions from the camera): this tree's direction instead
             inv = 1.0 / max(math.sqrt(qx * qx + qy * qy + qz * qz), 1e-300)
             s0, s1, s2, s3, w0, w1, w2, w3, clamped, _ = choose_views(qx * inv, qy * inv, qz * inv, p,
-                                                                      proto_grid, node_off, node_slot, triangle)
+                                                                      proto_grid, node_off, node_slot, weights)
         slot_res = slots[1]
         k0, k1 = _view_level(s0, level, slot_res), _view_level(s1, level, slot_res)
         k2, k3 = _view_level(s2, level, slot_res), _view_level(s3, level, slot_res)
@@ -566,7 +574,7 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
     inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views, inst_cover = instances
     tile_off, tile_items = bins
     proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
-    iterations, triangle, plane_nearest = options
+    iterations, weights, plane_nearest = options
     tris, g_shadow, g_mesh, g_color = ground
     l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
     l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
@@ -645,7 +653,7 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
                 t, lr, lg, lb, la, clamped, sr, sg, sb = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
                                                         inst_w2l, proto_centre, proto_window, proto_grid,
                                                         node_off, node_slot, slot_basis, slots,
-                                                        tex, iterations, triangle, plane_nearest,
+                                                        tex, iterations, weights, plane_nearest,
                                                         ortho or inst_per_ray[q] != 0,
                                                         inst_views)
                 if clamped:

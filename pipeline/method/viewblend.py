@@ -358,7 +358,7 @@ def frame_instances(packed: Packed, cam, lod: float) -> tuple[np.ndarray, np.nda
             {"culled": int((~visible).sum()), "inside": int((visible & inside).sum()), "drawn": int(drawn.sum())})
 
 
-def unbaked_views(packed: Packed, cam, triangle: bool) -> np.ndarray:
+def unbaked_views(packed: Packed, cam, weights: int) -> np.ndarray:
     """Per instance (N,) bool: a view it blends from the direction of its
     centre to the eye was not baked (a bake for the auto method holds only the
     views its impostors were planned to ask for). Perspective cameras only."""
@@ -371,11 +371,11 @@ def unbaked_views(packed: Packed, cam, triangle: bool) -> np.ndarray:
     clamped = np.zeros(n, np.uint8)
     instance_views(np.asarray(cam.position, np.float64), packed.inst_proto, packed.inst_w2l,
                    np.zeros(n, np.int64), packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot,
-                   packed.slot_res, triangle, out, clamped)
+                   packed.slot_res, weights, out, clamped)
     return ((out[:, 12:16] > 0.0) & (out[:, 0:4] < 0.0)).any(axis=1)
 
 
-def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float, triangle: bool) -> tuple:
+def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float, weights: int) -> tuple:
     """(per_ray (N,) uint8, views (N, 16), clamped (N,) uint8) for the frame:
     which instances blend the baked views by each ray's own direction and,
     for the others, their views from the tree's direction to the eye
@@ -401,6 +401,6 @@ def frame_views(packed: Packed, cam, level: np.ndarray, views: str, cells: float
         per_ray = (angle > float(cells) * step).astype(np.uint8)
     instance_views(np.asarray(cam.position, np.float64), packed.inst_proto, packed.inst_w2l, level,
                    packed.proto_grid, packed.proto_centre, packed.node_off, packed.node_slot, packed.slot_res,
-                   triangle, out, clamped)
+                   weights, out, clamped)
     clamped[per_ray != 0] = 0          # those report what their rays met
     return per_ray, out, clamped

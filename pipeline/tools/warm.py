@@ -58,7 +58,7 @@ def _blend_args():
                     a(2, f8), a(2, f8), a(1, f8), 0)
     film = Film(a(3, f4), a(2, f4), a(2, f4), 0, a(4, f4), a(2, np.int32))
     return (camera, instances, (a(1, i8), a(1, i8)), prototypes, (a(2, i8), a(2, i8), a(3, i8)),
-            (a(1, np.uint16), a(1, f4)), BlendOptions(1, False, False), ground, sun_map, sky_map, lights, film,
+            (a(1, np.uint16), a(1, f4)), BlendOptions(1, 1, False), ground, sun_map, sky_map, lights, film,
             a(1, np.uint8), (a(1, i8), a(2, f4)))
 
 
@@ -73,7 +73,7 @@ def _views_args():
     """Arguments of kernels.blend.instance_views as method/viewblend passes them."""
     f8, i8 = np.float64, np.int64
     return (np.zeros(3, f8), np.zeros(1, i8), np.zeros((1, 3, 4), f8), np.zeros(1, i8), np.zeros((1, 7), f8),
-            np.zeros((1, 3), f8), np.zeros(1, i8), np.zeros(1, np.int32), np.zeros((1, 1), i8), False,
+            np.zeros((1, 3), f8), np.zeros(1, i8), np.zeros(1, np.int32), np.zeros((1, 1), i8), 1,
             np.zeros((1, 16), f8), np.zeros(1, np.uint8))
 
 

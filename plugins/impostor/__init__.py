@@ -139,8 +139,9 @@ COMMON = [
     S("ray_cells", 0.5, "blend, views auto: that threshold, in cells of the bake's direction grid (its smaller "
       "step)", low=0.0),
     S("weights", "triangle", "blend: the views around a direction: three, barycentric in the half of the "
-      "direction-grid cell (triangle), or the cell's four corners, bilinear (bilinear)",
-      choices=("bilinear", "triangle")),
+      "direction-grid cell (triangle), the cell's four corners, bilinear (bilinear), or its one corner nearest "
+      "the direction (nearest: a third of triangle's fetches; the views switch where the directions cross "
+      "mid-cell)", choices=("bilinear", "triangle", "nearest")),
     S("start", "nearest", "blend: the views' opacity and depth on their centre planes, where each view's "
       "correction starts, read from the nearest texel (nearest) or bilinear (bilinear)",
       choices=("nearest", "bilinear")),
@@ -551,7 +552,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
     film = Film(rgb, alpha, depth, int(deep), deep_s, deep_n)
     camera = camera_of(cam, W, H)
     if s["mode"] == "blend":
-        from sylva.kernels.blend import BlendOptions, Instances, Prototypes, bin_spheres, render_blended
+        from sylva.kernels.blend import WEIGHTS, BlendOptions, Instances, Prototypes, bin_spheres, render_blended
         from sylva.method import viewblend
         from sylva.tools import warm
 
@@ -605,7 +606,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
                 forms = auto.choose(cam, pk.inst_centre, pk.inst_radius, visible, inside, offset)
                 # a tree whose views the bake does not hold (a bake made for other frames of the
                 # auto method) is drawn as a volume
-                unbaked = (forms.impostor != 0) & viewblend.unbaked_views(pk, cam, s["weights"] == "triangle")
+                unbaked = (forms.impostor != 0) & viewblend.unbaked_views(pk, cam, WEIGHTS[s["weights"]])
                 if unbaked.any() and not forms.reference:
                     forms.impostor[unbaked], forms.volume[unbaked] = 0, True
                     if forms.state is not None:
@@ -629,7 +630,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
                 layers = (off, samples)
                 stats.update(vstats)
         per_ray, views, clamped = viewblend.frame_views(pk, cam, level, s["views"], s["ray_cells"],
-                                                          s["weights"] == "triangle")
+                                                          WEIGHTS[s["weights"]])
         stats.update(counts)
         stats["per_ray"] = int(per_ray[drawn != 0].sum())
         t_cover = time.perf_counter()
@@ -645,7 +646,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
                        Prototypes(pk.proto_box, pk.proto_grid, pk.proto_centre, pk.proto_window, pk.node_slot,
                                   pk.node_off, pk.slot_basis),
                        (pk.slot_off, pk.slot_res, pk.slot_rect), (pk.tex, viewblend.HALF),
-                       BlendOptions(int(s["iterations"]), s["weights"] == "triangle", s["start"] == "nearest"),
+                       BlendOptions(int(s["iterations"]), WEIGHTS[s["weights"]], s["start"] == "nearest"),
                        ground, sun_map, sky_map, lights, film, clamped, layers)
         stats["clamped"] = int(clamped.sum())
     else:
