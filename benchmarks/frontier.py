@@ -173,6 +173,12 @@ IMPOSTOR = [
           forest={"lodTarget": 1.0}, args=WRITE_CHEAP),
     Point("blend 7.5 deg near half res frames uncompressed", "impostor", {"near_radii": 1.5, "resolution_scale": 0.5},
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
+    # the one nearest view instead of three blended (a third of the fetches; kernels/blend.view_nodes)
+    Point("blend 7.5 deg near nearest frames uncompressed", "impostor", {"near_radii": 1.5, "weights": "nearest"},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
+    Point("blend 7.5 deg near nearest half res frames uncompressed", "impostor",
+          {"near_radii": 1.5, "weights": "nearest", "resolution_scale": 0.5},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
     Point("auto 0.035", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.035),)),

@@ -12,7 +12,7 @@ processes, each over a bake of its own for those frames:
 - texels: LOD target 2 and tiles up to 512^2 (finer tiles, where the bake's
   demand asks for them);
 - blending: the cell's four views with bilinear weights instead of three,
-  no parallax correction, two corrections;
+  the one nearest view, no parallax correction, two corrections;
 - near trees: the trees within 2 bounding radii of the eye volume-rendered
   (`-s near_radii=2`), the error of close trees' impostors;
 - light: the volume renderer with the bake's own light and step (the bake
@@ -71,10 +71,13 @@ ROWS = [
     Row("blending: 4 views bilinear", "blending", settings={"weights": "bilinear"}, forest={"lodTarget": 1.0}),
     Row("blending: no parallax correction", "blending", settings={"iterations": 0}, forest={"lodTarget": 1.0}),
     Row("blending: 2 corrections", "blending", settings={"iterations": 2}, forest={"lodTarget": 1.0}),
+    Row("blending: the nearest view", "blending", settings={"weights": "nearest"}, forest={"lodTarget": 1.0}),
     Row("near trees as volume (2 radii)", "near trees", settings={"near_radii": 2.0}, forest={"lodTarget": 1.0}),
     Row("volume with the bake's light", "light", family="volume", settings=BAKE_LIGHT),
     # the sources together (the 7.5 degree row's bake): how near 0.035 the measured levers reach
     Row("views 7.5 deg, near trees, bilinear", "combined", settings={"near_radii": 2.0, "weights": "bilinear"},
+        forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
+    Row("views 7.5 deg, near trees, the nearest view", "combined", settings={"near_radii": 1.5, "weights": "nearest"},
         forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}),
 ]
 
