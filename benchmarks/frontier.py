@@ -179,6 +179,10 @@ IMPOSTOR = [
     Point("blend 7.5 deg near nearest half res frames uncompressed", "impostor",
           {"near_radii": 1.5, "weights": "nearest", "resolution_scale": 0.5},
           forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5}, args=WRITE_CHEAP),
+    # tiles capped at one texel a voxel (a quarter of the bake's texels)
+    Point("blend 7.5 deg near 1 texel a voxel frames uncompressed", "impostor", {"near_radii": 1.5},
+          forest={"lodTarget": 1.0, "azimuthStep": 7.5, "elevationStep": 7.5, "texelsPerVoxel": 1.0},
+          args=WRITE_CHEAP),
     Point("paper lod 1", "impostor", forest={"lodTarget": 1.0}, args=(("--impostor-mode", "paper"),)),
     Point("auto 0.075", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.075),)),
     Point("auto 0.035", "auto", forest={"lodTarget": 1.0}, args=(("--error-budget", 0.035),)),

@@ -142,6 +142,45 @@ def test_far_only_camera_bakes_at_low_resolution(tmp_path):
     assert res_of(far) == 16 and res_of(near) > 4 * res_of(far)
 
 
+def _forest_on(stage, name, value):
+    """sylva:forest:NAME on a forest settings prim of an open stage."""
+    prim = stage.DefinePrim("/World/ForestSettings")
+    prim.ApplyAPI("SylvaForestAPI")
+    prim.GetAttribute(f"sylva:forest:{name}").Set(value)
+
+
+@pytest.mark.parametrize("texels", [None, 2.0, 1.0, 0.5])
+def test_texels_per_voxel_caps_the_tile_at_that_many_texels_a_voxel(tmp_path, texels):
+    """A camera so near that its pixels ask for more than the voxels hold: the
+    tile is capped at texelsPerVoxel texels a voxel across the bounding
+    sphere's diameter (the default 2), rounded up to 8 texels (a closed form of
+    the grid's spacing and the sphere)."""
+    path, dims = box_asset(tmp_path, n=33, spacing=1 / 16)
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(5, 1, 1), target=(1, 1, 1),
+                               res=(1280, 960), aperture=36.0, focal=35.0)
+    if texels is not None:
+        _forest_on(stage, "texelsPerVoxel", texels)
+    scene = scene_index.read_scene(stage, 0)
+    d = demand.analyse(scene, [scene.camera], demand.Grid())[0]
+    _, radius = scene.prototypes[0].bounding_sphere
+    per_voxel = 2.0 if texels is None else texels
+    want = 8 * math.ceil(math.ceil(2 * radius * 16 * per_voxel - 1e-9) / 8)
+    assert bake_plugin.resolution_for(_context(scene, tmp_path), d) == min(256, max(16, want))
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf")])
+def test_a_bad_texels_per_voxel_stops_the_render_before_any_work(tmp_path, value):
+    path, dims = box_asset(tmp_path, n=9)
+    stage = stage_with_volumes(tmp_path, [(path, dims, None)], eye=(6, -5, 4), target=(1, 1, 1), res=(16, 16))
+    _forest_on(stage, "texelsPerVoxel", value)
+    stage.GetRootLayer().Export(str(tmp_path / "s.usda"))
+    proc = run_sylva("render", tmp_path / "s.usda", "--frames", "0", "--bake-dir", tmp_path / "bake",
+                     "-o", tmp_path / "o.####.exr")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "sylva:forest:texelsPerVoxel" in lines[0], proc.stderr
+    assert not (tmp_path / "bake").exists() and not list(tmp_path.glob("o.*"))
+
+
 def _bake_cli(stage, bake_dir, *extra):
     return run_sylva("bake", stage, "--frames", "1:48x12", "--bake-dir", bake_dir, "--max-resolution", "32",
                      *extra, check=0)

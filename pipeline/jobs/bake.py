@@ -85,6 +85,7 @@ def analyse(stage, frames, *, camera=None, resolution=None, settings=None, az_st
     lod = float(given(None, "lodTarget", 1.0))
     if not (math.isfinite(lod) and lod > 0):
         raise InputError(f"sylva:forest:lodTarget {lod:g}: texels per screen pixel, positive and finite")
+    demand_mod.texels_per_voxel(scene.forest)         # checked before any work
     # a forest whose trees move (an animated instancer, swaying or scrolling trees)
     # asks for the directions of every frame's instances, not only the first's
     moving = scene_index.time_varying_prims(stage) - _camera_prims(stage, scene.camera.path)

@@ -242,6 +242,18 @@ def sphere_visible(cam, centre: np.ndarray, radius: float) -> bool:
 
 
 NEAR_RADII = 2.0   # closer than this many bounding radii, a tree is too close for an impostor
+TEXELS_PER_VOXEL = 2.0      # sylva:forest:texelsPerVoxel's default
+
+
+def texels_per_voxel(forest: dict) -> float:
+    """A forest's sylva:forest:texelsPerVoxel (the finest baked tile: texels
+    across a voxel of the tree's grid), checked: a positive finite number."""
+    value = forest.get("texelsPerVoxel")
+    if value is None:
+        return TEXELS_PER_VOXEL
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < float(value) < math.inf:
+        raise InputError(f"sylva:forest:texelsPerVoxel {value!r}: texels across a voxel, a positive finite number")
+    return float(value)
 
 
 def _placed(first: Scene, instances):

@@ -34,7 +34,7 @@ import numpy as np
 
 from sylva.errors import InputError
 from sylva.io import bakecache, imageio
-from sylva.method.demand import Grid, PrototypeDemand
+from sylva.method.demand import Grid, PrototypeDemand, texels_per_voxel
 from sylva.render import volume
 from sylva.scene import records
 
@@ -129,9 +129,12 @@ def local_dome(scene: records.Scene, p: int):
 
 
 def resolution_for(context: BakeContext, demand: PrototypeDemand) -> int:
+    """The tile size of a tree's bake: its demand's finest texel, supersampled,
+    no finer than texelsPerVoxel texels a voxel of its grid across."""
     grids = context.scene.prototypes[demand.prototype]
     _, radius = grids.bounding_sphere
-    return demand.resolution(radius, context.supersample, hi=context.max_resolution, min_texel=min(grids.spacing))
+    min_texel = min(grids.spacing) / texels_per_voxel(context.scene.forest) * context.supersample
+    return demand.resolution(radius, context.supersample, hi=context.max_resolution, min_texel=min_texel)
 
 
 def bake_inputs(context: BakeContext, demand: PrototypeDemand, nodes=None, res=None):

@@ -35,6 +35,9 @@ def check(job: Job, scene) -> None:
         files.check_name(g.asset, f"{g.root} assetInfo name")
     if job.deep and job.settings.get("depth_sort") is False:
         raise InputError("--deep: texels must be composited by their own depth (not -s depth_sort=false)")
+    from sylva.method.demand import texels_per_voxel
+
+    texels_per_voxel(scene.forest)          # the bake's tile cap, before the bake
     scale = float(job.settings.get("resolution_scale", 1.0))
     if job.deep and scale != 1.0:
         raise InputError(f"--deep: a deep pixel holds one camera ray's samples; -s resolution_scale={scale:g} "
