@@ -336,8 +336,11 @@ def reference(tmp: Path, stage: Stage, frames, seed: int) -> dict:
         if all(Path(p).exists() for p in info["files"].values()):
             say(f"{stage.key}: reference seed {seed} from the cache ({folder})")
             return info
-    say(f"{stage.key}: rendering the converged reference (seed {seed}) of frames {frames_arg(frames)}")
     point = Point("reference", "volume", {"sky_seed": seed} if seed else {})
+    adopted = adopt_earlier(tmp, stage, fields, folder, point)
+    if adopted is not None:
+        return adopted
+    say(f"{stage.key}: rendering the converged reference (seed {seed}) of frames {frames_arg(frames)}")
     part = folder.with_name(folder.name + ".part")
     r = render(overlay(tmp, stage, {}), point, frames, part, None)
     gaps = np.diff([r["start"], *r["mtimes"]])
@@ -349,6 +352,55 @@ def reference(tmp: Path, stage: Stage, frames, seed: int) -> dict:
     info["files"] = {f"{f:g}": str(folder / p.name) for f, p in zip(frames, r["files"])}
     meta.write_text(json.dumps(info, indent=1))
     return info
+
+
+def same_pixels(a: Path, b: Path) -> bool:
+    """Two EXRs of the same channels and pixels, bit for bit (headers aside)."""
+    import OpenImageIO as oiio
+
+    x, y = oiio.ImageBuf(str(a)), oiio.ImageBuf(str(b))
+    if list(x.spec().channelnames) != list(y.spec().channelnames):
+        return False
+    return np.array_equal(x.get_pixels(oiio.FLOAT), y.get_pixels(oiio.FLOAT), equal_nan=True)
+
+
+def adopt_earlier(tmp: Path, stage: Stage, fields: list, folder: Path, point: Point) -> dict | None:
+    """A reference of the same stage content, resolution, frames and seed
+    cached under another code hash (fields[0]), taken for this one when the
+    current code renders one of its frames bit for bit (the cheapest: its
+    frames' intervals as cached): the code changed, the reference's pixels did
+    not. Copied under this key with a note of what was checked; None when no
+    cached reference passes (then every frame is rendered)."""
+    for meta in sorted((CACHE / stage.key).glob(f"ref-{fields[-1]}-*/meta.json")):
+        try:
+            info = json.loads(meta.read_text())
+        except (OSError, ValueError):
+            continue
+        if info.get("key", [None])[1:] != fields[1:] or info["key"][0] == fields[0] \
+                or not all(Path(p).exists() for p in info["files"].values()):
+            continue
+        seconds = info.get("frame_seconds", {})
+        frame = min(fields[3], key=lambda f: seconds.get(f"{f:g}", math.inf))
+        say(f"{stage.key}: a reference of seed {fields[-1]} cached by other code ({meta.parent.name}): "
+            f"frame {frame:g} rendered again to check it")
+        r = render(overlay(tmp, stage, {}), point, [frame], tmp / f"check-{meta.parent.name}", None)
+        if not same_pixels(r["files"][0], Path(info["files"][f"{frame:g}"])):
+            say(f"{stage.key}: frame {frame:g} differs: not taken")
+            continue
+        part = folder.with_name(folder.name + ".part")
+        if part.exists():
+            shutil.rmtree(part)
+        shutil.copytree(meta.parent, part)
+        if folder.exists():
+            shutil.rmtree(folder)
+        part.rename(folder)
+        info.update(key=fields, files={f: str(folder / Path(p).name) for f, p in info["files"].items()},
+                    adopted={"from": meta.parent.name, "code": info["key"][0], "frame": frame,
+                             "check_seconds": r["seconds"]})
+        (folder / "meta.json").write_text(json.dumps(info, indent=1))
+        say(f"{stage.key}: frame {frame:g} the same bit for bit: the reference taken ({folder})")
+        return info
+    return None
 
 
 # ---------------------------------------------------------------- one stage

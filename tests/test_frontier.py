@@ -4,6 +4,7 @@ numbers; and the overlay a point renders, read back through USD."""
 import importlib.util
 import math
 import sys
+from pathlib import Path
 
 import pytest
 from pxr import Usd, UsdRender
@@ -118,3 +119,36 @@ def test_a_point_too_slow_for_a_shot_costs_a_frame_what_a_consecutive_frame_did(
                           {"median_frame_seconds": 0.7, "process_seconds": 22.0}]}
     frontier.figures(runs, 24, 120)
     assert not runs["estimated"] and runs["seconds_a_frame"] == 0.6 and runs["shot_24_seconds"] == 21.0
+
+
+def test_a_reference_cached_by_other_code_is_taken_only_when_a_frame_renders_bit_for_bit(tmp_path, monkeypatch):
+    """After a code change the converged reference is not rendered again when
+    the new code renders one of its frames bit for bit (the volume's pixels
+    did not change); a cached reference whose pixels the code no longer makes
+    is rendered again."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    stage = frontier.Stage("tiny", "sample_stages/single_tree.usda", (24, 16), (1, 2), (1, 2), 2, (1,), "one tree")
+    monkeypatch.setattr(frontier, "CACHE", tmp_path / "cache")
+    monkeypatch.setattr(frontier, "code_hash", lambda: "code A")
+    first = frontier.reference(tmp_path, stage, stage.error_frames, 0)
+    assert "adopted" not in first
+    monkeypatch.setattr(frontier, "code_hash", lambda: "code B")
+    taken = frontier.reference(tmp_path, stage, stage.error_frames, 0)
+    assert taken["adopted"]["code"] == "code A" and taken["key"][0] == "code B"
+    for f in ("1", "2"):
+        assert taken["files"][f] != first["files"][f] and frontier.same_pixels(Path(taken["files"][f]),
+                                                                                Path(first["files"][f]))
+    # code C: the cached pixels of the frame it checks are not what the code renders
+    checked = Path(taken["files"][f"{taken['adopted']['frame']:g}"])
+    buf = oiio.ImageBuf(str(checked))
+    px = buf.get_pixels(oiio.FLOAT)
+    px[..., 0] += 0.01
+    out = oiio.ImageBuf(oiio.ImageSpec(buf.spec()))
+    out.set_pixels(oiio.ROI(), np.ascontiguousarray(px))
+    for ref in (first, taken):       # both cached copies altered
+        out.write(str(Path(ref["files"][f"{taken['adopted']['frame']:g}"])))
+    monkeypatch.setattr(frontier, "code_hash", lambda: "code C")
+    again = frontier.reference(tmp_path, stage, stage.error_frames, 0)
+    assert "adopted" not in again and again["key"][0] == "code C"
