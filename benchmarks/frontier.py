@@ -604,7 +604,10 @@ def headline(stage_result: dict) -> dict:
         p["beyond_volume_ladder"] = bool(beyond or beyond_s)
         rows[name] = p
     others = [n for n, p in points.items() if p["family"] != "volume"]
-    best = max(others, key=lambda n: points[n]["per_frame_speedup_vs_volume_frontier"]) if others else None
+    # the best point at an error some volume setting also reaches (a speedup at equal FLIP); only
+    # when none is, the best above them all (against the cheapest volume, which is more accurate)
+    within = [n for n in others if not points[n]["beyond_volume_ladder"]] or others
+    best = max(within, key=lambda n: points[n]["per_frame_speedup_vs_volume_frontier"]) if within else None
     head = None
     if best:
         p = points[best]

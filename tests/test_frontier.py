@@ -152,3 +152,20 @@ def test_a_reference_cached_by_other_code_is_taken_only_when_a_frame_renders_bit
     monkeypatch.setattr(frontier, "code_hash", lambda: "code C")
     again = frontier.reference(tmp_path, stage, stage.error_frames, 0)
     assert "adopted" not in again and again["key"][0] == "code C"
+
+
+def test_the_headline_takes_a_point_the_volume_ladder_reaches_before_one_above_it():
+    """A point above every volume setting's FLIP is set against the cheapest
+    volume setting (more accurate than it): a larger ratio, not at equal
+    FLIP. The headline is the best point within the ladder while there is one."""
+    result = {"shot_keys": ["shot_24_seconds", "shot_120_seconds"], "points": {
+        "volume": _point("volume", 0.005, 200.0, 24000.0),
+        "volume cheap": _point("volume", 0.045, 2.0, 300.0),
+        "blend": _point("impostor", 0.025, 0.5, 150.0),        # 20 s at its FLIP: 40x
+        "blend coarse": _point("impostor", 0.08, 0.02, 100.0)}}   # beyond: against 2 s, 100x
+    head = frontier.headline(result)
+    assert head["point"] == "blend" and not head["beyond_volume_ladder"]
+    assert result["points"]["blend coarse"]["per_frame_speedup_vs_volume_frontier"] == pytest.approx(100.0)
+    del result["points"]["blend"]
+    head = frontier.headline(result)
+    assert head["point"] == "blend coarse" and head["beyond_volume_ladder"]
