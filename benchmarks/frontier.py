@@ -146,6 +146,9 @@ VOLUME = [
           args=(("--quality", "draft"), *WRITE_CHEAP)),
     Point("volume grid step 2 frames uncompressed", "volume",
           {**GRID, "step": 2, "light_step": 2, "sky_stride": 2, "sky_directions": 16}, args=WRITE_CHEAP),
+    # the ladder past the draft's FLIP (the impostors' cheaper points land there)
+    Point("volume draft 1/4 res frames uncompressed", "volume", {"resolution_scale": 0.25},
+          args=(("--quality", "draft"), *WRITE_CHEAP)),
 ]
 IMPOSTOR = [
     Point("blend lod 1", "impostor", forest={"lodTarget": 1.0}),
