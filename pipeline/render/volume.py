@@ -151,6 +151,13 @@ def upscale(image: np.ndarray, height: int, width: int, nearest: bool = False) -
     return (rows[:, x0] * (1 - fx).reshape(shape) + rows[:, x1] * fx.reshape(shape)).astype(image.dtype)
 
 
+def upscale_aovs(rgb, alpha, depth, height: int, width: int):
+    """A frame rendered smaller (resolution_scale) at (height, width): colour and
+    alpha bilinear, depth the nearest pixel (upscale). Either delegate's."""
+    return (upscale(rgb, height, width), upscale(alpha, height, width),
+            upscale(depth, height, width, nearest=True))
+
+
 def _store(cache):
     """The caller's cache, or one for this call alone (no budget to keep to)."""
     from sylva.cache import Cache
@@ -372,8 +379,7 @@ def _frame(scene, s, cache, deep, progress, background) -> dict:
         if progress is not None:
             progress(r1 / H)
     if (W, H) != (cam.width, cam.height):
-        rgb, alpha = upscale(rgb, cam.height, cam.width), upscale(alpha, cam.height, cam.width)
-        depth = upscale(depth, cam.height, cam.width, nearest=True)
+        rgb, alpha, depth = upscale_aovs(rgb, alpha, depth, cam.height, cam.width)
     t_render = time.perf_counter() - t0
     extra = {"deep": (np.concatenate(deep_counts), np.concatenate(deep_parts))} if deep else {}
     return {"color": rgb, "alpha": alpha, "depth": depth, **extra,

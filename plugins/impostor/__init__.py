@@ -465,9 +465,8 @@ def render(scene, settings: dict | None = None, progress=None, cache=None, deep:
     aovs = _render_passes(replace(scene, camera=replace(full, width=W, height=H)), settings, progress, cache, deep,
                           auto)
     if (W, H) != (full.width, full.height):
-        aovs["color"] = volume.upscale(aovs["color"], full.height, full.width)
-        aovs["alpha"] = volume.upscale(aovs["alpha"], full.height, full.width)
-        aovs["depth"] = volume.upscale(aovs["depth"], full.height, full.width, nearest=True)
+        aovs["color"], aovs["alpha"], aovs["depth"] = volume.upscale_aovs(aovs["color"], aovs["alpha"], aovs["depth"],
+                                                                         full.height, full.width)
     aovs.setdefault("stats", {})["rendered_size"] = [W, H]
     return aovs
 
