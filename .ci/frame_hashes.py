@@ -5,7 +5,9 @@ every output's pixels (OpenImageIO reads, float32; a deep EXR's every sample).
 Run it before and after a change that must not change any frame (a refactor):
 the two printouts must be the same, line for line.
 
-    python .ci/frame_hashes.py [OUT_DIR] > before.txt
+    python .ci/frame_hashes.py [OUT_DIR [RUN ...]] > before.txt
+
+(RUN: only these of the runs below, by name.)
 
 What it renders: the sample forest with both methods and both impostor modes
 over several frames, the same with deep output, and the single tree under
@@ -98,8 +100,14 @@ def main() -> int:
     out = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(tempfile.mkdtemp(prefix="sylva-hashes-"))
     out.mkdir(parents=True, exist_ok=True)
     sylva = Path(sys.executable).parent / "sylva"
+    only = set(sys.argv[2:])
+    unknown = only - {r[0] for r in RUNS}
+    if unknown:
+        raise SystemExit(f"frame_hashes: no run {', '.join(sorted(unknown))} (runs: {', '.join(r[0] for r in RUNS)})")
     lit = None
     for name, stage, words in RUNS:
+        if only and name not in only:
+            continue
         if stage == "lit":
             lit = lit or lit_stage(out)
             stage, res = lit, ["--res", "128", "128"]

@@ -53,10 +53,11 @@ from numba import prange, types
 from numba.extending import intrinsic
 
 from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
-from .camera import TILE, camera_ray, intersect_meshes, tile_count, tile_pixel
+from .camera import TILE, tile_count
 from .deep import deep_add
-from .impostor import finish_pixel, local_light
+from .impostor import HIDDEN_T, ground_light, local_light
 from .shadowmap import lookup_map
+from .trace import trace_tile
 
 # render_blended's arguments, grouped (numba passes a named tuple as one value):
 # per instance its prototype, world-to-local 3x4, bounding sphere, mip level, and
@@ -560,6 +561,135 @@ def bin_spheres(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, width, hei
     return tile_off, items
 
 
+@numba.njit(**NJIT_INLINE)
+def _blend_ray(scene, r, row, col, sub, ox, oy, oz, dx, dy, dz, cos_f, t_near, t_surf, tri):
+    """The trees along one camera ray of render_blended (which see), in front of
+    the surface at t_surf: trace.trace_tile's per-ray function."""
+    first, last, instances, tile_items, prototypes, slots, tex, options, sun_map, texel_light, film, clamped_out, \
+        layers, scratch = scene
+    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views, inst_cover = instances
+    proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
+    iterations, weights, plane_nearest = options
+    # the local lights on the texels (camera.Lights), and the camera's kind and width
+    g_shadow, l_trees, l_scale, l_base, ortho, width = texel_light
+    deep_cap, deep_s, deep_n = film.deep_cap, film.deep_s, film.deep_n
+    lay_off, lay_s = layers
+    lay_on = lay_off.shape[0] > 0
+    h_t0, order, pend = scratch
+    nh = 0
+    for h in range(first, last):     # the spheres the ray really meets, by entry
+        q = tile_items[h]
+        cx, cy, cz = inst_centre[q, 0] - ox, inst_centre[q, 1] - oy, inst_centre[q, 2] - oz
+        b = cx * dx + cy * dy + cz * dz
+        disc = b * b - (cx * cx + cy * cy + cz * cz) + inst_radius[q] * inst_radius[q]
+        if disc <= 0.0:
+            continue
+        sq = math.sqrt(disc)
+        t0, t1 = max(b - sq, t_near), min(b + sq, t_surf)
+        if t0 > t1:
+            continue
+        # the density's support box in the prototype's frame (t is the
+        # same on the local ray: the map is affine): tighter than the sphere
+        m = inst_w2l[q]
+        bx = proto_box[inst_proto[q]]
+        for a in range(3):
+            la = m[a, 0] * dx + m[a, 1] * dy + m[a, 2] * dz
+            oa = m[a, 0] * ox + m[a, 1] * oy + m[a, 2] * oz + m[a, 3]
+            if abs(la) < 1e-300:
+                if oa < bx[a] or oa > bx[a + 3]:
+                    t0 = np.inf
+            else:
+                ta, tb = (bx[a] - oa) / la, (bx[a + 3] - oa) / la
+                t0 = max(t0, min(ta, tb))
+                t1 = min(t1, max(ta, tb))
+        if t0 > t1:
+            continue
+        h_t0[nh] = t0
+        order[nh] = q
+        j = nh
+        while j > 0 and h_t0[j - 1] > h_t0[j]:
+            h_t0[j - 1], h_t0[j] = h_t0[j], h_t0[j - 1]
+            order[j - 1], order[j] = order[j], order[j - 1]
+            j -= 1
+        nh += 1
+    T = 1.0
+    cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+    npend = 0
+    if lay_on:      # the other pass's samples, sorted already, in front of the surface
+        pq = row * width + col
+        for j in range(lay_off[pq], lay_off[pq + 1]):
+            t_a, t_b = lay_s[j, 4] / cos_f, lay_s[j, 5] / cos_f
+            if lay_s[j, 3] <= 0.0 or t_a >= t_surf or t_b < t_near:
+                continue
+            pend[npend, 0], pend[npend, 1], pend[npend, 2] = t_a, lay_s[j, 0], lay_s[j, 1]
+            pend[npend, 3], pend[npend, 4], pend[npend, 5] = lay_s[j, 2], lay_s[j, 3], -1.0
+            pend[npend, 6], pend[npend, 7], pend[npend, 8], pend[npend, 9] = t_b, 0.0, 0.0, 0.0
+            npend += 1
+    for h in range(nh + 1):
+        if h < nh:
+            q = order[h]
+            t, lr, lg, lb, la, clamped, sr, sg, sb = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
+                                                    inst_w2l, proto_centre, proto_window, proto_grid,
+                                                    node_off, node_slot, slot_basis, slots,
+                                                    tex, iterations, weights, plane_nearest,
+                                                    ortho or inst_per_ray[q] != 0,
+                                                    inst_views)
+            if clamped:
+                clamped_out[q] = 1
+            if la > 1e-6 and t_near <= t < t_surf:
+                j = npend       # pending layers stay sorted by depth
+                while j > 0 and pend[j - 1, 0] > t:
+                    pend[j] = pend[j - 1]
+                    j -= 1
+                pend[j, 0], pend[j, 1], pend[j, 2], pend[j, 3], pend[j, 4] = t, lr, lg, lb, la
+                pend[j, 5], pend[j, 6], pend[j, 7], pend[j, 8], pend[j, 9] = q, t, sr, sg, sb
+                npend += 1
+            nxt = h_t0[h + 1] if h + 1 < nh else np.inf
+        else:
+            nxt = np.inf
+        # layers in front of every tree still to come are final
+        done = 0
+        while done < npend and pend[done, 0] <= nxt and T >= 1e-5:
+            lr, lg, lb = pend[done, 1], pend[done, 2], pend[done, 3]
+            if pend[done, 5] >= 0.0:
+                # the sun's part under the other trees' cards, the dome's under their cover
+                q = int(pend[done, 5])
+                px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
+                ts = lookup_map(px, py, pz, q, sun_map)
+                ks = cover_at(inst_cover, q, proto_box[inst_proto[q]], inst_w2l[q], px, py, pz) - ts
+                er, eg, eb = 0.0, 0.0, 0.0
+                if l_base > 0:
+                    # the local lights: the texel's dome share (base 1) or sun part (2)
+                    # scaled by their light here (scene/local_lights.ImpostorLights)
+                    er, eg, eb = local_light(px, py, pz, 0.0, 0.0, 0.0, False, l_trees, g_shadow)
+                    if l_base == 1:
+                        er, eg, eb = er * pend[done, 7], eg * pend[done, 8], eb * pend[done, 9]
+                    else:
+                        er, eg, eb = (er * (lr - pend[done, 7]), eg * (lg - pend[done, 8]),
+                                      eb * (lb - pend[done, 9]))
+                    er, eg, eb = er * l_scale[0], eg * l_scale[1], eb * l_scale[2]
+                lr = ts * lr + ks * pend[done, 7] + er
+                lg = ts * lg + ks * pend[done, 8] + eg
+                lb = ts * lb + ks * pend[done, 9] + eb
+            cr += T * lr
+            cg += T * lg
+            cb += T * lb
+            if deep_cap > 0:
+                deep_add(deep_s, deep_n, r, col, deep_cap, pend[done, 0] * cos_f, pend[done, 6] * cos_f,
+                         lr, lg, lb, pend[done, 4])
+            za += T * pend[done, 4] * 0.5 * (pend[done, 0] + pend[done, 6]) * cos_f
+            zw += T * pend[done, 4]
+            T *= 1.0 - pend[done, 4]
+            done += 1
+        if done:
+            for j in range(done, npend):
+                pend[j - done] = pend[j]
+            npend -= done
+        if T < 1e-5:
+            break
+    return T, cr, cg, cb, za, zw, 0.0, 0.0, 0.0, tri, 0, False
+
+
 @numba.njit(**NJIT_TILE)
 def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, options, ground, sun_map, sky_map,
                 lights, film, clamped_out, layers):
@@ -570,149 +700,18 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
     ground, sun_map, sky_map, lights, film, clamped_out, layers = (borrow(ground), borrow(sun_map), borrow(sky_map),
                                                                    borrow(lights), borrow(film), borrow(clamped_out),
                                                                    borrow(layers))
-    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    inst_proto, inst_w2l, inst_centre, inst_radius, inst_level, inst_per_ray, inst_views, inst_cover = instances
     tile_off, tile_items = bins
-    proto_box, proto_grid, proto_centre, proto_window, node_slot, node_off, slot_basis = prototypes
-    iterations, weights, plane_nearest = options
-    tris, g_shadow, g_mesh, g_color = ground
-    l_sun, l_rad, l_sky, l_bg = lights[0], lights[1], lights[2], lights[3]
-    l_seen, l_frame, l_env = lights.env_seen, lights.env_frame, lights.env_bg
-    l_trees, l_scale, l_base = lights.local_trees, lights.local_scale, lights.local_base
-    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
-    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    lay_off, lay_s = layers
-    lay_on = lay_off.shape[0] > 0
     first, last = tile_off[tile], tile_off[tile + 1]
     cap = max(1, last - first)
-    h_t0 = np.empty(cap)
-    order = np.empty(cap, np.int64)
     # t, r, g, b, a, instance (-1: a layer, lit), t at the back, the dome's share of r, g, b
-    pend = np.empty((cap + lay_cap, 10))
-    for pix in range(TILE * TILE):
-        row, col = tile_pixel(tile, pix, width)
-        if row >= height or col >= width:
-            continue
-        ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off,
-                                            (col + 0.5) / width, (row + 0.5) / height)
-        cos_f = dx * fwdx + dy * fwdy + dz * fwdz
-        t_near, t_far = near / cos_f, far / cos_f
-        t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-        nh = 0
-        for h in range(first, last):     # the spheres the ray really meets, by entry
-            q = tile_items[h]
-            cx, cy, cz = inst_centre[q, 0] - ox, inst_centre[q, 1] - oy, inst_centre[q, 2] - oz
-            b = cx * dx + cy * dy + cz * dz
-            disc = b * b - (cx * cx + cy * cy + cz * cz) + inst_radius[q] * inst_radius[q]
-            if disc <= 0.0:
-                continue
-            sq = math.sqrt(disc)
-            t0, t1 = max(b - sq, t_near), min(b + sq, t_surf)
-            if t0 > t1:
-                continue
-            # the density's support box in the prototype's frame (t is the
-            # same on the local ray: the map is affine): tighter than the sphere
-            m = inst_w2l[q]
-            bx = proto_box[inst_proto[q]]
-            for a in range(3):
-                la = m[a, 0] * dx + m[a, 1] * dy + m[a, 2] * dz
-                oa = m[a, 0] * ox + m[a, 1] * oy + m[a, 2] * oz + m[a, 3]
-                if abs(la) < 1e-300:
-                    if oa < bx[a] or oa > bx[a + 3]:
-                        t0 = np.inf
-                else:
-                    ta, tb = (bx[a] - oa) / la, (bx[a + 3] - oa) / la
-                    t0 = max(t0, min(ta, tb))
-                    t1 = min(t1, max(ta, tb))
-            if t0 > t1:
-                continue
-            h_t0[nh] = t0
-            order[nh] = q
-            j = nh
-            while j > 0 and h_t0[j - 1] > h_t0[j]:
-                h_t0[j - 1], h_t0[j] = h_t0[j], h_t0[j - 1]
-                order[j - 1], order[j] = order[j], order[j - 1]
-                j -= 1
-            nh += 1
-        T = 1.0
-        cr, cg, cb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
-        npend = 0
-        if lay_on:      # the other pass's samples, sorted already, in front of the surface
-            pq = row * width + col
-            for j in range(lay_off[pq], lay_off[pq + 1]):
-                t_a, t_b = lay_s[j, 4] / cos_f, lay_s[j, 5] / cos_f
-                if lay_s[j, 3] <= 0.0 or t_a >= t_surf or t_b < t_near:
-                    continue
-                pend[npend, 0], pend[npend, 1], pend[npend, 2] = t_a, lay_s[j, 0], lay_s[j, 1]
-                pend[npend, 3], pend[npend, 4], pend[npend, 5] = lay_s[j, 2], lay_s[j, 3], -1.0
-                pend[npend, 6], pend[npend, 7], pend[npend, 8], pend[npend, 9] = t_b, 0.0, 0.0, 0.0
-                npend += 1
-        for h in range(nh + 1):
-            if h < nh:
-                q = order[h]
-                t, lr, lg, lb, la, clamped, sr, sg, sb = tree_layer(ox, oy, oz, dx, dy, dz, q, inst_proto[q], inst_level[q],
-                                                        inst_w2l, proto_centre, proto_window, proto_grid,
-                                                        node_off, node_slot, slot_basis, slots,
-                                                        tex, iterations, weights, plane_nearest,
-                                                        ortho or inst_per_ray[q] != 0,
-                                                        inst_views)
-                if clamped:
-                    clamped_out[q] = 1
-                if la > 1e-6 and t_near <= t < t_surf:
-                    j = npend       # pending layers stay sorted by depth
-                    while j > 0 and pend[j - 1, 0] > t:
-                        pend[j] = pend[j - 1]
-                        j -= 1
-                    pend[j, 0], pend[j, 1], pend[j, 2], pend[j, 3], pend[j, 4] = t, lr, lg, lb, la
-                    pend[j, 5], pend[j, 6], pend[j, 7], pend[j, 8], pend[j, 9] = q, t, sr, sg, sb
-                    npend += 1
-                nxt = h_t0[h + 1] if h + 1 < nh else np.inf
-            else:
-                nxt = np.inf
-            # layers in front of every tree still to come are final
-            done = 0
-            while done < npend and pend[done, 0] <= nxt and T >= 1e-5:
-                lr, lg, lb = pend[done, 1], pend[done, 2], pend[done, 3]
-                if pend[done, 5] >= 0.0:
-                    # the sun's part under the other trees' cards, the dome's under their cover
-                    q = int(pend[done, 5])
-                    px, py, pz = ox + pend[done, 0] * dx, oy + pend[done, 0] * dy, oz + pend[done, 0] * dz
-                    ts = lookup_map(px, py, pz, q, sun_map)
-                    ks = cover_at(inst_cover, q, proto_box[inst_proto[q]], inst_w2l[q], px, py, pz) - ts
-                    er, eg, eb = 0.0, 0.0, 0.0
-                    if l_base > 0:
-                        # the local lights: the texel's dome share (base 1) or sun part (2)
-                        # scaled by their light here (scene/local_lights.ImpostorLights)
-                        er, eg, eb = local_light(px, py, pz, 0.0, 0.0, 0.0, False, l_trees, g_shadow)
-                        if l_base == 1:
-                            er, eg, eb = er * pend[done, 7], eg * pend[done, 8], eb * pend[done, 9]
-                        else:
-                            er, eg, eb = (er * (lr - pend[done, 7]), eg * (lg - pend[done, 8]),
-                                          eb * (lb - pend[done, 9]))
-                        er, eg, eb = er * l_scale[0], eg * l_scale[1], eb * l_scale[2]
-                    lr = ts * lr + ks * pend[done, 7] + er
-                    lg = ts * lg + ks * pend[done, 8] + eg
-                    lb = ts * lb + ks * pend[done, 9] + eb
-                cr += T * lr
-                cg += T * lg
-                cb += T * lb
-                if deep_cap > 0:
-                    deep_add(deep_s, deep_n, row, col, deep_cap, pend[done, 0] * cos_f, pend[done, 6] * cos_f,
-                             lr, lg, lb, pend[done, 4])
-                za += T * pend[done, 4] * 0.5 * (pend[done, 0] + pend[done, 6]) * cos_f
-                zw += T * pend[done, 4]
-                T *= 1.0 - pend[done, 4]
-                done += 1
-            if done:
-                for j in range(done, npend):
-                    pend[j - done] = pend[j]
-                npend -= done
-            if T < 1e-5:
-                break
-        finish_pixel(ox, oy, oz, dx, dy, dz, T, cr, cg, cb, za, zw, tri, t_surf, cos_f, far,
-                     (tris, g_shadow, g_mesh, g_color), sun_map,
-                     sky_map, (l_sun, l_rad, l_sky, l_bg, l_seen, l_frame, l_env, lights.local_ground), rgb, alpha, depth, deep_cap,
-                     deep_s, deep_n, row, col)
+    scratch = (np.empty(cap), np.empty(cap, np.int64), np.empty((cap + lay_cap, 10)))
+    texel_light = (ground.shadow_tris, lights.local_trees, lights.local_scale, lights.local_base, camera.ortho,
+                   camera.width)
+    trace_tile(tile, camera, 0, 1, HIDDEN_T, _blend_ray,
+               (first, last, instances, tile_items, prototypes, slots, tex, options, sun_map, texel_light, film,
+                clamped_out, layers, scratch),
+               ground_light, (sun_map, sky_map, lights.local_ground, ground.shadow_tris), ground, lights, film,
+               np.empty((0, 0, 3)))     # no dome share of the colour kept
 
 
 @numba.njit(**NJIT_PARALLEL)

@@ -40,12 +40,8 @@ from numba import prange
 from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .bvh import STACK, candidates, hit_buffer, ray_box, ray_box_rcp, reciprocal
 from .camera import (
-    TILE,
-    camera_ray,
-    facing_normal,
     intersect_meshes,
     tile_count,
-    tile_pixel,
     toward_patch,
 )
 from .deep import deep_add
@@ -60,6 +56,7 @@ from .grid import (
     grid_ray,
 )
 from .shadowmap import sky_map_value
+from .trace import trace_tile
 
 TAU_OPAQUE = 14.0      # shadow rays stop past this optical depth (transmittance < 1e-6)
 HIT_VALUES = 14        # per tree a camera ray meets: grid origin, direction, gamma |d|, phase, 1 / direction, g d
@@ -645,49 +642,6 @@ def _add_spots(e_r, e_g, e_b, cr, cg, cb, px, py, pz, dx, dy, dz, shading, g, sp
     return e_r + cr * l_r, e_g + cg * l_g, e_b + cb * l_b, samples + ns
 
 
-@numba.njit(**NJIT)
-def shade_surface(px, py, pz, nx_, ny_, nz_, tri, albedo, sun_dir, sun_irr, sky_rad, env_on, env_frame, env_map,
-                  light_dt, skip, grids, bvh, hits, stack, surfaces, sky_k, sky_seed_, spots, out):
-    """Lambert surface (albedo / pi) under the sun's irradiance, shadowed by the
-    meshes and by the trees' optical depth integrated along the shadow ray, and
-    under the dome's radiance times the surface's cosine-weighted sky
-    visibility: where the surface has a sky map, summed here over sky_k
-    directions (surface_sky_seen, seeded by sky_seed_) when sky_k > 0, else
-    read from the map (bilinear); and under the local lights (spot_light).
-    Writes rgb into out; returns samples."""
-    tris, _, _, tri_group, groups, sky_map = surfaces
-    eps = 1e-4
-    ox, oy, oz = px + eps * nx_, py + eps * ny_, pz + eps * nz_
-    ndl = nx_ * sun_dir[0] + ny_ * sun_dir[1] + nz_ * sun_dir[2]
-    samples = 0
-    t_sun = 0.0
-    if ndl > 0.0:
-        th, hit = intersect_meshes(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], eps, 1e30, tris)
-        if hit < 0:
-            tau, ns = world_tau(ox, oy, oz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids,
-                                bvh, hits, stack)
-            t_sun = math.exp(-tau)
-            samples += ns
-    if sky_k > 0 and tri_group[tri] >= 0 and (sky_rad[0] > 0.0 or sky_rad[1] > 0.0 or sky_rad[2] > 0.0):
-        v_r, v_g, v_b, ns = surface_sky_seen(ox, oy, oz, nx_, ny_, nz_, sky_k, sky_seed_, env_on, env_frame, env_map,
-                                             tris, light_dt, skip, grids, bvh, hits, stack)
-        samples += ns
-    else:
-        v_r, v_g, v_b = sky_map_value(px, py, pz, tri, tri_group, groups, sky_map)
-    e_sun = max(ndl, 0.0) * t_sun / math.pi
-    out[0] = albedo[0] * (sun_irr[0] * e_sun + sky_rad[0] * v_r)
-    out[1] = albedo[1] * (sun_irr[1] * e_sun + sky_rad[1] * v_g)
-    out[2] = albedo[2] * (sun_irr[2] * e_sun + sky_rad[2] * v_b)
-    if spots.shape[0] > 0:
-        l_r, l_g, l_b, ns = spot_light(ox, oy, oz, 0.0, 0.0, 0.0, 0, 0.0, nx_, ny_, nz_, True, spots, tris, light_dt,
-                                       skip, grids, bvh, hits, stack)
-        samples += ns
-        out[0] += albedo[0] * l_r
-        out[1] += albedo[1] * l_g
-        out[2] += albedo[2] * l_b
-    return samples
-
-
 @numba.njit(**NJIT_INLINE)
 def tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by, bz, rgba, base, light, l_off, nch, ph, gdx, gdy, gdz):
     """One camera-ray sample of a tree at grid point (x, y, z), which lies in
@@ -777,311 +731,283 @@ def sort_hits(n, inst, t0, t1, g):
             b -= 1
 
 
+@numba.njit(**NJIT_INLINE)
+def _march_ray(scene, r, row, col, sub, ox, oy, oz, dx, dy, dz, cos_f, t_near, t_surf, tri):
+    """The trees along one camera ray of render_volume (which see), in front of
+    the surface at t_surf: trace.trace_tile's per-ray function."""
+    march, grids, looks, bvh, lights, film, scratch = scene
+    _, _, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, _, sky_dirs, \
+        sky_tris, exact_sky_t, sky_rotate, _, drawn, spots, dome_share = march
+    n_spots = spots.shape[0]
+    split = dome_share.shape[0] > 0
+    masked = drawn.shape[0] > 0
+    _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
+    rgba, light, light_off, nch, shading, aniso = looks
+    sun_dir, sun_irr, sky_rad, env_on, env_frame, env_sky = (lights.sun_dir, lights.sun_irradiance, lights.sky_radiance,
+                                                             lights.env_on, lights.env_frame, lights.env_sky)
+    deep_cap, deep_s, deep_n = film.deep_cap, film.deep_s, film.deep_n
+    hits, stack, hit_inst, hit_t0, hit_t1, hit_ray, seg_t, seg_T, seg_tau = scratch
+    samples = 0
+    overflow = False
+    n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
+    nh = 0
+    tstart, tstop = 1e30, -1e30
+    for h in range(n):
+        inst = hits[h]
+        if masked and drawn[inst] == 0:
+            continue        # not drawn by this pass (another form draws it); still casts light
+        p = inst_proto[inst]
+        g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
+                                                      ox, oy, oz, dx, dy, dz)
+        bx = proto_box[p]
+        igx, igy, igz = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
+        t0, t1 = ray_box_rcp(g0x, g0y, g0z, igx, igy, igz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
+                             t_near, t_surf)
+        if t0 >= t1:
+            continue
+        hit_inst[nh] = inst
+        hit_t0[nh], hit_t1[nh] = t0, t1
+        hit_ray[nh, 0], hit_ray[nh, 1], hit_ray[nh, 2] = g0x, g0y, g0z
+        hit_ray[nh, 3], hit_ray[nh, 4], hit_ray[nh, 5] = gdx, gdy, gdz
+        hit_ray[nh, 6] = gamma[p] * dlen
+        hit_ray[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
+        hit_ray[nh, 8], hit_ray[nh, 9], hit_ray[nh, 10] = igx, igy, igz
+        ga = aniso[p] if shading[p] == 1 else 0.0
+        hit_ray[nh, 11], hit_ray[nh, 12], hit_ray[nh, 13] = ga * dx, ga * dy, ga * dz
+        tstart = min(tstart, t0)
+        tstop = max(tstop, t1)
+        nh += 1
+    sort_hits(nh, hit_inst, hit_t0, hit_t1, hit_ray)
+    T = 1.0
+    lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
+    dr, dg, db = 0.0, 0.0, 0.0     # the dome's share of lr, lg, lb (split)
+    k = 0
+    nseg = 0
+    half = 0.5 * dt
+    # hits sorted by entry: [lo, hi) holds every tree the segment can
+    # overlap (hi: entered; lo: the first not yet left), so a segment
+    # visits the trees around it, not every tree on the ray
+    lo, hi = 0, 0
+    while nh > 0:
+        t = tstart + (k + 0.5) * dt
+        if t - half >= tstop or T < min_transmittance:
+            break
+        while hi < nh and hit_t0[hi] < t + half:
+            hi += 1
+        while lo < hi and hit_t1[lo] <= t - half:
+            lo += 1
+        lim = -1e30
+        if hi - lo == 1:
+            lim = min(hit_t1[lo], hit_t0[hi]) if hi < nh else hit_t1[lo]
+        if t + half <= lim and t - half >= hit_t0[lo]:
+            # the common case: segments wholly inside one tree and
+            # no other; the same sums as below, with the tree's
+            # constants held and no window to keep
+            h = lo
+            inst = hit_inst[h]
+            p = inst_proto[inst]
+            nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
+            o_off, by, bz = occ_off[p], occ_dims[p, 1], occ_dims[p, 2]
+            base, l_off = proto_off[p], light_off[inst]
+            g0x, g0y, g0z, gdx, gdy, gdz = hit_ray[h, 0], hit_ray[h, 1], hit_ray[h, 2], hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5]
+            g_len, ph = hit_ray[h, 6], hit_ray[h, 7]
+            while T >= min_transmittance:
+                t = tstart + (k + 0.5) * dt
+                if t + half > lim:
+                    break
+                tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
+                x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
+                rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
+                                                      bz, rgba, base, light, l_off, nch, ph,
+                                                      hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
+                if rho < 0.0:
+                    next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hit_ray[h, 8],
+                                                      hit_ray[h, 9], hit_ray[h, 10]))
+                    k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
+                    continue
+                samples += 1
+                if rho > 0.0 and T > exact_t:
+                    tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
+                    sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
+                    ts = ph * math.exp(-tau_s)
+                    samples += ns
+                if rho > 0.0 and T > exact_sky_t:
+                    v_r, v_g, v_b, ns = dome_seen(
+                        ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                        sky_dirs, sky_seed(sky_rotate, row, col, sub, k), env_on,
+                        env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                    samples += ns
+                e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
+                if n_spots > 0 and rho > 0.0:
+                    e_r, e_g, e_b, samples = _add_spots(e_r, e_g, e_b, cr, cg, cb, ox + tm * dx, oy + tm * dy,
+                        oz + tm * dz, dx, dy, dz, shading[p], aniso[p], spots, sky_tris, light_dt, skip,
+                        grids, bvh, hits, stack, samples)
+                tau = rho * g_len * dt
+                if tau > 0.0:
+                    if split:
+                        # the light the dome alone scatters, composited as lr is (the
+                        # same sums as a pass with the sun's irradiance 0)
+                        w_d = T * (1.0 - math.exp(-tau))
+                        dr += w_d * (cr * (sky_rad[0] * v_r))
+                        dg += w_d * (cg * (sky_rad[1] * v_g))
+                        db += w_d * (cb * (sky_rad[2] * v_b))
+                    T, lr, lg, lb, za, zw, nseg = composite(
+                        T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
+                        seg_tau, lr, lg, lb, za, zw)
+                    if deep_cap > 0:
+                        a = 1.0 - math.exp(-tau)
+                        deep_add(deep_s, deep_n, r, col, deep_cap, (t - half) * cos_f,
+                                 (t + half) * cos_f, a * e_r, a * e_g, a * e_b, a)
+                k += 1
+            continue
+        # each tree's share of the segment [t - dt/2, t + dt/2] is
+        # integrated exactly by the midpoint rule on its own overlap
+        tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
+        q_r, q_g, q_b = 0.0, 0.0, 0.0
+        all_empty = True
+        next_t = hit_t0[hi] if hi < nh else tstop
+        for h in range(lo, hi):
+            a0 = max(t - half, hit_t0[h])
+            a1 = min(t + half, hit_t1[h])
+            if a1 <= a0:
+                continue    # left already
+            tm = 0.5 * (a0 + a1)
+            inst = hit_inst[h]
+            p = inst_proto[inst]
+            x = hit_ray[h, 0] + tm * hit_ray[h, 3]
+            y = hit_ray[h, 1] + tm * hit_ray[h, 4]
+            z = hit_ray[h, 2] + tm * hit_ray[h, 5]
+            rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
+                                                  proto_dims[p, 2], skip, occ, occ_off[p],
+                                                  occ_dims[p, 1], occ_dims[p, 2], rgba,
+                                                  proto_off[p], light, light_off[inst], nch,
+                                                  hit_ray[h, 7], hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
+            if rho < 0.0:
+                next_t = min(next_t, tm + block_exit(x, y, z, hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5],
+                                                         hit_ray[h, 8], hit_ray[h, 9], hit_ray[h, 10]))
+                continue
+            all_empty = False
+            samples += 1
+            if rho > 0.0 and T > exact_t:
+                tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
+                    sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
+                ts = hit_ray[h, 7] * math.exp(-tau_s)
+                samples += ns
+            if rho > 0.0 and T > exact_sky_t:
+                v_r, v_g, v_b, ns = dome_seen(
+                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
+                    sky_dirs, sky_seed(sky_rotate, row, col, sub, k * 64 + h), env_on,
+                    env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
+                samples += ns
+            e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
+            if n_spots > 0 and rho > 0.0:
+                e_r, e_g, e_b, samples = _add_spots(e_r, e_g, e_b, cr, cg, cb, ox + tm * dx, oy + tm * dy,
+                    oz + tm * dz, dx, dy, dz, shading[p], aniso[p], spots, sky_tris, light_dt, skip, grids,
+                    bvh, hits, stack, samples)
+            tj = rho * hit_ray[h, 6] * (a1 - a0)
+            s_r += tj * e_r
+            s_g += tj * e_g
+            s_b += tj * e_b
+            if split:
+                q_r += tj * (cr * (sky_rad[0] * v_r))
+                q_g += tj * (cg * (sky_rad[1] * v_g))
+                q_b += tj * (cb * (sky_rad[2] * v_b))
+            tau += tj
+        if all_empty:
+            if skip:
+                k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
+            else:
+                k += 1
+            continue
+        if tau > 0.0:
+            inv = 1.0 / tau
+            if split:
+                w_d = T * (1.0 - math.exp(-tau))
+                dr += w_d * (q_r * inv)
+                dg += w_d * (q_g * inv)
+                db += w_d * (q_b * inv)
+            T, lr, lg, lb, za, zw, nseg = composite(
+                T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
+                seg_T, seg_tau, lr, lg, lb, za, zw)
+            if deep_cap > 0:
+                a = (1.0 - math.exp(-tau)) * inv
+                deep_add(deep_s, deep_n, r, col, deep_cap, (t - half) * cos_f, (t + half) * cos_f,
+                         a * s_r, a * s_g, a * s_b, a * tau)
+        k += 1
+    if depth_mode == 1:
+        # opacity reaches half its final value inside the first segment
+        # whose end transmittance is at or below T*; exponential in it
+        target = 1.0 - 0.5 * (1.0 - T)
+        zhalf = 0.0
+        if nseg > seg_t.shape[0]:
+            overflow = True
+        if T < 1.0:
+            for q in range(min(nseg, seg_t.shape[0])):
+                t_after = seg_T[q] * math.exp(-seg_tau[q])
+                if t_after <= target:
+                    x = dt * math.log(seg_T[q] / target) / seg_tau[q]
+                    zhalf = seg_t[q] + min(max(x, 0.0), dt) - depth_origin
+                    break
+        za, zw = zhalf, 1.0
+        tri = -1
+    return T, lr, lg, lb, za, zw, dr, dg, db, tri, samples, overflow
+
+
+@numba.njit(**NJIT)
+def _surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx_, ny_, nz_, tri, T, row, col, sub):
+    """The trees' part of a surface's light in render_volume (trace.shade_surface's
+    surface_light): the sun's transmittance through their optical depth along
+    the shadow ray; the surface's cosine-weighted sky visibility, summed over
+    sky_surface_k directions (surface_sky_seen) while the camera ray's T is
+    above exact_sky_t and the surface has a sky map, else read from the map
+    (bilinear, at the hit point h); the local lights (spot_light) through the
+    trees and meshes."""
+    sky_surface_k, exact_sky_t, sky_rotate, env_on, env_frame, env_map, light_dt, skip, grids, bvh, hits, stack, \
+        surfaces, spots, sun_dir, sky_rad = lit
+    tris, _, _, tri_group, groups, sky_map = surfaces
+    samples = 0
+    t_sun = 0.0
+    if sun_open:
+        tau, ns = world_tau(px, py, pz, sun_dir[0], sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits,
+                            stack)
+        t_sun = math.exp(-tau)
+        samples += ns
+    sky_k = sky_surface_k if T > exact_sky_t else 0
+    if sky_k > 0 and tri_group[tri] >= 0 and (sky_rad[0] > 0.0 or sky_rad[1] > 0.0 or sky_rad[2] > 0.0):
+        v_r, v_g, v_b, ns = surface_sky_seen(px, py, pz, nx_, ny_, nz_, sky_k, sky_seed(sky_rotate, row, col, sub, 1 << 40),
+                                             env_on, env_frame, env_map, tris, light_dt, skip, grids, bvh, hits, stack)
+        samples += ns
+    else:
+        v_r, v_g, v_b = sky_map_value(hx, hy, hz, tri, tri_group, groups, sky_map)
+    l_r, l_g, l_b = 0.0, 0.0, 0.0
+    if spots.shape[0] > 0:
+        l_r, l_g, l_b, ns = spot_light(px, py, pz, 0.0, 0.0, 0.0, 0, 0.0, nx_, ny_, nz_, True, spots, tris, light_dt,
+                                       skip, grids, bvh, hits, stack)
+        samples += ns
+    return t_sun, v_r, v_g, v_b, l_r, l_g, l_b, samples
+
+
 @numba.njit(**NJIT_TILE)
 def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film, tile_samples):
     """One iteration of render_volume's parallel loop (which see): a function of its own,
     so that numba's parfor passes see a loop of one call (benchmarks/compile.py)."""
     camera, march, grids, looks, bvh = borrow(camera), borrow(march), borrow(grids), borrow(looks), borrow(bvh)
     surfaces, lights, film, tile_samples = borrow(surfaces), borrow(lights), borrow(film), borrow(tile_samples)
-    cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
-    row0, ss, dt, light_dt, skip, exact_t, min_transmittance, depth_mode, depth_origin, segments, sky_dirs, \
-        sky_tris, exact_sky_t, sky_rotate, sky_surface_k, drawn, spots, dome_share = march
-    n_spots = spots.shape[0]
-    split = dome_share.shape[0] > 0
-    masked = drawn.shape[0] > 0
-    _, proto_off, proto_dims, proto_box, origin, inv_spacing, gamma, occ, occ_off, occ_dims, inst_proto, w2l = grids
-    rgba, light, light_off, nch, shading, aniso = looks
-    tris, tri_mesh, mesh_color, _, _, _ = surfaces
-    sun_dir, sun_irr, sky_rad, bg_rad, env_on, env_seen, env_frame, env_bg, env_sky, env_surf, _, _, _, _ = lights
-    rgb, alpha, depth, deep_cap, deep_s, deep_n = film
-    fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
-    rows = rgb.shape[0]
     hits = hit_buffer(bvh)
     stack = np.empty(STACK, np.int32)
     capacity = hits.shape[0]         # a ray meets each tree at most once
-    hit_inst = np.empty(capacity, np.int32)
-    hit_t0 = np.empty(capacity)
-    hit_t1 = np.empty(capacity)
-    hit_ray = np.empty((capacity, HIT_VALUES))
-    surf = np.empty(3)
-    seg_t = np.empty(max(1, segments))
-    seg_T = np.empty(max(1, segments))
-    seg_tau = np.empty(max(1, segments))
-    samples = 0
-    overflow = False
-    for pix in range(TILE * TILE):
-        r, colx = tile_pixel(tile, pix, width)
-        if r >= rows or colx >= width:
-            continue
-        row = row0 + r
-        acc_r, acc_g, acc_b, acc_a, acc_z, acc_zw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        acc_dr, acc_dg, acc_db = 0.0, 0.0, 0.0
-        for sy in range(ss):
-            for sx in range(ss):
-                u = (colx + (sx + 0.5) / ss) / width
-                v = (row + (sy + 0.5) / ss) / height
-                ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off,
-                                                    v_off, u, v)
-                cos_f = dx * fwdx + dy * fwdy + dz * fwdz
-                # clipping planes are camera depths; t is distance along the ray
-                t_near, t_far = near / cos_f, far / cos_f
-                t_surf, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, t_near, t_far, tris)
-                n = candidates(ox, oy, oz, dx, dy, dz, t_near, t_surf, bvh, hits, stack)
-                nh = 0
-                tstart, tstop = 1e30, -1e30
-                for h in range(n):
-                    inst = hits[h]
-                    if masked and drawn[inst] == 0:
-                        continue        # not drawn by this pass (another form draws it); still casts light
-                    p = inst_proto[inst]
-                    g0x, g0y, g0z, gdx, gdy, gdz, dlen = grid_ray(w2l, inst, p, origin, inv_spacing,
-                                                                  ox, oy, oz, dx, dy, dz)
-                    bx = proto_box[p]
-                    igx, igy, igz = reciprocal(gdx), reciprocal(gdy), reciprocal(gdz)
-                    t0, t1 = ray_box_rcp(g0x, g0y, g0z, igx, igy, igz, bx[0], bx[1], bx[2], bx[3], bx[4], bx[5],
-                                         t_near, t_surf)
-                    if t0 >= t1:
-                        continue
-                    hit_inst[nh] = inst
-                    hit_t0[nh], hit_t1[nh] = t0, t1
-                    hit_ray[nh, 0], hit_ray[nh, 1], hit_ray[nh, 2] = g0x, g0y, g0z
-                    hit_ray[nh, 3], hit_ray[nh, 4], hit_ray[nh, 5] = gdx, gdy, gdz
-                    hit_ray[nh, 6] = gamma[p] * dlen
-                    hit_ray[nh, 7] = phase(shading[p], aniso[p], dx * sun_dir[0] + dy * sun_dir[1] + dz * sun_dir[2])
-                    hit_ray[nh, 8], hit_ray[nh, 9], hit_ray[nh, 10] = igx, igy, igz
-                    ga = aniso[p] if shading[p] == 1 else 0.0
-                    hit_ray[nh, 11], hit_ray[nh, 12], hit_ray[nh, 13] = ga * dx, ga * dy, ga * dz
-                    tstart = min(tstart, t0)
-                    tstop = max(tstop, t1)
-                    nh += 1
-                sort_hits(nh, hit_inst, hit_t0, hit_t1, hit_ray)
-                T = 1.0
-                lr, lg, lb, za, zw = 0.0, 0.0, 0.0, 0.0, 0.0
-                dr, dg, db = 0.0, 0.0, 0.0     # the dome's share of lr, lg, lb (split)
-                k = 0
-                nseg = 0
-                half = 0.5 * dt
-                # hits sorted by entry: [lo, hi) holds every tree the segment can
-                # overlap (hi: entered; lo: the first not yet left), so a segment
-                # visits the trees around it, not every tree on the ray
-                lo, hi = 0, 0
-                while nh > 0:
-                    t = tstart + (k + 0.5) * dt
-                    if t - half >= tstop or T < min_transmittance:
-                        break
-                    while hi < nh and hit_t0[hi] < t + half:
-                        hi += 1
-                    while lo < hi and hit_t1[lo] <= t - half:
-                        lo += 1
-                    lim = -1e30
-                    if hi - lo == 1:
-                        lim = min(hit_t1[lo], hit_t0[hi]) if hi < nh else hit_t1[lo]
-                    if t + half <= lim and t - half >= hit_t0[lo]:
-                        # the common case: segments wholly inside one tree and
-                        # no other; the same sums as below, with the tree's
-                        # constants held and no window to keep
-                        h = lo
-                        inst = hit_inst[h]
-                        p = inst_proto[inst]
-                        nx, ny, nz = proto_dims[p, 0], proto_dims[p, 1], proto_dims[p, 2]
-                        o_off, by, bz = occ_off[p], occ_dims[p, 1], occ_dims[p, 2]
-                        base, l_off = proto_off[p], light_off[inst]
-                        g0x, g0y, g0z, gdx, gdy, gdz = hit_ray[h, 0], hit_ray[h, 1], hit_ray[h, 2], hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5]
-                        g_len, ph = hit_ray[h, 6], hit_ray[h, 7]
-                        while T >= min_transmittance:
-                            t = tstart + (k + 0.5) * dt
-                            if t + half > lim:
-                                break
-                            tm = 0.5 * ((t - half) + (t + half))   # as the loop below rounds it
-                            x, y, z = g0x + tm * gdx, g0y + tm * gdy, g0z + tm * gdz
-                            rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, nx, ny, nz, skip, occ, o_off, by,
-                                                                  bz, rgba, base, light, l_off, nch, ph,
-                                                                  hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
-                            if rho < 0.0:
-                                next_t = min(lim, tm + block_exit(x, y, z, gdx, gdy, gdz, hit_ray[h, 8],
-                                                                  hit_ray[h, 9], hit_ray[h, 10]))
-                                k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
-                                continue
-                            samples += 1
-                            if rho > 0.0 and T > exact_t:
-                                tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
-                                sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
-                                ts = ph * math.exp(-tau_s)
-                                samples += ns
-                            if rho > 0.0 and T > exact_sky_t:
-                                v_r, v_g, v_b, ns = dome_seen(
-                                    ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
-                                    sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k), env_on,
-                                    env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
-                                samples += ns
-                            e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
-                            if n_spots > 0 and rho > 0.0:
-                                e_r, e_g, e_b, samples = _add_spots(e_r, e_g, e_b, cr, cg, cb, ox + tm * dx, oy + tm * dy,
-                                    oz + tm * dz, dx, dy, dz, shading[p], aniso[p], spots, sky_tris, light_dt, skip,
-                                    grids, bvh, hits, stack, samples)
-                            tau = rho * g_len * dt
-                            if tau > 0.0:
-                                if split:
-                                    # the light the dome alone scatters, composited as lr is (the
-                                    # same sums as a pass with the sun's irradiance 0)
-                                    w_d = T * (1.0 - math.exp(-tau))
-                                    dr += w_d * (cr * (sky_rad[0] * v_r))
-                                    dg += w_d * (cg * (sky_rad[1] * v_g))
-                                    db += w_d * (cb * (sky_rad[2] * v_b))
-                                T, lr, lg, lb, za, zw, nseg = composite(
-                                    T, tau, e_r, e_g, e_b, t, cos_f, half, depth_mode, nseg, seg_t, seg_T,
-                                    seg_tau, lr, lg, lb, za, zw)
-                                if deep_cap > 0:
-                                    a = 1.0 - math.exp(-tau)
-                                    deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f,
-                                             (t + half) * cos_f, a * e_r, a * e_g, a * e_b, a)
-                            k += 1
-                        continue
-                    # each tree's share of the segment [t - dt/2, t + dt/2] is
-                    # integrated exactly by the midpoint rule on its own overlap
-                    tau, s_r, s_g, s_b = 0.0, 0.0, 0.0, 0.0
-                    q_r, q_g, q_b = 0.0, 0.0, 0.0
-                    all_empty = True
-                    next_t = hit_t0[hi] if hi < nh else tstop
-                    for h in range(lo, hi):
-                        a0 = max(t - half, hit_t0[h])
-                        a1 = min(t + half, hit_t1[h])
-                        if a1 <= a0:
-                            continue    # left already
-                        tm = 0.5 * (a0 + a1)
-                        inst = hit_inst[h]
-                        p = inst_proto[inst]
-                        x = hit_ray[h, 0] + tm * hit_ray[h, 3]
-                        y = hit_ray[h, 1] + tm * hit_ray[h, 4]
-                        z = hit_ray[h, 2] + tm * hit_ray[h, 5]
-                        rho, cr, cg, cb, ts, v_r, v_g, v_b = tree_sample(x, y, z, proto_dims[p, 0], proto_dims[p, 1],
-                                                              proto_dims[p, 2], skip, occ, occ_off[p],
-                                                              occ_dims[p, 1], occ_dims[p, 2], rgba,
-                                                              proto_off[p], light, light_off[inst], nch,
-                                                              hit_ray[h, 7], hit_ray[h, 11], hit_ray[h, 12], hit_ray[h, 13])
-                        if rho < 0.0:
-                            next_t = min(next_t, tm + block_exit(x, y, z, hit_ray[h, 3], hit_ray[h, 4], hit_ray[h, 5],
-                                                                     hit_ray[h, 8], hit_ray[h, 9], hit_ray[h, 10]))
-                            continue
-                        all_empty = False
-                        samples += 1
-                        if rho > 0.0 and T > exact_t:
-                            tau_s, ns = world_tau(ox + tm * dx, oy + tm * dy, oz + tm * dz, sun_dir[0],
-                                sun_dir[1], sun_dir[2], 1e30, light_dt, skip, grids, bvh, hits, stack)
-                            ts = hit_ray[h, 7] * math.exp(-tau_s)
-                            samples += ns
-                        if rho > 0.0 and T > exact_sky_t:
-                            v_r, v_g, v_b, ns = dome_seen(
-                                ox + tm * dx, oy + tm * dy, oz + tm * dz, dx, dy, dz, shading[p], aniso[p],
-                                sky_dirs, sky_seed(sky_rotate, row, colx, sy * ss + sx, k * 64 + h), env_on,
-                                env_frame, env_sky, sky_tris, light_dt, skip, grids, bvh, hits, stack)
-                            samples += ns
-                        e_r, e_g, e_b = scattered(cr, cg, cb, ts, v_r, v_g, v_b, sun_irr, sky_rad)
-                        if n_spots > 0 and rho > 0.0:
-                            e_r, e_g, e_b, samples = _add_spots(e_r, e_g, e_b, cr, cg, cb, ox + tm * dx, oy + tm * dy,
-                                oz + tm * dz, dx, dy, dz, shading[p], aniso[p], spots, sky_tris, light_dt, skip, grids,
-                                bvh, hits, stack, samples)
-                        tj = rho * hit_ray[h, 6] * (a1 - a0)
-                        s_r += tj * e_r
-                        s_g += tj * e_g
-                        s_b += tj * e_b
-                        if split:
-                            q_r += tj * (cr * (sky_rad[0] * v_r))
-                            q_g += tj * (cg * (sky_rad[1] * v_g))
-                            q_b += tj * (cb * (sky_rad[2] * v_b))
-                        tau += tj
-                    if all_empty:
-                        if skip:
-                            k = max(k + 1, int(math.floor((next_t - tstart) / dt)))
-                        else:
-                            k += 1
-                        continue
-                    if tau > 0.0:
-                        inv = 1.0 / tau
-                        if split:
-                            w_d = T * (1.0 - math.exp(-tau))
-                            dr += w_d * (q_r * inv)
-                            dg += w_d * (q_g * inv)
-                            db += w_d * (q_b * inv)
-                        T, lr, lg, lb, za, zw, nseg = composite(
-                            T, tau, s_r * inv, s_g * inv, s_b * inv, t, cos_f, half, depth_mode, nseg, seg_t,
-                            seg_T, seg_tau, lr, lg, lb, za, zw)
-                        if deep_cap > 0:
-                            a = (1.0 - math.exp(-tau)) * inv
-                            deep_add(deep_s, deep_n, r, colx, deep_cap, (t - half) * cos_f, (t + half) * cos_f,
-                                     a * s_r, a * s_g, a * s_b, a * tau)
-                    k += 1
-                if depth_mode == 1:
-                    # opacity reaches half its final value inside the first segment
-                    # whose end transmittance is at or below T*; exponential in it
-                    target = 1.0 - 0.5 * (1.0 - T)
-                    zhalf = 0.0
-                    if nseg > seg_t.shape[0]:
-                        overflow = True
-                    if T < 1.0:
-                        for q in range(min(nseg, seg_t.shape[0])):
-                            t_after = seg_T[q] * math.exp(-seg_tau[q])
-                            if t_after <= target:
-                                x = dt * math.log(seg_T[q] / target) / seg_tau[q]
-                                zhalf = seg_t[q] + min(max(x, 0.0), dt) - depth_origin
-                                break
-                    za, zw = zhalf, 1.0
-                    tri = -1
-                if tri >= 0 and T < min_transmittance:
-                    # the trees in front hide the surface: no shadow rays for it
-                    za += T * t_surf * cos_f
-                    zw += T
-                    acc_a += 1.0
-                    if deep_cap > 0:
-                        deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
-                                 0.0, 0.0, 0.0, 1.0)
-                elif tri >= 0:
-                    nnx, nny, nnz = facing_normal(tris, tri, dx, dy, dz)
-                    samples += shade_surface(
-                        ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz, nnx, nny, nnz, tri,
-                        mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad, env_on, env_frame, env_surf,
-                        light_dt, skip,
-                        grids, bvh, hits, stack, surfaces, sky_surface_k if T > exact_sky_t else 0,
-                        sky_seed(sky_rotate, row, colx, sy * ss + sx, 1 << 40), spots, surf)
-                    lr += T * surf[0]
-                    lg += T * surf[1]
-                    lb += T * surf[2]
-                    za += T * t_surf * cos_f
-                    zw += T
-                    acc_a += 1.0
-                    if deep_cap > 0:
-                        deep_add(deep_s, deep_n, r, colx, deep_cap, t_surf * cos_f, t_surf * cos_f,
-                                 surf[0], surf[1], surf[2], 1.0)
-                else:
-                    b_r, b_g, b_b = bg_rad[0], bg_rad[1], bg_rad[2]
-                    if env_seen:
-                        b_r, b_g, b_b = latlong_rgb(env_bg, env_frame, dx, dy, dz)
-                    lr += T * b_r
-                    lg += T * b_g
-                    lb += T * b_b
-                    acc_a += 1.0 - T
-                    if deep_cap > 0 and (b_r != 0.0 or b_g != 0.0 or b_b != 0.0):
-                        # the sky: light with no opacity, behind everything
-                        deep_add(deep_s, deep_n, r, colx, deep_cap, far, far, b_r, b_g, b_b, 0.0)
-                acc_r += lr
-                acc_g += lg
-                acc_b += lb
-                acc_dr += dr
-                acc_dg += dg
-                acc_db += db
-                if zw > 0.0:
-                    acc_z += za
-                    acc_zw += zw
-        inv_n = 1.0 / (ss * ss)
-        rgb[r, colx, 0] = acc_r * inv_n
-        rgb[r, colx, 1] = acc_g * inv_n
-        rgb[r, colx, 2] = acc_b * inv_n
-        alpha[r, colx] = acc_a * inv_n
-        depth[r, colx] = acc_z / acc_zw if acc_zw > 0.0 else np.inf
-        if split:
-            dome_share[r, colx, 0] = acc_dr * inv_n
-            dome_share[r, colx, 1] = acc_dg * inv_n
-            dome_share[r, colx, 2] = acc_db * inv_n
+    segments = march.segments
+    scratch = (hits, stack, np.empty(capacity, np.int32), np.empty(capacity), np.empty(capacity),
+               np.empty((capacity, HIT_VALUES)), np.empty(max(1, segments)), np.empty(max(1, segments)),
+               np.empty(max(1, segments)))
+    lit = (march.sky_surface_k, march.exact_sky_t, march.sky_rotate, lights.env_on, lights.env_frame, lights.env_surf,
+           march.light_dt, march.skip, grids, bvh, hits, stack, surfaces, march.spots, lights.sun_dir,
+           lights.sky_radiance)
+    tris = surfaces.tris
+    samples, overflow = trace_tile(tile, camera, march.row0, march.subsamples, march.min_transmittance, _march_ray,
+                                   (march, grids, looks, bvh, lights, film, scratch), _surface_light, lit,
+                                   (tris, tris, surfaces.tri_mesh, surfaces.mesh_color), lights, film,
+                                   march.dome_share)
     tile_samples[tile] = -1 if overflow else samples
 
 
