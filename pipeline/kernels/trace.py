@@ -36,8 +36,8 @@ ray's index within its pixel.
       -> (t_sun, v_r, v_g, v_b, l_r, l_g, l_b, samples)
 
 at the surface point h (p: h moved off the surface along its normal n, where
-shadow rays start): the trees' transmittance to the sun (asked only where the
-sun is above the surface and no mesh blocks it, sun_open; else 0), the
+shadow rays start): the trees' transmittance to the sun (0 unless sun_open:
+the sun above the surface and no mesh in the way), the
 surface's sky visibility per colour (the dome's radiance times it is the dome's
 light) and the local lights' irradiance / pi per colour.
 
