@@ -106,7 +106,8 @@ def main(argv=None) -> int:
         for m in methods:
             if "impostor" in METHODS[m]:
                 render(a, METHODS[m], f"{first}", args.res, tmp / "warm" / m, bake)
-        result = {"a": {"path": str(a), "commit": commit(a)}, "b": {"path": str(b), "commit": commit(b)},
+        result = {"date": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+                  "a": {"path": str(a), "commit": commit(a)}, "b": {"path": str(b), "commit": commit(b)},
                   "frames": [first, last], "resolution": list(args.res), "repeats": args.repeats, "methods": {}}
         for m in methods:
             runs = {"a": [], "b": []}

@@ -512,6 +512,25 @@ def bake_march() -> str:
             f"the two ways' pixels: {diff}." + _whole_bake(r) + "\n")
 
 
+AB_START, AB_END = "<!-- abframes:start -->", "<!-- abframes:end -->"
+
+
+def ab_frames() -> str:
+    r = json.loads((ROOT / "benchmarks" / "results" / "ab_frames.json").read_text())
+    first, last = r["frames"]
+    rows = ["", f"`.venv/bin/python benchmarks/ab_frames.py --a <checkout at {r['a']['commit']}>` (B: "
+                f"{r['b']['commit']}; sample_stages/forest.usda frames {first}-{last} at "
+                f"{r['resolution'][0]}x{r['resolution'][1]}, {r['repeats']} interleaved rounds, the order alternating; "
+                f"measured {r['date']}): the median seconds a frame of each side and the median of the rounds' "
+                f"B / A ratios.", "", "| method | A s a frame | B s a frame | B / A (rounds) | largest pixel difference |",
+            "|---|---|---|---|---|"]
+    for m, x in r["methods"].items():
+        rounds = ", ".join(f"{v:.3f}" for v in x["ratios_b_over_a"])
+        rows.append(f"| {m} | {x['median_a']:.3f} | {x['median_b']:.3f} | **{x['median_ratio']:.3f}** ({rounds}) | "
+                    f"{x['max_pixel_difference']:g} |")
+    return "\n".join(rows) + "\n"
+
+
 def _whole_bake(r: dict) -> str:
     """The whole 7.5-degree bake (bake_march.py --whole) and what the second march would add to it."""
     if not r.get("whole_bake_seconds"):
@@ -713,6 +732,8 @@ def main() -> int:
             method.write_text(_replace(doc, B_START, B_END, budget))
     if BL_START in text and (ROOT / "benchmarks" / "results" / "bake_light.json").exists():
         text = _replace(text, BL_START, BL_END, bake_light())
+    if AB_START in text and (ROOT / "benchmarks" / "results" / "ab_frames.json").exists():
+        text = _replace(text, AB_START, AB_END, ab_frames())
     if BM_START in text and (ROOT / "benchmarks" / "results" / "bake_march.json").exists():
         text = _replace(text, BM_START, BM_END, bake_march())
     if LI_START in text and (ROOT / "benchmarks" / "results" / "lights.json").exists():
