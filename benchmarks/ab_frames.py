@@ -10,9 +10,10 @@ and repeat the two sides render the same consecutive frames of the sample
 forest into fresh folders, in turn (A B, then B A: interleaved, the order
 alternating), sharing one bake made beforehand; a run's seconds a frame is
 the median interval between its frames' files (what a frame costs once the
-process is set up, as benchmarks/frontier.py measures a shot). Prints per
-method the median over repeats of each side and of the B / A ratios taken
-pair by pair, and writes benchmarks/results/ab_frames.json. The frames'
+process is set up, as benchmarks/frontier.py measures a shot), and its
+kernel's seconds a frame the median of its frames' `render_seconds` (the EXR
+header's sylva:timings: the render kernel alone). Prints per method the
+median over repeats of each side and of the B / A ratios taken pair by pair, and writes benchmarks/results/ab_frames.json. The frames'
 pixels are compared too (the largest difference, 0 for a pure refactor).
 """
 from __future__ import annotations
@@ -61,11 +62,26 @@ def render(side: Path, words: list, frames: str, res, out: Path, bake: Path) -> 
             "-o", str(out / "f.####.exr"), "--bake-dir", str(bake), "--exr-compression", "none", "--no-preview",
             *words]
     t0 = time.time()
-    subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if proc.returncode:
+        raise SystemExit(f"ab_frames: {' '.join(argv)}: exit {proc.returncode}\n{proc.stderr.strip()}")
     seconds = time.time() - t0
     files = sorted(out.glob("f.*.exr"))
     mtimes = [f.stat().st_mtime for f in files]
-    return {"files": files, "process_seconds": seconds, "frame_seconds": float(np.median(np.diff(mtimes)))}
+    gaps = np.diff(mtimes)
+    # the render kernel's own seconds (the EXR header's sylva:timings), the frames after the first
+    kernel = [header_seconds(f, "render_seconds") for f in files[1:]]
+    return {"files": files, "process_seconds": seconds, "frame_seconds": float(np.median(gaps)) if len(gaps) else None,
+            "kernel_seconds": float(np.median(kernel)) if kernel else None}
+
+
+def header_seconds(path: Path, key: str) -> float:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    value = inp.spec().getattribute("sylva:timings")
+    inp.close()
+    return float(json.loads(value)[key])
 
 
 def pixels(path: Path) -> np.ndarray:
@@ -95,7 +111,7 @@ def main(argv=None) -> int:
     for s in sides.values():
         sylva(s)
     first, last = (int(x) for x in args.frames.split(":"))
-    frames = f"{first}-{last}"
+    frames = f"{first}:{last}"
     tmp = Path(tempfile.mkdtemp(prefix="sylva-ab-"))
     try:
         for name, side in sides.items():
@@ -110,7 +126,7 @@ def main(argv=None) -> int:
                   "a": {"path": str(a), "commit": commit(a)}, "b": {"path": str(b), "commit": commit(b)},
                   "frames": [first, last], "resolution": list(args.res), "repeats": args.repeats, "methods": {}}
         for m in methods:
-            runs = {"a": [], "b": []}
+            runs, kernel = {"a": [], "b": []}, {"a": [], "b": []}
             diff = 0.0
             for k in range(args.repeats):
                 order = ("a", "b") if k % 2 == 0 else ("b", "a")
@@ -118,17 +134,22 @@ def main(argv=None) -> int:
                 for s in order:
                     got[s] = render(sides[s], METHODS[m], frames, args.res, tmp / m / f"{s}{k}", bake)
                     runs[s].append(got[s]["frame_seconds"])
+                    kernel[s].append(got[s]["kernel_seconds"])
                 for fa, fb in zip(got["a"]["files"], got["b"]["files"]):
                     diff = max(diff, float(np.abs(pixels(fa) - pixels(fb)).max()))
                 for s in order:
                     shutil.rmtree(tmp / m / f"{s}{k}", ignore_errors=True)
             ratios = [rb / ra for ra, rb in zip(runs["a"], runs["b"])]
+            k_ratios = [rb / ra for ra, rb in zip(kernel["a"], kernel["b"])]
             row = {"a_frame_seconds": runs["a"], "b_frame_seconds": runs["b"], "ratios_b_over_a": ratios,
                    "median_a": float(np.median(runs["a"])), "median_b": float(np.median(runs["b"])),
-                   "median_ratio": float(np.median(ratios)), "max_pixel_difference": diff}
+                   "median_ratio": float(np.median(ratios)), "a_kernel_seconds": kernel["a"],
+                   "b_kernel_seconds": kernel["b"], "kernel_ratios_b_over_a": k_ratios,
+                   "median_kernel_ratio": float(np.median(k_ratios)), "max_pixel_difference": diff}
             result["methods"][m] = row
             print(f"ab_frames: {m}: A {row['median_a']:.3f} s a frame, B {row['median_b']:.3f} s, B/A "
-                  f"{row['median_ratio']:.3f} (pairs {', '.join(f'{r:.3f}' for r in ratios)}); largest pixel "
+                  f"{row['median_ratio']:.3f} (pairs {', '.join(f'{r:.3f}' for r in ratios)}); the kernel alone B/A "
+                  f"{row['median_kernel_ratio']:.3f} (pairs {', '.join(f'{r:.3f}' for r in k_ratios)}); largest pixel "
                   f"difference {diff:g}", flush=True)
         RESULTS.mkdir(parents=True, exist_ok=True)
         out = RESULTS / "ab_frames.json"
