@@ -119,8 +119,26 @@ def borrow(value):
     return value
 
 
+@intrinsic
+def _keep(typingctx, value):
+    def codegen(context, builder, signature, args):
+        return context.get_dummy_value()
+
+    return types.none(value), codegen
+
+
+def keep(value):
+    """Nothing, but a use of value: numba drops an array's reference after its
+    variable's last use, so a tile that hands its own scratch arrays on
+    borrowed (borrow: a ray function reads them once a ray, and unpacking owned
+    arrays from a tuple counts each up and down, atomically, every time) calls
+    keep(scratch) after the last borrowed use to hold them until then."""
+    return None
+
+
 if not numba.config.DISABLE_JIT:
     borrow = _borrow        # noqa: F811  (plain Python: the identity above)
+    keep = _keep            # noqa: F811
 
 COMPILE_SECONDS = 160     # every kernel from an empty cache, one after another (benchmarks/results/compile.json)
 

@@ -52,7 +52,7 @@ from llvmlite import ir
 from numba import prange, types
 from numba.extending import intrinsic
 
-from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow, keep
 from .camera import TILE, tile_count
 from .deep import deep_add
 from .impostor import HIDDEN_T, ground_light, local_light
@@ -704,14 +704,15 @@ def _blend_tile(tile, lay_cap, camera, instances, bins, prototypes, slots, tex, 
     first, last = tile_off[tile], tile_off[tile + 1]
     cap = max(1, last - first)
     # t, r, g, b, a, instance (-1: a layer, lit), t at the back, the dome's share of r, g, b
-    scratch = (np.empty(cap), np.empty(cap, np.int64), np.empty((cap + lay_cap, 10)))
+    own = (np.empty(cap), np.empty(cap, np.int64), np.empty((cap + lay_cap, 10)))
     texel_light = (ground.shadow_tris, lights.local_trees, lights.local_scale, lights.local_base, camera.ortho,
                    camera.width)
     trace_tile(tile, camera, 0, 1, HIDDEN_T, _blend_ray,
                (first, last, instances, tile_items, prototypes, slots, tex, options, sun_map, texel_light, film,
-                clamped_out, layers, scratch),
+                clamped_out, layers, borrow(own)),
                ground_light, (sun_map, sky_map, lights.local_ground, ground.shadow_tris), ground, lights, film,
                np.empty((0, 0, 3)))     # no dome share of the colour kept
+    keep(own)          # the scratch arrays, read borrowed once a ray, held to here
 
 
 @numba.njit(**NJIT_PARALLEL)

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow, keep
 from .bvh import STACK, candidates, hit_buffer
 from .camera import (
     intersect_meshes,
@@ -213,12 +213,13 @@ def _impostor_tile(tile, camera, depth_sort, billboards, bb_dscale, tree, textur
     ground, sun_map, sky_map, lights, film = borrow(ground), borrow(sun_map), borrow(sky_map), borrow(lights), borrow(film)
     hits = hit_buffer(tree)
     layers = hits.shape[0]        # a ray meets each billboard at most once
-    scratch = (hits, np.empty(STACK, np.int32), np.empty(layers, np.int64), np.empty(layers), np.empty(layers),
-               np.empty((layers, 4)), np.empty(layers, np.int64))
+    own = (hits, np.empty(STACK, np.int32), np.empty(layers, np.int64), np.empty(layers), np.empty(layers),
+           np.empty((layers, 4)), np.empty(layers, np.int64))
     trace_tile(tile, camera, 0, 1, HIDDEN_T, _billboard_ray,
-               (depth_sort, billboards, bb_dscale, tree, textures, sun_map, film, scratch), ground_light,
+               (depth_sort, billboards, bb_dscale, tree, textures, sun_map, film, borrow(own)), ground_light,
                (sun_map, sky_map, lights.local_ground, ground.shadow_tris), ground, lights, film,
                np.empty((0, 0, 3)))     # no dome share of the colour kept
+    keep(own)          # the scratch arrays, read borrowed once a ray, held to here
 
 
 @numba.njit(**NJIT_PARALLEL)

@@ -37,7 +37,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
+from . import NJIT, NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow, keep
 from .bvh import STACK, candidates, hit_buffer, ray_box, ray_box_rcp, reciprocal
 from .camera import (
     intersect_meshes,
@@ -994,20 +994,21 @@ def _volume_tile(tile, camera, march, grids, looks, bvh, surfaces, lights, film,
     camera, march, grids, looks, bvh = borrow(camera), borrow(march), borrow(grids), borrow(looks), borrow(bvh)
     surfaces, lights, film, tile_samples = borrow(surfaces), borrow(lights), borrow(film), borrow(tile_samples)
     hits = hit_buffer(bvh)
-    stack = np.empty(STACK, np.int32)
     capacity = hits.shape[0]         # a ray meets each tree at most once
     segments = march.segments
-    scratch = (hits, stack, np.empty(capacity, np.int32), np.empty(capacity), np.empty(capacity),
-               np.empty((capacity, HIT_VALUES)), np.empty(max(1, segments)), np.empty(max(1, segments)),
-               np.empty(max(1, segments)))
+    own = (hits, np.empty(STACK, np.int32), np.empty(capacity, np.int32), np.empty(capacity), np.empty(capacity),
+           np.empty((capacity, HIT_VALUES)), np.empty(max(1, segments)), np.empty(max(1, segments)),
+           np.empty(max(1, segments)))
+    scratch = borrow(own)
     lit = (march.sky_surface_k, march.exact_sky_t, march.sky_rotate, lights.env_on, lights.env_frame, lights.env_surf,
-           march.light_dt, march.skip, grids, bvh, hits, stack, surfaces, march.spots, lights.sun_dir,
+           march.light_dt, march.skip, grids, bvh, scratch[0], scratch[1], surfaces, march.spots, lights.sun_dir,
            lights.sky_radiance)
     tris = surfaces.tris
     samples, overflow = trace_tile(tile, camera, march.row0, march.subsamples, march.min_transmittance, _march_ray,
                                    (march, grids, looks, bvh, lights, film, scratch), _surface_light, lit,
                                    (tris, tris, surfaces.tri_mesh, surfaces.mesh_color), lights, film,
                                    march.dome_share)
+    keep(own)          # the scratch arrays, read borrowed once a ray, held to here
     tile_samples[tile] = -1 if overflow else samples
 
 
