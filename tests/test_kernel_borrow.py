@@ -9,7 +9,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from sylva.kernels import NJIT_TILE, borrow
+from sylva.kernels import NJIT_TILE, borrow, keep
 
 Pair = namedtuple("Pair", "rows scale")
 
@@ -74,3 +74,30 @@ def test_tile_functions_with_borrowed_arrays_in_a_parallel_loop():
         _rows(data, out)
     np.testing.assert_allclose(out, data @ np.arange(1.0, 34.0), rtol=1e-12)
 
+
+
+@numba.njit(**dict(NJIT_TILE, cache=False))
+def _scratch_sums(n, rounds):
+    """A tile's own scratch handed on borrowed and held by keep: every round
+    fills it, allocates and drops other arrays, then reads it back through
+    the borrowed view."""
+    total = 0.0
+    for k in range(rounds):
+        own = (np.empty(n), np.empty(n, np.int64))
+        scratch = borrow(own)
+        for i in range(n):
+            scratch[0][i] = i + k
+            scratch[1][i] = 2 * i
+        for _ in range(4):               # churn the allocator while only the view is read
+            junk = np.full(n, -1.0)
+            total += junk[0]
+        for i in range(n):
+            total += scratch[0][i] + scratch[1][i]
+        keep(own)
+    return total
+
+
+def test_a_tiles_scratch_read_borrowed_is_held_by_keep():
+    n, rounds = 1000, 50
+    want = sum(sum(i + k + 2 * i for i in range(n)) - 4.0 for k in range(rounds))
+    assert _scratch_sums(n, rounds) == want
