@@ -522,12 +522,14 @@ def ab_frames() -> str:
                 f"{r['b']['commit']}; sample_stages/forest.usda frames {first}-{last} at "
                 f"{r['resolution'][0]}x{r['resolution'][1]}, {r['repeats']} interleaved rounds, the order alternating; "
                 f"measured {r['date']}): the median seconds a frame of each side and the median of the rounds' "
-                f"B / A ratios.", "", "| method | A s a frame | B s a frame | B / A (rounds) | largest pixel difference |",
-            "|---|---|---|---|---|"]
+                f"B / A ratios, for the frame and for the render kernel alone (the EXR header's render_seconds).", "",
+            "| method | A s a frame | B s a frame | B / A a frame (rounds) | B / A the kernel (rounds) | largest pixel "
+            "difference |", "|---|---|---|---|---|---|"]
     for m, x in r["methods"].items():
-        rounds = ", ".join(f"{v:.3f}" for v in x["ratios_b_over_a"])
+        rounds = ", ".join(f"{v:.2f}" for v in x["ratios_b_over_a"])
+        kernel = ", ".join(f"{v:.2f}" for v in x.get("kernel_ratios_b_over_a", []))
         rows.append(f"| {m} | {x['median_a']:.3f} | {x['median_b']:.3f} | **{x['median_ratio']:.3f}** ({rounds}) | "
-                    f"{x['max_pixel_difference']:g} |")
+                    f"**{x.get('median_kernel_ratio', float('nan')):.3f}** ({kernel}) | {x['max_pixel_difference']:g} |")
     return "\n".join(rows) + "\n"
 
 
