@@ -56,7 +56,7 @@ def _sphere_ray(scene, r, row, col, sub, ox, oy, oz, dx, dy, dz, cos_f, t_near, 
 
 
 @numba.njit(inline="always")
-def _half_sun(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, T, row, col, sub):
+def _half_sun(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, foot, T, row, col, sub):
     vis, local, poison = lit
     if poison:           # shading a surface the trees hide is a defect: make it show
         return np.nan, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan, 0

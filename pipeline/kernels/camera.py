@@ -75,6 +75,27 @@ def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
     return ox, oy, oz, dx * inv, dy * inv, dz * inv
 
 
+SLANT_COS = 1.0 / 16.0     # a pixel's footprint on a surface is taken at most 16 times its width
+
+
+@numba.njit(**NJIT_INLINE)
+def pixel_foot(ortho, focal, h_ap, width, t, cos_f):
+    """The width in world units of a pixel at distance t along a camera ray
+    (cos_f: the ray's cosine with the view axis), across the view."""
+    if ortho:
+        return h_ap / width
+    return t * cos_f * h_ap / (focal * width)
+
+
+@numba.njit(**NJIT_INLINE)
+def surface_foot(foot, nx, ny, nz, dx, dy, dz):
+    """The long side of a pixel's footprint on a surface of normal n seen along
+    d, foot its width across the view (pixel_foot): what a surface map's level
+    is chosen by (shadowmap.sky_level), as a mip level by its larger
+    derivative."""
+    return foot / max(abs(nx * dx + ny * dy + nz * dz), SLANT_COS)
+
+
 @numba.njit(**NJIT_INLINE)
 def facing_normal(tris, tri, dx, dy, dz):
     """Unit normal of a triangle, turned to face against the ray direction d."""

@@ -116,7 +116,7 @@ def local_light(px, py, pz, nx, ny, nz, surface, spots, tris):
 
 
 @numba.njit(**NJIT_INLINE)
-def ground_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, T, row, col, sub):
+def ground_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, foot, T, row, col, sub):
     """The trees' part of a surface's light under impostors (trace.shade_surface's
     surface_light), both impostor kernels': the sun through the trees' shadow
     cards (a deep shadow map, shadowmap.py); the surface's cosine-weighted sky
@@ -129,7 +129,7 @@ def ground_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, T, row,
     t_sun = 0.0
     if sun_open:
         t_sun = lookup_map(px, py, pz, -1, sun_map)
-    v_r, v_g, v_b = sky_map_value(px, py, pz, tri, sky_map[0], sky_map[1], sky_map[2])
+    v_r, v_g, v_b = sky_map_value(px, py, pz, tri, foot, sky_map[0], sky_map[1], sky_map[2])
     l_r, l_g, l_b = 0.0, 0.0, 0.0
     if local_ground.shape[0] > 0:
         l_r, l_g, l_b = local_light(px, py, pz, nx, ny, nz, True, local_ground, shadow_tris)

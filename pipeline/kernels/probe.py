@@ -27,8 +27,9 @@ from numba import prange
 
 from . import NJIT_INLINE, NJIT_PARALLEL, NJIT_TILE, borrow
 from .bvh import STACK, candidates, hit_buffer, ray_box_rcp, reciprocal
-from .camera import camera_ray, intersect_meshes
+from .camera import camera_ray, facing_normal, intersect_meshes, pixel_foot, surface_foot
 from .grid import grid_ray
+from .shadowmap import LEVEL_MARGIN, sky_level
 from .volume import TAU_OPAQUE, march_density
 
 
@@ -129,17 +130,10 @@ def seen_instances(camera, ss, skip, tau_hidden, tris, grids, bvh, have, seen):
 
 
 @numba.njit(**NJIT_INLINE)
-def _mark_tile(px, py, pz, tri, tri_group, groups, tile_base, tile_nv, tile, need):
-    """Mark the sky-map tiles a bilinear read at p on triangle tri touches (the
-    four texels around it and one more all round, shadowmap.sky_map_value's
-    lookup) in need, flat: tile (a, b) of group g is tile_base[g] + a * tile_nv[g]
-    + b; groups without tiles have tile_base -1."""
-    if tri < 0:
+def _mark_level(px, py, pz, row, g, tile_base, tile_nv, tile, need):
+    """_mark_tile's marks in one level's grid (layout row g, row index row)."""
+    if tile_base[row] < 0:
         return
-    gi = tri_group[tri]
-    if gi < 0 or tile_base[gi] < 0:
-        return
-    g = groups[gi]
     rx, ry, rz = px - g[0], py - g[1], pz - g[2]
     nu, nv = int(g[12]), int(g[13])
     u = min(max((rx * g[3] + ry * g[4] + rz * g[5] - g[9]) / g[11], 0.0), nu - 1.0)
@@ -150,22 +144,45 @@ def _mark_tile(px, py, pz, tri, tri_group, groups, tile_base, tile_nv, tile, nee
     b0, b1 = max(j - 1, 0) // tile, min(j + 2, nv - 1) // tile
     for a in range(a0, a1 + 1):
         for b in range(b0, b1 + 1):
-            need[tile_base[gi] + a * tile_nv[gi] + b] = True
+            need[tile_base[row] + a * tile_nv[row] + b] = True
+
+
+@numba.njit(**NJIT_INLINE)
+def _mark_tile(px, py, pz, tri, foot, tri_group, groups, tile_base, tile_nv, tile, need):
+    """Mark the sky-map tiles a read at p on triangle tri for a pixel of foot
+    world units touches (shadowmap.sky_map_value: the four texels around p and
+    one more all round, in each level the read weighs, and in those a level
+    off by LEVEL_MARGIN would) in need, flat: tile (a, b) of layout row r is
+    tile_base[r] + a * tile_nv[r] + b; rows without tiles have tile_base -1."""
+    if tri < 0:
+        return
+    gi = tri_group[tri]
+    if gi < 0:
+        return
+    g = groups[gi]
+    levels = max(int(g[15]), 1)
+    lev = sky_level(g, foot)
+    first = max(int(lev - LEVEL_MARGIN), 0)
+    last = min(int(lev + LEVEL_MARGIN) + 1, levels - 1)
+    for lv in range(first, last + 1):
+        _mark_level(px, py, pz, gi + lv, groups[gi + lv], tile_base, tile_nv, tile, need)
 
 
 @numba.njit(**NJIT_PARALLEL)
-def mark_tiles(points, tri_of, tri_group, groups, tile_base, tile_nv, tile, need):
-    """_mark_tile for every point (points on triangles tri_of, -1: none)."""
+def mark_tiles(points, tri_of, foot, tri_group, groups, tile_base, tile_nv, tile, need):
+    """_mark_tile for every point (points on triangles tri_of, -1: none; their
+    pixels' footprints foot, world units, 0: the finest level)."""
     for q in prange(points.shape[0]):
-        _mark_tile(points[q, 0], points[q, 1], points[q, 2], tri_of[q], tri_group, groups, tile_base, tile_nv,
-                   tile, need)
+        _mark_tile(points[q, 0], points[q, 1], points[q, 2], tri_of[q], foot[q], tri_group, groups, tile_base,
+                   tile_nv, tile, need)
 
 
 @numba.njit(**NJIT_PARALLEL)
 def surface_tiles(camera, ss, tris, tri_group, groups, tile_base, tile_nv, tile, need):
     """mark_tiles at every camera ray's first mesh hit (ss x ss rays a pixel, the
-    render kernels' rays), without keeping the points: a frame's check of its
-    ground tiles costs its rays alone."""
+    render kernels' rays, their pixels' footprints as trace.trace_tile gives
+    them), without keeping the points: a frame's check of its ground tiles
+    costs its rays alone."""
     cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, near, far, width, height = camera
     fwdx, fwdy, fwdz = -cam_to_world[0, 2], -cam_to_world[1, 2], -cam_to_world[2, 2]
     for row in prange(height):
@@ -177,5 +194,9 @@ def surface_tiles(camera, ss, tris, tri_group, groups, tile_base, tile_nv, tile,
                     ox, oy, oz, dx, dy, dz = camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v)
                     cos_f = dx * fwdx + dy * fwdy + dz * fwdz
                     t, tri = intersect_meshes(ox, oy, oz, dx, dy, dz, near / cos_f, far / cos_f, tris)
-                    _mark_tile(ox + t * dx, oy + t * dy, oz + t * dz, tri, tri_group, groups, tile_base, tile_nv,
-                               tile, need)
+                    if tri < 0:
+                        continue
+                    nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
+                    foot = surface_foot(pixel_foot(ortho, focal, h_ap, width, t, cos_f), nx, ny, nz, dx, dy, dz)
+                    _mark_tile(ox + t * dx, oy + t * dy, oz + t * dz, tri, foot, tri_group, groups, tile_base,
+                               tile_nv, tile, need)

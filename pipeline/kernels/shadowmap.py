@@ -182,20 +182,30 @@ def lookup_map(px, py, pz, skip, m):
     return lookup(px, py, pz, skip, m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9])
 
 
+# A surface sky map's layout row (packing.SkyTiles.groups), per plane group and level:
+# origin (0-2), axes u (3-5) and v (6-8), the grid's corner along them (9, 10), its texel
+# (11), texels along u and v (12, 13), its first texel in the values (14); on a group's
+# level-0 row (the row its triangles name) the levels it has (15) and the pixels a texel
+# may span (16), its level l on the row after it by l, the texel 2^l times the first's.
+GROUP_COLUMNS = 17
+LEVEL_WEIGHT = 1e-4         # a level weighted less than this in a read is not read
+LEVEL_MARGIN = 1e-3         # the tiles made for a read: its levels and those this far off
+
+
 @numba.njit(**NJIT_INLINE)
-def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
-    """Bilinear lookup of the surface sky visibility of triangle tri's plane
-    group at p (1 where the triangle has no map: nothing but the dome above):
-    (r, g, b), from sky_map (texels, C): C = 1 one value for all three, C = 3
-    a textured dome's light per colour. A surface beyond every map sees the
-    whole dome: 1 (C = 1) or the map's last row, the unshadowed light (C = 3)."""
-    gi = tri_group[tri]
-    if gi < 0:
-        if sky_map.shape[1] == 3:
-            n = sky_map.shape[0] - 1
-            return sky_map[n, 0], sky_map[n, 1], sky_map[n, 2]
-        return 1.0, 1.0, 1.0
-    g = groups[gi]
+def sky_level(g, foot):
+    """The fractional level (0 .. levels - 1) a read of a surface sky map takes
+    at a point whose pixel spans foot world units (0: the finest level), g the
+    group's level-0 row: the level whose texel spans g[16] pixels there."""
+    levels, pixels = g[15], g[16]
+    if levels <= 1.0 or pixels <= 0.0 or foot <= 0.0:
+        return 0.0
+    return min(max(math.log2(foot * pixels / g[11]), 0.0), levels - 1.0)
+
+
+@numba.njit(**NJIT_INLINE)
+def _bilinear_sky(px, py, pz, g, sky_map):
+    """Bilinear read at p of one level's grid (layout row g) of sky_map."""
     rx, ry, rz = px - g[0], py - g[1], pz - g[2]
     u = (rx * g[3] + ry * g[4] + rz * g[5] - g[9]) / g[11]
     v = (rx * g[6] + ry * g[7] + rz * g[8] - g[10]) / g[11]
@@ -214,7 +224,35 @@ def sky_map_value(px, py, pz, tri, tri_group, groups, sky_map):
         return r, r, r
     a = sky_map[t00, 1] * (1 - fv) + sky_map[t01, 1] * fv
     b = sky_map[t10, 1] * (1 - fv) + sky_map[t11, 1] * fv
-    g = a * (1 - fu) + b * fu
+    g_ = a * (1 - fu) + b * fu
     a = sky_map[t00, 2] * (1 - fv) + sky_map[t01, 2] * fv
     b = sky_map[t10, 2] * (1 - fv) + sky_map[t11, 2] * fv
-    return r, g, a * (1 - fu) + b * fu
+    return r, g_, a * (1 - fu) + b * fu
+
+
+@numba.njit(**NJIT_INLINE)
+def sky_map_value(px, py, pz, tri, foot, tri_group, groups, sky_map):
+    """The surface sky visibility of triangle tri's plane group at p (1 where
+    the triangle has no map: nothing but the dome above): (r, g, b), from
+    sky_map (texels, C): C = 1 one value for all three, C = 3 a textured
+    dome's light per colour. A surface beyond every map sees the whole dome: 1
+    (C = 1) or the map's last row, the unshadowed light (C = 3). Bilinear in
+    the map's level for a pixel of foot world units there (sky_level), linear
+    between the two levels around it: a far surface reads a coarse level, whose
+    texels each hold the mean over their area (packing.SkyTiles)."""
+    gi = tri_group[tri]
+    if gi < 0:
+        if sky_map.shape[1] == 3:
+            n = sky_map.shape[0] - 1
+            return sky_map[n, 0], sky_map[n, 1], sky_map[n, 2]
+        return 1.0, 1.0, 1.0
+    lev = sky_level(groups[gi], foot)
+    l0 = int(lev)
+    f = lev - l0
+    if f < LEVEL_WEIGHT:
+        return _bilinear_sky(px, py, pz, groups[gi + l0], sky_map)
+    if f > 1.0 - LEVEL_WEIGHT:
+        return _bilinear_sky(px, py, pz, groups[gi + l0 + 1], sky_map)
+    r0, g0, b0 = _bilinear_sky(px, py, pz, groups[gi + l0], sky_map)
+    r1, g1, b1 = _bilinear_sky(px, py, pz, groups[gi + l0 + 1], sky_map)
+    return r0 + f * (r1 - r0), g0 + f * (g1 - g0), b0 + f * (b1 - b0)

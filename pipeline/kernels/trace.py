@@ -32,11 +32,12 @@ the samples taken and whether a per-ray buffer overflowed. r is the film's
 row, row the image's (they differ when the film is a band of rows), sub the
 ray's index within its pixel.
 
-    surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, T, row, col, sub)
+    surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, foot, T, row, col, sub)
       -> (t_sun, v_r, v_g, v_b, l_r, l_g, l_b, samples)
 
 at the surface point h (p: h moved off the surface along its normal n, where
-shadow rays start): the trees' transmittance to the sun (0 unless sun_open:
+shadow rays start; foot: the long side of the ray's pixel there, camera.surface_foot,
+which picks the level of a surface sky map): the trees' transmittance to the sun (0 unless sun_open:
 the sun above the surface and no mesh in the way), the
 surface's sky visibility per colour (the dome's radiance times it is the dome's
 light) and the local lights' irradiance / pi per colour.
@@ -51,7 +52,7 @@ import numba
 import numpy as np
 
 from . import NJIT_INLINE
-from .camera import TILE, camera_ray, facing_normal, intersect_meshes, tile_pixel
+from .camera import TILE, camera_ray, facing_normal, intersect_meshes, pixel_foot, surface_foot, tile_pixel
 from .deep import deep_add
 from .dome import latlong_rgb
 
@@ -68,16 +69,19 @@ def sky_seen(background, env_seen, env_frame, env_bg, dx, dy, dz):
 
 
 @numba.njit(**NJIT_INLINE)
-def shade_surface(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, albedo, sun_dir, sun_irr, sky_rad,
+def shade_surface(ox, oy, oz, dx, dy, dz, t_surf, tri, foot, tris, shadow_tris, albedo, sun_dir, sun_irr, sky_rad,
                   surface_light, lit, T, row, col, sub):
     """Radiance (r, g, b, samples) of the surface a camera ray (o, d) meets at
-    t_surf, triangle tri of tris: Lambert, albedo / pi, under the sun's
-    irradiance sun_irr (per colour, on a plane facing it) where the sun is
+    t_surf, triangle tri of tris (its pixel foot world units wide there, across
+    the view; camera.surface_foot its long side on the surface):
+    Lambert, albedo / pi, under the sun's irradiance sun_irr (per colour, on a
+    plane facing it) where the sun is
     above the surface, no mesh of shadow_tris blocks it and the trees let t_sun
     through; the dome's radiance sky_rad times the sky visibility; and the
     local lights. The trees' part comes from the kernel's surface_light (the
     module's docstring)."""
     nx, ny, nz = facing_normal(tris, tri, dx, dy, dz)
+    foot = surface_foot(foot, nx, ny, nz, dx, dy, dz)
     hx, hy, hz = ox + t_surf * dx, oy + t_surf * dy, oz + t_surf * dz
     px, py, pz = hx + SURFACE_OFFSET * nx, hy + SURFACE_OFFSET * ny, hz + SURFACE_OFFSET * nz
     ndl = nx * sun_dir[0] + ny * sun_dir[1] + nz * sun_dir[2]
@@ -87,7 +91,7 @@ def shade_surface(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris, albedo
                                    shadow_tris)
         sun_open = hit < 0
     t_sun, v_r, v_g, v_b, l_r, l_g, l_b, samples = surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz,
-                                                                 tri, T, row, col, sub)
+                                                                 tri, foot, T, row, col, sub)
     e = max(ndl, 0.0) * t_sun / math.pi
     return (albedo[0] * (sun_irr[0] * e + sky_rad[0] * v_r + l_r),
             albedo[1] * (sun_irr[1] * e + sky_rad[1] * v_g + l_g),
@@ -143,7 +147,9 @@ def trace_tile(tile, camera, row0, ss, hide_t, trace, scene, surface_light, lit,
                     if deep_cap > 0:
                         deep_add(deep_s, deep_n, r, col, deep_cap, t_surf * cos_f, t_surf * cos_f, 0.0, 0.0, 0.0, 1.0)
                 elif tri >= 0:
-                    s_r, s_g, s_b, ns = shade_surface(ox, oy, oz, dx, dy, dz, t_surf, tri, tris, shadow_tris,
+                    s_r, s_g, s_b, ns = shade_surface(ox, oy, oz, dx, dy, dz, t_surf, tri,
+                                                      pixel_foot(ortho, focal, h_ap, width, t_surf, cos_f), tris,
+                                                      shadow_tris,
                                                       mesh_color[tri_mesh[tri]], sun_dir, sun_irr, sky_rad,
                                                       surface_light, lit, T, row, col, sub)
                     samples += ns

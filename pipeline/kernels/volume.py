@@ -408,12 +408,12 @@ SKY_CHUNK = 64      # surface points a task of surface_sky's parallel loop
 
 
 @numba.njit(**NJIT_TILE)
-def _surface_sky_chunk(chunk, centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out,
-                       total):
+def _surface_sky_chunk(chunk, centres, normals, spread, ids, dirs, env_on, env_frame, env_map, light_dt, skip, grids,
+                       bvh, tris, out, total):
     """Points chunk * SKY_CHUNK ... of surface_sky (which see): its loop body, a
     function of its own (kernels/__init__ NJIT_TILE)."""
-    centres, normals, dirs, env_frame, env_map = (borrow(centres), borrow(normals), borrow(dirs), borrow(env_frame),
-                                                  borrow(env_map))
+    centres, normals, spread, ids, dirs = borrow(centres), borrow(normals), borrow(spread), borrow(ids), borrow(dirs)
+    env_frame, env_map = borrow(env_frame), borrow(env_map)
     grids, bvh, tris, out, total = borrow(grids), borrow(bvh), borrow(tris), borrow(out), borrow(total)
     hits = hit_buffer(bvh)
     stack = np.empty(STACK, np.int32)
@@ -426,9 +426,22 @@ def _surface_sky_chunk(chunk, centres, normals, dirs, env_on, env_frame, env_map
         tx, ty, tz = 1.0 + sg * nx_ * nx_ * a, sg * b, -sg * nx_
         bx_, by_, bz_ = b, sg + ny_ * ny_ * a, -ny_
         eps = 1e-4
-        ox, oy, oz = centres[q, 0] + eps * nx_, centres[q, 1] + eps * ny_, centres[q, 2] + eps * nz_
+        cx, cy, cz = centres[q, 0] + eps * nx_, centres[q, 1] + eps * ny_, centres[q, 2] + eps * nz_
+        spread_on = False
+        for e in range(6):
+            if spread[q, e] != 0.0:
+                spread_on = True
         acc, acc_g, acc_b = 0.0, 0.0, 0.0
         for c in range(dirs.shape[0]):
+            ox, oy, oz = cx, cy, cz
+            if spread_on:
+                # the texel's area: each direction from its own point, uniform over the
+                # texel (from the texel's index, so the value is its own whatever the batch)
+                s0, s1, _ = _unit3(ids[q] * 4099 + c)
+                s0, s1 = s0 - 0.5, s1 - 0.5
+                ox += s0 * spread[q, 0] + s1 * spread[q, 3]
+                oy += s0 * spread[q, 1] + s1 * spread[q, 4]
+                oz += s0 * spread[q, 2] + s1 * spread[q, 5]
             dx = dirs[c, 0] * tx + dirs[c, 1] * bx_ + dirs[c, 2] * nx_
             dy = dirs[c, 0] * ty + dirs[c, 1] * by_ + dirs[c, 2] * ny_
             dz = dirs[c, 0] * tz + dirs[c, 1] * bz_ + dirs[c, 2] * nz_
@@ -445,20 +458,24 @@ def _surface_sky_chunk(chunk, centres, normals, dirs, env_on, env_frame, env_map
 
 
 @numba.njit(**NJIT_PARALLEL)
-def surface_sky(centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris, out):
+def surface_sky(centres, normals, spread, ids, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh, tris,
+                out):
     """Cosine-weighted visibility of the dome from surface points: out[n, 0] =
     (1/pi) int_hemisphere T(w) cos dw, estimated by the mean transmittance over
     dirs (K directions cosine-distributed about +Z, rotated to each point's
     normal) through the trees and meshes. With a textured dome (env_on) out[n]
     is rgb, each direction weighted by the map's radiance there (env_map, the
-    map filtered to K directions; env_frame: world -> map). Returns samples
-    taken."""
+    map filtered to K directions; env_frame: world -> map). spread (n, 6): two
+    vectors in the surface, per point; where either is nonzero the estimate is
+    the mean over the parallelogram they span about the point (a texel's
+    area), each direction from its own uniform point in it, drawn from the
+    point's id (ids, n). Returns samples taken."""
     m = centres.shape[0]
     n = (m + SKY_CHUNK - 1) // SKY_CHUNK
     total = np.zeros(n, np.int64)
     for c in prange(n):
-        _surface_sky_chunk(np.int64(c), centres, normals, dirs, env_on, env_frame, env_map, light_dt, skip, grids, bvh,
-                           tris, out, total)
+        _surface_sky_chunk(np.int64(c), centres, normals, spread, ids, dirs, env_on, env_frame, env_map, light_dt,
+                           skip, grids, bvh, tris, out, total)
     return total.sum()
 
 
@@ -954,7 +971,7 @@ def _march_ray(scene, r, row, col, sub, ox, oy, oz, dx, dy, dz, cos_f, t_near, t
 
 
 @numba.njit(**NJIT)
-def _surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx_, ny_, nz_, tri, T, row, col, sub):
+def _surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx_, ny_, nz_, tri, foot, T, row, col, sub):
     """The trees' part of a surface's light in render_volume (trace.shade_surface's
     surface_light): the sun's transmittance through their optical depth along
     the shadow ray; the surface's cosine-weighted sky visibility, summed over
@@ -978,7 +995,7 @@ def _surface_light(lit, sun_open, hx, hy, hz, px, py, pz, nx_, ny_, nz_, tri, T,
                                              env_on, env_frame, env_map, tris, light_dt, skip, grids, bvh, hits, stack)
         samples += ns
     else:
-        v_r, v_g, v_b = sky_map_value(hx, hy, hz, tri, tri_group, groups, sky_map)
+        v_r, v_g, v_b = sky_map_value(hx, hy, hz, tri, foot, tri_group, groups, sky_map)
     l_r, l_g, l_b = 0.0, 0.0, 0.0
     if spots.shape[0] > 0:
         l_r, l_g, l_b, ns = spot_light(px, py, pz, 0.0, 0.0, 0.0, 0, 0.0, nx_, ny_, nz_, True, spots, tris, light_dt,

@@ -20,6 +20,7 @@ from sylva.kernels import bvh
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.grid import BLOCK, Grids
 from sylva.kernels.probe import mark_tiles, surface_tiles
+from sylva.kernels.shadowmap import GROUP_COLUMNS
 from sylva.kernels.volume import SKY_CHUNK, light_grids, surface_sky
 from sylva.scene.records import Scene
 
@@ -55,7 +56,7 @@ class Forest:
     tri_mesh: np.ndarray = None
     mesh_color: np.ndarray = None
     tri_group: np.ndarray = None  # per triangle its sky map's plane group, -1: none
-    groups: np.ndarray = None     # (g, 15) per plane group: origin, u, v, u0, v0, step, nu, nv, offset
+    groups: np.ndarray = None     # (g, 17) per plane group and level: kernels/shadowmap.GROUP_COLUMNS
     sky_map: np.ndarray = None    # (texels, 1) float32 cosine-weighted dome visibility of the surfaces; (texels, 3) light of a textured dome
     dome: object = None           # records.Dome of a textured dome, else None
     sky_seconds: float = 0.0
@@ -300,7 +301,7 @@ def attach_meshes(forest: Forest, scene: Scene) -> None:
     """The scene's meshes on the forest, with no sky maps yet (visibility 1)."""
     forest.tris, forest.tri_mesh, forest.mesh_color = mesh_arrays(scene)
     forest.tri_group = np.full(len(forest.tris), -1, np.int64)
-    forest.groups = np.zeros((1, 15))
+    forest.groups = np.zeros((1, GROUP_COLUMNS))
     forest.sky_map = np.ones((1, 1), np.float32)
     forest.dome = scene.dome
 
@@ -539,6 +540,7 @@ SKY_REACH = 3.0   # the surface sky maps cover the trees' box grown by this many
 
 
 SKY_TILE = 32      # a surface sky map is made in tiles of this many texels a side, as frames see them
+SKY_LEVELS = 12    # at most this many levels a surface sky map, each texel twice the last's
 
 # A surface sky map's dome directions per texel and its texel, in voxels of the finest tree: the
 # volume delegate's defaults (map_directions, surface_step) and the impostor's ground. The
@@ -548,6 +550,11 @@ SKY_TILE = 32      # a surface sky map is made in tiles of this many texels a si
 # 64 fixed directions alias the crowns' sky shadows into a pattern on the ground.
 SURFACE_MAP_DIRECTIONS = 256
 SURFACE_MAP_STEP = 3.0
+# A far surface reads a coarser level of its sky map (kernels/shadowmap.sky_level), the texel
+# spanning up to this many pixels: the impostors' default (the volume's converged reference
+# keeps the finest level everywhere).
+SURFACE_MAP_PIXELS = 2.0
+SKY_MAP_FORM = "levels-1"    # how a map with levels is made and read: in the keys of maps kept beside bakes
 
 
 def compute_surface_sky(forest: Forest, light_dt: float, skip: bool, directions: int, step: float,
@@ -572,16 +579,18 @@ class SkyTiles:
     made yet hold NaN. Each texel depends on the forest alone, so a map made
     tile by tile equals the map made at once."""
 
-    def __init__(self, forest: Forest, light_dt: float, skip: bool, directions: int, step: float, reach: float):
+    def __init__(self, forest: Forest, light_dt: float, skip: bool, directions: int, step: float, reach: float,
+                 pixels: float = 0.0):
         self.light_dt, self.skip, self.directions = light_dt, skip, int(directions)
+        self.pixels = float(pixels)
         self.seconds, self.samples = 0.0, 0
         tris = forest.tris
         group, planes = _plane_groups(tris, forest.tri_mesh)
         self.textured = textured = forest.dome is not None
         self.tri_group = np.full(len(tris), -1, np.int64)
-        self.groups = np.zeros((1, 15))
+        self.groups = np.zeros((1, GROUP_COLUMNS))
         self.sky_map = np.ones((1, 1), np.float32)
-        self.grids = []          # per mapped group: (row, o, u, v, a0, nu, nv, offset, normal, done tiles)
+        self.grids = []          # per mapped group and level: (row, o, u, v, a0, nu, nv, offset, normal, step, done tiles)
         self.single = []         # texels made with the first tiles: (index, centre, normal)
         if not planes or not (len(forest.inst_proto) or textured):
             return
@@ -614,15 +623,23 @@ class SkyTiles:
                 mid = uv.mean(0)
                 self.single.append((offset, o + mid[0] * u + mid[1] * v, n))
                 self.tri_group[members] = len(rows)
-                rows.append(np.concatenate([o, u, v, [mid[0], mid[1], 1.0, 1, 1, offset]]))
+                rows.append(np.concatenate([o, u, v, [mid[0], mid[1], 1.0, 1, 1, offset, 1, 0.0]]))
                 offset += 1
                 continue
-            nu, nv = (np.ceil((a1 - a0) / step).astype(int) + 1)
-            done = np.zeros((-(-nu // SKY_TILE), -(-nv // SKY_TILE)), bool)
-            self.grids.append((len(rows), o, u, v, a0, int(nu), int(nv), offset, n, done))
-            self.tri_group[members] = len(rows)
-            rows.append(np.concatenate([o, u, v, [a0[0], a0[1], step, nu, nv, offset]]))
-            offset += nu * nv
+            # levels: the texel doubled from one to the next, until one tile covers the grid
+            # (none but the first when no level is chosen by the pixels)
+            span = np.ceil((a1 - a0) / step).max() + 1
+            levels = 1 if self.pixels <= 0 else min(SKY_LEVELS, 1 + max(0, int(np.ceil(np.log2(span / SKY_TILE)))))
+            for level in range(levels):
+                st = step * 2.0 ** level
+                nu, nv = (np.ceil((a1 - a0) / st).astype(int) + 1)
+                done = np.zeros((-(-nu // SKY_TILE), -(-nv // SKY_TILE)), bool)
+                self.grids.append((len(rows), o, u, v, a0, int(nu), int(nv), offset, n, st, done))
+                if level == 0:
+                    self.tri_group[members] = len(rows)
+                rows.append(np.concatenate([o, u, v, [a0[0], a0[1], st, nu, nv, offset],
+                                            [levels, self.pixels] if level == 0 else [1, 0.0]]))
+                offset += nu * nv
         if not rows:
             return
         if textured:
@@ -659,13 +676,15 @@ class SkyTiles:
             at += grid[-1].size
         return out
 
-    def ensure(self, forest: Forest, points: np.ndarray, tri_of: np.ndarray) -> int:
-        """Make the tiles holding the texels a bilinear lookup at each point
-        reads (and the texel beyond, all round), for points on triangles tri_of
-        (-1: on none). Returns the tiles made."""
+    def ensure(self, forest: Forest, points: np.ndarray, tri_of: np.ndarray, foot=None) -> int:
+        """Make the tiles holding the texels a lookup at each point reads (and
+        the texel beyond, all round), for points on triangles tri_of (-1: on
+        none) seen through pixels foot world units wide (None: the finest
+        level). Returns the tiles made."""
+        foot = np.zeros(len(points)) if foot is None else np.broadcast_to(np.asarray(foot, np.float64), len(points))
         return self._mark(forest, lambda base, nv, need: mark_tiles(
-            np.ascontiguousarray(points, np.float64), np.ascontiguousarray(tri_of, np.int64), self.tri_group,
-            self.groups, base, nv, SKY_TILE, need))
+            np.ascontiguousarray(points, np.float64), np.ascontiguousarray(tri_of, np.int64),
+            np.ascontiguousarray(foot), self.tri_group, self.groups, base, nv, SKY_TILE, need))
 
     def ensure_seen(self, forest: Forest, camera, ss: int) -> int:
         """ensure at the first mesh hit of every camera ray (ss x ss a pixel) of
@@ -683,23 +702,30 @@ class SkyTiles:
 
     def _make(self, forest: Forest, want) -> int:
         t0 = time.perf_counter()
-        centres, normals, where, marks = [], [], [], []
+        centres, normals, spreads, where, marks = [], [], [], [], []
         if self.single and np.isnan(self.sky_map[self.single[0][0], 0]):
             for index, c, n in self.single:
                 centres.append(c[None]), normals.append(n[None]), where.append(np.array([index]))
+                spreads.append(np.zeros((1, 6)))
         for grid, need in zip(self.grids, want):
-            _row, o, u, v, a0, nu, nv, offset, n, done = grid
+            _row, o, u, v, a0, nu, nv, offset, n, st, done = grid
+            # a finer level's texel is the value at its centre; a coarser one's the mean over its
+            # area, its directions leaving from points spread over the texel (surface_sky)
+            spread = np.concatenate([st * u, st * v]) if st > self.step else np.zeros(6)
             for a, b in np.argwhere(need & ~done):
                 iu, iv = self._span(grid, a, b)
-                uu, vv = np.meshgrid(a0[0] + iu * self.step, a0[1] + iv * self.step, indexing="ij")
+                uu, vv = np.meshgrid(a0[0] + iu * st, a0[1] + iv * st, indexing="ij")
                 centres.append(o + uu.reshape(-1, 1) * u + vv.reshape(-1, 1) * v)
                 normals.append(np.broadcast_to(n, (uu.size, 3)))
+                spreads.append(np.broadcast_to(spread, (uu.size, 6)))
                 where.append(offset + (iu[:, None] * nv + iv[None, :]).ravel())
                 marks.append((done, a, b))
         if not centres:
             return 0
         c = np.ascontiguousarray(np.concatenate(centres), np.float64)
         nrm = np.ascontiguousarray(np.concatenate(normals), np.float64)
+        spr = np.ascontiguousarray(np.concatenate(spreads), np.float64)
+        ids = np.concatenate(where).astype(np.int64)
         out = np.ones((len(c), self.sky_map.shape[1]), np.float32)
         env_frame, env_map = dome_kernels.arrays(forest.dome, self.directions)
         tris = forest.tris
@@ -708,10 +734,10 @@ class SkyTiles:
         # the bare ground (one core busy at the end). Dealt out chunk by chunk, the threads' runs
         # mix the two; each texel's value depends on its own point alone, so none changes.
         order = _dealt(len(c), SKY_CHUNK, numba.get_num_threads())
-        self.samples += int(surface_sky(c[order], nrm[order], cosine_directions(self.directions), self.textured,
-                                        env_frame, env_map, self.light_dt, self.skip, grids(forest), forest.bvh, tris,
-                                        out))
-        self.sky_map[np.concatenate(where)[order]] = out
+        self.samples += int(surface_sky(c[order], nrm[order], spr[order], ids[order],
+                                        cosine_directions(self.directions), self.textured, env_frame, env_map,
+                                        self.light_dt, self.skip, grids(forest), forest.bvh, tris, out))
+        self.sky_map[ids[order]] = out
         for done, a, b in marks:
             done[a, b] = True
         self.seconds += time.perf_counter() - t0

@@ -43,6 +43,7 @@ from sylva.errors import InputError
 from sylva.kernels import dome as dome_kernels
 from sylva.kernels.camera import Camera, Film, camera_of, tile_count
 from sylva.kernels.probe import hidden_depth, seen_instances
+from sylva.kernels.shadowmap import GROUP_COLUMNS
 from sylva.kernels.volume import Looks, March, Surfaces, render_volume
 from sylva.method import packing
 from sylva.scene import local_lights
@@ -64,6 +65,10 @@ SETTINGS = delegate.Settings("volume", [
       "alias the crowns' sky shadows on the ground; method/packing.SURFACE_MAP_DIRECTIONS)", low=1, high=4096),
     S("surface_step", packing.SURFACE_MAP_STEP, "surface sky-map texel, in voxels of the finest tree", low=0.0,
       low_open=True, high=1e3),
+    S("surface_map_pixels", 0.0, "a far surface reads a coarser level of its sky map, whose texel spans up to "
+      "this many of its pixels (each coarse texel the mean over its area), so a frame makes the texels its "
+      "pixels need, not the ground's whole area; 0: the finest level everywhere (the converged reference)",
+      low=0.0, high=64.0),
     S("sun_shadows", "hybrid", "exact: a shadow ray to the sun from every camera sample; grid: the per-voxel "
       "optical depth, interpolated (faster, darker near lit edges); hybrid: exact where the camera sees more "
       "than exact_above of the light, grid elsewhere", choices=("exact", "grid", "hybrid")),
@@ -208,6 +213,8 @@ def prepare(scene, settings: dict | None = None, cache=None, seen: bool = False,
     dome = scene.has_dome
     sky = (int(s["sky_directions"]), int(s["sky_stride"]), int(s["map_directions"]),
            float(s["surface_step"])) if dome else ()
+    if dome and s["surface_map_pixels"] > 0:
+        sky = sky + (packing.SKY_MAP_FORM, float(s["surface_map_pixels"]))
     # what the stored light depends on: grid and hybrid store the same light
     stored = {key: "exact" if s[key] == "exact" else "stored" for key in ("sun_shadows", "sky_shadows")}
     sky = sky + (stored["sun_shadows"], stored["sky_shadows"], float(s["sky_light_step"]))
@@ -223,7 +230,8 @@ def prepare(scene, settings: dict | None = None, cache=None, seen: bool = False,
         tiles = None
         if dome and len(forest.tris):
             tiles = packing.SkyTiles(forest, s["sky_light_step"] * forest.min_spacing, skip, sky[2],
-                                     sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest))
+                                     sky[3] * forest.min_spacing, packing.SKY_REACH * packing.trees_extent(forest),
+                                     float(s["surface_map_pixels"]))
         light = store.put("light", (pool, tiles), key)
     pool, tiles = light
     t0 = time.perf_counter()
@@ -271,7 +279,7 @@ def _groups(forest, meshes: bool):
                             forest.sky_map)
     else:
         surfaces = Surfaces(np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((1, 3)), np.zeros(0, np.int64),
-                            np.zeros((1, 15)), np.ones((1, 1), np.float32))
+                            np.zeros((1, GROUP_COLUMNS)), np.ones((1, 1), np.float32))
     return (packing.grids(forest), Looks(forest.rgba, forest.light, forest.light_off, forest.nch, forest.shading,
                                     forest.aniso), forest.bvh, surfaces)
 

@@ -160,6 +160,10 @@ COMMON = [
       "bounding radii of the eye", check=_near_radii, takes="a finite number from 0"),
     S("sky_cover", "trees", "blend: the dome's share dimmed by the other trees (kernels/ambient), or not (none)",
       choices=("trees", "none")),
+    S("surface_map_pixels", packing.SURFACE_MAP_PIXELS, "the ground's sky map: a far surface reads a coarser "
+      "level of it, whose texel spans up to this many of its pixels (each coarse texel the mean over its "
+      "area), so a frame makes the texels its pixels need, not the ground's whole area; 0: the finest level "
+      "everywhere", low=0.0, high=64.0),
 ]
 SETTINGS = delegate.Settings("impostor", [
     S("mode", "blend", "paper: the frame's billboards with view textures made from the four baked views "
@@ -246,7 +250,7 @@ def _forest_of(scene, cache):
     return memo[1]
 
 
-def _ground_sky(scene, cache):
+def _ground_sky(scene, cache, pixels: float):
     """The surfaces' cosine-weighted dome visibility through the trees, made
     from the volumes as the reference makes it (packing.SkyTiles), so the
     ground under a crown sees the sky through the leaves in every direction,
@@ -260,14 +264,16 @@ def _ground_sky(scene, cache):
     # hashing the volumes costs ~10 ms: a shot's frames share the same static
     # records (shot.Shot), so the key is kept for as long as they are the same objects
     static = (scene.prototypes, scene.instances, scene.meshes)
-    light = (tuple(np.asarray(scene.sun.direction, np.float64)), dome, scene.dome.key if scene.dome else None)
+    light = (tuple(np.asarray(scene.sun.direction, np.float64)), dome, scene.dome.key if scene.dome else None,
+             float(pixels))
     memo = cache.get("ground-sky-key")
     if memo is not None and memo[1] == light and all(a is b for a, b in zip(memo[0], static)):
         key = memo[2]
     else:
         # (maps of one value a texel, or rgb under a textured dome: "surface-rgb" names the layout)
         key = packing.light_key(scene, 1.0, True, ("surface-rgb", dome, packing.SKY_TILE,
-                                                                   packing.SURFACE_MAP_DIRECTIONS, packing.SURFACE_MAP_STEP))
+                                                   packing.SURFACE_MAP_DIRECTIONS, packing.SURFACE_MAP_STEP,
+                                                   *((packing.SKY_MAP_FORM, float(pixels)) if pixels > 0 else ())))
         cache.put("ground-sky-key", (static, light, key))
     made = cache.get("ground-sky", key)
     if made is None:
@@ -277,7 +283,7 @@ def _ground_sky(scene, cache):
         if len(forest.tris) and (len(forest.inst_proto) or scene.dome is not None) and dome:
             tiles = packing.SkyTiles(forest, forest.min_spacing, True, packing.SURFACE_MAP_DIRECTIONS,
                                      packing.SURFACE_MAP_STEP * forest.min_spacing,
-                                     packing.SKY_REACH * packing.trees_extent(forest))
+                                     packing.SKY_REACH * packing.trees_extent(forest), pixels)
             folder = cache.folder           # the shot's bake folder: the map is kept beside the bakes
             kept = _load_maps(folder, "groundsky:" + key) if folder else None
             if kept is not None:
@@ -533,7 +539,7 @@ def _render_pass(scene, settings, progress, cache, deep, auto, forms=None) -> di
         raise InputError("impostor delegate: the scene has trees but no emitted billboards "
                          "(run `sylva emit`, or `sylva render`, which runs it)")
     sun_map = _card_maps(scene, cache)
-    sky_map = _ground_sky(scene, cache)
+    sky_map = _ground_sky(scene, cache, float(s["surface_map_pixels"]))
     tris, tri_mesh, mesh_color = packing.mesh_arrays(scene)
     shadow_tris = _shadow_casters(tris)
     cam = scene.camera
