@@ -181,3 +181,55 @@ def test_deep_pixels_are_closed_by_the_surface_or_the_sky():
     np.testing.assert_allclose(s[row, col, 0, :3], ground, rtol=1e-5)
     # the flat film agrees with its deep pixels
     np.testing.assert_allclose(film.rgb[row, col], ground, rtol=1e-5)
+
+
+@numba.njit(inline="always")
+def _foot_light(lit, sun_open, hx, hy, hz, px, py, pz, nx, ny, nz, tri, foot, T, row, col, sub):
+    return 0.0, 0.0, 0.0, 0.0, foot, 0.0, 0.0, 0     # the footprint the driver gives, as the red local light
+
+
+@numba.njit
+def _render_foot(camera, scene, lit, ground, lights, film):
+    for tile in range(tile_count(film.rgb.shape[0], camera.width)):
+        trace_tile(tile, camera, 0, 1, 1e-5, _sphere_ray, scene, _foot_light, lit, ground, lights, film,
+                   np.zeros((0, 0, 3)))
+
+
+def test_a_surface_light_is_told_the_long_side_of_its_pixels_footprint():
+    """A perspective camera 3 units over the ground looks down at it at a slant (the
+    sphere left clear): the footprint trace_tile gives the surface light (which
+    picks a sky map's level) is the long side of the pixel's footprint on the
+    ground, brute-forced from the ground hits of rays through the pixel's edges."""
+    eye = np.array([0.0, -10.0, 3.0])
+    fwd = -eye / np.linalg.norm(eye)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    to_world = np.eye(4)
+    to_world[:3, 0], to_world[:3, 1], to_world[:3, 2], to_world[:3, 3] = right, up, -fwd, eye
+    focal, h_ap = 50.0, 18.0
+    camera = Camera(to_world, False, focal, h_ap, h_ap * H / W, 0.0, 0.0, 0.1, 100.0, W, H)
+    tris = np.array(_quad(-50.0, 50.0, -50.0, 50.0, 0.0), np.float64)
+    ground = (tris, tris, np.zeros(2, np.int64), np.ones((1, 3)))
+    e3 = np.zeros((1, 1, 3), np.float32)
+    lights = Lights(SUN / np.linalg.norm(SUN), np.zeros(3), np.zeros(3), BG, False, False, np.eye(3), e3, e3, e3,
+                    np.zeros((0, 11)), np.zeros((0, 11)), np.zeros(3), 0)
+    film = Film(np.zeros((H, W, 3), np.float32), np.zeros((H, W), np.float32), np.zeros((H, W), np.float32),
+                0, np.zeros((H, W, 1, 6), np.float32), np.zeros((H, W), np.int32))
+    _render_foot(camera, (0.0, GLOW), (VIS, LOCAL, False), ground, lights, film)
+
+    def hit(u, v):
+        fx, fy = (2 * u - 1) * 0.5 * h_ap, (1 - 2 * v) * 0.5 * h_ap * H / W
+        d = to_world[:3, :3] @ np.array([fx, fy, -focal])
+        return eye + d * (-eye[2] / d[2])
+
+    ratios = []
+    for row in range(H):
+        for col in range(W):
+            u, v = (col + 0.5) / W, (row + 0.5) / H
+            du = hit(u + 0.5 / W, v) - hit(u - 0.5 / W, v)
+            dv = hit(u, v + 0.5 / H) - hit(u, v - 0.5 / H)
+            long_side = max(np.linalg.norm(du), np.linalg.norm(dv))
+            assert film.rgb[row, col, 0] == pytest.approx(long_side, rel=0.03), (row, col)
+            ratios.append(np.linalg.norm(dv) / np.linalg.norm(du))
+    assert min(ratios) > 2.0         # the slant: the long side is not the width across the view
