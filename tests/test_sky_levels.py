@@ -86,21 +86,23 @@ def test_a_read_takes_the_level_whose_texel_spans_the_pixels_asked_linear_betwee
 
 
 def test_the_tiles_marked_for_reads_hold_every_texel_the_reads_touch_in_every_level(tmp_path):
-    """ensure() at points seen through pixels of many widths, on and around the
-    levels' boundaries, makes every texel the same reads then take (none is
-    NaN), and not the whole map."""
+    """ensure() at one point seen through a pixel of some width, on or around a
+    level's boundary, makes every texel the same read then takes (it is not
+    NaN), and not the whole map; each point on a map of its own, so no other
+    point's tiles stand in for its own."""
     scene = _row_stage(tmp_path)
     forest, tiles = _tiles(scene, pixels=2.0)
     base = tiles.groups[int(tiles.tri_group[0])]
     levels = int(base[15])
     rng = np.random.default_rng(11)
-    pts = _plane_points(base, rng, 300, part=0.3)
-    on = base[11] / 2.0 * 2.0 ** rng.integers(0, levels, 300).astype(float)
-    foot = np.where(rng.random(300) < 0.5, on * (1.0 + rng.choice([-1e-9, 0.0, 1e-9], 300)),
-                    base[11] / 2.0 * 2.0 ** rng.uniform(-1.0, levels, 300))
-    tiles.ensure(forest, pts, np.zeros(len(pts), np.int64), foot)
-    assert 0 < tiles.tiles_done() < tiles.tiles_total()
+    pts = _plane_points(base, rng, 40)
+    on = base[11] / 2.0 * 2.0 ** rng.integers(0, levels, 40).astype(float)
+    foot = np.where(np.arange(40) % 2 == 0, on * (1.0 + rng.choice([-1e-9, 0.0, 1e-9], 40)),
+                    base[11] / 2.0 * 2.0 ** rng.uniform(-1.0, levels, 40))
     for p, f in zip(pts, foot):
+        forest, tiles = _tiles(scene, pixels=2.0)
+        tiles.ensure(forest, p[None], np.zeros(1, np.int64), [f])
+        assert 0 < tiles.tiles_done() < tiles.tiles_total()
         r, _, _ = sky_map_value(p[0], p[1], p[2], 0, f, tiles.tri_group, tiles.groups, tiles.sky_map)
         assert np.isfinite(r) and 0.0 < r <= 1.0 + 1e-6, f
 
