@@ -146,6 +146,13 @@ VOLUME = [
           args=(("--quality", "draft"), *WRITE_CHEAP)),
     Point("volume grid step 2 frames uncompressed", "volume",
           {**GRID, "step": 2, "light_step": 2, "sky_stride": 2, "sky_directions": 16}, args=WRITE_CHEAP),
+    # the ground's sky map read from coarser levels far off (surface_map_pixels, as the impostors
+    # read it): on the large forest the map's new texels were most of a frame's light
+    Point("volume grid step 2 ground levels frames uncompressed", "volume",
+          {**GRID, "step": 2, "light_step": 2, "sky_stride": 2, "sky_directions": 16, "surface_map_pixels": 2.0},
+          args=WRITE_CHEAP),
+    Point("volume draft ground levels frames uncompressed", "volume", {"surface_map_pixels": 2.0},
+          args=(("--quality", "draft"), *WRITE_CHEAP)),
     # the ladder past the draft's FLIP (the impostors' cheaper points land there)
     Point("volume draft 1/4 res frames uncompressed", "volume", {"resolution_scale": 0.25},
           args=(("--quality", "draft"), *WRITE_CHEAP)),
