@@ -46,17 +46,3 @@ def deep_add(samples, count, row, col, cap, z0, z1, r, g, b, a):
     samples[row, col, n, 4] = z0
     samples[row, col, n, 5] = z1
     count[row, col] = n + 1
-
-
-@numba.njit(**NJIT_INLINE)
-def deep_close(samples, count, row, col, cap, T, cr, cg, cb, pr, pg, pb, tri, z_surf, far, bg):
-    """The sample that closes an impostor pixel, after its texels (colour cr, cg, cb and
-    transmittance T so far; pr, pg, pb the finished pixel): the surface (opaque; black
-    when the trees hide it, else its colour recovered as (p - c) / T), or the sky, light
-    with no opacity at the far plane."""
-    if tri >= 0 and T < 1e-5:
-        deep_add(samples, count, row, col, cap, z_surf, z_surf, 0.0, 0.0, 0.0, 1.0)
-    elif tri >= 0:
-        deep_add(samples, count, row, col, cap, z_surf, z_surf, (pr - cr) / T, (pg - cg) / T, (pb - cb) / T, 1.0)
-    elif bg[0] != 0.0 or bg[1] != 0.0 or bg[2] != 0.0:
-        deep_add(samples, count, row, col, cap, far, far, bg[0], bg[1], bg[2], 0.0)
