@@ -577,7 +577,14 @@ class SkyTiles:
     the tiles around the points a frame's rays hit; fill_all: all), so a frame
     pays for the ground it sees, not for the forest's whole floor. Texels not
     made yet hold NaN. Each texel depends on the forest alone, so a map made
-    tile by tile equals the map made at once."""
+    tile by tile equals the map made at once.
+
+    pixels > 0: each plane's map has levels, the texel doubled from one to the
+    next until one tile covers the plane, and a read takes the level whose
+    texel spans `pixels` of its pixels (kernels/shadowmap.sky_level), so a
+    frame makes texels for the pixels it has, not for the ground's area. A
+    coarser level's texel is the mean over its area (docs/method.md, "The
+    ground's sky map in levels")."""
 
     def __init__(self, forest: Forest, light_dt: float, skip: bool, directions: int, step: float, reach: float,
                  pixels: float = 0.0):
@@ -709,8 +716,8 @@ class SkyTiles:
                 spreads.append(np.zeros((1, 6)))
         for grid, need in zip(self.grids, want):
             _row, o, u, v, a0, nu, nv, offset, n, st, done = grid
-            # a finer level's texel is the value at its centre; a coarser one's the mean over its
-            # area, its directions leaving from points spread over the texel (surface_sky)
+            # the first level's texel is the value at its centre; a coarser one's the mean over
+            # its area, its directions leaving from points spread over the texel (surface_sky)
             spread = np.concatenate([st * u, st * v]) if st > self.step else np.zeros(6)
             for a, b in np.argwhere(need & ~done):
                 iu, iv = self._span(grid, a, b)
