@@ -211,7 +211,9 @@ def test_interpenetrating_trees_composite_by_depth_in_blend_mode(tmp_path):
     # measured (2026-12-18, against the grid-dome reference): mean_abs 0.00583, FLIP 0.0346; composited
     # in the order the rays enter the trees' spheres instead of by depth: 0.00600, 0.0374 (against the
     # default, converged reference: 0.0089, 0.0467 and 0.0091, 0.0493). Deterministic, so the FLIP bound
-    # sits between the two
+    # sits between the two. 2026-12-25, the ground's sky map read in levels (camera.MAX_ANISOTROPY 4):
+    # 0.00573, 0.0340 (the finest level everywhere: 0.00565, 0.0333; levels chosen by the footprint's
+    # long side alone: 0.00655, 0.0394)
     print("blend, interpenetrating", m)
     assert m["mean_abs"] < 0.0060 and m["flip"] < 0.0360, m
 

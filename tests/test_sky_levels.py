@@ -145,18 +145,22 @@ def test_a_coarse_texel_is_the_mean_of_the_sky_over_its_area(tmp_path):
 def test_a_frame_read_from_the_levels_is_the_frame_read_from_the_finest_map_within_a_little(tmp_path):
     """The volume at grid sky shadows (the ground read from the map) over a long,
     grazing view of the ground: with levels (2 pixels a texel) it makes fewer
-    tiles; 99% of its pixels stay within 1.5% of those read from the finest level
-    everywhere (mean 0.2%). The rest is the dense boxes' contact with the ground seen at
-    1/16 incidence: a texel there spans the pixel's long side, 16 pixel widths
-    across the view (camera.surface_foot), and blurs the edge (up to 20%)."""
+    tiles (11 against 30); 99% of its pixels stay within 1% of those read from the
+    finest level everywhere (mean 0.06%; with the footprint's long side uncapped,
+    3 times fewer tiles and a mean of 0.2%). The rest is the dense boxes' contact with the ground seen at
+    1/16 incidence: a texel there spans the pixel's long side over
+    camera.MAX_ANISOTROPY, 4 pixel widths across the view (camera.surface_foot),
+    and blurs the edge."""
     scene = _row_stage(tmp_path, eye=(2.5, -30.0, 2.0), target=(2.5, 20.0, 0.0), res=(96, 48))
     settings = {"sun_shadows": "grid", "sky_shadows": "grid", "surface_step": 0.5, "map_directions": 64}
     fine = volume.render(scene, settings)
     coarse = volume.render(scene, {**settings, "surface_map_pixels": 2.0})
-    assert coarse["stats"]["sky_tiles"] * 3 < fine["stats"]["sky_tiles"]
+    print("sky tiles", coarse["stats"]["sky_tiles"], fine["stats"]["sky_tiles"])
+    assert coarse["stats"]["sky_tiles"] * 2 < fine["stats"]["sky_tiles"]
     a, b = fine["color"], coarse["color"]
     assert not np.isnan(b).any()
     rel = (np.abs(a - b) / np.maximum(a, 1e-3)).max(-1)
-    assert np.percentile(rel, 99) < 0.015 and rel.mean() < 0.002 and rel.max() < 0.2, \
+    print("relative difference p99 %.4f mean %.5f max %.4f" % (np.percentile(rel, 99), rel.mean(), rel.max()))
+    assert np.percentile(rel, 99) < 0.0125 and rel.mean() < 0.001 and rel.max() < 0.2, \
         (np.percentile(rel, 99), rel.mean(), rel.max())
     assert rel.max() > 0.01                              # the far ground did read coarse levels

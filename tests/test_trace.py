@@ -22,7 +22,7 @@ import numba
 import numpy as np
 import pytest
 
-from sylva.kernels.camera import Camera, Film, Lights, tile_count
+from sylva.kernels.camera import MAX_ANISOTROPY, Camera, Film, Lights, tile_count
 from sylva.kernels.trace import trace_tile
 
 W = H = 16
@@ -195,11 +195,13 @@ def _render_foot(camera, scene, lit, ground, lights, film):
                    np.zeros((0, 0, 3)))
 
 
-def test_a_surface_light_is_told_the_long_side_of_its_pixels_footprint():
+def test_a_surface_light_is_told_its_pixels_footprint_with_the_anisotropy_capped():
     """A perspective camera 3 units over the ground looks down at it at a slant (the
     sphere left clear): the footprint trace_tile gives the surface light (which
-    picks a sky map's level) is the long side of the pixel's footprint on the
-    ground, brute-forced from the ground hits of rays through the pixel's edges."""
+    picks a sky map's level) is the larger of the pixel's width across the view
+    and its long side over camera.MAX_ANISOTROPY, both brute-forced from the
+    ground hits of rays through the pixel's edges. The view holds pixels
+    stretched less and more than MAX_ANISOTROPY, so both sides are tried."""
     eye = np.array([0.0, -10.0, 3.0])
     fwd = -eye / np.linalg.norm(eye)
     right = np.cross(fwd, [0.0, 0.0, 1.0])
@@ -229,7 +231,8 @@ def test_a_surface_light_is_told_the_long_side_of_its_pixels_footprint():
             u, v = (col + 0.5) / W, (row + 0.5) / H
             du = hit(u + 0.5 / W, v) - hit(u - 0.5 / W, v)
             dv = hit(u, v + 0.5 / H) - hit(u, v - 0.5 / H)
-            long_side = max(np.linalg.norm(du), np.linalg.norm(dv))
-            assert film.rgb[row, col, 0] == pytest.approx(long_side, rel=0.03), (row, col)
-            ratios.append(np.linalg.norm(dv) / np.linalg.norm(du))
-    assert min(ratios) > 2.0         # the slant: the long side is not the width across the view
+            across, long_side = np.linalg.norm(du), max(np.linalg.norm(du), np.linalg.norm(dv))
+            expected = max(across, long_side / MAX_ANISOTROPY)
+            assert film.rgb[row, col, 0] == pytest.approx(expected, rel=0.03), (row, col)
+            ratios.append(long_side / across)
+    assert min(ratios) < MAX_ANISOTROPY < max(ratios), (min(ratios), max(ratios))

@@ -76,6 +76,14 @@ def camera_ray(cam_to_world, ortho, focal, h_ap, v_ap, h_off, v_off, u, v):
 
 
 SLANT_COS = 1.0 / 16.0     # a pixel's footprint on a surface is taken at most 16 times its width
+# A surface map's level is chosen by the footprint's long side over this, or by its
+# width if larger: a mip level by the smaller derivative with the anisotropy capped.
+# By the long side alone a texel at incidence 1/4 spans 4 pixel widths across the
+# view and the ground's contact shadows blur (two trees at 96x96, blend impostor
+# against the volume: FLIP 0.0333 read from the finest map, 0.0394 by the long side,
+# 0.0340 capped at 4); by the width alone the far ground of the large forest makes
+# 14 times as many tiles on its frame 80, 550 against 38 (shadowmap.sky_level).
+MAX_ANISOTROPY = 4.0
 
 
 @numba.njit(**NJIT_INLINE)
@@ -89,11 +97,11 @@ def pixel_foot(ortho, focal, h_ap, width, t, cos_f):
 
 @numba.njit(**NJIT_INLINE)
 def surface_foot(foot, nx, ny, nz, dx, dy, dz):
-    """The long side of a pixel's footprint on a surface of normal n seen along
-    d, foot its width across the view (pixel_foot): what a surface map's level
-    is chosen by (shadowmap.sky_level), as a mip level by its larger
-    derivative."""
-    return foot / max(abs(nx * dx + ny * dy + nz * dz), SLANT_COS)
+    """What a surface map's level is chosen by (shadowmap.sky_level) where a
+    pixel's footprint falls on a surface of normal n seen along d, foot its
+    width across the view (pixel_foot): the footprint's long side over
+    MAX_ANISOTROPY, or its width if larger."""
+    return foot * max(1.0, 1.0 / (max(abs(nx * dx + ny * dy + nz * dz), SLANT_COS) * MAX_ANISOTROPY))
 
 
 @numba.njit(**NJIT_INLINE)
