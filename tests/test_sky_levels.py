@@ -146,8 +146,8 @@ def test_a_frame_read_from_the_levels_is_the_frame_read_from_the_finest_map_with
     """The volume at grid sky shadows (the ground read from the map) over a long,
     grazing view of the ground: with levels (2 pixels a texel) it makes fewer
     tiles (11 against 30); 99% of its pixels stay within 1% of those read from the
-    finest level everywhere (mean 0.06%; with the footprint's long side uncapped,
-    3 times fewer tiles and a mean of 0.2%). The rest is the dense boxes' contact with the ground seen at
+    finest level everywhere (mean 0.06%; read by the footprint's long side alone,
+    7 tiles and a mean of 0.11%). The rest is the dense boxes' contact with the ground seen at
     1/16 incidence: a texel there spans the pixel's long side over
     camera.MAX_ANISOTROPY, 4 pixel widths across the view (camera.surface_foot),
     and blurs the edge."""
