@@ -21,10 +21,10 @@ light and the frames are what that setting costs. Per point and stage:
   needs, render and write). Seconds a shot end to end: the bake process
   (impostors: `sylva bake`, its own process, once per bake grid) plus the
   whole render process of the 24 frames; the 120-frame shot's adds 96 frames
-  at the per-frame median. A point whose error run shows more than the
-  stage's shot limit (`Stage.shot_limit`, or --shot-limit) seconds a frame skips
-  the shot run: its per-frame figure is the error run's mean interval and its
-  shot figures are estimates (`estimated`).
+  at the per-frame median. A point whose error run shows a consecutive frame
+  (81 after 80) costing more than the stage's shot limit (`Stage.shot_limit`,
+  or --shot-limit) seconds skips the shot run: its per-frame figure is that
+  frame's interval and its shot figures are estimates (`estimated`).
 
 The reference's noise floor: the same converged render with the dome's random
 turning seeded differently (`-s sky_seed=1`) on the stage's noise frames; its
@@ -492,7 +492,7 @@ def measure_stage(stage: Stage, points: list[Point], repeats: int, shot_limit: f
             e = results[p.name]["error"]
             say(f"{stage.key}: {p.name}: FLIP {e['mean_flip']:.4f} (max {e['max_flip']:.4f}), "
                 f"{e['mean_interval_seconds']:.2f} s a frame in the error run")
-        timed = [p for p in points if results[p.name]["error"]["mean_interval_seconds"] <= shot_limit]
+        timed = [p for p in points if runs_shot(results[p.name]["error"], shot_limit)]
         for k in range(repeats):
             for p in (timed if k % 2 == 0 else timed[::-1]):
                 say(f"{stage.key}: shot run {k + 1}/{repeats} of {p.name}")
@@ -528,6 +528,22 @@ def consecutive_interval(rows) -> float | None:
     return float(np.mean(gaps)) if gaps else None
 
 
+def frame_estimate(error: dict) -> float:
+    """What the error run says a frame of the shot costs: the consecutive
+    error frames' interval, else the run's mean. A point runs its shot when this
+    is within the shot limit. The run's mean would also count the first
+    frame's set-up and the jump's new light: on the large forest the blend at
+    7.5 degrees had a mean of 6.97 s (40.2, 12.7 and 1.2 s on frames 1, 80
+    and 81) and ran no shot."""
+    rows = error.get("rows") or []
+    return consecutive_interval(rows) or error["mean_interval_seconds"]
+
+
+def runs_shot(error: dict, shot_limit: float) -> bool:
+    """Whether a point's shot run is made: its frame estimate within the limit."""
+    return frame_estimate(error) <= shot_limit
+
+
 def figures(res: dict, n_shot: int, shot_frames: int) -> None:
     """A point's seconds a frame and a shot: from its shot runs, else (too slow
     to run the shot: `estimated`) from its error run, a frame costing what a
@@ -540,7 +556,7 @@ def figures(res: dict, n_shot: int, shot_frames: int) -> None:
         res["estimated"] = False
     else:
         rows = res["error"]["rows"]
-        per_frame = consecutive_interval(rows) or res["error"]["mean_interval_seconds"]
+        per_frame = frame_estimate(res["error"])
         process = rows[0]["interval_seconds"] + (n_shot - 1) * per_frame
         res["estimated"] = True
     res["seconds_a_frame"] = per_frame

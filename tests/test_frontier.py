@@ -113,6 +113,10 @@ def test_a_point_too_slow_for_a_shot_costs_a_frame_what_a_consecutive_frame_did(
     p = {"error": {"rows": rows, "mean_interval_seconds": 11.0}, "bake_seconds": 5.0}
     frontier.figures(p, 24, 120)
     assert p["estimated"] and p["seconds_a_frame"] == 2.0
+    # whether the shot runs: by that frame's cost (2 s), not the run's mean (11 s) that counts set-up and jump
+    assert frontier.frame_estimate(p["error"]) == 2.0
+    assert frontier.runs_shot(p["error"], 6.0) and not frontier.runs_shot(p["error"], 1.5)
+    assert frontier.frame_estimate({"rows": rows[:2], "mean_interval_seconds": 25.0}) == 25.0
     assert p["shot_24_seconds"] == 5.0 + 30.0 + 23 * 2.0 and p["shot_120_seconds"] == p["shot_24_seconds"] + 96 * 2.0
     runs = {"error": {"rows": rows}, "bake_seconds": 0.0,
             "shot_runs": [{"median_frame_seconds": 0.5, "process_seconds": 20.0},
