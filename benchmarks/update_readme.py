@@ -398,8 +398,8 @@ def frontier() -> str:
 **{r['what']}** (`{r['stage']}`, {r['resolution']}; measured {r['measured']} at {r['commit']}, {r['repeats']} shot
 runs a point).{caveat} Error frames {frames}; the reference's noise floor (seed 1 against seed 0, frames
 {', '.join(f'{x:g}' for x in r['noise_frames'])}): FLIP {r['noise_floor']:.4f} (max {r['noise_floor_max']:.4f}).
-\* estimated: slower than {r['shot_limit']:g} s a frame in the error run, so not run as a shot (its error run's frame
-intervals stand in).
+\* estimated: not run as a shot, its error run being slower than {r['shot_limit']:g} s a frame (by the consecutive
+frame's interval since c3e5b43, by the run's mean before); its error run's frame intervals stand in.
 
 | point | as a user asks for it | FLIP mean / max | popping | seconds a frame | bake s | {n_shot} frames end to end, s | {r['shot_frames']} frames end to end, s | against the volume frontier, a frame / a shot | against the converged reference, a frame | on a frontier |
 |---|---|---|---|---|---|---|---|---|---|---|
